@@ -1,0 +1,267 @@
+"""Crash-tolerant rosbag2 (MCAP storage) bag directory writer.
+
+Why not `rosbags.rosbag2.Writer`: it keeps a 1 MiB chunk in memory and writes `metadata.yaml` only on
+close, so a SIGKILL loses the whole run. Here every message is written as an unchunked MCAP record
+(`mcap.writer.Writer(use_chunking=False)`), flushed and fsynced before the next one is accepted, and
+appended to the bag's hash chain (`hashchain.py`). After a crash, `recover.py` finalises what is on disk.
+
+Layout (rosbag2 conventions, as rosbag2_storage_mcap writes them)::
+
+    <bag>/metadata.yaml            rosbag2_bagfile_information v9, written on clean close / by recover
+    <bag>/<bag>_0.mcap, _1.mcap …  segments, split by size and/or time
+    <bag>/audit_chain.jsonl        the tamper-evidence chain (see hashchain.py)
+
+Each segment is self-contained (its own schemas and channels) with profile `ros2`, `ros2msg` schemas
+from the rosbags Jazzy typestore, channel metadata `offered_qos_profiles` + `topic_type_hash`,
+log_time = receive time and publish_time = source time. The MCAP `sequence` field carries the chain index
+(mod 2**32). At segment close an MCAP metadata record `audit_chain` stores the chain head.
+
+No rclpy here: the node hands over bytes, times and `rosbags.interfaces.Qos` profiles.
+"""
+from __future__ import annotations
+
+import errno
+import io
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from mcap.reader import SeekingReader
+from mcap.writer import Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
+from rosbags.typesys import Stores, get_typestore
+from ruamel.yaml import YAML
+
+from .hashchain import ChainWriter
+from .segments import segment_paths
+
+LIBRARY = "glyco_guard.audit_recorder"
+CHAIN_METADATA_NAME = "audit_chain"
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def qos_yaml(profiles: Sequence[Qos]) -> str:
+    """`offered_qos_profiles` as the YAML string rosbag2 stores in MCAP channel metadata."""
+    stream = io.StringIO()
+    _yaml().dump(dump_qos_v9(list(profiles)), stream)
+    return stream.getvalue()
+
+
+def _yaml() -> YAML:
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    return yaml
+
+
+@dataclass
+class _Segment:
+    path: Path
+    file: io.BufferedWriter
+    writer: Writer
+    opened_at_ns: int
+    first_chain_index: int
+    channels: dict[str, int] = field(default_factory=dict)
+    schemas: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class _Topic:
+    msgtype: str
+    offered_qos: list[Qos]
+    count: int = 0
+
+
+class BagWriter:
+    """Append-only, crash-tolerant writer of one rosbag2 bag directory.
+
+    `write()` returns only after the message and its chain entry are on disk (flush + fsync), so a crash
+    loses at most the message being written. `close()` finalises the current segment and writes
+    `metadata.yaml`. Call `add_topic()` before the first `write()` on a topic.
+
+    `segment_max_bytes` / `segment_max_seconds` (0 = no limit) start a new segment when either is reached.
+    `hmac_key` switches the chain from plain SHA-256 to HMAC-SHA256 (see hashchain.py).
+    `fail_after` is fault injection for tests: every `write()` after that many messages raises OSError.
+    """
+
+    def __init__(self, bag_dir: str | os.PathLike, *, segment_max_bytes: int = 0,
+                 segment_max_seconds: float = 0.0, hmac_key: bytes | None = None,
+                 fsync: bool = True, fail_after: int | None = None) -> None:
+        self.bag_dir = Path(bag_dir)
+        if self.bag_dir.exists() and (segment_paths(self.bag_dir)
+                                      or (self.bag_dir / "metadata.yaml").exists()):
+            raise FileExistsError(errno.EEXIST, "bag already exists, not overwriting", str(self.bag_dir))
+        self.bag_dir.mkdir(parents=True, exist_ok=True)
+        self.segment_max_bytes = segment_max_bytes
+        self.segment_max_seconds = segment_max_seconds
+        self._fsync = fsync
+        self._fail_after = fail_after
+        self._topics: dict[str, _Topic] = {}
+        self._segment_index = -1
+        self._segment: _Segment | None = None
+        self.message_count = 0
+        self.bytes_written = 0
+        self.chain = ChainWriter(self.bag_dir, hmac_key=hmac_key, fsync=fsync)
+        self._open_segment()
+
+    # -- public API -------------------------------------------------------------------------------
+    @property
+    def segment_path(self) -> Path:
+        """The segment currently written."""
+        assert self._segment is not None
+        return self._segment.path
+
+    @property
+    def topic_counts(self) -> dict[str, int]:
+        return {name: t.count for name, t in self._topics.items()}
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Qos] = ()) -> None:
+        """Declare a topic; `msgtype` like 'std_msgs/msg/Float64' must be in the Jazzy typestore."""
+        if topic in self._topics:
+            raise ValueError(f"topic {topic!r} already added")
+        if msgtype not in TYPESTORE.fielddefs:
+            raise KeyError(f"{msgtype!r} is not a standard Jazzy message type")
+        self._topics[topic] = _Topic(msgtype, list(offered_qos))
+
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str:
+        """Write one CDR-serialised message durably; returns the new chain head digest (hex)."""
+        if self._fail_after is not None and self.message_count >= self._fail_after:
+            raise OSError(errno.EIO, f"injected write failure after {self._fail_after} messages",
+                          str(self.segment_path))
+        self._maybe_rotate(log_time_ns)
+        seg = self._segment
+        assert seg is not None
+        channel_id = seg.channels.get(topic) or self._register(seg, topic)
+        index = self.chain.count
+        seg.writer.add_message(channel_id, log_time=log_time_ns, data=data,
+                               publish_time=publish_time_ns, sequence=index % 2**32)
+        self._sync(seg)
+        head = self.chain.append(topic=topic, data=data, log_time=log_time_ns,
+                                 publish_time=publish_time_ns, segment=seg.path.name)
+        self._topics[topic].count += 1
+        self.message_count += 1
+        self.bytes_written += len(data)
+        return head
+
+    def close(self) -> str:
+        """Finalise the current segment, write metadata.yaml; returns the chain head digest."""
+        if self._segment is not None:
+            self._close_segment()
+        self.chain.close()
+        write_metadata(self.bag_dir, custom_data={"audit_chain_head": self.chain.head,
+                                                  "audit_chain_records": str(self.chain.count)})
+        return self.chain.head
+
+    # -- segments ---------------------------------------------------------------------------------
+    def _maybe_rotate(self, now_ns: int) -> None:
+        seg = self._segment
+        assert seg is not None
+        too_big = self.segment_max_bytes > 0 and seg.file.tell() >= self.segment_max_bytes
+        too_old = (self.segment_max_seconds > 0
+                   and now_ns - seg.opened_at_ns >= self.segment_max_seconds * 1e9)
+        if (too_big or too_old) and seg.channels:
+            self._close_segment()
+            self._open_segment()
+
+    def _open_segment(self) -> None:
+        self._segment_index += 1
+        path = self.bag_dir / f"{self.bag_dir.name}_{self._segment_index}.mcap"
+        f = open(path, "xb")
+        writer = Writer(f, use_chunking=False)
+        writer.start(profile="ros2", library=LIBRARY)
+        self._segment = _Segment(path, f, writer, time.time_ns(), self.chain.count)
+        self._sync(self._segment)
+        _fsync_dir(self.bag_dir)
+
+    def _close_segment(self) -> None:
+        seg = self._segment
+        assert seg is not None
+        seg.writer.add_metadata(CHAIN_METADATA_NAME, {
+            "first_index": str(seg.first_chain_index),
+            "count": str(self.chain.count - seg.first_chain_index),
+            "head": self.chain.head})
+        seg.writer.finish()
+        self._sync(seg)
+        seg.file.close()
+        self._segment = None
+
+    def _register(self, seg: _Segment, topic: str) -> int:
+        info = self._topics.get(topic)
+        if info is None:
+            raise KeyError(f"topic {topic!r} was not added")
+        schema_id = seg.schemas.get(info.msgtype)
+        if schema_id is None:
+            msgdef, _ = TYPESTORE.generate_msgdef(info.msgtype, ros_version=2)
+            schema_id = seg.writer.register_schema(info.msgtype, "ros2msg", msgdef.encode())
+            seg.schemas[info.msgtype] = schema_id
+        channel_id = seg.writer.register_channel(topic, "cdr", schema_id, metadata={
+            "offered_qos_profiles": qos_yaml(info.offered_qos),
+            "topic_type_hash": TYPESTORE.hash_rihs01(info.msgtype)})
+        seg.channels[topic] = channel_id
+        return channel_id
+
+    def _sync(self, seg: _Segment) -> None:
+        seg.writer.flush()
+        if self._fsync:
+            os.fsync(seg.file.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> dict:
+    """(Re)build `metadata.yaml` from the finalised segments' MCAP summaries; returns its content."""
+    bag_dir = Path(bag_dir)
+    topics: dict[str, dict] = {}
+    files = []
+    start_all, end_all, total = None, None, 0
+    for path in segment_paths(bag_dir):
+        with open(path, "rb") as f:
+            summary = SeekingReader(f).get_summary()
+        stats = summary.statistics
+        count = stats.message_count if stats else 0
+        start, end = (stats.message_start_time, stats.message_end_time) if count else (0, 0)
+        for cid, channel in summary.channels.items():
+            schema = summary.schemas[channel.schema_id]
+            entry = topics.setdefault(channel.topic, {
+                "topic_metadata": {
+                    "name": channel.topic, "type": schema.name, "serialization_format": "cdr",
+                    "offered_qos_profiles": dump_qos_v9(
+                        parse_qos(channel.metadata.get("offered_qos_profiles", ""))),
+                    "type_description_hash": channel.metadata.get("topic_type_hash", "")},
+                "message_count": 0})
+            entry["message_count"] += stats.channel_message_counts.get(cid, 0) if stats else 0
+        files.append({"path": path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                      "duration": {"nanoseconds": end - start}, "message_count": count})
+        if count:
+            start_all = start if start_all is None else min(start_all, start)
+            end_all = end if end_all is None else max(end_all, end)
+            total += count
+    info = {
+        "version": 9,
+        "storage_identifier": "mcap",
+        "relative_file_paths": [f["path"] for f in files],
+        "duration": {"nanoseconds": (end_all - start_all) if total else 0},
+        "starting_time": {"nanoseconds_since_epoch": start_all or 0},
+        "message_count": total,
+        "topics_with_message_count": list(topics.values()),
+        "compression_format": "",
+        "compression_mode": "",
+        "files": files,
+        "custom_data": custom_data or {},
+        "ros_distro": "jazzy",
+    }
+    tmp = bag_dir / "metadata.yaml.tmp"
+    with open(tmp, "w", encoding="utf8") as f:
+        _yaml().dump({"rosbag2_bagfile_information": info}, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, bag_dir / "metadata.yaml")
+    return info

@@ -1,0 +1,60 @@
+# Base parameters of every node (ROS 2 params-file format). Scenario files in this folder override
+# keys of it; in-process experiments read the same files (glyco_guard/config.py).
+/**:
+  ros__parameters:
+    seed: 0                       # one seed per run; each node derives its own stream from it
+
+perfusion_sim:
+  ros__parameters:
+    u_initial: 0.857              # start at the steady state of this input
+    reactor:
+      volume: 1.0                 # RV
+      flow: 1.0                   # RV/day (F_in = F_out)
+      xv: 100.0                   # mM, held by the bleed
+      glucose_low: 10.0           # mM, medium at u = 1
+      glucose_high: 50.0          # mM, medium at u = 0
+      guard_eps: 0.01             # mM positivity guard (0 disables)
+      medium:                     # non-glucose feed (mM): ILRO base medium, Gln 15, Asp 8
+        Ile: 4.0
+        Leu: 4.0
+        Met: 2.0
+        Phe: 2.5
+        Thr: 4.0
+        Trp: 3.0
+        Tyr: 3.0
+        Val: 5.0
+        Lys: 4.0
+        Ser: 5.0
+        Asn: 8.0
+        Pro: 4.0
+        NH4: 2.5
+        Lac: 0.0
+        Gly: 1.0
+        Cys: 2.0
+        Ala: 0.0
+        Gln: 15.0
+        Glu: 5.0
+        Asp: 8.0
+    uncertainty:                  # the paper's uncertainty, literally
+      state_noise: 0.05
+      state_noise_hold_min: 0.5
+      slow_noise: 0.0
+      slow_noise_hold_min: 60.0
+      pg0_noise: 0.5
+      input_delay_max_min: 0.5
+      input_uncertainty: 0.0
+      disturbance_scale: 1.0
+      measured_rate_includes_noise: true
+    glycosylation:
+      model: michaelis_menten
+      q_ref: 1.67
+      p_ref: 35.0
+      gamma_max: 1.0
+
+controller:
+  ros__parameters:
+    u0: 0.857
+    p_g0_opt: 35.0
+    gain_per_point: 0.08
+    exploration: 0.05
+    exploration_hold_samples: 1

@@ -1,0 +1,76 @@
+"""The paper's P law for P_G0, with the optional explorative term of a learning-based controller.
+
+u = sat_[0,1]( (1 + nu_u) u0 + k (P_G0,opt - P_G0) ),  nu_u ~ U(-e, e) redrawn every
+`exploration_hold_samples` samples (paper: e = 0.05, every sample).
+
+The paper writes k = 0.3 "x 100 %" without the unit of the error. Measured on our plant from the u = 1
+steady state (noise-free, band +-0.5 points): error as a fraction (0.003 per point) needs 285 min;
+error in points (0.3 per point) needs 15 min but saturates the input on 38 % of samples under the
+paper's noise. Neither matches "within 50 min", so the gain is explicit in config as
+`gain_per_point` (du per percentage point) and defaults to 0.08, which reaches the band in 50 min
+with no cycle and no saturation (docs/paper_deviations.md).
+The controller knows nothing about constraints: that is the filter's job.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PControllerConfig:
+    u0: float = 0.857
+    p_g0_opt: float = 35.0
+    gain_per_point: float = 0.08      # du per percentage point of P_G0 error
+    exploration: float = 0.0          # e: relative explorative noise on u0 (paper: 0.05)
+    exploration_hold_samples: int = 1
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = "controller") -> "PControllerConfig":
+        d = dict(d or {})
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+        kw = {}
+        for key, value in d.items():
+            if key == "exploration_hold_samples":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(f"{where}.{key}: must be an integer >= 1, got {value!r}")
+                kw[key] = value
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{where}.{key}: must be a finite number, got {value!r}")
+            kw[key] = float(value)
+        cfg = cls(**kw)
+        if not 0 <= cfg.u0 <= 1:
+            raise ValueError(f"{where}.u0: must be in [0, 1], got {cfg.u0}")
+        if not 0 <= cfg.exploration < 1:
+            raise ValueError(f"{where}.exploration: must be in [0, 1), got {cfg.exploration}")
+        return cfg
+
+
+class PController:
+    """Stateless P law plus a seeded exploration sequence (independent of the plant's noise)."""
+
+    def __init__(self, config: PControllerConfig | None = None, seed: int = 0):
+        self.config = config or PControllerConfig()
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC0DE]))
+        self._nu = 0.0
+        self._count = 0
+
+    def _exploration(self) -> float:
+        cfg = self.config
+        if self._count % cfg.exploration_hold_samples == 0:
+            self._nu = self.rng.uniform(-cfg.exploration, cfg.exploration) if cfg.exploration else 0.0
+        self._count += 1
+        return self._nu
+
+    def compute(self, p_g0: float) -> float:
+        """u_desired for the measured P_G0 (%); a non-finite measurement holds u0 (no error term)."""
+        cfg = self.config
+        nu = self._exploration()
+        error = cfg.p_g0_opt - p_g0 if math.isfinite(p_g0) else 0.0
+        u = (1.0 + nu) * cfg.u0 + cfg.gain_per_point * error
+        return min(1.0, max(0.0, u))

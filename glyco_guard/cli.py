@@ -1,0 +1,84 @@
+"""The `glyco-guard` command line: experiments in process, the ROS 2 graph, and bag tools.
+
+Each subcommand lives in its own module and is imported only when used, so `--help` stays fast and a
+missing optional piece cannot break the others. A module registered here provides
+`add_arguments(parser)` and `run(args) -> int`.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# experiment name -> module (in-process closed loops; each writes summary.json, PNGs, report.md)
+EXPERIMENTS = {
+    "openloop-vs-feedback": ("glyco_guard.experiments.openloop_vs_feedback",
+                             "Figs. 7-8: open loop vs P feedback from the u = 1 steady state"),
+    "fdsa-synthetic": ("glyco_guard.experiments.fdsa_synthetic",
+                       "tune the FDSA adaptor and cost monitor on a synthetic noisy cost"),
+    "intro": ("glyco_guard.experiments.intro",
+              "Fig. 1: feedback only vs filter at theta = 0 and theta = 0.1"),
+    "theta-sweep": ("glyco_guard.experiments.theta_sweep", "Fig. 5: average cost against theta"),
+    "paper": ("glyco_guard.experiments.paper", "the case study: learn, monitor, change, re-learn"),
+    "paper-literal": ("glyco_guard.experiments.paper_literal",
+                      "the case study with the uncertainty exactly as printed"),
+}
+
+# bag tool name -> module
+BAG_COMMANDS = {
+    "info": ("audit_recorder.cli", "topics, types, counts and time span of a bag"),
+    "recover": ("audit_recorder.cli", "finalise a bag left by a killed recorder"),
+    "verify": ("audit_recorder.cli", "check the tamper-evident hash chain of a bag"),
+    "export": ("audit_recorder.cli", "export a bag's messages to CSV"),
+}
+
+
+def _add_lazy(subparsers, name: str, module: str, help_text: str, prefix: str = "") -> None:
+    parser = subparsers.add_parser(name, help=help_text, description=help_text)
+    parser.set_defaults(_module=module, _command=prefix + name)
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:  # a piece not yet installed: say so when it is used
+        parser.set_defaults(_import_error=f"{module}: {exc}")
+        return
+    if prefix == "bag ":
+        mod.add_arguments(parser, name)
+    else:
+        mod.add_arguments(parser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="glyco-guard",
+        description="Predictive modular constraint handling for G0 glycosylation in perfusion culture.")
+    top = parser.add_subparsers(dest="command", required=True)
+
+    exp = top.add_parser("experiment", help="run an in-process experiment",
+                         description="Run an in-process experiment (same cores as the ROS 2 nodes).")
+    exp_sub = exp.add_subparsers(dest="experiment", required=True)
+    for name, (module, help_text) in EXPERIMENTS.items():
+        _add_lazy(exp_sub, name, module, help_text)
+
+    _add_lazy(top, "run", "glyco_guard.run_graph",
+              "run a scenario over ROS 2: every node its own process, lockstep or real time")
+
+    bag = top.add_parser("bag", help="audit bag tools", description="Audit bag tools.")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    for name, (module, help_text) in BAG_COMMANDS.items():
+        _add_lazy(bag_sub, name, module, help_text, prefix="bag ")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "_import_error", None):
+        print(f"glyco-guard {args._command}: not available ({args._import_error})", file=sys.stderr)
+        return 2
+    mod = importlib.import_module(args._module)
+    if args._command.startswith("bag "):
+        return int(mod.run(args, args._command.split()[1]) or 0)
+    return int(mod.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

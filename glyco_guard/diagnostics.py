@@ -1,0 +1,45 @@
+"""Build `diagnostic_msgs/DiagnosticArray` messages the same way in every node (no rclpy import).
+
+There is no diagnostic_updater wheel, so nodes publish arrays themselves. The one trap this helper
+exists for: `DiagnosticStatus.level` is a `byte` field, and a Python int there serialises to garbage
+(2 -> b'\\x96'); the level is therefore taken by name and mapped to the bytes constants.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+def status(name: str, level: str, message: str, hardware_id: str,
+           values: Mapping[str, object] | None = None) -> DiagnosticStatus:
+    """One status; `level` is 'OK', 'WARN', 'ERROR' or 'STALE'; values are stringified."""
+    try:
+        level_byte = LEVELS[level]
+    except KeyError:
+        raise ValueError(f"level must be one of {sorted(LEVELS)}, got {level!r}") from None
+    return DiagnosticStatus(level=level_byte, name=name, message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=str(k), value=str(v))
+                                    for k, v in (values or {}).items()])
+
+
+def array(statuses: list[DiagnosticStatus], stamp=None) -> DiagnosticArray:
+    """Wrap statuses; pass `stamp` (builtin_interfaces/Time, e.g. `node.get_clock().now().to_msg()`)."""
+    msg = DiagnosticArray(status=statuses)
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
+
+
+def level_name(level: bytes) -> str:
+    """Inverse of the mapping, for readers and tests: b'\\x02' -> 'ERROR'."""
+    return {v: k for k, v in LEVELS.items()}[bytes(level)]
+
+
+def build(name: str, level: str, message: str, hardware_id: str,
+          values: Mapping[str, object] | None = None, stamp=None) -> DiagnosticArray:
+    """The common case: an array holding one status."""
+    return array([status(name, level, message, hardware_id, values)], stamp)

@@ -1,0 +1,129 @@
+"""Start and stop child processes the way ROS 2 nodes need without `ros2 launch` (plain Python).
+
+Why: there is no launch wheel, SIGINT to an rclpy node is occasionally not acted on (see
+docs/ros2_jazzy_from_pypi.md §2.8), and tests must never leave processes behind or talk across
+domains. So a child gets an explicit environment (its own `ROS_DOMAIN_ID`, LOCALHOST discovery, its
+own log file), and `stop()` escalates SIGINT -> SIGTERM -> SIGKILL, signalling only that child's pid.
+
+    env = ros_env(domain_id=7, log_dir=tmp)
+    with Child([sys.executable, "-m", "audit_recorder.node", "--ros-args", ...], env=env,
+               log_path=tmp / "recorder.log") as rec:
+        ...
+    rec.result  # StopResult(returncode=0, signal='SIGINT', peak_rss_kib=...)
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+
+def ros_env(domain_id: int, *, base: Mapping[str, str] | None = None,
+            log_dir: str | os.PathLike | None = None,
+            extra: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment for a ROS child: `base` (default os.environ) + domain id + loopback discovery."""
+    env = dict(os.environ if base is None else base)
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    if log_dir is not None:
+        env["ROS_LOG_DIR"] = str(log_dir)
+    env.update(extra or {})
+    return env
+
+
+@dataclass(frozen=True)
+class StopResult:
+    """How a child ended: its exit code (negative = killed by that signal number), the last signal
+    `stop()` had to send (None if it had exited by itself), and its peak RSS in KiB if ever sampled."""
+
+    returncode: int
+    signal: str | None
+    peak_rss_kib: int | None
+
+
+class Child:
+    """One supervised child process; output (stdout+stderr) goes to `log_path`."""
+
+    def __init__(self, argv: Sequence[str], *, env: Mapping[str, str], log_path: str | os.PathLike,
+                 cwd: str | os.PathLike | None = None) -> None:
+        self.argv = list(argv)
+        self.log_path = Path(log_path)
+        self._log = open(self.log_path, "ab")
+        # own session: a Ctrl-C in the terminal reaches the supervisor, which then stops children in order
+        self._proc = subprocess.Popen(self.argv, env=dict(env), cwd=cwd, stdout=self._log,
+                                      stderr=subprocess.STDOUT, start_new_session=True)
+        self._peak_rss_kib: int | None = None
+        self.result: StopResult | None = None
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    def poll(self) -> int | None:
+        """Exit code, or None while running (sampling peak RSS on the way)."""
+        if self._proc.poll() is None:
+            self.peak_rss_kib()
+        return self._proc.poll()
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait for the child to exit by itself; raises subprocess.TimeoutExpired."""
+        return self._proc.wait(timeout)
+
+    def peak_rss_kib(self) -> int | None:
+        """Peak resident set size (VmHWM) in KiB: live from /proc while running, else the last sample."""
+        try:
+            with open(f"/proc/{self._proc.pid}/status", encoding="ascii") as f:
+                for line in f:
+                    if line.startswith("VmHWM:"):
+                        value = int(line.split()[1])
+                        self._peak_rss_kib = max(value, self._peak_rss_kib or 0)
+                        break
+        except (OSError, ValueError):  # exited (or zombie without VmHWM): keep the last sample
+            pass
+        return self._peak_rss_kib
+
+    def send_signal(self, sig: int) -> None:
+        if self._proc.poll() is None:
+            self._proc.send_signal(sig)
+
+    def stop(self, timeout: float = 10.0) -> StopResult:
+        """SIGINT, wait `timeout`; SIGTERM, wait `timeout`; SIGKILL. Idempotent."""
+        if self.result is not None:
+            return self.result
+        sent = None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.poll() is not None:
+                break
+            self.send_signal(sig)
+            sent = sig.name
+            try:
+                self._proc.wait(timeout)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        self._proc.wait()
+        self._log.close()
+        self.result = StopResult(self._proc.returncode, sent, self._peak_rss_kib)
+        return self.result
+
+    def kill(self) -> StopResult:
+        """SIGKILL now (crash simulation); no cleanup runs in the child."""
+        self.peak_rss_kib()
+        self.send_signal(signal.SIGKILL)
+        self._proc.wait()
+        self._log.close()
+        self.result = StopResult(self._proc.returncode, "SIGKILL", self._peak_rss_kib)
+        return self.result
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def __enter__(self) -> "Child":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,1 @@
+"""perfusion_sim."""

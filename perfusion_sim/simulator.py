@@ -1,0 +1,205 @@
+"""The perfusion plant: 5-min samples of the reactor model with the paper's uncertainties.
+
+Uncertainty (paper §"Uncertainties"), all from one seeded generator so a seed fixes the trajectory
+bit for bit, and all scaled by `disturbance_scale` (the paper later cuts them by 30 %):
+- each state's reaction term is multiplied by (1 + nu), nu ~ U(-a, a) per state, redrawn every
+  `state_noise_hold_min` (paper: a = 0.05, 0.5 min); an optional second, slower component
+  (`slow_noise`, `slow_noise_hold_min`) models the slowly varying plant-model mismatch the paper
+  names but does not quantify (used only by calibrated scenarios, 0 = off);
+- an input delay delta ~ U(0, input_delay_max_min) per sample: the previous input acts until delta;
+- additive P_G0 measurement noise U(-b, b) percentage points per sample (paper: b = 0.5);
+- optional relative input uncertainty U(-r, r) per sample (open-loop vs feedback study: r = 0.1).
+The draws per sample are fixed in number and order, so the realisation does not depend on u.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .glycosylation import glycosylation_map
+from .reactor import (MINUTES_PER_DAY, N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
+                      ReactorModel)
+
+SAMPLE_MINUTES = 5.0
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """Magnitudes and correlation times of the plant's uncertainties (see module docstring)."""
+
+    state_noise: float = 0.05
+    state_noise_hold_min: float = 0.5
+    slow_noise: float = 0.0
+    slow_noise_hold_min: float = 60.0
+    pg0_noise: float = 0.5
+    input_delay_max_min: float = 0.5
+    input_uncertainty: float = 0.0
+    disturbance_scale: float = 1.0
+    # the measured q_glc is the realised uptake (perturbed term) rather than the nominal rate
+    measured_rate_includes_noise: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = "uncertainty") -> "UncertaintyConfig":
+        d = dict(d or {})
+        known = {f.name: f for f in fields(cls)}
+        unknown = set(d) - set(known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)}")
+        kw = {}
+        for key, value in d.items():
+            if key == "measured_rate_includes_noise":
+                if not isinstance(value, bool):
+                    raise ConfigError(f"{where}.{key}: must be true or false, got {value!r}")
+                kw[key] = value
+                continue
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where}.{key}: must be a number, got {value!r}") from None
+            positive = key.endswith("hold_min")
+            if not math.isfinite(v) or v < 0 or (positive and v == 0):
+                raise ConfigError(f"{where}.{key}: must be {'> 0' if positive else '>= 0'} and finite, "
+                                  f"got {value!r}")
+            kw[key] = v
+        cfg = cls(**kw)
+        if cfg.input_delay_max_min >= SAMPLE_MINUTES:
+            raise ConfigError(f"{where}.input_delay_max_min: must be < {SAMPLE_MINUTES} min")
+        return cfg
+
+    def noise_free(self) -> "UncertaintyConfig":
+        return UncertaintyConfig(state_noise=0.0, slow_noise=0.0, pg0_noise=0.0,
+                                 input_delay_max_min=0.0, input_uncertainty=0.0)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the plant reports at the end of sample k (t in minutes since start)."""
+
+    k: int
+    t_min: float
+    x: np.ndarray               # 22 states, mM
+    q_glc: float                # measured glucose uptake, pmol/(cell day)
+    p_g0: float                 # measured (estimated) G0 %, with measurement noise
+    q_glc_nominal: float        # nominal-model uptake at x (no noise), for plots
+    p_g0_true: float            # map(q_glc) without measurement noise
+    mu: float                   # specific growth rate, 1/day (= bleed / V)
+    u_applied: float            # input that acted at the end of the sample (after uncertainty)
+    delay_min: float            # input delay drawn for this sample
+
+
+class PerfusionSimulator:
+    """Advance the plant one 5-min sample at a time: `step(u) -> Measurement`."""
+
+    def __init__(self, reactor: ReactorConfig | None = None, uncertainty: UncertaintyConfig | None = None,
+                 glycosylation: dict | None = None, seed: int = 0, u_initial: float = 1.0,
+                 x_initial=None, model: ReactorModel | None = None, max_step_min: float = 0.5):
+        self.model = model or ReactorModel(reactor)
+        self.uncertainty = uncertainty or UncertaintyConfig()
+        self.g0_map = glycosylation_map(glycosylation)
+        if not 0 < max_step_min <= SAMPLE_MINUTES:
+            raise ConfigError(f"max_step_min: must be in (0, {SAMPLE_MINUTES}], got {max_step_min}")
+        self.max_step_days = max_step_min / MINUTES_PER_DAY
+        self._rk4 = self.model.rk4_function(1, "plant_rk4")
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self._check_u(u_initial, "u_initial")
+        self.x = (np.array(x_initial, dtype=float) if x_initial is not None
+                  else self.model.steady_state(u_initial))
+        if self.x.shape != (N_STATES,) or not np.all(np.isfinite(self.x)):
+            raise ConfigError(f"x_initial: must be {N_STATES} finite concentrations")
+        self.k = 0
+        self.t_min = 0.0
+        self.u_prev = float(u_initial)
+        u = self.uncertainty
+        self._fast = np.zeros(N_STATES)
+        self._slow = np.zeros(N_STATES)
+        self._next_fast = 0.0
+        self._next_slow = 0.0
+        self._m_last = np.ones(N_STATES)
+        self.disturbance_scale = u.disturbance_scale
+
+    @staticmethod
+    def _check_u(u, name="u"):
+        if isinstance(u, bool) or not isinstance(u, (int, float, np.floating)) or not math.isfinite(u):
+            raise ValueError(f"{name}: must be a finite number in [0, 1], got {u!r}")
+        if not 0.0 <= u <= 1.0:
+            raise ValueError(f"{name}: must be in [0, 1], got {u!r}")
+
+    def set_disturbance_scale(self, scale: float) -> None:
+        """Scale every uncertainty magnitude from the next sample on (the paper's 30 % cut: 0.7)."""
+        if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale >= 0):
+            raise ValueError(f"disturbance_scale: must be finite and >= 0, got {scale!r}")
+        self.disturbance_scale = float(scale)
+
+    def _multiplier(self, t_min: float) -> np.ndarray:
+        """Perturbation of the reaction terms in force at t (redrawn on the hold grids)."""
+        unc = self.uncertainty
+        while t_min >= self._next_fast - 1e-9:
+            self._fast = self.rng.uniform(-unc.state_noise, unc.state_noise, N_STATES)
+            self._next_fast += unc.state_noise_hold_min
+        while t_min >= self._next_slow - 1e-9:
+            self._slow = self.rng.uniform(-unc.slow_noise, unc.slow_noise, N_STATES)
+            self._next_slow += unc.slow_noise_hold_min
+        return 1.0 + self.disturbance_scale * (self._fast + self._slow)
+
+    def _breakpoints(self, t0: float, t1: float, delay: float) -> list[float]:
+        unc = self.uncertainty
+        pts = {t0, t1, t0 + delay}
+        for hold, nxt in ((unc.state_noise_hold_min, self._next_fast),
+                          (unc.slow_noise_hold_min, self._next_slow)):
+            t = nxt
+            while t < t1 - 1e-9:
+                if t > t0 + 1e-9:
+                    pts.add(t)
+                t += hold
+        return sorted(p for p in pts if t0 - 1e-12 <= p <= t1 + 1e-12)
+
+    def step(self, u: float) -> Measurement:
+        """Apply u over the next sample (after the input delay) and measure at its end."""
+        self._check_u(u)
+        unc, s = self.uncertainty, self.disturbance_scale
+        delay = self.rng.uniform(0.0, unc.input_delay_max_min * s) if unc.input_delay_max_min else 0.0
+        nu_in = self.rng.uniform(-unc.input_uncertainty, unc.input_uncertainty) * s
+        nu_pg0 = self.rng.uniform(-unc.pg0_noise, unc.pg0_noise) * s
+        u_eff = min(1.0, max(0.0, float(u) * (1.0 + nu_in)))
+        t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
+        pts = self._breakpoints(t0, t1, delay)
+        x = self.x
+        for a, b in zip(pts[:-1], pts[1:]):
+            if b - a < 1e-12:
+                continue
+            m = self._multiplier(a)
+            u_seg = self.u_prev if a < t0 + delay - 1e-12 else u_eff
+            dt_days = (b - a) / MINUTES_PER_DAY
+            n = max(1, math.ceil(dt_days / self.max_step_days - 1e-9))
+            for _ in range(n):
+                x = self._rk4(x, u_seg, m, dt_days / n)
+            self._m_last = m
+        self.x = np.array(x).ravel()
+        if not np.all(np.isfinite(self.x)):
+            raise FloatingPointError(f"plant state became non-finite at sample {self.k + 1}")
+        self.k += 1
+        self.t_min = t1
+        self.u_prev = u_eff
+        return self._measure(u_eff, delay, nu_pg0)
+
+    def _measure(self, u_eff: float, delay: float, nu_pg0: float) -> Measurement:
+        m = self._multiplier(self.t_min)
+        q_glc_real, mu, _ = self.model.rates_fn(self.x, m)
+        q_nom = self.model.q_glc(self.x)
+        q_meas = float(q_glc_real) if self.uncertainty.measured_rate_includes_noise else q_nom
+        p_true = float(self.g0_map(q_meas))
+        return Measurement(k=self.k, t_min=self.t_min, x=self.x.copy(), q_glc=q_meas,
+                           p_g0=p_true + nu_pg0, q_glc_nominal=q_nom, p_g0_true=p_true,
+                           mu=float(mu), u_applied=u_eff, delay_min=delay)
+
+    def measure(self) -> Measurement:
+        """The measurement at the current time without advancing (sample 0 before any step)."""
+        return self._measure(self.u_prev, 0.0, 0.0)
+
+
+STATE_INDEX = {name: i for i, name in enumerate(STATE_NAMES)}
+__all__ = ["PerfusionSimulator", "UncertaintyConfig", "Measurement", "SAMPLE_MINUTES", "STATE_INDEX",
+           "STATE_GLC"]

@@ -1,0 +1,1 @@
+"""safety_filter_node."""
