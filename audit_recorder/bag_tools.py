@@ -8,6 +8,7 @@ one file whatever its message shape; pivot on `topic`/`field` in the spreadsheet
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 from datetime import datetime, timezone
 from pathlib import Path
@@ -55,9 +56,9 @@ def info(bag_dir: str | os.PathLike) -> str:
 
 
 def _flatten(value: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
-    if hasattr(value, "__dataclass_fields__"):
-        for name in value.__dataclass_fields__:
-            yield from _flatten(getattr(value, name), f"{prefix}.{name}" if prefix else name)
+    if dataclasses.is_dataclass(value):
+        for f in dataclasses.fields(value):
+            yield from _flatten(getattr(value, f.name), f"{prefix}.{f.name}" if prefix else f.name)
     elif isinstance(value, (list, tuple)) or getattr(value, "ndim", 0) == 1:
         for i, item in enumerate(value):
             yield from _flatten(item, f"{prefix}.{i}")

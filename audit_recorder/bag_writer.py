@@ -1,9 +1,15 @@
 """Crash-tolerant rosbag2 (MCAP storage) bag directory writer.
 
 Why not `rosbags.rosbag2.Writer`: it keeps a 1 MiB chunk in memory and writes `metadata.yaml` only on
-close, so a SIGKILL loses the whole run. Here every message is written as an unchunked MCAP record
-(`mcap.writer.Writer(use_chunking=False)`), flushed and fsynced before the next one is accepted, and
-appended to the bag's hash chain (`hashchain.py`). After a crash, `recover.py` finalises what is on disk.
+close, so a SIGKILL loses the whole run. Here every message is flushed and fsynced before the next one
+is accepted, and appended to the bag's hash chain (`hashchain.py`). After a crash, `recover.py`
+finalises what is on disk.
+
+One chunk per message (`new_writer`): `use_chunking=False` would be the obvious choice, but an
+unchunked MCAP has no message index, and rosbags then refuses any file whose log times are not in
+file order ("Unindexed MCAP messages are not in timestamp order"), which is normal as soon as two
+topics are recorded (the executor does not take messages in receive order). An uncompressed chunk,
+closed by the per-message `flush()`, costs ~100 bytes and keeps the file indexed.
 
 Layout (rosbag2 conventions, as rosbag2_storage_mcap writes them)::
 
@@ -29,7 +35,7 @@ from pathlib import Path
 from typing import Sequence
 
 from mcap.reader import SeekingReader
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from rosbags.typesys import Stores, get_typestore
@@ -43,6 +49,13 @@ CHAIN_METADATA_NAME = "audit_chain"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
+def new_writer(f) -> Writer:
+    """An MCAP writer whose every `flush()` closes an uncompressed, indexed chunk of messages."""
+    writer = Writer(f, use_chunking=True, chunk_size=2**62, compression=CompressionType.NONE)
+    writer.start(profile="ros2", library=LIBRARY)
+    return writer
+
+
 def qos_yaml(profiles: Sequence[Qos]) -> str:
     """`offered_qos_profiles` as the YAML string rosbag2 stores in MCAP channel metadata."""
     stream = io.StringIO()
@@ -53,6 +66,7 @@ def qos_yaml(profiles: Sequence[Qos]) -> str:
 def _yaml() -> YAML:
     yaml = YAML(typ="safe")
     yaml.default_flow_style = False
+    yaml.width = 4096  # keep digests on one line
     return yaml
 
 
@@ -169,8 +183,7 @@ class BagWriter:
         self._segment_index += 1
         path = self.bag_dir / f"{self.bag_dir.name}_{self._segment_index}.mcap"
         f = open(path, "xb")
-        writer = Writer(f, use_chunking=False)
-        writer.start(profile="ros2", library=LIBRARY)
+        writer = new_writer(f)
         self._segment = _Segment(path, f, writer, time.time_ns(), self.chain.count)
         self._sync(self._segment)
         _fsync_dir(self.bag_dir)

@@ -14,10 +14,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.writer import Writer
-
 from . import hashchain
-from .bag_writer import LIBRARY, write_metadata
+from .bag_writer import new_writer, write_metadata
 from .segments import SegmentScan, is_finalised, iter_segment, segment_paths
 
 
@@ -49,8 +47,7 @@ def finalise_segment(path: Path) -> tuple[int, str]:
     scan = SegmentScan()
     kept = 0
     with open(tmp, "wb") as f:
-        writer = Writer(f, use_chunking=False)
-        writer.start(profile="ros2", library=LIBRARY)
+        writer = new_writer(f)
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
         for channel, msg in iter_segment(path, scan):

@@ -107,7 +107,7 @@ class FdsaLearner:
             return None
         a_j, c_j = gains(self.j, self.cfg)
         dj = self._gradient()
-        theta_next = self.project(self.theta + a_j * dj)
+        theta_next = self.project(self.theta - a_j * dj)
         step = float(np.max(np.abs(theta_next - self.theta)))
         self.small_steps = self.small_steps + 1 if step < self.cfg.rho_learning else 0
         self.converged = self.small_steps >= self.cfg.consecutive

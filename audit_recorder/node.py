@@ -1,0 +1,229 @@
+"""The `audit_recorder` node: records every topic of its namespace (raw CDR) into a crash-tolerant bag.
+
+Thin by design: it discovers topics, subscribes with the publishers' QoS, and hands bytes and DDS
+timestamps to `BagWriter`; all file, chain and recovery logic lives in the plain-Python modules.
+
+Parameters:
+  output_dir (string, read-only)   bag directory to create; must not already hold a bag.
+  segment_max_bytes (int, 0 = off) start a new <bag>_<n>.mcap past this size.
+  segment_max_seconds (double)     ... or after this long (default one day).
+  topics (string[])                record exactly these (relative names resolve in the namespace);
+                                   empty = discover.
+  namespace_only (bool)            when discovering: only topics under the node's namespace, plus
+                                   /parameter_events, /diagnostics and /clock.
+  hmac_key_file (string, read-only) key for an HMAC-SHA256 chain (see hashchain.py); empty = SHA-256.
+
+Fault injection for tests: env GLYCO_GUARD_RECORDER_FAIL_AFTER=N makes the writer fail after N messages.
+A write error does not stop the node: it stops writing, counts what it drops and reports ERROR on
+/diagnostics (with the error text) until restarted, so the gap is visible rather than silent.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from datetime import datetime, timezone
+from functools import partial
+
+import rclpy
+from rcl_interfaces.msg import IntegerRange, FloatingPointRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Infinite
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_parameter_events)
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+
+from diagnostic_msgs.msg import DiagnosticArray
+from glyco_guard import diagnostics
+
+from .bag_writer import TYPESTORE, BagWriter
+
+FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
+GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
+
+
+class RecorderStartError(RuntimeError):
+    """The bag cannot be created: the recorder must not run without recording."""
+
+
+def _qos_time(duration) -> QosTime:
+    if duration.nanoseconds >= Infinite.nanoseconds:
+        return QosTime(2147483647, 4294967295)  # rmw's "infinite", as rosbag2 stores it
+    return QosTime(*divmod(duration.nanoseconds, 10**9))
+
+
+def to_bag_qos(p: QoSProfile) -> Qos:
+    """rclpy QoS (as offered by a publisher) -> rosbags Qos for the bag's offered_qos_profiles."""
+    return Qos(QosHistory(int(p.history)), p.depth, QosReliability(int(p.reliability)),
+               QosDurability(int(p.durability)), _qos_time(p.deadline), _qos_time(p.lifespan),
+               QosLiveliness(int(p.liveliness)), _qos_time(p.liveliness_lease_duration),
+               p.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
+    """Match all publishers: reliable/transient_local only if every publisher offers it."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(
+        depth=100,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def _message_class(msgtype: str):
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+class AuditRecorder(Node):
+    def __init__(self) -> None:
+        super().__init__("audit_recorder")
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        out = self.declare_parameter(
+            "output_dir", f"audit_bags/audit_{stamp}",
+            ParameterDescriptor(description="bag directory to create", read_only=True)).value
+        max_bytes = self.declare_parameter(
+            "segment_max_bytes", 0, ParameterDescriptor(
+                description="new segment past this many bytes (0 = no limit)",
+                integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)])).value
+        max_seconds = self.declare_parameter(
+            "segment_max_seconds", 86400.0, ParameterDescriptor(
+                description="new segment after this many seconds (0 = no limit)",
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)])).value
+        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description="topics to record; empty = every topic discovered"))
+        self.declare_parameter("namespace_only", True, ParameterDescriptor(
+            description="discover only the node's namespace (+ /parameter_events, /diagnostics, /clock)"))
+        key_file = self.declare_parameter("hmac_key_file", "", ParameterDescriptor(
+            description="HMAC key for the hash chain (empty = plain SHA-256)", read_only=True)).value
+        fail_after = os.environ.get(FAIL_AFTER_ENV)
+        try:
+            key = open(key_file, "rb").read().strip() if key_file else None
+            self.writer = BagWriter(out, segment_max_bytes=max_bytes, segment_max_seconds=max_seconds,
+                                    hmac_key=key,
+                                    fail_after=int(fail_after) if fail_after else None)
+        except OSError as exc:
+            raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self._subscriptions_by_topic: dict[str, object] = {}
+        self._unrecordable: set[str] = set()
+        self._error = ""
+        self._dropped = 0
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps running when /clock stops
+        self.create_timer(1.0, self._discover, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.get_logger().info(f"recording to {self.writer.bag_dir.resolve()}")
+        self._discover()
+
+    # -- topics ---------------------------------------------------------------------------------
+    def _wanted(self) -> list[tuple[str, list[str]]]:
+        graph = self.get_topic_names_and_types()
+        configured = self.get_parameter_or("topics", None)
+        names = configured.value if configured is not None and configured.value else None
+        if names:
+            wanted = {self.resolve_topic_name(n) for n in names}
+            return [(t, types) for t, types in graph if t in wanted]
+        ns = self.get_namespace().rstrip("/") + "/"
+        namespace_only = self.get_parameter("namespace_only").value
+        return [(t, types) for t, types in graph
+                if not namespace_only or ns == "/" or t.startswith(ns) or t in GLOBAL_TOPICS]
+
+    def _discover(self) -> None:
+        for topic, types in self._wanted():
+            if topic in self._subscriptions_by_topic or topic in self._unrecordable:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # only subscribers so far: wait to see what QoS is offered
+            msgtype = types[0]
+            if msgtype not in TYPESTORE.fielddefs or len(types) > 1:
+                self._unrecordable.add(topic)
+                self.get_logger().error(f"not recording {topic}: type(s) {types} not a single "
+                                        "standard Jazzy message type")
+                continue
+            offered = [p.qos_profile for p in publishers]
+            qos = (qos_profile_parameter_events if topic == "/parameter_events"
+                   else subscription_qos(offered))
+            self.writer.add_topic(topic, msgtype, [to_bag_qos(p) for p in offered])
+            self._subscriptions_by_topic[topic] = self.create_subscription(
+                _message_class(msgtype), topic, partial(self._on_message, topic), qos, raw=True)
+            self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        if self._error:
+            self._dropped += 1
+            return
+        try:
+            self.writer.write(topic, data, info["received_timestamp"], info["source_timestamp"])
+        except Exception as exc:  # noqa: BLE001 - any write failure must become a visible ERROR
+            self._error = f"{type(exc).__name__}: {exc}"
+            self._dropped += 1
+            self.get_logger().error(f"recording stopped, write failed: {self._error}")
+
+    def _on_parameters_set(self, params: list[Parameter]) -> None:
+        for p in params:
+            if p.name == "segment_max_bytes":
+                self.writer.segment_max_bytes = p.value
+            elif p.name == "segment_max_seconds":
+                self.writer.segment_max_seconds = p.value
+
+    # -- diagnostics ----------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        w = self.writer
+        counts = w.topic_counts
+        values = {
+            "messages recorded": w.message_count,
+            "messages dropped": self._dropped,
+            "bytes recorded": w.bytes_written,
+            "segment": w.segment_path.name if not self._error else "-",
+            "topics": "; ".join(f"{t}={n}" for t, n in sorted(counts.items())),
+            "chain head": w.chain.head,
+            "last error": self._error or "-",
+            "bag": str(w.bag_dir.resolve()),
+        }
+        if self._error:
+            level, text = "ERROR", f"not recording: {self._error}"
+        else:
+            level, text = "OK", f"recording {len(counts)} topics"
+        self._diag_pub.publish(diagnostics.build(
+            f"{self.get_name()}: recording", level, text, self.get_fully_qualified_name(), values,
+            stamp=self.get_clock().now().to_msg()))
+
+    def close(self) -> None:
+        """Finalise the bag (metadata.yaml) and print the chain head so it is anchored in the logs."""
+        try:
+            head = self.writer.close()
+        except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
+            print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
+                  "run `glyco-guard bag recover`", file=sys.stderr, flush=True)
+            return
+        print(f"audit_recorder: closed {self.writer.bag_dir} with {self.writer.message_count} "
+              f"messages; chain head {head}", flush=True)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = AuditRecorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RecorderStartError as exc:
+        print(f"audit_recorder: FATAL: {exc}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

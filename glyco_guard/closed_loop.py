@@ -1,0 +1,175 @@
+"""The in-process closed loop: the same core objects the ROS 2 nodes wrap, in the same order.
+
+Order of one sample k (the ROS lockstep graph reproduces it exactly, see docs/ros_graph.md):
+  1. the plant's measurement m_k is available (k = 0: the initial state);
+  2. for k >= 1 the violation cost L_k = cost(m_k) is told to the adaptor, attributed to the θ the
+     filter used for u_{k-1} (the input that produced m_k); a θ request is validated by the filter
+     and, if accepted, is in force from sample k on;
+  3. scenario events due at k are applied (e.g. disturbance_scale after monitor window 10);
+  4. the controller computes u_d,k from m_k; the filter returns u_k (or u_d,k without a filter);
+  5. the plant advances one 5-min sample with u_k and returns m_{k+1}.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller_node.p_controller import PController, PControllerConfig
+from margin_adaptor_node.violation_cost import CostConfig, violation_cost
+from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+
+
+@dataclass
+class Event:
+    """Set a plant parameter once a trigger is met: at sample `at_sample`, or after `after_windows`
+    monitoring windows of the adaptor have closed (the paper's "after the 10th monitoring count")."""
+
+    parameter: str
+    value: float
+    at_sample: int | None = None
+    after_windows: int | None = None
+    fired_at: int | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "scenario.events") -> "Event":
+        if d.get("parameter") != "disturbance_scale":
+            raise ValueError(f"{where}.parameter: only 'disturbance_scale' is supported, "
+                             f"got {d.get('parameter')!r}")
+        value = d.get("value")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or value < 0:
+            raise ValueError(f"{where}.value: must be a finite number >= 0, got {value!r}")
+        triggers = [k for k in ("at_sample", "after_windows") if d.get(k) is not None]
+        if len(triggers) != 1:
+            raise ValueError(f"{where}: give exactly one of at_sample, after_windows")
+        n = d[triggers[0]]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"{where}.{triggers[0]}: must be an integer >= 0, got {n!r}")
+        return cls(parameter="disturbance_scale", value=float(value), **{triggers[0]: n})
+
+
+@dataclass
+class Trajectory:
+    """Per-sample arrays of a run (index k = sample whose input is u[k], measured afterwards)."""
+
+    k: list = field(default_factory=list)
+    t_min: list = field(default_factory=list)
+    u_desired: list = field(default_factory=list)
+    u_applied: list = field(default_factory=list)
+    theta: list = field(default_factory=list)
+    q_glc: list = field(default_factory=list)         # measured after the sample
+    p_g0: list = field(default_factory=list)
+    q_glc_nominal: list = field(default_factory=list)
+    p_g0_true: list = field(default_factory=list)
+    cost: list = field(default_factory=list)
+    modified: list = field(default_factory=list)
+    fallback: list = field(default_factory=list)
+    solve_ms: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    disturbance_scale: list = field(default_factory=list)
+
+    def arrays(self) -> dict:
+        return {k: np.asarray(v) for k, v in self.__dict__.items()}
+
+
+class ClosedLoop:
+    """Plant + controller (+ filter) (+ adaptor) stepping in the documented order."""
+
+    def __init__(self, plant: PerfusionSimulator, controller: PController, safety_filter=None,
+                 adaptor=None, theta: float = 0.0, cost_config: CostConfig | None = None,
+                 events: list[Event] | None = None):
+        self.plant = plant
+        self.controller = controller
+        self.filter = safety_filter
+        self.adaptor = adaptor
+        self.theta = float(theta)
+        self.cost_config = cost_config or CostConfig()
+        self.events = list(events or [])
+        self.measurement = plant.measure()
+        self.theta_last_used = self.theta
+        self.trajectory = Trajectory()
+        self.theta_rejections = 0
+
+    def _tell_adaptor(self) -> None:
+        if self.adaptor is None or self.plant.k == 0:
+            return
+        cost = violation_cost(self.measurement.q_glc, self.measurement.p_g0, self.cost_config)
+        request = self.adaptor.tell(cost, self.theta_last_used)
+        if request is None:
+            return
+        request = float(np.ravel(request)[0])
+        try:
+            self.theta = self.filter.set_theta(request) if self.filter is not None else request
+        except ValueError:
+            self.theta_rejections += 1
+
+    def _fire_events(self) -> None:
+        windows = self.adaptor.status().get("monitor_windows", 0) if self.adaptor is not None else 0
+        for ev in self.events:
+            if ev.fired_at is not None:
+                continue
+            due = (ev.at_sample is not None and self.plant.k >= ev.at_sample) or \
+                  (ev.after_windows is not None and windows >= ev.after_windows)
+            if due:
+                self.plant.set_disturbance_scale(ev.value)
+                ev.fired_at = self.plant.k
+
+    def step(self) -> None:
+        self._tell_adaptor()
+        self._fire_events()
+        m = self.measurement
+        u_d = self.controller.compute(m.p_g0)
+        if self.filter is not None:
+            rec = self.filter.filter(m.x, u_d, self.theta)
+            u, modified, fallback, solve_ms = rec.u_applied, rec.modified, rec.fallback, rec.solve_ms
+        else:
+            u, modified, fallback, solve_ms = u_d, False, None, 0.0
+        self.theta_last_used = self.theta
+        self.measurement = nxt = self.plant.step(u)
+        tr = self.trajectory
+        tr.k.append(m.k)
+        tr.t_min.append(nxt.t_min)
+        tr.u_desired.append(u_d)
+        tr.u_applied.append(u)
+        tr.theta.append(self.theta)
+        tr.q_glc.append(nxt.q_glc)
+        tr.p_g0.append(nxt.p_g0)
+        tr.q_glc_nominal.append(nxt.q_glc_nominal)
+        tr.p_g0_true.append(nxt.p_g0_true)
+        tr.cost.append(violation_cost(nxt.q_glc, nxt.p_g0, self.cost_config))
+        tr.modified.append(bool(modified))
+        tr.fallback.append(fallback or "")
+        tr.solve_ms.append(solve_ms)
+        tr.phase.append(self.adaptor.status().get("phase", "") if self.adaptor is not None else "")
+        tr.disturbance_scale.append(self.plant.disturbance_scale)
+
+    def run(self, samples: int, progress=None) -> Trajectory:
+        t0 = time.perf_counter()
+        for i in range(samples):
+            self.step()
+            if progress is not None and ((i + 1) % 100 == 0 or i + 1 == samples):
+                progress(i + 1, samples, self, time.perf_counter() - t0)
+        return self.trajectory
+
+
+def build_plant(params: dict, seed: int, model: ReactorModel | None = None,
+                uncertainty_overrides: dict | None = None, u_initial: float | None = None
+                ) -> PerfusionSimulator:
+    """A plant from the `perfusion_sim` parameter block (the node's YAML)."""
+    unc = dict(params.get("uncertainty", {}))
+    unc.update(uncertainty_overrides or {})
+    return PerfusionSimulator(
+        reactor=ReactorConfig.from_dict(params.get("reactor")),
+        uncertainty=UncertaintyConfig.from_dict(unc),
+        glycosylation=params.get("glycosylation"), seed=seed,
+        u_initial=params.get("u_initial", 0.857) if u_initial is None else u_initial, model=model)
+
+
+def build_controller(params: dict, seed: int, **overrides) -> PController:
+    cfg = {k: v for k, v in params.items() if k in PControllerConfig.__dataclass_fields__}
+    cfg.update(overrides)
+    return PController(PControllerConfig.from_dict(cfg), seed=seed)

@@ -1,0 +1,506 @@
+"""Predictive filter core (paper §"Predictive filter"): the minimal certified modification of u_d.
+
+Problem solved every sample (x_k measured, u_d desired, θ the margins):
+
+    min_{u, ε}  (u_d - u_0)² + w Σ ε            (w = slack_weight = 1e8, the paper's V_p)
+    s.t.  x_0 = x_k,  x_{i+1} = f(x_i, u_i)       (nominal plant, m = 1, RK4 over Ts = 5 min)
+          0 <= u_i <= 1                          (hard, never relaxed)
+          g_j(x_i) + θ_{t(j)} <= ε_{ij},  ε >= 0  (soft, one row per configured constraint j)
+
+Choices (measured, see docs/filter_solver_choice.md):
+- The i = 0 constraint is a function of the measured x_k only, so no input can change it; its
+  slack would add a constant to the cost. It is evaluated and reported (`g_now`) but not imposed.
+  u_N only affects x_{N+1}, which carries no constraint, so it is not a decision variable: the
+  plan is u_0..u_{N-1} and the constraints act on x_1..x_N.
+- Single shooting with the states eliminated (N inputs + N·n_c slacks), solved by CasADi's
+  sqpmethod with qpOASES and a constant Hessian (the objective's, plus a 1e-8 proximal term on the
+  rest). The exact Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are
+  active); leaving it out keeps every QP convex and well scaled, while the SQP fixed point is still
+  the KKT point of the true problem. Built once; each call is one nlpsol evaluation, warm-started
+  from the shifted last certified plan with u_0 = u_d.
+- Every solver answer is re-checked by an independent forward simulation of the plan (`predict`):
+  the recorded predictions and slacks are the model's, not the solver's. If the solver's u_0 is
+  within `snap_tol` of u_d and the plan starting with u_d has no more slack, u_d itself is applied.
+
+Failure policy (each line is tested in test/test_safety_filter_policy.py):
+1. u_d is never applied uncertified: it is applied only as u_0 of a plan certified this sample.
+2. The hard bounds are never relaxed and the output is always finite, in [0, 1].
+3. Solver failure, non-finite result, or a wall-clock overrun of `deadline_ms` (measured around
+   the whole call; the solver's own limits act only per iteration, so the clock is checked here
+   after the solve and a late answer is discarded): apply the next element of the last certified
+   plan (a plan is applied for N samples in total: u_0 when certified, u_1..u_{N-1} on the next
+   failures); after that `fallback_input` (default 1.0, all low-glucose medium, which lowers
+   q_glc). The record names the fallback and the reason.
+4. No sticky failure: the solver keeps no state between calls, and the next sample solves afresh.
+5. Invalid inputs (non-finite x_k or u_d, u_d outside [0, 1], θ non-finite or outside
+   [theta_min, theta_max], wrong shapes) are flagged in `input_flags` and take the same fallback;
+   `filter` never raises for them. `set_theta` and the config reject a bad θ with ValueError.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from perfusion_sim.glycosylation import glycosylation_map
+from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
+
+SOLVERS = {
+    "sqp_qpoases": ("sqpmethod", "qpoases"),
+    "sqp_osqp": ("sqpmethod", "osqp"),
+    "sqp_daqp": ("sqpmethod", "daqp"),
+    "ipopt": ("ipopt", None),
+}
+SHOOTING = ("single", "multiple")
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """One soft constraint: `signal <= upper` or `signal >= lower`, tightened by θ[theta_index]."""
+
+    name: str
+    signal: str                 # "q_glc" | "p_g0" | "state:<STATE_NAME>"
+    bound: float
+    sense: str                  # "upper" | "lower"
+    theta_index: int = 0
+
+
+DEFAULT_CONSTRAINTS = (ConstraintSpec("q_glc_max", "q_glc", 1.67, "upper", 0),)
+
+
+def _number(where: str, value, lo=-math.inf, hi=math.inf, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{where}: must be a number, got {value!r}")
+    if integer and int(value) != value:
+        raise ValueError(f"{where}: must be an integer, got {value!r}")
+    v = int(value) if integer else float(value)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{where}: must be finite and in [{lo}, {hi}], got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Filter settings; `from_dict` validates a mapping and names the offending field."""
+
+    horizon: int = 3
+    sample_minutes: float = 5.0
+    substeps: int = 1                       # RK4 steps per sample (1 matches the plant to ~3e-8)
+    slack_weight: float = 1e8
+    constraints: tuple = DEFAULT_CONSTRAINTS
+    theta_min: float = -1.0
+    theta_max: float = 1.0
+    theta_default: float = 0.0
+    deadline_ms: float = 50.0
+    fallback_input: float = 1.0
+    solver: str = "sqp_qpoases"
+    shooting: str = "single"
+    max_iter: int = 30
+    feas_tol: float = 1e-7                  # signal units: slack below this counts as zero
+    snap_tol: float = 1e-5                  # |u_0 - u_d| below this is re-checked with u_d itself
+    tol_du: float = 1e-6                    # SQP stationarity; w·‖J‖·1e-16 makes 1e-9 unreachable
+    jit: bool = False                       # compile the NLP functions with the system C compiler
+    glycosylation: dict = field(default_factory=dict)   # map for the "p_g0" signal
+
+    @property
+    def n_theta(self) -> int:
+        return 1 + max(c.theta_index for c in self.constraints)
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = "filter") -> "FilterConfig":
+        d = dict(d or {})
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+        kw = {}
+        for key, lo, hi, integer in (("horizon", 1, 500, True), ("sample_minutes", 1e-3, 1e4, False),
+                                     ("substeps", 1, 100, True), ("slack_weight", 1e-6, 1e12, False),
+                                     ("theta_min", -1e6, 1e6, False), ("theta_max", -1e6, 1e6, False),
+                                     ("theta_default", -1e6, 1e6, False),
+                                     ("deadline_ms", 1e-3, 1e7, False), ("fallback_input", 0.0, 1.0, False),
+                                     ("max_iter", 1, 10000, True), ("feas_tol", 0.0, 1.0, False),
+                                     ("snap_tol", 0.0, 1.0, False), ("tol_du", 1e-12, 1.0, False)):
+            if key in d:
+                kw[key] = _number(f"{where}.{key}", d[key], lo, hi, integer)
+        if "jit" in d:
+            if not isinstance(d["jit"], bool):
+                raise ValueError(f"{where}.jit: must be true or false, got {d['jit']!r}")
+            kw["jit"] = d["jit"]
+        for key, allowed in (("solver", tuple(SOLVERS)), ("shooting", SHOOTING)):
+            if key in d:
+                if d[key] not in allowed:
+                    raise ValueError(f"{where}.{key}: must be one of {list(allowed)}, got {d[key]!r}")
+                kw[key] = d[key]
+        if "glycosylation" in d:
+            if not isinstance(d["glycosylation"], dict):
+                raise ValueError(f"{where}.glycosylation: must be a mapping")
+            kw["glycosylation"] = dict(d["glycosylation"])
+        if "constraints" in d:
+            kw["constraints"] = cls._constraints(d["constraints"], f"{where}.constraints")
+        cfg = cls(**kw)
+        if cfg.theta_min > cfg.theta_max:
+            raise ValueError(f"{where}.theta_min: {cfg.theta_min} exceeds theta_max {cfg.theta_max}")
+        if not cfg.theta_min <= cfg.theta_default <= cfg.theta_max:
+            raise ValueError(f"{where}.theta_default: {cfg.theta_default} outside "
+                             f"[{cfg.theta_min}, {cfg.theta_max}]")
+        used = {c.theta_index for c in cfg.constraints}
+        if used != set(range(cfg.n_theta)):
+            raise ValueError(f"{where}.constraints: theta_index values {sorted(used)} must be 0..n-1")
+        return cfg
+
+    @staticmethod
+    def _constraints(items, where: str) -> tuple:
+        if not isinstance(items, (list, tuple)) or not items:
+            raise ValueError(f"{where}: must be a non-empty list")
+        out, names = [], set()
+        for n, c in enumerate(items):
+            w = f"{where}[{n}]"
+            if not isinstance(c, dict):
+                raise ValueError(f"{w}: must be a mapping")
+            extra = set(c) - {"name", "signal", "upper", "lower", "theta_index"}
+            if extra:
+                raise ValueError(f"{w}: unknown field(s) {sorted(extra)}")
+            name = c.get("name")
+            if not isinstance(name, str) or not name or name in names:
+                raise ValueError(f"{w}.name: must be a unique non-empty string, got {name!r}")
+            names.add(name)
+            sig = c.get("signal")
+            ok = sig in ("q_glc", "p_g0") or (isinstance(sig, str) and sig.startswith("state:")
+                                              and sig[6:] in STATE_NAMES)
+            if not ok:
+                raise ValueError(f"{w}.signal: must be q_glc, p_g0 or state:<one of {list(STATE_NAMES)}>,"
+                                 f" got {sig!r}")
+            if ("upper" in c) == ("lower" in c):
+                raise ValueError(f"{w}: give exactly one of upper, lower")
+            sense = "upper" if "upper" in c else "lower"
+            bound = _number(f"{w}.{sense}", c[sense])
+            idx = _number(f"{w}.theta_index", c.get("theta_index", 0), 0, 1000, integer=True)
+            out.append(ConstraintSpec(name, sig, bound, sense, idx))
+        return tuple(out)
+
+
+@dataclass
+class FilterRecord:
+    """Everything needed to audit one filter call."""
+
+    k: int
+    u_d: float
+    u_applied: float
+    delta_u: float
+    modified: bool
+    certified: bool                 # u_applied is u_0 of a plan certified at this sample
+    fallback: str                   # "none" | "plan" | "conservative"
+    fallback_step: int              # index into the last certified plan (0 = certified now)
+    failure: str                    # why the solve was not used ("" if it was)
+    input_flags: list
+    theta: list
+    max_slack: float
+    slack: dict                     # constraint name -> slack over i = 1..N
+    predicted: dict                 # constraint name -> signal value over i = 1..N
+    g_now: dict                     # constraint name -> g_j(x_k) + θ (i = 0, not controllable)
+    planned: list
+    solver_status: str
+    iterations: int
+    solve_ms: float                 # wall clock of the solver call
+    total_ms: float                 # wall clock of the whole filter call
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class PredictiveFilter:
+    """Build once per (model, config); then `filter(x, u_d, theta)` every sample."""
+
+    def __init__(self, model: ReactorModel, config: FilterConfig | None = None):
+        self.model = model
+        self.config = cfg = config or FilterConfig()
+        self.N = cfg.horizon
+        self.nc = len(cfg.constraints)
+        self._theta = np.full(cfg.n_theta, cfg.theta_default)
+        self._step = model.rk4_function(cfg.substeps, "filter_rk4")
+        self._dt = cfg.sample_minutes / MINUTES_PER_DAY
+        self._build_signals()
+        self._build_predict()
+        self._build_solver()
+        self._fault_fail = False
+        self._fault_delay_ms = 0.0
+        self.reset()
+
+    # ------------------------------------------------------------------ construction
+    def _build_signals(self):
+        """g(x) (n_c): signal - upper, or lower - signal, so that g <= 0 is the constraint."""
+        x = ca.SX.sym("x", N_STATES)
+        q = self.model.rates_fn(x, ca.DM.ones(N_STATES))[0]
+        g0_map = glycosylation_map(self.config.glycosylation)
+        rows, sig_rows = [], []
+        for c in self.config.constraints:
+            if c.signal == "q_glc":
+                s = q
+            elif c.signal == "p_g0":
+                s = g0_map(q)
+            else:
+                s = x[STATE_NAMES.index(c.signal[6:])]
+            sig_rows.append(s)
+            rows.append(s - c.bound if c.sense == "upper" else c.bound - s)
+        self._g = ca.Function("g", [x], [ca.vertcat(*rows), ca.vertcat(*sig_rows)])
+        self._theta_map = np.array([c.theta_index for c in self.config.constraints])
+
+    def _step_x(self, x, u):
+        return self._step(x, u, ca.DM.ones(N_STATES), self._dt)
+
+    def _build_predict(self):
+        """predict(x_k, U) -> (g over i = 0..N as n_c x (N+1), signals n_c x (N+1))."""
+        x0 = ca.SX.sym("x0", N_STATES)
+        U = ca.SX.sym("U", self.N)
+        x, gs, ss = x0, [], []
+        g, s = self._g(x)
+        gs.append(g), ss.append(s)
+        for i in range(self.N):
+            x = self._step_x(x, U[i])
+            g, s = self._g(x)
+            gs.append(g), ss.append(s)
+        self._predict = ca.Function("predict", [x0, U], [ca.horzcat(*gs), ca.horzcat(*ss)])
+
+    def _build_solver(self):
+        cfg, N, nc = self.config, self.N, self.nc
+        U = ca.MX.sym("U", N)
+        E = ca.MX.sym("E", nc * N)
+        x0 = ca.MX.sym("x0", N_STATES)
+        ud = ca.MX.sym("ud")
+        th = ca.MX.sym("theta", cfg.n_theta)
+        th_rows = th[self._theta_map.tolist()] if nc > 1 or cfg.n_theta > 1 else th
+        cons, lbg, ubg, w = [], [], [], [U, E]
+        if cfg.shooting == "single":
+            x = x0
+            for i in range(N):
+                x = self._step_x(x, U[i])
+                cons.append(self._g(x)[0] + th_rows - E[i * nc:(i + 1) * nc])
+                lbg += [-ca.inf] * nc
+                ubg += [0.0] * nc
+        else:
+            X = ca.MX.sym("X", N_STATES * N)
+            w.append(X)
+            x = x0
+            for i in range(N):
+                xi = X[i * N_STATES:(i + 1) * N_STATES]
+                cons.append(self._step_x(x, U[i]) - xi)
+                lbg += [0.0] * N_STATES
+                ubg += [0.0] * N_STATES
+                cons.append(self._g(xi)[0] + th_rows - E[i * nc:(i + 1) * nc])
+                lbg += [-ca.inf] * nc
+                ubg += [0.0] * nc
+                x = xi
+        wv = ca.vertcat(*w)
+        self._nw = wv.numel()
+        f = (ud - U[0]) ** 2 + cfg.slack_weight * ca.sum1(E)
+        p = ca.vertcat(x0, ud, th)
+        nlp = {"x": wv, "p": p, "f": f, "g": ca.vertcat(*cons)}
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self._lbx = np.concatenate([np.zeros(N + nc * N), -np.inf * np.ones(self._nw - N - nc * N)])
+        self._ubx = np.concatenate([np.ones(N), np.inf * np.ones(self._nw - N)])
+        self.solver = self._make_nlpsol(nlp, wv, p)
+
+    def _make_nlpsol(self, nlp, wv, p):
+        """Constant Hessian (objective + proximal 1e-8) for the SQP variants, exact for IPOPT."""
+        cfg = self.config
+        plugin, qp = SOLVERS[cfg.solver]
+        if plugin == "ipopt":
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                    "ipopt.max_iter": cfg.max_iter, "ipopt.tol": 1e-10,
+                    "ipopt.max_wall_time": cfg.deadline_ms / 1e3,
+                    "ipopt.warm_start_init_point": "yes", "expand": True}
+            return ca.nlpsol("pf", "ipopt", nlp, opts)
+        diag = np.full(self._nw, 1e-8)
+        diag[0] = 2.0
+        sigma = ca.MX.sym("sigma")
+        lam_g = ca.MX.sym("lam_g", nlp["g"].numel())
+        hess = ca.Function("hess_lag", [wv, p, sigma, lam_g],
+                           [sigma * ca.DM(ca.Sparsity.diag(self._nw), diag)],
+                           ["x", "p", "lam:f", "lam:g"], ["triu:hess:gamma:x:x"])
+        qp_opts = {"qpoases": {"printLevel": "none", "sparse": cfg.shooting == "multiple",
+                               "error_on_fail": False},
+                   "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                                     "max_iter": 20000, "polish": True}, "error_on_fail": False,
+                            "warm_start_primal": True},
+                   "daqp": {"error_on_fail": False}}[qp]
+        opts = {"qpsol": qp, "qpsol_options": qp_opts, "hess_lag": hess, "max_iter": cfg.max_iter,
+                "print_header": False, "print_iteration": False, "print_status": False,
+                "print_time": False, "tol_pr": 1e-10, "tol_du": cfg.tol_du, "error_on_fail": False,
+                "min_step_size": 1e-14, "expand": True, "jit": cfg.jit,
+                "jit_options": {"flags": ["-O2"], "verbose": False}}
+        return ca.nlpsol("pf", "sqpmethod", nlp, opts)
+
+    # ------------------------------------------------------------------ public API
+    def reset(self):
+        """Forget the last certified plan and the sample counter."""
+        self._plan = None
+        self._plan_age = 0
+        self._k = 0
+
+    def set_theta(self, theta) -> None:
+        """Store the margins used when `filter` gets theta=None; raises ValueError if out of range."""
+        t = self._check_theta(theta)
+        if isinstance(t, str):
+            raise ValueError(f"theta: {t}")
+        self._theta = t
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self._theta.copy()
+
+    def inject_fault(self, fail: bool = False, delay_ms: float = 0.0) -> None:
+        """Test hook: make the next call's solve fail, or take delay_ms longer (inside the clock)."""
+        self._fault_fail = bool(fail)
+        self._fault_delay_ms = float(delay_ms)
+
+    def filter(self, x, u_d, theta=None) -> FilterRecord:
+        """Certify u_d or return its minimal modification; never raises for bad x, u_d or θ."""
+        t_start = time.perf_counter()
+        self._k += 1
+        fail, delay = self._fault_fail, self._fault_delay_ms
+        self._fault_fail, self._fault_delay_ms = False, 0.0
+        flags = []
+        x = self._as_array(x, N_STATES, "x", flags)
+        ud = self._as_scalar(u_d, flags)
+        th = self._theta if theta is None else self._check_theta(theta)
+        if isinstance(th, str):
+            flags.append(f"theta {th}")
+            th = self._theta
+        if flags:
+            return self._fallback(t_start, ud, th, flags, "invalid input", "", 0, 0.0)
+        w0 = self._initial_guess(x, ud)
+        t_solve = time.perf_counter()
+        if delay:
+            time.sleep(delay / 1e3)
+        sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx,
+                          ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        solve_ms = (time.perf_counter() - t_solve) * 1e3
+        stats = self.solver.stats()
+        status, iters = str(stats.get("return_status", "")), int(stats.get("iter_count", -1))
+        w = np.array(sol["x"]).ravel()
+        plan = w[:self.N]
+        failure = ""
+        if fail:
+            failure = "injected solver failure"
+        elif not stats.get("success", False):
+            failure = f"solver failed: {status}"
+        elif not np.all(np.isfinite(w)):
+            failure = "non-finite solver result"
+        elif np.any(plan < -1e-7) or np.any(plan > 1 + 1e-7):
+            failure = "solver result outside input bounds"
+        if not failure:
+            plan = np.clip(plan, 0.0, 1.0)
+            g_all, s_all = self._eval(x, plan, th)
+            if not np.all(np.isfinite(g_all)):
+                failure = "non-finite prediction"
+        if not failure and (time.perf_counter() - t_start) * 1e3 > self.config.deadline_ms:
+            failure = f"deadline {self.config.deadline_ms} ms overrun"
+        if failure:
+            return self._fallback(t_start, ud, th, flags, failure, status, iters, solve_ms)
+        slack = np.maximum(0.0, g_all[:, 1:])
+        if abs(plan[0] - ud) <= self.config.snap_tol:
+            trial = plan.copy()
+            trial[0] = ud
+            g_t, s_t = self._eval(x, trial, th)
+            slack_t = np.maximum(0.0, g_t[:, 1:])
+            if np.all(np.isfinite(g_t)) and slack_t.sum() <= slack.sum() + self.config.feas_tol:
+                plan, g_all, s_all, slack = trial, g_t, s_t, slack_t
+        self._plan, self._plan_age = plan, 0
+        return self._record(t_start, ud, plan[0], True, "none", 0, "", flags, th, g_all, s_all, plan,
+                            status, iters, solve_ms)
+
+    # ------------------------------------------------------------------ internals
+    def _eval(self, x, plan, th):
+        """Independent forward simulation: g + θ over i = 0..N and the raw signals."""
+        g, s = self._predict(x, plan)
+        return np.array(g) + th[self._theta_map][:, None], np.array(s)
+
+    def _initial_guess(self, x, ud):
+        """u_0 = u_d, then the shifted last certified plan (held last element); slacks 0, states x_k."""
+        w0 = np.zeros(self._nw)
+        if self._plan is not None:
+            rest = np.concatenate([self._plan[1 + self._plan_age:], [self._plan[-1]] * (1 + self._plan_age)])
+            w0[1:self.N] = rest[:self.N - 1]
+        else:
+            w0[1:self.N] = ud
+        w0[0] = ud
+        w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
+        return w0
+
+    def _fallback(self, t_start, ud, th, flags, failure, status, iters, solve_ms):
+        j = self._plan_age + 1
+        if self._plan is not None and j < self.N:
+            u, kind, self._plan_age = float(self._plan[j]), "plan", j
+        else:
+            u, kind, j = self.config.fallback_input, "conservative", -1
+            self._plan = None
+        return self._record(t_start, ud, u, False, kind, j, failure, flags, th, None, None,
+                            [] if self._plan is None else list(self._plan), status, iters, solve_ms)
+
+    def _record(self, t_start, ud, u, certified, kind, j, failure, flags, th, g_all, s_all, plan,
+                status, iters, solve_ms):
+        names = [c.name for c in self.config.constraints]
+        if g_all is None:
+            slack, pred, gnow, max_slack = {}, {}, {}, float("nan")
+        else:
+            sl = np.maximum(0.0, g_all[:, 1:])
+            slack = {n: sl[r].tolist() for r, n in enumerate(names)}
+            pred = {n: s_all[r, 1:].tolist() for r, n in enumerate(names)}
+            gnow = {n: float(g_all[r, 0]) for r, n in enumerate(names)}
+            max_slack = float(sl.max())
+        ud_f = float(ud) if ud is not None and math.isfinite(ud) else float("nan")
+        du = float(u - ud_f) if math.isfinite(ud_f) else float("nan")
+        return FilterRecord(
+            k=self._k, u_d=ud_f, u_applied=float(u), delta_u=du,
+            modified=not (math.isfinite(du) and du == 0.0), certified=certified, fallback=kind,
+            fallback_step=j, failure=failure, input_flags=list(flags), theta=[float(t) for t in th],
+            max_slack=max_slack, slack=slack, predicted=pred, g_now=gnow,
+            planned=[float(v) for v in plan], solver_status=status, iterations=iters,
+            solve_ms=solve_ms, total_ms=(time.perf_counter() - t_start) * 1e3)
+
+    def _check_theta(self, theta):
+        """θ as an array of n_theta, or a string saying why not."""
+        try:
+            t = np.atleast_1d(np.asarray(theta, dtype=float)).ravel()
+        except (TypeError, ValueError):
+            return f"not numeric: {theta!r}"
+        if t.size == 1 and self.config.n_theta > 1:
+            t = np.full(self.config.n_theta, t[0])
+        if t.size != self.config.n_theta:
+            return f"needs {self.config.n_theta} values, got {theta!r}"
+        if not np.all(np.isfinite(t)):
+            return f"non-finite: {theta!r}"
+        lo, hi = self.config.theta_min, self.config.theta_max
+        if np.any(t < lo) or np.any(t > hi):
+            return f"{theta!r} outside [theta_min, theta_max] = [{lo}, {hi}]"
+        return t
+
+    @staticmethod
+    def _as_array(x, n, name, flags):
+        try:
+            a = np.asarray(x, dtype=float).ravel()
+        except (TypeError, ValueError):
+            flags.append(f"{name} not numeric")
+            return None
+        if a.size != n:
+            flags.append(f"{name} has {a.size} entries, needs {n}")
+        elif not np.all(np.isfinite(a)):
+            flags.append(f"{name} non-finite")
+        return a
+
+    @staticmethod
+    def _as_scalar(u, flags):
+        try:
+            v = float(u)
+        except (TypeError, ValueError):
+            flags.append(f"u_d not numeric: {u!r}")
+            return float("nan")
+        if not math.isfinite(v):
+            flags.append(f"u_d non-finite: {u!r}")
+        elif not 0.0 <= v <= 1.0:
+            flags.append(f"u_d {v!r} outside [0, 1]")
+        return v

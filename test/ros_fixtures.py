@@ -1,0 +1,75 @@
+"""Helpers for tests that run real ROS 2 processes (imported explicitly; not a conftest).
+
+One ROS_DOMAIN_ID per test from domain_coordinator, loopback-only discovery, children started and
+always stopped through glyco_guard.process_supervision.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterator
+
+import domain_coordinator
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from glyco_guard.process_supervision import Child, ros_env
+
+REPO = Path(__file__).resolve().parents[1]
+HELPERS = REPO / "test" / "helpers"
+
+
+@contextmanager
+def domain() -> Iterator[int]:
+    """A ROS_DOMAIN_ID no concurrent test holds."""
+    with domain_coordinator.domain_id() as did:
+        yield did
+
+
+def child_env(domain_id: int, log_dir: Path, **extra: str) -> dict[str, str]:
+    env = ros_env(domain_id, log_dir=log_dir, extra=extra)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    return env
+
+
+def start(argv: list[str], domain_id: int, tmp: Path, name: str, **extra_env: str) -> Child:
+    """Start `python argv...` in the repo with a ROS env; log in tmp/<name>.log."""
+    return Child([sys.executable, *argv], env=child_env(domain_id, tmp / "ros_log", **extra_env),
+                 log_path=tmp / f"{name}.log", cwd=REPO)
+
+
+def start_recorder(domain_id: int, tmp: Path, *ros_args: str, **extra_env: str) -> Child:
+    return start(["-m", "audit_recorder.node", "--ros-args", *ros_args], domain_id, tmp, "recorder",
+                 **extra_env)
+
+
+@contextmanager
+def ros_context(domain_id: int) -> Iterator[tuple[Context, SingleThreadedExecutor]]:
+    """An rclpy Context + executor of this test process on `domain_id`."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=ctx)
+    try:
+        yield ctx, executor
+    finally:
+        executor.shutdown()
+        rclpy.shutdown(context=ctx)
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 30.0, interval: float = 0.05,
+               spin: SingleThreadedExecutor | None = None) -> bool:
+    """Poll (or spin `spin`) until predicate() holds; False on timeout (a hang guard, not a benchmark)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if spin is not None:
+            spin.spin_once(timeout_sec=interval)
+        else:
+            time.sleep(interval)
+    return predicate()
