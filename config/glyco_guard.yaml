@@ -58,3 +58,60 @@ controller:
     gain_per_point: 0.08
     exploration: 0.05
     exploration_hold_samples: 1
+
+safety_filter:
+  ros__parameters:
+    horizon: 3                    # N samples of 5 min
+    sample_minutes: 5.0
+    substeps: 1                   # RK4 steps per sample in the prediction model
+    slack_weight: 1.0e+8          # V_p = 1e8 * sum(eps), as in the paper
+    theta: 0.0                    # the margin; set at run time by margin_adaptor
+    theta_min: 0.0
+    theta_max: 0.2
+    deadline_ms: 50.0             # wall clock per sample; later answers -> certified fallback
+    fallback_input: 1.0           # after the last certified plan runs out: all low-glucose medium
+    solver: sqp_qpoases
+    stale_timeout_s: 5.0          # steady clock: missing u_desired -> fallback
+    constraints: [q_glc_max]
+    q_glc_max:
+      signal: q_glc
+      sense: upper
+      bound: 1.67
+      theta_index: 0
+
+margin_adaptor:
+  ros__parameters:
+    settle_samples: 0
+    fdsa:
+      a: 1.2e-3
+      A: 3.0
+      alpha: 0.906
+      c: 0.016
+      gamma: 0.4
+      n_eval: 48
+      rho_learning: 1.0e-3
+      consecutive: 1
+      max_iterations: 30
+      theta0: 0.0
+      theta_min: 0.0
+      theta_max: 0.2
+    monitor:
+      n_monitor: 48
+      rho_monitor: 0.1
+      detector: band              # band (paper) | welch
+    cost:
+      lam: 10.0
+      q_glc_ref: 1.67
+      p_g0_opt: 35.0
+      penalty: symmetric          # symmetric (default) | one_sided_above | printed
+
+audit_recorder:
+  ros__parameters:
+    segment_max_seconds: 86400.0
+
+scenario:                         # read by glyco-guard (not a node): what the run does
+  ros__parameters:
+    samples: 300
+    filter: true
+    adaptor: true
+    events: []

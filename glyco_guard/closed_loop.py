@@ -3,8 +3,9 @@
 Order of one sample k (the ROS lockstep graph reproduces it exactly, see docs/ros_graph.md):
   1. the plant's measurement m_k is available (k = 0: the initial state);
   2. for k >= 1 the violation cost L_k = cost(m_k) is told to the adaptor, attributed to the θ the
-     filter used for u_{k-1} (the input that produced m_k); a θ request is validated by the filter
-     and, if accepted, is in force from sample k on;
+     filter used for u_{k-1} (the input that produced m_k); if the adaptor's standing request
+     differs from the θ in force, it is sent to the filter, which validates it; accepted, it is in
+     force from sample k on;
   3. scenario events due at k are applied (e.g. disturbance_scale after monitor window 10);
   4. the controller computes u_d,k from m_k; the filter returns u_k (or u_d,k without a filter);
   5. the plant advances one 5-min sample with u_k and returns m_{k+1}.
@@ -95,20 +96,24 @@ class ClosedLoop:
         self.theta_rejections = 0
 
     def _tell_adaptor(self) -> None:
-        if self.adaptor is None or self.plant.k == 0:
+        """Tell L_k (k >= 1), then put the adaptor's standing request in force if it is not."""
+        if self.adaptor is None:
             return
-        cost = violation_cost(self.measurement.q_glc, self.measurement.p_g0, self.cost_config)
-        request = self.adaptor.tell(cost, self.theta_last_used)
-        if request is None:
+        if self.plant.k >= 1:
+            cost = violation_cost(self.measurement.q_glc, self.measurement.p_g0, self.cost_config)
+            self.adaptor.tell(cost, self.theta_last_used)
+        request = float(np.ravel(self.adaptor.theta_request)[0])
+        if request == self.theta:
             return
-        request = float(np.ravel(request)[0])
         try:
-            self.theta = self.filter.set_theta(request) if self.filter is not None else request
+            if self.filter is not None:
+                self.filter.set_theta(request)
+            self.theta = request
         except ValueError:
             self.theta_rejections += 1
 
     def _fire_events(self) -> None:
-        windows = self.adaptor.status().get("monitor_windows", 0) if self.adaptor is not None else 0
+        windows = self.adaptor.counts["windows"] if self.adaptor is not None else 0
         for ev in self.events:
             if ev.fired_at is not None:
                 continue

@@ -61,7 +61,7 @@ def load_params_file(path: Path | str) -> dict:
         params = block["ros__parameters"] or {}
         if not isinstance(params, dict):
             raise ConfigFileError(f"{path}: {node}.ros__parameters: must be a mapping")
-        name = str(node).lstrip("/")
+        name = str(node).removeprefix("/**/").lstrip("/")
         if name not in NODE_NAMES and name != "**":
             raise ConfigFileError(f"{path}: unknown node {node!r}; known: {', '.join(NODE_NAMES)}")
         out[name] = params

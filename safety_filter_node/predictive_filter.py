@@ -264,6 +264,7 @@ class PredictiveFilter:
             g, s = self._g(x)
             gs.append(g), ss.append(s)
         self._predict = ca.Function("predict", [x0, U], [ca.horzcat(*gs), ca.horzcat(*ss)])
+        self._predict_many = self._predict.map(3)
 
     def _build_solver(self):
         cfg, N, nc = self.config, self.N, self.nc
@@ -348,6 +349,11 @@ class PredictiveFilter:
             raise ValueError(f"theta: {t}")
         self._theta = t
 
+    def theta_error(self, theta) -> str | None:
+        """Why `theta` would be rejected by set_theta (None if it is acceptable); no side effects."""
+        t = self._check_theta(theta)
+        return f"theta: {t}" if isinstance(t, str) else None
+
     @property
     def theta(self) -> np.ndarray:
         return self._theta.copy()
@@ -372,64 +378,80 @@ class PredictiveFilter:
             th = self._theta
         if flags:
             return self._fallback(t_start, ud, th, flags, "invalid input", "", 0, 0.0)
-        w0 = self._initial_guess(x, ud)
         t_solve = time.perf_counter()
         if delay:
             time.sleep(delay / 1e3)
-        sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx,
-                          ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        plan, g_all, s_all, status, iters, failure = self._certify(x, ud, th)
         solve_ms = (time.perf_counter() - t_solve) * 1e3
-        stats = self.solver.stats()
-        status, iters = str(stats.get("return_status", "")), int(stats.get("iter_count", -1))
-        w = np.array(sol["x"]).ravel()
-        plan = w[:self.N]
-        failure = ""
         if fail:
             failure = "injected solver failure"
-        elif not stats.get("success", False):
-            failure = f"solver failed: {status}"
-        elif not np.all(np.isfinite(w)):
-            failure = "non-finite solver result"
-        elif np.any(plan < -1e-7) or np.any(plan > 1 + 1e-7):
-            failure = "solver result outside input bounds"
-        if not failure:
-            plan = np.clip(plan, 0.0, 1.0)
-            g_all, s_all = self._eval(x, plan, th)
-            if not np.all(np.isfinite(g_all)):
-                failure = "non-finite prediction"
         if not failure and (time.perf_counter() - t_start) * 1e3 > self.config.deadline_ms:
             failure = f"deadline {self.config.deadline_ms} ms overrun"
         if failure:
             return self._fallback(t_start, ud, th, flags, failure, status, iters, solve_ms)
-        slack = np.maximum(0.0, g_all[:, 1:])
-        if abs(plan[0] - ud) <= self.config.snap_tol:
-            trial = plan.copy()
-            trial[0] = ud
-            g_t, s_t = self._eval(x, trial, th)
-            slack_t = np.maximum(0.0, g_t[:, 1:])
-            if np.all(np.isfinite(g_t)) and slack_t.sum() <= slack.sum() + self.config.feas_tol:
-                plan, g_all, s_all, slack = trial, g_t, s_t, slack_t
         self._plan, self._plan_age = plan, 0
         return self._record(t_start, ud, plan[0], True, "none", 0, "", flags, th, g_all, s_all, plan,
                             status, iters, solve_ms)
 
     # ------------------------------------------------------------------ internals
+    def _certify(self, x, ud, th):
+        """(plan, g + θ, signals, status, iterations, failure): witness check first, else the NLP.
+
+        A plan starting with u_d with no predicted slack makes the cost 0, the global minimum, so
+        u_d is certified without a solve. Witnesses: the shifted last plan, u_d held, and u_d
+        followed by fallback_input."""
+        cfg = self.config
+        tail = self._shifted_tail()
+        cands = [np.r_[ud, tail if tail is not None else np.full(self.N - 1, ud)],
+                 np.full(self.N, ud), np.r_[ud, np.full(self.N - 1, cfg.fallback_input)]]
+        g_c, s_c = self._predict_many(np.tile(x, (3, 1)).T, np.array(cands).T)
+        for n, cand in enumerate(cands):
+            g, s = self._split(g_c, s_c, n, th)
+            if np.all(np.isfinite(g)) and np.all(g[:, 1:] <= cfg.feas_tol):
+                return cand, g, s, "certified_by_witness", 0, ""
+        w0 = np.zeros(self._nw)
+        w0[0] = ud
+        w0[1:self.N] = cands[0][1:]
+        w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
+        sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx, ubx=self._ubx,
+                          lbg=self._lbg, ubg=self._ubg)
+        stats = self.solver.stats()
+        status, iters = str(stats.get("return_status", "")), int(stats.get("iter_count", -1))
+        w = np.array(sol["x"]).ravel()
+        plan = w[:self.N]
+        if not stats.get("success", False):
+            return plan, None, None, status, iters, f"solver failed: {status}"
+        if not np.all(np.isfinite(w)):
+            return plan, None, None, status, iters, "non-finite solver result"
+        if np.any(plan < -1e-7) or np.any(plan > 1 + 1e-7):
+            return plan, None, None, status, iters, "solver result outside input bounds"
+        plan = np.clip(plan, 0.0, 1.0)
+        g_all, s_all = self._eval(x, plan, th)
+        if not np.all(np.isfinite(g_all)):
+            return plan, None, None, status, iters, "non-finite prediction"
+        if abs(plan[0] - ud) <= cfg.snap_tol:       # solver tolerance: re-check u_d itself
+            trial = np.r_[ud, plan[1:]]
+            g_t, s_t = self._eval(x, trial, th)
+            if (np.all(np.isfinite(g_t)) and np.maximum(0.0, g_t[:, 1:]).sum()
+                    <= np.maximum(0.0, g_all[:, 1:]).sum() + cfg.feas_tol):
+                plan, g_all, s_all = trial, g_t, s_t
+        return plan, g_all, s_all, status, iters, ""
+
+    def _shifted_tail(self):
+        """u_1..u_{N-1} guess from the last certified plan, shifted by its age, last element held."""
+        if self._plan is None:
+            return None
+        rest = self._plan[1 + self._plan_age:]
+        return np.r_[rest, np.full(self.N - 1 - rest.size, self._plan[-1])][:self.N - 1]
+
+    def _split(self, g_c, s_c, n, th):
+        cols = slice(n * (self.N + 1), (n + 1) * (self.N + 1))
+        return np.array(g_c)[:, cols] + th[self._theta_map][:, None], np.array(s_c)[:, cols]
+
     def _eval(self, x, plan, th):
         """Independent forward simulation: g + θ over i = 0..N and the raw signals."""
         g, s = self._predict(x, plan)
         return np.array(g) + th[self._theta_map][:, None], np.array(s)
-
-    def _initial_guess(self, x, ud):
-        """u_0 = u_d, then the shifted last certified plan (held last element); slacks 0, states x_k."""
-        w0 = np.zeros(self._nw)
-        if self._plan is not None:
-            rest = np.concatenate([self._plan[1 + self._plan_age:], [self._plan[-1]] * (1 + self._plan_age)])
-            w0[1:self.N] = rest[:self.N - 1]
-        else:
-            w0[1:self.N] = ud
-        w0[0] = ud
-        w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
-        return w0
 
     def _fallback(self, t_start, ud, th, flags, failure, status, iters, solve_ms):
         j = self._plan_age + 1

@@ -1,0 +1,83 @@
+"""ROS 2 node `controller`: the P law on `p_g0` (std_msgs/Float64) -> `u_desired` (std_msgs/Float64).
+
+Event-driven: one u_desired per p_g0 received, so in lockstep it is paired with that sample. Any
+other controller can take its place by publishing Float64 on `u_desired` (remap as needed).
+"""
+from __future__ import annotations
+
+import math
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+from controller_node.p_controller import PController, PControllerConfig
+from glyco_guard import diagnostics
+from glyco_guard.ros_params import declare, float_descriptor, int_descriptor
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class ControllerNode(Node):
+    def __init__(self):
+        super().__init__("controller")
+        d = PControllerConfig()
+        declare(self, "seed", 0, ParameterDescriptor(description="exploration seed", read_only=True))
+        declare(self, "u0", d.u0, float_descriptor("baseline input", 0.0, 1.0, read_only=True))
+        declare(self, "p_g0_opt", d.p_g0_opt, float_descriptor("P_G0 set point, %", 0.0, 100.0, True))
+        declare(self, "gain_per_point", d.gain_per_point,
+                float_descriptor("du per percentage point of P_G0 error", -10.0, 10.0, True))
+        declare(self, "exploration", d.exploration,
+                float_descriptor("relative explorative noise on u0", 0.0, 0.99, True))
+        declare(self, "exploration_hold_samples", d.exploration_hold_samples,
+                int_descriptor("samples each exploration draw is held", 1, 100000, True))
+        gp = lambda n: self.get_parameter(n).value  # noqa: E731
+        cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
+        self.core = PController(cfg, seed=gp("seed"))
+        self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.create_subscription(Float64, "p_g0", self._on_p_g0, LATCHED)
+        self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.samples = 0
+        self.rejected = 0
+        self.last_u = float("nan")
+
+    def _on_p_g0(self, msg: Float64):
+        if not math.isfinite(msg.data):
+            self.rejected += 1
+            self.get_logger().warn(f"non-finite p_g0 {msg.data!r}: error term dropped (u = u0)")
+        self.last_u = self.core.compute(msg.data)
+        self.samples += 1
+        self.pub.publish(Float64(data=self.last_u))
+
+    def _diagnostics(self):
+        level = "WARN" if self.rejected else "OK"
+        self.pub_diag.publish(diagnostics.build(
+            f"{self.get_name()}: P controller", level, "running", self.get_fully_qualified_name(),
+            {"samples": self.samples, "rejected_inputs": self.rejected, "last_u_desired": self.last_u},
+            self.get_clock().now().to_msg()))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

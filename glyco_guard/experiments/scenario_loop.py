@@ -1,0 +1,39 @@
+"""Build the in-process closed loop of a scenario from the very parameter blocks the nodes read."""
+from __future__ import annotations
+
+from glyco_guard.closed_loop import ClosedLoop, Event, build_controller, build_plant
+from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
+from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from safety_filter_node.params import filter_config_from_params
+from safety_filter_node.predictive_filter import PredictiveFilter
+
+ADAPTOR_NODE_ONLY = {"state_path", "filter_node", "use_sim_time", "seed"}
+
+
+def adaptor_config(cfg: dict) -> AdaptorConfig:
+    block = {k: v for k, v in cfg["margin_adaptor"].items() if k not in ADAPTOR_NODE_ONLY}
+    return AdaptorConfig.from_dict(block)
+
+
+def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adaptor: bool | None = None,
+               theta: float | None = None, model: ReactorModel | None = None,
+               uncertainty_overrides: dict | None = None) -> ClosedLoop:
+    """Plant + controller (+ filter) (+ adaptor) + scenario events, as `glyco-guard run` wires them."""
+    sc = cfg["scenario"]
+    use_filter = sc.get("filter", True) if use_filter is None else use_filter
+    use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
+    plant_p = cfg["perfusion_sim"]
+    model = model or ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
+    plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
+    controller = build_controller(cfg["controller"], seed)
+    fcfg = filter_config_from_params(cfg["safety_filter"])
+    filt = PredictiveFilter(model, fcfg) if use_filter else None
+    acfg = adaptor_config(cfg)
+    adaptor = Adaptor(acfg) if use_adaptor else None
+    if theta is None:
+        theta = sc.get("theta", cfg["safety_filter"].get("theta", 0.0))
+    if filt is not None:
+        filt.set_theta(theta)
+    events = [Event.from_dict(e, f"scenario.events[{i}]") for i, e in enumerate(sc.get("events") or [])]
+    return ClosedLoop(plant, controller, filt, adaptor, theta=theta, cost_config=acfg.cost,
+                      events=events)

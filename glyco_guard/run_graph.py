@@ -1,0 +1,383 @@
+"""`glyco-guard run`: the scenario over ROS 2, every node its own OS process (no ros2 launch needed).
+
+The supervisor gives the run a fresh ROS_DOMAIN_ID (domain_coordinator) and localhost-only
+discovery, writes the merged parameter file to DIR/params.yaml, starts perfusion_sim, controller,
+safety_filter, margin_adaptor and audit_recorder with their logs in DIR/logs, waits until every
+subscription is matched, then starts the plant. Its own node is the scenario executor (events such as
+"after monitor window 10, disturbance_scale = 0.7" are applied through the plant's parameter service,
+then `scenario/tick` k is published; in lockstep the plant waits for it) and the progress display.
+At the end, or on Ctrl-C, it stops its own children only: SIGINT, wait, SIGTERM, wait, SIGKILL.
+It exits non-zero, naming the node, if one died.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from glyco_guard.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.process_supervision import Child, ros_env
+
+NAMESPACE = "/perfusion"
+NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
+MODULES = {"perfusion_sim": "perfusion_sim.node", "controller": "controller_node.node",
+           "safety_filter": "safety_filter_node.node", "margin_adaptor": "margin_adaptor_node.node",
+           "audit_recorder": "audit_recorder.node"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="smoke", help="scenario file config/<name>.yaml")
+    parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
+    parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
+    parser.add_argument("--seed", type=int, default=None, help="override the seed")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="realtime: wall seconds per plant second (e.g. 0.001)")
+    parser.add_argument("--no-record", action="store_true", help="do not start the audit recorder")
+    parser.add_argument("--controller-cmd", default=None,
+                        help="replace our controller: a command line started instead (it gets the same "
+                             "--ros-args: namespace and params file)")
+    parser.add_argument("--compare-inprocess", action="store_true",
+                        help="also run the in-process loop and report equivalence_max_abs_diff")
+    parser.add_argument("--quiet", action="store_true")
+
+
+# ---------------------------------------------------------------------------------------- params
+def node_params(cfg: dict, args, out: Path) -> dict:
+    """The params-file content for every node of this run (ROS 2 format)."""
+    sc = cfg["scenario"]
+    seed = args.seed if args.seed is not None else int(cfg.get("**", {}).get("seed", sc.get("seed", 0)))
+    samples = args.samples if args.samples is not None else int(sc.get("samples", 300))
+    adaptor = bool(sc.get("adaptor", True))
+    lock = args.mode == "lockstep"
+    p = {name: dict(cfg[name]) for name in NODES}
+    for name in NODES:
+        p[name].pop("seed", None)
+        p[name]["use_sim_time"] = lock and name != "perfusion_sim"
+    p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
+                              wait_for_tick=lock)
+    p["controller"].update(seed=seed)
+    p["safety_filter"].update(mode=args.mode, wait_for_adaptor=lock and adaptor,
+                              reactor=cfg["perfusion_sim"].get("reactor", {}))
+    if "theta" in sc:
+        p["safety_filter"]["theta"] = float(sc["theta"])
+    p["margin_adaptor"].update(state_path=str(out / "margin_adaptor_state.json"))
+    p["audit_recorder"].update(output_dir=str(out / "bag"))
+    return {"seed": seed, "samples": samples, "adaptor": adaptor,
+            # '/**/name': matches the node in any namespace (plain 'name' would not match /perfusion/name)
+            "file": {f"/**/{name}": {"ros__parameters": params} for name, params in p.items()}}
+
+
+# ---------------------------------------------------------------------------------------- ROS side
+def _supervisor_node(ctx, events, samples, adaptor, collect):
+    """The supervisor's rclpy node: scenario events, ticks, progress, trajectory collection."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Int64
+
+    from glyco_guard import diagnostics
+    from perfusion_sim.measurement_msg import from_joint_state
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    status_qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    class Supervisor(Node):
+        def __init__(self):
+            super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx)
+            self.plant_params = AsyncParameterClient(self, "perfusion_sim")
+            self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)
+            self.create_subscription(JointState, "measurement", self._on_measurement, latched)
+            self.create_subscription(DiagnosticStatus, "safety_filter/status", self._on_filter, status_qos)
+            self.create_subscription(DiagnosticStatus, "margin_adaptor/status", self._on_adaptor,
+                                     status_qos)
+            self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+            self.pending = {}          # sample -> adaptor status values (or measurement) to tick
+            self.next_tick = 0
+            self.busy = False
+
+        def _on_measurement(self, msg):
+            m = from_joint_state(msg)
+            collect["measurement"][m["sample"]] = m
+            if not adaptor:
+                self.pending[m["sample"]] = {"windows": 0}
+                self._advance()
+
+        def _on_filter(self, msg):
+            v = {kv.key: kv.value for kv in msg.values}
+            collect["filter"][int(v["sample"])] = v
+
+        def _on_adaptor(self, msg):
+            v = {kv.key: kv.value for kv in msg.values}
+            k = int(v["sample"])
+            collect["adaptor"][k] = v
+            self.pending[k] = v
+            self._advance()
+
+        def _on_diag(self, msg):
+            for st in msg.status:
+                collect["diagnostics"][st.name] = {
+                    "level": diagnostics.level_name(st.level), "message": st.message,
+                    **{kv.key: kv.value for kv in st.values}}
+
+        def _advance(self):
+            """Apply due events for the next sample, then tick it (in order, one at a time)."""
+            while not self.busy and self.next_tick in self.pending:
+                k = self.next_tick
+                v = self.pending.pop(k)
+                windows = int(v.get("windows", 0) or 0)
+                due = [ev for ev in events if ev.fired_at is None and (
+                    (ev.at_sample is not None and k >= ev.at_sample) or
+                    (ev.after_windows is not None and windows >= ev.after_windows))]
+                if due:
+                    self.busy = True
+                    for ev in due:
+                        ev.fired_at = k
+                    fut = self.plant_params.set_parameters(
+                        [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
+                    fut.add_done_callback(lambda f, k=k: self._after_event(f, k))
+                    return
+                self._tick(k)
+
+        def _after_event(self, future, k):
+            res = future.result()
+            if not all(r.successful for r in res.results):
+                collect["errors"].append(f"scenario event at sample {k} rejected: "
+                                         f"{[r.reason for r in res.results]}")
+            collect["events"].append({"sample": k})
+            self.busy = False
+            self._tick(k)
+            self._advance()
+
+        def _tick(self, k):
+            self.pub_tick.publish(Int64(data=k))
+            self.next_tick = k + 1
+
+    return Supervisor()
+
+
+def _wait_ready(node, executor, children, expect, timeout=90.0):
+    """Block until the plant's start service, the filter's parameters and every subscription exist."""
+    start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+        for name, child in children.items():
+            if child.poll() is not None:
+                raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
+                                   f"(log: {child.log_path})")
+        missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in expect.items()
+                   if node.count_subscribers(topic) < n]
+        if not missing and start_client.service_is_ready():
+            return start_client
+    raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
+
+
+def _trigger_type():
+    from std_srvs.srv import Trigger
+    return Trigger
+
+
+# ---------------------------------------------------------------------------------------- run
+def run(args) -> int:
+    import domain_coordinator
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from glyco_guard.closed_loop import Event
+
+    try:
+        cfg = load_config(scenario_file(args.scenario), *args.config)
+    except ConfigFileError as exc:
+        print(f"glyco-guard run: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    gen = node_params(cfg, args, out)
+    params_path = out / "params.yaml"
+    params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
+    try:
+        events = [Event.from_dict(e, f"scenario.events[{i}]")
+                  for i, e in enumerate(cfg["scenario"].get("events", []) or [])]
+    except ValueError as exc:
+        print(f"glyco-guard run: {exc}", file=sys.stderr)
+        return 2
+    samples, adaptor = gen["samples"], gen["adaptor"]
+    stop_windows = cfg["scenario"].get("stop_after_windows")
+    names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
+             (not args.no_record or n != "audit_recorder")]
+    collect = {"measurement": {}, "filter": {}, "adaptor": {}, "diagnostics": {}, "events": [],
+               "errors": []}
+    t_wall = time.monotonic()
+    exit_code, children = 0, {}
+    with domain_coordinator.domain_id() as domain:
+        env = ros_env(domain, log_dir=out / "logs" / "ros")
+        env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        executor = SingleThreadedExecutor(context=ctx)
+        node = _supervisor_node(ctx, events, samples, adaptor, collect)
+        executor.add_node(node)
+        try:
+            for name in names:
+                if name == "controller" and args.controller_cmd:
+                    argv = args.controller_cmd.split() + ros_args
+                else:
+                    argv = [sys.executable, "-m", MODULES[name]] + ros_args
+                children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")
+            expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + int("audit_recorder" in names),
+                      f"{NAMESPACE}/u_desired": 1 + int("audit_recorder" in names),
+                      f"{NAMESPACE}/u_applied": 1 + int("audit_recorder" in names),
+                      f"{NAMESPACE}/p_g0": 1 + int("audit_recorder" in names)}
+            if adaptor:
+                expect[f"{NAMESPACE}/safety_filter/status"] = 2 + int("audit_recorder" in names)
+                expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + int("audit_recorder" in names)
+            start_client = _wait_ready(node, executor, children, expect)
+            start_client.call_async(_trigger_type().Request())
+            last_print, stalled_since, last_k = 0, time.monotonic(), -1
+            while True:
+                executor.spin_once(timeout_sec=0.05)
+                dead = [n for n, c in children.items() if c.poll() is not None]
+                if dead:
+                    raise RuntimeError(f"node {dead[0]} died with exit code {children[dead[0]].poll()} "
+                                       f"(log: {children[dead[0]].log_path})")
+                k = max(collect["filter"], default=-1)
+                if k != last_k:
+                    last_k, stalled_since = k, time.monotonic()
+                elif time.monotonic() - stalled_since > 120:
+                    raise RuntimeError(f"no progress for 120 s at sample {k}")
+                if not args.quiet and k >= last_print + 100:
+                    last_print = k
+                    _print_progress(k, samples, collect, time.monotonic() - t_wall)
+                done_windows = stop_windows is not None and any(
+                    int(v.get("windows", 0)) >= stop_windows for v in collect["adaptor"].values())
+                if len(collect["filter"]) >= samples and max(collect["measurement"]) >= samples or \
+                        (done_windows and len(collect["filter"]) == max(collect["filter"]) + 1):
+                    break
+        except KeyboardInterrupt:
+            print("glyco-guard run: interrupted, stopping the graph", file=sys.stderr)
+            exit_code = 130
+        except RuntimeError as exc:
+            print(f"glyco-guard run: {exc}", file=sys.stderr)
+            exit_code = 1
+        finally:
+            for _ in range(20):               # let the last diagnostics arrive
+                executor.spin_once(timeout_sec=0.05)
+            stop_order = [n for n in names if n != "audit_recorder"] + \
+                         [n for n in names if n == "audit_recorder"]
+            results = {n: children[n].stop(timeout=10.0) for n in stop_order if n in children}
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+    wall_s = time.monotonic() - t_wall
+    summary = _summarise(collect, results, gen, args, wall_s, events)
+    if args.compare_inprocess and exit_code == 0:
+        summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    _write_trajectory(out / "trajectory.csv", collect)
+    for err in collect["errors"]:
+        print(f"glyco-guard run: {err}", file=sys.stderr)
+    print(f"glyco-guard run: {summary['samples']} samples in {wall_s:.1f} s, "
+          f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; wrote {out}")
+    return exit_code or (1 if collect["errors"] else 0)
+
+
+def _json_default(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return str(v)
+
+
+def _print_progress(k, samples, collect, elapsed):
+    a = collect["adaptor"].get(k, {})
+    f = collect["filter"].get(k, {})
+    costs = [m.get("cost") for m in collect["measurement"].values() if m.get("cost") is not None]
+    phase = a.get("phase", "-")
+    print(f"[run] sample {k}/{samples}  phase={phase}  theta={f.get('theta', '-')}  "
+          f"J_monitor={a.get('J_monitor', '-')}  ({elapsed:.1f} s)", flush=True)
+    del costs
+
+
+def _diag_value(collect, prefix, key, default=0):
+    for name, values in collect["diagnostics"].items():
+        if name.startswith(prefix) and key in values:
+            try:
+                return int(float(values[key]))
+            except ValueError:
+                return default
+    return default
+
+
+def trajectory_arrays(collect) -> dict:
+    """u_applied, theta (per sample k) and q_glc (measured after sample k) from what the graph said."""
+    ks = sorted(k for k in collect["filter"] if k + 1 in collect["measurement"])
+    f, m = collect["filter"], collect["measurement"]
+    return {"k": np.array(ks), "u_applied": np.array([float(f[k]["u_applied"]) for k in ks]),
+            "u_desired": np.array([float(f[k]["u_d"]) for k in ks]),
+            "theta": np.array([float(f[k]["theta"]) for k in ks]),
+            "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
+            "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
+            "modified": np.array([f[k]["modified"] == "True" for k in ks]),
+            "fallback": [f[k]["fallback"] for k in ks]}
+
+
+def _summarise(collect, results, gen, args, wall_s, events) -> dict:
+    tr = trajectory_arrays(collect)
+    per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
+                    "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1)}
+                for n, r in results.items()}
+    rejected = sum(_diag_value(collect, f"{n}:", "rejected_inputs") for n in
+                   ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
+    recorder = {k: v for k, v in collect["diagnostics"].items() if k.startswith("audit_recorder")}
+    return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
+            "samples": int(len(tr["k"])),
+            "missed_steps": _diag_value(collect, "perfusion_sim:", "missed_steps"),
+            "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
+            "rejected_inputs": rejected,
+            "theta_rejections": _diag_value(collect, "safety_filter:", "theta_rejections"),
+            "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
+            "bound_violations": int(np.sum((tr["u_applied"] < 0) | (tr["u_applied"] > 1))),
+            "wall_s": round(wall_s, 2),
+            "samples_per_s": round(len(tr["k"]) / wall_s, 2) if wall_s > 0 else None,
+            "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
+                       for e in events],
+            "nodes": per_node, "recorder": recorder,
+            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
+
+
+def _write_trajectory(path: Path, collect) -> None:
+    tr = trajectory_arrays(collect)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback"]
+        w.writerow(cols)
+        for i in range(len(tr["k"])):
+            w.writerow([tr[c][i] for c in cols])
+
+
+def compare_inprocess(cfg: dict, gen: dict, collect: dict, samples: int) -> dict:
+    """Run the in-process loop with the same configuration and seed; max |difference| per signal."""
+    from glyco_guard.experiments.scenario_loop import build_loop
+    loop = build_loop(cfg, gen["seed"])
+    tr = loop.run(samples).arrays()
+    ros = trajectory_arrays(collect)
+    n = min(len(ros["k"]), len(tr["u_applied"]))
+    diffs = {key: float(np.max(np.abs(ros[key][:n] - tr[key][:n]))) if n else math.inf
+             for key in ("u_applied", "q_glc", "theta")}
+    return {"equivalence_samples": n, "equivalence_max_abs_diff": max(diffs.values()),
+            "equivalence_by_signal": diffs}

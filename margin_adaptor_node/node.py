@@ -1,0 +1,203 @@
+"""ROS 2 node `margin_adaptor`: FDSA margin learning + cost monitor (thin wrapper of `Adaptor`).
+
+Per sample k >= 1 it computes the violation cost from `measurement` k and attributes it to the θ the
+filter reports having used for sample k-1 (`safety_filter/status`), never to the θ it asked for. A new
+θ goes to the filter only through the filter's own parameter service (asynchronous client; a
+rejection is logged, counted, reported and retried with exponential backoff in samples). After each
+sample it publishes its latched `~/status` (diagnostic_msgs/DiagnosticStatus, named key values:
+sample, phase, j, theta, J_plus, J_minus, J_star, J_monitor, counts); in lockstep the filter waits
+for that sample's status, so θ is settled before the filter computes u_k (docs/ros_graph.md).
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from glyco_guard import diagnostics
+from glyco_guard.ros_params import declare, declare_tree, read_tree
+from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
+from margin_adaptor_node.violation_cost import violation_cost
+from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def status_values(msg: DiagnosticStatus) -> dict:
+    return {kv.key: kv.value for kv in msg.values}
+
+
+def _ros_tree(cfg: AdaptorConfig) -> dict:
+    """The adaptor config as ROS-declarable leaves (None and tuples are not parameter types)."""
+    tree = cfg.to_dict()
+    for section in tree.values():
+        if isinstance(section, dict):
+            for key, value in list(section.items()):
+                if isinstance(value, list):
+                    section[key] = [float(v) for v in value]
+    return tree
+
+
+class MarginAdaptorNode(Node):
+    def __init__(self):
+        super().__init__("margin_adaptor")
+        declare_tree(self, _ros_tree(AdaptorConfig()), "", description="adaptor configuration")
+        declare(self, "state_path", "", ParameterDescriptor(
+            description="JSON file of the complete adaptor state ('' = not persisted)", read_only=True))
+        declare(self, "filter_node", "safety_filter", ParameterDescriptor(
+            description="node whose 'theta' parameter this adaptor sets", read_only=True))
+        tree = {k: read_tree(self, k) for k in ("fdsa", "monitor", "cost")}
+        tree.update(settle_samples=self.get_parameter("settle_samples").value,
+                    theta_tolerance=self.get_parameter("theta_tolerance").value)
+        try:
+            cfg = AdaptorConfig.from_dict(tree)
+            path = self.get_parameter("state_path").value or None
+            self.core = Adaptor(cfg, path)
+        except (ValueError, StateFileError) as exc:
+            raise SystemExit(f"margin_adaptor: {exc}") from None
+        self.cost_config = cfg.cost
+        self.client = AsyncParameterClient(self, self.get_parameter("filter_node").value)
+        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        filter_status = f"{self.get_parameter('filter_node').value}/status"
+        self.create_subscription(DiagnosticStatus, filter_status, self._on_filter_status, STATUS_QOS)
+        self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        self.measurements: dict[int, dict] = {}   # sample -> decoded measurement awaiting its θ
+        self.theta_used: dict[int, float] = {}    # sample -> θ the filter reports for it
+        self.done_sample = -1
+        self.pending_set = None                   # (sample, theta) of a set request in flight
+        self.retry_at = 0                         # sample from which a rejected request is retried
+        self.backoff = 1
+        self.rejections = 0
+        self.bad_measurements = 0
+        self.last_reason = ""
+        self.in_force = None                      # θ the filter reported for the last sample
+
+    # ------------------------------------------------------------------ inputs
+    def _on_filter_status(self, msg: DiagnosticStatus):
+        v = status_values(msg)
+        try:
+            self.theta_used[int(v["sample"])] = float(v["theta"])
+        except (KeyError, ValueError):
+            return
+        self._process()
+
+    def _on_measurement(self, msg: JointState):
+        try:
+            m = from_joint_state(msg)
+        except MeasurementError as exc:
+            self.bad_measurements += 1
+            self.last_reason = f"unusable measurement: {exc}"
+            return
+        if m["sample"] > self.done_sample:
+            self.measurements[m["sample"]] = m
+            self._process()
+
+    # ------------------------------------------------------------------ per sample
+    def _process(self):
+        """Handle the next sample once both its measurement and the θ that produced it are known."""
+        while self.pending_set is None:
+            k = self.done_sample + 1
+            m = self.measurements.get(k)
+            if m is None or (k >= 1 and (k - 1) not in self.theta_used):
+                return
+            del self.measurements[k]
+            if k >= 1:
+                if m["invalid"]:
+                    self.bad_measurements += 1
+                    self.last_reason = f"sample {k}: non-finite {m['invalid'][:3]}; cost not counted"
+                    cost = float("nan")
+                else:
+                    cost = violation_cost(m["q_glc"], m["p_g0"], self.cost_config)
+                self.in_force = self.theta_used.pop(k - 1)
+                self.core.tell(cost, self.in_force)
+            # the standing request goes to the filter whenever it is not in force (k = 0: always,
+            # the filter's start value is not known yet); a rejected one is retried with backoff
+            wanted = float(self.core.theta_request)
+            if (k == 0 or wanted != self.in_force) and k >= self.retry_at:
+                self._send(k, wanted)
+                return
+            self._finish(k)
+
+    def _send(self, k: int, theta: float):
+        self.pending_set = (k, theta)
+        future = self.client.set_parameters([Parameter("theta", Parameter.Type.DOUBLE, theta)])
+        future.add_done_callback(self._on_set_done)
+
+    def _on_set_done(self, future):
+        k, theta = self.pending_set
+        self.pending_set = None
+        try:
+            result = future.result().results[0]
+            ok, reason = result.successful, result.reason
+        except Exception as exc:  # service gone, timeout: treat as a rejection
+            ok, reason = False, f"{type(exc).__name__}: {exc}"
+        if ok:
+            self.backoff = 1
+            self.in_force = theta
+        else:
+            self.rejections += 1
+            self.retry_at = k + self.backoff
+            self.backoff = min(self.backoff * 2, 64)
+            self.last_reason = f"filter rejected theta={theta}: {reason}"
+            self.get_logger().warn(self.last_reason + f"; retry at sample {self.retry_at}")
+        self._finish(k)
+        self._process()
+
+    def _finish(self, k: int):
+        self.done_sample = k
+        st = self.core.status()
+        values = {"sample": k, "phase": st["phase"], "j": st["j"], "theta": st["theta_requested"],
+                  "theta_star": st["theta_star"], "J_plus": st["J_plus"], "J_minus": st["J_minus"],
+                  "J_star": st["J_star"], "J_monitor": st["J_monitor"],
+                  "windows": st["counts"]["windows"], "alarms": st["counts"]["alarms"],
+                  "iterations": st["counts"]["iterations"], "theta_rejections": self.rejections,
+                  "counts": json.dumps(st["counts"])}
+        self.pub_status.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+            message=f"sample {k}: {st['phase']}", hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()]))
+
+    def _diagnostics(self):
+        st = self.core.status()
+        level = "WARN" if self.rejections or self.bad_measurements else "OK"
+        values = {"sample": self.done_sample, "phase": st["phase"], "theta": st["theta_requested"],
+                  "J_star": st["J_star"], "J_monitor": st["J_monitor"],
+                  "theta_rejections": self.rejections, "rejected_inputs": self.bad_measurements,
+                  "last_event": self.last_reason, **st["counts"]}
+        self.pub_diag.publish(diagnostics.build(
+            f"{self.get_name()}: margin adaptor", level, st["phase"], self.get_fully_qualified_name(),
+            values, self.get_clock().now().to_msg()))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MarginAdaptorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

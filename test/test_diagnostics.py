@@ -1,0 +1,27 @@
+"""glyco_guard.diagnostics: levels survive serialisation as the real bytes constants."""
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.serialization import deserialize_message, serialize_message
+
+from glyco_guard import diagnostics
+
+
+@pytest.mark.parametrize("level", ["OK", "WARN", "ERROR", "STALE"])
+def test_round_trip_keeps_level_and_values(level):
+    msg = diagnostics.build("node: task", level, "text", "hw-1", {"count": 3, "theta": 0.1})
+    back = deserialize_message(serialize_message(msg), DiagnosticArray)
+    status = back.status[0]
+    assert status.level == getattr(DiagnosticStatus, level)
+    assert diagnostics.level_name(status.level) == level
+    assert (status.name, status.message, status.hardware_id) == ("node: task", "text", "hw-1")
+    assert [(kv.key, kv.value) for kv in status.values] == [("count", "3"), ("theta", "0.1")]
+
+
+def test_error_serialises_as_byte_two():
+    raw = serialize_message(diagnostics.status("n", "ERROR", "", ""))
+    assert raw[4] == 2  # after the CDR header: the level byte, not the int trap's 0x96
+
+
+def test_unknown_level_is_rejected():
+    with pytest.raises(ValueError):
+        diagnostics.status("n", "FATAL", "", "")

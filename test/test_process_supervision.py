@@ -1,0 +1,42 @@
+"""glyco_guard.process_supervision: escalation, exit codes, peak RSS."""
+import sys
+
+from glyco_guard.process_supervision import Child, ros_env
+from ros_fixtures import wait_until
+
+READY = "import sys, signal, time; {setup}; print('ready', flush=True); time.sleep(120)"
+
+
+def child(tmp_path, setup, name="child"):
+    return Child([sys.executable, "-c", READY.format(setup=setup)], env=ros_env(0),
+                 log_path=tmp_path / f"{name}.log")
+
+
+def test_sigint_is_enough_for_a_well_behaved_child(tmp_path):
+    c = child(tmp_path, "signal.signal(signal.SIGINT, lambda *a: sys.exit(0))")
+    assert wait_until(lambda: "ready" in c.log_text(), 30)
+    result = c.stop(timeout=10)
+    assert (result.returncode, result.signal) == (0, "SIGINT")
+
+
+def test_escalates_to_sigterm_then_sigkill(tmp_path):
+    c = child(tmp_path, "signal.signal(signal.SIGINT, signal.SIG_IGN)")
+    assert wait_until(lambda: "ready" in c.log_text(), 30)
+    assert c.stop(timeout=1).signal == "SIGTERM"
+    c = child(tmp_path, "signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                        "signal.signal(signal.SIGTERM, signal.SIG_IGN)", name="stubborn")
+    assert wait_until(lambda: "ready" in c.log_text(), 30)
+    result = c.stop(timeout=1)
+    assert (result.returncode, result.signal) == (-9, "SIGKILL")
+
+
+def test_peak_rss_and_env(tmp_path):
+    c = child(tmp_path, "import os; block = bytearray(64 * 2**20); "
+                        "print(os.environ['ROS_DOMAIN_ID'], os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])")
+    try:
+        assert wait_until(lambda: "ready" in c.log_text(), 30)
+        assert c.peak_rss_kib() > 64 * 1024
+    finally:
+        result = c.stop(timeout=1)
+    assert result.peak_rss_kib > 64 * 1024
+    assert "0 LOCALHOST" in c.log_text()
