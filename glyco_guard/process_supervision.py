@@ -35,6 +35,16 @@ def ros_env(domain_id: int, *, base: Mapping[str, str] | None = None,
     return env
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM it if the supervisor dies (Linux PR_SET_PDEATHSIG), so a
+    supervisor killed with SIGKILL leaves no orphaned nodes behind."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 @dataclass(frozen=True)
 class StopResult:
     """How a child ended: its exit code (negative = killed by that signal number), the last signal
@@ -55,7 +65,8 @@ class Child:
         self._log = open(self.log_path, "ab")
         # own session: a Ctrl-C in the terminal reaches the supervisor, which then stops children in order
         self._proc = subprocess.Popen(self.argv, env=dict(env), cwd=cwd, stdout=self._log,
-                                      stderr=subprocess.STDOUT, start_new_session=True)
+                                      stderr=subprocess.STDOUT, start_new_session=True,
+                                      preexec_fn=_die_with_parent)
         self._peak_rss_kib: int | None = None
         self.result: StopResult | None = None
 

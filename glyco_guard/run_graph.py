@@ -45,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller-cmd", default=None,
                         help="replace our controller: a command line started instead (it gets the same "
                              "--ros-args: namespace and params file)")
+    parser.add_argument("--controller-remap", action="append", default=[],
+                        help="topic remap for the replacement controller, e.g. my_command:=u_desired")
     parser.add_argument("--compare-inprocess", action="store_true",
                         help="also run the in-process loop and report equivalence_max_abs_diff")
     parser.add_argument("--quiet", action="store_true")
@@ -236,7 +238,8 @@ def run(args) -> int:
         try:
             for name in names:
                 if name == "controller" and args.controller_cmd:
-                    argv = args.controller_cmd.split() + ros_args
+                    argv = args.controller_cmd.split() + ros_args + \
+                        [a for r in args.controller_remap for a in ("-r", r)]
                 else:
                     argv = [sys.executable, "-m", MODULES[name]] + ros_args
                 children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")

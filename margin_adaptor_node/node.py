@@ -11,7 +11,7 @@ for that sample's status, so θ is settled before the filter computes u_k (docs/
 from __future__ import annotations
 
 import json
-import math
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -57,6 +57,8 @@ class MarginAdaptorNode(Node):
         declare_tree(self, _ros_tree(AdaptorConfig()), "", description="adaptor configuration")
         declare(self, "state_path", "", ParameterDescriptor(
             description="JSON file of the complete adaptor state ('' = not persisted)", read_only=True))
+        declare(self, "set_timeout_s", 5.0, ParameterDescriptor(
+            description="steady seconds to wait for the filter's answer to a theta request"))
         declare(self, "filter_node", "safety_filter", ParameterDescriptor(
             description="node whose 'theta' parameter this adaptor sets", read_only=True))
         tree = {k: read_tree(self, k) for k in ("fdsa", "monitor", "cost")}
@@ -75,7 +77,9 @@ class MarginAdaptorNode(Node):
         self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
         filter_status = f"{self.get_parameter('filter_node').value}/status"
         self.create_subscription(DiagnosticStatus, filter_status, self._on_filter_status, STATUS_QOS)
-        self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._diagnostics, clock=steady)
+        self.create_timer(0.01, self._check_pending, clock=steady)
 
         self.measurements: dict[int, dict] = {}   # sample -> decoded measurement awaiting its θ
         self.theta_used: dict[int, float] = {}    # sample -> θ the filter reports for it
@@ -135,13 +139,48 @@ class MarginAdaptorNode(Node):
             self._finish(k)
 
     def _send(self, k: int, theta: float):
+        """Ask the filter for θ; sent once its parameter service is discovered (a request sent
+        before that would be lost), answered or timed out by `_check_pending`."""
         self.pending_set = (k, theta)
-        future = self.client.set_parameters([Parameter("theta", Parameter.Type.DOUBLE, theta)])
-        future.add_done_callback(self._on_set_done)
+        self.pending_future = None
+        self.pending_since = time.monotonic()
+        self._check_pending()
+
+    def _check_pending(self):
+        if self.pending_set is None:
+            return
+        if self.pending_future is None:
+            if not self.client.services_are_ready():
+                if time.monotonic() - self.pending_since > self.get_parameter("set_timeout_s").value:
+                    self._set_failed("filter parameter service not available")
+                return
+            theta = self.pending_set[1]
+            self.pending_future = self.client.set_parameters(
+                [Parameter("theta", Parameter.Type.DOUBLE, theta)])
+            self.pending_future.add_done_callback(self._on_set_done)
+        elif time.monotonic() - self.pending_since > self.get_parameter("set_timeout_s").value:
+            self.pending_future.cancel()
+            self._set_failed("set_parameters timed out")
+
+    def _set_failed(self, reason: str):
+        k, theta = self.pending_set
+        self.pending_set = self.pending_future = None
+        self._rejected(k, theta, reason)
+        self._finish(k)
+        self._process()
+
+    def _rejected(self, k: int, theta: float, reason: str):
+        self.rejections += 1
+        self.retry_at = k + self.backoff
+        self.backoff = min(self.backoff * 2, 64)
+        self.last_reason = f"filter rejected theta={theta}: {reason}"
+        self.get_logger().warn(self.last_reason + f"; retry at sample {self.retry_at}")
 
     def _on_set_done(self, future):
+        if self.pending_set is None or future is not self.pending_future:
+            return
         k, theta = self.pending_set
-        self.pending_set = None
+        self.pending_set = self.pending_future = None
         try:
             result = future.result().results[0]
             ok, reason = result.successful, result.reason
@@ -151,11 +190,7 @@ class MarginAdaptorNode(Node):
             self.backoff = 1
             self.in_force = theta
         else:
-            self.rejections += 1
-            self.retry_at = k + self.backoff
-            self.backoff = min(self.backoff * 2, 64)
-            self.last_reason = f"filter rejected theta={theta}: {reason}"
-            self.get_logger().warn(self.last_reason + f"; retry at sample {self.retry_at}")
+            self._rejected(k, theta, reason)
         self._finish(k)
         self._process()
 

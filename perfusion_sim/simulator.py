@@ -39,6 +39,9 @@ class UncertaintyConfig:
     disturbance_scale: float = 1.0
     # the measured q_glc is the realised uptake (perturbed term) rather than the nominal rate
     measured_rate_includes_noise: bool = True
+    # ... taken with the perturbation averaged over the 5-min sample (an in-line rate estimated from
+    # the concentration change over the sampling interval) instead of its value at the sampling instant
+    measured_rate_sample_average: bool = False
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "uncertainty") -> "UncertaintyConfig":
@@ -49,7 +52,7 @@ class UncertaintyConfig:
             raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)}")
         kw = {}
         for key, value in d.items():
-            if key == "measured_rate_includes_noise":
+            if key in ("measured_rate_includes_noise", "measured_rate_sample_average"):
                 if not isinstance(value, bool):
                     raise ConfigError(f"{where}.{key}: must be true or false, got {value!r}")
                 kw[key] = value
@@ -118,6 +121,7 @@ class PerfusionSimulator:
         self._next_fast = 0.0
         self._next_slow = 0.0
         self._m_last = np.ones(N_STATES)
+        self._m_avg = None
         self.disturbance_scale = u.disturbance_scale
 
     @staticmethod
@@ -167,10 +171,12 @@ class PerfusionSimulator:
         t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
         pts = self._breakpoints(t0, t1, delay)
         x = self.x
+        m_sum = np.zeros(N_STATES)
         for a, b in zip(pts[:-1], pts[1:]):
             if b - a < 1e-12:
                 continue
             m = self._multiplier(a)
+            m_sum += m * (b - a)
             u_seg = self.u_prev if a < t0 + delay - 1e-12 else u_eff
             dt_days = (b - a) / MINUTES_PER_DAY
             n = max(1, math.ceil(dt_days / self.max_step_days - 1e-9))
@@ -183,10 +189,13 @@ class PerfusionSimulator:
         self.k += 1
         self.t_min = t1
         self.u_prev = u_eff
+        self._m_avg = m_sum / SAMPLE_MINUTES
         return self._measure(u_eff, delay, nu_pg0)
 
     def _measure(self, u_eff: float, delay: float, nu_pg0: float) -> Measurement:
         m = self._multiplier(self.t_min)
+        if self.uncertainty.measured_rate_sample_average and self._m_avg is not None:
+            m = self._m_avg
         q_glc_real, mu, _ = self.model.rates_fn(self.x, m)
         q_nom = self.model.q_glc(self.x)
         q_meas = float(q_glc_real) if self.uncertainty.measured_rate_includes_noise else q_nom

@@ -50,14 +50,14 @@ def feasible_u0(model, x, u0, n, theta=THETA):
     return bool(np.all(rollout_q(model, x, [u0] + [1.0] * (n - 1)) <= Q_REF - theta + 1e-9))
 
 
-def closest_feasible_u0(model, x, u_d, n):
+def closest_feasible_u0(model, x, u_d, n, theta):
     """Bisection on u0 between u_d and 1 (q_glc falls with u, so the feasible u0 set is [u*, 1])."""
-    if feasible_u0(model, x, u_d, n):
+    if feasible_u0(model, x, u_d, n, theta):
         return u_d
     lo, hi = u_d, 1.0
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if feasible_u0(model, x, mid, n) else (mid, hi)
+        lo, hi = (lo, mid) if feasible_u0(model, x, mid, n, theta) else (mid, hi)
     return hi
 
 
@@ -105,10 +105,10 @@ def test_feasible_u_d_passes_unchanged(model, filt, plant_states):
     rng = np.random.default_rng(1)
     checked = 0
     for x in plant_states:
-        for u_d in rng.uniform(0, 1, 4):
-            if not feasible_u0(model, x, u_d, filt.N):
+        for u_d, theta in zip(rng.uniform(0, 1, 4), rng.uniform(-0.05, 0.03, 4)):
+            if not feasible_u0(model, x, u_d, filt.N, theta):
                 continue
-            r = filt.filter(x, u_d, THETA)
+            r = filt.filter(x, u_d, theta)
             assert abs(r.u_applied - u_d) < 1e-6 and not r.modified and r.certified
             assert r.max_slack == 0.0 and r.fallback == "none"
             checked += 1
@@ -119,11 +119,11 @@ def test_minimal_modification_matches_independent_bisection(model, filt, plant_s
     rng = np.random.default_rng(2)
     modified = 0
     for x in plant_states:
-        for u_d in rng.uniform(0, 1, 3):
-            if not feasible_u0(model, x, 1.0, filt.N):
+        for u_d, theta in zip(rng.uniform(0, 1, 2), rng.uniform(-0.05, 0.03, 2)):
+            if not feasible_u0(model, x, 1.0, filt.N, theta):
                 continue                      # uncurable: covered by the slack test
-            expect = closest_feasible_u0(model, x, u_d, filt.N)
-            r = filt.filter(x, u_d, THETA)
+            expect = closest_feasible_u0(model, x, u_d, filt.N, theta)
+            r = filt.filter(x, u_d, theta)
             assert r.certified and r.fallback == "none", r.failure
             assert abs(r.u_applied - expect) < 1e-4, (u_d, r.u_applied, expect)
             assert r.max_slack <= 1e-7

@@ -1,0 +1,102 @@
+"""Closed-loop timing of the predictive filter against a naive Opti + IPOPT baseline.
+
+Plant: PerfusionSimulator with the paper's uncertainties; controller: the P law with 5 %
+explorative noise; filter at θ = 0.026. The baseline rebuilds a CasADi Opti problem every sample
+(multiple shooting, same cost and constraints) and solves it with IPOPT from a cold start, on the
+first `--baseline-samples` states/u_d of the same run. Usage:
+    PYTHONPATH=. .venv/bin/python bench/filter_solve.py --json out.json [--samples 2000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import casadi as ca
+import numpy as np
+
+from controller_node.p_controller import PController, PControllerConfig
+from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
+from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+
+THETA = 0.026
+
+
+def closed_loop(model, horizon, samples, seed=0):
+    f = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e4))
+    sim = PerfusionSimulator(uncertainty=UncertaintyConfig(), seed=seed, u_initial=0.857, model=model)
+    ctrl = PController(PControllerConfig(exploration=0.05), seed=seed)
+    meas, recs, inputs = sim.measure(), [], []
+    for _ in range(samples):
+        u_d = ctrl.compute(meas.p_g0)
+        inputs.append((meas.x.copy(), u_d))
+        r = f.filter(meas.x, u_d, THETA)
+        recs.append(r)
+        meas = sim.step(r.u_applied)
+    return recs, inputs
+
+
+def baseline_solve(model, x, u_d, horizon, step):
+    """Naive: build Opti every sample, IPOPT, cold start; returns (u_0, wall ms incl. build)."""
+    t = time.perf_counter()
+    opti = ca.Opti()
+    U = opti.variable(horizon)
+    X = opti.variable(N_STATES, horizon + 1)
+    E = opti.variable(horizon)
+    opti.minimize((u_d - U[0]) ** 2 + 1e8 * ca.sum1(E))
+    opti.subject_to(X[:, 0] == x)
+    for i in range(horizon):
+        opti.subject_to(X[:, i + 1] == step(X[:, i], U[i], ca.DM.ones(N_STATES), 5 / MINUTES_PER_DAY))
+        opti.subject_to(model.rates_fn(X[:, i + 1], ca.DM.ones(N_STATES))[0] - 1.67 + THETA <= E[i])
+    opti.subject_to(opti.bounded(0, U, 1))
+    opti.subject_to(E >= 0)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+    try:
+        u0 = float(opti.solve().value(U[0]))
+    except RuntimeError:
+        u0 = float("nan")
+    return u0, (time.perf_counter() - t) * 1e3
+
+
+def stats(recs):
+    ms = np.array([r.total_ms for r in recs])
+    return {"samples": len(recs), "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "modified_fraction": float(np.mean([r.modified for r in recs])),
+            "bound_violations": int(sum(not 0.0 <= r.u_applied <= 1.0 for r in recs)),
+            "uncertified_passthroughs": int(sum((not r.certified) and r.u_applied == r.u_d for r in recs)),
+            "fallbacks": int(sum(r.fallback != "none" for r in recs)),
+            "solver_calls": int(sum(r.iterations > 0 for r in recs)),
+            "max_slack": float(max(r.max_slack for r in recs if r.certified))}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--baseline-samples", type=int, default=200)
+    ap.add_argument("--scaling-samples", type=int, default=300)
+    args = ap.parse_args()
+    model = ReactorModel()
+    recs, inputs = closed_loop(model, 3, args.samples)
+    out = stats(recs)
+    step = model.rk4_function(1)
+    base = [baseline_solve(model, x, u_d, 3, step) for x, u_d in inputs[:args.baseline_samples]]
+    base_ms = np.array([b[1] for b in base])
+    diff = [abs(b[0] - r.u_applied) for b, r in zip(base, recs) if np.isfinite(b[0]) and r.certified]
+    out.update({"baseline_samples": len(base), "baseline_median_ms": float(np.median(base_ms)),
+                "baseline_p99_ms": float(np.percentile(base_ms, 99)),
+                "baseline_max_abs_u_difference": float(max(diff)),
+                "speedup": float(np.median(base_ms) / out["median_ms"]), "scaling": []})
+    for n in (12, 48):
+        s = stats(closed_loop(model, n, args.scaling_samples)[0])
+        out["scaling"].append({"N": n, "samples": s["samples"], "median_ms": s["median_ms"],
+                               "p99_ms": s["p99_ms"], "max_ms": s["max_ms"], "fallbacks": s["fallbacks"]})
+    print(json.dumps(out, indent=2))
+    with open(args.json, "w") as fh:
+        json.dump(out, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()

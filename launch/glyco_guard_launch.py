@@ -1,0 +1,52 @@
+"""Launch the glyco_guard graph with a full ROS 2 install: `ros2 launch glyco_guard glyco_guard_launch.py`.
+
+Reads the same config as `glyco-guard run` (config/glyco_guard.yaml + config/<scenario>.yaml, merged
+the same way) and gives every node the merged parameters. Arguments: scenario (default paper),
+namespace (default perfusion), mode (lockstep | realtime), out (run folder for the bag and the
+adaptor state). The scenario executor and the start trigger are glyco-guard's: in lockstep, start
+the plant with `ros2 service call /perfusion/perfusion_sim/start std_srvs/srv/Trigger` and, for the
+scenario events, run `glyco-guard run` instead (it also shows progress and writes the report).
+"""
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from glyco_guard.config import load_config, scenario_file
+from glyco_guard.run_graph import node_params
+
+EXECUTABLES = {"perfusion_sim": "perfusion_sim", "controller": "controller",
+               "safety_filter": "safety_filter", "margin_adaptor": "margin_adaptor",
+               "audit_recorder": "audit_recorder"}
+
+
+def _nodes(context):
+    scenario = LaunchConfiguration("scenario").perform(context)
+    out = Path(LaunchConfiguration("out").perform(context))
+    out.mkdir(parents=True, exist_ok=True)
+    args = argparse.Namespace(mode=LaunchConfiguration("mode").perform(context), seed=None,
+                              samples=None, time_scale=1.0)
+    gen = node_params(load_config(scenario_file(scenario)), args, out)
+    params = Path(tempfile.mkdtemp()) / "params.yaml"
+    params.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
+    ns = LaunchConfiguration("namespace").perform(context)
+    return [Node(package="glyco_guard", executable=exe, name=name, namespace=ns,
+                 parameters=[str(params)], output="screen")
+            for name, exe in EXECUTABLES.items()
+            if gen["adaptor"] or name != "margin_adaptor"]
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("scenario", default_value="paper"),
+        DeclareLaunchArgument("namespace", default_value="perfusion"),
+        DeclareLaunchArgument("mode", default_value="lockstep"),
+        DeclareLaunchArgument("out", default_value="runs/launch"),
+        OpaqueFunction(function=_nodes),
+    ])

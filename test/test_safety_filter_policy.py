@@ -1,0 +1,111 @@
+"""Failure policy of the predictive filter, one test per line of the module docstring."""
+import math
+
+import numpy as np
+import pytest
+
+from perfusion_sim.reactor import ReactorModel
+from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+
+THETA = 0.026
+
+
+@pytest.fixture(scope="module")
+def model():
+    return ReactorModel()
+
+
+@pytest.fixture
+def filt(model):
+    return PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+
+
+@pytest.fixture(scope="module")
+def x_hot(model):
+    """A state where u_d = 0.2 must be modified (plan not constant, so plan steps are visible)."""
+    return model.steady_state(0.8)
+
+
+def ok(r):
+    return math.isfinite(r.u_applied) and 0.0 <= r.u_applied <= 1.0
+
+
+def test_failure_walks_the_last_plan_then_conservative_then_recovers(filt, x_hot):
+    good = filt.filter(x_hot, 0.2, -0.01)
+    assert good.certified and good.modified
+    plan = good.planned
+    seen = []
+    for _ in range(filt.N + 1):
+        filt.inject_fault(fail=True)
+        r = filt.filter(x_hot, 0.2, -0.01)
+        assert ok(r) and not r.certified and r.failure == "injected solver failure"
+        seen.append((r.fallback, r.u_applied))
+    assert seen[:filt.N - 1] == [("plan", plan[j]) for j in range(1, filt.N)]
+    assert seen[filt.N - 1:] == [("conservative", 1.0)] * 2
+    r = filt.filter(x_hot, 0.2, -0.01)          # no sticky failure: clean on the next sample
+    assert r.certified and r.fallback == "none" and r.u_applied == pytest.approx(good.u_applied, abs=1e-6)
+
+
+def test_fresh_filter_failure_uses_fallback_input(model, x_hot):
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6, fallback_input=0.9))
+    f.inject_fault(fail=True)
+    r = f.filter(x_hot, 0.2, THETA)
+    assert r.fallback == "conservative" and r.u_applied == 0.9 and r.modified
+
+
+def test_deadline_overrun_discards_answer_and_recovers(model, x_hot):
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=200.0))
+    good = f.filter(x_hot, 0.2, -0.01)
+    f.inject_fault(delay_ms=250.0)
+    r = f.filter(x_hot, 0.2, -0.01)
+    assert "deadline" in r.failure and r.fallback == "plan" and r.u_applied == good.planned[1]
+    assert r.total_ms > 200.0 and not r.certified
+    r = f.filter(x_hot, 0.2, -0.01)
+    assert r.certified and r.fallback == "none"
+
+
+def test_uncertified_u_d_never_passes(filt, x_hot):
+    """u_d = 0.2 is not certifiable at x_hot; on failure the output is a plan element or 1.0."""
+    filt.inject_fault(fail=True)
+    r = filt.filter(x_hot, 0.2, THETA)
+    assert r.u_applied != 0.2 and r.modified and r.fallback == "conservative"
+
+
+@pytest.mark.parametrize("x_bad,u_d,theta,flag", [
+    ("nan", 0.5, THETA, "x non-finite"),
+    ("short", 0.5, THETA, "x has 3 entries"),
+    ("ok", float("inf"), THETA, "u_d non-finite"),
+    ("ok", 1.5, THETA, "u_d 1.5 outside"),
+    ("ok", -0.1, THETA, "u_d -0.1 outside"),
+    ("ok", "abc", THETA, "u_d not numeric"),
+    ("ok", 0.5, float("nan"), "theta non-finite"),
+    ("ok", 0.5, 7.0, "outside [theta_min, theta_max]"),
+])
+def test_invalid_inputs_are_flagged_not_raised(filt, x_hot, x_bad, u_d, theta, flag):
+    x = {"ok": x_hot, "nan": np.r_[x_hot[:-1], np.nan], "short": x_hot[:3]}[x_bad]
+    good = filt.filter(x_hot, 0.2, -0.01)
+    r = filt.filter(x, u_d, theta)
+    assert ok(r) and not r.certified and r.failure == "invalid input"
+    assert any(flag in s for s in r.input_flags), r.input_flags
+    assert r.fallback == "plan" and r.u_applied == good.planned[1]
+    assert filt.filter(x_hot, 0.2, -0.01).certified
+
+
+def test_set_theta_rejects_with_value_named(filt):
+    with pytest.raises(ValueError, match="5.0"):
+        filt.set_theta(5.0)
+    with pytest.raises(ValueError, match="nan"):
+        filt.set_theta(float("nan"))
+    filt.set_theta(0.01)
+    assert filt.filter(np.ones(22) * 2, 0.5).theta == [0.01]
+    with pytest.raises(ValueError, match="theta_default"):
+        FilterConfig.from_dict({"theta_default": 2.0, "theta_max": 1.0})
+
+
+def test_record_is_auditable(filt, x_hot):
+    d = filt.filter(x_hot, 0.2, -0.01).as_dict()
+    for key in ("u_d", "u_applied", "delta_u", "modified", "max_slack", "predicted", "planned",
+                "solver_status", "iterations", "solve_ms", "fallback", "theta", "input_flags"):
+        assert key in d
+    assert d["delta_u"] == pytest.approx(d["u_applied"] - 0.2)
+    assert len(d["planned"]) == filt.N and len(d["predicted"]["q_glc_max"]) == filt.N
