@@ -211,11 +211,12 @@ class SafetyFilterNode(Node):
         if not fresh:
             self.counts["stale"] += 1
             self.last_event = f"sample {self.current['sample']}: u_desired stale -> fallback"
-        self._compute(fresh[-1] if fresh else math.nan)
+        self._compute(fresh[-1] if fresh else math.nan, stale=not fresh)
 
-    def _compute(self, u_d: float):
+    def _compute(self, u_d: float, stale: bool = False):
+        """Filter the current sample; `stale`: u_d is missing (NaN stands in), not a rejected input."""
         m, self.current = self.current, None
-        if not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
+        if not stale and not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
             self.counts["rejected_inputs"] += 1
             self.last_event = f"sample {m['sample']}: invalid u_desired {u_d!r} -> fallback"
         x = m["x"] if not m["invalid"] else np.full_like(m["x"], np.nan)
@@ -244,14 +245,17 @@ class SafetyFilterNode(Node):
             what = "u_desired" if not self.u_queue else "margin_adaptor status"
             self.last_event = f"sample {self.current['sample']}: no {what} for {timeout} s -> fallback"
             self.get_logger().warn(self.last_event)
-            self._compute(self.u_queue.popleft()[0] if self.u_queue else math.nan)
+            if self.u_queue:
+                self._compute(self.u_queue.popleft()[0])
+            else:
+                self._compute(math.nan, stale=True)
         elif not self.lockstep and self.last_measurement_time is not None and \
                 now - self.last_measurement_time > timeout:
             self.counts["stale"] += 1
             self.last_event = f"measurement stale for {timeout} s -> fallback"
             self.last_measurement_time = now
             self.current = {"sample": self.last_sample, "x": np.full(22, np.nan), "invalid": ["stale"]}
-            self._compute(math.nan)
+            self._compute(math.nan, stale=True)
 
     def _diagnostics(self):
         c = self.counts
