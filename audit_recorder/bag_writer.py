@@ -1,9 +1,24 @@
 """Crash-tolerant rosbag2 (MCAP storage) bag directory writer.
 
 Why not `rosbags.rosbag2.Writer`: it keeps a 1 MiB chunk in memory and writes `metadata.yaml` only on
-close, so a SIGKILL loses the whole run. Here every message is flushed and fsynced before the next one
-is accepted, and appended to the bag's hash chain (`hashchain.py`). After a crash, `recover.py`
+close, so a SIGKILL loses the whole run. Here every message is flushed to the kernel before the next
+one is accepted, and appended to the bag's hash chain (`hashchain.py`). After a crash, `recover.py`
 finalises what is on disk.
+
+Durability contract (`fsync_interval_s`, default 0.5 s):
+
+* Process crash (SIGKILL, segfault, OOM kill, an uncaught exception): at most the message being
+  written is lost. `write()` returns only after the message and its chain line have been handed to
+  the kernel (`flush()`); the page cache survives the death of the process, so `bag recover` finds
+  every message whose `write()` returned (and the one in flight if it got as far as the bag file).
+* OS crash, kernel panic, power loss: at most the messages of the last `fsync_interval_s` are lost.
+  Both files (segment first, then chain) are fsynced when a write finds that `fsync_interval_s` has
+  passed since the last fsync, and on `sync_if_due()` (the node calls it from a timer, so a quiet
+  topic does not leave its last message unsynced for long); always at segment rollover and close.
+  Beyond the last fsync either file may have lost a different tail, so `bag verify` after
+  `bag recover` can then report the newest records as removed or unattested: that tail is lost.
+* `fsync_interval_s=0` fsyncs both files on every message (the strictest contract, ~8 ms per message
+  on a VM disk: ~125 msg/s, too slow for a lockstep run). `fsync=False` never fsyncs (tests, benches).
 
 One chunk per message (`new_writer`): `use_chunking=False` would be the obvious choice, but an
 unchunked MCAP has no message index, and rosbags then refuses any file whose log times are not in
@@ -91,9 +106,11 @@ class _Topic:
 class BagWriter:
     """Append-only, crash-tolerant writer of one rosbag2 bag directory.
 
-    `write()` returns only after the message and its chain entry are on disk (flush + fsync), so a crash
-    loses at most the message being written. `close()` finalises the current segment and writes
-    `metadata.yaml`. Call `add_topic()` before the first `write()` on a topic.
+    `write()` returns only after the message and its chain entry are flushed to the kernel, so a process
+    crash loses at most the message being written; both files are fsynced every `fsync_interval_s`
+    (0 = after every message), at segment rollover and at close (see the module docstring for the
+    OS-crash contract). `close()` finalises the current segment and writes `metadata.yaml`. Call
+    `add_topic()` before the first `write()` on a topic.
 
     `segment_max_bytes` / `segment_max_seconds` (0 = no limit) start a new segment when either is reached.
     `hmac_key` switches the chain from plain SHA-256 to HMAC-SHA256 (see hashchain.py).
@@ -102,7 +119,8 @@ class BagWriter:
 
     def __init__(self, bag_dir: str | os.PathLike, *, segment_max_bytes: int = 0,
                  segment_max_seconds: float = 0.0, hmac_key: bytes | None = None,
-                 fsync: bool = True, fail_after: int | None = None) -> None:
+                 fsync: bool = True, fsync_interval_s: float = 0.5,
+                 fail_after: int | None = None) -> None:
         self.bag_dir = Path(bag_dir)
         if self.bag_dir.exists() and (segment_paths(self.bag_dir)
                                       or (self.bag_dir / "metadata.yaml").exists()):
@@ -110,14 +128,19 @@ class BagWriter:
         self.bag_dir.mkdir(parents=True, exist_ok=True)
         self.segment_max_bytes = segment_max_bytes
         self.segment_max_seconds = segment_max_seconds
+        if fsync_interval_s < 0:
+            raise ValueError(f"fsync_interval_s must be >= 0, not {fsync_interval_s}")
         self._fsync = fsync
+        self.fsync_interval_s = fsync_interval_s
+        self._last_fsync = time.monotonic()
         self._fail_after = fail_after
         self._topics: dict[str, _Topic] = {}
         self._segment_index = -1
         self._segment: _Segment | None = None
         self.message_count = 0
         self.bytes_written = 0
-        self.chain = ChainWriter(self.bag_dir, hmac_key=hmac_key, fsync=fsync)
+        self.chain = ChainWriter(self.bag_dir, hmac_key=hmac_key, fsync=fsync,
+                                 fsync_interval_s=fsync_interval_s)
         self._open_segment()
 
     # -- public API -------------------------------------------------------------------------------
@@ -139,8 +162,13 @@ class BagWriter:
             raise KeyError(f"{msgtype!r} is not a standard Jazzy message type")
         self._topics[topic] = _Topic(msgtype, list(offered_qos))
 
+    @property
+    def fsync_due(self) -> bool:
+        """True when the next write (or `sync_if_due`) must fsync both files."""
+        return self._fsync and time.monotonic() - self._last_fsync >= self.fsync_interval_s
+
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str:
-        """Write one CDR-serialised message durably; returns the new chain head digest (hex)."""
+        """Write one CDR-serialised message (flushed; fsynced when due); returns the new chain head."""
         if self._fail_after is not None and self.message_count >= self._fail_after:
             raise OSError(errno.EIO, f"injected write failure after {self._fail_after} messages",
                           str(self.segment_path))
@@ -151,13 +179,32 @@ class BagWriter:
         index = self.chain.count
         seg.writer.add_message(channel_id, log_time=log_time_ns, data=data,
                                publish_time=publish_time_ns, sequence=index % 2**32)
-        self._sync(seg)
+        due = self.fsync_due
+        self._sync(seg, fsync=due)  # the segment first: the chain never attests what is not on disk
         head = self.chain.append(topic=topic, data=data, log_time=log_time_ns,
-                                 publish_time=publish_time_ns, segment=seg.path.name)
+                                 publish_time=publish_time_ns, segment=seg.path.name, sync=due)
+        if due:
+            self._last_fsync = time.monotonic()
         self._topics[topic].count += 1
         self.message_count += 1
         self.bytes_written += len(data)
         return head
+
+    def sync_if_due(self) -> bool:
+        """fsync both files if `fsync_interval_s` has passed since the last fsync; True if it did.
+
+        For a periodic timer, so the OS-crash window stays bounded while no message arrives."""
+        if not self.fsync_due or self._segment is None:
+            return False
+        self.sync()
+        return True
+
+    def sync(self) -> None:
+        """fsync the current segment, then the chain, now (unless `fsync=False`)."""
+        if self._segment is not None:
+            self._sync(self._segment)
+        self.chain.sync()
+        self._last_fsync = time.monotonic()
 
     def close(self) -> str:
         """Finalise the current segment, write metadata.yaml; returns the chain head digest."""
@@ -199,6 +246,8 @@ class BagWriter:
         self._sync(seg)
         seg.file.close()
         self._segment = None
+        self.chain.sync()
+        self._last_fsync = time.monotonic()
 
     def _register(self, seg: _Segment, topic: str) -> int:
         info = self._topics.get(topic)
@@ -215,9 +264,9 @@ class BagWriter:
         seg.channels[topic] = channel_id
         return channel_id
 
-    def _sync(self, seg: _Segment) -> None:
+    def _sync(self, seg: _Segment, fsync: bool = True) -> None:
         seg.writer.flush()
-        if self._fsync:
+        if fsync and self._fsync:
             os.fsync(seg.file.fileno())
 
 

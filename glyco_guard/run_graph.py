@@ -121,6 +121,7 @@ def _supervisor_node(ctx, events, samples, adaptor, collect):
         def _on_filter(self, msg):
             v = {kv.key: kv.value for kv in msg.values}
             collect["filter"][int(v["sample"])] = v
+            collect["filter_wall"][int(v["sample"])] = time.monotonic()
 
         def _on_adaptor(self, msg):
             v = {kv.key: kv.value for kv in msg.values}
@@ -166,6 +167,7 @@ def _supervisor_node(ctx, events, samples, adaptor, collect):
 
         def _tick(self, k):
             self.pub_tick.publish(Int64(data=k))
+            collect["ticks"] += 1
             self.next_tick = k + 1
 
     return Supervisor()
@@ -188,6 +190,23 @@ def _wait_ready(node, executor, children, expect, timeout=90.0):
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 
+def _wait_recorder_drained(executor, collect, settle_s: float = 1.5, timeout_s: float = 15.0):
+    """Spin until the recorder's 'messages recorded' (1 Hz diagnostics) stops growing."""
+    def recorded():
+        for name, values in collect["diagnostics"].items():
+            if name.startswith("audit_recorder"):
+                return values.get("messages recorded")
+        return None
+    last, since, deadline = recorded(), time.monotonic(), time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+        now = recorded()
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since > settle_s:
+            return
+
+
 def _trigger_type():
     from std_srvs.srv import Trigger
     return Trigger
@@ -208,6 +227,9 @@ def run(args) -> int:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    if (out / "summary.json").exists() or (out / "bag").exists() or (out / "params.yaml").exists():
+        print(f"glyco-guard run: --out {out} already holds a run; choose a new folder", file=sys.stderr)
+        return 2
     (out / "logs").mkdir(parents=True, exist_ok=True)
     gen = node_params(cfg, args, out)
     params_path = out / "params.yaml"
@@ -222,8 +244,8 @@ def run(args) -> int:
     stop_windows = cfg["scenario"].get("stop_after_windows")
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
-    collect = {"measurement": {}, "filter": {}, "adaptor": {}, "diagnostics": {}, "events": [],
-               "errors": []}
+    collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
+               "events": [], "errors": [], "ticks": 0}
     t_wall = time.monotonic()
     exit_code, children = 0, {}
     with domain_coordinator.domain_id() as domain:
@@ -243,13 +265,16 @@ def run(args) -> int:
                 else:
                     argv = [sys.executable, "-m", MODULES[name]] + ros_args
                 children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")
-            expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + int("audit_recorder" in names),
-                      f"{NAMESPACE}/u_desired": 1 + int("audit_recorder" in names),
-                      f"{NAMESPACE}/u_applied": 1 + int("audit_recorder" in names),
-                      f"{NAMESPACE}/p_g0": 1 + int("audit_recorder" in names)}
+            rec = int("audit_recorder" in names)
+            sim_time_nodes = len([n for n in names if n != "perfusion_sim"])
+            expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
+                      f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
+                      f"{NAMESPACE}/p_g0": 1 + rec, f"{NAMESPACE}/q_glc": rec,
+                      f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
+                      "/diagnostics": 1 + rec, "/clock": sim_time_nodes + rec}
             if adaptor:
-                expect[f"{NAMESPACE}/safety_filter/status"] = 2 + int("audit_recorder" in names)
-                expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + int("audit_recorder" in names)
+                expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
+                expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             start_client = _wait_ready(node, executor, children, expect)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
@@ -281,9 +306,11 @@ def run(args) -> int:
         finally:
             for _ in range(20):               # let the last diagnostics arrive
                 executor.spin_once(timeout_sec=0.05)
-            stop_order = [n for n in names if n != "audit_recorder"] + \
-                         [n for n in names if n == "audit_recorder"]
-            results = {n: children[n].stop(timeout=10.0) for n in stop_order if n in children}
+            results = {n: children[n].stop(timeout=10.0) for n in names
+                       if n in children and n != "audit_recorder"}
+            if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
+                _wait_recorder_drained(executor, collect)
+                results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
@@ -293,6 +320,10 @@ def run(args) -> int:
         summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     _write_trajectory(out / "trajectory.csv", collect)
+    walls = [collect["filter_wall"][k] for k in sorted(collect["filter_wall"])]
+    (out / "sample_times.json").write_text(json.dumps(
+        {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
+         "t": walls}) + "\n")
     for err in collect["errors"]:
         print(f"glyco-guard run: {err}", file=sys.stderr)
     print(f"glyco-guard run: {summary['samples']} samples in {wall_s:.1f} s, "
@@ -359,6 +390,10 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
             "samples_per_s": round(len(tr["k"]) / wall_s, 2) if wall_s > 0 else None,
             "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
                        for e in events],
+            "ticks_published": collect["ticks"],
+            "measurements_received": len(collect["measurement"]),
+            "filter_statuses_received": len(collect["filter"]),
+            "adaptor_statuses_received": len(collect["adaptor"]),
             "nodes": per_node, "recorder": recorder,
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
 

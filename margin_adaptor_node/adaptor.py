@@ -13,8 +13,10 @@ Samples under a θ other than the requested one (the filter may reject or delay 
 settle samples after each change, and non-finite costs or θ never enter a mean; they are counted.
 
 With a state_path the complete state (learner, partial windows, baseline samples, counts, history) is
-written atomically after every sample, so a restarted adaptor continues mid-window with exactly the
-decisions the uninterrupted one would have made. A state file that is not ours is never overwritten.
+written atomically whenever a window closes, and every other sample is appended (flushed) to a
+journal beside it; a restarted adaptor loads the snapshot, replays the journal through the same state
+machine and continues mid-window with exactly the decisions the uninterrupted one would have made. A
+state file that is not ours is never overwritten.
 """
 from __future__ import annotations
 
@@ -203,6 +205,7 @@ class Adaptor:
     def __init__(self, config: AdaptorConfig | None = None, state_path: str | os.PathLike | None = None):
         self.config = config if config is not None else AdaptorConfig()
         self.state_path = Path(state_path) if state_path is not None else None
+        self._journal_file = None
         if self.state_path is not None and self.state_path.exists():
             payload = _read_state_file(self.state_path)
             if payload.get("config") != self.config.to_dict():
@@ -210,7 +213,12 @@ class Adaptor:
                                      "different configuration; it is left untouched - move it away to "
                                      "start fresh or use Adaptor.load() to resume with its own config")
             self._restore(payload)
+            self._replay_journal()
         else:
+            if self.state_path is not None and self.journal_path.exists():
+                raise StateFileError(f"margin adaptor journal {self.journal_path} exists without its "
+                                     f"state file {self.state_path}; it is left untouched - move it "
+                                     "away to start fresh")
             self._fresh()
             self._save()
 
@@ -294,6 +302,16 @@ class Adaptor:
 
     def tell(self, cost: float, theta_in_force):
         """Account one cost sample taken under theta_in_force; returns the new request if it changed."""
+        request, closed = self._account(cost, theta_in_force)
+        if self.state_path is not None:
+            if closed:
+                self._save()
+            else:
+                self._journal(cost, theta_in_force)
+        return request
+
+    def _account(self, cost, theta_in_force):
+        """The state machine proper: (new request or None, whether a window closed)."""
         self.counts["samples"] += 1
         try:
             ok_cost = math.isfinite(cost)
@@ -319,10 +337,58 @@ class Adaptor:
             needed = self.config.fdsa.n_eval if self.phase == "learning" else self.config.monitor.n_monitor
             if len(self.window) >= needed:
                 changed = self._close_window()
+                return (self.theta_request if changed else None), True
+        return None, False
+
+    # ----- persistence: snapshot at every window close, a journal line for every other sample
+    @property
+    def journal_path(self) -> Path:
+        return self.state_path.with_name(self.state_path.name + ".journal")
+
+    def _journal(self, cost, theta_in_force) -> None:
+        """Append this sample's inputs (flushed: a killed process loses at most the sample in
+        flight). An atomic snapshot per sample would cost ~3-12 ms on ext4 (rename over an existing
+        file forces a flush); the journal is replayed through the same state machine on resume."""
+        try:
+            theta = np.asarray(theta_in_force, float).ravel().tolist()
+        except (TypeError, ValueError):
+            theta = None
+        try:
+            c = float(cost)
+        except (TypeError, ValueError):
+            c = None
+        line = json.dumps({"n": self.counts["samples"], "cost": c, "theta": theta}, allow_nan=True)
+        if self._journal_file is None:
+            self._journal_file = open(self.journal_path, "a")
+        self._journal_file.write(line + "\n")
+        self._journal_file.flush()
+
+    def _replay_journal(self) -> None:
+        """Re-apply the samples journalled after the snapshot (a torn last line is the sample that
+        was in flight when the process died, and is dropped)."""
+        if not self.journal_path.exists():
+            return
+        lines = self.journal_path.read_text().split("\n")
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+                n, cost, theta = int(entry["n"]), entry["cost"], entry["theta"]
+            except (ValueError, KeyError, TypeError) as exc:
+                if i == len(lines) - 1:
+                    break                          # torn final line: the in-flight sample
+                raise StateFileError(f"margin adaptor journal {self.journal_path} line {i + 1} is "
+                                     f"corrupt ({exc}); it is left untouched") from exc
+            if n <= self.counts["samples"]:
+                continue                           # already in the snapshot
+            if n != self.counts["samples"] + 1:
+                raise StateFileError(f"margin adaptor journal {self.journal_path} line {i + 1}: sample "
+                                     f"{n} follows {self.counts['samples']}; it is left untouched")
+            _, closed = self._account(cost if cost is not None else float("nan"),
+                                      theta if theta is not None else float("nan"))
+            if closed:
                 self._save()
-                return self.theta_request if changed else None
-        self._save()
-        return None
 
     def _close_window(self) -> bool:
         window, self.window = self.window, []

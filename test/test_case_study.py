@@ -33,7 +33,7 @@ def test_short_run_summary_keys_and_report(tmp_path, scenario):
     loop, tr, wall = run_until_windows(cfg, 3)
     assert loop.adaptor.counts["windows"] >= 4 or len(tr["k"]) == 400
     s = paper.analyse(tmp_path, cfg, 3, tr, loop.adaptor.history, wall, "test", scenario=scenario,
-                      figures=True)
+                      figures=True, intro=False)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     for k in KEYS:
         assert k in s and k in on_disk
@@ -73,5 +73,5 @@ def test_feedback_only_same_realisation_as_filtered_run(tmp_path):
 
 def test_theta_sweep_quick(tmp_path):
     from glyco_guard.experiments.theta_sweep import sweep, sweep_config
-    r = sweep(sweep_config("paper"), np.array([0.0, 0.1]), [1], warmup=4, windows=1, n_win=8, jobs=1)
+    r = sweep(sweep_config("paper"), np.array([0.0, 0.1]), [1], warmup=4, windows=2, n_win=8, jobs=1)
     assert len(r["cost_mean"]) == 2 and r["theta_argmin"] in (0.0, 0.1)

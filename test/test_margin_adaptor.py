@@ -163,14 +163,35 @@ def test_resume_mid_window_makes_identical_decisions(tmp_path, config):
     assert resumed.history == json.loads(json.dumps(straight.history))
 
 
-def test_state_file_is_tagged_and_written_atomically(tmp_path):
+def test_state_file_is_tagged_and_samples_are_journalled(tmp_path):
     path = tmp_path / "state.json"
     a = Adaptor(AdaptorConfig(), path)
     a.tell(0.5, a.theta_request)
     payload = json.loads(path.read_text())
     assert payload["format"] == "glyco_guard.margin_adaptor.state" and payload["version"] == 1
-    assert payload["state"]["window"] == [0.5]
-    assert [p.name for p in tmp_path.iterdir()] == ["state.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["state.json", "state.json.journal"]
+    assert Adaptor(AdaptorConfig(), path).window == [0.5]          # snapshot + journal replay
+
+
+def test_window_close_writes_a_snapshot_and_a_torn_journal_line_is_the_in_flight_sample(tmp_path):
+    path = tmp_path / "state.json"
+    cfg = AdaptorConfig.from_dict({"fdsa": {"n_eval": 4}})
+    a = Adaptor(cfg, path)
+    for cost in (1.0, 2.0, 3.0, 4.0, 5.0):
+        a.tell(cost, a.theta_request)
+    snap = json.loads(path.read_text())["state"]
+    assert snap["counts"]["samples"] == 4 and snap["window"] == []   # written when the window closed
+    with open(a.journal_path, "a") as fh:                            # killed in the middle of a line
+        fh.write('{"n": 6, "cost": 6.')
+    b = Adaptor(cfg, path)
+    assert b.counts["samples"] == 5 and b.window == [5.0] and b.theta_request == a.theta_request
+
+
+def test_journal_without_state_file_is_not_silently_dropped(tmp_path):
+    path = tmp_path / "state.json"
+    (tmp_path / "state.json.journal").write_text('{"n": 1, "cost": 1.0, "theta": [0.016]}\n')
+    with pytest.raises(StateFileError, match="exists without its state file"):
+        Adaptor(AdaptorConfig(), path)
 
 
 @pytest.mark.parametrize("content, match", [

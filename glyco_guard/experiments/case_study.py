@@ -110,3 +110,32 @@ def mean_cost(cost, start: int = 0, stop: int | None = None) -> float:
 def recompute_cost(trajectory: dict, cc: CostConfig) -> np.ndarray:
     return np.asarray(violation_cost(np.asarray(trajectory["q_glc"], float),
                                      np.asarray(trajectory["p_g0"], float), cc), float)
+
+
+# ------------------------------------------------------------------------------------ calibration
+def _intro_costs(job):
+    cfg, seed, samples, knobs = job
+    c = copy.deepcopy(cfg)
+    for k, v in knobs.items():
+        c = set_path(c, k, v)
+    fb = run_fixed(c, seed, samples, use_filter=False)["cost"]
+    f0 = run_fixed(c, seed, samples, use_filter=True, theta=0.0)["cost"]
+    return float(np.mean(fb)), float(np.mean(f0))
+
+
+def calibrate(base_cfg: dict, grid: dict, seed: int = 1, samples: int = 1152, jobs: int = 2,
+              targets=(1.43, 1.06)) -> list[dict]:
+    """Fig. 1's feedback-only and filter-at-θ=0 costs on one seed for every point of a knob grid
+    (dotted path -> values); rows sorted by the relative fit residual sqrt(mean(((J - J_paper)/J_paper)^2))."""
+    from concurrent.futures import ProcessPoolExecutor
+    from itertools import product
+    keys = list(grid)
+    points = [dict(zip(keys, vals)) for vals in product(*(grid[k] for k in keys))]
+    work = [(base_cfg, seed, samples, p) for p in points]
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        res = list(ex.map(_intro_costs, work))
+    rows = []
+    for p, (fb, f0) in zip(points, res):
+        resid = float(np.sqrt(((fb - targets[0]) / targets[0]) ** 2 / 2 + ((f0 - targets[1]) / targets[1]) ** 2 / 2))
+        rows.append({**p, "cost_feedback_only": fb, "cost_theta_0": f0, "residual_rel_rms": resid})
+    return sorted(rows, key=lambda r: r["residual_rel_rms"])

@@ -29,6 +29,10 @@ from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, pl
                                             save_figure, write_report, write_summary)
 
 SCENARIO = "paper"
+SUMMARY_KEYS = ("seed", "theta_star", "iterations_to_converge", "cost_feedback_only",
+                "cost_filter_theta_star", "cost_reduction_pct", "monitor_alarms_before_change",
+                "detection_windows_after_change", "theta_star_relearned", "cost_relearned", "samples",
+                "wall_s", "calibration", "converged", "intro")
 
 
 def add_arguments(parser) -> None:
@@ -74,7 +78,7 @@ def _idx_windows(ws, n_mon):
 # ---------------------------------------------------------------------------------------- analysis
 def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: dict, wall_s: float,
             source: str, scenario: str | None = None, sweep: dict | None = None,
-            figures: bool = True) -> dict:
+            figures: bool = True, intro: bool = True) -> dict:
     """Summary, figures and report of a case-study run (see the module docstring)."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -169,6 +173,15 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
             summary["sweep_cost_at_theta_star"] = float(np.interp(summary["theta_star"], grid, costs))
             summary["theta_star_within_10pct_of_sweep_min"] = bool(
                 summary["sweep_cost_at_theta_star"] <= 1.1 * sweep["cost_min"])
+    if intro:
+        # Fig. 1 on the same seed and uncertainty (config/intro.yaml's length), for the report table
+        from glyco_guard.config import load_params_file, scenario_file
+        from glyco_guard.experiments.intro import costs_of, simulate
+        n_intro = int(load_params_file(scenario_file("intro"))["scenario"].get("samples", 1152))
+        ic = costs_of(simulate(cfg, seed, n_intro, jobs=2))
+        summary["intro"] = {"samples": n_intro, **ic,
+                            "ranking_feedback_gt_theta01_gt_theta0":
+                                ic["cost_feedback_only"] > ic["cost_theta_0p1"] > ic["cost_theta_0"]}
     if figures:
         _figures(out, tr, cost, fb, cost_fb, adaptor_history, seg, idx_star, change_idx, rho, cc, sweep)
     summary["analysis_s"] = round(time.perf_counter() - t0, 2)
@@ -323,10 +336,7 @@ def report_rows(s: dict, intro: dict | None = None) -> list[str]:
 
 
 def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
-    intro = None
-    p = out / "intro_summary.json"
-    if p.is_file():
-        intro = json.loads(p.read_text())
+    intro = s.get("intro")
     cal = s["calibration"]
     lines = [
         f"Source: {s['source']}. Scenario `{scenario}`, seed {s['seed']}, {s['samples']} samples, "
@@ -342,8 +352,9 @@ def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
         f"({s['cost_samples_theta_star']} samples, all at θ*); cost_feedback_only = the feedback "
         "controller alone (same seed, same plant and exploration draws, disturbance change at the same "
         "sample) over exactly those samples; cost_relearned = baseline + monitor windows of the "
-        "re-learned episode. The Fig. 1 rows come from `glyco-guard experiment intro` (if its "
-        "summary was copied here as intro_summary.json) on the same seed.", "",
+        "re-learned episode. The Fig. 1 rows are three fixed-θ runs (feedback only, θ = 0, θ = 0.1) "
+        "of config/intro.yaml's length on the same seed and uncertainty (= `glyco-guard experiment "
+        "intro --scenario <this scenario> --seed <seed>`).", "",
         f"Re-learning: {s['relearn_iterations']} iterations, converged {s['relearn_converged']}; "
         f"feedback only over the re-learned samples: {_f(s['cost_feedback_only_relearned'])}.",
         f"Whole-run mean cost: filter {s['mean_cost_whole_run']['filter']:.3f}, feedback only "

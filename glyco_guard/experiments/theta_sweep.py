@@ -43,7 +43,9 @@ def sweep(cfg: dict, thetas, seeds, warmup: int, windows: int, n_win: int = 48, 
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             res = list(ex.map(_one, work, chunksize=1))
     per = np.array(res).reshape(len(thetas), len(seeds) * windows)
-    mean, sem = per.mean(axis=1), per.std(axis=1, ddof=1) / np.sqrt(per.shape[1])
+    mean = per.mean(axis=1)
+    sem = (per.std(axis=1, ddof=1) / np.sqrt(per.shape[1]) if per.shape[1] > 1
+           else np.zeros(len(thetas)))
     i = int(np.argmin(mean))
     basin = [float(t) for t, m in zip(thetas, mean) if m <= mean[i] + 2 * sem[i]]
     return {"theta_grid": [float(t) for t in thetas], "cost_mean": mean.tolist(), "cost_sem": sem.tolist(),

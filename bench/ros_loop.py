@@ -1,0 +1,86 @@
+"""ROS 2 lockstep loop benchmark: samples/s, ROS overhead per sample, peak RSS per node.
+
+Runs `glyco-guard run --scenario smoke` (every node its own process, real DDS on localhost, no
+recorder) and, in the same run, the in-process loop of the same configuration and seed, timing every
+sample of both. Overhead per sample = ROS wall time of sample k (steady-clock arrival of the filter's
+status at the supervisor, differenced) minus the in-process time of sample k. Targets: median
+overhead <= 10 ms, >= 30 samples/s, every node <= 300 MB.
+
+    .venv/bin/python bench/ros_loop.py [--samples 500] [--json FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from glyco_guard.config import load_config, scenario_file  # noqa: E402
+from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
+
+
+def ros_run(samples: int, out: Path, record: bool) -> tuple[dict, np.ndarray]:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
+           str(samples), "--out", str(out), "--quiet"] + ([] if record else ["--no-record"])
+    subprocess.run(cmd, check=True, cwd=REPO, env=env, stdout=subprocess.DEVNULL)
+    summary = json.loads((out / "summary.json").read_text())
+    t = np.array(json.loads((out / "sample_times.json").read_text())["t"])
+    return summary, np.diff(t) * 1e3
+
+
+def inprocess_times(samples: int) -> np.ndarray:
+    cfg = load_config(scenario_file("smoke"))
+    loop = build_loop(cfg, int(cfg["**"].get("seed", 0)) if "**" in cfg else 0)
+    times = []
+    for _ in range(samples):
+        t0 = time.perf_counter()
+        loop.step()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return np.array(times)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=500)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        summary, ros_ms = ros_run(args.samples, Path(tmp) / "ros", record=False)
+    inproc_ms = inprocess_times(args.samples)
+    n = min(len(ros_ms), len(inproc_ms) - 1)
+    overhead = ros_ms[:n] - inproc_ms[1:n + 1]      # ros_ms[i] is the time of sample i+1
+    result = {
+        "samples": summary["samples"],
+        "samples_per_s": round(1e3 / float(np.mean(ros_ms)), 1),
+        "ros_ms_per_sample_median": round(float(np.median(ros_ms)), 3),
+        "ros_ms_per_sample_p95": round(float(np.percentile(ros_ms, 95)), 3),
+        "inprocess_ms_per_sample_median": round(float(np.median(inproc_ms)), 3),
+        "inprocess_ms_per_sample_p95": round(float(np.percentile(inproc_ms, 95)), 3),
+        "overhead_ms_median": round(float(np.median(overhead)), 3),
+        "overhead_ms_p95": round(float(np.percentile(overhead, 95)), 3),
+        "peak_rss_mb": summary["peak_rss_mb"],
+        "missed_steps": summary["missed_steps"],
+        "targets": {"overhead_ms_median": "<= 10", "samples_per_s": ">= 30", "peak_rss_mb": "<= 300"},
+    }
+    result["meets_targets"] = bool(result["overhead_ms_median"] <= 10 and result["samples_per_s"] >= 30
+                                   and all(v is not None and v <= 300
+                                           for v in result["peak_rss_mb"].values()))
+    for key, value in result.items():
+        print(f"{key:32s} {value}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
