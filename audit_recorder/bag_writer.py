@@ -11,10 +11,12 @@ Durability contract (`fsync_interval_s`, default 0.5 s):
   written is lost. `write()` returns only after the message and its chain line have been handed to
   the kernel (`flush()`); the page cache survives the death of the process, so `bag recover` finds
   every message whose `write()` returned (and the one in flight if it got as far as the bag file).
-* OS crash, kernel panic, power loss: at most the messages of the last `fsync_interval_s` are lost.
-  Both files (segment first, then chain) are fsynced when a write finds that `fsync_interval_s` has
-  passed since the last fsync, and on `sync_if_due()` (the node calls it from a timer, so a quiet
-  topic does not leave its last message unsynced for long); always at segment rollover and close.
+* OS crash, kernel panic, power loss: at most the messages of the last `fsync_interval_s` are lost
+  (strictly: those since the last fsync, which is never older than `fsync_interval_s` plus the
+  period of the node's sync timer, `fsync_interval_s / 4`). Both files (segment first, then chain)
+  are fsynced when a write finds that `fsync_interval_s` has passed since the last fsync, and on
+  `sync_if_due()`, which the node calls from that timer so a message followed by silence does not
+  stay unsynced; always at segment rollover and at close.
   Beyond the last fsync either file may have lost a different tail, so `bag verify` after
   `bag recover` can then report the newest records as removed or unattested: that tail is lost.
 * `fsync_interval_s=0` fsyncs both files on every message (the strictest contract, ~8 ms per message
@@ -133,6 +135,7 @@ class BagWriter:
         self._fsync = fsync
         self.fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
+        self._dirty = False  # written since the last fsync
         self._fail_after = fail_after
         self._topics: dict[str, _Topic] = {}
         self._segment_index = -1
@@ -180,11 +183,13 @@ class BagWriter:
         seg.writer.add_message(channel_id, log_time=log_time_ns, data=data,
                                publish_time=publish_time_ns, sequence=index % 2**32)
         due = self.fsync_due
-        self._sync(seg, fsync=due)  # the segment first: the chain never attests what is not on disk
+        self._sync(seg, fsync=due)  # segment first: the chain is never ahead of the bag
         head = self.chain.append(topic=topic, data=data, log_time=log_time_ns,
                                  publish_time=publish_time_ns, segment=seg.path.name, sync=due)
         if due:
-            self._last_fsync = time.monotonic()
+            self._last_fsync, self._dirty = time.monotonic(), False
+        else:
+            self._dirty = True
         self._topics[topic].count += 1
         self.message_count += 1
         self.bytes_written += len(data)
@@ -194,7 +199,7 @@ class BagWriter:
         """fsync both files if `fsync_interval_s` has passed since the last fsync; True if it did.
 
         For a periodic timer, so the OS-crash window stays bounded while no message arrives."""
-        if not self.fsync_due or self._segment is None:
+        if not (self._dirty and self.fsync_due) or self._segment is None:
             return False
         self.sync()
         return True
@@ -204,7 +209,7 @@ class BagWriter:
         if self._segment is not None:
             self._sync(self._segment)
         self.chain.sync()
-        self._last_fsync = time.monotonic()
+        self._last_fsync, self._dirty = time.monotonic(), False
 
     def close(self) -> str:
         """Finalise the current segment, write metadata.yaml; returns the chain head digest."""
@@ -247,7 +252,7 @@ class BagWriter:
         seg.file.close()
         self._segment = None
         self.chain.sync()
-        self._last_fsync = time.monotonic()
+        self._last_fsync, self._dirty = time.monotonic(), False
 
     def _register(self, seg: _Segment, topic: str) -> int:
         info = self._topics.get(topic)

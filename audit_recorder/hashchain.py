@@ -7,7 +7,8 @@ For record i (0, 1, … in write order across all segments)::
 
 H is SHA-256, or HMAC-SHA256 with a secret key when one is configured. The chain lives next to the
 segments in `<bag>/audit_chain.jsonl`: a header line, then one JSON line per record, appended and
-fsynced right after the MCAP record, so after a crash it is at most one record behind the bag.
+flushed right after the MCAP record, so after a process crash it is at most one record behind the bag
+(fsynced every `fsync_interval_s`; see bag_writer.py for the OS-crash contract).
 
 What `verify()` proves, and what it does not (the attack model):
 
@@ -54,39 +55,63 @@ def record_digest(prev_hex: str, index: int, topic: str, log_time: int, publish_
 
 
 class ChainWriter:
-    """Appends chain entries to `<bag>/audit_chain.jsonl`, flushed (and fsynced) per record."""
+    """Appends chain entries to `<bag>/audit_chain.jsonl`, flushed per record.
 
-    def __init__(self, bag_dir: Path, hmac_key: bytes | None = None, fsync: bool = True) -> None:
+    fsynced when an append finds `fsync_interval_s` passed since the last fsync (0 = every record),
+    on `sync()` and at `close()`; never with `fsync=False`. The header line is fsynced at once.
+    """
+
+    def __init__(self, bag_dir: Path, hmac_key: bytes | None = None, fsync: bool = True,
+                 fsync_interval_s: float = 0.5) -> None:
+        if fsync_interval_s < 0:
+            raise ValueError(f"fsync_interval_s must be >= 0, not {fsync_interval_s}")
         self.path = Path(bag_dir) / CHAIN_FILE
         self._key = hmac_key
         self._fsync = fsync
+        self.fsync_interval_s = fsync_interval_s
+        self._last_fsync = time.monotonic()
         self._file = open(self.path, "x", encoding="utf8")
         genesis = secrets.token_hex(32)
         self._append({"format": FORMAT, "algorithm": "hmac-sha256" if hmac_key else "sha256",
-                      "genesis": genesis, "created_ns": time.time_ns()})
+                      "genesis": genesis, "created_ns": time.time_ns()}, sync=True)
         self.head = genesis
         self.count = 0
 
     def append(self, *, topic: str, data: bytes, log_time: int, publish_time: int,
-               segment: str) -> str:
-        """Chain one message; returns the new head."""
+               segment: str, sync: bool | None = None) -> str:
+        """Chain one message; returns the new head.
+
+        `sync`: None = fsync if the interval is due, True = fsync now, False = flush only (the
+        caller, e.g. BagWriter, keeps the schedule)."""
         data_sha = hashlib.sha256(data).hexdigest()
         digest = record_digest(self.head, self.count, topic, log_time, publish_time, data_sha,
                                self._key)
         self._append({"i": self.count, "segment": segment, "topic": topic, "log_time": log_time,
-                      "publish_time": publish_time, "data_sha256": data_sha, "digest": digest})
+                      "publish_time": publish_time, "data_sha256": data_sha, "digest": digest},
+                     sync=sync)
         self.head = digest
         self.count += 1
         return digest
 
-    def close(self) -> None:
-        self._file.close()
+    def sync(self) -> None:
+        """fsync the chain file now (unless `fsync=False`)."""
+        if self._fsync and not self._file.closed:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        self._last_fsync = time.monotonic()
 
-    def _append(self, entry: dict) -> None:
+    def close(self) -> None:
+        if not self._file.closed:
+            self.sync()
+            self._file.close()
+
+    def _append(self, entry: dict, sync: bool | None) -> None:
         self._file.write(json.dumps(entry, separators=(",", ":")) + "\n")
         self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        if sync is None:
+            sync = time.monotonic() - self._last_fsync >= self.fsync_interval_s
+        if sync:
+            self.sync()
 
 
 @dataclass(frozen=True)
