@@ -12,6 +12,20 @@ Parameters:
   namespace_only (bool)            when discovering: only topics under the node's namespace, plus
                                    /parameter_events, /diagnostics and /clock.
   hmac_key_file (string, read-only) key for an HMAC-SHA256 chain (see hashchain.py); empty = SHA-256.
+  fsync_interval_s (double, read-only) fsync bag and chain at most this long apart (default 0.5;
+                                   0 = after every message). Every message is flushed to the kernel
+                                   anyway, so a killed recorder loses at most the message in flight;
+                                   the interval bounds what an OS crash / power loss can take (see
+                                   bag_writer.py).
+  queue_depth (int, read-only)     reader history depth of every subscription (at least this, and at
+                                   least the publisher's; default 1000): a short stall of the recorder
+                                   (disk, GC, rotation) queues messages instead of overwriting them.
+                                   Reliability and durability are copied from the publishers.
+
+Stopping: SIGINT or SIGTERM sets a flag (the node installs its own handlers instead of rclpy's, which
+would shut the context down before the queues could be read); the main loop then takes what DDS has
+already delivered (bounded: until a few idle polls in a row, at most DRAIN_MAX_S), closes the bag and
+shuts down. A second signal skips the drain.
 
 Fault injection for tests: env GLYCO_GUARD_RECORDER_FAIL_AFTER=N makes the writer fail after N messages.
 A write error does not stop the node: it stops writing, counts what it drops and reports ERROR on
@@ -21,7 +35,9 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
+import time
 from datetime import datetime, timezone
 from functools import partial
 
@@ -29,11 +45,11 @@ import rclpy
 from rcl_interfaces.msg import IntegerRange, FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Infinite
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_parameter_events)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 
@@ -44,6 +60,8 @@ from .bag_writer import TYPESTORE, BagWriter
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
 GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
+DRAIN_MAX_S = 2.0          # bound on the drain at a clean stop
+DRAIN_IDLE_POLLS = 5       # ... which ends after this many polls in a row took no message
 
 
 class RecorderStartError(RuntimeError):
@@ -64,12 +82,19 @@ def to_bag_qos(p: QoSProfile) -> Qos:
                p.avoid_ros_namespace_conventions)
 
 
-def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
-    """Match all publishers: reliable/transient_local only if every publisher offers it."""
+def subscription_qos(offered: list[QoSProfile], depth: int = 1000) -> QoSProfile:
+    """Match all publishers: reliable/transient_local only if every publisher offers it.
+
+    The history is KEEP_LAST with at least `depth` (and at least every publisher's depth), never the
+    publisher's depth alone: a latched depth-1 topic would otherwise overwrite every sample the recorder
+    has not taken yet. Not KEEP_ALL: a full reliable KEEP_ALL reader would block the publishers, and
+    the recorder must never slow the loop it records."""
     reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
-        depth=100,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max([depth] + [p.depth for p in offered
+                             if p.history == HistoryPolicy.KEEP_LAST and 0 < p.depth < 2**31]),
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -100,11 +125,18 @@ class AuditRecorder(Node):
             description="discover only the node's namespace (+ /parameter_events, /diagnostics, /clock)"))
         key_file = self.declare_parameter("hmac_key_file", "", ParameterDescriptor(
             description="HMAC key for the hash chain (empty = plain SHA-256)", read_only=True)).value
+        fsync_interval = self.declare_parameter("fsync_interval_s", 0.5, ParameterDescriptor(
+            description="fsync bag + chain at most this many seconds apart (0 = every message)",
+            read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])).value
+        self.queue_depth = self.declare_parameter("queue_depth", 1000, ParameterDescriptor(
+            description="reader history depth of every subscription (at least)", read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])).value
         fail_after = os.environ.get(FAIL_AFTER_ENV)
         try:
             key = open(key_file, "rb").read().strip() if key_file else None
             self.writer = BagWriter(out, segment_max_bytes=max_bytes, segment_max_seconds=max_seconds,
-                                    hmac_key=key,
+                                    hmac_key=key, fsync_interval_s=fsync_interval,
                                     fail_after=int(fail_after) if fail_after else None)
         except OSError as exc:
             raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
@@ -113,10 +145,13 @@ class AuditRecorder(Node):
         self._unrecordable: set[str] = set()
         self._error = ""
         self._dropped = 0
+        self.messages_taken = 0  # callbacks run (recorded or dropped): the drain's progress measure
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps running when /clock stops
         self.create_timer(1.0, self._discover, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        if fsync_interval > 0:  # bound the OS-crash window while no message comes in
+            self.create_timer(max(fsync_interval / 4, 0.01), self._sync_if_due, clock=steady)
         self.get_logger().info(f"recording to {self.writer.bag_dir.resolve()}")
         self._discover()
 
@@ -147,14 +182,14 @@ class AuditRecorder(Node):
                                         "standard Jazzy message type")
                 continue
             offered = [p.qos_profile for p in publishers]
-            qos = (qos_profile_parameter_events if topic == "/parameter_events"
-                   else subscription_qos(offered))
+            qos = subscription_qos(offered, self.queue_depth)
             self.writer.add_topic(topic, msgtype, [to_bag_qos(p) for p in offered])
             self._subscriptions_by_topic[topic] = self.create_subscription(
                 _message_class(msgtype), topic, partial(self._on_message, topic), qos, raw=True)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        self.messages_taken += 1
         if self._error:
             self._dropped += 1
             return
@@ -164,6 +199,15 @@ class AuditRecorder(Node):
             self._error = f"{type(exc).__name__}: {exc}"
             self._dropped += 1
             self.get_logger().error(f"recording stopped, write failed: {self._error}")
+
+    def _sync_if_due(self) -> None:
+        if self._error:
+            return
+        try:
+            self.writer.sync_if_due()
+        except OSError as exc:
+            self._error = f"{type(exc).__name__}: fsync failed: {exc}"
+            self.get_logger().error(f"recording stopped, {self._error}")
 
     def _on_parameters_set(self, params: list[Parameter]) -> None:
         for p in params:
@@ -206,12 +250,55 @@ class AuditRecorder(Node):
               f"messages; chain head {head}", flush=True)
 
 
+class _StopRequest:
+    """SIGINT/SIGTERM -> a flag the main loop polls (count > 1: stop without draining)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._previous = {}
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, frame) -> None:  # noqa: ARG002 - signal.signal signature
+        self.count += 1
+
+
+def drain(executor, node: AuditRecorder, max_s: float = DRAIN_MAX_S,
+          idle_polls: int = DRAIN_IDLE_POLLS, stop: _StopRequest | None = None) -> int:
+    """Take what DDS has already delivered: spin_once(0) until `idle_polls` polls in a row took no
+    message (timers may run in between), at most `max_s`; returns the messages taken."""
+    start, idle = node.messages_taken, 0
+    deadline = time.monotonic() + max_s
+    while idle < idle_polls and time.monotonic() < deadline and (stop is None or stop.count < 2):
+        before = node.messages_taken
+        executor.spin_once(timeout_sec=0.0)
+        idle = idle + 1 if node.messages_taken == before else 0
+    return node.messages_taken - start
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
+    # rclpy's own handlers would shut the context down at SIGINT/SIGTERM, and a shut-down context
+    # cannot be spun to take what is still queued: handle both signals here instead.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopRequest()
+    stop.install()
+    if os.environ.get("GG_NICE"):
+        os.nice(int(os.environ["GG_NICE"]))
+    node = executor = None
     try:
         node = AuditRecorder()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.count:
+            executor.spin_once(timeout_sec=0.1)  # returns at least every 0.1 s to see the flag
+        taken = drain(executor, node, stop=stop)
+        print(f"audit_recorder: stop requested; drained {taken} queued message(s)", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RecorderStartError as exc:
@@ -220,8 +307,11 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             node.close()
+            if executor is not None:
+                executor.shutdown(timeout_sec=0)
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return 0
 
 

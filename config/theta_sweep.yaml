@@ -4,6 +4,6 @@ scenario:
     sweep:
       points: 16                  # θ values over [0, theta_max]
       theta_max: 0.1
-      seeds: 4                    # runs per θ (seeds 100*seed + 0..3)
-      windows: 6                  # 48-sample windows per run after the warm-up -> 24 per θ
-      warmup: 96
+      seeds: 3                    # runs per θ (seeds 100*seed + 0..2)
+      windows: 7                  # 48-sample windows per run after the warm-up -> 21 per θ
+      warmup: 48

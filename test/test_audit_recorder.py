@@ -129,3 +129,47 @@ def test_sigterm_closes_the_bag(tmp_path):
     with AnyReader([bag], default_typestore=TYPESTORE) as reader:
         assert reader.message_count >= 2
     assert hashchain.verify(bag).ok
+
+
+def test_sigint_takes_what_is_queued_before_closing(tmp_path):
+    """A burst on a latched depth-1 topic, then SIGINT at once: nothing is overwritten or left behind.
+
+    The recorder fsyncs every message here (fsync_interval_s 0: a few ms each), so when the signal
+    comes most of the burst is still in its reader queue: a reader depth copied from the publisher (1)
+    would keep only the newest sample, and a stop without a drain would drop the queue.
+    """
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from ros_fixtures import ros_context
+
+    bag, n = tmp_path / "bag", 100
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with domain() as did, ros_context(did) as (ctx, executor):
+        node = Node("burst", namespace="/plant1", context=ctx)
+        executor.add_node(node)
+        pub = node.create_publisher(Float64, "burst", latched)
+        rec = start_recorder(did, tmp_path, "-r", "__ns:=/plant1", "-p", f"output_dir:={bag}",
+                             "-p", "fsync_interval_s:=0.0")
+        try:
+            assert wait_until(lambda: pub.get_subscription_count() > 0, 60, spin=executor), \
+                rec.log_text()
+            assert wait_until(lambda: "recording /plant1/burst" in rec.log_text(), 60), rec.log_text()
+            for i in range(n):
+                pub.publish(Float64(data=float(i)))
+            assert pub.wait_for_all_acked()  # in the recorder's reader queue, not only sent
+            rec.send_signal(signal.SIGINT)
+            returncode = rec.wait(60)
+        finally:
+            result = rec.stop()
+            node.destroy_node()
+    log = rec.log_text()
+    assert returncode == 0 and result.signal is None, log  # it stopped by itself on the one SIGINT
+    assert "stop requested; drained" in log, log
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        values = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+                  if c.topic == "/plant1/burst"]
+    assert values == [float(i) for i in range(n)], log[-2000:]
+    assert hashchain.verify(bag).ok

@@ -100,3 +100,48 @@ def test_recover_handles_a_truncated_last_record(tmp_path):
     result = hashchain.verify(bag)
     assert result.ok and result.records == 20, result.message
     assert hashchain.read_chain(bag)[1][-1]["recovered"] is True
+
+
+def _count_fsyncs(monkeypatch):
+    """Patch os.fsync to record which file (by name) each call synced."""
+    import os
+    real, synced = os.fsync, []
+
+    def counting(fd):
+        synced.append(os.path.basename(os.readlink(f"/proc/self/fd/{fd}")))
+        real(fd)
+    monkeypatch.setattr(os, "fsync", counting)
+    return synced
+
+
+def test_fsync_schedule(tmp_path, monkeypatch):
+    """interval 0: both files per message; a long interval: none per message, but at rollover
+    (old segment + chain) and at close, so only an OS crash can cost (at most) an interval."""
+    synced = _count_fsyncs(monkeypatch)
+    strict = BagWriter(tmp_path / "strict", fsync_interval_s=0)
+    strict.add_topic("/y", "std_msgs/msg/Float64")
+    synced.clear()
+    for i in range(5):
+        strict.write("/y", _float64(float(i)), 1000 + i, 900 + i)
+    assert synced == ["strict_0.mcap", hashchain.CHAIN_FILE] * 5
+    strict.close()
+
+    lazy = BagWriter(tmp_path / "lazy", fsync_interval_s=3600, segment_max_bytes=1200)
+    lazy.add_topic("/y", "std_msgs/msg/Float64")
+    synced.clear()
+    i = 0
+    while len(segment_paths(tmp_path / "lazy")) < 2:
+        lazy.write("/y", _float64(float(i)), 1000 + i, 900 + i)
+        i += 1
+    # the write that rolled over: old segment finalised and synced, chain synced, new one created
+    assert synced[:2] == ["lazy_0.mcap", hashchain.CHAIN_FILE] and "lazy_1.mcap" in synced
+    synced.clear()
+    lazy.write("/y", _float64(-1.0), 5000, 4900)
+    assert synced == [] and not lazy.sync_if_due()
+    lazy.fsync_interval_s = 0  # "due" now: the node's timer would sync both files
+    assert lazy.sync_if_due() and synced == ["lazy_1.mcap", hashchain.CHAIN_FILE]
+    assert not lazy.sync_if_due()  # nothing written since
+    synced.clear()
+    lazy.close()
+    assert {"lazy_1.mcap", hashchain.CHAIN_FILE} <= set(synced)
+    assert hashchain.verify(tmp_path / "lazy").ok

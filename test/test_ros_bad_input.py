@@ -59,6 +59,12 @@ def plant_measurements():
     return [sim.measure()] + [sim.step(0.857) for _ in range(12)]
 
 
+def _settle(ex, seconds=2.0):
+    """Discovery is asymmetric: our writer can see the node's reader before that reader has matched
+    our writer, and a volatile message sent in between is lost. Give the other side time to match."""
+    wait_until(lambda: False, seconds, spin=ex)
+
+
 def _ros_args(*params):
     args = ["--ros-args", "-r", f"__ns:={NS}"]
     for p in params:
@@ -77,6 +83,7 @@ def test_filter_rejects_bad_inputs_and_rogue_theta(tmp_path, plant_measurements)
             pub_u = probe.create_publisher(Float64, "u_desired", 50)
             assert wait_until(lambda: pub_m.get_subscription_count() and pub_u.get_subscription_count(),
                               60, spin=ex), node.log_text()
+            _settle(ex)
 
             def sample(k, u_d, x_nan=False):
                 m = plant_measurements[k]
@@ -140,10 +147,15 @@ def test_plant_rejects_bad_u_applied_and_holds_bounds(tmp_path):
             pub = probe.create_publisher(Float64, "u_applied", 10)
             assert wait_until(lambda: probe.measurements and pub.get_subscription_count(), 60, spin=ex), \
                 node.log_text()
-            for i, u in enumerate([math.nan, 1.7, -math.inf, 0.9], start=1):
+            by_sample = lambda: {m["sample"]: m for m in probe.measurements}  # noqa: E731 (latched repeats)
+            # handshake: repeat a valid input until the plant steps, so the link is known to be up
+            while 1 not in by_sample():
+                pub.publish(Float64(data=0.857))
+                assert wait_until(lambda: 1 in by_sample(), 1.0, spin=ex) or len(probe.measurements) < 50
+            for i, u in enumerate([math.nan, 1.7, -math.inf, 0.9], start=2):
                 pub.publish(Float64(data=u))
-                assert wait_until(lambda: len(probe.measurements) > i, 30, spin=ex), node.log_text()
-            applied = [m["u_applied"] for m in probe.measurements[1:5]]
+                assert wait_until(lambda: i in by_sample(), 30, spin=ex), node.log_text()
+            applied = [by_sample()[i]["u_applied"] for i in range(2, 6)]
             assert applied == [0.857, 0.857, 0.857, 0.9]      # hold on each rejected input, then 0.9
             assert wait_until(lambda: probe.diag.get("perfusion_sim", {}).get("rejected_inputs") == "3"
                               and probe.diag["perfusion_sim"].get("missed_steps") == "3", 10, spin=ex)
@@ -161,6 +173,7 @@ def test_adaptor_does_not_average_a_nan_measurement(tmp_path, plant_measurements
             pub_s = probe.create_publisher(DiagnosticStatus, "safety_filter/status", STATUS)
             assert wait_until(lambda: pub_m.get_subscription_count() and pub_s.get_subscription_count(),
                               60, spin=ex), node.log_text()
+            _settle(ex)
             for k in range(3):
                 msg = to_joint_state(plant_measurements[k], 1.0)
                 if k == 2:

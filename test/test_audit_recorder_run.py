@@ -1,0 +1,115 @@
+"""The recorder inside a real `glyco-guard run`: every message the graph published is in the bag.
+
+A 200-sample lockstep run (~50 samples/s, ~11 messages per sample) as separate processes, recorder
+included; then the bag is read back with rosbags AnyReader and, independently, mcap_ros2, and compared
+with what the supervisor itself counted (summary.json) and saw (trajectory.csv).
+"""
+import csv
+import json
+import os
+import subprocess
+import sys
+from collections import Counter, defaultdict
+
+from mcap_ros2.reader import read_ros2_messages
+from rosbags.highlevel import AnyReader
+
+from audit_recorder.bag_writer import TYPESTORE
+from audit_recorder.segments import segment_paths
+from glyco_guard.process_supervision import Child
+from ros_fixtures import REPO
+from test_audit_recorder import cli
+
+NS = "/perfusion"
+SAMPLES = 200
+
+
+def _run(out, *extra, timeout=300.0):
+    """`glyco-guard run` as a supervised child (it picks its own ROS_DOMAIN_ID); stopped on a hang."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    out.mkdir(parents=True, exist_ok=True)
+    run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet", *extra],
+                env=env, log_path=out / "run.log", cwd=REPO)
+    try:
+        code = run.wait(timeout)
+    except subprocess.TimeoutExpired:
+        run.stop(timeout=20)
+        raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
+    finally:
+        run.stop(timeout=20)
+    assert code == 0, run.log_text()[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def _values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_run_records_every_published_message(tmp_path):
+    out = tmp_path / "run"
+    s = _run(out, "--scenario", "smoke", "--samples", str(SAMPLES))
+    bag = out / "bag"
+    assert s["samples"] == SAMPLES and s["measurements_received"] == SAMPLES + 1, s
+    assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
+    recorder_log = (out / "logs" / "audit_recorder.log").read_text()
+    assert "chain head" in recorder_log, recorder_log[-3000:]
+
+    counts = Counter()
+    u_applied, u_desired = [], []
+    filter_status = {}                      # k -> status values, as the recorder got them
+    theta_events = []                       # theta values set on the filter, in order
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        for conn, _, raw in reader.messages():
+            counts[conn.topic] += 1
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == f"{NS}/u_applied":
+                u_applied.append(msg.data)
+            elif conn.topic == f"{NS}/u_desired":
+                u_desired.append(msg.data)
+            elif conn.topic == f"{NS}/safety_filter/status":
+                v = _values(msg)
+                filter_status[int(v["sample"])] = v
+            elif conn.topic == "/parameter_events" and msg.node == f"{NS}/safety_filter":
+                theta_events += [p.value for p in msg.changed_parameters if p.name == "theta"]
+
+    # per topic: recorded == published, as counted by the supervisor
+    expected = {f"{NS}/measurement": s["measurements_received"],
+                f"{NS}/q_glc": s["measurements_received"],
+                f"{NS}/p_g0": s["measurements_received"],
+                f"{NS}/safety_filter/status": s["filter_statuses_received"],
+                f"{NS}/margin_adaptor/status": s["adaptor_statuses_received"],
+                f"{NS}/scenario/tick": s["ticks_published"],
+                f"{NS}/u_applied": s["filter_statuses_received"]}
+    assert {t: counts[t] for t in expected} == expected, counts
+    assert counts[f"{NS}/u_desired"] >= SAMPLES, counts
+    assert sorted(filter_status) == list(range(s["filter_statuses_received"]))
+
+    # values: the bag says what the supervisor saw, sample by sample
+    with (out / "trajectory.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["k"]) for r in rows] == list(range(SAMPLES))
+    for r in rows:
+        k = int(r["k"])
+        assert u_applied[k] == float(r["u_applied"]), k
+        assert float(filter_status[k]["u_applied"]) == float(r["u_applied"]), k
+        assert float(filter_status[k]["theta"]) == float(r["theta"]), k
+    # the filter's last theta change (the margin adaptor's set_parameters) is on /parameter_events
+    thetas = [float(r["theta"]) for r in rows]
+    changes = [b for a, b in zip(thetas, thetas[1:]) if b != a]
+    assert changes, "the smoke scenario should move theta"
+    assert theta_events and theta_events[-1].double_value == changes[-1], theta_events
+
+    # the same bag through the second, independent reader, segment by segment
+    second = Counter()
+    second_u = defaultdict(list)
+    for seg in segment_paths(bag):
+        for m in read_ros2_messages(str(seg)):
+            second[m.channel.topic] += 1
+            if m.channel.topic == f"{NS}/u_applied":
+                second_u[m.channel.topic].append(m.ros_msg.data)
+    assert second == counts
+    assert second_u[f"{NS}/u_applied"] == u_applied
+
+    verified = cli("verify", str(bag))
+    assert verified.returncode == 0 and verified.stdout.startswith("OK"), verified.stdout
