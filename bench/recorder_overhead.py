@@ -142,13 +142,18 @@ def _recorded_ratio(out: Path, summary: dict) -> dict:
             "per_topic": per_topic, "bag_messages": sum(recorded.values())}
 
 
-def loop_overhead(base: Path, samples: int, repeat: int) -> dict:
+def loop_overhead(base: Path, samples: int, repeat: int, nice: int = 0) -> dict:
     no_rec, rec, ratios, rss = [], [], [], []
     with tempfile.TemporaryDirectory(dir=base) as tmp:
+        extra = []
+        if nice:
+            conf = Path(tmp) / "recorder_nice.yaml"
+            conf.write_text(f"audit_recorder:\n  ros__parameters:\n    nice: {nice}\n")
+            extra = ["--config", str(conf)]
         for r in range(repeat):
             _glyco_guard_run(Path(tmp) / f"norec{r}", samples, "--no-record")
             no_rec += _per_sample_ms(Path(tmp) / f"norec{r}")
-            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples)
+            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples, *extra)
             rec += _per_sample_ms(Path(tmp) / f"rec{r}")
             ratios.append(_recorded_ratio(Path(tmp) / f"rec{r}", summary))
             rss.append(summary["nodes"]["audit_recorder"]["peak_rss_mb"])
@@ -159,7 +164,8 @@ def loop_overhead(base: Path, samples: int, repeat: int) -> dict:
                 "median_ms": round(b["median_ms"] - a["median_ms"], 3),
                 "p95_ms": round(b["p95_ms"] - a["p95_ms"], 3),
                 "target_median_ms": 1.0,
-                "met": b["median_ms"] - a["median_ms"] <= 1.0},
+                "met": b["median_ms"] - a["median_ms"] <= 1.0, "recorder_nice": nice,
+                "load_average_1min": round(__import__("os").getloadavg()[0], 2)},
             "recorder_recorded_over_published": {
                 "ratio": min(x["ratio"] for x in ratios),
                 "per_topic": ratios[-1]["per_topic"],
@@ -176,13 +182,15 @@ def main() -> int:
                         help="whole-graph lockstep runs with and without the recorder")
     parser.add_argument("--samples", type=int, default=400, help="--loop: samples per run")
     parser.add_argument("--repeat", type=int, default=1, help="--loop: pairs of runs")
+    parser.add_argument("--recorder-nice", type=int, default=0,
+                        help="--loop: the recorder's `nice` parameter (passed with --config)")
     args = parser.parse_args()
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
     small = bytes(TYPESTORE.serialize_cdr(Float64(data=1.0), "std_msgs/msg/Float64"))
     big = small + bytes(1024)  # size matters, content does not for the writer
     base = Path(args.dir)
     if args.loop:
-        figures = loop_overhead(base, args.samples, args.repeat)
+        figures = loop_overhead(base, args.samples, args.repeat, args.recorder_nice)
     else:
         figures = {
             "write_12B_fsync_every": write_cost(base, args.n, small, True, 0.0),

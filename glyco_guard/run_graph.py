@@ -318,6 +318,10 @@ def run(args) -> int:
     summary = _summarise(collect, results, gen, args, wall_s, events)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
+    if exit_code == 0 and args.scenario in CASE_STUDIES and summary["samples"]:
+        # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
+        summary.update({k: v for k, v in _case_study_report(out, cfg, gen, collect, wall_s).items()
+                        if k not in summary})
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     _write_trajectory(out / "trajectory.csv", collect)
     walls = [collect["filter_wall"][k] for k in sorted(collect["filter_wall"])]
@@ -329,6 +333,17 @@ def run(args) -> int:
     print(f"glyco-guard run: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; wrote {out}")
     return exit_code or (1 if collect["errors"] else 0)
+
+
+CASE_STUDIES = ("paper", "paper-literal")
+
+
+def _case_study_report(out: Path, cfg: dict, gen: dict, collect: dict, wall_s: float) -> dict:
+    """Figures, report.md and the case-study keys of summary.json from what the graph did."""
+    from glyco_guard.experiments.paper import analyse
+    state = json.loads((out / "margin_adaptor_state.json").read_text())
+    return analyse(out, cfg, gen["seed"], trajectory_arrays(collect), state["state"]["history"],
+                   wall_s, source="ROS 2 lockstep (separate processes)")
 
 
 def _json_default(v):
@@ -367,7 +382,9 @@ def trajectory_arrays(collect) -> dict:
             "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
             "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
             "modified": np.array([f[k]["modified"] == "True" for k in ks]),
-            "fallback": [f[k]["fallback"] for k in ks]}
+            "fallback": [f[k]["fallback"] for k in ks],
+            "phase": np.array([collect["adaptor"].get(k, {}).get("phase", "") for k in ks]),
+            "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
 
 
 def _summarise(collect, results, gen, args, wall_s, events) -> dict:

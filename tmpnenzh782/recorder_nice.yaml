@@ -1,0 +1,3 @@
+audit_recorder:
+  ros__parameters:
+    nice: 10
