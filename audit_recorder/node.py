@@ -21,11 +21,6 @@ Parameters:
                                    least the publisher's; default 1000): a short stall of the recorder
                                    (disk, GC, rotation) queues messages instead of overwriting them.
                                    Reliability and durability are copied from the publishers.
-  nice (int 0..19, read-only)      lower the recorder's CPU priority (default 0 = unchanged). With a
-                                   deep queue and the drain at stop, e.g. 10 lets the control loop's
-                                   processes go first on a busy machine (bench/recorder_overhead.py
-                                   --loop --recorder-nice); the price is a longer backlog when the
-                                   machine is saturated.
 
 Stopping: SIGINT or SIGTERM sets a flag (the node installs its own handlers instead of rclpy's, which
 would shut the context down before the queues could be read); the main loop then takes what DDS has
@@ -137,11 +132,6 @@ class AuditRecorder(Node):
         self.queue_depth = self.declare_parameter("queue_depth", 1000, ParameterDescriptor(
             description="reader history depth of every subscription (at least)", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])).value
-        nice = self.declare_parameter("nice", 0, ParameterDescriptor(
-            description="raise the recorder process's nice value by this much (0 = unchanged)",
-            read_only=True, integer_range=[IntegerRange(from_value=0, to_value=19, step=1)])).value
-        if nice:
-            os.nice(nice)
         fail_after = os.environ.get(FAIL_AFTER_ENV)
         try:
             key = open(key_file, "rb").read().strip() if key_file else None

@@ -142,18 +142,13 @@ def _recorded_ratio(out: Path, summary: dict) -> dict:
             "per_topic": per_topic, "bag_messages": sum(recorded.values())}
 
 
-def loop_overhead(base: Path, samples: int, repeat: int, nice: int = 0) -> dict:
+def loop_overhead(base: Path, samples: int, repeat: int) -> dict:
     no_rec, rec, ratios, rss = [], [], [], []
-    with tempfile.TemporaryDirectory(dir=base) as tmp:
-        extra = []
-        if nice:
-            conf = Path(tmp) / "recorder_nice.yaml"
-            conf.write_text(f"audit_recorder:\n  ros__parameters:\n    nice: {nice}\n")
-            extra = ["--config", str(conf)]
+    with tempfile.TemporaryDirectory(dir=base, prefix="recorder_loop_") as tmp:
         for r in range(repeat):
             _glyco_guard_run(Path(tmp) / f"norec{r}", samples, "--no-record")
             no_rec += _per_sample_ms(Path(tmp) / f"norec{r}")
-            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples, *extra)
+            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples)
             rec += _per_sample_ms(Path(tmp) / f"rec{r}")
             ratios.append(_recorded_ratio(Path(tmp) / f"rec{r}", summary))
             rss.append(summary["nodes"]["audit_recorder"]["peak_rss_mb"])
@@ -164,7 +159,7 @@ def loop_overhead(base: Path, samples: int, repeat: int, nice: int = 0) -> dict:
                 "median_ms": round(b["median_ms"] - a["median_ms"], 3),
                 "p95_ms": round(b["p95_ms"] - a["p95_ms"], 3),
                 "target_median_ms": 1.0,
-                "met": b["median_ms"] - a["median_ms"] <= 1.0, "recorder_nice": nice,
+                "met": b["median_ms"] - a["median_ms"] <= 1.0,
                 "load_average_1min": round(__import__("os").getloadavg()[0], 2)},
             "recorder_recorded_over_published": {
                 "ratio": min(x["ratio"] for x in ratios),
@@ -177,20 +172,20 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("--n", type=int, default=2000)
-    parser.add_argument("--dir", default=str(REPO), help="filesystem to measure fsync on")
+    parser.add_argument("--dir", default=tempfile.gettempdir(),
+                        help="filesystem to measure fsync on / hold the --loop runs (never the "
+                             "work tree: a commit would pick the runs up)")
     parser.add_argument("--loop", action="store_true",
                         help="whole-graph lockstep runs with and without the recorder")
     parser.add_argument("--samples", type=int, default=400, help="--loop: samples per run")
     parser.add_argument("--repeat", type=int, default=1, help="--loop: pairs of runs")
-    parser.add_argument("--recorder-nice", type=int, default=0,
-                        help="--loop: the recorder's `nice` parameter (passed with --config)")
     args = parser.parse_args()
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
     small = bytes(TYPESTORE.serialize_cdr(Float64(data=1.0), "std_msgs/msg/Float64"))
     big = small + bytes(1024)  # size matters, content does not for the writer
     base = Path(args.dir)
     if args.loop:
-        figures = loop_overhead(base, args.samples, args.repeat, args.recorder_nice)
+        figures = loop_overhead(base, args.samples, args.repeat)
     else:
         figures = {
             "write_12B_fsync_every": write_cost(base, args.n, small, True, 0.0),

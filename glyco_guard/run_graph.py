@@ -92,10 +92,11 @@ def _supervisor_node(ctx, events, samples, adaptor, collect):
     from glyco_guard import diagnostics
     from perfusion_sim.measurement_msg import from_joint_state
 
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    # deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
+    # momentary stall must not let a newer sample overwrite one it has not read yet
+    latched = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    status_qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    status_qos = latched
 
     class Supervisor(Node):
         def __init__(self):

@@ -1,3 +1,0 @@
-audit_recorder:
-  ros__parameters:
-    nice: 10
