@@ -436,4 +436,8 @@ def compare_inprocess(cfg: dict, gen: dict, collect: dict, samples: int) -> dict
     diffs = {key: float(np.max(np.abs(ros[key][:n] - tr[key][:n]))) if n else math.inf
              for key in ("u_applied", "q_glc", "theta")}
     return {"equivalence_samples": n, "equivalence_max_abs_diff": max(diffs.values()),
-            "equivalence_by_signal": diffs}
+            "equivalence_by_signal": diffs,
+            # a deadline overrun (wall clock) in either run makes the two legitimately differ
+            "equivalence_fallbacks": {"ros": int(sum(fb != "none" for fb in ros["fallback"][:n])),
+                                      "inprocess": int(sum(fb not in ("none", "")
+                                                           for fb in tr["fallback"][:n]))}}

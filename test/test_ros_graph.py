@@ -31,7 +31,9 @@ def _run(out: Path, *extra: str, timeout: float = 240.0) -> dict:
 
 
 def test_lockstep_run_equals_inprocess_loop(tmp_path):
-    s = _run(tmp_path, "--scenario", "smoke", "--samples", "220", "--compare-inprocess", "--no-record")
+    s = _run(tmp_path, "--scenario", "smoke", "--samples", "220", "--compare-inprocess", "--no-record",
+             "--config", str(REPO / "test" / "helpers" / "repeatable.yaml"))
+    assert s["equivalence_fallbacks"] == {"ros": 0, "inprocess": 0}
     assert s["samples"] == 220
     assert s["equivalence_samples"] == 220
     assert s["equivalence_max_abs_diff"] <= 1e-9, s["equivalence_by_signal"]

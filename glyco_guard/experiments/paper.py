@@ -361,9 +361,17 @@ def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
         f"{s['mean_cost_whole_run']['feedback_only']:.3f}.", "",
         "Figures: fig3_theta_adaptation.png, fig4_monitor.png, fig5_cost_vs_theta.png, "
         "fig6_feedback_vs_filter.png, fig_violation_cost_over_time.png.", "",
-        "Differences from the paper and the choices in docs/paper_deviations.md that explain them: "
-        "see docs/case_study_calibration.md (plant reconstruction, symmetric P_k, gain per point, "
-        "FDSA descent sign, measured-rate definition, the calibrated slow mismatch).",
+        "Differences from the paper and what explains them:",
+        "- plant, medium, q_glc units, glycosylation map: reconstructions (docs/paper_deviations.md, "
+        "Plant); q_glc is glucose-supply limited and P_G0's slope is 13.6 %/(pmol/(cell day));",
+        "- P_k symmetric |P_G0 - 35| (deviations: P_k reading) and gain 0.08/pt (Controller): set the "
+        "cost scale and the loop gain (~4) that suppresses slow disturbances;",
+        "- FDSA descent sign, projection, gain restart (deviations: Margin adaptor): as documented;",
+        "- measured q_glc and the slow plant-model mismatch (this scenario's calibration; "
+        "docs/case_study_calibration.md): the only fitted knobs;",
+        "- J(θ) flat, monitor false alarms, FDSA stopping at θ0 = 0: measured consequences of an "
+        "uncertainty slow enough to give Fig. 1's swings (48-sample window means too noisy for "
+        "ρ = 0.1 and for DJ at c_1 = 0.016); docs/case_study_calibration.md §3-4.",
     ]
     write_report(out, f"Case study ({scenario}) — paper vs this run", lines)
 
