@@ -354,13 +354,18 @@ def _json_default(v):
 
 
 def _print_progress(k, samples, collect, elapsed):
-    a = collect["adaptor"].get(k, {})
+    """One line: sample k of K, adaptor phase, θ in force, the monitored cost, the sample's cost."""
+    a = collect["adaptor"].get(max((j for j in collect["adaptor"] if j <= k), default=-1), {})
     f = collect["filter"].get(k, {})
-    costs = [m.get("cost") for m in collect["measurement"].values() if m.get("cost") is not None]
-    phase = a.get("phase", "-")
-    print(f"[run] sample {k}/{samples}  phase={phase}  theta={f.get('theta', '-')}  "
-          f"J_monitor={a.get('J_monitor', '-')}  ({elapsed:.1f} s)", flush=True)
-    del costs
+
+    def num(value, fmt="{:.4f}"):
+        try:
+            return fmt.format(float(value))
+        except (TypeError, ValueError):
+            return "-"
+    print(f"[run] sample {k}/{samples}  phase={a.get('phase', '-')}  theta={num(f.get('theta'))}  "
+          f"J*={num(a.get('J_star'), '{:.3f}')}  J_monitor={num(a.get('J_monitor'), '{:.3f}')}  "
+          f"windows={a.get('windows', 0)}  ({elapsed:.1f} s)", flush=True)
 
 
 def _diag_value(collect, prefix, key, default=0):

@@ -46,6 +46,7 @@ import casadi as ca
 import numpy as np
 
 from perfusion_sim.glycosylation import glycosylation_map
+from safety_filter_node.filter_kernels import KernelSet, condensed_jacobian
 from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
 
 SOLVERS = {
@@ -54,7 +55,7 @@ SOLVERS = {
     "sqp_daqp": ("sqpmethod", "daqp"),
     "ipopt": ("ipopt", None),
 }
-SHOOTING = ("single", "multiple")
+SHOOTING = ("condensed", "single", "multiple")
 
 
 @dataclass(frozen=True)
@@ -97,12 +98,13 @@ class FilterConfig:
     deadline_ms: float = 50.0
     fallback_input: float = 1.0
     solver: str = "sqp_qpoases"
-    shooting: str = "single"
+    shooting: str = "condensed"             # condensed | single | multiple (see _build_solver)
     max_iter: int = 30
     feas_tol: float = 1e-7                  # signal units: slack below this counts as zero
     snap_tol: float = 1e-5                  # |u_0 - u_d| below this is re-checked with u_d itself
     tol_du: float = 1e-6                    # SQP stationarity; w·‖J‖·1e-16 makes 1e-9 unreachable
-    jit: bool = False                       # compile the NLP functions with the system C compiler
+    jit: bool = False                       # single/multiple: jit the whole NLP (minutes to build)
+    compile_kernels: bool = True            # compile the model kernels once, cached on disk
     glycosylation: dict = field(default_factory=dict)   # map for the "p_g0" signal
 
     @property
@@ -126,10 +128,11 @@ class FilterConfig:
                                      ("snap_tol", 0.0, 1.0, False), ("tol_du", 1e-12, 1.0, False)):
             if key in d:
                 kw[key] = _number(f"{where}.{key}", d[key], lo, hi, integer)
-        if "jit" in d:
-            if not isinstance(d["jit"], bool):
-                raise ValueError(f"{where}.jit: must be true or false, got {d['jit']!r}")
-            kw["jit"] = d["jit"]
+        for key in ("jit", "compile_kernels"):
+            if key in d:
+                if not isinstance(d[key], bool):
+                    raise ValueError(f"{where}.{key}: must be true or false, got {d[key]!r}")
+                kw[key] = d[key]
         for key, allowed in (("solver", tuple(SOLVERS)), ("shooting", SHOOTING)):
             if key in d:
                 if d[key] not in allowed:
@@ -224,6 +227,9 @@ class PredictiveFilter:
         self._step = model.rk4_function(cfg.substeps, "filter_rk4")
         self._dt = cfg.sample_minutes / MINUTES_PER_DAY
         self._build_signals()
+        x_test = model.feed_vector(0.5) + 1.0
+        self.kernels = KernelSet(model, self._g, N_STATES, self._dt, cfg.substeps,
+                                 cfg.compile_kernels, x_test)
         self._build_predict()
         self._build_solver()
         self._fault_fail = False
@@ -253,18 +259,23 @@ class PredictiveFilter:
         return self._step(x, u, ca.DM.ones(N_STATES), self._dt)
 
     def _build_predict(self):
-        """predict(x_k, U) -> (g over i = 0..N as n_c x (N+1), signals n_c x (N+1))."""
-        x0 = ca.SX.sym("x0", N_STATES)
-        U = ca.SX.sym("U", self.N)
+        """predict(x_k, U) -> (g over i = 0..N as n_c x (N+1), signals n_c x (N+1)).
+
+        Chains the (compiled) step and signal kernels; the witness check maps it over 3 plans and
+        the re-check over 2 (the solver's plan and the same plan with u_0 = u_d) in one call."""
+        ks = self.kernels
+        x0 = ca.MX.sym("x0", N_STATES)
+        U = ca.MX.sym("U", self.N)
         x, gs, ss = x0, [], []
-        g, s = self._g(x)
+        g, s = ks.sig(x)
         gs.append(g), ss.append(s)
         for i in range(self.N):
-            x = self._step_x(x, U[i])
-            g, s = self._g(x)
+            x = ks.step(x, U[i])
+            g, s = ks.sig(x)
             gs.append(g), ss.append(s)
         self._predict = ca.Function("predict", [x0, U], [ca.horzcat(*gs), ca.horzcat(*ss)])
         self._predict_many = self._predict.map(3)
+        self._predict_two = self._predict.map(2)
 
     def _build_solver(self):
         cfg, N, nc = self.config, self.N, self.nc
@@ -275,7 +286,13 @@ class PredictiveFilter:
         th = ca.MX.sym("theta", cfg.n_theta)
         th_rows = th[self._theta_map.tolist()] if nc > 1 or cfg.n_theta > 1 else th
         cons, lbg, ubg, w = [], [], [], [U, E]
-        if cfg.shooting == "single":
+        self._condensed = cfg.shooting == "condensed" and SOLVERS[cfg.solver][0] == "sqpmethod"
+        if self._condensed:
+            xs, JU = condensed_jacobian(self.kernels, x0, U, nc)
+            for i in range(N):
+                cons.append(self.kernels.sig(xs[i])[0] + th_rows - E[i * nc:(i + 1) * nc])
+            lbg, ubg = [-ca.inf] * (N * nc), [0.0] * (N * nc)
+        elif cfg.shooting in ("single", "condensed"):    # condensed with IPOPT: single shooting
             x = x0
             for i in range(N):
                 x = self._step_x(x, U[i])
@@ -300,6 +317,12 @@ class PredictiveFilter:
         f = (ud - U[0]) ** 2 + cfg.slack_weight * ca.sum1(E)
         p = ca.vertcat(x0, ud, th)
         nlp = {"x": wv, "p": p, "f": f, "g": ca.vertcat(*cons)}
+        self._jac_fg = None
+        if self._condensed:
+            grad = ca.vertcat(-2 * (ud - U[0]), ca.DM.zeros(N - 1), ca.DM.ones(nc * N) * cfg.slack_weight)
+            jac = ca.horzcat(JU, -ca.DM.eye(nc * N))
+            self._jac_fg = ca.Function("pf_jac_fg", [wv, p], [f, grad, nlp["g"], jac], ["x", "p"],
+                                       ["f", "grad:f:x", "g", "jac:g:x"])
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._lbx = np.concatenate([np.zeros(N + nc * N), -np.inf * np.ones(self._nw - N - nc * N)])
         self._ubx = np.concatenate([np.ones(N), np.inf * np.ones(self._nw - N)])
@@ -333,6 +356,8 @@ class PredictiveFilter:
                 "print_time": False, "tol_pr": 1e-10, "tol_du": cfg.tol_du, "error_on_fail": False,
                 "min_step_size": 1e-14, "expand": True, "jit": cfg.jit,
                 "jit_options": {"flags": ["-O2"], "verbose": False}}
+        if self._jac_fg is not None:            # condensed: our O(N) Jacobian, compiled kernels
+            opts.update(jac_fg=self._jac_fg, expand=False, jit=False, calc_lam_p=False)
         return ca.nlpsol("pf", "sqpmethod", nlp, opts)
 
     # ------------------------------------------------------------------ public API
@@ -426,12 +451,16 @@ class PredictiveFilter:
         if np.any(plan < -1e-7) or np.any(plan > 1 + 1e-7):
             return plan, None, None, status, iters, "solver result outside input bounds"
         plan = np.clip(plan, 0.0, 1.0)
-        g_all, s_all = self._eval(x, plan, th)
+        snap = abs(plan[0] - ud) <= cfg.snap_tol    # solver tolerance: re-check u_d itself too
+        trial = np.r_[ud, plan[1:]]
+        if snap:                                    # both plans in one mapped simulation
+            g_c, s_c = self._predict_two(np.tile(x, (2, 1)).T, np.array([plan, trial]).T)
+            (g_all, s_all), (g_t, s_t) = self._split(g_c, s_c, 0, th), self._split(g_c, s_c, 1, th)
+        else:
+            g_all, s_all = self._eval(x, plan, th)
         if not np.all(np.isfinite(g_all)):
             return plan, None, None, status, iters, "non-finite prediction"
-        if abs(plan[0] - ud) <= cfg.snap_tol:       # solver tolerance: re-check u_d itself
-            trial = np.r_[ud, plan[1:]]
-            g_t, s_t = self._eval(x, trial, th)
+        if snap:
             if (np.all(np.isfinite(g_t)) and np.maximum(0.0, g_t[:, 1:]).sum()
                     <= np.maximum(0.0, g_all[:, 1:]).sum() + cfg.feas_tol):
                 plan, g_all, s_all = trial, g_t, s_t

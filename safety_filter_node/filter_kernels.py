@@ -1,0 +1,157 @@
+"""Model kernels of the predictive filter and the condensed constraint Jacobian (O(N) model work).
+
+Kernels (one RK4 sample step, the model right-hand side and its 22 x 23 Jacobian, the constraint
+signals and their state Jacobian) are small SX Functions. With `compile=True` each is turned into
+C by CasADi's code generator, compiled once with the system C compiler (`cc -O1`, ~15 s for all of
+them) and loaded with `casadi.external`; the shared library is cached on disk under a name that
+is the SHA-256 of the generated C source and the flags, so the key changes whenever the model,
+the configuration baked into a kernel (sample time, substeps, constraints) or CasADi's code
+generator changes. The cache directory is $GLYCO_GUARD_KERNEL_CACHE, else
+~/.cache/glyco_guard/filter_kernels (a temporary directory if that is not writable). A kernel that
+cannot be compiled, or whose compiled output differs from the CasADi virtual machine's at a test
+point, is used uncompiled (same numbers, ~6x slower); `KernelSet.compiled` says which.
+
+Condensing (`step_jacobian`, used by `PredictiveFilter` for shooting = "condensed"): the Jacobian of
+one RK4 step follows from the right-hand-side Jacobians at the four stage points by the chain rule
+    dk1 = J(x, u) [I 0; 0 1],  dk_s = J(x_s, u) [I + c h dk_{s-1}; 0 1],  dx+ = [I 0] + h/6 (dk1 +
+    2 dk2 + 2 dk3 + dk4),
+dense 22 x 23 products; the sensitivity of x_i to u_j (j < i) is S_i = A_{i-1} S_{i-1} + B_{i-1} e^T,
+and the constraint rows are C(x_i) S_i. That is 4N right-hand-side Jacobians per evaluation instead
+of the O(N^2) forward sweeps that single shooting's AD needs.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import tempfile
+import warnings
+
+import casadi as ca
+import numpy as np
+
+JIT_FLAGS = ("-O1",)
+
+
+def cache_dir() -> str:
+    d = os.environ.get("GLYCO_GUARD_KERNEL_CACHE") or os.path.join(
+        os.path.expanduser("~"), ".cache", "glyco_guard", "filter_kernels")
+    try:
+        os.makedirs(d, exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    d = os.path.join(tempfile.gettempdir(), "glyco_guard_filter_kernels")
+    os.makedirs(d, exist_ok=True)
+    return d
+
+
+def compile_function(fn: ca.Function, test_args: list, reverse: bool = False
+                     ) -> tuple[ca.Function, bool]:
+    """(compiled external, True), or (fn, False) if compiling or the equality check fails.
+
+    reverse: also compile the first-order reverse derivative (`adj1_<name>`, which
+    casadi.external picks up), so the external can sit in an NLP graph that CasADi differentiates
+    once per solve for the multipliers."""
+    name = fn.name()
+    try:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        cg.add(fn)
+        if reverse:
+            cg.add(fn.reverse(1))
+        src = cg.dump()
+        key = hashlib.sha256((src + "\0" + " ".join(JIT_FLAGS) + "\0" + ca.__version__)
+                             .encode()).hexdigest()[:20]
+        d = cache_dir()
+        lib = os.path.join(d, f"{name}_{key}.so")
+        if not os.path.exists(lib):
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                c_file = os.path.join(tmp, f"{name}.c")
+                with open(c_file, "w") as fh:
+                    fh.write(src)
+                out = os.path.join(tmp, "lib.so")
+                subprocess.run(["cc", *JIT_FLAGS, "-fPIC", "-shared", "-o", out, c_file, "-lm"],
+                               check=True, capture_output=True, timeout=600)
+                os.replace(out, lib)            # atomic: concurrent builders never see half a file
+        ext = ca.external(name, lib)
+        ref = fn.call(test_args)
+        got = ext.call(test_args)
+        for r, g in zip(ref, got):
+            r, g = np.array(r), np.array(g)
+            if r.shape != g.shape or not np.allclose(r, g, rtol=1e-12, atol=1e-14):
+                raise RuntimeError(f"compiled {name} differs from the CasADi VM")
+        return ext, True
+    except Exception as exc:                     # no compiler, read-only cache, mismatch, ...
+        warnings.warn(f"predictive filter: kernel {name} not compiled ({exc}); using the CasADi VM",
+                      RuntimeWarning, stacklevel=2)
+        return fn, False
+
+
+class KernelSet:
+    """step(x, u) -> x+, rhs(x, u), jrhs(x, u) (nx x nx+1), sig(x) -> (g, s), jsig(x) (nc x nx)."""
+
+    def __init__(self, model, sig_fn: ca.Function, nx: int, dt: float, substeps: int,
+                 compile: bool, x_test):
+        ones = ca.DM.ones(nx)
+        x = ca.SX.sym("x", nx)
+        u = ca.SX.sym("u")
+        self.nx, self.h, self.substeps = nx, dt / substeps, substeps
+        k = model.rhs_fn(x, u, ones)
+        step = model.rk4_function(substeps, "pf_step_rk4")(x, u, ones, dt)
+        g, s = sig_fn(x)
+        fns = {
+            "step": ca.Function("pf_step", [x, u], [step]),
+            "rhs": ca.Function("pf_rhs", [x, u], [k]),
+            "jrhs": ca.Function("pf_jrhs", [x, u], [ca.densify(ca.jacobian(k, ca.vertcat(x, u)))]),
+            "sig": ca.Function("pf_sig", [x], [g, s]),
+            "jsig": ca.Function("pf_jsig", [x], [ca.densify(ca.jacobian(g, x))]),
+        }
+        xt = np.asarray(x_test, dtype=float)
+        self.compiled = {}
+        for key, fn in fns.items():
+            args = [xt, 0.5] if fn.n_in() == 2 else [xt]
+            if compile:
+                fn, ok = compile_function(fn, args, reverse=key in ("step", "sig"))
+            else:
+                ok = False
+            setattr(self, key, fn)
+            self.compiled[key] = ok
+
+    def step_jacobian(self, x, u):
+        """(A, B) of the sample step at (x, u), MX, by the chain rule over the RK4 stages."""
+        nx, h = self.nx, self.h
+        E = ca.DM(np.eye(nx, nx + 1))               # d x / d(x, u)
+        eu = ca.DM(np.eye(1, nx + 1, nx))           # d u / d(x, u)
+        dx = E
+        for _ in range(self.substeps):
+            k1 = self.rhs(x, u)
+            d1 = ca.mtimes(self.jrhs(x, u), ca.vertcat(dx, eu))
+            x2 = x + h / 2 * k1
+            k2 = self.rhs(x2, u)
+            d2 = ca.mtimes(self.jrhs(x2, u), ca.vertcat(dx + h / 2 * d1, eu))
+            x3 = x + h / 2 * k2
+            k3 = self.rhs(x3, u)
+            d3 = ca.mtimes(self.jrhs(x3, u), ca.vertcat(dx + h / 2 * d2, eu))
+            x4 = x + h * k3
+            k4 = self.rhs(x4, u)
+            d4 = ca.mtimes(self.jrhs(x4, u), ca.vertcat(dx + h * d3, eu))
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            dx = dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+        return dx[:, :nx], dx[:, nx]
+
+
+def condensed_jacobian(ks: KernelSet, x0, U, nc: int):
+    """(states x_1..x_N as MX list, dg/dU as MX (N*nc x N), rows ordered [g_1; g_2; ...])."""
+    N = U.numel()
+    S = ca.MX(ks.nx, N)
+    xs, rows = [], []
+    x = x0
+    for i in range(N):
+        A, B = ks.step_jacobian(x, U[i])
+        S = ca.mtimes(A, S) if i else S
+        S = S + ca.mtimes(B, ca.DM(np.eye(1, N, i)))
+        x = ks.step(x, U[i])
+        xs.append(x)
+        rows.append(ca.mtimes(ks.jsig(x), S))
+    return xs, ca.vertcat(*rows)
