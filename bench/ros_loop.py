@@ -40,7 +40,7 @@ def ros_run(samples: int, out: Path, record: bool) -> tuple[dict, np.ndarray]:
 
 def inprocess_times(samples: int) -> np.ndarray:
     cfg = load_config(scenario_file("smoke"))
-    loop = build_loop(cfg, int(cfg["**"].get("seed", 0)) if "**" in cfg else 0)
+    loop = build_loop(cfg, int(cfg["scenario"].get("seed", 0)))
     times = []
     for _ in range(samples):
         t0 = time.perf_counter()

@@ -3,3 +3,7 @@
 scenario:
   ros__parameters:
     samples: 1152                 # 4 days of 5-min samples from the u0 steady state
+
+/**:
+  ros__parameters:
+    seed: 1                       # the calibration seed (docs/case_study_calibration.md)

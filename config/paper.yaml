@@ -18,3 +18,7 @@ scenario:
     stop_after_windows: 20
     events:
       - {parameter: disturbance_scale, value: 0.7, after_windows: 10}
+
+/**:
+  ros__parameters:
+    seed: 1                       # the calibration seed (docs/case_study_calibration.md)
