@@ -5,19 +5,19 @@ other controller can take its place by publishing Float64 on `u_desired` (remap 
 """
 from __future__ import annotations
 
+import sys
 import math
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_guard import diagnostics
+from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, float_descriptor, int_descriptor
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -65,19 +65,9 @@ class ControllerNode(Node):
             self.get_clock().now().to_msg()))
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return spin_node(ControllerNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

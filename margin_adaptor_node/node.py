@@ -10,14 +10,13 @@ for that sample's status, so θ is settled before the filter computes u_k (docs/
 """
 from __future__ import annotations
 
+import sys
 import json
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -25,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from glyco_guard import diagnostics
+from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, read_tree
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
 from margin_adaptor_node.violation_cost import violation_cost
@@ -220,19 +220,9 @@ class MarginAdaptorNode(Node):
             values, self.get_clock().now().to_msg()))
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MarginAdaptorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return spin_node(MarginAdaptorNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -14,14 +14,13 @@ the step is missed: the plant applies `missed_step_policy` (hold the last applie
 """
 from __future__ import annotations
 
+import sys
 import math
 import time
 
-import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -30,6 +29,7 @@ from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from glyco_guard import diagnostics
+from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
 from glyco_guard.closed_loop import build_plant
 from perfusion_sim.measurement_msg import to_joint_state
@@ -246,19 +246,9 @@ class PerfusionSimNode(Node):
                                                 self.get_clock().now().to_msg()))
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PerfusionSimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return spin_node(PerfusionSimNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

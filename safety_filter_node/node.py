@@ -16,17 +16,16 @@ time: computed on each measurement with the latest u_desired if it is fresher th
 """
 from __future__ import annotations
 
+import sys
 import json
 import math
 import time
 from collections import deque
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -34,6 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from glyco_guard import diagnostics
+from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
 from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
 from perfusion_sim.reactor import ReactorConfig, ReactorModel
@@ -272,19 +272,9 @@ class SafetyFilterNode(Node):
             self.get_fully_qualified_name(), values, self.get_clock().now().to_msg()))
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SafetyFilterNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return spin_node(SafetyFilterNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

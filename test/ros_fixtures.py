@@ -73,3 +73,24 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 30.0, interval: f
         else:
             time.sleep(interval)
     return predicate()
+
+
+def run_cli(out: Path, *args: str, timeout: float = 300.0) -> dict:
+    """`glyco-guard run --out out args...` as a supervised child (it picks its own ROS_DOMAIN_ID);
+    on a hang it is stopped (SIGINT first, so it stops its own nodes), never left behind."""
+    import json
+    import subprocess
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    out.mkdir(parents=True, exist_ok=True)
+    run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet", *args],
+                env=env, log_path=out / "run.log", cwd=REPO)
+    try:
+        code = run.wait(timeout)
+    except subprocess.TimeoutExpired:
+        run.stop(timeout=20)
+        raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
+    finally:
+        run.stop(timeout=20)
+    assert code == 0, run.log_text()[-3000:]
+    return json.loads((out / "summary.json").read_text())

@@ -5,10 +5,6 @@ included; then the bag is read back with rosbags AnyReader and, independently, m
 with what the supervisor itself counted (summary.json) and saw (trajectory.csv).
 """
 import csv
-import json
-import os
-import subprocess
-import sys
 from collections import Counter, defaultdict
 
 from mcap_ros2.reader import read_ros2_messages
@@ -16,30 +12,11 @@ from rosbags.highlevel import AnyReader
 
 from audit_recorder.bag_writer import TYPESTORE
 from audit_recorder.segments import segment_paths
-from glyco_guard.process_supervision import Child
-from ros_fixtures import REPO
+from ros_fixtures import run_cli
 from test_audit_recorder import cli
 
 NS = "/perfusion"
 SAMPLES = 200
-
-
-def _run(out, *extra, timeout=300.0):
-    """`glyco-guard run` as a supervised child (it picks its own ROS_DOMAIN_ID); stopped on a hang."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
-    out.mkdir(parents=True, exist_ok=True)
-    run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet", *extra],
-                env=env, log_path=out / "run.log", cwd=REPO)
-    try:
-        code = run.wait(timeout)
-    except subprocess.TimeoutExpired:
-        run.stop(timeout=20)
-        raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
-    finally:
-        run.stop(timeout=20)
-    assert code == 0, run.log_text()[-3000:]
-    return json.loads((out / "summary.json").read_text())
 
 
 def _values(status):
@@ -48,7 +25,7 @@ def _values(status):
 
 def test_run_records_every_published_message(tmp_path):
     out = tmp_path / "run"
-    s = _run(out, "--scenario", "smoke", "--samples", str(SAMPLES))
+    s = run_cli(out, "--scenario", "smoke", "--samples", str(SAMPLES))
     bag = out / "bag"
     assert s["samples"] == SAMPLES and s["measurements_received"] == SAMPLES + 1, s
     assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
