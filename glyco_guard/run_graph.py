@@ -267,12 +267,15 @@ def run(args) -> int:
                     argv = [sys.executable, "-m", MODULES[name]] + ros_args
                 children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")
             rec = int("audit_recorder" in names)
-            sim_time_nodes = len([n for n in names if n != "perfusion_sim"])
+            sim_time_nodes = len([n for n in names if n != "perfusion_sim"]) \
+                if args.mode == "lockstep" else 0
             expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
                       f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
                       f"{NAMESPACE}/p_g0": 1 + rec, f"{NAMESPACE}/q_glc": rec,
                       f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
-                      "/diagnostics": 1 + rec, "/clock": sim_time_nodes + rec}
+                      "/diagnostics": 1 + rec}
+            if args.mode == "lockstep":
+                expect["/clock"] = sim_time_nodes + rec
             if adaptor:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec

@@ -33,3 +33,12 @@ def test_swapped_controller_runs_and_every_input_is_certified(tmp_path):
     # our P law would give exactly 0.857*(1+nu)+0.08*e; the PI law's inputs differ from it
     assert len({round(float(r["u_desired"]), 6) for r in rows}) > 50
     assert all(r["fallback"] == "none" for r in rows)
+
+
+def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
+    # 5 min x 0.0003 = 90 ms per sample: the plant steps on its steady timer, nobody waits
+    s = run_cli(tmp_path, "--scenario", "smoke", "--mode", "realtime", "--time-scale", "0.0003",
+                "--samples", "40", "--no-record")
+    assert s["mode"] == "realtime" and s["samples"] == 40
+    assert s["bound_violations"] == 0
+    assert 40 * 0.09 <= s["wall_s"]          # it cannot have run faster than the plant's clock
