@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import tempfile
 import warnings
@@ -47,45 +48,65 @@ def cache_dir() -> str:
     return d
 
 
-def compile_function(fn: ca.Function, test_args: list, reverse: bool = False
-                     ) -> tuple[ca.Function, bool]:
-    """(compiled external, True), or (fn, False) if compiling or the equality check fails.
+def _source(fn: ca.Function, reverse: bool) -> str:
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+    cg.add(fn)
+    if reverse:
+        cg.add(fn.reverse(1))
+    return cg.dump()
 
-    reverse: also compile the first-order reverse derivative (`adj1_<name>`, which
-    casadi.external picks up), so the external can sit in an NLP graph that CasADi differentiates
-    once per solve for the multipliers."""
-    name = fn.name()
-    try:
-        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        cg.add(fn)
-        if reverse:
-            cg.add(fn.reverse(1))
-        src = cg.dump()
-        key = hashlib.sha256((src + "\0" + " ".join(JIT_FLAGS) + "\0" + ca.__version__)
-                             .encode()).hexdigest()[:20]
-        d = cache_dir()
-        lib = os.path.join(d, f"{name}_{key}.so")
-        if not os.path.exists(lib):
-            with tempfile.TemporaryDirectory(dir=d) as tmp:
-                c_file = os.path.join(tmp, f"{name}.c")
+
+def compile_functions(jobs: list) -> list:
+    """jobs: (fn, test_args, reverse). Returns [(Function, compiled?)] in the same order.
+
+    Missing libraries are compiled in parallel (one `cc` process each). reverse: also compile the
+    first-order reverse derivative (`adj1_<name>`, which casadi.external picks up), so the external
+    can sit in an NLP graph that CasADi differentiates once per solve for the multipliers. A kernel
+    that fails (no compiler, unwritable cache, output differs from the VM's) is returned as is."""
+    d = cache_dir()
+    plans, procs = [], []
+    for fn, args, reverse in jobs:
+        try:
+            src = _source(fn, reverse)
+            key = hashlib.sha256((src + "\0" + " ".join(JIT_FLAGS) + "\0" + ca.__version__)
+                                 .encode()).hexdigest()[:20]
+            lib = os.path.join(d, f"{fn.name()}_{key}.so")
+            proc = tmp = None
+            if not os.path.exists(lib):
+                tmp = tempfile.mkdtemp(dir=d)
+                c_file = os.path.join(tmp, f"{fn.name()}.c")
                 with open(c_file, "w") as fh:
                     fh.write(src)
-                out = os.path.join(tmp, "lib.so")
-                subprocess.run(["cc", *JIT_FLAGS, "-fPIC", "-shared", "-o", out, c_file, "-lm"],
-                               check=True, capture_output=True, timeout=600)
-                os.replace(out, lib)            # atomic: concurrent builders never see half a file
-        ext = ca.external(name, lib)
-        ref = fn.call(test_args)
-        got = ext.call(test_args)
-        for r, g in zip(ref, got):
-            r, g = np.array(r), np.array(g)
-            if r.shape != g.shape or not np.allclose(r, g, rtol=1e-12, atol=1e-14):
-                raise RuntimeError(f"compiled {name} differs from the CasADi VM")
-        return ext, True
-    except Exception as exc:                     # no compiler, read-only cache, mismatch, ...
-        warnings.warn(f"predictive filter: kernel {name} not compiled ({exc}); using the CasADi VM",
-                      RuntimeWarning, stacklevel=2)
-        return fn, False
+                proc = subprocess.Popen(["cc", *JIT_FLAGS, "-fPIC", "-shared", "-o",
+                                         os.path.join(tmp, "lib.so"), c_file, "-lm"],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            plans.append((lib, proc, tmp, None))
+        except Exception as exc:
+            plans.append((None, None, None, exc))
+    out = []
+    for (fn, args, _), (lib, proc, tmp, err) in zip(jobs, plans):
+        try:
+            if err is not None:
+                raise err
+            if proc is not None:
+                _, stderr = proc.communicate(timeout=900)
+                if proc.returncode:
+                    raise RuntimeError(f"cc failed: {stderr.decode(errors='replace')[-300:]}")
+                os.replace(os.path.join(tmp, "lib.so"), lib)   # atomic for concurrent builders
+            ext = ca.external(fn.name(), lib)
+            for r, g in zip(fn.call(args), ext.call(args)):
+                r, g = np.array(r), np.array(g)
+                if r.shape != g.shape or not np.allclose(r, g, rtol=1e-12, atol=1e-14):
+                    raise RuntimeError("compiled output differs from the CasADi VM")
+            out.append((ext, True))
+        except Exception as exc:
+            warnings.warn(f"predictive filter: kernel {fn.name()} not compiled ({exc}); using the "
+                          "CasADi VM", RuntimeWarning, stacklevel=2)
+            out.append((fn, False))
+        finally:
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 class KernelSet:
@@ -108,13 +129,13 @@ class KernelSet:
             "jsig": ca.Function("pf_jsig", [x], [ca.densify(ca.jacobian(g, x))]),
         }
         xt = np.asarray(x_test, dtype=float)
+        if compile:
+            done = compile_functions([(fn, [xt, 0.5] if fn.n_in() == 2 else [xt], key in ("step", "sig"))
+                                      for key, fn in fns.items()])
+        else:
+            done = [(fn, False) for fn in fns.values()]
         self.compiled = {}
-        for key, fn in fns.items():
-            args = [xt, 0.5] if fn.n_in() == 2 else [xt]
-            if compile:
-                fn, ok = compile_function(fn, args, reverse=key in ("step", "sig"))
-            else:
-                ok = False
+        for key, (fn, ok) in zip(fns, done):
             setattr(self, key, fn)
             self.compiled[key] = ok
 

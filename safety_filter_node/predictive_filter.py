@@ -18,6 +18,15 @@ Choices (measured, see docs/filter_solver_choice.md):
   active); leaving it out keeps every QP convex and well scaled, while the SQP fixed point is still
   the KKT point of the true problem. Built once; each call is one nlpsol evaluation, warm-started
   from the shifted last certified plan with u_0 = u_d.
+- shooting = "condensed" (default): the same NLP and solver, but sqpmethod gets its constraint
+  Jacobian from `filter_kernels.condensed_jacobian` (`jac_fg` option): per stage the RK4 step
+  Jacobian from four right-hand-side Jacobians, then the lower-triangular sensitivity
+  C(x_i)·A_{i-1}···B_j, O(N) model evaluations instead of single shooting's O(N²) forward AD.
+  The model kernels (step, rhs, its Jacobian, the signals) are compiled once with the system C
+  compiler and cached on disk (`compile_kernels`, ~15 s cold, 0.3 s cached; without a compiler the
+  CasADi VM runs them, same numbers to 1e-12, slower). The witness check and the re-check run the
+  same compiled step. "single" (SX expanded, CasADi AD) and "multiple" are kept for comparison;
+  with solver "ipopt", "condensed" builds the single-shooting NLP.
 - Every solver answer is re-checked by an independent forward simulation of the plan (`predict`):
   the recorded predictions and slacks are the model's, not the solver's. If the solver's u_0 is
   within `snap_tol` of u_d and the plan starting with u_d has no more slack, u_d itself is applied.

@@ -1,5 +1,8 @@
 """Predictive filter: prediction model, pass-through, minimality against an independent search,
 and the slack-active (uncurable violation) case. Real CasADi solvers throughout."""
+import functools
+
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -35,14 +38,23 @@ def plant_states(model):
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _rollout_fn(model, n):
+    """CasADi Function (x, plan of n) -> q_glc at i = 1..n: the same step and rate Functions the
+    reference loop called sample by sample, chained once and cached (bit-identical values)."""
+    step = model.rk4_function(10, "indep")
+    ones, dt = ca.DM.ones(N_STATES), 5.0 / MINUTES_PER_DAY
+    x0, U = ca.MX.sym("x", N_STATES), ca.MX.sym("U", n)
+    x, q = x0, []
+    for i in range(n):
+        x = step(x, U[i], ones, dt)
+        q.append(model.rates_fn(x, ones)[0])
+    return ca.Function("rollout_q", [x0, U], [ca.vertcat(*q)])
+
+
 def rollout_q(model, x, plan):
     """Independent forward simulation (plant-style 0.5-min RK4 steps), q_glc at i = 1..N."""
-    step = model.rk4_function(10, "indep")
-    ones, dt, q = np.ones(N_STATES), 5.0 / MINUTES_PER_DAY, []
-    for u in plan:
-        x = np.array(step(x, u, ones, dt)).ravel()
-        q.append(model.q_glc(x))
-    return np.array(q)
+    return np.array(_rollout_fn(model, len(plan))(x, np.asarray(plan, dtype=float))).ravel()
 
 
 def feasible_u0(model, x, u0, n, theta=THETA):
@@ -173,3 +185,46 @@ def test_two_constraints_with_own_margins(model, plant_states):
     assert r.certified and r.u_applied >= r_q.u_applied
     assert min(r.predicted["g0"]) >= 36.0 - 1e-5 or r.max_slack > 0
     assert set(r.as_dict()["predicted"]) == {"q", "g0"}
+
+
+def test_condensed_jacobian_matches_casadi_ad(model, filt):
+    """The hand-written O(N) condensing (filter_kernels) against CasADi's AD of single shooting."""
+    N, nc = 5, 1
+    f = PredictiveFilter(model, FilterConfig(horizon=N, deadline_ms=1e6))
+    step = model.rk4_function(1)
+    x0, U, E = ca.SX.sym("x0", N_STATES), ca.SX.sym("U", N), ca.SX.sym("E", N)
+    x, g = x0, []
+    for i in range(N):
+        x = step(x, U[i], ca.DM.ones(N_STATES), 5.0 / MINUTES_PER_DAY)
+        g.append(model.rates_fn(x, ca.DM.ones(N_STATES))[0] - Q_REF + THETA - E[i])
+    w = ca.vertcat(U, E)
+    ref = ca.Function("ref", [w, x0], [ca.vertcat(*g), ca.jacobian(ca.vertcat(*g), w)])
+    rng = np.random.default_rng(5)
+    for xs in (model.steady_state(0.8), model.steady_state(0.3)):
+        wv = np.r_[rng.uniform(0, 1, N), rng.uniform(0, 0.1, N * nc)]
+        _, _, g_c, j_c = f._jac_fg(wv, np.r_[xs, 0.4, THETA])
+        g_r, j_r = ref(wv, xs)
+        assert np.allclose(np.array(g_c), np.array(g_r), rtol=1e-12, atol=1e-12)
+        j_c, j_r = np.array(ca.densify(j_c)), np.array(ca.densify(j_r))
+        assert np.max(np.abs(j_c - j_r)) <= 1e-9 * max(1.0, np.max(np.abs(j_r)))
+
+
+@pytest.mark.parametrize("horizon", [3, 12])
+def test_condensed_answers_match_single_shooting(model, plant_states, horizon):
+    """Default (condensed, compiled kernels) against the previous single-shooting solver with the
+    kernels in the CasADi VM: same certification, same input, same slack."""
+    new = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6))
+    old = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6, shooting="single",
+                                               compile_kernels=False))
+    rng = np.random.default_rng(7)
+    solved = 0
+    for x in plant_states[::3] + [model.steady_state(0.8), model.steady_state(0.3)]:
+        for u_d, theta in zip(rng.uniform(0, 1, 2), rng.uniform(-0.05, 0.03, 2)):
+            a, b = new.filter(x, u_d, theta), old.filter(x, u_d, theta)
+            assert (a.certified, a.fallback, a.solver_status) == (b.certified, b.fallback,
+                                                                  b.solver_status), (a.failure, b.failure)
+            assert abs(a.u_applied - b.u_applied) < 1e-7, (u_d, theta, a.u_applied, b.u_applied)
+            if a.certified:
+                assert a.max_slack == pytest.approx(b.max_slack, rel=1e-6, abs=1e-9)
+                solved += a.iterations > 0
+    assert solved >= 3
