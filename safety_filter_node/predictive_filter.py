@@ -13,7 +13,7 @@ Choices (measured, see docs/filter_solver_choice.md):
   u_N only affects x_{N+1}, which carries no constraint, so it is not a decision variable: the
   plan is u_0..u_{N-1} and the constraints act on x_1..x_N.
 - Single shooting with the states eliminated (N inputs + N·n_c slacks), solved by CasADi's
-  sqpmethod with qpOASES and a constant Hessian (the objective's, plus a 1e-8 proximal term on the
+  sqpmethod with qpOASES and a constant Hessian (the objective's, plus a proximal term on the
   rest). The exact Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are
   active); leaving it out keeps every QP convex and well scaled, while the SQP fixed point is still
   the KKT point of the true problem. Built once; each call is one nlpsol evaluation, warm-started
@@ -112,6 +112,7 @@ class FilterConfig:
     feas_tol: float = 1e-7                  # signal units: slack below this counts as zero
     snap_tol: float = 1e-5                  # |u_0 - u_d| below this is re-checked with u_d itself
     tol_du: float = 1e-6                    # SQP stationarity; w·‖J‖·1e-16 makes 1e-9 unreachable
+    proximal: float = 1e-4                  # SQP Hessian on all but u_0: damps steps, same KKT point
     jit: bool = False                       # single/multiple: jit the whole NLP (minutes to build)
     compile_kernels: bool = True            # compile the model kernels once, cached on disk
     glycosylation: dict = field(default_factory=dict)   # map for the "p_g0" signal
@@ -134,7 +135,8 @@ class FilterConfig:
                                      ("theta_default", -1e6, 1e6, False),
                                      ("deadline_ms", 1e-3, 1e7, False), ("fallback_input", 0.0, 1.0, False),
                                      ("max_iter", 1, 10000, True), ("feas_tol", 0.0, 1.0, False),
-                                     ("snap_tol", 0.0, 1.0, False), ("tol_du", 1e-12, 1.0, False)):
+                                     ("snap_tol", 0.0, 1.0, False), ("tol_du", 1e-12, 1.0, False),
+                                     ("proximal", 0.0, 1e3, False)):
             if key in d:
                 kw[key] = _number(f"{where}.{key}", d[key], lo, hi, integer)
         for key in ("jit", "compile_kernels"):
@@ -338,7 +340,7 @@ class PredictiveFilter:
         self.solver = self._make_nlpsol(nlp, wv, p)
 
     def _make_nlpsol(self, nlp, wv, p):
-        """Constant Hessian (objective + proximal 1e-8) for the SQP variants, exact for IPOPT."""
+        """Constant Hessian (objective + `proximal`) for the SQP variants, exact for IPOPT."""
         cfg = self.config
         plugin, qp = SOLVERS[cfg.solver]
         if plugin == "ipopt":
@@ -347,7 +349,7 @@ class PredictiveFilter:
                     "ipopt.max_wall_time": cfg.deadline_ms / 1e3,
                     "ipopt.warm_start_init_point": "yes", "expand": True}
             return ca.nlpsol("pf", "ipopt", nlp, opts)
-        diag = np.full(self._nw, 1e-8)
+        diag = np.full(self._nw, cfg.proximal)
         diag[0] = 2.0
         sigma = ca.MX.sym("sigma")
         lam_g = ca.MX.sym("lam_g", nlp["g"].numel())
@@ -443,14 +445,23 @@ class PredictiveFilter:
             g, s = self._split(g_c, s_c, n, th)
             if np.all(np.isfinite(g)) and np.all(g[:, 1:] <= cfg.feas_tol):
                 return cand, g, s, "certified_by_witness", 0, ""
-        w0 = np.zeros(self._nw)
-        w0[0] = ud
-        w0[1:self.N] = cands[0][1:]
-        w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
-        sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx, ubx=self._ubx,
-                          lbg=self._lbg, ubg=self._ubg)
-        stats = self.solver.stats()
-        status, iters = str(stats.get("return_status", "")), int(stats.get("iter_count", -1))
+        # warm start from the shifted last certified plan; if that fails, once more from u_d held
+        # (a warm start near a bound can stall the SQP where a cold one converges, and since a
+        # failure leaves the last plan unchanged, warm-only retries would fail sample after sample)
+        iters = 0
+        for tail in (cands[0][1:], cands[1][1:]):
+            w0 = np.zeros(self._nw)
+            w0[0] = ud
+            w0[1:self.N] = tail
+            w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
+            sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx, ubx=self._ubx,
+                              lbg=self._lbg, ubg=self._ubg)
+            stats = self.solver.stats()
+            status = str(stats.get("return_status", ""))
+            iters += int(stats.get("iter_count", -1))
+            if stats.get("success", False) or np.array_equal(tail, cands[1][1:]):
+                break
+            status = f"cold retry after warm start: {status}"
         w = np.array(sol["x"]).ravel()
         plan = w[:self.N]
         if not stats.get("success", False):

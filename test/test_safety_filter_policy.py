@@ -109,3 +109,16 @@ def test_record_is_auditable(filt, x_hot):
         assert key in d
     assert d["delta_u"] == pytest.approx(d["u_applied"] - 0.2)
     assert len(d["planned"]) == filt.N and len(d["predicted"]["q_glc_max"]) == filt.N
+
+
+def test_no_solver_failures_in_the_case_study_loop():
+    """Regression: with a 1e-8 proximal term the SQP hit Maximum_Iterations_Exceeded on ~1 % of the
+    calibrated case study's samples (44 certified fallbacks in a 6000-sample ROS run)."""
+    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.experiments.scenario_loop import build_loop
+    cfg = load_config(scenario_file("paper"))
+    cfg["safety_filter"]["deadline_ms"] = 1e4          # count solver failures, not machine load
+    loop = build_loop(cfg, 1, use_adaptor=False, theta=0.0)
+    tr = loop.run(1000).arrays()
+    assert int(np.sum(tr["modified"])) > 100           # the filter was really working
+    assert [f for f in tr["fallback"] if f not in ("none", "")] == []
