@@ -64,7 +64,7 @@ def compile_functions(jobs: list) -> list:
     can sit in an NLP graph that CasADi differentiates once per solve for the multipliers. A kernel
     that fails (no compiler, unwritable cache, output differs from the VM's) is returned as is."""
     d = cache_dir()
-    plans, procs = [], []
+    plans = []
     for fn, args, reverse in jobs:
         try:
             src = _source(fn, reverse)
