@@ -332,8 +332,14 @@ def run(args) -> int:
     (out / "sample_times.json").write_text(json.dumps(
         {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
          "t": walls}) + "\n")
+    for name, values in collect["diagnostics"].items():
+        if name.startswith("audit_recorder") and values.get("level") == "ERROR":
+            collect["errors"].append(f"audit recorder reported ERROR: {values.get('message')} "
+                                     f"(last error: {values.get('last error')}); the bag is incomplete")
     for err in collect["errors"]:
         print(f"glyco-guard run: {err}", file=sys.stderr)
+    summary["errors"] = collect["errors"]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     print(f"glyco-guard run: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; wrote {out}")
     return exit_code or (1 if collect["errors"] else 0)

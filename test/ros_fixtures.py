@@ -75,13 +75,15 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 30.0, interval: f
     return predicate()
 
 
-def run_cli(out: Path, *args: str, timeout: float = 300.0) -> dict:
+def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int = 0,
+            extra_env: dict | None = None) -> dict:
     """`glyco-guard run --out out args...` as a supervised child (it picks its own ROS_DOMAIN_ID);
     on a hang it is stopped (SIGINT first, so it stops its own nodes), never left behind."""
     import json
     import subprocess
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
+               **(extra_env or {}))
     out.mkdir(parents=True, exist_ok=True)
     run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet", *args],
                 env=env, log_path=out / "run.log", cwd=REPO)
@@ -92,5 +94,5 @@ def run_cli(out: Path, *args: str, timeout: float = 300.0) -> dict:
         raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
     finally:
         run.stop(timeout=20)
-    assert code == 0, run.log_text()[-3000:]
+    assert code == expect_code, run.log_text()[-3000:]
     return json.loads((out / "summary.json").read_text())

@@ -90,3 +90,11 @@ def test_run_records_every_published_message(tmp_path):
 
     verified = cli("verify", str(bag))
     assert verified.returncode == 0 and verified.stdout.startswith("OK"), verified.stdout
+
+
+def test_run_reports_a_recorder_write_error(tmp_path):
+    s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", "60", expect_code=1,
+                extra_env={"GLYCO_GUARD_RECORDER_FAIL_AFTER": "20"})
+    assert s["samples"] == 60                        # the loop itself went on
+    assert any("audit recorder reported ERROR" in e and "injected write failure" in e
+               for e in s["errors"]), s["errors"]
