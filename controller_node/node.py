@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
@@ -48,20 +49,25 @@ class ControllerNode(Node):
         self.samples = 0
         self.rejected = 0
         self.last_u = float("nan")
+        self.health = diagnostics.RecentWarnings()
+        self.last_input_time = None
 
     def _on_p_g0(self, msg: Float64):
+        self.last_input_time = time.monotonic()
         if not math.isfinite(msg.data):
             self.rejected += 1
+            self.health.note()
             self.get_logger().warn(f"non-finite p_g0 {msg.data!r}: error term dropped (u = u0)")
         self.last_u = self.core.compute(msg.data)
         self.samples += 1
         self.pub.publish(Float64(data=self.last_u))
 
     def _diagnostics(self):
-        level = "WARN" if self.rejected else "OK"
         self.pub_diag.publish(diagnostics.build(
-            f"{self.get_name()}: P controller", level, "running", self.get_fully_qualified_name(),
-            {"samples": self.samples, "rejected_inputs": self.rejected, "last_u_desired": self.last_u},
+            f"{self.get_name()}: P controller", self.health.level(), "running",
+            self.get_fully_qualified_name(),
+            {"samples": self.samples, "rejected_inputs": self.rejected, "last_u_desired": self.last_u,
+             "p_g0_age_s": diagnostics.age_s(self.last_input_time)},
             self.get_clock().now().to_msg()))
 
 

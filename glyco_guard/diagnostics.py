@@ -43,3 +43,28 @@ def build(name: str, level: str, message: str, hardware_id: str,
           values: Mapping[str, object] | None = None, stamp=None) -> DiagnosticArray:
     """The common case: an array holding one status."""
     return array([status(name, level, message, hardware_id, values)], stamp)
+
+
+class RecentWarnings:
+    """WARN for `window_s` (steady clock) after the last warning event, not forever after one:
+    the cumulative counts stay in the key values, the level says what is true now."""
+
+    def __init__(self, window_s: float = 60.0) -> None:
+        import time
+        self._clock = time.monotonic
+        self.window_s = window_s
+        self._last = float("-inf")
+
+    def note(self) -> None:
+        self._last = self._clock()
+
+    def level(self, error: bool = False) -> str:
+        if error:
+            return "ERROR"
+        return "WARN" if self._clock() - self._last <= self.window_s else "OK"
+
+
+def age_s(t_last: float | None) -> str:
+    """Seconds since a steady-clock time, for the 'data age' key values ('-' if never)."""
+    import time
+    return "-" if t_last is None else f"{time.monotonic() - t_last:.3f}"

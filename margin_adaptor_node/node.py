@@ -91,6 +91,8 @@ class MarginAdaptorNode(Node):
         self.bad_measurements = 0
         self.last_reason = ""
         self.in_force = None                      # θ the filter reported for the last sample
+        self.health = diagnostics.RecentWarnings()
+        self.last_measurement_time = None
 
     # ------------------------------------------------------------------ inputs
     def _on_filter_status(self, msg: DiagnosticStatus):
@@ -102,10 +104,12 @@ class MarginAdaptorNode(Node):
         self._process()
 
     def _on_measurement(self, msg: JointState):
+        self.last_measurement_time = time.monotonic()
         try:
             m = from_joint_state(msg)
         except MeasurementError as exc:
             self.bad_measurements += 1
+            self.health.note()
             self.last_reason = f"unusable measurement: {exc}"
             return
         if m["sample"] > self.done_sample:
@@ -124,6 +128,7 @@ class MarginAdaptorNode(Node):
             if k >= 1:
                 if m["invalid"]:
                     self.bad_measurements += 1
+                    self.health.note()
                     self.last_reason = f"sample {k}: non-finite {m['invalid'][:3]}; cost not counted"
                     cost = float("nan")
                 else:
@@ -171,6 +176,7 @@ class MarginAdaptorNode(Node):
 
     def _rejected(self, k: int, theta: float, reason: str):
         self.rejections += 1
+        self.health.note()
         self.retry_at = k + self.backoff
         self.backoff = min(self.backoff * 2, 64)
         self.last_reason = f"filter rejected theta={theta}: {reason}"
@@ -210,8 +216,9 @@ class MarginAdaptorNode(Node):
 
     def _diagnostics(self):
         st = self.core.status()
-        level = "WARN" if self.rejections or self.bad_measurements else "OK"
-        values = {"sample": self.done_sample, "phase": st["phase"], "theta": st["theta_requested"],
+        level = self.health.level()
+        values = {"sample": self.done_sample,
+                  "measurement_age_s": diagnostics.age_s(self.last_measurement_time), "phase": st["phase"], "theta": st["theta_requested"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
                   "theta_rejections": self.rejections, "rejected_inputs": self.bad_measurements,
                   "last_event": self.last_reason, **st["counts"]}

@@ -119,6 +119,8 @@ class PerfusionSimNode(Node):
         self.counts = {"samples": 0, "missed_steps": 0, "rejected_inputs": 0}
         self.last_reason = ""
         self.step_ms = 0.0
+        self.health = diagnostics.RecentWarnings()
+        self.last_u_time = None
         if self.mode == "lockstep":
             self.create_timer(0.05, self._deadline_check, clock=steady)
         else:
@@ -157,6 +159,7 @@ class PerfusionSimNode(Node):
         u = msg.data
         if not (math.isfinite(u) and 0.0 <= u <= 1.0):
             self.counts["rejected_inputs"] += 1
+            self.health.note()
             self.last_reason = f"rejected u_applied {u!r} (must be finite in [0, 1])"
             self.get_logger().warn(self.last_reason)
             if self.mode == "lockstep" and self.waiting_since is not None and self.pending_u is None:
@@ -164,6 +167,7 @@ class PerfusionSimNode(Node):
                 self._try_advance()
             return
         self.latest_u = u
+        self.last_u_time = time.monotonic()
         if self.mode == "lockstep" and self.waiting_since is not None and self.pending_u is None:
             self.pending_u = u
             self._try_advance()
@@ -220,6 +224,7 @@ class PerfusionSimNode(Node):
 
     def _miss(self, k: int, why: str):
         self.counts["missed_steps"] += 1
+        self.health.note()
         u = self._fallback_input()
         self.last_reason = f"missed step at sample {k}: {why}; applied {u} " \
                            f"({self.get_parameter('missed_step_policy').value})"
@@ -233,12 +238,11 @@ class PerfusionSimNode(Node):
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
         age = time.monotonic() - self.waiting_since if self.waiting_since else float("nan")
-        level = "OK"
-        if self.counts["missed_steps"] or self.counts["rejected_inputs"]:
-            level = "WARN"
+        level = self.health.level()
         values = dict(self.counts, sample=self.sim.k, mode=self.mode, started=self.started,
                       done=self._done(), disturbance_scale=self.sim.disturbance_scale,
-                      waiting_for_input_s=f"{age:.3f}", step_ms=f"{self.step_ms:.3f}",
+                      waiting_for_input_s=f"{age:.3f}", u_applied_age_s=diagnostics.age_s(self.last_u_time),
+                      step_ms=f"{self.step_ms:.3f}",
                       last_event=self.last_reason)
         msg = "stepping" if self.started and not self._done() else ("done" if self._done() else "waiting for start")
         self.pub_diag.publish(diagnostics.build(f"{self.get_name()}: plant", level, msg,

@@ -135,6 +135,8 @@ class SafetyFilterNode(Node):
                        "theta_rejections": 0, "stale": 0}
         self.solve_ms = deque(maxlen=600)
         self.last_event = ""
+        self.health = diagnostics.RecentWarnings()
+        self.last_u_desired_time = None
 
     # ------------------------------------------------------------------ theta
     def _validate_params(self, params):
@@ -147,6 +149,7 @@ class SafetyFilterNode(Node):
                 reason = self.core.theta_error(p.value)
             if reason:
                 self.counts["theta_rejections"] += 1
+                self.health.note()
                 self.last_event = f"rejected {reason}"
                 self.get_logger().warn(self.last_event)
                 return SetParametersResult(successful=False, reason=reason)
@@ -168,7 +171,8 @@ class SafetyFilterNode(Node):
         self._try_compute()
 
     def _on_u_desired(self, msg: Float64):
-        self.u_queue.append((msg.data, time.monotonic()))
+        self.last_u_desired_time = time.monotonic()
+        self.u_queue.append((msg.data, self.last_u_desired_time))
         if not self.lockstep:
             while len(self.u_queue) > 1:
                 self.u_queue.popleft()
@@ -179,12 +183,14 @@ class SafetyFilterNode(Node):
             m = from_joint_state(msg)
         except MeasurementError as exc:
             self.counts["rejected_inputs"] += 1
+            self.health.note()
             self.last_event = f"unusable measurement: {exc}"
             return
         if m["sample"] <= self.last_sample and m["sample"] >= 0:
             return                                # a repeat (latched) of a sample already done
         if m["invalid"]:
             self.counts["rejected_inputs"] += 1
+            self.health.note()
             self.last_event = f"measurement {m['sample']}: non-finite {m['invalid'][:3]}"
         self.current = m
         self.current_since = time.monotonic()
@@ -210,6 +216,7 @@ class SafetyFilterNode(Node):
             "stale_timeout_s").value]
         if not fresh:
             self.counts["stale"] += 1
+            self.health.note()
             self.last_event = f"sample {self.current['sample']}: u_desired stale -> fallback"
         self._compute(fresh[-1] if fresh else math.nan, stale=not fresh)
 
@@ -218,6 +225,7 @@ class SafetyFilterNode(Node):
         m, self.current = self.current, None
         if not stale and not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
             self.counts["rejected_inputs"] += 1
+            self.health.note()
             self.last_event = f"sample {m['sample']}: invalid u_desired {u_d!r} -> fallback"
         x = m["x"] if not m["invalid"] else np.full_like(m["x"], np.nan)
         rec = self.core.filter(x, u_d)
@@ -228,6 +236,8 @@ class SafetyFilterNode(Node):
         self.counts["samples"] += 1
         self.counts["modified"] += int(rec.modified)
         self.counts["fallbacks"] += int(rec.fallback != "none")
+        if rec.fallback != "none":
+            self.health.note()
         self.solve_ms.append(rec.total_ms)
         values = record_values(rec, m["sample"])
         self.pub_status.publish(DiagnosticStatus(
@@ -242,6 +252,7 @@ class SafetyFilterNode(Node):
         now = time.monotonic()
         if self.lockstep and self.current is not None and now - self.current_since > timeout:
             self.counts["stale"] += 1
+            self.health.note()
             what = "u_desired" if not self.u_queue else "margin_adaptor status"
             self.last_event = f"sample {self.current['sample']}: no {what} for {timeout} s -> fallback"
             self.get_logger().warn(self.last_event)
@@ -252,6 +263,7 @@ class SafetyFilterNode(Node):
         elif not self.lockstep and self.last_measurement_time is not None and \
                 now - self.last_measurement_time > timeout:
             self.counts["stale"] += 1
+            self.health.note()
             self.last_event = f"measurement stale for {timeout} s -> fallback"
             self.last_measurement_time = now
             self.current = {"sample": self.last_sample, "x": np.full(22, np.nan), "invalid": ["stale"]}
@@ -259,11 +271,13 @@ class SafetyFilterNode(Node):
 
     def _diagnostics(self):
         c = self.counts
-        level = "OK"
-        if c["fallbacks"] or c["rejected_inputs"] or c["theta_rejections"] or c["stale"]:
-            level = "WARN"
+        # ERROR while the output is the conservative input (no certified plan left)
+        level = self.health.level(error=self.last_rec is not None and
+                                  self.last_rec.fallback == "conservative")
         ms = np.array(self.solve_ms) if self.solve_ms else np.array([np.nan])
         values = dict(c, sample=self.last_sample, theta=json.dumps(self.core.theta.tolist()),
+                      measurement_age_s=diagnostics.age_s(self.last_measurement_time),
+                      u_desired_age_s=diagnostics.age_s(self.last_u_desired_time),
                       solve_ms_median=f"{np.median(ms):.3f}", solve_ms_max=f"{np.max(ms):.3f}",
                       last_fallback=self.last_rec.fallback if self.last_rec else "",
                       last_event=self.last_event)

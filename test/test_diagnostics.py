@@ -25,3 +25,17 @@ def test_error_serialises_as_byte_two():
 def test_unknown_level_is_rejected():
     with pytest.raises(ValueError):
         diagnostics.status("n", "FATAL", "", "")
+
+
+def test_recent_warnings_level_follows_the_window():
+    from glyco_guard.diagnostics import RecentWarnings
+    now = [100.0]
+    health = RecentWarnings(window_s=60.0)
+    health._clock = lambda: now[0]
+    assert health.level() == "OK"
+    health.note()
+    now[0] += 59.0
+    assert health.level() == "WARN"
+    now[0] += 2.0
+    assert health.level() == "OK"                      # not WARN forever after one event
+    assert health.level(error=True) == "ERROR"
