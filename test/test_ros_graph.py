@@ -42,3 +42,13 @@ def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
     assert s["mode"] == "realtime" and s["samples"] == 40
     assert s["bound_violations"] == 0
     assert 40 * 0.09 <= s["wall_s"]          # it cannot have run faster than the plant's clock
+
+
+def test_a_dead_node_is_named_and_fails_the_run(tmp_path):
+    crash = f"{sys.executable} -c raise(SystemExit(3))"
+    s = run_cli(tmp_path, "--scenario", "smoke", "--samples", "50", "--no-record",
+                "--controller-cmd", crash, expect_code=1)
+    log = (tmp_path / "run.log").read_text()
+    assert "node controller exited during start-up with code 3" in log, log[-2000:]
+    assert s["samples"] == 0
+    assert all(n["exit_code"] == 0 for name, n in s["nodes"].items() if name != "controller")
