@@ -63,7 +63,8 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p = {name: dict(cfg[name]) for name in NODES}
     for name in NODES:
         p[name].pop("seed", None)
-        p[name]["use_sim_time"] = lock and name != "perfusion_sim"
+        # the plant owns /clock; the recorder stamps with receive/publish times and needs no sim time
+        p[name]["use_sim_time"] = lock and name not in ("perfusion_sim", "audit_recorder")
     p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
                               wait_for_tick=lock)
     p["controller"].update(seed=seed)
@@ -267,7 +268,7 @@ def run(args) -> int:
                     argv = [sys.executable, "-m", MODULES[name]] + ros_args
                 children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")
             rec = int("audit_recorder" in names)
-            sim_time_nodes = len([n for n in names if n != "perfusion_sim"]) \
+            sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")]) \
                 if args.mode == "lockstep" else 0
             expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
                       f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
