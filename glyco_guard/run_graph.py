@@ -80,7 +80,7 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- ROS side
-def _supervisor_node(ctx, events, samples, adaptor, collect):
+def _supervisor_node(ctx, events, adaptor, collect):
     """The supervisor's rclpy node: scenario events, ticks, progress, trajectory collection."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.node import Node
@@ -257,7 +257,7 @@ def run(args) -> int:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain)
         executor = SingleThreadedExecutor(context=ctx)
-        node = _supervisor_node(ctx, events, samples, adaptor, collect)
+        node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
         try:
             for name in names:
@@ -327,7 +327,6 @@ def run(args) -> int:
         # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
         summary.update({k: v for k, v in _case_study_report(out, cfg, gen, collect, wall_s).items()
                         if k not in summary})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     _write_trajectory(out / "trajectory.csv", collect)
     walls = [collect["filter_wall"][k] for k in sorted(collect["filter_wall"])]
     (out / "sample_times.json").write_text(json.dumps(

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from .reactor import N_STATES, STATE_NAMES
+from .reactor import STATE_NAMES
 from .simulator import Measurement
 
 SCALARS = ("sample", "t_min", "q_glc", "p_g0", "q_glc_nominal", "p_g0_true", "mu", "u_applied",
@@ -49,5 +49,4 @@ def from_joint_state(msg: JointState) -> dict:
     out["sample"] = int(values["sample"]) if math.isfinite(values["sample"]) else -1
     out["x"] = np.array([values[f"x.{s}"] for s in STATE_NAMES], dtype=float)
     out["invalid"] = bad
-    assert out["x"].shape == (N_STATES,)
     return out

@@ -14,9 +14,10 @@ the step is missed: the plant applies `missed_step_policy` (hold the last applie
 """
 from __future__ import annotations
 
-import sys
 import math
+import sys
 import time
+from dataclasses import asdict
 
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -33,7 +34,8 @@ from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
 from glyco_guard.closed_loop import build_plant
 from perfusion_sim.measurement_msg import to_joint_state
-from perfusion_sim.reactor import DEFAULT_MEDIUM
+from perfusion_sim.glycosylation import MichaelisMentenG0
+from perfusion_sim.reactor import ReactorConfig
 from perfusion_sim.simulator import SAMPLE_MINUTES, UncertaintyConfig
 from sensor_msgs.msg import JointState
 
@@ -41,11 +43,10 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
-_REACTOR_DEFAULTS = {"volume": 1.0, "flow": 1.0, "xv": 100.0, "glucose_low": 10.0,
-                     "glucose_high": 50.0, "guard_eps": 0.01, "medium": dict(DEFAULT_MEDIUM)}
-_UNCERTAINTY_DEFAULTS = {k: v for k, v in UncertaintyConfig().__dict__.items()
-                         if k != "disturbance_scale"}
-_GLYCO_DEFAULTS = {"model": "michaelis_menten", "q_ref": 1.67, "p_ref": 35.0, "gamma_max": 1.0}
+# parameter defaults are the cores' dataclass defaults (one definition)
+_REACTOR_DEFAULTS = asdict(ReactorConfig())
+_UNCERTAINTY_DEFAULTS = {k: v for k, v in asdict(UncertaintyConfig()).items() if k != "disturbance_scale"}
+_GLYCO_DEFAULTS = {"model": "michaelis_menten", **asdict(MichaelisMentenG0())}
 
 
 def sim_time_msg(t_min: float) -> Time:

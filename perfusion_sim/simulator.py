@@ -19,6 +19,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .glycosylation import glycosylation_map
+from .model_data import GLC, WMAX_SCALE
 from .reactor import (MINUTES_PER_DAY, N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
                       ReactorModel)
 
@@ -39,9 +40,6 @@ class UncertaintyConfig:
     disturbance_scale: float = 1.0
     # the measured q_glc is the realised uptake (perturbed term) rather than the nominal rate
     measured_rate_includes_noise: bool = True
-    # ... taken with the perturbation averaged over the 5-min sample (an in-line rate estimated from
-    # the concentration change over the sampling interval) instead of its value at the sampling instant
-    measured_rate_sample_average: bool = False
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "uncertainty") -> "UncertaintyConfig":
@@ -52,7 +50,7 @@ class UncertaintyConfig:
             raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)}")
         kw = {}
         for key, value in d.items():
-            if key in ("measured_rate_includes_noise", "measured_rate_sample_average"):
+            if key == "measured_rate_includes_noise":
                 if not isinstance(value, bool):
                     raise ConfigError(f"{where}.{key}: must be true or false, got {value!r}")
                 kw[key] = value
@@ -115,14 +113,11 @@ class PerfusionSimulator:
         self.k = 0
         self.t_min = 0.0
         self.u_prev = float(u_initial)
-        u = self.uncertainty
         self._fast = np.zeros(N_STATES)
         self._slow = np.zeros(N_STATES)
         self._next_fast = 0.0
         self._next_slow = 0.0
-        self._m_last = np.ones(N_STATES)
-        self._m_avg = None
-        self.disturbance_scale = u.disturbance_scale
+        self.disturbance_scale = self.uncertainty.disturbance_scale
 
     @staticmethod
     def _check_u(u, name="u"):
@@ -171,33 +166,27 @@ class PerfusionSimulator:
         t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
         pts = self._breakpoints(t0, t1, delay)
         x = self.x
-        m_sum = np.zeros(N_STATES)
         for a, b in zip(pts[:-1], pts[1:]):
             if b - a < 1e-12:
                 continue
             m = self._multiplier(a)
-            m_sum += m * (b - a)
             u_seg = self.u_prev if a < t0 + delay - 1e-12 else u_eff
             dt_days = (b - a) / MINUTES_PER_DAY
             n = max(1, math.ceil(dt_days / self.max_step_days - 1e-9))
             for _ in range(n):
                 x = self._rk4(x, u_seg, m, dt_days / n)
-            self._m_last = m
         self.x = np.array(x).ravel()
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError(f"plant state became non-finite at sample {self.k + 1}")
         self.k += 1
         self.t_min = t1
         self.u_prev = u_eff
-        self._m_avg = m_sum / SAMPLE_MINUTES
         return self._measure(u_eff, delay, nu_pg0)
 
     def _measure(self, u_eff: float, delay: float, nu_pg0: float) -> Measurement:
         m = self._multiplier(self.t_min)
-        if self.uncertainty.measured_rate_sample_average and self._m_avg is not None:
-            m = self._m_avg
-        q_glc_real, mu, _ = self.model.rates_fn(self.x, m)
-        q_nom = self.model.q_glc(self.x)
+        q_glc_real, mu, q = self.model.rates_fn(self.x, m)
+        q_nom = -WMAX_SCALE * float(q[GLC])          # the same rates, without the perturbation
         q_meas = float(q_glc_real) if self.uncertainty.measured_rate_includes_noise else q_nom
         p_true = float(self.g0_map(q_meas))
         return Measurement(k=self.k, t_min=self.t_min, x=self.x.copy(), q_glc=q_meas,

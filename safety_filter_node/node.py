@@ -21,6 +21,7 @@ import json
 import math
 import time
 from collections import deque
+from dataclasses import asdict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -47,7 +48,7 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 _SCALARS = {k: v for k, v in FilterConfig().__dict__.items()
             if k not in ("constraints", "glycosylation", "theta_default")}
-_REACTOR_DEFAULTS = {k: v for k, v in ReactorConfig().__dict__.items()}
+_REACTOR_DEFAULTS = asdict(ReactorConfig())
 
 
 def record_values(rec, sample: int) -> dict:

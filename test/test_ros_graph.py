@@ -1,5 +1,6 @@
 """The whole graph over real DDS, each node its own process (glyco-guard run)."""
 import csv
+import json
 import sys
 
 from ros_fixtures import REPO, run_cli
@@ -41,7 +42,9 @@ def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
                 "--samples", "40", "--no-record")
     assert s["mode"] == "realtime" and s["samples"] == 40
     assert s["bound_violations"] == 0
-    assert 40 * 0.09 <= s["wall_s"]          # it cannot have run faster than the plant's clock
+    t = json.loads((tmp_path / "sample_times.json").read_text())["t"]
+    gaps = [b - a for a, b in zip(t, t[1:])]
+    assert sorted(gaps)[len(gaps) // 2] >= 0.08      # paced by the plant's clock, not by lockstep
 
 
 def test_a_dead_node_is_named_and_fails_the_run(tmp_path):
