@@ -13,10 +13,10 @@ Durability contract (`fsync_interval_s`, default 0.5 s):
   every message whose `write()` returned (and the one in flight if it got as far as the bag file).
 * OS crash, kernel panic, power loss: at most the messages of the last `fsync_interval_s` are lost
   (strictly: those since the last fsync, which is never older than `fsync_interval_s` plus the
-  period of the node's sync timer, `fsync_interval_s / 4`). Both files (segment first, then chain)
-  are fsynced when a write finds that `fsync_interval_s` has passed since the last fsync, and on
-  `sync_if_due()`, which the node calls from that timer so a message followed by silence does not
-  stay unsynced; always at segment rollover and at close.
+  node's executor tick, 0.1 s). Both files (segment first, then chain) are fsynced when a write
+  finds that `fsync_interval_s` has passed since the last fsync, and on `sync_if_due()`, which the
+  node calls at every tick so a message followed by silence does not stay unsynced; always at
+  segment rollover and at close.
   Beyond the last fsync either file may have lost a different tail, so `bag verify` after
   `bag recover` can then report the newest records as removed or unattested: that tail is lost.
 * `fsync_interval_s=0` fsyncs both files on every message (the strictest contract, ~8 ms per message

@@ -22,9 +22,14 @@ Parameters:
                                    (disk, GC, rotation) queues messages instead of overwriting them.
                                    Reliability and durability are copied from the publishers.
 
+Threading: one thread. Recorded messages are taken by `TakeLoop` (one reused wait set, every ready
+subscription drained per wake-up: take_loop.py says why not the executor); the executor serves the
+cold path (parameter services, discovery/diagnostics/fsync timers, QoS events) in a tick every
+SERVICE_PERIOD_S, so a parameter request is answered within about that.
+
 Stopping: SIGINT or SIGTERM sets a flag (the node installs its own handlers instead of rclpy's, which
 would shut the context down before the queues could be read); the main loop then takes what DDS has
-already delivered (bounded: until a few idle polls in a row, at most DRAIN_MAX_S), closes the bag and
+already delivered (until nothing arrived for DRAIN_IDLE_S, at most DRAIN_MAX_S), closes the bag and
 shuts down. A second signal skips the drain.
 
 Fault injection for tests: env GLYCO_GUARD_RECORDER_FAIL_AFTER=N makes the writer fail after N messages.
@@ -45,7 +50,8 @@ import rclpy
 from rcl_interfaces.msg import IntegerRange, FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Infinite
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, ShutdownException, SingleThreadedExecutor,
+                             TimeoutException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -57,11 +63,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from glyco_guard import diagnostics
 
 from .bag_writer import TYPESTORE, BagWriter
+from .take_loop import TakeLoop, TakeLoopGroup
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
 GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
 DRAIN_MAX_S = 2.0          # bound on the drain at a clean stop
-DRAIN_IDLE_POLLS = 5       # ... which ends after this many polls in a row took no message
+DRAIN_IDLE_S = 0.05        # ... which ends once nothing arrived for this long
+SERVICE_PERIOD_S = 0.1     # executor tick (parameters, timers) between recording waits
+SERVICE_CALLBACKS_PER_TICK = 4
 
 
 class RecorderStartError(RuntimeError):
@@ -132,6 +141,9 @@ class AuditRecorder(Node):
         self.queue_depth = self.declare_parameter("queue_depth", 1000, ParameterDescriptor(
             description="reader history depth of every subscription (at least)", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])).value
+        self.coalesce_s = self.declare_parameter("coalesce_s", 0.002, ParameterDescriptor(
+            description="after taking messages, wait this long before the next take (0 = never)",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)])).value
         fail_after = os.environ.get(FAIL_AFTER_ENV)
         try:
             key = open(key_file, "rb").read().strip() if key_file else None
@@ -142,6 +154,8 @@ class AuditRecorder(Node):
             raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._subscriptions_by_topic: dict[str, object] = {}
+        self._take_group = TakeLoopGroup()
+        self.take_loop = TakeLoop(self.context)
         self._unrecordable: set[str] = set()
         self._error = ""
         self._dropped = 0
@@ -150,8 +164,6 @@ class AuditRecorder(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps running when /clock stops
         self.create_timer(1.0, self._discover, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        if fsync_interval > 0:  # bound the OS-crash window while no message comes in
-            self.create_timer(max(fsync_interval / 4, 0.01), self._sync_if_due, clock=steady)
         self.get_logger().info(f"recording to {self.writer.bag_dir.resolve()}")
         self._discover()
 
@@ -184,8 +196,11 @@ class AuditRecorder(Node):
             offered = [p.qos_profile for p in publishers]
             qos = subscription_qos(offered, self.queue_depth)
             self.writer.add_topic(topic, msgtype, [to_bag_qos(p) for p in offered])
-            self._subscriptions_by_topic[topic] = self.create_subscription(
-                _message_class(msgtype), topic, partial(self._on_message, topic), qos, raw=True)
+            on_message = partial(self._on_message, topic)
+            sub = self.create_subscription(_message_class(msgtype), topic, on_message, qos,
+                                           callback_group=self._take_group, raw=True)
+            self.take_loop.add(sub, on_message)
+            self._subscriptions_by_topic[topic] = sub
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
@@ -200,7 +215,9 @@ class AuditRecorder(Node):
             self._dropped += 1
             self.get_logger().error(f"recording stopped, write failed: {self._error}")
 
-    def _sync_if_due(self) -> None:
+    def sync_if_due(self) -> None:
+        """fsync when the interval is due, also while no message comes in (bounds the OS-crash
+        window); called by the main loop between waits."""
         if self._error:
             return
         try:
@@ -215,6 +232,8 @@ class AuditRecorder(Node):
                 self.writer.segment_max_bytes = p.value
             elif p.name == "segment_max_seconds":
                 self.writer.segment_max_seconds = p.value
+            elif p.name == "coalesce_s":
+                self.coalesce_s = p.value
 
     # -- diagnostics ----------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
@@ -269,16 +288,41 @@ class _StopRequest:
         self.count += 1
 
 
-def drain(executor, node: AuditRecorder, max_s: float = DRAIN_MAX_S,
-          idle_polls: int = DRAIN_IDLE_POLLS, stop: _StopRequest | None = None) -> int:
-    """Take what DDS has already delivered: spin_once(0) until `idle_polls` polls in a row took no
-    message (timers may run in between), at most `max_s`; returns the messages taken."""
-    start, idle = node.messages_taken, 0
+def tick(executor, max_callbacks: int = SERVICE_CALLBACKS_PER_TICK) -> int:
+    """Run what the executor has ready (parameter requests, timers, QoS events) without waiting;
+    returns the callbacks run."""
+    for ran in range(max_callbacks):
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except (TimeoutException, ShutdownException):
+            return ran
+        handler()
+        if handler.exception() is not None:
+            raise handler.exception()
+    return max_callbacks
+
+
+def serve(executor, node: AuditRecorder, stop: _StopRequest) -> None:
+    """Record until a stop is requested: recording waits, an executor tick every SERVICE_PERIOD_S."""
+    while not stop.count:
+        tick(executor)
+        node.sync_if_due()
+        deadline = time.monotonic() + SERVICE_PERIOD_S
+        while not stop.count and (left := deadline - time.monotonic()) > 0:
+            if node.take_loop.spin_once(left):
+                if node.coalesce_s:  # let the rest of the burst arrive: one wake-up per burst
+                    time.sleep(min(node.coalesce_s, max(0.0, deadline - time.monotonic())))
+
+
+def drain(node: AuditRecorder, max_s: float = DRAIN_MAX_S, idle_s: float = DRAIN_IDLE_S,
+          stop: _StopRequest | None = None) -> int:
+    """Take what DDS has already delivered: until nothing arrived for `idle_s`, at most `max_s`;
+    returns the messages taken."""
+    start = node.messages_taken
     deadline = time.monotonic() + max_s
-    while idle < idle_polls and time.monotonic() < deadline and (stop is None or stop.count < 2):
-        before = node.messages_taken
-        executor.spin_once(timeout_sec=0.0)
-        idle = idle + 1 if node.messages_taken == before else 0
+    while time.monotonic() < deadline and (stop is None or stop.count < 2):
+        if not node.take_loop.spin_once(min(idle_s, max(0.0, deadline - time.monotonic()))):
+            break
     return node.messages_taken - start
 
 
@@ -293,9 +337,8 @@ def main(args=None) -> int:
         node = AuditRecorder()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop.count:
-            executor.spin_once(timeout_sec=0.1)  # returns at least every 0.1 s to see the flag
-        taken = drain(executor, node, stop=stop)
+        serve(executor, node, stop)
+        taken = drain(node, stop=stop)
         print(f"audit_recorder: stop requested; drained {taken} queued message(s)", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

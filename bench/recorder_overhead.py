@@ -11,11 +11,13 @@
    and the recorder's own write cost is (1). A lockstep sample would pay about receive + write.
 
 --loop (instead of 1 and 2): the whole graph, `glyco-guard run --scenario smoke --samples 400 --quiet`,
-once with --no-record and once with the recorder (--repeat R alternates R pairs). Per-sample wall
-time = the difference of consecutive arrival times of the filter status at the supervisor
-(DIR/sample_times.json); prints median/p95 for both, the added ms per sample (target: <= 1 ms
-median) and the recorder's recorded/published ratio over the per-sample topics (metadata.yaml
-counts against what the supervisor counted in summary.json; 1.0 = nothing lost).
+once with --no-record and once with the recorder (--repeat R runs R such pairs back to back).
+Per-sample wall time = the difference of consecutive arrival times of the filter status at the
+supervisor (DIR/sample_times.json); prints median/p95 for both, the added ms per sample (target:
+<= 1 ms; headline = median over pairs of the per-pair difference of medians, robust to the machine
+drifting between pairs) and the recorder's recorded/published ratio over the per-sample topics
+(metadata.yaml counts against what the supervisor counted in summary.json; 1.0 = nothing lost).
+Run it on an idle machine: another process taking CPU changes both halves of a pair unequally.
 """
 from __future__ import annotations
 
@@ -142,25 +144,37 @@ def _recorded_ratio(out: Path, summary: dict) -> dict:
             "per_topic": per_topic, "bag_messages": sum(recorded.values())}
 
 
-def loop_overhead(base: Path, samples: int, repeat: int) -> dict:
-    no_rec, rec, ratios, rss = [], [], [], []
+def loop_overhead(base: Path, samples: int, repeat: int, extra: tuple[str, ...] = ()) -> dict:
+    """`repeat` pairs (no recorder, recorder) run back to back, so slow drift of the machine hits
+    both halves of a pair alike; the headline is the median over pairs of the per-pair difference
+    of median sample times."""
+    no_rec, rec, ratios, rss, pair_added = [], [], [], [], []
+    load_before = round(__import__("os").getloadavg()[0], 2)
     with tempfile.TemporaryDirectory(dir=base, prefix="recorder_loop_") as tmp:
         for r in range(repeat):
             _glyco_guard_run(Path(tmp) / f"norec{r}", samples, "--no-record")
-            no_rec += _per_sample_ms(Path(tmp) / f"norec{r}")
-            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples)
-            rec += _per_sample_ms(Path(tmp) / f"rec{r}")
+            a = _per_sample_ms(Path(tmp) / f"norec{r}")
+            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples, *extra)
+            b = _per_sample_ms(Path(tmp) / f"rec{r}")
+            no_rec += a
+            rec += b
+            pair_added.append(round(statistics.median(b) - statistics.median(a), 3))
             ratios.append(_recorded_ratio(Path(tmp) / f"rec{r}", summary))
             rss.append(summary["nodes"]["audit_recorder"]["peak_rss_mb"])
+            print(f"pair {r + 1}/{repeat}: added {pair_added[-1]:+.3f} ms per sample (median "
+                  f"{statistics.median(a):.3f} -> {statistics.median(b):.3f} ms)", flush=True)
     a, b = _ms_figures(no_rec), _ms_figures(rec)
+    added = statistics.median(pair_added)
     return {"loop_no_record_per_sample": a,
             "loop_recorded_per_sample": b,
             "loop_added_per_sample": {
-                "median_ms": round(b["median_ms"] - a["median_ms"], 3),
-                "p95_ms": round(b["p95_ms"] - a["p95_ms"], 3),
+                "median_of_pairs_ms": round(added, 3),
+                "pairs_ms": pair_added,
+                "pooled_median_ms": round(b["median_ms"] - a["median_ms"], 3),
+                "pooled_p95_ms": round(b["p95_ms"] - a["p95_ms"], 3),
                 "target_median_ms": 1.0,
-                "met": b["median_ms"] - a["median_ms"] <= 1.0,
-                "load_average_1min": round(__import__("os").getloadavg()[0], 2)},
+                "met": added <= 1.0,
+                "load_average_1min_before": load_before},
             "recorder_recorded_over_published": {
                 "ratio": min(x["ratio"] for x in ratios),
                 "per_topic": ratios[-1]["per_topic"],
@@ -178,14 +192,18 @@ def main() -> int:
     parser.add_argument("--loop", action="store_true",
                         help="whole-graph lockstep runs with and without the recorder")
     parser.add_argument("--samples", type=int, default=400, help="--loop: samples per run")
-    parser.add_argument("--repeat", type=int, default=1, help="--loop: pairs of runs")
+    parser.add_argument("--repeat", type=int, default=5, help="--loop: pairs of runs")
+    parser.add_argument("--config", action="append", default=[],
+                        help="--loop: extra parameter file for the recorded runs (e.g. recorder "
+                             "settings to compare)")
     args = parser.parse_args()
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
     small = bytes(TYPESTORE.serialize_cdr(Float64(data=1.0), "std_msgs/msg/Float64"))
     big = small + bytes(1024)  # size matters, content does not for the writer
     base = Path(args.dir)
     if args.loop:
-        figures = loop_overhead(base, args.samples, args.repeat)
+        figures = loop_overhead(base, args.samples, args.repeat,
+                                tuple(a for c in args.config for a in ("--config", c)))
     else:
         figures = {
             "write_12B_fsync_every": write_cost(base, args.n, small, True, 0.0),

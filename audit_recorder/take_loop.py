@@ -1,0 +1,85 @@
+"""The recorder's hot path: one rcl wait set over all recorded subscriptions, drained per wake-up.
+
+Why not the executor: rclpy's Python executor rebuilds its wait set from every entity of the node
+(subscriptions, their QoS event handlers, parameter services, timers) for each callback it runs, and
+runs one callback per `spin_once`. For the recorder (~15 subscriptions, ~9 messages per lockstep
+sample) that cost ~280 µs of CPU per message — more than any other process of the graph spends per
+sample, on a 2-core machine where the loop competes for the same cores (measured with py-spy: 64 % of
+the recorder's time in `wait_for_ready_callbacks`). Here one wait set is reused, and every ready
+subscription is drained (`take_message` until empty) before waiting again; the executor keeps the
+cold path (parameter services, timers, QoS events) and is ticked a few times a second.
+
+The pattern (`_rclpy.WaitSet` + `Subscription.handle.take_message`) is the one rclpy's own
+`wait_for_message` uses; it relies on rclpy internals, so requirements.txt pins rclpy.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+
+OnMessage = Callable[[bytes, dict], None]
+
+
+class TakeLoopGroup(ReentrantCallbackGroup):
+    """Callback group for subscriptions served by `TakeLoop`: the executor never takes them (it
+    would race the loop for messages), but still runs their QoS event handlers (incompatible QoS
+    warnings), which share the group."""
+
+    def can_execute(self, entity) -> bool:
+        return not isinstance(entity, Subscription) and super().can_execute(entity)
+
+    def beginning_execution(self, entity) -> bool:
+        return not isinstance(entity, Subscription) and super().beginning_execution(entity)
+
+
+class TakeLoop:
+    """Waits on raw subscriptions of one context and hands each message to its handler, in order per
+    subscription. Single-threaded: call `add` and `spin_once` from the same thread."""
+
+    def __init__(self, context, max_take_per_wake: int = 10_000) -> None:
+        self._context = context
+        self._entries: list[tuple[Subscription, OnMessage]] = []
+        self._wait_set = None
+        self.max_take_per_wake = max_take_per_wake  # per subscription: no topic starves the rest
+
+    def add(self, subscription: Subscription, on_message: OnMessage) -> None:
+        if not subscription.raw:
+            raise ValueError(f"{subscription.topic}: TakeLoop takes raw (serialised) messages only")
+        if not isinstance(subscription.callback_group, TakeLoopGroup):
+            raise ValueError(f"{subscription.topic}: not in a TakeLoopGroup, the executor would "
+                             "take its messages too")
+        self._entries.append((subscription, on_message))
+        self._wait_set = None  # sized for the subscriptions: rebuilt at the next wait
+
+    def spin_once(self, timeout_s: float) -> int:
+        """Wait up to `timeout_s` (0 = poll) for any subscription, drain the ready ones; returns the
+        number of messages handed over."""
+        if not self._entries:
+            time.sleep(max(0.0, timeout_s))  # nothing to wait on yet: an empty rcl wait set is an error
+            return 0
+        if self._wait_set is None:
+            self._wait_set = _rclpy.WaitSet(len(self._entries), 0, 0, 0, 0, 0,
+                                            self._context.handle)
+        wait_set = self._wait_set
+        wait_set.clear_entities()
+        for sub, _ in self._entries:
+            wait_set.add_subscription(sub.handle)
+        wait_set.wait(max(0, int(timeout_s * 1e9)))
+        ready = wait_set.get_ready_entities("subscription")
+        if not ready:
+            return 0
+        taken = 0
+        for sub, on_message in self._entries:
+            if sub.handle.pointer not in ready:
+                continue
+            for _ in range(self.max_take_per_wake):
+                msg_info = sub.handle.take_message(sub.msg_type, True)
+                if msg_info is None:
+                    break
+                on_message(*msg_info)
+                taken += 1
+        return taken
