@@ -8,7 +8,8 @@ finalises what is on disk.
 Durability contract (`fsync_interval_s`, default 0.5 s):
 
 * Process crash (SIGKILL, segfault, OOM kill, an uncaught exception): at most the message being
-  written is lost. `write()` returns only after the message and its chain line have been handed to
+  written is lost (of what the node handed over; the node's `coalesce_s` says what it may not have
+  handed over yet). `write()` returns only after the message and its chain line have been handed to
   the kernel (`flush()`); the page cache survives the death of the process, so `bag recover` finds
   every message whose `write()` returned (and the one in flight if it got as far as the bag file).
 * OS crash, kernel panic, power loss: at most the messages of the last `fsync_interval_s` are lost
@@ -211,12 +212,14 @@ class BagWriter:
         self.chain.sync()
         self._last_fsync, self._dirty = time.monotonic(), False
 
-    def close(self) -> str:
-        """Finalise the current segment, write metadata.yaml; returns the chain head digest."""
+    def close(self, custom_data: dict[str, str] | None = None) -> str:
+        """Finalise the current segment, write metadata.yaml (with `custom_data` added to the
+        chain's entries); returns the chain head digest."""
         if self._segment is not None:
             self._close_segment()
         self.chain.close()
-        write_metadata(self.bag_dir, custom_data={"audit_chain_head": self.chain.head,
+        write_metadata(self.bag_dir, custom_data={**(custom_data or {}),
+                                                  "audit_chain_head": self.chain.head,
                                                   "audit_chain_records": str(self.chain.count)})
         return self.chain.head
 

@@ -14,9 +14,17 @@ Parameters:
   hmac_key_file (string, read-only) key for an HMAC-SHA256 chain (see hashchain.py); empty = SHA-256.
   fsync_interval_s (double, read-only) fsync bag and chain at most this long apart (default 0.5;
                                    0 = after every message). Every message is flushed to the kernel
-                                   anyway, so a killed recorder loses at most the message in flight;
-                                   the interval bounds what an OS crash / power loss can take (see
-                                   bag_writer.py).
+                                   as it is written, so a killed recorder loses only what it had not
+                                   written yet (see coalesce_s); the interval bounds what an OS crash
+                                   / power loss can take (see bag_writer.py).
+  coalesce_s (double, 0..0.1)      after a wake-up that took messages, let the rest of the burst
+                                   arrive for this long before taking again (default 0.005). Each
+                                   wake-up costs ~50 µs of CPU on a VM, and a lockstep sample's ~9
+                                   messages arrive over ~5 ms: 5 ms makes it ~1 wake-up per sample
+                                   instead of ~6 (diagnostics "messages per wake-up"). The price:
+                                   a SIGKILL also loses what arrived in the last coalesce_s (it is
+                                   in DDS's queue, not yet written) — at 5-min real-time samples
+                                   that is at most the sample in flight. 0 = take at once.
   queue_depth (int, read-only)     reader history depth of every subscription (at least this, and at
                                    least the publisher's; default 1000): a short stall of the recorder
                                    (disk, GC, rotation) queues messages instead of overwriting them.
@@ -24,8 +32,9 @@ Parameters:
 
 Threading: one thread. Recorded messages are taken by `TakeLoop` (one reused wait set, every ready
 subscription drained per wake-up: take_loop.py says why not the executor); the executor serves the
-cold path (parameter services, discovery/diagnostics/fsync timers, QoS events) in a tick every
-SERVICE_PERIOD_S, so a parameter request is answered within about that.
+cold path (parameter services, discovery and diagnostics timers, QoS events) in a tick every
+SERVICE_PERIOD_S, so a parameter request is answered within about that; the tick also fsyncs when
+due while no message comes in.
 
 Stopping: SIGINT or SIGTERM sets a flag (the node installs its own handlers instead of rclpy's, which
 would shut the context down before the queues could be read); the main loop then takes what DDS has
@@ -63,6 +72,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from glyco_guard import diagnostics
 
 from .bag_writer import TYPESTORE, BagWriter
+from .completeness import SequenceGaps
 from .take_loop import TakeLoop, TakeLoopGroup
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
@@ -141,7 +151,7 @@ class AuditRecorder(Node):
         self.queue_depth = self.declare_parameter("queue_depth", 1000, ParameterDescriptor(
             description="reader history depth of every subscription (at least)", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])).value
-        self.coalesce_s = self.declare_parameter("coalesce_s", 0.002, ParameterDescriptor(
+        self.coalesce_s = self.declare_parameter("coalesce_s", 0.005, ParameterDescriptor(
             description="after taking messages, wait this long before the next take (0 = never)",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)])).value
         fail_after = os.environ.get(FAIL_AFTER_ENV)
@@ -154,6 +164,8 @@ class AuditRecorder(Node):
             raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._subscriptions_by_topic: dict[str, object] = {}
+        self._publisher_counts: dict[str, int] = {}
+        self.gaps = SequenceGaps()
         self._take_group = TakeLoopGroup()
         self.take_loop = TakeLoop(self.context)
         self._unrecordable: set[str] = set()
@@ -181,6 +193,8 @@ class AuditRecorder(Node):
                 if not namespace_only or ns == "/" or t.startswith(ns) or t in GLOBAL_TOPICS]
 
     def _discover(self) -> None:
+        for topic in self._subscriptions_by_topic:
+            self._publisher_counts[topic] = self.count_publishers(topic)
         for topic, types in self._wanted():
             if topic in self._subscriptions_by_topic or topic in self._unrecordable:
                 continue
@@ -201,6 +215,7 @@ class AuditRecorder(Node):
                                            callback_group=self._take_group, raw=True)
             self.take_loop.add(sub, on_message)
             self._subscriptions_by_topic[topic] = sub
+            self._publisher_counts[topic] = len(publishers)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
@@ -208,6 +223,8 @@ class AuditRecorder(Node):
         if self._error:
             self._dropped += 1
             return
+        self.gaps.observe(topic, info.get("publication_sequence_number"),
+                          self._publisher_counts.get(topic) == 1)
         try:
             self.writer.write(topic, data, info["received_timestamp"], info["source_timestamp"])
         except Exception as exc:  # noqa: BLE001 - any write failure must become a visible ERROR
@@ -242,7 +259,10 @@ class AuditRecorder(Node):
         values = {
             "messages recorded": w.message_count,
             "messages dropped": self._dropped,
+            "messages lost before recording": self.gaps.total,
+            "lost by topic": self.gaps.describe(),
             "bytes recorded": w.bytes_written,
+            "messages per wake-up": f"{self.take_loop.taken / max(self.take_loop.wakes, 1):.2f}",
             "segment": w.segment_path.name if not self._error else "-",
             "topics": "; ".join(f"{t}={n}" for t, n in sorted(counts.items())),
             "chain head": w.chain.head,
@@ -251,6 +271,9 @@ class AuditRecorder(Node):
         }
         if self._error:
             level, text = "ERROR", f"not recording: {self._error}"
+        elif self.gaps.total:
+            level, text = "WARN", (f"recording {len(counts)} topics; {self.gaps.total} message(s) "
+                                   "lost before recording (publisher sequence gaps)")
         else:
             level, text = "OK", f"recording {len(counts)} topics"
         self._diag_pub.publish(diagnostics.build(
@@ -260,13 +283,15 @@ class AuditRecorder(Node):
     def close(self) -> None:
         """Finalise the bag (metadata.yaml) and print the chain head so it is anchored in the logs."""
         try:
-            head = self.writer.close()
+            head = self.writer.close({"audit_messages_lost_before_recording": str(self.gaps.total),
+                                      "audit_lost_by_topic": self.gaps.describe()})
         except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
             print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
                   "run `glyco-guard bag recover`", file=sys.stderr, flush=True)
             return
         print(f"audit_recorder: closed {self.writer.bag_dir} with {self.writer.message_count} "
-              f"messages; chain head {head}", flush=True)
+              f"messages, {self.gaps.total} lost before recording ({self.gaps.describe()}); "
+              f"chain head {head}", flush=True)
 
 
 class _StopRequest:

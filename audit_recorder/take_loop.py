@@ -45,6 +45,8 @@ class TakeLoop:
         self._entries: list[tuple[Subscription, OnMessage]] = []
         self._wait_set = None
         self.max_take_per_wake = max_take_per_wake  # per subscription: no topic starves the rest
+        self.wakes = 0   # waits that found messages (the cost driver: ~50 µs of CPU each on a VM)
+        self.taken = 0
 
     def add(self, subscription: Subscription, on_message: OnMessage) -> None:
         if not subscription.raw:
@@ -82,4 +84,6 @@ class TakeLoop:
                     break
                 on_message(*msg_info)
                 taken += 1
+        self.wakes += bool(taken)
+        self.taken += taken
         return taken

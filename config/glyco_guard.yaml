@@ -106,9 +106,11 @@ margin_adaptor:
       p_g0_opt: 35.0
       penalty: symmetric          # symmetric (default) | one_sided_above | printed
 
-audit_recorder:
+audit_recorder:                    # every parameter: audit_recorder/node.py
   ros__parameters:
     segment_max_seconds: 86400.0
+    fsync_interval_s: 0.5           # bounds what an OS crash / power loss can take
+    coalesce_s: 0.005               # one wake-up per lockstep burst; a SIGKILL may lose this much
 
 scenario:                         # read by glyco-guard (not a node): what the run does
   ros__parameters:

@@ -321,6 +321,11 @@ def run(args) -> int:
             rclpy.try_shutdown(context=ctx)
     wall_s = time.monotonic() - t_wall
     summary = _summarise(collect, results, gen, args, wall_s, events)
+    if "audit_recorder" in results:
+        summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
+        if lost["total"]:
+            print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
+                  f"lost before recording ({lost['by_topic']})", file=sys.stderr)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
     if exit_code == 0 and args.scenario in CASE_STUDIES and summary["samples"]:
@@ -428,6 +433,18 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
             "adaptor_statuses_received": len(collect["adaptor"]),
             "nodes": per_node, "recorder": recorder,
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
+
+
+def _recorder_losses(bag: Path) -> dict:
+    """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
+    from ruamel.yaml import YAML
+    try:
+        info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())
+        custom = info["rosbag2_bagfile_information"]["custom_data"]
+        return {"total": int(custom["audit_messages_lost_before_recording"]),
+                "by_topic": custom["audit_lost_by_topic"]}
+    except (OSError, KeyError, TypeError, ValueError):
+        return {"total": None, "by_topic": "no finalised metadata.yaml"}
 
 
 def _write_trajectory(path: Path, collect) -> None:

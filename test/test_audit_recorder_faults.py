@@ -1,10 +1,17 @@
-"""Failure modes: no bag at start -> fail loudly; a write error mid-run -> ERROR on /diagnostics."""
+"""Failure modes: no bag at start -> fail loudly; a write error mid-run -> ERROR on /diagnostics;
+messages lost before the recorder (a stall) -> counted exactly."""
+import signal
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
+from ruamel.yaml import YAML
 
 from audit_recorder import hashchain
+from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, SequenceGaps
 from audit_recorder.node import FAIL_AFTER_ENV
 from ros_fixtures import domain, ros_context, start, start_recorder, wait_until
+from test_audit_recorder import chain_counts, published_by_topic, talker_messages
 
 
 def test_unwritable_output_dir_fails_at_start(tmp_path):
@@ -54,3 +61,55 @@ def test_write_error_turns_diagnostics_error_and_node_stays_up(tmp_path):
     assert values["messages recorded"] == "5" and int(values["messages dropped"]) > 0
     assert result.returncode == 0
     assert hashchain.verify(bag).ok  # what was written before the error is intact and closed
+
+
+def test_sequence_gaps_count_lost_messages_per_single_publisher_topic():
+    gaps = SequenceGaps()
+    assert [gaps.observe("/y", s, True) for s in (1, 2, 5, 6)] == [0, 0, 2, 0]
+    assert gaps.observe("/y", 1, True) == 0          # a restarted publisher: a new count
+    assert gaps.observe("/y", 3, True) == 1
+    assert gaps.observe("/d", 1, False) == 0 and gaps.observe("/d", 9, False) == 0  # many publishers
+    assert gaps.observe("/u", SEQUENCE_UNSUPPORTED, True) == 0
+    assert gaps.total == 3 and gaps.describe() == "/y=3"
+
+
+def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
+    """SIGSTOP the recorder while the talker publishes, with a short reader queue: after SIGCONT the
+    backlog (queued in shared memory or resent by the reliable writers) arrives faster than the
+    recorder takes it, and KEEP_LAST overwrites. The loss is real; the recorder must count it
+    (never more than happened)."""
+    bag, log = tmp_path / "bag", tmp_path / "published.json"
+    with domain() as did:
+        rec = start_recorder(did, tmp_path, "-r", "__ns:=/plant1", "-p", f"output_dir:={bag}",
+                             "-p", "queue_depth:=1")
+        talker = None
+        try:
+            talker = start(["test/helpers/fake_graph.py", "--ros-args", "-r", "__ns:=/plant1",
+                            "-p", "count:=1000", "-p", "period:=0.005", "-p", f"log:={log}"],
+                           did, tmp_path, "talker")  # ~5 s of publishing, ~60 msg/s per topic
+            assert wait_until(lambda: chain_counts(bag)["/plant1/y"] >= 5, 120, interval=0.01), \
+                rec.log_text()
+            rec.send_signal(signal.SIGSTOP)
+            time.sleep(1.5)
+            rec.send_signal(signal.SIGCONT)
+            assert wait_until(log.exists, 120), talker.log_text()
+            published = published_by_topic(log)
+            time.sleep(1.0)
+        finally:
+            result = rec.stop()
+            if talker is not None:
+                talker.stop()
+    assert result.returncode == 0, rec.log_text()
+    got = talker_messages(bag)
+    meta = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t: (len(published[t]), len(got[t])) for t in published}
+    lost = dict(kv.split("=") for kv in meta["custom_data"]["audit_lost_by_topic"].split("; ")
+                if kv != "-")
+    for topic in ("/plant1/y", "/plant1/u_desired", "/plant1/u_applied"):
+        assert counts[topic][1] < counts[topic][0], counts  # the stall did lose messages
+        missing = counts[topic][0] - counts[topic][1]
+        # a gap shows when the next message arrives: a loss at the very end is not seen
+        assert missing - 2 <= int(lost[topic]) <= missing, (counts, lost)
+    assert int(meta["custom_data"]["audit_messages_lost_before_recording"]) == sum(
+        int(n) for n in lost.values())
+    assert "lost before recording" in rec.log_text()

@@ -31,6 +31,7 @@ def test_run_records_every_published_message(tmp_path):
     assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
     recorder_log = (out / "logs" / "audit_recorder.log").read_text()
     assert "chain head" in recorder_log, recorder_log[-3000:]
+    assert s["recorder_lost_before_recording"] == {"total": 0, "by_topic": "-"}, s
 
     counts = Counter()
     u_applied, u_desired = [], []
