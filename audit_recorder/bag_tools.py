@@ -45,6 +45,9 @@ def info(bag_dir: str | os.PathLike) -> str:
             lines.append(f"chain:    {custom['audit_chain_records']} records, "
                          f"head {custom['audit_chain_head']}"
                          + (" (bag was recovered)" if custom.get("recovered") else ""))
+        if "audit_messages_lost_before_recording" in custom:
+            lines.append(f"lost:     {custom['audit_messages_lost_before_recording']} before "
+                         f"recording (publisher sequence gaps: {custom['audit_lost_by_topic']})")
         lines.append("topics:")
         width = max((len(c.topic) for c in reader.connections), default=0)
         for c in sorted(reader.connections, key=lambda c: c.topic):

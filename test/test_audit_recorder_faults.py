@@ -11,7 +11,7 @@ from audit_recorder import hashchain
 from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, SequenceGaps
 from audit_recorder.node import FAIL_AFTER_ENV
 from ros_fixtures import domain, ros_context, start, start_recorder, wait_until
-from test_audit_recorder import chain_counts, published_by_topic, talker_messages
+from test_audit_recorder import chain_counts, cli, published_by_topic, talker_messages
 
 
 def test_unwritable_output_dir_fails_at_start(tmp_path):
@@ -113,3 +113,5 @@ def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
     assert int(meta["custom_data"]["audit_messages_lost_before_recording"]) == sum(
         int(n) for n in lost.values())
     assert "lost before recording" in rec.log_text()
+    info = cli("info", str(bag))
+    assert f"lost:     {sum(int(n) for n in lost.values())} before recording" in info.stdout, info.stdout
