@@ -299,7 +299,10 @@ def run(args) -> int:
                     _print_progress(k, samples, collect, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and any(
                     int(v.get("windows", 0)) >= stop_windows for v in collect["adaptor"].values())
-                if len(collect["filter"]) >= samples and max(collect["measurement"]) >= samples or \
+                # lockstep: every sample's status; real time: the plant does not wait, so a sample
+                # the filter did not answer in time stays missing (counted in the summary)
+                have = len(collect["filter"]) if args.mode == "lockstep" else k + 1
+                if have >= samples and max(collect["measurement"], default=-1) >= samples or \
                         (done_windows and len(collect["filter"]) == max(collect["filter"]) + 1):
                     break
         except KeyboardInterrupt:
@@ -430,6 +433,7 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
             "ticks_published": collect["ticks"],
             "measurements_received": len(collect["measurement"]),
             "filter_statuses_received": len(collect["filter"]),
+            "filter_statuses_missing": max(collect["filter"], default=-1) + 1 - len(collect["filter"]),
             "adaptor_statuses_received": len(collect["adaptor"]),
             "nodes": per_node, "recorder": recorder,
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}

@@ -40,7 +40,10 @@ def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
     # 5 min x 0.0003 = 90 ms per sample: the plant steps on its steady timer, nobody waits
     s = run_cli(tmp_path, "--scenario", "smoke", "--mode", "realtime", "--time-scale", "0.0003",
                 "--samples", "40", "--no-record")
-    assert s["mode"] == "realtime" and s["samples"] == 40
+    # nobody waits in real time: a sample the filter did not answer in time (a slow first solve on a
+    # fresh machine) is missing and counted, not waited for
+    assert s["mode"] == "realtime" and s["samples"] + s["filter_statuses_missing"] == 40, s
+    assert s["filter_statuses_missing"] <= 4, s
     assert s["bound_violations"] == 0
     t = json.loads((tmp_path / "sample_times.json").read_text())["t"]
     gaps = [b - a for a, b in zip(t, t[1:])]
