@@ -15,9 +15,8 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from rosbags.highlevel import AnyReader
-from ruamel.yaml import YAML
-
-from .bag_writer import TYPESTORE
+from .bag_writer import TYPESTORE, read_metadata
+from .completeness import LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY
 from .segments import SegmentScan, iter_segment, segment_paths
 
 
@@ -31,7 +30,7 @@ def info(bag_dir: str | os.PathLike) -> str:
     if not (bag_dir / "metadata.yaml").exists():
         raise FileNotFoundError(f"{bag_dir}/metadata.yaml is missing: the recorder did not close "
                                 f"cleanly; run `bag recover {bag_dir}` first")
-    meta = YAML(typ="safe").load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = read_metadata(bag_dir)
     with AnyReader([bag_dir], default_typestore=TYPESTORE) as reader:
         lines = [f"bag:      {bag_dir}",
                  f"files:    {', '.join(meta['relative_file_paths'])}",
@@ -45,9 +44,9 @@ def info(bag_dir: str | os.PathLike) -> str:
             lines.append(f"chain:    {custom['audit_chain_records']} records, "
                          f"head {custom['audit_chain_head']}"
                          + (" (bag was recovered)" if custom.get("recovered") else ""))
-        if "audit_messages_lost_before_recording" in custom:
-            lines.append(f"lost:     {custom['audit_messages_lost_before_recording']} before "
-                         f"recording (publisher sequence gaps: {custom['audit_lost_by_topic']})")
+        if LOST_TOTAL_KEY in custom:
+            lines.append(f"lost:     {custom[LOST_TOTAL_KEY]} before recording (publisher sequence "
+                         f"gaps: {custom[LOST_BY_TOPIC_KEY]})")
         lines.append("topics:")
         width = max((len(c.topic) for c in reader.connections), default=0)
         for c in sorted(reader.connections, key=lambda c: c.topic):

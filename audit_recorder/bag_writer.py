@@ -286,6 +286,12 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def read_metadata(bag_dir: str | os.PathLike) -> dict:
+    """`rosbag2_bagfile_information` of a finalised bag's metadata.yaml (OSError if it has none)."""
+    text = (Path(bag_dir) / "metadata.yaml").read_text()
+    return YAML(typ="safe").load(text)["rosbag2_bagfile_information"]
+
+
 def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> dict:
     """(Re)build `metadata.yaml` from the finalised segments' MCAP summaries; returns its content."""
     bag_dir = Path(bag_dir)

@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections import Counter
 
 SEQUENCE_UNSUPPORTED = 2**64 - 1  # RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED
+LOST_TOTAL_KEY = "audit_messages_lost_before_recording"   # metadata.yaml custom_data
+LOST_BY_TOPIC_KEY = "audit_lost_by_topic"
 
 
 class SequenceGaps:
@@ -45,3 +47,7 @@ class SequenceGaps:
 
     def describe(self) -> str:
         return "; ".join(f"{t}={n}" for t, n in sorted(self.lost.items())) or "-"
+
+    def custom_data(self) -> dict[str, str]:
+        """The counts as the bag's metadata.yaml custom_data stores them."""
+        return {LOST_TOTAL_KEY: str(self.total), LOST_BY_TOPIC_KEY: self.describe()}

@@ -171,7 +171,6 @@ class AuditRecorder(Node):
         self._unrecordable: set[str] = set()
         self._error = ""
         self._dropped = 0
-        self.messages_taken = 0  # callbacks run (recorded or dropped): the drain's progress measure
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps running when /clock stops
         self.create_timer(1.0, self._discover, clock=steady)
@@ -219,7 +218,6 @@ class AuditRecorder(Node):
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        self.messages_taken += 1
         if self._error:
             self._dropped += 1
             return
@@ -283,8 +281,7 @@ class AuditRecorder(Node):
     def close(self) -> None:
         """Finalise the bag (metadata.yaml) and print the chain head so it is anchored in the logs."""
         try:
-            head = self.writer.close({"audit_messages_lost_before_recording": str(self.gaps.total),
-                                      "audit_lost_by_topic": self.gaps.describe()})
+            head = self.writer.close(self.gaps.custom_data())
         except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
             print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
                   "run `glyco-guard bag recover`", file=sys.stderr, flush=True)
@@ -313,18 +310,16 @@ class _StopRequest:
         self.count += 1
 
 
-def tick(executor, max_callbacks: int = SERVICE_CALLBACKS_PER_TICK) -> int:
-    """Run what the executor has ready (parameter requests, timers, QoS events) without waiting;
-    returns the callbacks run."""
-    for ran in range(max_callbacks):
+def tick(executor, max_callbacks: int = SERVICE_CALLBACKS_PER_TICK) -> None:
+    """Run what the executor has ready (parameter requests, timers, QoS events) without waiting."""
+    for _ in range(max_callbacks):
         try:
             handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
         except (TimeoutException, ShutdownException):
-            return ran
+            return
         handler()
         if handler.exception() is not None:
             raise handler.exception()
-    return max_callbacks
 
 
 def serve(executor, node: AuditRecorder, stop: _StopRequest) -> None:
@@ -343,12 +338,13 @@ def drain(node: AuditRecorder, max_s: float = DRAIN_MAX_S, idle_s: float = DRAIN
           stop: _StopRequest | None = None) -> int:
     """Take what DDS has already delivered: until nothing arrived for `idle_s`, at most `max_s`;
     returns the messages taken."""
-    start = node.messages_taken
-    deadline = time.monotonic() + max_s
+    taken, deadline = 0, time.monotonic() + max_s
     while time.monotonic() < deadline and (stop is None or stop.count < 2):
-        if not node.take_loop.spin_once(min(idle_s, max(0.0, deadline - time.monotonic()))):
+        got = node.take_loop.spin_once(min(idle_s, max(0.0, deadline - time.monotonic())))
+        if not got:
             break
-    return node.messages_taken - start
+        taken += got
+    return taken
 
 
 def main(args=None) -> int:

@@ -127,10 +127,9 @@ def _ms_figures(ms: list[float]) -> dict:
 
 def _recorded_ratio(out: Path, summary: dict) -> dict:
     """Recorded/published per per-sample topic (publication counts as the supervisor saw them)."""
-    from ruamel.yaml import YAML
-    meta = YAML(typ="safe").load((out / "bag" / "metadata.yaml").read_text())
+    from audit_recorder.bag_writer import read_metadata
     recorded = {t["topic_metadata"]["name"]: t["message_count"]
-                for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]}
+                for t in read_metadata(out / "bag")["topics_with_message_count"]}
     published = {f"{NS}/measurement": summary["measurements_received"],
                  f"{NS}/q_glc": summary["measurements_received"],
                  f"{NS}/p_g0": summary["measurements_received"],

@@ -441,12 +441,11 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
 
 def _recorder_losses(bag: Path) -> dict:
     """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
-    from ruamel.yaml import YAML
+    from audit_recorder.bag_writer import read_metadata
+    from audit_recorder.completeness import LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY
     try:
-        info = YAML(typ="safe").load((bag / "metadata.yaml").read_text())
-        custom = info["rosbag2_bagfile_information"]["custom_data"]
-        return {"total": int(custom["audit_messages_lost_before_recording"]),
-                "by_topic": custom["audit_lost_by_topic"]}
+        custom = read_metadata(bag)["custom_data"]
+        return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY]}
     except (OSError, KeyError, TypeError, ValueError):
         return {"total": None, "by_topic": "no finalised metadata.yaml"}
 

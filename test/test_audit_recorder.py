@@ -7,10 +7,9 @@ from collections import Counter, defaultdict
 
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
-from ruamel.yaml import YAML
 
 from audit_recorder import hashchain
-from audit_recorder.bag_writer import TYPESTORE
+from audit_recorder.bag_writer import TYPESTORE, read_metadata
 from audit_recorder.segments import segment_paths
 from ros_fixtures import REPO, domain, start, start_recorder, wait_until
 
@@ -94,7 +93,7 @@ def test_records_every_published_message(tmp_path):
             assert m.log_time_ns >= m.publish_time_ns
     assert {t: second[t] for t in FLOAT_TOPICS} == {t: published[t] for t in FLOAT_TOPICS}
 
-    meta = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = read_metadata(bag)
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
     assert meta["relative_file_paths"] == [s.name for s in segments]
     assert topics["/plant1/status"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] \

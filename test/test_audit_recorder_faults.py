@@ -5,9 +5,9 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
-from ruamel.yaml import YAML
 
 from audit_recorder import hashchain
+from audit_recorder.bag_writer import read_metadata
 from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, SequenceGaps
 from audit_recorder.node import FAIL_AFTER_ENV
 from ros_fixtures import domain, ros_context, start, start_recorder, wait_until
@@ -101,7 +101,7 @@ def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
                 talker.stop()
     assert result.returncode == 0, rec.log_text()
     got = talker_messages(bag)
-    meta = YAML(typ="safe").load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = read_metadata(bag)
     counts = {t: (len(published[t]), len(got[t])) for t in published}
     lost = dict(kv.split("=") for kv in meta["custom_data"]["audit_lost_by_topic"].split("; ")
                 if kv != "-")
