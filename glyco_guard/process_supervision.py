@@ -38,6 +38,19 @@ def ros_env(domain_id: int, *, base: Mapping[str, str] | None = None,
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM it if the supervisor dies (Linux PR_SET_PDEATHSIG), so a
     supervisor killed with SIGKILL leaves no orphaned nodes behind."""
+    _set_parent_death_signal()
+
+
+def _die_with_parent_sigint_deferred() -> None:
+    """As `_die_with_parent`, and SIGINT blocked across exec: a SIGINT in the interpreter's first
+    milliseconds stays pending instead of raising KeyboardInterrupt somewhere in its start-up;
+    `glyco_guard.node_launcher` installs its handler, then unblocks (the pending signal is then
+    delivered to that handler: a clean exit)."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    _set_parent_death_signal()
+
+
+def _set_parent_death_signal() -> None:
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
@@ -59,14 +72,16 @@ class Child:
     """One supervised child process; output (stdout+stderr) goes to `log_path`."""
 
     def __init__(self, argv: Sequence[str], *, env: Mapping[str, str], log_path: str | os.PathLike,
-                 cwd: str | os.PathLike | None = None) -> None:
+                 cwd: str | os.PathLike | None = None, defer_sigint: bool = False) -> None:
+        """`defer_sigint`: for `glyco_guard.node_launcher` children only (they install a handler)."""
         self.argv = list(argv)
         self.log_path = Path(log_path)
         self._log = open(self.log_path, "ab")
         # own session: a Ctrl-C in the terminal reaches the supervisor, which then stops children in order
         self._proc = subprocess.Popen(self.argv, env=dict(env), cwd=cwd, stdout=self._log,
                                       stderr=subprocess.STDOUT, start_new_session=True,
-                                      preexec_fn=_die_with_parent)
+                                      preexec_fn=_die_with_parent_sigint_deferred if defer_sigint
+                                      else _die_with_parent)
         self._peak_rss_kib: int | None = None
         self.result: StopResult | None = None
 

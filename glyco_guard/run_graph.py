@@ -265,8 +265,9 @@ def run(args) -> int:
                     argv = args.controller_cmd.split() + ros_args + \
                         [a for r in args.controller_remap for a in ("-r", r)]
                 else:
-                    argv = [sys.executable, "-m", MODULES[name]] + ros_args
-                children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log")
+                    argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
+                children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log",
+                                       defer_sigint=argv[2:3] == ["glyco_guard.node_launcher"])
             rec = int("audit_recorder" in names)
             sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")]) \
                 if args.mode == "lockstep" else 0

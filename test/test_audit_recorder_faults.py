@@ -108,8 +108,11 @@ def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
     for topic in ("/plant1/y", "/plant1/u_desired", "/plant1/u_applied"):
         assert counts[topic][1] < counts[topic][0], counts  # the stall did lose messages
         missing = counts[topic][0] - counts[topic][1]
-        # a gap shows when the next message arrives: a loss at the very end is not seen
-        assert missing - 2 <= int(lost[topic]) <= missing, (counts, lost)
+        # a gap shows when the next message arrives: what was lost after the last recorded message
+        # (the tail) cannot be seen; every gap between recorded messages must be counted exactly
+        pub = published[topic]
+        tail = len(pub) - 1 - pub.index(got[topic][-1])      # values are unique (i / 2)
+        assert missing - tail <= int(lost[topic]) <= missing, (counts, lost, tail)
     assert int(meta["custom_data"]["audit_messages_lost_before_recording"]) == sum(
         int(n) for n in lost.values())
     assert "lost before recording" in rec.log_text()
