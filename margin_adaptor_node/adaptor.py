@@ -247,6 +247,7 @@ class Adaptor:
         self.J_star: float | None = None
         self.J_monitor: float | None = None
         self.history: dict = {"iterations": [], "windows": [], "requests": [[0, self._request.tolist()]]}
+        self.last_sample = -1          # the plant sample of the last cost told (-1: none, or not given)
 
     def _state(self) -> dict:
         return {"phase": self.phase, "counts": self.counts,
@@ -254,7 +255,8 @@ class Adaptor:
                 "request": self._request.tolist(),
                 "theta_star": None if self.theta_star is None else self.theta_star.tolist(),
                 "window": self.window, "settle_left": self.settle_left, "baseline": self.baseline,
-                "J_star": self.J_star, "J_monitor": self.J_monitor, "history": self.history}
+                "J_star": self.J_star, "J_monitor": self.J_monitor, "history": self.history,
+                "last_sample": self.last_sample}
 
     def _restore(self, payload: dict) -> None:
         dim = self.config.fdsa.dim
@@ -277,6 +279,7 @@ class Adaptor:
             self.J_star = None if s["J_star"] is None else float(s["J_star"])
             self.J_monitor = None if s["J_monitor"] is None else float(s["J_monitor"])
             self.history = {k: list(s["history"][k]) for k in ("iterations", "windows", "requests")}
+            self.last_sample = int(s.get("last_sample", -1))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise StateFileError(f"margin adaptor state file {self.state_path} has an invalid state "
                                  f"({type(exc).__name__}: {exc}); it is left untouched") from exc
@@ -300,8 +303,11 @@ class Adaptor:
     def ask(self):
         return self.theta_request
 
-    def tell(self, cost: float, theta_in_force):
-        """Account one cost sample taken under theta_in_force; returns the new request if it changed."""
+    def tell(self, cost: float, theta_in_force, sample: int | None = None):
+        """Account one cost sample taken under theta_in_force; returns the new request if it changed.
+        `sample`: the plant sample it came from, persisted so a restarted node resumes after it."""
+        if sample is not None:
+            self.last_sample = int(sample)
         request, closed = self._account(cost, theta_in_force)
         if self.state_path is not None:
             if closed:
@@ -357,7 +363,8 @@ class Adaptor:
             c = float(cost)
         except (TypeError, ValueError):
             c = None
-        line = json.dumps({"n": self.counts["samples"], "cost": c, "theta": theta}, allow_nan=True)
+        line = json.dumps({"n": self.counts["samples"], "cost": c, "theta": theta,
+                           "k": self.last_sample}, allow_nan=True)
         if self._journal_file is None:
             self._journal_file = open(self.journal_path, "a")
         self._journal_file.write(line + "\n")
@@ -385,6 +392,7 @@ class Adaptor:
             if n != self.counts["samples"] + 1:
                 raise StateFileError(f"margin adaptor journal {self.journal_path} line {i + 1}: sample "
                                      f"{n} follows {self.counts['samples']}; it is left untouched")
+            self.last_sample = int(entry.get("k", self.last_sample))
             _, closed = self._account(cost if cost is not None else float("nan"),
                                       theta if theta is not None else float("nan"))
             if closed:

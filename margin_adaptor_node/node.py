@@ -7,6 +7,11 @@ rejection is logged, counted, reported and retried with exponential backoff in s
 sample it publishes its latched `~/status` (diagnostic_msgs/DiagnosticStatus, named key values:
 sample, phase, j, theta, J_plus, J_minus, J_star, J_monitor, counts); in lockstep the filter waits
 for that sample's status, so θ is settled before the filter computes u_k (docs/ros_graph.md).
+
+Which sample is accounted next and with which θ is `sequencer.AdaptorSequencer`: measurements only
+from the plant's publisher and statuses only from the filter's; a filter status that does not come
+within `status_timeout_s` makes the cost unattributed (told as NaN: counted, in no mean) instead of
+stalling the loop; a restarted node resumes after the last sample its state file holds.
 """
 from __future__ import annotations
 
@@ -24,9 +29,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from glyco_guard import diagnostics
+from glyco_guard.pinned_input import PinnedSubscription
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, read_tree
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
+from margin_adaptor_node.sequencer import AdaptorSequencer
 from margin_adaptor_node.violation_cost import violation_cost
 from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
 
@@ -61,6 +68,10 @@ class MarginAdaptorNode(Node):
             description="steady seconds to wait for the filter's answer to a theta request"))
         declare(self, "filter_node", "safety_filter", ParameterDescriptor(
             description="node whose 'theta' parameter this adaptor sets", read_only=True))
+        declare(self, "plant_node", "perfusion_sim", ParameterDescriptor(read_only=True))
+        declare(self, "status_timeout_s", 1.0, ParameterDescriptor(
+            description="steady seconds to wait for the filter's status of sample k-1 before the "
+                        "cost of k is told unattributed", read_only=True))
         tree = {k: read_tree(self, k) for k in ("fdsa", "monitor", "cost")}
         tree.update(settle_samples=self.get_parameter("settle_samples").value,
                     theta_tolerance=self.get_parameter("theta_tolerance").value)
@@ -74,16 +85,22 @@ class MarginAdaptorNode(Node):
         self.client = AsyncParameterClient(self, self.get_parameter("filter_node").value)
         self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
-        filter_status = f"{self.get_parameter('filter_node').value}/status"
-        self.create_subscription(DiagnosticStatus, filter_status, self._on_filter_status, STATUS_QOS)
+        gp = lambda n: self.get_parameter(n).value  # noqa: E731
+        self.sequencer = AdaptorSequencer(gp("status_timeout_s"), resume_after=self.core.last_sample)
+        if self.core.last_sample >= 0:
+            self.get_logger().info(f"resumed from {path} after sample {self.core.last_sample}")
+        self.foreign: dict[str, dict] = {}
+        self.subs = [
+            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+                               on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
+            PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", STATUS_QOS,
+                               self._on_filter_status, on_foreign=self._on_foreign,
+                               allowed_node=self._peer(gp("filter_node")))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
-        self.create_timer(0.01, self._check_pending, clock=steady)
+        self.create_timer(0.01, self._tick, clock=steady)
 
-        self.measurements: dict[int, dict] = {}   # sample -> decoded measurement awaiting its θ
-        self.theta_used: dict[int, float] = {}    # sample -> θ the filter reports for it
-        self.done_sample = -1
+        self.done_sample = self.core.last_sample
         self.pending_set = None                   # (sample, theta) of a set request in flight
         self.retry_at = 0                         # sample from which a rejected request is retried
         self.backoff = 1
@@ -95,15 +112,33 @@ class MarginAdaptorNode(Node):
         self.last_measurement_time = None
 
     # ------------------------------------------------------------------ inputs
-    def _on_filter_status(self, msg: DiagnosticStatus):
+    def _peer(self, name: str) -> str:
+        ns = self.get_namespace().rstrip("/")
+        return name if name.startswith("/") else f"{ns}/{name}"
+
+    def _on_foreign(self, msg, info, node_name: str):
+        gid = info.publisher_gid.hex()
+        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
+        entry["count"] += 1
+        self.bad_measurements += 1
+        self.health.note()
+        self.last_reason = f"rejected a message from foreign node {node_name} (gid {gid})"
+        if entry["count"] == 1:
+            self.get_logger().warn(self.last_reason)
+
+    def _on_filter_status(self, msg: DiagnosticStatus, info=None):
         v = status_values(msg)
         try:
-            self.theta_used[int(v["sample"])] = float(v["theta"])
+            sample, theta = int(v["sample"]), float(v["theta"])
         except (KeyError, ValueError):
+            sample, theta = None, None
+        if not self.sequencer.on_filter_status(sample, theta):
+            self.bad_measurements += 1
+            self.last_reason = f"unusable filter status (sample {v.get('sample')!r}, theta {v.get('theta')!r})"
             return
         self._process()
 
-    def _on_measurement(self, msg: JointState):
+    def _on_measurement(self, msg: JointState, info=None):
         self.last_measurement_time = time.monotonic()
         try:
             m = from_joint_state(msg)
@@ -112,29 +147,45 @@ class MarginAdaptorNode(Node):
             self.health.note()
             self.last_reason = f"unusable measurement: {exc}"
             return
-        if m["sample"] > self.done_sample:
-            self.measurements[m["sample"]] = m
-            self._process()
+        verdict = self.sequencer.on_measurement(m["sample"], m, time.monotonic())
+        if verdict not in ("accepted", "repeat"):
+            self.bad_measurements += 1
+            self.health.note()
+            self.last_reason = f"measurement with sample {m['sample']} rejected ({verdict})"
+            self.get_logger().warn(self.last_reason)
+        self._process()
+
+    def _tick(self):
+        self._check_pending()
+        self._process()
 
     # ------------------------------------------------------------------ per sample
     def _process(self):
-        """Handle the next sample once both its measurement and the θ that produced it are known."""
+        """Handle the next sample once both its measurement and the θ that produced it are known
+        (or the sequencer gave up waiting for the θ)."""
         while self.pending_set is None:
-            k = self.done_sample + 1
-            m = self.measurements.get(k)
-            if m is None or (k >= 1 and (k - 1) not in self.theta_used):
+            due = self.sequencer.next(time.monotonic())
+            if due is None:
                 return
-            del self.measurements[k]
+            k, m = due.sample, due.payload
+            if due.reason:
+                self.health.note()
+                self.last_reason = f"sample {k}: {due.reason}; cost told unattributed"
+                self.get_logger().warn(self.last_reason)
             if k >= 1:
-                if m["invalid"]:
+                if due.theta_prev is None:
+                    self.core.tell(float("nan"), self.in_force if self.in_force is not None
+                                   else float("nan"), sample=k)
+                elif m["invalid"]:
                     self.bad_measurements += 1
                     self.health.note()
                     self.last_reason = f"sample {k}: non-finite {m['invalid'][:3]}; cost not counted"
                     cost = float("nan")
                 else:
                     cost = violation_cost(m["q_glc"], m["p_g0"], self.cost_config)
-                self.in_force = self.theta_used.pop(k - 1)
-                self.core.tell(cost, self.in_force)
+                if due.theta_prev is not None:
+                    self.in_force = due.theta_prev
+                    self.core.tell(cost, self.in_force, sample=k)
             # the standing request goes to the filter whenever it is not in force (k = 0: always,
             # the filter's start value is not known yet); a rejected one is retried with backoff
             wanted = float(self.core.theta_request)

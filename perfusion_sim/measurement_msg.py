@@ -3,7 +3,10 @@
 JointState is the standard stamped message with named float64 entries, so a recording can be read
 without our code: `name[i]` says what `position[i]` is. Units: t_min in minutes since the run
 started, q_glc in pmol/(cell day), p_g0 in %, mu in 1/day, x.<species> in mM. `sample` is the step
-index k; it is how the nodes pair messages in lockstep (docs/ros_graph.md).
+index k; it is how the nodes pair messages in lockstep (docs/ros_graph.md). `input_source` says
+where the input of sample k-1 (the one that produced this measurement) came from: index into
+INPUT_SOURCES (0 = the filter's answer, 1 = its certified plan, 2 = hold, 3 = safe input), -1 for
+the initial state.
 """
 from __future__ import annotations
 
@@ -16,18 +19,22 @@ from .reactor import STATE_NAMES
 from .simulator import Measurement
 
 SCALARS = ("sample", "t_min", "q_glc", "p_g0", "q_glc_nominal", "p_g0_true", "mu", "u_applied",
-           "delay_min", "disturbance_scale")
+           "delay_min", "disturbance_scale", "input_source")
+INPUT_SOURCES = ("certified", "plan", "hold", "safe")
 NAMES = list(SCALARS) + [f"x.{s}" for s in STATE_NAMES]
 
 
-def to_joint_state(m: Measurement, disturbance_scale: float, stamp=None) -> JointState:
+def to_joint_state(m: Measurement, disturbance_scale: float, stamp=None,
+                   input_source: str | None = None) -> JointState:
     msg = JointState()
     if stamp is not None:
         msg.header.stamp = stamp
     msg.header.frame_id = "perfusion_reactor"
     msg.name = NAMES
     msg.position = [float(m.k), m.t_min, m.q_glc, m.p_g0, m.q_glc_nominal, m.p_g0_true, m.mu,
-                    m.u_applied, m.delay_min, float(disturbance_scale)] + [float(v) for v in m.x]
+                    m.u_applied, m.delay_min, float(disturbance_scale),
+                    float(-1 if input_source is None else INPUT_SOURCES.index(input_source))] + \
+        [float(v) for v in m.x]
     return msg
 
 
@@ -46,7 +53,10 @@ def from_joint_state(msg: JointState) -> dict:
     bad = [n for n in ("sample", "q_glc", "p_g0") + tuple(NAMES[len(SCALARS):])
            if not math.isfinite(values[n])]
     out = {n: values[n] for n in SCALARS}
-    out["sample"] = int(values["sample"]) if math.isfinite(values["sample"]) else -1
+    out["sample"] = int(values["sample"]) if math.isfinite(values["sample"]) and \
+        values["sample"] == int(values["sample"]) and 0 <= values["sample"] < 2**53 else -1
+    if out["sample"] < 0:
+        raise MeasurementError(f"sample must be a non-negative integer, got {values['sample']!r}")
     out["x"] = np.array([values[f"x.{s}"] for s in STATE_NAMES], dtype=float)
     out["invalid"] = bad
     return out

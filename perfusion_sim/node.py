@@ -2,15 +2,18 @@
 
 Publishes (relative names): `measurement` (sensor_msgs/JointState, named entries, stamped in sim
 time), `q_glc` and `p_g0` (std_msgs/Float64, for generic controllers), `/clock` in lockstep, and
-`/diagnostics` at 1 Hz. Subscribes `u_applied` (std_msgs/Float64) and, in lockstep, `scenario/tick`
-(std_msgs/Int64: the scenario executor has applied the events due at sample k).
+`/diagnostics` at 1 Hz. Subscribes `u_applied` (sensor_msgs/JointState: the sample it answers, the
+input, the filter's certified plan; perfusion_sim/input_msg.py) from the safety filter's publisher
+only, and `scenario/tick` (std_msgs/Int64 k: the scenario executor has applied the events due at k)
+from the supervisor's only. What is applied is decided by `input_gate.PlantInputGate`: the filter's
+answer to the current sample, once; else the bounded fallback (`missed_step_policy`: plan | hold |
+safe). Every rejected message is counted by reason and, if foreign, reported with its sender.
 
 Lockstep (`mode: lockstep`): after `~/start` (std_srvs/Trigger) the node publishes sample k and
-advances only when u_applied for k arrived (the first one after the measurement was published) and,
-with `wait_for_tick`, tick k; if `step_timeout_s` of wall time passes first, or u_applied is invalid,
-the step is missed: the plant applies `missed_step_policy` (hold the last applied input, or
-`safe_input`), counts and reports it. Real time (`mode: realtime`): a steady timer steps every
-5 min x `time_scale` with the latest valid u_applied. Watchdogs run on the steady clock.
+steps once the filter's answer to k and (with `wait_for_tick`) tick k are in; at `step_timeout_s`
+of wall time it steps anyway — with the answer if it is in (a late tick), else with the fallback
+(a missed step). Real time (`mode: realtime`): a steady timer steps every 5 min x `time_scale` with
+the answer to the current sample if it is in, else the fallback. Watchdogs run on the steady clock.
 """
 from __future__ import annotations
 
@@ -30,9 +33,12 @@ from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from glyco_guard import diagnostics
+from glyco_guard.pinned_input import PinnedSubscription
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
 from glyco_guard.closed_loop import build_plant
+from perfusion_sim import input_msg
+from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from perfusion_sim.measurement_msg import to_joint_state
 from perfusion_sim.glycosylation import MichaelisMentenG0
 from perfusion_sim.reactor import ReactorConfig
@@ -73,11 +79,21 @@ class PerfusionSimNode(Node):
             "realtime: wall seconds per plant second", 1e-6, 1e6, read_only=True))
         declare(self, "samples", 0, int_descriptor("stop stepping after this many samples (0 = never)",
                                                    0, 10**9, read_only=True))
-        declare(self, "step_timeout_s", 5.0, float_descriptor(
+        declare(self, "step_timeout_s", 4.0, float_descriptor(
             "lockstep: wall seconds to wait for u_applied before the step is missed", 0.01, 3600.0))
-        declare(self, "missed_step_policy", "hold", ParameterDescriptor(
-            description="hold (last applied input) or safe (safe_input)", read_only=True))
-        declare(self, "safe_input", 1.0, float_descriptor("input for the safe policy", 0.0, 1.0, True))
+        fallback = FallbackPolicy()
+        declare(self, "missed_step_policy", fallback.policy, ParameterDescriptor(
+            description="no certified input in time: plan (the filter's last certified plan, then "
+                        "safe_input), hold (last input, at most hold_max_samples, then safe_input) "
+                        "or safe", read_only=True))
+        declare(self, "hold_max_samples", fallback.hold_max_samples, int_descriptor(
+            "hold policy: consecutive samples held before safe_input", 0, 288, read_only=True))
+        declare(self, "safe_input", fallback.safe_input,
+                float_descriptor("the conservative input (u = 1 lowers q_glc most)", 0.0, 1.0, True))
+        declare(self, "filter_node", "safety_filter", ParameterDescriptor(
+            description="node whose u_applied is applied (name in this namespace)", read_only=True))
+        declare(self, "supervisor_node", "glyco_guard_supervisor", ParameterDescriptor(
+            description="node whose scenario/tick is accepted", read_only=True))
         declare(self, "wait_for_tick", False, ParameterDescriptor(
             description="lockstep: also wait for scenario/tick k before stepping", read_only=True))
         declare(self, "autostart", False, ParameterDescriptor(
@@ -87,8 +103,10 @@ class PerfusionSimNode(Node):
         self.mode = gp("mode")
         if self.mode not in ("lockstep", "realtime"):
             raise SystemExit(f"perfusion_sim: parameter 'mode': must be lockstep or realtime, got {self.mode!r}")
-        if gp("missed_step_policy") not in ("hold", "safe"):
-            raise SystemExit("perfusion_sim: parameter 'missed_step_policy': must be hold or safe")
+        try:
+            policy = FallbackPolicy(gp("missed_step_policy"), gp("hold_max_samples"), gp("safe_input"))
+        except ValueError as exc:
+            raise SystemExit(f"perfusion_sim: parameter {exc}") from None
         params = {"reactor": read_tree(self, "reactor"), "glycosylation": read_tree(self, "glycosylation"),
                   "uncertainty": dict(read_tree(self, "uncertainty"),
                                       disturbance_scale=gp("disturbance_scale")),
@@ -105,8 +123,13 @@ class PerfusionSimNode(Node):
         self.pub_p = self.create_publisher(Float64, "p_g0", LATCHED)
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.create_subscription(Float64, "u_applied", self._on_u_applied, RELIABLE)
-        self.create_subscription(Int64, "scenario/tick", self._on_tick, RELIABLE)
+        self.foreign: dict[str, dict] = {}       # sender gid -> {node, topic, count}
+        self.sub_u = PinnedSubscription(self, JointState, "u_applied", RELIABLE, self._on_u_applied,
+                                        on_foreign=self._on_foreign,
+                                        allowed_node=self._peer(gp("filter_node")))
+        self.sub_tick = PinnedSubscription(self, Int64, "scenario/tick", RELIABLE, self._on_tick,
+                                           on_foreign=self._on_foreign,
+                                           allowed_node=self._peer(gp("supervisor_node")))
         self.create_service(Trigger, "~/start", self._on_start)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
@@ -114,10 +137,9 @@ class PerfusionSimNode(Node):
         self.samples_limit = gp("samples")
         self.started = False
         self.waiting_since = None        # steady time when sample k was published
-        self.pending_u = None
+        self.gate = PlantInputGate(policy, u_initial=self.sim.u_prev)
         self.tick = -1
-        self.latest_u = self.sim.u_prev
-        self.counts = {"samples": 0, "missed_steps": 0, "rejected_inputs": 0}
+        self.counts = {"samples": 0, "missed_steps": 0, "rejected_inputs": 0, "late_ticks": 0}
         self.last_reason = ""
         self.step_ms = 0.0
         self.health = diagnostics.RecentWarnings()
@@ -152,52 +174,76 @@ class PerfusionSimNode(Node):
         response.success, response.message = True, f"stepping from sample {self.sim.k}"
         return response
 
-    def _on_tick(self, msg: Int64):
-        self.tick = max(self.tick, msg.data)
-        self._try_advance()
+    def _peer(self, name: str) -> str:
+        ns = self.get_namespace().rstrip("/")
+        return name if name.startswith("/") else f"{ns}/{name}"
 
-    def _on_u_applied(self, msg: Float64):
-        u = msg.data
-        if not (math.isfinite(u) and 0.0 <= u <= 1.0):
+    def _on_foreign(self, msg, info, node_name: str):
+        gid = info.publisher_gid.hex()
+        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
+        entry["count"] += 1
+        self.counts["rejected_inputs"] += 1
+        self.health.note()
+        self.last_reason = f"rejected a message from foreign node {node_name} (gid {gid})"
+        if entry["count"] == 1:
+            self.get_logger().warn(self.last_reason)
+
+    def _on_tick(self, msg: Int64, info=None):
+        if msg.data == self.sim.k and self._waiting():
+            self.tick = msg.data
+            self._try_advance()
+        elif msg.data != self.tick:
+            self.counts["late_ticks"] += 1
+
+    def _on_u_applied(self, msg: JointState, info=None):
+        try:
+            sample, u, plan = input_msg.from_joint_state(msg)
+        except input_msg.InputMessageError as exc:
+            sample, u, plan, why = math.nan, math.nan, [], str(exc)
+        else:
+            why = ""
+        verdict = self.gate.offer(sample, u, plan)
+        if verdict != ACCEPTED:
             self.counts["rejected_inputs"] += 1
             self.health.note()
-            self.last_reason = f"rejected u_applied {u!r} (must be finite in [0, 1])"
+            self.last_reason = f"rejected u_applied for sample {sample} ({verdict}" + \
+                (f": {why})" if why else f"; waiting for {self.gate.sample})")
             self.get_logger().warn(self.last_reason)
-            if self.mode == "lockstep" and self.waiting_since is not None and self.pending_u is None:
-                self.pending_u = "invalid"
-                self._try_advance()
             return
-        self.latest_u = u
         self.last_u_time = time.monotonic()
-        if self.mode == "lockstep" and self.waiting_since is not None and self.pending_u is None:
-            self.pending_u = u
-            self._try_advance()
+        self._try_advance()
 
     # ------------------------------------------------------------------ stepping
     def _begin(self):
         self.started = True
-        self._publish(self.sim.measure())
+        self._publish(self.sim.measure(), None)
 
-    def _publish(self, m):
+    def _publish(self, m, source: str | None):
         stamp = sim_time_msg(m.t_min)
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp))
-        self.pub_meas.publish(to_joint_state(m, self.sim.disturbance_scale, stamp))
+        self.pub_meas.publish(to_joint_state(m, self.sim.disturbance_scale, stamp, source))
         self.pub_q.publish(Float64(data=m.q_glc))
         self.pub_p.publish(Float64(data=m.p_g0))
-        self.pending_u = None
+        if self._done():
+            self.gate.close()
+        else:
+            self.gate.open(m.k)
         self.waiting_since = time.monotonic()
 
-    def _fallback_input(self) -> float:
-        return self.sim.u_prev if self.get_parameter("missed_step_policy").value == "hold" \
-            else self.get_parameter("safe_input").value
-
-    def _advance(self, u: float):
+    def _step(self, why: str = ""):
+        a = self.gate.decide()
+        if a.source != "certified":
+            self.counts["missed_steps"] += 1
+            self.health.note()
+            self.last_reason = f"no certified input for sample {a.sample}" + (f" ({why})" if why else "") \
+                + f": applied {a.u} ({a.source}, {a.fallback_samples} sample(s) without one)"
+            self.get_logger().warn(self.last_reason)
         t0 = time.perf_counter()
-        m = self.sim.step(u)
+        m = self.sim.step(a.u)
         self.step_ms = (time.perf_counter() - t0) * 1e3
         self.counts["samples"] += 1
-        self._publish(m)
+        self._publish(m, a.source)
 
     def _done(self) -> bool:
         return self.samples_limit > 0 and self.sim.k >= self.samples_limit
@@ -210,37 +256,36 @@ class PerfusionSimNode(Node):
         return not self.get_parameter("wait_for_tick").value or self.tick >= self.sim.k
 
     def _try_advance(self):
-        """Lockstep: step as soon as u_applied (and the tick) for the current sample are in."""
-        if not self._waiting() or self.pending_u is None or not self._tick_ready():
-            return
-        if self.pending_u == "invalid":
-            self._miss(self.sim.k, "invalid u_applied")
-        else:
-            self._advance(self.pending_u)
+        """Lockstep: step as soon as the filter's answer (and the tick) for the current sample are in."""
+        if self._waiting() and self.gate.has_input and self._tick_ready():
+            self._step()
 
     def _deadline_check(self):
         if self._waiting() and \
                 time.monotonic() - self.waiting_since > self.get_parameter("step_timeout_s").value:
-            self._miss(self.sim.k, "no u_applied" if self.pending_u is None else "no scenario tick")
-
-    def _miss(self, k: int, why: str):
-        self.counts["missed_steps"] += 1
-        self.health.note()
-        u = self._fallback_input()
-        self.last_reason = f"missed step at sample {k}: {why}; applied {u} " \
-                           f"({self.get_parameter('missed_step_policy').value})"
-        self.get_logger().warn(self.last_reason)
-        self._advance(u)
+            if self.gate.has_input:                  # the tick is late: the input is certified
+                self.counts["late_ticks"] += 1
+                self._step()
+            else:
+                self._step("no u_applied in time")
 
     def _realtime_step(self):
         if self.started and not self._done():
-            self._advance(self.latest_u)
+            self._step("no u_applied before the plant's step")
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
         age = time.monotonic() - self.waiting_since if self.waiting_since else float("nan")
         level = self.health.level()
+        g = self.gate.counts
         values = dict(self.counts, sample=self.sim.k, mode=self.mode, started=self.started,
+                      inputs_certified=g["certified"], fallback_plan=g["plan"],
+                      fallback_hold=g["hold"], fallback_safe=g["safe"],
+                      rejected_foreign=sum(v["count"] for v in self.foreign.values()),
+                      rejected_late=g["late"], rejected_ahead=g["ahead"],
+                      rejected_duplicate=g["duplicate"], rejected_invalid=g["invalid"],
+                      foreign_publishers="; ".join(f"{v['node']} gid {gid} x{v['count']}"
+                                                   for gid, v in self.foreign.items()),
                       done=self._done(), disturbance_scale=self.sim.disturbance_scale,
                       waiting_for_input_s=f"{age:.3f}", u_applied_age_s=diagnostics.age_s(self.last_u_time),
                       step_ms=f"{self.step_ms:.3f}",

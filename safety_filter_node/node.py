@@ -1,18 +1,17 @@
 """ROS 2 node `safety_filter`: the predictive filter between any controller and the plant.
 
-Subscribes `measurement` (sensor_msgs/JointState) and `u_desired` (std_msgs/Float64); publishes
-`u_applied` (std_msgs/Float64), a latched `~/status` (diagnostic_msgs/DiagnosticStatus: the audit
+Subscribes `measurement` (sensor_msgs/JointState, from the plant's publisher only), `u_desired`
+(std_msgs/Float64, from the controller's publisher only: `controller_node`, or '' = the only
+publisher present when the first one arrives) and `margin_adaptor/status` (from the adaptor only);
+publishes `u_applied` (sensor_msgs/JointState: sample k, the input, the rest of the certified plan;
+perfusion_sim/input_msg.py), a latched `~/status` (diagnostic_msgs/DiagnosticStatus: the audit
 record of every sample as named key values) and `/diagnostics` at 1 Hz. The margin is the parameter
 `theta` (double, finite, within the read-only `theta_min`/`theta_max`): validated in the on-set
 callback, applied in the post-set callback, so every change is on /parameter_events.
 
-Pairing (lockstep): u_desired messages are queued in arrival order and sample k takes the oldest one,
-so a controller that answers each measurement once is paired correctly whatever the arrival order of
-the two topics; with `wait_for_adaptor` the filter also waits for `margin_adaptor/status` of sample k
-(θ settled). Watchdog (steady clock): if u_desired (or the adaptor) is missing for `stale_timeout_s`,
-the sample is computed with an invalid u_d, i.e. the certified fallback, never a pass-through. Real
-time: computed on each measurement with the latest u_desired if it is fresher than
-`stale_timeout_s`; a measurement older than `stale_timeout_s` makes it publish the fallback.
+Which measurement is answered with which u_desired, and when, is `input_pairing.InputPairing`
+(sample indices, never message counts; a u_desired missing for `stale_timeout_s` gives the
+certified fallback, never a pass-through). This file translates messages and timers into its calls.
 """
 from __future__ import annotations
 
@@ -34,9 +33,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from glyco_guard import diagnostics
+from glyco_guard.pinned_input import PinnedSubscription
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
+from perfusion_sim import input_msg
 from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
 from perfusion_sim.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
@@ -49,6 +51,13 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 _SCALARS = {k: v for k, v in FilterConfig().__dict__.items()
             if k not in ("constraints", "glycosylation", "theta_default")}
 _REACTOR_DEFAULTS = asdict(ReactorConfig())
+
+
+def msg_stamp(m: dict):
+    """The plant time of measurement m as a header stamp (the sample the input answers)."""
+    from builtin_interfaces.msg import Time
+    ns = int(round(float(m["t_min"]) * 60e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def record_values(rec, sample: int) -> dict:
@@ -88,8 +97,20 @@ class SafetyFilterNode(Node):
         declare(self, "wait_for_adaptor", False, ParameterDescriptor(
             description="lockstep: wait for margin_adaptor/status of each sample", read_only=True))
         declare(self, "mode", "lockstep", ParameterDescriptor(read_only=True))
-        declare(self, "stale_timeout_s", 5.0, float_descriptor(
-            "steady-clock seconds before a missing input triggers the fallback", 0.001, 3600.0))
+        pairing = PairingConfig()
+        declare(self, "stale_timeout_s", pairing.stale_timeout_s, float_descriptor(
+            "steady-clock seconds before a missing input triggers the fallback", 0.001, 3600.0,
+            read_only=True))
+        declare(self, "grace_s", pairing.grace_s, float_descriptor(
+            "an early u_desired is used after this long unless a newer one arrives", 0.0, 10.0, True))
+        declare(self, "max_ahead", pairing.max_ahead, ParameterDescriptor(
+            description="a measurement index further ahead is believed only when the next confirms it",
+            read_only=True))
+        declare(self, "plant_node", "perfusion_sim", ParameterDescriptor(read_only=True))
+        declare(self, "controller_node", "controller", ParameterDescriptor(
+            description="node whose u_desired is filtered ('' = the only publisher at the first "
+                        "message, trust on first use)", read_only=True))
+        declare(self, "adaptor_node", "margin_adaptor", ParameterDescriptor(read_only=True))
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         constraints = [{"name": n, "signal": gp(f"{n}.signal"), gp(f"{n}.sense"): gp(f"{n}.bound"),
                         "theta_index": gp(f"{n}.theta_index")} for n in names]
@@ -114,26 +135,32 @@ class SafetyFilterNode(Node):
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
-        self.pub_u = self.create_publisher(Float64, "u_applied", RELIABLE)
-        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
-        self.create_subscription(Float64, "u_desired", self._on_u_desired, RELIABLE)
-        self.create_subscription(DiagnosticStatus, "margin_adaptor/status", self._on_adaptor, STATUS_QOS)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0, self._diagnostics, clock=steady)
-        self.create_timer(0.05, self._watchdog, clock=steady)
-
         self.lockstep = gp("mode") == "lockstep"
-        self.u_queue: deque = deque()           # (u_d, steady time) in arrival order
-        self.current = None                      # decoded measurement awaiting its u_d
-        self.current_since = 0.0
+        self.pairing = InputPairing(PairingConfig(
+            lockstep=self.lockstep, stale_timeout_s=gp("stale_timeout_s"),
+            wait_for_adaptor=gp("wait_for_adaptor"), grace_s=gp("grace_s"), max_ahead=gp("max_ahead")))
         self.last_measurement_time = None
-        self.adaptor_sample = -1
         self.last_sample = -1
         self.last_rec = None
         self.counts = {"samples": 0, "modified": 0, "fallbacks": 0, "rejected_inputs": 0,
                        "theta_rejections": 0, "stale": 0}
+        self.foreign: dict[str, dict] = {}
+        self.pub_u = self.create_publisher(JointState, "u_applied", RELIABLE)
+        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        controller = gp("controller_node")
+        self.subs = [
+            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+                               on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
+            PinnedSubscription(self, Float64, "u_desired", RELIABLE, self._on_u_desired,
+                               on_foreign=self._on_foreign,
+                               allowed_node=self._peer(controller) if controller else None),
+            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
+                               self._on_adaptor, on_foreign=self._on_foreign,
+                               allowed_node=self._peer(gp("adaptor_node")))]
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._diagnostics, clock=steady)
+        self.create_timer(0.01, self._check_due, clock=steady)
         self.solve_ms = deque(maxlen=600)
         self.last_event = ""
         self.health = diagnostics.RecentWarnings()
@@ -162,68 +189,76 @@ class SafetyFilterNode(Node):
                 self.core.set_theta(p.value)
 
     # ------------------------------------------------------------------ inputs
-    def _on_adaptor(self, msg: DiagnosticStatus):
+    def _peer(self, name: str) -> str:
+        ns = self.get_namespace().rstrip("/")
+        return name if name.startswith("/") else f"{ns}/{name}"
+
+    def _on_foreign(self, msg, info, node_name: str):
+        gid = info.publisher_gid.hex()
+        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
+        entry["count"] += 1
+        self.counts["rejected_inputs"] += 1
+        self.health.note()
+        self.last_event = f"rejected a message from foreign node {node_name} (gid {gid})"
+        if entry["count"] == 1:
+            self.get_logger().warn(self.last_event)
+
+    def _reject(self, what: str):
+        self.counts["rejected_inputs"] += 1
+        self.health.note()
+        self.last_event = what
+        self.get_logger().warn(what)
+
+    def _on_adaptor(self, msg: DiagnosticStatus, info=None):
         for kv in msg.values:
             if kv.key == "sample":
                 try:
-                    self.adaptor_sample = max(self.adaptor_sample, int(kv.value))
+                    self.pairing.on_adaptor_status(int(kv.value))
                 except ValueError:
-                    pass
-        self._try_compute()
+                    self._reject(f"adaptor status with a bad sample {kv.value!r}")
+        self._check_due()
 
-    def _on_u_desired(self, msg: Float64):
+    def _on_u_desired(self, msg: Float64, info=None):
         self.last_u_desired_time = time.monotonic()
-        self.u_queue.append((msg.data, self.last_u_desired_time))
-        if not self.lockstep:
-            while len(self.u_queue) > 1:
-                self.u_queue.popleft()
-        self._try_compute()
+        verdict = self.pairing.on_u_desired(msg.data, self.last_u_desired_time)
+        if verdict != ACCEPTED and verdict != "late":
+            self._reject(f"u_desired {msg.data!r} rejected ({verdict})")
+        self._check_due()
 
-    def _on_measurement(self, msg: JointState):
+    def _on_measurement(self, msg: JointState, info=None):
         try:
             m = from_joint_state(msg)
         except MeasurementError as exc:
-            self.counts["rejected_inputs"] += 1
-            self.health.note()
-            self.last_event = f"unusable measurement: {exc}"
+            self._reject(f"unusable measurement: {exc}")
             return
-        if m["sample"] <= self.last_sample and m["sample"] >= 0:
-            return                                # a repeat (latched) of a sample already done
+        now = time.monotonic()
+        verdict = self.pairing.on_measurement(m["sample"], now, payload=m)
+        if verdict == REPEAT:
+            return                                # a latched re-delivery of a sample already done
+        if verdict != ACCEPTED:
+            self._reject(f"measurement with sample {m['sample']} rejected ({verdict}; last answered "
+                         f"{self.pairing.last_answered})")
+            return
         if m["invalid"]:
-            self.counts["rejected_inputs"] += 1
-            self.health.note()
-            self.last_event = f"measurement {m['sample']}: non-finite {m['invalid'][:3]}"
-        self.current = m
-        self.current_since = time.monotonic()
-        self.last_measurement_time = self.current_since
-        if self.lockstep:
-            self._try_compute()
-        else:
-            self._compute_realtime()
+            self._reject(f"measurement {m['sample']}: non-finite {m['invalid'][:3]}")
+        self.last_measurement_time = now
+        self._check_due()
 
     # ------------------------------------------------------------------ computing
-    def _adaptor_ready(self, k: int) -> bool:
-        return not self.get_parameter("wait_for_adaptor").value or self.adaptor_sample >= k
-
-    def _try_compute(self):
-        if not self.lockstep or self.current is None:
+    def _check_due(self):
+        m = self.pairing.waiting_payload
+        d = self.pairing.due(time.monotonic())
+        if d is None:
             return
-        if self.u_queue and self._adaptor_ready(self.current["sample"]):
-            u_d, _ = self.u_queue.popleft()
-            self._compute(u_d)
-
-    def _compute_realtime(self):
-        fresh = [u for u, t in self.u_queue if time.monotonic() - t <= self.get_parameter(
-            "stale_timeout_s").value]
-        if not fresh:
+        if d.reason:
             self.counts["stale"] += 1
             self.health.note()
-            self.last_event = f"sample {self.current['sample']}: u_desired stale -> fallback"
-        self._compute(fresh[-1] if fresh else math.nan, stale=not fresh)
+            self.last_event = f"sample {d.sample}: {d.reason}" + (" -> fallback" if d.stale else "")
+            self.get_logger().warn(self.last_event)
+        self._compute(m, d.u_d, stale=d.stale)
 
-    def _compute(self, u_d: float, stale: bool = False):
-        """Filter the current sample; `stale`: u_d is missing (NaN stands in), not a rejected input."""
-        m, self.current = self.current, None
+    def _compute(self, m: dict, u_d: float, stale: bool = False):
+        """Filter sample m; `stale`: u_d is missing (NaN stands in), not a rejected input."""
         if not stale and not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
             self.counts["rejected_inputs"] += 1
             self.health.note()
@@ -232,7 +267,8 @@ class SafetyFilterNode(Node):
         rec = self.core.filter(x, u_d)
         u = rec.u_applied if math.isfinite(rec.u_applied) and 0.0 <= rec.u_applied <= 1.0 \
             else self.core.config.fallback_input       # belt and braces: never out of bounds
-        self.pub_u.publish(Float64(data=float(u)))
+        plan = rec.planned[rec.fallback_step + 1:] if rec.fallback_step >= 0 else []
+        self.pub_u.publish(input_msg.to_joint_state(m["sample"], float(u), plan, msg_stamp(m)))
         self.last_sample, self.last_rec = m["sample"], rec
         self.counts["samples"] += 1
         self.counts["modified"] += int(rec.modified)
@@ -248,35 +284,18 @@ class SafetyFilterNode(Node):
                     ("" if rec.fallback == "none" else f", fallback {rec.fallback}: {rec.failure}"),
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
 
-    def _watchdog(self):
-        timeout = self.get_parameter("stale_timeout_s").value
-        now = time.monotonic()
-        if self.lockstep and self.current is not None and now - self.current_since > timeout:
-            self.counts["stale"] += 1
-            self.health.note()
-            what = "u_desired" if not self.u_queue else "margin_adaptor status"
-            self.last_event = f"sample {self.current['sample']}: no {what} for {timeout} s -> fallback"
-            self.get_logger().warn(self.last_event)
-            if self.u_queue:
-                self._compute(self.u_queue.popleft()[0])
-            else:
-                self._compute(math.nan, stale=True)
-        elif not self.lockstep and self.last_measurement_time is not None and \
-                now - self.last_measurement_time > timeout:
-            self.counts["stale"] += 1
-            self.health.note()
-            self.last_event = f"measurement stale for {timeout} s -> fallback"
-            self.last_measurement_time = now
-            self.current = {"sample": self.last_sample, "x": np.full(22, np.nan), "invalid": ["stale"]}
-            self._compute(math.nan, stale=True)
-
     def _diagnostics(self):
         c = self.counts
         # ERROR while the output is the conservative input (no certified plan left)
         level = self.health.level(error=self.last_rec is not None and
                                   self.last_rec.fallback == "conservative")
         ms = np.array(self.solve_ms) if self.solve_ms else np.array([np.nan])
+        pc, uc = self.pairing.counts, self.pairing.u_counts
         values = dict(c, sample=self.last_sample, theta=json.dumps(self.core.theta.tolist()),
+                      measurements_rejected=pc["foreign"] + pc["invalid"] + pc["ahead"],
+                      measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
+                      foreign_publishers="; ".join(f"{v['node']} gid {gid} x{v['count']}"
+                                                   for gid, v in self.foreign.items()),
                       measurement_age_s=diagnostics.age_s(self.last_measurement_time),
                       u_desired_age_s=diagnostics.age_s(self.last_u_desired_time),
                       solve_ms_median=f"{np.median(ms):.3f}", solve_ms_max=f"{np.max(ms):.3f}",
