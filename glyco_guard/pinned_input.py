@@ -1,0 +1,443 @@
+"""Subscriptions that accept messages only from a pinned publisher, identified by its DDS GID.
+
+Why: a safety-critical input (e.g. the plant's `u_applied`) must come from one known node (the
+safety filter); a second publisher on the topic, by mistake or otherwise, must be rejected and
+reported by node name and GID instead of silently driving the plant. rclpy 7.1 (Jazzy) hands out
+message info without the publisher GID, but rcl's `rmw_message_info_t` has it, so messages are
+taken here through ctypes with `rcl_take_serialized_message` and deserialized with
+`rclpy.serialization` (one extra copy of the CDR bytes per message).
+
+Layouts (Jazzy, verified against a live graph by test/test_pinned_subscription.py): the GID is
+RMW_GID_STORAGE_SIZE = 16 bytes (it was 24 before Iron), equal to the publisher's `endpoint_gid` in
+`get_publishers_info_by_topic`; the `implementation_identifier` at the head of `rmw_gid_t` is
+checked on every take as a guard against layout drift.
+
+Threading: the subscription sits in a callback group the executor never takes from; a background
+thread with its own rcl wait set takes the messages and queues them; an rclpy guard condition wakes
+the node's executor, whose callback drains the queue and calls the user callbacks. All node logic
+stays in the executor thread.
+
+This relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`) and on the C
+layouts of rcl/rmw/rcutils of Jazzy; requirements.txt pins rclpy.
+
+Not a security boundary: a node name can be chosen by any process on the domain (use SROS2 for
+that). What this catches is a second, unexpected publisher.
+"""
+from __future__ import annotations
+
+import atexit
+import ctypes
+import ctypes.util
+import os
+import threading
+import time
+import weakref
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Optional, Union
+
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
+from rclpy.utilities import get_rmw_implementation_identifier
+
+RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE_SIZE 16u`
+RCL_RET_OK = 0
+RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
+UNKNOWN_NODE = "<unknown>"
+
+
+# --- C layouts (rcutils/allocator.h, rcutils/types/uint8_array.h, rmw/types.h; Jazzy) -----------
+
+class _Allocator(ctypes.Structure):
+    _fields_ = [("allocate", ctypes.c_void_p), ("deallocate", ctypes.c_void_p),
+                ("reallocate", ctypes.c_void_p), ("zero_allocate", ctypes.c_void_p),
+                ("state", ctypes.c_void_p)]
+
+
+class _Uint8Array(ctypes.Structure):   # rcutils_uint8_array_t == rcl_serialized_message_t
+    _fields_ = [("buffer", ctypes.POINTER(ctypes.c_uint8)), ("buffer_length", ctypes.c_size_t),
+                ("buffer_capacity", ctypes.c_size_t), ("allocator", _Allocator)]
+
+
+class _Gid(ctypes.Structure):
+    _fields_ = [("implementation_identifier", ctypes.c_char_p),
+                ("data", ctypes.c_uint8 * RMW_GID_STORAGE_SIZE)]
+
+
+class _MessageInfo(ctypes.Structure):
+    _fields_ = [("source_timestamp", ctypes.c_int64), ("received_timestamp", ctypes.c_int64),
+                ("publication_sequence_number", ctypes.c_uint64),
+                ("reception_sequence_number", ctypes.c_uint64),
+                ("publisher_gid", _Gid), ("from_intra_process", ctypes.c_bool)]
+
+
+class _ErrorString(ctypes.Structure):
+    _fields_ = [("str", ctypes.c_char * 1024)]   # RCUTILS_ERROR_MESSAGE_MAX_LENGTH
+
+
+def _loaded_library(stem: str) -> str:
+    """Path of the already-loaded `<stem>.so` (rclpy loaded it): /proc/self/maps first, so it is
+    the very copy rclpy uses, then the linker's search path."""
+    try:
+        with open("/proc/self/maps", encoding="ascii", errors="replace") as maps:
+            for line in maps:
+                path = line.rsplit(" ", 1)[-1].strip()
+                if os.path.basename(path) == f"{stem}.so":
+                    return path
+    except OSError:
+        pass
+    found = ctypes.util.find_library(stem[3:])
+    if found is None:
+        raise OSError(f"{stem}.so not found (is rclpy imported?)")
+    return found
+
+
+class _Lib:
+    """The few rcl/rcutils functions used here, with their prototypes."""
+
+    def __init__(self) -> None:
+        rcl = ctypes.CDLL(_loaded_library("librcl"))
+        rcutils = ctypes.CDLL(_loaded_library("librcutils"))
+        self.take = rcl.rcl_take_serialized_message
+        self.take.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Uint8Array),
+                              ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
+        self.take.restype = ctypes.c_int
+        self.default_allocator = rcutils.rcutils_get_default_allocator
+        self.default_allocator.argtypes = []
+        self.default_allocator.restype = _Allocator
+        self.zero_array = rcutils.rcutils_get_zero_initialized_uint8_array
+        self.zero_array.argtypes = []
+        self.zero_array.restype = _Uint8Array
+        self.array_init = rcutils.rcutils_uint8_array_init
+        self.array_init.argtypes = [ctypes.POINTER(_Uint8Array), ctypes.c_size_t,
+                                    ctypes.POINTER(_Allocator)]
+        self.array_init.restype = ctypes.c_int
+        self.array_fini = rcutils.rcutils_uint8_array_fini
+        self.array_fini.argtypes = [ctypes.POINTER(_Uint8Array)]
+        self.array_fini.restype = ctypes.c_int
+        self.error_string = rcutils.rcutils_get_error_string
+        self.error_string.argtypes = []
+        self.error_string.restype = _ErrorString
+        self.reset_error = rcutils.rcutils_reset_error
+        self.reset_error.argtypes = []
+        self.reset_error.restype = None
+
+    def last_error(self) -> str:
+        """rcl's thread-local error message, then cleared (as rcl_reset_error would)."""
+        text = self.error_string().str.decode(errors="replace")
+        self.reset_error()
+        return text
+
+
+_lib: Optional[_Lib] = None
+_lib_lock = threading.Lock()
+
+
+def _get_lib() -> _Lib:
+    global _lib
+    with _lib_lock:
+        if _lib is None:
+            _lib = _Lib()
+        return _lib
+
+
+@dataclass(frozen=True)
+class TakeInfo:
+    """What rmw knows about one taken message: who sent it (GID) and when (wall-clock ns)."""
+
+    publisher_gid: bytes              # RMW_GID_STORAGE_SIZE bytes, == the publisher's endpoint_gid
+    source_timestamp_ns: int
+    received_timestamp_ns: int
+    publication_sequence_number: int
+
+    @property
+    def gid_hex(self) -> str:
+        return self.publisher_gid.hex()
+
+
+class _SerializedTaker:
+    """One reusable serialized-message buffer; `take` is one rcl_take_serialized_message call.
+    Not thread-safe: one taker per thread."""
+
+    def __init__(self, capacity: int = 256) -> None:
+        self._lib = _get_lib()
+        self._rmw = get_rmw_implementation_identifier().encode()
+        self._array = self._lib.zero_array()
+        allocator = self._lib.default_allocator()
+        ret = self._lib.array_init(ctypes.byref(self._array), capacity, ctypes.byref(allocator))
+        if ret != RCL_RET_OK:
+            raise RuntimeError(f"rcutils_uint8_array_init failed ({ret}): {self._lib.last_error()}")
+        self._info = _MessageInfo()
+
+    def take(self, subscription: Subscription) -> Optional[tuple[bytes, TakeInfo]]:
+        """(CDR bytes, info) of the next message, or None if there is none."""
+        with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer
+            ret = self._lib.take(subscription.handle.pointer, ctypes.byref(self._array),
+                                 ctypes.byref(self._info), None)
+        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+            self._lib.reset_error()
+            return None
+        if ret != RCL_RET_OK:
+            raise RuntimeError(f"rcl_take_serialized_message on {subscription.topic_name} failed "
+                               f"({ret}): {self._lib.last_error()}")
+        info = self._info
+        gid = info.publisher_gid
+        if gid.implementation_identifier != self._rmw:   # a layout mismatch shows up here first
+            raise RuntimeError(f"rmw_message_info_t layout mismatch: GID identifier "
+                               f"{gid.implementation_identifier!r}, expected {self._rmw!r}")
+        data = ctypes.string_at(self._array.buffer, self._array.buffer_length)
+        return data, TakeInfo(bytes(gid.data), info.source_timestamp, info.received_timestamp,
+                              info.publication_sequence_number)
+
+    def close(self) -> None:
+        if self._array is not None:
+            self._lib.array_fini(ctypes.byref(self._array))
+            self._array = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:   # interpreter teardown: the library may be gone
+            pass
+
+
+def take_with_gid(subscription: Subscription) -> Optional[tuple[Any, TakeInfo]]:
+    """Take one message of `subscription` with its publisher's GID: (msg, info), or None if there
+    is nothing to take. Call it from the only thread that takes from this subscription (a
+    subscription the executor also serves would race it: put it in a `PinnedGroup`)."""
+    taker = _SerializedTaker()
+    try:
+        taken = taker.take(subscription)
+    finally:
+        taker.close()
+    if taken is None:
+        return None
+    data, info = taken
+    return deserialize_message(data, subscription.msg_type), info
+
+
+class PinnedGroup(ReentrantCallbackGroup):
+    """Callback group whose subscriptions the executor never takes (rclpy leaves them out of its
+    wait set); their QoS event handlers, which share the group, still run in the executor."""
+
+    def can_execute(self, entity) -> bool:
+        return not isinstance(entity, Subscription) and super().can_execute(entity)
+
+    def beginning_execution(self, entity) -> bool:
+        return not isinstance(entity, Subscription) and super().beginning_execution(entity)
+
+
+@dataclass
+class ForeignPublisher:
+    """A rejected publisher: its node (as the graph named it at the time) and messages rejected."""
+
+    node_name: str
+    count: int = 0
+
+
+OnMessage = Callable[[Any, TakeInfo], None]
+OnForeign = Callable[[Any, TakeInfo, str], None]
+AllowedNode = Union[str, Callable[[str], bool], None]
+
+_live: "weakref.WeakSet[PinnedSubscription]" = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all_at_exit() -> None:
+    """A take thread must not be inside rcl while the interpreter and the middleware tear down."""
+    for pinned in list(_live):
+        pinned._stop_thread()
+
+
+class PinnedSubscription:
+    """A subscription that accepts messages only from an allowed publisher and reports the others.
+
+    `allowed_node`: the publishing node's fully-qualified name ('/perfusion/safety_filter'), or a
+    predicate on it; or None for trust on first use: the first message pins its publisher (by GID)
+    if that publisher is then the only one on the topic; messages before that are foreign. Under
+    TOFU a restarted publisher has a new GID and is foreign: call `unpin()` to trust again.
+
+    `on_message(msg, info)` and `on_foreign(msg, info, node_name)` run in the node's executor (via
+    a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
+    the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
+    then its messages are foreign with node name '<unknown>'. Call `destroy()` before destroying
+    the node; a node destroyed without it only makes the thread stop within `wait_timeout_s`.
+    """
+
+    def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
+                 on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
+                 callback_group=None, unknown_grace_s: float = 0.5,
+                 wait_timeout_s: float = 0.1) -> None:
+        self.node = node
+        self.msg_type = msg_type
+        self.on_message = on_message
+        self.on_foreign = on_foreign
+        self._allowed = allowed_node
+        self._unknown_grace_s = unknown_grace_s
+        self._wait_timeout_ns = int(wait_timeout_s * 1e9)
+        self.accepted = 0
+        self.foreign = 0
+        self.foreign_publishers: dict[str, ForeignPublisher] = {}
+        self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
+        self.pinned_node: Optional[str] = None
+        self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
+        self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
+        self._held_deadline: dict[bytes, float] = {}  # unresolved GID -> monotonic give-up time
+        self._queue: deque = deque()               # take thread -> executor
+        self._context = node.context
+        self.subscription = node.create_subscription(msg_type, topic, lambda _m: None, qos,
+                                                     callback_group=PinnedGroup(), raw=True)
+        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
+        self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME),
+                                              autostart=False)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._take_loop, daemon=True,
+                                        name=f"pinned:{self.subscription.topic_name}")
+        _live.add(self)
+        self._context.on_shutdown(self._on_context_shutdown)
+        self._thread.start()
+
+    # --- take thread ------------------------------------------------------------------------
+
+    def _take_loop(self) -> None:
+        """Wait on the subscription alone, take every ready message with its GID, queue it and
+        wake the executor. Ends on stop, on an invalid subscription/context, or on any rcl error
+        (reported in the node's log)."""
+        taker = _SerializedTaker()
+        try:
+            wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
+            while not self._stop.is_set() and self._context.ok():
+                with self.subscription.handle:
+                    wait_set.clear_entities()
+                    wait_set.add_subscription(self.subscription.handle)
+                    wait_set.wait(self._wait_timeout_ns)
+                    if not wait_set.get_ready_entities("subscription"):
+                        continue
+                    batch = 0
+                    while not self._stop.is_set():
+                        taken = taker.take(self.subscription)
+                        if taken is None:
+                            break
+                        data, info = taken
+                        self._queue.append((deserialize_message(data, self.msg_type), info))
+                        batch += 1
+                if batch:
+                    self._guard.trigger()
+        except Exception as exc:   # noqa: BLE001 — a dying node, or rcl refused: stop, say why
+            if not self._stop.is_set() and self._context.ok():
+                try:
+                    self.node.get_logger().error(f"pinned {self.subscription.topic_name}: take "
+                                                 f"thread stopped: {exc!r}")
+                except Exception:
+                    pass
+        finally:
+            taker.close()
+
+    def _on_context_shutdown(self) -> None:
+        self._stop.set()   # no join: rclpy calls this holding the context lock the thread polls
+
+    def _stop_thread(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    # --- executor thread --------------------------------------------------------------------
+
+    def _drain(self) -> None:
+        while self._queue:
+            msg, info = self._queue.popleft()
+            gid = info.publisher_gid
+            if gid in self._held:             # keep this publisher's order behind its held ones
+                self._held[gid].append((msg, info))
+                continue
+            name = self._resolve(gid)
+            if name is None:
+                self._held[gid] = deque([(msg, info)])
+                self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
+                if self._retry_timer.is_canceled():
+                    self._retry_timer.reset()
+                continue
+            self._dispatch(msg, info, name)
+
+    def _retry_held(self) -> None:
+        now = time.monotonic()
+        self._refresh()
+        for gid in list(self._held):
+            name = self._names.get(gid)
+            if name is None and now < self._held_deadline[gid]:
+                continue
+            for msg, info in self._held.pop(gid):
+                self._dispatch(msg, info, name or UNKNOWN_NODE)
+            del self._held_deadline[gid]
+        if not self._held:
+            self._retry_timer.cancel()
+
+    def _refresh(self) -> list:
+        infos = self.node.get_publishers_info_by_topic(self.subscription.topic_name)
+        for i in infos:
+            ns = i.node_namespace.rstrip("/")
+            self._names[bytes(i.endpoint_gid)] = f"{ns}/{i.node_name}"
+        return infos
+
+    def _resolve(self, gid: bytes) -> Optional[str]:
+        name = self._names.get(gid)
+        if name is None:
+            self._refresh()
+            name = self._names.get(gid)
+        return name
+
+    def _is_allowed(self, gid: bytes, name: str) -> bool:
+        if self._allowed is None:
+            if self.pinned_gid is None:
+                publishers = self._refresh()
+                if len(publishers) == 1 and bytes(publishers[0].endpoint_gid) == gid:
+                    self.pinned_gid, self.pinned_node = gid, name
+                    self.node.get_logger().info(
+                        f"{self.subscription.topic_name}: pinned to the first publisher, "
+                        f"{name} (GID {gid.hex()})")
+            return gid == self.pinned_gid
+        if callable(self._allowed):
+            return bool(self._allowed(name))
+        return name == self._allowed
+
+    def _dispatch(self, msg, info: TakeInfo, name: str) -> None:
+        if name != UNKNOWN_NODE and self._is_allowed(info.publisher_gid, name):
+            self.accepted += 1
+            self.on_message(msg, info)
+            return
+        self.foreign += 1
+        entry = self.foreign_publishers.setdefault(info.gid_hex, ForeignPublisher(name))
+        entry.node_name = name if name != UNKNOWN_NODE else entry.node_name
+        if entry.count == 0:
+            self.node.get_logger().warning(
+                f"{self.subscription.topic_name}: rejected a message from {name} "
+                f"(GID {info.gid_hex}), not the pinned publisher")
+        entry.count += 1
+        if self.on_foreign is not None:
+            self.on_foreign(msg, info, name)
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def unpin(self) -> None:
+        """TOFU only: forget the pinned publisher; the next sole publisher's message pins again."""
+        self.pinned_gid = self.pinned_node = None
+
+    def destroy(self) -> None:
+        """Stop the take thread, then destroy the subscription, guard condition and timer."""
+        self._stop_thread()
+        _live.discard(self)
+        for destroy, entity in ((self.node.destroy_subscription, self.subscription),
+                                (self.node.destroy_guard_condition, self._guard),
+                                (self.node.destroy_timer, self._retry_timer)):
+            try:
+                destroy(entity)
+            except Exception:   # noqa: BLE001 — the node is already gone
+                pass
+
+    @property
+    def thread_alive(self) -> bool:
+        return self._thread.is_alive()
