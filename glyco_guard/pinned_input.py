@@ -47,6 +47,8 @@ RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE
 RCL_RET_OK = 0
 RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
 UNKNOWN_NODE = "<unknown>"
+_UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
+_UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"  # whose node is not known (yet)
 
 
 # --- C layouts (rcutils/allocator.h, rcutils/types/uint8_array.h, rmw/types.h; Jazzy) -----------
@@ -280,6 +282,7 @@ class PinnedSubscription:
         self._wait_timeout_ns = int(wait_timeout_s * 1e9)
         self.accepted = 0
         self.foreign = 0
+        self.held = 0   # messages that waited for the graph to name their publisher
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
         self.pinned_node: Optional[str] = None
@@ -353,9 +356,11 @@ class PinnedSubscription:
             gid = info.publisher_gid
             if gid in self._held:             # keep this publisher's order behind its held ones
                 self._held[gid].append((msg, info))
+                self.held += 1
                 continue
             name = self._resolve(gid)
             if name is None:
+                self.held += 1
                 self._held[gid] = deque([(msg, info)])
                 self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
                 if self._retry_timer.is_canceled():
@@ -377,8 +382,13 @@ class PinnedSubscription:
             self._retry_timer.cancel()
 
     def _refresh(self) -> list:
+        """Re-read the topic's publishers from the graph; cache the GIDs whose node is known."""
         infos = self.node.get_publishers_info_by_topic(self.subscription.topic_name)
         for i in infos:
+            # Fast DDS lists an endpoint as soon as DDS discovers it, with these placeholder
+            # names until the node's ros_discovery_info arrives: not resolved yet
+            if i.node_name == _UNKNOWN_NAME or i.node_namespace == _UNKNOWN_NAMESPACE:
+                continue
             ns = i.node_namespace.rstrip("/")
             self._names[bytes(i.endpoint_gid)] = f"{ns}/{i.node_name}"
         return infos
