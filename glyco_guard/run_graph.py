@@ -6,8 +6,15 @@ safety_filter, margin_adaptor and audit_recorder with their logs in DIR/logs, wa
 subscription is matched, then starts the plant. Its own node is the scenario executor (events such as
 "after monitor window 10, disturbance_scale = 0.7" are applied through the plant's parameter service,
 then `scenario/tick` k is published; in lockstep the plant waits for it) and the progress display.
-At the end, or on Ctrl-C, it stops its own children only: SIGINT, wait, SIGTERM, wait, SIGKILL.
-It exits non-zero, naming the node, if one died.
+At the end, or on Ctrl-C/SIGTERM, it stops its own children only: SIGINT, wait, SIGTERM, wait,
+SIGKILL.
+
+Supervision like a service manager: a node that dies is restarted (`--respawn-limit` times per
+node; the adaptor resumes from its state file, the filter restarts cold, a restarted recorder writes
+a new bag folder) while the plant applies its certified fallback; the plant itself is never
+restarted (its death fails the run). summary.json always carries `status` (ok | degraded | failed)
+and `errors` (node, sample, time, reason), also after SIGINT/SIGTERM, a node death or a stall, and
+the console's last line states the outcome and the first reason.
 """
 from __future__ import annotations
 
@@ -15,6 +22,7 @@ import argparse
 import csv
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -49,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="topic remap for the replacement controller, e.g. my_command:=u_desired")
     parser.add_argument("--compare-inprocess", action="store_true",
                         help="also run the in-process loop and report equivalence_max_abs_diff")
+    parser.add_argument("--respawn-limit", type=int, default=3,
+                        help="restarts allowed per node (not the plant) before the run fails; 0 = none")
+    parser.add_argument("--tick-timeout", type=float, default=1.0,
+                        help="lockstep: seconds to wait for the adaptor's status before ticking anyway")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -91,7 +103,8 @@ def _supervisor_node(ctx, events, adaptor, collect):
     from std_msgs.msg import Int64
 
     from glyco_guard import diagnostics
-    from perfusion_sim.measurement_msg import from_joint_state
+    from glyco_guard.pinned_input import PinnedSubscription
+    from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
 
     # deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
     # momentary stall must not let a newer sample overwrite one it has not read yet
@@ -104,33 +117,80 @@ def _supervisor_node(ctx, events, adaptor, collect):
             super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx)
             self.plant_params = AsyncParameterClient(self, "perfusion_sim")
             self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)
-            self.create_subscription(JointState, "measurement", self._on_measurement, latched)
-            self.create_subscription(DiagnosticStatus, "safety_filter/status", self._on_filter, status_qos)
-            self.create_subscription(DiagnosticStatus, "margin_adaptor/status", self._on_adaptor,
-                                     status_qos)
+            self.subs = [
+                PinnedSubscription(self, JointState, "measurement", latched, self._on_measurement,
+                                   on_foreign=self._on_foreign,
+                                   allowed_node=f"{NAMESPACE}/perfusion_sim"),
+                PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", status_qos,
+                                   self._on_filter, on_foreign=self._on_foreign,
+                                   allowed_node=f"{NAMESPACE}/safety_filter"),
+                PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", status_qos,
+                                   self._on_adaptor, on_foreign=self._on_foreign,
+                                   allowed_node=f"{NAMESPACE}/margin_adaptor")]
             self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
             self.pending = {}          # sample -> adaptor status values (or measurement) to tick
+            self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
             self.next_tick = 0
             self.busy = False
 
-        def _on_measurement(self, msg):
-            m = from_joint_state(msg)
-            collect["measurement"][m["sample"]] = m
+        def _on_foreign(self, msg, info, node_name):
+            collect["foreign"][info.publisher_gid.hex()] = node_name
+
+        def _on_measurement(self, msg, info=None):
+            try:
+                m = from_joint_state(msg)
+            except MeasurementError as exc:
+                collect["rejected"].append(f"measurement: {exc}")
+                return
+            k = m["sample"]
+            if k in collect["measurement"] or k > max(collect["measurement"], default=-1) + 100:
+                return               # latched repeat, or an index the plant cannot have reached
+            collect["measurement"][k] = m
+            if k > self.next_tick and not self.busy:
+                # the plant stepped without some ticks (its deadline): the tick that counts is k's
+                self.next_tick = k
+                for j in [j for j in self.pending if j < k]:
+                    del self.pending[j]
             if not adaptor:
-                self.pending[m["sample"]] = {"windows": 0}
-                self._advance()
-
-        def _on_filter(self, msg):
-            v = {kv.key: kv.value for kv in msg.values}
-            collect["filter"][int(v["sample"])] = v
-            collect["filter_wall"][int(v["sample"])] = time.monotonic()
-
-        def _on_adaptor(self, msg):
-            v = {kv.key: kv.value for kv in msg.values}
-            k = int(v["sample"])
-            collect["adaptor"][k] = v
-            self.pending[k] = v
+                self.pending[k] = {"windows": 0}
+            elif k >= self.next_tick:
+                self.measured_at[k] = time.monotonic()
             self._advance()
+
+        def _on_filter(self, msg, info=None):
+            v = {kv.key: kv.value for kv in msg.values}
+            try:
+                k = int(v["sample"])
+                float(v["u_applied"]), float(v["theta"]), float(v["u_d"])
+            except (KeyError, ValueError):
+                collect["rejected"].append(f"filter status without a usable sample/u/theta: {v}")
+                return
+            collect["filter"][k] = v
+            collect["filter_wall"][k] = time.monotonic()
+
+        def _on_adaptor(self, msg, info=None):
+            v = {kv.key: kv.value for kv in msg.values}
+            try:
+                k = int(v["sample"])
+                int(v.get("windows", 0) or 0)
+            except (KeyError, ValueError):
+                collect["rejected"].append(f"adaptor status without a usable sample: {v}")
+                return
+            collect["adaptor"][k] = v
+            if k >= self.next_tick:
+                self.pending[k] = v
+            self._advance()
+
+        def tick_overdue(self, timeout_s: float):
+            """Lockstep: the adaptor's status for the next sample did not come (adaptor dead or
+            restarting): tick anyway after `timeout_s`, with the last known window count."""
+            since = self.measured_at.get(self.next_tick)
+            if since is not None and not self.busy and self.next_tick not in self.pending and \
+                    time.monotonic() - since > timeout_s:
+                last = collect["adaptor"].get(max(collect["adaptor"], default=-1), {"windows": 0})
+                self.pending[self.next_tick] = {"windows": last.get("windows", 0)}
+                collect["ticks_without_adaptor"] += 1
+                self._advance()
 
         def _on_diag(self, msg):
             for st in msg.status:
@@ -143,6 +203,7 @@ def _supervisor_node(ctx, events, adaptor, collect):
             while not self.busy and self.next_tick in self.pending:
                 k = self.next_tick
                 v = self.pending.pop(k)
+                self.measured_at.pop(k, None)
                 windows = int(v.get("windows", 0) or 0)
                 due = [ev for ev in events if ev.fired_at is None and (
                     (ev.at_sample is not None and k >= ev.at_sample) or
@@ -158,10 +219,14 @@ def _supervisor_node(ctx, events, adaptor, collect):
                 self._tick(k)
 
         def _after_event(self, future, k):
-            res = future.result()
-            if not all(r.successful for r in res.results):
-                collect["errors"].append(f"scenario event at sample {k} rejected: "
-                                         f"{[r.reason for r in res.results]}")
+            try:
+                res = future.result()
+                ok = all(r.successful for r in res.results)
+                why = [r.reason for r in res.results]
+            except Exception as exc:  # noqa: BLE001 - the plant's service went away
+                ok, why = False, str(exc)
+            if not ok:
+                collect["errors"].append(error("perfusion_sim", k, f"scenario event rejected: {why}"))
             collect["events"].append({"sample": k})
             self.busy = False
             self._tick(k)
@@ -171,6 +236,8 @@ def _supervisor_node(ctx, events, adaptor, collect):
             self.pub_tick.publish(Int64(data=k))
             collect["ticks"] += 1
             self.next_tick = k + 1
+            for j in [j for j in self.pending if j <= k]:
+                del self.pending[j]
 
     return Supervisor()
 
@@ -215,6 +282,23 @@ def _trigger_type():
 
 
 # ---------------------------------------------------------------------------------------- run
+class StopRequested(Exception):
+    """SIGTERM (systemd, docker, CI time-outs) or SIGINT: stop the graph, still write the summary."""
+
+
+def _raise_stop(signum, _frame):
+    raise StopRequested(signal.Signals(signum).name)
+
+
+def error(node: str, sample, reason: str) -> dict:
+    """One entry of summary.json's `errors`."""
+    return {"node": node, "sample": sample, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "reason": reason}
+
+
+RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
+
+
 def run(args) -> int:
     import domain_coordinator
     import rclpy
@@ -247,27 +331,44 @@ def run(args) -> int:
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
     collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
-               "events": [], "errors": [], "ticks": 0}
+               "events": [], "errors": [], "ticks": 0, "ticks_without_adaptor": 0, "foreign": {},
+               "rejected": [], "restarts": {}, "bags": []}
     t_wall = time.monotonic()
-    exit_code, children = 0, {}
+    exit_code, children, results, failed = 0, {}, {}, None
+    previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     with domain_coordinator.domain_id() as domain:
         env = ros_env(domain, log_dir=out / "logs" / "ros")
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
         ctx = Context()
-        rclpy.init(context=ctx, domain_id=domain)
+        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=_no_rclpy_signals())
         executor = SingleThreadedExecutor(context=ctx)
         node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
+
+        def argv_of(name: str, restart: int = 0) -> list[str]:
+            if name == "controller" and args.controller_cmd:
+                return args.controller_cmd.split() + ros_args + \
+                    [a for r in args.controller_remap for a in ("-r", r)]
+            argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
+            if name == "audit_recorder":
+                bag = out / ("bag" if restart == 0 else f"bag.{restart}")
+                collect["bags"].append(str(bag))
+                argv += ["-p", f"output_dir:={bag}"]
+            return argv
+
+        def start(name: str, restart: int = 0) -> None:
+            argv = argv_of(name, restart)
+            log = out / "logs" / (f"{name}.log" if restart == 0 else f"{name}.{restart}.log")
+            children[name] = Child(argv, env=env, log_path=log,
+                                   defer_sigint=argv[2:3] == ["glyco_guard.node_launcher"])
+
+        def sample_now() -> int:
+            return max(collect["measurement"], default=-1)
+
         try:
             for name in names:
-                if name == "controller" and args.controller_cmd:
-                    argv = args.controller_cmd.split() + ros_args + \
-                        [a for r in args.controller_remap for a in ("-r", r)]
-                else:
-                    argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
-                children[name] = Child(argv, env=env, log_path=out / "logs" / f"{name}.log",
-                                       defer_sigint=argv[2:3] == ["glyco_guard.node_launcher"])
+                start(name)
             rec = int("audit_recorder" in names)
             sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")]) \
                 if args.mode == "lockstep" else 0
@@ -286,53 +387,118 @@ def run(args) -> int:
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
             while True:
                 executor.spin_once(timeout_sec=0.05)
-                dead = [n for n, c in children.items() if c.poll() is not None]
-                if dead:
-                    raise RuntimeError(f"node {dead[0]} died with exit code {children[dead[0]].poll()} "
-                                       f"(log: {children[dead[0]].log_path})")
-                k = max(collect["filter"], default=-1)
+                if args.mode == "lockstep" and adaptor:
+                    node.tick_overdue(args.tick_timeout)
+                for name, child in list(children.items()):
+                    code = child.poll()
+                    if code is None:
+                        continue
+                    results.setdefault(f"{name}#{collect['restarts'].get(name, 0)}", child.stop())
+                    n = collect["restarts"].get(name, 0)
+                    if name not in RESPAWNABLE:
+                        raise RuntimeError(f"node {name} died with exit code {code} at sample "
+                                           f"{sample_now()} (log: {child.log_path}); the plant is not "
+                                           "restarted")
+                    if n >= args.respawn_limit:
+                        raise RuntimeError(f"node {name} died with exit code {code} at sample "
+                                           f"{sample_now()} after {n} restart(s) (log: {child.log_path})")
+                    collect["restarts"][name] = n + 1
+                    collect["errors"].append(error(name, sample_now(),
+                                                   f"died with exit code {code}; restart {n + 1} of "
+                                                   f"{args.respawn_limit}"))
+                    print(f"glyco-guard run: node {name} died (exit code {code}) at sample "
+                          f"{sample_now()}; restarting it ({n + 1}/{args.respawn_limit})",
+                          file=sys.stderr, flush=True)
+                    start(name, n + 1)
+                k = sample_now()
                 if k != last_k:
                     last_k, stalled_since = k, time.monotonic()
                 elif time.monotonic() - stalled_since > 120:
                     raise RuntimeError(f"no progress for 120 s at sample {k}")
-                if not args.quiet and k >= last_print + 100:
-                    last_print = k
-                    _print_progress(k, samples, collect, time.monotonic() - t_wall)
+                if not args.quiet and (k >= last_print + 100 or k >= samples):
+                    last_print = k if k < samples else math.inf
+                    _print_progress(min(k, samples), samples, collect, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and any(
                     int(v.get("windows", 0)) >= stop_windows for v in collect["adaptor"].values())
-                # lockstep: every sample's status; real time: the plant does not wait, so a sample
-                # the filter did not answer in time stays missing (counted in the summary)
-                have = len(collect["filter"]) if args.mode == "lockstep" else k + 1
-                if have >= samples and max(collect["measurement"], default=-1) >= samples or \
-                        (done_windows and len(collect["filter"]) == max(collect["filter"]) + 1):
+                if k >= samples or done_windows:
+                    _settle(executor, collect, k, samples)
                     break
-        except KeyboardInterrupt:
-            print("glyco-guard run: interrupted, stopping the graph", file=sys.stderr)
-            exit_code = 130
+        except StopRequested as exc:
+            failed = error("glyco_guard", sample_now(), f"stopped by {exc} before the run completed")
+            print(f"glyco-guard run: {exc}: stopping the graph", file=sys.stderr, flush=True)
+            exit_code = 130 if str(exc) == "SIGINT" else 143
         except RuntimeError as exc:
-            print(f"glyco-guard run: {exc}", file=sys.stderr)
+            failed = error("glyco_guard", sample_now(), str(exc))
+            print(f"glyco-guard run: {exc}", file=sys.stderr, flush=True)
             exit_code = 1
         finally:
-            for _ in range(20):               # let the last diagnostics arrive
-                executor.spin_once(timeout_sec=0.05)
-            results = {n: children[n].stop(timeout=10.0) for n in names
-                       if n in children and n != "audit_recorder"}
+            # a second SIGTERM/SIGINT while stopping must not cut the summary short
+            for sig in previous:
+                signal.signal(sig, signal.SIG_IGN)
+            for _ in range(10):               # let the last diagnostics arrive
+                executor.spin_once(timeout_sec=0.02)
+            for n in names:
+                if n in children and n != "audit_recorder":
+                    results[n] = children[n].stop(timeout=10.0)
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
                 _wait_recorder_drained(executor, collect)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
     wall_s = time.monotonic() - t_wall
+    if failed is not None:
+        collect["errors"].insert(0, failed)
     summary = _summarise(collect, results, gen, args, wall_s, events)
-    if "audit_recorder" in results:
+    try:
+        _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed)
+    except OSError as exc:      # a full disk: the summary says so if it can be written at all
+        collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc}"))
+        exit_code = exit_code or 1
+    summary["errors"] = collect["errors"]
+    summary["status"] = "failed" if failed is not None or exit_code else \
+        ("degraded" if collect["errors"] else "ok")
+    try:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        wrote = f"wrote {out}"
+    except OSError as exc:
+        wrote = f"could not write {out / 'summary.json'}: {exc.strerror}"
+        exit_code = exit_code or 1
+    for err in collect["errors"]:
+        print(f"glyco-guard run: {err['node']} (sample {err['sample']}): {err['reason']}", file=sys.stderr)
+    first = f"; first reason: {collect['errors'][0]['node']}: {collect['errors'][0]['reason']}" \
+        if collect["errors"] else ""
+    print(f"glyco-guard run: {summary['status'].upper()}: {summary['samples']} samples in {wall_s:.1f} s, "
+          f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
+          flush=True)
+    return exit_code or (1 if summary["status"] == "failed" else 0)
+
+
+def _no_rclpy_signals():
+    """The supervisor handles SIGINT/SIGTERM itself (to write the summary), not rclpy."""
+    from rclpy.signals import SignalHandlerOptions
+    return SignalHandlerOptions.NO
+
+
+def _settle(executor, collect, k, samples, timeout_s: float = 2.0):
+    """The plant has stepped every sample: wait briefly for the last filter/adaptor statuses."""
+    deadline = time.monotonic() + timeout_s
+    last = min(k, samples) - 1
+    while time.monotonic() < deadline and last not in collect["filter"]:
+        executor.spin_once(timeout_sec=0.02)
+
+
+def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed):
+    if any(n.startswith("audit_recorder") for n in summary["nodes"]):
         summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
         if lost["total"]:
             print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
                   f"lost before recording ({lost['by_topic']})", file=sys.stderr)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
-    if exit_code == 0 and args.scenario in CASE_STUDIES and summary["samples"]:
+    if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"]:
         # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
         summary.update({k: v for k, v in _case_study_report(out, cfg, gen, collect, wall_s).items()
                         if k not in summary})
@@ -343,15 +509,9 @@ def run(args) -> int:
          "t": walls}) + "\n")
     for name, values in collect["diagnostics"].items():
         if name.startswith("audit_recorder") and values.get("level") == "ERROR":
-            collect["errors"].append(f"audit recorder reported ERROR: {values.get('message')} "
-                                     f"(last error: {values.get('last error')}); the bag is incomplete")
-    for err in collect["errors"]:
-        print(f"glyco-guard run: {err}", file=sys.stderr)
-    summary["errors"] = collect["errors"]
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    print(f"glyco-guard run: {summary['samples']} samples in {wall_s:.1f} s, "
-          f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; wrote {out}")
-    return exit_code or (1 if collect["errors"] else 0)
+            collect["errors"].append(error("audit_recorder", None,
+                                           f"reported ERROR: {values.get('message')} (last error: "
+                                           f"{values.get('last error')}); the bag is incomplete"))
 
 
 CASE_STUDIES = ("paper", "paper-literal")
@@ -374,7 +534,7 @@ def _json_default(v):
 def _print_progress(k, samples, collect, elapsed):
     """One line: sample k of K, adaptor phase, θ in force, the monitored cost, the sample's cost."""
     a = collect["adaptor"].get(max((j for j in collect["adaptor"] if j <= k), default=-1), {})
-    f = collect["filter"].get(k, {})
+    f = collect["filter"].get(k) or collect["filter"].get(k - 1, {})
 
     def num(value, fmt="{:.4f}"):
         try:
@@ -397,16 +557,26 @@ def _diag_value(collect, prefix, key, default=0):
 
 
 def trajectory_arrays(collect) -> dict:
-    """u_applied, theta (per sample k) and q_glc (measured after sample k) from what the graph said."""
-    ks = sorted(k for k in collect["filter"] if k + 1 in collect["measurement"])
+    """Per sample k the plant stepped: the filter's record (NaN where the filter did not answer k),
+    q_glc measured after k, and where the plant's input for k came from (input_source)."""
+    from perfusion_sim.measurement_msg import INPUT_SOURCES
     f, m = collect["filter"], collect["measurement"]
-    return {"k": np.array(ks), "u_applied": np.array([float(f[k]["u_applied"]) for k in ks]),
-            "u_desired": np.array([float(f[k]["u_d"]) for k in ks]),
-            "theta": np.array([float(f[k]["theta"]) for k in ks]),
+    ks = sorted(k for k in m if k + 1 in m)
+    nan = float("nan")
+
+    def fv(k, key, cast=float, default=nan):
+        return cast(f[k][key]) if k in f else default
+    return {"k": np.array(ks, dtype=int),
+            "u_applied": np.array([fv(k, "u_applied") for k in ks]),
+            "u_plant": np.array([m[k + 1]["u_applied"] for k in ks]),
+            "u_desired": np.array([fv(k, "u_d") for k in ks]),
+            "theta": np.array([fv(k, "theta") for k in ks]),
             "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
             "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
-            "modified": np.array([f[k]["modified"] == "True" for k in ks]),
-            "fallback": [f[k]["fallback"] for k in ks],
+            "modified": np.array([fv(k, "modified", lambda v: v == "True", False) for k in ks]),
+            "fallback": [fv(k, "fallback", str, "no answer") for k in ks],
+            "input_source": [INPUT_SOURCES[int(m[k + 1]["input_source"])]
+                             if 0 <= m[k + 1]["input_source"] < len(INPUT_SOURCES) else "?" for k in ks],
             "phase": np.array([collect["adaptor"].get(k, {}).get("phase", "") for k in ks]),
             "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
 
@@ -423,10 +593,22 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
             "samples": int(len(tr["k"])),
             "missed_steps": _diag_value(collect, "perfusion_sim:", "missed_steps"),
             "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
+            # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe);
+            # `hold` is the only input no one certified (bounded by hold_max_samples)
+            "plant_inputs": {src: int(sum(1 for v in tr["input_source"] if v == src))
+                             for src in ("certified", "plan", "hold", "safe")},
+            "uncertified_applied": int(sum(1 for v in tr["input_source"] if v not in
+                                           ("certified", "plan", "safe"))),
+            "restarts": dict(collect["restarts"]),
+            "ticks_without_adaptor": collect["ticks_without_adaptor"],
+            "foreign_publishers": dict(collect["foreign"]),
+            "supervisor_rejected": collect["rejected"][:20],
+            "bags": collect["bags"],
             "rejected_inputs": rejected,
             "theta_rejections": _diag_value(collect, "safety_filter:", "theta_rejections"),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
-            "bound_violations": int(np.sum((tr["u_applied"] < 0) | (tr["u_applied"] > 1))),
+            "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |
+                                           ~np.isfinite(tr["u_plant"]))),
             "wall_s": round(wall_s, 2),
             "samples_per_s": round(len(tr["k"]) / wall_s, 2) if wall_s > 0 else None,
             "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
@@ -455,7 +637,8 @@ def _write_trajectory(path: Path, collect) -> None:
     tr = trajectory_arrays(collect)
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback"]
+        cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback",
+                "input_source"]
         w.writerow(cols)
         for i in range(len(tr["k"])):
             w.writerow([tr[c][i] for c in cols])
