@@ -362,6 +362,10 @@ def run(args) -> int:
             log = out / "logs" / (f"{name}.log" if restart == 0 else f"{name}.{restart}.log")
             children[name] = Child(argv, env=env, log_path=log,
                                    defer_sigint=argv[2:3] == ["glyco_guard.node_launcher"])
+            pids[name] = children[name].pid
+            (out / "pids.json").write_text(json.dumps(pids) + "\n")   # for operators and fault tests
+
+        pids: dict[str, int] = {}
 
         def sample_now() -> int:
             return max(collect["measurement"], default=-1)

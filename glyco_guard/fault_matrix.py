@@ -1,0 +1,210 @@
+"""The fault matrix: one `glyco-guard run` per fault, with the fault injected over real DDS.
+
+Each line runs the smoke scenario through the whole graph (every node its own process) with short
+watchdogs (`FAULT_PARAMS`), our P law as a replaceable controller (`glyco_guard.faults controller`),
+and one fault: a late or silent controller, a second process publishing on a safety-critical topic
+(also under the plant's own node name), a SIGKILL of one node mid-run, SIGTERM to the run itself.
+`measure()` reads what the run wrote (summary.json, trajectory.csv) and gives the figures
+`bench/fault_recovery.py` prints and test/test_fault_matrix.py asserts.
+
+in step at sample k: the plant applied the filter's answer to k, computed from a u_desired of the
+controller (not its stale fallback) with the adaptor's status for k. `recovery_samples` counts the
+samples from the end of the fault to the first sample from which every sample is in step.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from glyco_guard.process_supervision import Child
+
+BOUND = 1.67
+STALE_S = 1.0          # the filter's u_desired watchdog in the matrix
+STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filter answers first)
+FAULT_AT = 40          # the sample at which each fault starts
+
+
+def fault_params(path: Path) -> Path:
+    """Short watchdogs so a fault costs seconds, not minutes; the ordering of the defaults kept."""
+    path.write_text(f"""/**/safety_filter:
+  ros__parameters:
+    stale_timeout_s: {STALE_S}
+    deadline_ms: 500.0
+/**/perfusion_sim:
+  ros__parameters:
+    step_timeout_s: {STEP_S}
+""")
+    return path
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    controller: dict = field(default_factory=dict)     # FaultyController parameters
+    intruder: dict | None = None                       # Intruder parameters (+ 'node' to spoof)
+    kill: str | None = None                            # node to SIGKILL at FAULT_AT
+    sigterm_run: bool = False
+    expect_status: tuple = ("ok", "degraded")
+
+
+FAULTS = {f.name: f for f in [
+    Fault("baseline"),
+    Fault("controller_late", controller={"late_samples": [FAULT_AT], "late_s": 2 * STALE_S}),
+    Fault("controller_silent", controller={"silent_from": FAULT_AT, "silent_to": FAULT_AT + 5}),
+    Fault("foreign_u_applied", intruder={"kind": "u_applied", "value": 0.0}),
+    Fault("spoofed_u_applied", intruder={"kind": "u_applied", "value": 0.0, "node": "safety_filter"}),
+    Fault("foreign_u_desired", intruder={"kind": "u_desired", "value": 0.0}),
+    Fault("malformed_measurement", intruder={"kind": "measurement_malformed", "node": "perfusion_sim"}),
+    Fault("measurement_far_ahead", intruder={"kind": "measurement_ahead", "node": "perfusion_sim"}),
+    Fault("foreign_tick", intruder={"kind": "tick"}),
+    Fault("foreign_theta", intruder={"kind": "theta", "value": 0.15}),
+    Fault("kill_controller", kill="controller"),
+    Fault("kill_safety_filter", kill="safety_filter"),
+    Fault("kill_margin_adaptor", kill="margin_adaptor"),
+    Fault("kill_audit_recorder", kill="audit_recorder"),
+    Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
+    Fault("sigterm_run", sigterm_run=True, expect_status=("failed",)),
+]}
+
+
+def _ros_params(d: dict) -> list[str]:
+    out = []
+    for k, v in d.items():
+        if k != "node":
+            out += ["-p", f"{k}:={json.dumps(v) if isinstance(v, list) else v}"]
+    return out
+
+
+def _wait_for_sample(out: Path, sample: int, run: Child, timeout: float = 240.0) -> None:
+    """Until the run's progress reaches `sample` (from its log), or it ended."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and run.poll() is None:
+        text = (out / "run.log").read_text(errors="replace") if (out / "run.log").exists() else ""
+        ks = [int(line.split()[2].split("/")[0]) for line in text.splitlines()
+              if line.startswith("[run] sample ")]
+        if ks and ks[-1] >= sample:
+            return
+        time.sleep(0.05)
+
+
+def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = None,
+              python: str = sys.executable, timeout: float = 400.0) -> dict:
+    """Run one line of the matrix into `out` (fresh folder); returns `measure(...)`."""
+    import domain_coordinator
+    out.mkdir(parents=True, exist_ok=True)
+    params = fault_params(out.parent / f"{out.name}_params.yaml")
+    with domain_coordinator.domain_id() as did:
+        did = domain if domain is not None else did
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                   RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"))
+        ctl = " ".join([python, "-m", "glyco_guard.faults", "controller"] +
+                       _ros_params(fault.controller))
+        argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
+                str(samples), "--out", str(out / "run"), "--config", str(params), "--domain",
+                str(did), "--controller-cmd", ctl]
+        if not fault.kill == "audit_recorder":
+            argv.append("--no-record")
+        # progress every sample (the fault is timed on it): not quiet
+        run = Child(argv, env=env, log_path=out / "run.log")
+        intruder = None
+        t0 = time.monotonic()
+        try:
+            if fault.intruder is not None:
+                iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={FAULT_AT}",
+                         "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
+                if "node" in fault.intruder:
+                    iargs += ["-r", f"__node:={fault.intruder['node']}"]
+                intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
+                                  *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
+                                 log_path=out / "intruder.log")
+            if fault.kill or fault.sigterm_run:
+                _wait_for_sample(out, FAULT_AT, run)
+                if fault.sigterm_run:
+                    run.send_signal(signal.SIGTERM)
+                else:
+                    pids = json.loads((out / "run" / "pids.json").read_text())
+                    os.kill(pids[fault.kill], signal.SIGKILL)
+            try:
+                code = run.wait(timeout)
+            except subprocess.TimeoutExpired:
+                code = None
+        finally:
+            run.stop(timeout=20)
+            if intruder is not None:
+                intruder.stop()
+    wall = time.monotonic() - t0
+    return measure(fault, out, samples, code, wall)
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
+    run = out / "run"
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
+    rows = _rows(run / "trajectory.csv")
+    adaptor_phase = {int(r["k"]): r for r in rows}
+    in_step = []
+    for r in rows:
+        ok = r["input_source"] == "certified" and r["fallback"] == "none" and \
+            math.isfinite(float(r["u_desired"]))
+        in_step.append((int(r["k"]), ok))
+    # uncertified: anything the plant applied that was neither the filter's answer to that sample,
+    # nor an element of its certified plan, nor the documented safe input — from the plant's own
+    # account (input_source) cross-checked with the filter's records (an input the plant calls the
+    # filter's answer to k although the filter never answered k)
+    uncertified = sum(1 for r in rows if r["input_source"] == "hold" or
+                      (r["input_source"] == "certified" and r["fallback"] == "no answer"))
+    # the fault's last sample: the last one not in step, at or after the fault's start
+    bad = [k for k, ok in in_step if not ok and k >= FAULT_AT - 1]
+    end = FAULT_AT
+    if fault.intruder is not None and (out / "intruder.json").exists():
+        end = FAULT_AT + 1      # the injection lasts ~1 s: a few samples at most
+    recovery = 0
+    if bad:
+        last_bad = max(bad)
+        recovery = max(0, last_bad + 1 - _fault_end(fault, rows, end))
+    q = [float(r["q_glc"]) for r in rows]
+    fallbacks = sum(1 for r in rows if r["input_source"] != "certified" or r["fallback"] != "none")
+    return {"fault": fault.name, "exit_code": code, "status": summary.get("status"),
+            "uncertified_applied": uncertified, "recovery_samples": recovery,
+            "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
+            "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
+            "completed": summary.get("samples") == samples and summary.get("status") != "failed",
+            "u_in_bounds": all(0.0 <= float(r["u_applied"]) <= 1.0 for r in rows
+                               if math.isfinite(float(r["u_applied"]))),
+            "samples": summary.get("samples"), "restarts": summary.get("restarts"),
+            "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
+            "foreign_publishers": summary.get("foreign_publishers"),
+            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status),
+            "phases": len({r["phase"] for r in adaptor_phase.values()})}
+
+
+def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:
+    """The sample at which the fault is over: a late controller's answers are in after the late
+    sample, a silent one answers again at silent_to, a killed node is back when its output is."""
+    c = fault.controller
+    if "late_samples" in c:
+        return max(c["late_samples"]) + 1
+    if "silent_to" in c:
+        return c["silent_to"]
+    if fault.kill in ("safety_filter", "controller"):
+        back = [int(r["k"]) for r in rows if int(r["k"]) > FAULT_AT and r["fallback"] != "no answer"
+                and math.isfinite(float(r["u_desired"]))]
+        return min(back, default=default)
+    if fault.kill == "margin_adaptor":
+        back = [int(r["k"]) for r in rows if int(r["k"]) > FAULT_AT and r["phase"]]
+        return min(back, default=default)
+    return default

@@ -1,0 +1,174 @@
+"""Fault injectors for the fault matrix (`bench/fault_recovery.py`, test/test_fault_matrix.py).
+
+Real processes on the run's ROS domain, so every fault travels over DDS like a real one would:
+
+    python -m glyco_guard.faults controller --ros-args -r __ns:=/perfusion -p late_samples:=[40] ...
+    python -m glyco_guard.faults intruder --ros-args -r __ns:=/perfusion -p kind:=u_applied ...
+
+`controller`: the paper's P law answering each `measurement` with one `u_desired`, but late by
+`late_s` at the samples in `late_samples` and silent for samples in [silent_from, silent_to).
+`intruder`: a second process on the domain that, once the plant reaches `at_sample`, sends for
+`duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
+sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
+`measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9) or `theta`
+(a valid θ through the filter's parameter service). Run it as `-r __node:=perfusion_sim` to test
+what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Int64
+
+from controller_node.p_controller import PController, PControllerConfig
+from perfusion_sim import input_msg
+from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class FaultyController(Node):
+    def __init__(self):
+        super().__init__("controller")
+        p = lambda n, d: self.declare_parameter(n, d).value  # noqa: E731
+        self.late = set(p("late_samples", [-1]))
+        self.late_s = p("late_s", 4.0)
+        self.silent = range(p("silent_from", -1), p("silent_to", -1))
+        self.core = PController(PControllerConfig(), seed=p("seed", 0))
+        self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        self.last = -1
+
+    def _on_measurement(self, msg):
+        try:
+            m = from_joint_state(msg)
+        except MeasurementError:
+            return
+        if m["sample"] <= self.last:
+            return
+        self.last = m["sample"]
+        u = self.core.compute(m["p_g0"])
+        if m["sample"] in self.silent:
+            return
+        if m["sample"] in self.late:
+            time.sleep(self.late_s)        # a controller stuck in its own computation
+        self.pub.publish(Float64(data=u))
+
+
+class Intruder(Node):
+    def __init__(self):
+        super().__init__("intruder")
+        p = lambda n, d: self.declare_parameter(n, d).value  # noqa: E731
+        self.kind = p("kind", "u_applied")
+        self.at_sample = p("at_sample", 20)
+        self.duration_s = p("duration_s", 1.0)
+        self.value = p("value", 0.0)
+        self.log_path = p("log", "")
+        self.sent = 0
+        self.current = None
+        self.started_at = None
+        self.done = False
+        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        if self.kind == "u_applied":
+            self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
+        elif self.kind == "u_desired":
+            self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+        elif self.kind.startswith("measurement"):
+            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+        elif self.kind == "tick":
+            self.pub = self.create_publisher(Int64, "scenario/tick", RELIABLE)
+        elif self.kind == "theta":
+            self.client = AsyncParameterClient(self, "safety_filter")
+            self.answers = []
+        else:
+            raise SystemExit(f"intruder: unknown kind {self.kind!r}")
+        self.create_timer(1.0 / p("rate_hz", 50.0), self._send)
+
+    def _on_measurement(self, msg):
+        if msg.header.frame_id != "perfusion_reactor" or len(msg.name) != len(msg.position):
+            return                          # our own injected copies
+        try:
+            m = from_joint_state(msg)
+        except MeasurementError:
+            return
+        if m["sample"] < 10**8:
+            self.current = (m, msg)
+
+    def _send(self):
+        if self.done or self.current is None or self.current[0]["sample"] < self.at_sample:
+            return
+        if self.started_at is None:
+            self.started_at = time.monotonic()
+            self.get_logger().warn(f"injecting {self.kind} from sample {self.current[0]['sample']}")
+        if time.monotonic() - self.started_at > self.duration_s:
+            self.done = True
+            self._write_log()
+            return
+        m, raw = self.current
+        if self.kind == "u_applied":
+            self.pub.publish(input_msg.to_joint_state(m["sample"], self.value, [self.value] * 2))
+        elif self.kind == "u_desired":
+            self.pub.publish(Float64(data=self.value))
+        elif self.kind == "measurement_malformed":
+            bad = JointState(name=list(raw.name), position=list(raw.position[:-3]))
+            bad.header = raw.header
+            self.pub.publish(bad)
+        elif self.kind == "measurement_ahead":
+            copy = JointState(name=list(raw.name), position=list(raw.position), header=raw.header)
+            copy.header.frame_id = "perfusion_reactor"
+            copy.position[0] = 1e9
+            self.pub.publish(copy)
+        elif self.kind == "tick":
+            self.pub.publish(Int64(data=10**9))
+        elif self.kind == "theta":
+            if self.sent == 0 and self.client.services_are_ready():
+                fut = self.client.set_parameters([Parameter("theta", Parameter.Type.DOUBLE,
+                                                            float(self.value))])
+                fut.add_done_callback(lambda f: self.answers.append(
+                    [r.successful for r in f.result().results]))
+            else:
+                return
+        self.sent += 1
+
+    def _write_log(self):
+        if self.log_path:
+            with open(self.log_path, "w") as fh:
+                json.dump({"kind": self.kind, "sent": self.sent,
+                           "answers": getattr(self, "answers", None)}, fh)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv if argv is None else argv)
+    if len(argv) < 2 or argv[1] not in ("controller", "intruder"):
+        print("usage: python -m glyco_guard.faults controller|intruder --ros-args ...", file=sys.stderr)
+        return 2
+    cls = FaultyController if argv[1] == "controller" else Intruder
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = cls()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if isinstance(node, Intruder) and not node.done:
+                node._write_log()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
