@@ -83,7 +83,7 @@ def recover(bag_dir: str | os.PathLike, *, key: bytes | None = None) -> RecoverR
     """Make a killed recorder's bag readable and verifiable again; safe to run on a clean bag."""
     bag_dir = Path(bag_dir)
     if not segment_paths(bag_dir):
-        raise FileNotFoundError(f"no {bag_dir.name}_<n>.mcap segments in {bag_dir}")
+        raise FileNotFoundError(f"no <name>_<n>.mcap segments in {bag_dir}")
     report = RecoverReport()
     for path in segment_paths(bag_dir):
         if not is_finalised(path):

@@ -19,11 +19,15 @@ _SEGMENT_RE = re.compile(r"_(\d+)\.mcap$")
 
 
 def segment_paths(bag_dir: Path) -> list[Path]:
-    """The bag's `<name>_<n>.mcap` segments in index order."""
-    bag_dir = Path(bag_dir)
-    found = [(int(m.group(1)), p) for p in bag_dir.glob(f"{bag_dir.name}_*.mcap")
-             if (m := _SEGMENT_RE.search(p.name)) and p.name == f"{bag_dir.name}_{m.group(1)}.mcap"]
-    return [p for _, p in sorted(found)]
+    """The bag's `<name>_<n>.mcap` segments in index order, whatever the folder is called now.
+
+    A bag must stay verifiable after it is copied or renamed (archives, evidence folders), so the
+    folder's name is not used: every `*_<n>.mcap` in the folder is a segment. Reading every such
+    file (rather than a list kept in metadata.yaml, which a tamperer could edit too) means a segment
+    slipped into the folder is read, and `bag verify` reports its messages as inserted."""
+    found = [(int(m.group(1)), p.name, p) for p in Path(bag_dir).glob("*.mcap")
+             if (m := _SEGMENT_RE.search(p.name))]
+    return [p for _, _, p in sorted(found)]
 
 
 @dataclass

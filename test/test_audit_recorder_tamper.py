@@ -136,3 +136,30 @@ def test_hmac_chain_needs_the_key(tmp_path):
     assert not hashchain.verify(tmp_path / "bag").ok
     wrong = hashchain.verify(tmp_path / "bag", key=b"guess")
     assert not wrong.ok and wrong.failed_index == 0
+
+
+def test_copied_and_renamed_bag_still_verifies_and_tampering_is_still_caught(bag, tmp_path):
+    """Segments are found by their own names, not the folder's: an archived copy stays verifiable."""
+    import shutil
+    head = hashchain.verify(bag).head
+    copy = tmp_path / "evidence" / "batch_42"
+    shutil.copytree(bag, copy)
+    assert segment_paths(copy) and all(p.name.startswith("bag_") for p in segment_paths(copy))
+    result = cli("verify", str(copy), "--expect-head", head)
+    assert result.returncode == 0 and result.stdout.startswith(f"OK: {N} records"), result.stdout
+    info = cli("info", str(copy))
+    assert info.returncode == 0 and f"messages: {N}" in info.stdout, info.stdout + info.stderr
+    rewrite(copy, lambda w, ids, c, m: None if m.sequence == TARGET else add(w, ids, c, m))
+    tampered = cli("verify", str(copy))
+    assert tampered.returncode == 1 and f"removed: record {TARGET}" in tampered.stdout, tampered.stdout
+
+
+def test_segment_slipped_into_a_renamed_bag_is_reported(bag, tmp_path):
+    import shutil
+    copy = tmp_path / "renamed"
+    shutil.copytree(bag, copy)
+    extra = tmp_path / "other"
+    make_bag(extra)
+    shutil.copy(segment_paths(extra)[0], copy / "zzz_99.mcap")
+    result = hashchain.verify(copy)
+    assert not result.ok and "inserted" in result.message, result.message
