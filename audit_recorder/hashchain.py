@@ -156,6 +156,25 @@ def read_chain(bag_dir: Path) -> tuple[dict, list[dict], list[str]]:
     return header, records, problems
 
 
+def final_head(bag_dir: str | os.PathLike) -> tuple[str, int]:
+    """(head, records) as the chain file ends: what `verify --expect-head` will check.
+
+    Reads only the header and the last complete line, so a run's summary can anchor the head of a
+    long bag cheaply once the recorder has stopped (its 1 Hz diagnostics lag the last records)."""
+    path = Path(bag_dir) / CHAIN_FILE
+    with open(path, "rb") as f:
+        header = json.loads(f.readline())
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 4096))
+        lines = f.read().split(b"\n")
+    complete = lines[:-1]  # the part after the last newline is a torn line or ""
+    last = json.loads(complete[-1]) if complete else {}
+    if "digest" in last:
+        return last["digest"], int(last["i"]) + 1
+    return header["genesis"], 0
+
+
 def observe(bag_dir: Path) -> Iterator[Observed]:
     """Messages of all segments in write order."""
     for path in segment_paths(Path(bag_dir)):

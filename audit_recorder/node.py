@@ -25,6 +25,12 @@ Parameters:
                                    a SIGKILL also loses what arrived in the last coalesce_s (it is
                                    in DDS's queue, not yet written) — at 5-min real-time samples
                                    that is at most the sample in flight. 0 = take at once.
+Service `~/flush` (std_srvs/Trigger): takes what DDS has delivered, then answers with the per-topic
+counts recorded so far (`message`: JSON {"recorded": {topic: n}, "dropped": n, "error": text}).
+A supervisor that knows how many messages it published waits for those counts instead of an idle
+period (the recorder records its own diagnostics, so it is never idle). Served by the executor tick,
+i.e. within about SERVICE_PERIOD_S; it costs the recording path nothing.
+
   queue_depth (int, read-only)     reader history depth of every subscription (at least this, and at
                                    least the publisher's; default 1000): a short stall of the recorder
                                    (disk, GC, rotation) queues messages instead of overwriting them.
@@ -48,6 +54,7 @@ A write error does not stop the node: it stops writing, counts what it drops and
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import signal
 import sys
@@ -69,6 +76,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 
 from diagnostic_msgs.msg import DiagnosticArray
+from std_srvs.srv import Trigger
 from glyco_guard import diagnostics
 
 from .bag_writer import TYPESTORE, BagWriter
@@ -175,6 +183,7 @@ class AuditRecorder(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps running when /clock stops
         self.create_timer(1.0, self._discover, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_service(Trigger, "~/flush", self._on_flush)
         self.get_logger().info(f"recording to {self.writer.bag_dir.resolve()}")
         self._discover()
 
@@ -229,6 +238,16 @@ class AuditRecorder(Node):
             self._error = f"{type(exc).__name__}: {exc}"
             self._dropped += 1
             self.get_logger().error(f"recording stopped, write failed: {self._error}")
+
+    def _on_flush(self, request, response):  # noqa: ARG002 - Trigger has an empty request
+        """Take what is queued (a few rounds at most), answer with the per-topic counts."""
+        for _ in range(10):
+            if not self.take_loop.spin_once(0.0):
+                break
+        response.success = not self._error
+        response.message = json.dumps({"recorded": self.writer.topic_counts,
+                                       "dropped": self._dropped, "error": self._error})
+        return response
 
     def sync_if_due(self) -> None:
         """fsync when the interval is due, also while no message comes in (bounds the OS-crash

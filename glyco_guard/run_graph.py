@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from glyco_guard import run_audit
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -192,23 +193,6 @@ def _wait_ready(node, executor, children, expect, timeout=90.0):
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 
-def _wait_recorder_drained(executor, collect, settle_s: float = 1.5, timeout_s: float = 15.0):
-    """Spin until the recorder's 'messages recorded' (1 Hz diagnostics) stops growing."""
-    def recorded():
-        for name, values in collect["diagnostics"].items():
-            if name.startswith("audit_recorder"):
-                return values.get("messages recorded")
-        return None
-    last, since, deadline = recorded(), time.monotonic(), time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.1)
-        now = recorded()
-        if now != last:
-            last, since = now, time.monotonic()
-        elif time.monotonic() - since > settle_s:
-            return
-
-
 def _trigger_type():
     from std_srvs.srv import Trigger
     return Trigger
@@ -249,7 +233,7 @@ def run(args) -> int:
     collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
                "events": [], "errors": [], "ticks": 0}
     t_wall = time.monotonic()
-    exit_code, children = 0, {}
+    exit_code, children, counter, drained = 0, {}, None, None
     with domain_coordinator.domain_id() as domain:
         env = ros_env(domain, log_dir=out / "logs" / "ros")
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
@@ -282,6 +266,10 @@ def run(args) -> int:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             start_client = _wait_ready(node, executor, children, expect)
+            if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
+                counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
+                executor.add_node(counter.node)
+                counter.wait_subscribed(executor)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
             while True:
@@ -318,13 +306,22 @@ def run(args) -> int:
             results = {n: children[n].stop(timeout=10.0) for n in names
                        if n in children and n != "audit_recorder"}
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
-                _wait_recorder_drained(executor, collect)
-                results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
+                if counter is not None:
+                    drained = run_audit.wait_until_recorded(executor, counter)
+                    results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
     wall_s = time.monotonic() - t_wall
     summary = _summarise(collect, results, gen, args, wall_s, events)
+    if drained is not None:
+        summary["recorder_drain"] = drained
+        if drained["error"]:
+            collect["errors"].append(drained["error"])
+    if "audit_recorder" in results:   # the final head, not the last 1 Hz snapshot
+        summary.update(run_audit.chain_summary(out / "bag"))
+        for values in summary["recorder"].values():
+            values["chain head"] = summary["audit_chain_head"]
     if "audit_recorder" in results:
         summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
         if lost["total"]:

@@ -5,6 +5,8 @@ included; then the bag is read back with rosbags AnyReader and, independently, m
 with what the supervisor itself counted (summary.json) and saw (trajectory.csv).
 """
 import csv
+import json
+import time
 from collections import Counter, defaultdict
 
 from mcap_ros2.reader import read_ros2_messages
@@ -26,6 +28,7 @@ def _values(status):
 def test_run_records_every_published_message(tmp_path):
     out = tmp_path / "run"
     s = run_cli(out, "--scenario", "smoke", "--samples", str(SAMPLES))
+    exited = time.monotonic()   # CLOCK_MONOTONIC is system-wide: comparable with sample_times.json
     bag = out / "bag"
     assert s["samples"] == SAMPLES and s["measurements_received"] == SAMPLES + 1, s
     assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
@@ -91,6 +94,23 @@ def test_run_records_every_published_message(tmp_path):
 
     verified = cli("verify", str(bag))
     assert verified.returncode == 0 and verified.stdout.startswith("OK"), verified.stdout
+
+    # the end of the run waited for exactly the per-sample messages, not for an idle recorder
+    drain = s["recorder_drain"]
+    per_sample = ("measurement", "u_desired", "u_applied", "q_glc", "p_g0", "safety_filter/status",
+                  "margin_adaptor/status")
+    assert drain["ok"] and drain["error"] == "" and drain["drain_s"] < 3.0, drain
+    assert set(drain["published"]) == {f"{NS}/{t}" for t in per_sample}, drain
+    assert drain["published"][f"{NS}/measurement"] == SAMPLES + 1, drain
+    assert {t: counts[t] for t in drain["published"]} == drain["published"], (counts, drain)
+    last_sample = json.loads((out / "sample_times.json").read_text())["t"][-1]
+    assert exited - last_sample < 8.0, f"{exited - last_sample:.1f} s from the last sample to exit"
+
+    # summary.json anchors the final chain head: exactly what verify --expect-head needs
+    assert s["audit_chain_records"] == sum(counts.values()), (s["audit_chain_records"], counts)
+    anchored = cli("verify", str(bag), "--expect-head", s["audit_chain_head"])
+    assert anchored.returncode == 0 and s["audit_chain_head"] in anchored.stdout, anchored.stdout
+    assert all(v["chain head"] == s["audit_chain_head"] for v in s["recorder"].values()), s["recorder"]
 
 
 def test_run_reports_a_recorder_write_error(tmp_path):
