@@ -98,6 +98,7 @@ def _glyco_guard_run(out: Path, samples: int, *extra: str, timeout: float = 600.
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    env.pop("ROS_DOMAIN_ID", None)  # the run honours it: let it pick a free one
     out.mkdir(parents=True, exist_ok=True)
     run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--scenario", "smoke",
                  "--samples", str(samples), "--quiet", "--out", str(out), *extra],

@@ -1,6 +1,7 @@
 """`glyco-guard run`: the scenario over ROS 2, every node its own OS process (no ros2 launch needed).
 
-The supervisor gives the run a fresh ROS_DOMAIN_ID (domain_coordinator) and localhost-only
+The supervisor checks --out (run_output.py), gives the run its ROS_DOMAIN_ID (--domain, else
+$ROS_DOMAIN_ID, else a free one from domain_coordinator; printed and in summary.json) and localhost-only
 discovery, writes the merged parameter file to DIR/params.yaml, starts perfusion_sim, controller,
 safety_filter, margin_adaptor and audit_recorder with their logs in DIR/logs, waits until every
 subscription is matched, then starts the plant. Its own node is the scenario executor (events such as
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from glyco_guard import run_audit
+from glyco_guard import run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -38,7 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
     parser.add_argument("--seed", type=int, default=None, help="override the seed")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True,
+                        help="output folder: new or empty (a caller's run.log is allowed)")
+    parser.add_argument("--force", action="store_true",
+                        help="use a non-empty --out: a previous run's artefacts there are removed, "
+                             "other files are left alone")
+    parser.add_argument("--domain", type=int, default=None, metavar="D",
+                        help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="realtime: wall seconds per plant second (e.g. 0.001)")
@@ -200,7 +207,6 @@ def _trigger_type():
 
 # ---------------------------------------------------------------------------------------- run
 def run(args) -> int:
-    import domain_coordinator
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -212,11 +218,12 @@ def run(args) -> int:
     except ConfigFileError as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    if (out / "summary.json").exists() or (out / "bag").exists() or (out / "params.yaml").exists():
-        print(f"glyco-guard run: --out {out} already holds a run; choose a new folder", file=sys.stderr)
+    try:
+        requested, domain_source = run_output.requested_domain(args.domain)
+        out = run_output.prepare_out(args.out, force=args.force)
+    except (run_output.OutputDirError, run_output.DomainError) as exc:
+        print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
-    (out / "logs").mkdir(parents=True, exist_ok=True)
     gen = node_params(cfg, args, out)
     params_path = out / "params.yaml"
     params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
@@ -234,7 +241,8 @@ def run(args) -> int:
                "events": [], "errors": [], "ticks": 0}
     t_wall = time.monotonic()
     exit_code, children, counter, drained = 0, {}, None, None
-    with domain_coordinator.domain_id() as domain:
+    with run_output.ros_domain(requested) as domain:
+        print(f"glyco-guard run: ROS_DOMAIN_ID={domain} (from {domain_source})", flush=True)
         env = ros_env(domain, log_dir=out / "logs" / "ros")
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
@@ -314,6 +322,7 @@ def run(args) -> int:
             rclpy.try_shutdown(context=ctx)
     wall_s = time.monotonic() - t_wall
     summary = _summarise(collect, results, gen, args, wall_s, events)
+    summary["ros_domain_id"] = domain
     if drained is not None:
         summary["recorder_drain"] = drained
         if drained["error"]:

@@ -84,6 +84,8 @@ def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int = 0,
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
                **(extra_env or {}))
+    if "ROS_DOMAIN_ID" not in (extra_env or {}):  # the run honours it: let it pick a free one
+        env.pop("ROS_DOMAIN_ID", None)
     out.mkdir(parents=True, exist_ok=True)
     run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet", *args],
                 env=env, log_path=out / "run.log", cwd=REPO)
