@@ -1,6 +1,7 @@
 """`glyco-guard run`: the scenario over ROS 2, every node its own OS process (no ros2 launch needed).
 
-The supervisor gives the run a fresh ROS_DOMAIN_ID (domain_coordinator) and localhost-only
+The supervisor checks --out (run_output.py), gives the run its ROS_DOMAIN_ID (--domain, else
+$ROS_DOMAIN_ID, else a free one from domain_coordinator; printed and in summary.json) and localhost-only
 discovery, writes the merged parameter file to DIR/params.yaml, starts perfusion_sim, controller,
 safety_filter, margin_adaptor and audit_recorder with their logs in DIR/logs, waits until every
 subscription is matched, then starts the plant. Its own node is the scenario executor (events such as
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from glyco_guard import run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -45,7 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
     parser.add_argument("--seed", type=int, default=None, help="override the seed")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True,
+                        help="output folder: new or empty (a caller's run.log is allowed)")
+    parser.add_argument("--force", action="store_true",
+                        help="use a non-empty --out: a previous run's artefacts there are removed, "
+                             "other files are left alone")
+    parser.add_argument("--domain", type=int, default=None, metavar="D",
+                        help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="realtime: wall seconds per plant second (e.g. 0.001)")
@@ -259,23 +267,6 @@ def _wait_ready(node, executor, children, expect, timeout=90.0):
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 
-def _wait_recorder_drained(executor, collect, settle_s: float = 1.5, timeout_s: float = 15.0):
-    """Spin until the recorder's 'messages recorded' (1 Hz diagnostics) stops growing."""
-    def recorded():
-        for name, values in collect["diagnostics"].items():
-            if name.startswith("audit_recorder"):
-                return values.get("messages recorded")
-        return None
-    last, since, deadline = recorded(), time.monotonic(), time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.1)
-        now = recorded()
-        if now != last:
-            last, since = now, time.monotonic()
-        elif time.monotonic() - since > settle_s:
-            return
-
-
 def _trigger_type():
     from std_srvs.srv import Trigger
     return Trigger
@@ -300,7 +291,6 @@ RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder"
 
 
 def run(args) -> int:
-    import domain_coordinator
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -312,11 +302,12 @@ def run(args) -> int:
     except ConfigFileError as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    if (out / "summary.json").exists() or (out / "bag").exists() or (out / "params.yaml").exists():
-        print(f"glyco-guard run: --out {out} already holds a run; choose a new folder", file=sys.stderr)
+    try:
+        requested, domain_source = run_output.requested_domain(args.domain)
+        out = run_output.prepare_out(args.out, force=args.force)
+    except (run_output.OutputDirError, run_output.DomainError) as exc:
+        print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
-    (out / "logs").mkdir(parents=True, exist_ok=True)
     gen = node_params(cfg, args, out)
     params_path = out / "params.yaml"
     params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
@@ -334,9 +325,10 @@ def run(args) -> int:
                "events": [], "errors": [], "ticks": 0, "ticks_without_adaptor": 0, "foreign": {},
                "rejected": [], "restarts": {}, "bags": []}
     t_wall = time.monotonic()
-    exit_code, children, results, failed = 0, {}, {}, None
+    exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
-    with domain_coordinator.domain_id() as domain:
+    with run_output.ros_domain(requested) as domain:
+        print(f"glyco-guard run: ROS_DOMAIN_ID={domain} (from {domain_source})", flush=True)
         env = ros_env(domain, log_dir=out / "logs" / "ros")
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
@@ -387,6 +379,10 @@ def run(args) -> int:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             start_client = _wait_ready(node, executor, children, expect)
+            if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
+                counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
+                executor.add_node(counter.node)
+                counter.wait_subscribed(executor)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
             while True:
@@ -445,7 +441,8 @@ def run(args) -> int:
                 if n in children and n != "audit_recorder":
                     results[n] = children[n].stop(timeout=10.0)
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
-                _wait_recorder_drained(executor, collect)
+                if counter is not None:
+                    drained = run_audit.wait_until_recorded(executor, counter)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
@@ -456,6 +453,11 @@ def run(args) -> int:
     if failed is not None:
         collect["errors"].insert(0, failed)
     summary = _summarise(collect, results, gen, args, wall_s, events)
+    summary["ros_domain_id"] = domain
+    if drained is not None:
+        summary["recorder_drain"] = drained
+        if drained["error"]:
+            collect["errors"].append(error("audit_recorder", None, drained["error"]))
     try:
         _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed)
     except OSError as exc:      # a full disk: the summary says so if it can be written at all
@@ -495,7 +497,10 @@ def _settle(executor, collect, k, samples, timeout_s: float = 2.0):
 
 
 def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed):
-    if any(n.startswith("audit_recorder") for n in summary["nodes"]):
+    if "audit_recorder" in summary["nodes"]:   # the final head, not the last 1 Hz snapshot
+        summary.update(run_audit.chain_summary(out / "bag"))
+        for values in summary["recorder"].values():
+            values["chain head"] = summary["audit_chain_head"]
         summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
         if lost["total"]:
             print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
