@@ -2,7 +2,9 @@
 
 rclpy.init / spin / (KeyboardInterrupt | ExternalShutdownException) / destroy_node / try_shutdown,
 as in ros2/demos demo_nodes_py. A node that cannot start raises SystemExit with the parameter or
-file named; that message and a non-zero exit code are what `glyco-guard run` reports.
+file named; that message and a non-zero exit code are what `glyco-guard run` reports. The node is
+spun by a CallerAwareExecutor so its service callbacks (its parameter services included) can ask
+`caller_identity.current_caller()` who sent the request.
 """
 from __future__ import annotations
 
@@ -11,19 +13,25 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
+from glyco_guard.caller_identity import CallerAwareExecutor
+
 
 def spin_node(node_class, args=None) -> int:
     rclpy.init(args=args)
     node = None
+    executor = None
     try:
         node = node_class()
-        rclpy.spin(node)
+        executor = CallerAwareExecutor()
+        rclpy.spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
         print(f"FATAL: {exc}", file=sys.stderr, flush=True)
         return 1
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,0 +1,184 @@
+"""Caller identity of parameter-service requests, over real DDS between real processes.
+
+Why: θ may be changed only by the margin adaptor; a set_parameters call from any other node must be
+rejected, counted and reported with that node's name and GID (glyco_guard.caller_identity).
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
+from ros_fixtures import HELPERS, domain, ros_context, start, wait_until  # noqa: E402
+from theta_owner import ThetaOwner  # noqa: E402
+
+from glyco_guard import caller_identity  # noqa: E402
+from glyco_guard.caller_identity import CallerAwareExecutor, current_caller  # noqa: E402
+
+OWNER = "/perfusion/theta_owner"
+ALLOWED = "/perfusion/margin_adaptor"
+REASON = re.compile(r"theta may be set only by (\S+), not (\S+) \(gid ([0-9a-f]{32})\)")
+
+
+def theta_request(value: float):
+    return [Parameter("theta", value=value).to_parameter_msg()]
+
+
+def call(node: Node, executors, srv_type, name: str, request, timeout: float = 20.0):
+    """One service call from `node`, spinning `executors` (each test Context has its own). The
+    client is kept (until the node goes) so its endpoints stay in the graph for the GID checks."""
+    client = node.create_client(srv_type, name)
+    assert wait_until(client.service_is_ready, timeout, spin=_Spinner(executors)), \
+        f"{name} not discovered"
+    future = client.call_async(request)
+    assert wait_until(future.done, timeout, spin=_Spinner(executors)), f"{name}: no response"
+    return future.result()
+
+
+class _Spinner:
+    """spin_once over several executors (quacks like the `spin` argument of wait_until)."""
+
+    def __init__(self, executors) -> None:
+        self.executors = executors
+
+    def spin_once(self, timeout_sec: float) -> None:
+        for ex in self.executors:
+            ex.spin_once(timeout_sec=timeout_sec / len(self.executors))
+
+
+def endpoint_gids(node: Node, node_name: str) -> tuple[set[str], set[str]]:
+    """GIDs of `node_name`'s response readers and request writers for the owner's set_parameters*."""
+    readers, writers = set(), set()
+    for svc in ("set_parameters", "set_parameters_atomically"):
+        for e in node.get_subscriptions_info_by_topic(f"rr{OWNER}/{svc}Reply", no_mangle=True):
+            if e.node_name == node_name:
+                readers.add(bytes(e.endpoint_gid).hex())
+        for e in node.get_publishers_info_by_topic(f"rq{OWNER}/{svc}Request", no_mangle=True):
+            if e.node_name == node_name:
+                writers.add(bytes(e.endpoint_gid).hex())
+    return readers, writers
+
+
+def test_rclpy_internals_are_the_pinned_ones():
+    """CallerAwareMixin re-implements Executor._take_service of ros-rclpy 7.1.6: if rclpy changes it
+    (an upgrade), this fails, and the override must be re-checked before it is trusted again."""
+    assert importlib.metadata.version("ros-rclpy") == caller_identity.PINNED_RCLPY
+    assert caller_identity.take_service_fingerprint() == caller_identity.PINNED_TAKE_SERVICE_SHA256
+    from rclpy._rclpy_pybind11 import rmw_request_id_t
+    # the binding still hides writer_guid (else read it directly instead of through ctypes)
+    assert not hasattr(rmw_request_id_t, "writer_guid")
+
+
+def test_only_the_allowed_node_sets_theta_across_processes(tmp_path):
+    """Owner in its own process (spin_node); the allowed and a foreign setter in this process, each
+    in its own Context (own DDS participant). The foreign set is rejected with the foreign node's
+    name and the GID its endpoint has in the graph; theta keeps the allowed value; both counted."""
+    with domain() as did:
+        owner = start([str(HELPERS / "theta_owner.py"), "--ros-args", "-r", "__ns:=/perfusion",
+                       "-p", f"allowed_setter:={ALLOWED}"], did, tmp_path, "owner")
+        try:
+            with ros_context(did) as (ctx_a, ex_a), ros_context(did) as (ctx_b, ex_b):
+                adaptor = Node("margin_adaptor", namespace="/perfusion", context=ctx_a)
+                intruder = Node("intruder", namespace="/perfusion", context=ctx_b)
+                ex_a.add_node(adaptor)
+                ex_b.add_node(intruder)
+                both = [ex_a, ex_b]
+
+                ok = call(adaptor, both, SetParameters, f"{OWNER}/set_parameters",
+                          SetParameters.Request(parameters=theta_request(0.3)))
+                assert ok.results[0].successful, ok.results[0].reason
+
+                bad = call(intruder, both, SetParameters, f"{OWNER}/set_parameters",
+                           SetParameters.Request(parameters=theta_request(0.5)))
+                assert not bad.results[0].successful
+                m = REASON.fullmatch(bad.results[0].reason)
+                assert m, bad.results[0].reason
+                assert m.group(1) == ALLOWED and m.group(2) == "/perfusion/intruder"
+                gid_single = m.group(3)
+
+                atomic = call(intruder, both, SetParametersAtomically,
+                              f"{OWNER}/set_parameters_atomically",
+                              SetParametersAtomically.Request(parameters=theta_request(0.6)))
+                assert not atomic.result.successful
+                m = REASON.fullmatch(atomic.result.reason)
+                assert m and m.group(2) == "/perfusion/intruder", atomic.result.reason
+                gid_atomic = m.group(3)
+
+                # the reported GIDs are the intruder's client endpoints in the graph: with Fast DDS
+                # the header carries the client's response-reader GUID, not its request writer's
+                # (the adaptor's participant may learn of the intruder's endpoints a little later)
+                wait_until(lambda: {gid_single, gid_atomic} <= endpoint_gids(adaptor, "intruder")[0],
+                           10, spin=_Spinner(both))
+                readers, writers = endpoint_gids(adaptor, "intruder")
+                assert {gid_single, gid_atomic} == readers, (gid_single, gid_atomic, readers)
+                assert not readers & writers
+
+                got = call(adaptor, both, GetParameters, f"{OWNER}/get_parameters",
+                           GetParameters.Request(names=["theta"]))
+                assert got.values[0].double_value == 0.3
+
+                status = []
+                latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                adaptor.create_subscription(String, f"{OWNER}/status",
+                                            lambda msg: status.append(json.loads(msg.data)), latched)
+                assert wait_until(lambda: status and status[-1]["theta_rejections"] == 2, 20,
+                                  spin=_Spinner(both)), status
+                assert "/perfusion/intruder" in status[-1]["last_rejection"]
+                adaptor.destroy_node()
+                intruder.destroy_node()
+        finally:
+            result = owner.stop(timeout=10)
+        assert result.returncode == 0 and result.signal == "SIGINT", owner.log_text()[-2000:]
+        log = owner.log_text()
+        assert "rejected: theta may be set only by" in log and "/perfusion/intruder" in log
+
+
+def test_local_set_is_the_node_itself_and_plain_executor_fails_closed():
+    """A set by the owner's own code (no service call) has no caller and is accepted; an owner spun
+    by a plain (not caller-aware) executor cannot know the caller, so it refuses even the allowed
+    node instead of accepting everyone."""
+    with domain() as did, ros_context(did) as (ctx_o, _), ros_context(did) as (ctx_a, ex_a):
+        ex_o = CallerAwareExecutor(context=ctx_o)
+        owner = ThetaOwner(namespace="/perfusion", context=ctx_o)
+        ex_o.add_node(owner)
+        try:
+            assert current_caller() is None
+            assert owner.set_parameters([Parameter("theta", value=0.2)])[0].successful
+            assert owner.accepted_from == ["<local>"]
+
+            adaptor = Node("margin_adaptor", namespace="/perfusion", context=ctx_a)
+            ex_a.add_node(adaptor)
+            ok = call(adaptor, [ex_o, ex_a], SetParameters, f"{OWNER}/set_parameters",
+                      SetParameters.Request(parameters=theta_request(0.3)))
+            assert ok.results[0].successful, ok.results[0].reason
+            assert owner.accepted_from == ["<local>", ALLOWED]
+            assert current_caller() is None          # reset after the callback
+
+            ex_o.remove_node(owner)
+            plain = SingleThreadedExecutor(context=ctx_o)
+            plain.add_node(owner)
+            refused = call(adaptor, [plain, ex_a], SetParameters, f"{OWNER}/set_parameters",
+                           SetParameters.Request(parameters=theta_request(0.4)))
+            assert not refused.results[0].successful
+            assert "not caller-aware" in refused.results[0].reason
+            assert owner.get_parameter("theta").value == 0.3
+            plain.shutdown()
+        finally:
+            owner.destroy_node()
+            ex_o.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-q"]))
