@@ -182,3 +182,72 @@ def test_local_set_is_the_node_itself_and_plain_executor_fails_closed():
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_async_callback_keeps_its_caller_and_lends_it_to_no_one():
+    """An async service callback suspended on a future sees its own caller after the await; a
+    second request handled meanwhile sees its caller, and a timer running meanwhile sees None."""
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.task import Future
+    from std_srvs.srv import Trigger
+
+    with domain() as did, ros_context(did) as (ctx_s, _), ros_context(did) as (ctx_c, ex_c):
+        ex_s = CallerAwareExecutor(context=ctx_s)
+        server = Node("server", context=ctx_s)
+        ex_s.add_node(server)
+        group = ReentrantCallbackGroup()
+        gate, seen = Future(), {}
+
+        async def slow(request, response):
+            seen["slow_before"] = current_caller()
+            await gate
+            seen["slow_after"] = current_caller()
+            response.success = True
+            return response
+
+        def fast(request, response):
+            seen["fast"] = current_caller()
+            timer = server.create_timer(0.01, lambda: (seen.setdefault("timer", current_caller()),
+                                                       timer.cancel(), gate.set_result(True)),
+                                        callback_group=group)
+            response.success = True
+            return response
+
+        server.create_service(Trigger, "slow", slow, callback_group=group)
+        server.create_service(Trigger, "fast", fast, callback_group=group)
+        a = Node("caller_a", context=ctx_c)
+        b = Node("caller_b", context=ctx_c)
+        ex_c.add_node(a)
+        ex_c.add_node(b)
+        spin = _Spinner([ex_s, ex_c])
+        try:
+            cli_a, cli_b = a.create_client(Trigger, "/slow"), b.create_client(Trigger, "/fast")
+            assert wait_until(lambda: cli_a.service_is_ready() and cli_b.service_is_ready(), 20,
+                              spin=spin)
+            fut_a = cli_a.call_async(Trigger.Request())
+            assert wait_until(lambda: "slow_before" in seen, 20, spin=spin)
+            fut_b = cli_b.call_async(Trigger.Request())
+            assert wait_until(lambda: fut_a.done() and fut_b.done(), 20, spin=spin), seen
+            assert seen["timer"] is None
+            assert seen["slow_before"] == seen["slow_after"]
+            assert seen["slow_after"].service == "/slow" and seen["fast"].service == "/fast"
+            resolver = caller_identity.CallerResolver(server)
+            assert resolver.node_name(seen["slow_after"]) == "/caller_a"
+            assert resolver.node_name(seen["fast"]) == "/caller_b"
+            assert current_caller() is None
+        finally:
+            server.destroy_node()
+            ex_s.shutdown()
+
+
+def test_spin_node_still_reports_a_start_failure_as_fatal_exit_1(tmp_path):
+    """spin_node now builds its own executor; a node that cannot start still exits 1 with FATAL."""
+    import subprocess
+    code = ("import sys\nfrom glyco_guard.ros_main import spin_node\n"
+            "class Bad:\n    def __init__(self):\n        raise SystemExit('bad theta_max')\n"
+            "sys.exit(spin_node(Bad))\n")
+    with domain() as did:
+        from ros_fixtures import child_env
+        done = subprocess.run([sys.executable, "-c", code], env=child_env(did, tmp_path),
+                              capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1 and "FATAL: bad theta_max" in done.stderr, done.stderr
