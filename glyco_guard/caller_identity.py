@@ -22,7 +22,10 @@ Pinned to rclpy 7.1.6 (ros-rclpy wheel; its egg-info says 7.1.5) / rmw_fastrtps_
 * Fast DDS puts the client's **response reader** GUID there (related_sample_identity), not its
   request writer GUID: it is the subscription endpoint on `rr/<service>Reply` (no_mangle=True) in the
   graph. The resolver also looks at the publishers of `rq/<service>Request` for other RMWs.
-A GUID is not authentication: any process on the domain can name its node '/perfusion/margin_adaptor'.
+A GUID is not authentication: any process on the domain can name its node '/perfusion/margin_adaptor',
+and with Fast DDS the GUID in the header is the related_sample_identity the *sender* writes, so a raw
+DDS writer can claim another client's reader GUID. Only SROS2 (DDS Security access control on
+`rq/<node>/set_parameters*Request`) authenticates the setter; this is attribution and accident-proofing.
 """
 from __future__ import annotations
 
@@ -158,12 +161,18 @@ class CallerResolver:
     """Client GUID -> fully qualified node name, from `node`'s view of the ROS graph.
 
     Looks the GUID up among the subscriptions of `rr<service>Reply` (Fast DDS: the response reader)
-    and the publishers of `rq<service>Request`; cached; an unknown GUID refreshes the graph until
-    `retry_s` has passed (discovery of the node name can trail the request), then '<unknown>'."""
+    and the publishers of `rq<service>Request`; cached. An unknown GUID refreshes the graph until
+    `retry_s` has passed (the node name, from ros_discovery_info, can trail the request), then
+    '<unknown>'. A GUID that stayed unknown is looked up once per request, without the wait, for
+    `forget_s`: a stream of unresolvable requests cannot stall the executor `retry_s` each."""
 
-    def __init__(self, node, retry_s: float = 0.5, poll_s: float = 0.02) -> None:
-        self._node, self._retry_s, self._poll_s = node, retry_s, poll_s
+    MAX_CACHED = 1024
+
+    def __init__(self, node, retry_s: float = 0.5, poll_s: float = 0.02,
+                 forget_s: float = 10.0) -> None:
+        self._node, self._retry_s, self._poll_s, self._forget_s = node, retry_s, poll_s, forget_s
         self._cache: dict[bytes, str] = {}
+        self._unresolved: dict[bytes, float] = {}     # GUID -> monotonic time it was given up on
 
     def lookup(self, service: str) -> dict[bytes, str]:
         """GUID -> node name of every client endpoint of `service` in the graph now."""
@@ -175,18 +184,28 @@ class CallerResolver:
         return found
 
     def node_name(self, caller: CallerInfo) -> str:
-        if caller.gid is None:
+        gid = caller.gid
+        if gid is None:
             return UNKNOWN
-        if caller.gid in self._cache:
-            return self._cache[caller.gid]
-        deadline = time.monotonic() + self._retry_s
+        if gid in self._cache:
+            return self._cache[gid]
+        now = time.monotonic()
+        given_up = self._unresolved.get(gid)
+        wait = given_up is None or now - given_up > self._forget_s
+        deadline = now + (self._retry_s if wait else 0.0)
         while True:
-            found = self.lookup(caller.service)
-            name = found.get(caller.gid)
+            name = self.lookup(caller.service).get(gid)
             if name is not None and not name.endswith("_NODE_NAME_UNKNOWN_"):
-                self._cache[caller.gid] = name
+                if len(self._cache) >= self.MAX_CACHED:
+                    self._cache.clear()
+                self._cache[gid] = name
+                self._unresolved.pop(gid, None)
                 return name
             if time.monotonic() >= deadline:
+                if wait:
+                    if len(self._unresolved) >= self.MAX_CACHED:
+                        self._unresolved.clear()
+                    self._unresolved[gid] = time.monotonic()
                 return UNKNOWN
             time.sleep(self._poll_s)
 

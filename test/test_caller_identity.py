@@ -251,3 +251,24 @@ def test_spin_node_still_reports_a_start_failure_as_fatal_exit_1(tmp_path):
         done = subprocess.run([sys.executable, "-c", code], env=child_env(did, tmp_path),
                               capture_output=True, text=True, timeout=60)
     assert done.returncode == 1 and "FATAL: bad theta_max" in done.stderr, done.stderr
+
+
+def test_unknown_guid_resolves_to_unknown_and_waits_only_once():
+    """A GUID no client endpoint has is '<unknown>' after the short retry; asked again soon, it is
+    looked up without the wait (unresolvable requests must not stall the owner's executor)."""
+    import time
+    from glyco_guard.caller_identity import UNKNOWN, CallerInfo, CallerResolver
+    with domain() as did, ros_context(did) as (ctx, _):
+        node = Node("resolver", context=ctx)
+        try:
+            resolver = CallerResolver(node, retry_s=0.3)
+            ghost = CallerInfo(bytes(range(16)), "/resolver/set_parameters", 1)
+            t0 = time.monotonic()
+            assert resolver.node_name(ghost) == UNKNOWN
+            t1 = time.monotonic()
+            assert resolver.node_name(ghost) == UNKNOWN
+            t2 = time.monotonic()
+            assert t1 - t0 >= 0.3 and t2 - t1 < 0.1, (t1 - t0, t2 - t1)
+            assert resolver.node_name(CallerInfo(None, "/resolver/set_parameters", 1)) == UNKNOWN
+        finally:
+            node.destroy_node()
