@@ -62,7 +62,10 @@ class CallerInfo:
 
 
 def current_caller() -> CallerInfo | None:
-    """The caller of the service callback running now; None outside one (a local call, a timer)."""
+    """The caller of the service callback running now; None outside one (a local call, a timer).
+
+    A set_parameters the node's own code makes inside one of its service callbacks is attributed
+    to that callback's caller (it is acting on that request)."""
     return _CALLER.get()
 
 

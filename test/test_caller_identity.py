@@ -272,3 +272,30 @@ def test_unknown_guid_resolves_to_unknown_and_waits_only_once():
             assert resolver.node_name(CallerInfo(None, "/resolver/set_parameters", 1)) == UNKNOWN
         finally:
             node.destroy_node()
+
+
+def test_nodes_sharing_the_owners_participant_are_told_apart():
+    """In one Context all nodes share one DDS participant (one GUID prefix): the full GUID, not
+    the prefix, must pick the node, so a co-located foreign node is still rejected by name."""
+    with domain() as did, ros_context(did) as (ctx, _):
+        ex = CallerAwareExecutor(context=ctx)
+        owner = ThetaOwner(namespace="/perfusion", context=ctx)
+        adaptor = Node("margin_adaptor", namespace="/perfusion", context=ctx)
+        neighbour = Node("neighbour", namespace="/perfusion", context=ctx)
+        for n in (owner, adaptor, neighbour):
+            ex.add_node(n)
+        try:
+            ok = call(adaptor, [ex], SetParameters, f"{OWNER}/set_parameters",
+                      SetParameters.Request(parameters=theta_request(0.25)))
+            assert ok.results[0].successful, ok.results[0].reason
+            bad = call(neighbour, [ex], SetParameters, f"{OWNER}/set_parameters",
+                       SetParameters.Request(parameters=theta_request(0.5)))
+            m = REASON.fullmatch(bad.results[0].reason)
+            assert m and m.group(2) == "/perfusion/neighbour", bad.results[0].reason
+            readers, _ = endpoint_gids(owner, "margin_adaptor")
+            assert m.group(3) not in readers and m.group(3)[:24] == next(iter(readers))[:24]
+            assert owner.get_parameter("theta").value == 0.25 and owner.theta_rejections == 1
+        finally:
+            for n in (owner, adaptor, neighbour):
+                n.destroy_node()
+            ex.shutdown()
