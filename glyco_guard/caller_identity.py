@@ -129,11 +129,12 @@ class CallerAwareMixin:
         try:
             with srv.handle:
                 request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                service = srv.handle.name
         except InvalidHandle:         # destroyed meanwhile: nothing to do (as rclpy)
             return None
         if header is None:
             return None
-        caller = CallerInfo(writer_guid(header), srv.service_name, header.request_id.sequence_number)
+        caller = CallerInfo(writer_guid(header), service, header.request_id.sequence_number)
 
         async def _execute():
             token = _CALLER.set(caller)
