@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from glyco_guard import diagnostics
+from glyco_guard.caller_identity import CallerResolver, setter_rejection
 from glyco_guard.pinned_input import PinnedSubscription
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
@@ -132,6 +133,9 @@ class SafetyFilterNode(Node):
             raise SystemExit(f"safety_filter: invalid configuration: {exc}") from None
         self.core = PredictiveFilter(model, cfg)
         self.core.set_theta(gp("theta"))
+        self.theta_setter = self._peer(gp("adaptor_node"))
+        self.theta_foreign: dict[str, int] = {}     # why a set was refused (names the caller) -> count
+        self.resolver = CallerResolver(self)
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
@@ -171,7 +175,11 @@ class SafetyFilterNode(Node):
         for p in params:
             if p.name != "theta":
                 continue
-            if p.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY):
+            who = setter_rejection(self, self.resolver, self.theta_setter)
+            if who:
+                reason = f"theta {who}"
+                self.theta_foreign[who] = self.theta_foreign.get(who, 0) + 1
+            elif p.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY):
                 reason = f"theta: expected a double, got {p.type_.name}"
             else:
                 reason = self.core.theta_error(p.value)
@@ -296,6 +304,7 @@ class SafetyFilterNode(Node):
                       measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
                       foreign_publishers="; ".join(f"{v['node']} gid {gid} x{v['count']}"
                                                    for gid, v in self.foreign.items()),
+                      theta_foreign_setters="; ".join(f"{k} x{n}" for k, n in self.theta_foreign.items()),
                       measurement_age_s=diagnostics.age_s(self.last_measurement_time),
                       u_desired_age_s=diagnostics.age_s(self.last_u_desired_time),
                       solve_ms_median=f"{np.median(ms):.3f}", solve_ms_max=f"{np.max(ms):.3f}",
