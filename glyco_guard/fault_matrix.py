@@ -105,7 +105,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
         did = domain if domain is not None else did
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"))
-        ctl = " ".join([python, "-m", "glyco_guard.faults", "controller"] +
+        ctl = " ".join([python, "-m", "glyco_guard.faults", "controller", "--ros-args"] +
                        _ros_params(fault.controller))
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
                 str(samples), "--out", str(out / "run"), "--config", str(params), "--domain",
@@ -155,7 +155,6 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
     run = out / "run"
     summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
     rows = _rows(run / "trajectory.csv")
-    adaptor_phase = {int(r["k"]): r for r in rows}
     in_step = []
     for r in rows:
         ok = r["input_source"] == "certified" and r["fallback"] == "none" and \
@@ -188,8 +187,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
             "samples": summary.get("samples"), "restarts": summary.get("restarts"),
             "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
             "foreign_publishers": summary.get("foreign_publishers"),
-            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status),
-            "phases": len({r["phase"] for r in adaptor_phase.values()})}
+            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status)}
 
 
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:

@@ -250,8 +250,9 @@ def _supervisor_node(ctx, events, adaptor, collect):
     return Supervisor()
 
 
-def _wait_ready(node, executor, children, expect, timeout=90.0):
-    """Block until the plant's start service, the filter's parameters and every subscription exist."""
+def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None):
+    """Block until the plant's start service, every subscription in `expect` and every publisher
+    in `expect_publishers` exist."""
     start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -261,7 +262,9 @@ def _wait_ready(node, executor, children, expect, timeout=90.0):
                 raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
                                    f"(log: {child.log_path})")
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in expect.items()
-                   if node.count_subscribers(topic) < n]
+                   if node.count_subscribers(topic) < n] + \
+            [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
+             if node.count_publishers(topic) < n]
         if not missing and start_client.service_is_ready():
             return start_client
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
@@ -370,7 +373,8 @@ def run(args) -> int:
                 if args.mode == "lockstep" else 0
             expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
                       f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
-                      f"{NAMESPACE}/p_g0": 1 + rec, f"{NAMESPACE}/q_glc": rec,
+                      # a replacement controller may read p_g0 or measurement: wait for its output
+                      f"{NAMESPACE}/p_g0": rec + int(not args.controller_cmd), f"{NAMESPACE}/q_glc": rec,
                       f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
                       "/diagnostics": 1 + rec}
             if args.mode == "lockstep":
@@ -378,7 +382,8 @@ def run(args) -> int:
             if adaptor:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
-            start_client = _wait_ready(node, executor, children, expect)
+            start_client = _wait_ready(node, executor, children, expect,
+                                       expect_publishers={f"{NAMESPACE}/u_desired": 1})
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 executor.add_node(counter.node)
@@ -464,8 +469,9 @@ def run(args) -> int:
         collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc}"))
         exit_code = exit_code or 1
     summary["errors"] = collect["errors"]
+    summary["warnings"] = _warnings(summary)
     summary["status"] = "failed" if failed is not None or exit_code else \
-        ("degraded" if collect["errors"] else "ok")
+        ("degraded" if collect["errors"] or summary["warnings"] else "ok")
     try:
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
         wrote = f"wrote {out}"
@@ -480,6 +486,27 @@ def run(args) -> int:
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
           flush=True)
     return exit_code or (1 if summary["status"] == "failed" else 0)
+
+
+def _warnings(summary: dict) -> list[str]:
+    """What an operator must hear about although the run completed: the graph was not all well."""
+    out = []
+    pi = summary.get("plant_inputs", {})
+    if summary.get("missed_steps"):
+        out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
+                   f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
+                   f"safe input {pi.get('safe', 0)})")
+    if summary.get("fallbacks"):
+        out.append(f"safety_filter: {summary['fallbacks']} sample(s) answered with its fallback")
+    if summary.get("rejected_inputs"):
+        out.append(f"{summary['rejected_inputs']} message(s) rejected by the nodes (see diagnostics)")
+    for node, who in summary.get("foreign_publishers", {}).items():
+        out.append(f"foreign publisher(s) seen by {node}: {who}")
+    for node, who in summary.get("theta_foreign_setters", {}).items():
+        out.append(f"theta set refused by {node}: {who}")
+    for node, n in summary.get("restarts", {}).items():
+        out.append(f"{node} restarted {n} time(s)")
+    return out
 
 
 def _no_rclpy_signals():
@@ -610,7 +637,13 @@ def _summarise(collect, results, gen, args, wall_s, events) -> dict:
                                            ("certified", "plan", "safe"))),
             "restarts": dict(collect["restarts"]),
             "ticks_without_adaptor": collect["ticks_without_adaptor"],
-            "foreign_publishers": dict(collect["foreign"]),
+            "foreign_publishers": dict(collect["foreign"], **{
+                name.split(":")[0]: values["foreign_publishers"]
+                for name, values in collect["diagnostics"].items()
+                if values.get("foreign_publishers")}),
+            "theta_foreign_setters": {name.split(":")[0]: values["theta_foreign_setters"]
+                                      for name, values in collect["diagnostics"].items()
+                                      if values.get("theta_foreign_setters")},
             "supervisor_rejected": collect["rejected"][:20],
             "bags": collect["bags"],
             "rejected_inputs": rejected,
@@ -647,7 +680,7 @@ def _write_trajectory(path: Path, collect) -> None:
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback",
-                "input_source"]
+                "input_source", "phase"]
         w.writerow(cols)
         for i in range(len(tr["k"])):
             w.writerow([tr[c][i] for c in cols])

@@ -203,6 +203,8 @@ class PerfusionSimNode(Node):
         else:
             why = ""
         verdict = self.gate.offer(sample, u, plan)
+        if verdict == "not_waiting" and self._done():
+            return                  # the filter's answer to the final measurement: nothing to step
         if verdict != ACCEPTED:
             self.counts["rejected_inputs"] += 1
             self.health.note()
