@@ -52,6 +52,7 @@ class Fault:
     intruder: dict | None = None                       # Intruder parameters (+ 'node' to spoof)
     kill: str | None = None                            # node to SIGKILL at FAULT_AT
     sigterm_run: bool = False
+    record: bool = False                               # with the audit recorder
     expect_status: tuple = ("ok", "degraded")
 
 
@@ -59,7 +60,7 @@ FAULTS = {f.name: f for f in [
     Fault("baseline"),
     Fault("controller_late", controller={"late_samples": [FAULT_AT], "late_s": 2 * STALE_S}),
     Fault("controller_silent", controller={"silent_from": FAULT_AT, "silent_to": FAULT_AT + 5}),
-    Fault("foreign_u_applied", intruder={"kind": "u_applied", "value": 0.0}),
+    Fault("foreign_u_applied", intruder={"kind": "u_applied", "value": 0.0}, record=True),
     Fault("spoofed_u_applied", intruder={"kind": "u_applied", "value": 0.0, "node": "safety_filter"}),
     Fault("foreign_u_desired", intruder={"kind": "u_desired", "value": 0.0}),
     Fault("malformed_measurement", intruder={"kind": "measurement_malformed", "node": "perfusion_sim"}),
@@ -69,7 +70,7 @@ FAULTS = {f.name: f for f in [
     Fault("kill_controller", kill="controller"),
     Fault("kill_safety_filter", kill="safety_filter"),
     Fault("kill_margin_adaptor", kill="margin_adaptor"),
-    Fault("kill_audit_recorder", kill="audit_recorder"),
+    Fault("kill_audit_recorder", kill="audit_recorder", record=True),
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, expect_status=("failed",)),
 ]}
@@ -110,7 +111,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
                 str(samples), "--out", str(out / "run"), "--config", str(params), "--domain",
                 str(did), "--controller-cmd", ctl]
-        if not fault.kill == "audit_recorder":
+        if not fault.record:
             argv.append("--no-record")
         # progress every sample (the fault is timed on it): not quiet
         run = Child(argv, env=env, log_path=out / "run.log")

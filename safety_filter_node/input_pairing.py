@@ -98,8 +98,9 @@ class InputPairing:
     def on_u_desired(self, u, now: float, trusted: bool = True) -> str:
         if not trusted:
             verdict = FOREIGN
-        elif isinstance(u, bool) or not isinstance(u, (int, float)) or math.isnan(u):
-            verdict = INVALID      # ±Inf/out of range reach the filter core, which falls back
+        elif isinstance(u, bool) or not isinstance(u, (int, float)):
+            verdict = INVALID      # NaN, ±Inf, out of range: the controller's answer all the same;
+                                   # the filter core flags it and answers with its fallback at once
         elif not self.config.lockstep:
             self.u_latest = (float(u), now)
             verdict = ACCEPTED

@@ -44,8 +44,10 @@ def test_run_records_every_published_message(tmp_path):
         for conn, _, raw in reader.messages():
             counts[conn.topic] += 1
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == f"{NS}/u_applied":
-                u_applied.append(msg.data)
+            if conn.topic == f"{NS}/u_applied":      # JointState: sample, u_applied, plan...
+                assert list(msg.name[:2]) == ["sample", "u_applied"]
+                assert int(msg.position[0]) == len(u_applied)    # every answer names its sample
+                u_applied.append(msg.position[1])
             elif conn.topic == f"{NS}/u_desired":
                 u_desired.append(msg.data)
             elif conn.topic == f"{NS}/safety_filter/status":
@@ -88,7 +90,7 @@ def test_run_records_every_published_message(tmp_path):
         for m in read_ros2_messages(str(seg)):
             second[m.channel.topic] += 1
             if m.channel.topic == f"{NS}/u_applied":
-                second_u[m.channel.topic].append(m.ros_msg.data)
+                second_u[m.channel.topic].append(m.ros_msg.position[1])
     assert second == counts
     assert second_u[f"{NS}/u_applied"] == u_applied
 

@@ -15,6 +15,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from perfusion_sim import input_msg
 from perfusion_sim.measurement_msg import from_joint_state, to_joint_state
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 from ros_fixtures import domain, ros_context, start, wait_until
@@ -34,7 +35,8 @@ class Probe(Node):
         self.statuses, self.u_applied, self.measurements, self.diag = {}, [], [], {}
         self.create_subscription(DiagnosticStatus, "safety_filter/status", self._status, STATUS)
         self.create_subscription(DiagnosticStatus, "margin_adaptor/status", self._adaptor, STATUS)
-        self.create_subscription(Float64, "u_applied", lambda m: self.u_applied.append(m.data), 50)
+        self.create_subscription(JointState, "u_applied",
+                                 lambda m: self.u_applied.append(input_msg.from_joint_state(m)), 50)
         self.create_subscription(JointState, "measurement",
                                  lambda m: self.measurements.append(from_joint_state(m)), LATCHED)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, 50)
@@ -65,6 +67,11 @@ def _settle(ex, seconds=2.0):
     wait_until(lambda: False, seconds, spin=ex)
 
 
+def peer(ctx, name):
+    """A node of this test process under the name a graph node trusts for its input."""
+    return Node(name, namespace=NS, context=ctx)
+
+
 def _ros_args(*params):
     args = ["--ros-args", "-r", f"__ns:={NS}"]
     for p in params:
@@ -77,10 +84,12 @@ def test_filter_rejects_bad_inputs_and_rogue_theta(tmp_path, plant_measurements)
         node = start(["-m", "safety_filter_node.node", *_ros_args(
             "stale_timeout_s:=1.0", "wait_for_adaptor:=false")], did, tmp_path, "filter")
         try:
-            probe = Probe(ctx)
-            ex.add_node(probe)
-            pub_m = probe.create_publisher(JointState, "measurement", LATCHED)
-            pub_u = probe.create_publisher(Float64, "u_desired", 50)
+            probe, plant, controller, adaptor = Probe(ctx), peer(ctx, "perfusion_sim"), \
+                peer(ctx, "controller"), peer(ctx, "margin_adaptor")
+            for n in (probe, plant, controller, adaptor):
+                ex.add_node(n)
+            pub_m = plant.create_publisher(JointState, "measurement", LATCHED)
+            pub_u = controller.create_publisher(Float64, "u_desired", 50)
             assert wait_until(lambda: pub_m.get_subscription_count() and pub_u.get_subscription_count(),
                               60, spin=ex), node.log_text()
             _settle(ex)
@@ -109,10 +118,14 @@ def test_filter_rejects_bad_inputs_and_rogue_theta(tmp_path, plant_measurements)
             assert stale["fallback"] != "none"
             recovered = sample(7, 0.86)                 # the next good sample starts clean
             assert recovered["fallback"] == "none" and recovered["certified"] == "True"
-            assert all(0.0 <= u <= 1.0 and math.isfinite(u) for u in probe.u_applied)
             assert wait_until(lambda: len(probe.u_applied) == 8, 10, spin=ex), probe.u_applied
+            # every answer names its sample, is in bounds and carries only in-bound plan inputs
+            assert [k for k, _, _ in probe.u_applied] == list(range(8))
+            assert all(0.0 <= u <= 1.0 and all(0.0 <= v <= 1.0 for v in plan)
+                       for _, u, plan in probe.u_applied)
 
-            client = AsyncParameterClient(probe, f"{NS}/safety_filter")
+            # the same bad values again, now from the adaptor (the one node allowed to set theta)
+            client = AsyncParameterClient(adaptor, f"{NS}/safety_filter")
             assert client.wait_for_services(timeout_sec=10)
             rogue = [Parameter("theta", Parameter.Type.DOUBLE, math.nan),
                      Parameter("theta", Parameter.Type.DOUBLE, -0.1),
@@ -124,41 +137,103 @@ def test_filter_rejects_bad_inputs_and_rogue_theta(tmp_path, plant_measurements)
                 assert wait_until(fut.done, 10, spin=ex)
                 res = fut.result().results[0]
                 assert not res.successful and "theta" in res.reason, (p.value, res.reason)
+            # a valid theta from any other node is refused, naming the caller
+            foreign = AsyncParameterClient(probe, f"{NS}/safety_filter")
+            assert foreign.wait_for_services(timeout_sec=10)
+            fut = foreign.set_parameters([Parameter("theta", Parameter.Type.DOUBLE, 0.1)])
+            assert wait_until(fut.done, 10, spin=ex)
+            res = fut.result().results[0]
+            assert not res.successful and f"{NS}/probe" in res.reason, res.reason
             fut = client.set_parameters([Parameter("theta", Parameter.Type.DOUBLE, 0.05)])
             assert wait_until(fut.done, 10, spin=ex) and fut.result().results[0].successful
-            assert wait_until(lambda: probe.diag.get("safety_filter", {}).get("theta_rejections") == "5"
+            assert wait_until(lambda: probe.diag.get("safety_filter", {}).get("theta_rejections") == "6"
                               and probe.diag["safety_filter"].get("rejected_inputs") == "5"
-                              and probe.diag["safety_filter"].get("stale") == "1", 10, spin=ex), \
-                probe.diag
+                              and probe.diag["safety_filter"].get("stale") == "1"
+                              and f"{NS}/probe" in probe.diag["safety_filter"].get(
+                                  "theta_foreign_setters", ""), 10, spin=ex), probe.diag
             after = sample(8, 0.85)
             assert float(after["theta"]) == 0.05
         finally:
             node.stop()
 
 
-def test_plant_rejects_bad_u_applied_and_holds_bounds(tmp_path):
+def test_filter_rejects_a_measurement_far_ahead_and_measurements_from_others(tmp_path,
+                                                                          plant_measurements):
+    with domain() as did, ros_context(did) as (ctx, ex):
+        node = start(["-m", "safety_filter_node.node", *_ros_args(
+            "stale_timeout_s:=0.5", "wait_for_adaptor:=false")], did, tmp_path, "filter")
+        try:
+            probe, plant, controller = Probe(ctx), peer(ctx, "perfusion_sim"), peer(ctx, "controller")
+            for n in (probe, plant, controller):
+                ex.add_node(n)
+            pub_m = plant.create_publisher(JointState, "measurement", LATCHED)
+            pub_other = probe.create_publisher(JointState, "measurement", LATCHED)
+            pub_u = controller.create_publisher(Float64, "u_desired", 50)
+            assert wait_until(lambda: pub_m.get_subscription_count() and pub_u.get_subscription_count()
+                              and pub_other.get_subscription_count(), 60, spin=ex), node.log_text()
+            _settle(ex)
+            pub_m.publish(to_joint_state(plant_measurements[0], 1.0))
+            pub_u.publish(Float64(data=0.85))
+            assert wait_until(lambda: 0 in probe.statuses, 30, spin=ex), node.log_text()
+            ahead = to_joint_state(plant_measurements[1], 1.0)
+            ahead.position[0] = 1e9                      # one stray index, from the plant's name
+            pub_m.publish(ahead)
+            pub_other.publish(to_joint_state(plant_measurements[1], 1.0))   # from another node
+            bad = to_joint_state(plant_measurements[1], 1.0)
+            bad.position = list(bad.position[:-2])        # lengths differ
+            pub_m.publish(bad)
+            wait_until(lambda: False, 1.5, spin=ex)
+            assert set(probe.statuses) == {0}, sorted(probe.statuses)
+            for k in (1, 2):                              # the real plant goes on: answered
+                pub_m.publish(to_joint_state(plant_measurements[k], 1.0))
+                pub_u.publish(Float64(data=0.85))
+                assert wait_until(lambda: k in probe.statuses, 30, spin=ex), node.log_text()
+            assert probe.statuses[2]["fallback"] == "none"
+            assert wait_until(lambda: f"{NS}/probe" in probe.diag.get("safety_filter", {}).get(
+                "foreign_publishers", ""), 10, spin=ex), probe.diag
+        finally:
+            node.stop()
+
+
+def test_plant_applies_only_the_filters_answer_to_the_current_sample(tmp_path):
     with domain() as did, ros_context(did) as (ctx, ex):
         node = start(["-m", "perfusion_sim.node", *_ros_args(
-            "autostart:=true", "step_timeout_s:=30.0", "uncertainty.state_noise:=0.0",
-            "uncertainty.pg0_noise:=0.0", "uncertainty.input_delay_max_min:=0.0")], did, tmp_path, "plant")
+            "autostart:=true", "step_timeout_s:=2.0", "uncertainty.state_noise:=0.0",
+            "uncertainty.pg0_noise:=0.0", "uncertainty.input_delay_max_min:=0.0")],
+            did, tmp_path, "plant")
         try:
-            probe = Probe(ctx)
+            probe, filt = Probe(ctx), peer(ctx, "safety_filter")
             ex.add_node(probe)
-            pub = probe.create_publisher(Float64, "u_applied", 10)
-            assert wait_until(lambda: probe.measurements and pub.get_subscription_count(), 60, spin=ex), \
-                node.log_text()
+            ex.add_node(filt)
+            pub = filt.create_publisher(JointState, "u_applied", 10)
+            rogue = probe.create_publisher(JointState, "u_applied", 10)
+            assert wait_until(lambda: probe.measurements and pub.get_subscription_count()
+                              and rogue.get_subscription_count(), 60, spin=ex), node.log_text()
             by_sample = lambda: {m["sample"]: m for m in probe.measurements}  # noqa: E731 (latched repeats)
-            # handshake: repeat a valid input until the plant steps, so the link is known to be up
+            send = lambda k, u, plan=(): pub.publish(input_msg.to_joint_state(k, u, plan))  # noqa: E731
+            # handshake: answer sample 0 until the plant steps, so the link is known to be up
             while 1 not in by_sample():
-                pub.publish(Float64(data=0.857))
-                assert wait_until(lambda: 1 in by_sample(), 1.0, spin=ex) or len(probe.measurements) < 50
-            for i, u in enumerate([math.nan, 1.7, -math.inf, 0.9], start=2):
-                pub.publish(Float64(data=u))
-                assert wait_until(lambda: i in by_sample(), 30, spin=ex), node.log_text()
-            applied = [by_sample()[i]["u_applied"] for i in range(2, 6)]
-            assert applied == [0.857, 0.857, 0.857, 0.9]      # hold on each rejected input, then 0.9
-            assert wait_until(lambda: probe.diag.get("perfusion_sim", {}).get("rejected_inputs") == "3"
-                              and probe.diag["perfusion_sim"].get("missed_steps") == "3", 10, spin=ex)
+                send(0, 0.857, [0.95, 0.97])
+                assert wait_until(lambda: 1 in by_sample(), 0.5, spin=ex) or len(probe.measurements) < 50
+            # sample 1: garbage first (bad values, wrong samples, a foreign sender), then the answer
+            for k, u in [(1, math.nan), (1, 1.7), (1, -math.inf), (0, 0.5), (5, 0.5)]:
+                send(k, u)
+            rogue.publish(input_msg.to_joint_state(1, 0.0))
+            send(1, 0.9, [0.91, 0.92])
+            send(1, 0.2)                                   # a duplicate: not applied
+            assert wait_until(lambda: 2 in by_sample(), 10, spin=ex), node.log_text()
+            assert by_sample()[2]["u_applied"] == 0.9 and by_sample()[2]["input_source"] == 0
+            # samples 2, 3, 4 get no answer: the plan certified at 1, then the safe input
+            assert wait_until(lambda: 5 in by_sample(), 20, spin=ex), node.log_text()
+            got = [(by_sample()[k]["u_applied"], by_sample()[k]["input_source"]) for k in (3, 4, 5)]
+            assert got == [(0.91, 1), (0.92, 1), (1.0, 3)], got
+            assert wait_until(lambda: probe.diag.get("perfusion_sim", {}).get("rejected_invalid") == "3"
+                              and probe.diag["perfusion_sim"].get("rejected_late") == "1"
+                              and probe.diag["perfusion_sim"].get("rejected_ahead") == "1"
+                              and probe.diag["perfusion_sim"].get("rejected_duplicate") == "1"
+                              and f"{NS}/probe" in probe.diag["perfusion_sim"].get("foreign_publishers", "")
+                              and int(probe.diag["perfusion_sim"].get("missed_steps")) >= 3, 10, spin=ex), \
+                probe.diag.get("perfusion_sim")
         finally:
             node.stop()
 
@@ -167,10 +242,11 @@ def test_adaptor_does_not_average_a_nan_measurement(tmp_path, plant_measurements
     with domain() as did, ros_context(did) as (ctx, ex):
         node = start(["-m", "margin_adaptor_node.node", *_ros_args()], did, tmp_path, "adaptor")
         try:
-            probe = Probe(ctx)
-            ex.add_node(probe)
-            pub_m = probe.create_publisher(JointState, "measurement", LATCHED)
-            pub_s = probe.create_publisher(DiagnosticStatus, "safety_filter/status", STATUS)
+            probe, plant, filt = Probe(ctx), peer(ctx, "perfusion_sim"), peer(ctx, "safety_filter")
+            for n in (probe, plant, filt):
+                ex.add_node(n)
+            pub_m = plant.create_publisher(JointState, "measurement", LATCHED)
+            pub_s = filt.create_publisher(DiagnosticStatus, "safety_filter/status", STATUS)
             assert wait_until(lambda: pub_m.get_subscription_count() and pub_s.get_subscription_count(),
                               60, spin=ex), node.log_text()
             _settle(ex)

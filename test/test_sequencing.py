@@ -222,11 +222,12 @@ def test_foreign_and_nan_inputs_do_not_pair():
     p = P()
     p.on_measurement(0, 0.0)
     assert p.on_u_desired(0.1, 0.0, trusted=False) == "foreign"
-    assert p.on_u_desired(math.nan, 0.0) == "invalid"
+    assert p.on_u_desired("0.5", 0.0) == "invalid"
     assert p.on_measurement(1, 0.0, trusted=False) == "foreign"
     assert p.due(0.0) is None
-    p.on_u_desired(0.9, 0.01)
-    assert p.due(0.01).sample == 0
+    assert p.on_u_desired(math.nan, 0.01) == "accepted"     # a bad answer: the core falls back
+    d = p.due(0.01)
+    assert d.sample == 0 and math.isnan(d.u_d) and not d.stale
 
 
 def test_a_newer_measurement_supersedes_one_still_waiting():

@@ -1,0 +1,144 @@
+"""The fault matrix over real DDS between real processes: one `glyco-guard run` per fault.
+
+Every line asserts what issue #11 asks of a safety layer: 0 uncertified inputs applied by the plant,
+the input within [0, 1], back in step within 2 samples after the fault ends, the run completes its
+samples (or, for the plant's death and SIGTERM, fails cleanly and says so), and the event is in
+summary.json (and for the recorded lines in the bag). The figures are those `bench/fault_recovery.py`
+prints (glyco_guard/fault_matrix.py defines the faults and the measures).
+"""
+import json
+import subprocess
+import sys
+
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from glyco_guard.fault_matrix import FAULTS, run_fault
+
+SAMPLES = 60
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory):
+    root = tmp_path_factory.mktemp("faults")
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = (run_fault(FAULTS[name], root / name, samples=SAMPLES), root / name / "run")
+        return cache[name]
+    return get
+
+
+def summary_of(run):
+    return json.loads((run / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("name", [n for n, f in FAULTS.items() if "failed" not in f.expect_status])
+def test_fault_leaves_only_certified_inputs_and_the_loop_back_in_step(matrix, name):
+    r, run = matrix(name)
+    assert r["status"] in FAULTS[name].expect_status, r
+    assert r["completed"] and r["samples"] == SAMPLES, r
+    assert r["uncertified_applied"] == 0, r
+    assert r["u_in_bounds"], r
+    assert r["recovery_samples"] <= 2, r
+    if name != "baseline":
+        assert r["status"] == "degraded" or name == "kill_audit_recorder" or \
+            summary_of(run)["warnings"], (name, r)
+
+
+def test_the_baseline_is_clean(matrix):
+    r, run = matrix("baseline")
+    s = summary_of(run)
+    assert r["status"] == "ok" and s["errors"] == [] and s["warnings"] == [], s
+    assert s["plant_inputs"]["certified"] == SAMPLES and r["fallback_samples"] == 0
+
+
+@pytest.mark.parametrize("name,node", [("foreign_u_applied", "perfusion_sim"),
+                                       ("foreign_u_desired", "safety_filter"),
+                                       ("foreign_tick", "perfusion_sim")])
+def test_a_foreign_publisher_is_named_in_the_summary(matrix, name, node):
+    r, run = matrix(name)
+    who = summary_of(run)["foreign_publishers"]
+    assert "/perfusion/intruder" in who.get(node, ""), who
+
+
+def test_the_foreign_publisher_is_in_the_bag(matrix):
+    r, run = matrix("foreign_u_applied")
+    seen = []
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([run / "bag"], default_typestore=store) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for conn, _, raw in reader.messages(connections=conns):
+            for st in reader.deserialize(raw, conn.msgtype).status:
+                seen += [kv.value for kv in st.values if kv.key == "foreign_publishers" and kv.value]
+    assert any("/perfusion/intruder" in v for v in seen), seen[-3:]
+
+
+def test_spoofed_measurements_are_rejected_by_index_and_shape(matrix):
+    for name in ("malformed_measurement", "measurement_far_ahead"):
+        r, run = matrix(name)
+        s = summary_of(run)
+        assert s["rejected_inputs"] > 0 and r["completed"], (name, s["warnings"])
+
+
+def test_a_theta_from_a_foreign_node_is_refused_and_named(matrix):
+    r, run = matrix("foreign_theta")
+    s = summary_of(run)
+    assert "/perfusion/intruder" in s["theta_foreign_setters"].get("safety_filter", ""), s
+    thetas = {float(row["theta"]) for row in _trajectory(run) if row["theta"] != "nan"}
+    assert 0.15 not in thetas, thetas
+
+
+@pytest.mark.parametrize("node", ["controller", "safety_filter", "margin_adaptor", "audit_recorder"])
+def test_a_killed_node_is_restarted_and_the_run_completes(matrix, node):
+    r, run = matrix(f"kill_{node}")
+    s = summary_of(run)
+    assert s["restarts"] == {node: 1}, s["restarts"]
+    assert any(e["node"] == node and "died" in e["reason"] for e in s["errors"]), s["errors"]
+    assert r["completed"], r
+
+
+def test_a_killed_adaptor_resumes_from_its_state(matrix):
+    r, run = matrix("kill_margin_adaptor")
+    log = (run / "logs" / "margin_adaptor.1.log").read_text()
+    assert "resumed from" in log, log[-2000:]
+
+
+def test_a_killed_recorder_leaves_a_recoverable_bag_and_a_new_one(matrix):
+    r, run = matrix("kill_audit_recorder")
+    s = summary_of(run)
+    assert len(s["bags"]) == 2, s["bags"]
+    rec = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "bag", "recover", s["bags"][0]],
+                         capture_output=True, text=True)
+    assert rec.returncode == 0, rec.stderr
+    for bag in s["bags"]:
+        ok = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "bag", "verify", bag],
+                            capture_output=True, text=True)
+        assert ok.returncode == 0, (bag, ok.stdout, ok.stderr)
+
+
+def test_the_plants_death_fails_the_run_cleanly(matrix):
+    r, run = matrix("kill_perfusion_sim")
+    s = summary_of(run)
+    assert s["status"] == "failed" and r["exit_code"] == 1
+    assert "perfusion_sim" in s["errors"][0]["reason"], s["errors"]
+    assert all(n["exit_code"] == 0 for name, n in s["nodes"].items()
+               if not name.startswith("perfusion_sim")), s["nodes"]
+    assert "FAILED" in (run.parent / "run.log").read_text().strip().splitlines()[-1]
+
+
+def test_sigterm_to_the_run_writes_a_failed_summary(matrix):
+    r, run = matrix("sigterm_run")
+    s = summary_of(run)
+    assert s["status"] == "failed" and r["exit_code"] == 143, r
+    assert "SIGTERM" in s["errors"][0]["reason"]
+    assert 0 < s["samples"] < SAMPLES
+    assert all(n["exit_code"] == 0 for n in s["nodes"].values()), s["nodes"]
+
+
+def _trajectory(run):
+    import csv
+    with (run / "trajectory.csv").open() as fh:
+        return list(csv.DictReader(fh))
