@@ -65,7 +65,7 @@ class _Uint8Array(ctypes.Structure):   # rcutils_uint8_array_t == rcl_serialized
 
 
 class _Gid(ctypes.Structure):
-    _fields_ = [("implementation_identifier", ctypes.c_char_p),
+    _fields_ = [("implementation_identifier", ctypes.c_void_p),   # const char *
                 ("data", ctypes.c_uint8 * RMW_GID_STORAGE_SIZE)]
 
 
@@ -173,26 +173,37 @@ class _SerializedTaker:
         if ret != RCL_RET_OK:
             raise RuntimeError(f"rcutils_uint8_array_init failed ({ret}): {self._lib.last_error()}")
         self._info = _MessageInfo()
+        self._array_ref, self._info_ref = ctypes.byref(self._array), ctypes.byref(self._info)
+        self._checked_identifier: Optional[int] = None   # GID identifier pointer, once verified
 
     def take(self, subscription: Subscription) -> Optional[tuple[bytes, TakeInfo]]:
         """(CDR bytes, info) of the next message, or None if there is none."""
         with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer
-            ret = self._lib.take(subscription.handle.pointer, ctypes.byref(self._array),
-                                 ctypes.byref(self._info), None)
-        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-            self._lib.reset_error()
+            return self.take_locked(subscription.handle.pointer, subscription.topic_name)
+
+    def take_locked(self, pointer: int, topic: str) -> Optional[tuple[bytes, TakeInfo]]:
+        """As `take`, on the rcl_subscription_t* `pointer`; the caller holds the handle."""
+        ret = self._lib.take(pointer, self._array_ref, self._info_ref, None)
+        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:   # nothing to take (rcl sets no error)
             return None
         if ret != RCL_RET_OK:
-            raise RuntimeError(f"rcl_take_serialized_message on {subscription.topic_name} failed "
-                               f"({ret}): {self._lib.last_error()}")
+            raise RuntimeError(f"rcl_take_serialized_message on {topic} failed ({ret}): "
+                               f"{self._lib.last_error()}")
         info = self._info
         gid = info.publisher_gid
-        if gid.implementation_identifier != self._rmw:   # a layout mismatch shows up here first
-            raise RuntimeError(f"rmw_message_info_t layout mismatch: GID identifier "
-                               f"{gid.implementation_identifier!r}, expected {self._rmw!r}")
+        if gid.implementation_identifier != self._checked_identifier:
+            self._check_identifier(gid.implementation_identifier)
         data = ctypes.string_at(self._array.buffer, self._array.buffer_length)
         return data, TakeInfo(bytes(gid.data), info.source_timestamp, info.received_timestamp,
                               info.publication_sequence_number)
+
+    def _check_identifier(self, pointer: Optional[int]) -> None:
+        """A wrong layout shows up first as a GID whose identifier is not the rmw's name."""
+        found = ctypes.string_at(pointer) if pointer else None
+        if found != self._rmw:
+            raise RuntimeError(f"rmw_message_info_t layout mismatch: GID implementation "
+                               f"identifier {found!r}, expected {self._rmw!r}")
+        self._checked_identifier = pointer
 
     def close(self) -> None:
         if self._array is not None:
@@ -283,6 +294,7 @@ class PinnedSubscription:
         self.accepted = 0
         self.foreign = 0
         self.held = 0   # messages that waited for the graph to name their publisher
+        self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
         self.pinned_node: Optional[str] = None
@@ -313,6 +325,7 @@ class PinnedSubscription:
         taker = _SerializedTaker()
         try:
             wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
+            topic = self.subscription.topic_name
             while not self._stop.is_set() and self._context.ok():
                 with self.subscription.handle:
                     wait_set.clear_entities()
@@ -321,8 +334,9 @@ class PinnedSubscription:
                     if not wait_set.get_ready_entities("subscription"):
                         continue
                     batch = 0
+                    pointer = self.subscription.handle.pointer
                     while not self._stop.is_set():
-                        taken = taker.take(self.subscription)
+                        taken = taker.take_locked(pointer, topic)
                         if taken is None:
                             break
                         data, info = taken
@@ -330,6 +344,7 @@ class PinnedSubscription:
                         batch += 1
                 if batch:
                     self._guard.trigger()
+                    self.take_thread_cpu_s = time.thread_time()
         except Exception as exc:   # noqa: BLE001 — a dying node, or rcl refused: stop, say why
             if not self._stop.is_set() and self._context.ok():
                 try:
