@@ -38,6 +38,7 @@ from typing import Any, Callable, Optional, Union
 
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
@@ -345,7 +346,9 @@ class PinnedSubscription:
                 if batch:
                     self._guard.trigger()
                     self.take_thread_cpu_s = time.thread_time()
-        except Exception as exc:   # noqa: BLE001 — a dying node, or rcl refused: stop, say why
+        except InvalidHandle:      # the node (subscription, guard) was destroyed: nothing to do
+            pass
+        except Exception as exc:   # noqa: BLE001 — rcl refused, context gone: stop, say why
             if not self._stop.is_set() and self._context.ok():
                 try:
                     self.node.get_logger().error(f"pinned {self.subscription.topic_name}: take "
