@@ -4,9 +4,11 @@
 
 A talker process (test/helpers/pinned_talker.py) publishes `count` Float64MultiArray messages every
 `period` s, stamped with its wall-clock send time; this process receives them with either a plain
-`create_subscription` served by a SingleThreadedExecutor, or a PinnedSubscription (take thread +
-ctypes take + guard condition hand-over) pinned to '/talker'. Phases alternate plain/pinned
-`rounds` times, each with a fresh talker on its own topic, so machine drift hits both alike.
+`create_subscription` served by a SingleThreadedExecutor ("plain"), a PinnedSubscription pinned to
+'/talker' with its take thread + guard condition hand-over ("pinned", take_in='thread'), or one
+taken by the executor through a Waitable ("executor", take_in='executor'). Phases alternate
+plain/pinned/executor `rounds` times, each with a fresh talker on its own topic, so machine drift
+hits all alike.
 
 Printed per mode: latency = on_message wall time - talker's send stamp (median, p95, max; both
 ends on the same clock), and CPU of this process (all its threads: DDS receive, take thread,
@@ -52,9 +54,10 @@ def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
             cpu.append(time.process_time())
 
     pinned = None
-    if mode == "pinned":
+    if mode in ("pinned", "executor"):
         pinned = PinnedSubscription(node, Float64MultiArray, topic, QOS, on_message,
-                                    allowed_node="/talker")
+                                    allowed_node="/talker",
+                                    take_in="thread" if mode == "pinned" else "executor")
     else:
         node.create_subscription(Float64MultiArray, topic, on_message, QOS)
     t0, c0 = time.monotonic(), time.process_time()
@@ -69,7 +72,7 @@ def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
     if not ok:
         raise SystemExit(f"{mode}: got {len(lat)}/{count}:\n{talker.log_text()[-2000:]}")
     extra = {}
-    if pinned is not None:
+    if pinned is not None and mode == "pinned":
         extra["take_thread_cpu_us_per_msg"] = round(pinned.take_thread_cpu_s / count * 1e6, 1)
         assert (pinned.accepted, pinned.foreign) == (count, 0), (pinned.accepted, pinned.foreign)
         pinned.destroy()
@@ -87,10 +90,10 @@ def main() -> int:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     import tempfile
-    results: dict[str, list[dict]] = {"plain": [], "pinned": []}
+    results: dict[str, list[dict]] = {"plain": [], "pinned": [], "executor": []}
     with tempfile.TemporaryDirectory() as tmp, domain() as did, ros_context(did) as (ctx, ex):
         for r in range(args.rounds):
-            for mode in ("plain", "pinned"):
+            for mode in ("plain", "pinned", "executor"):
                 res = phase(ctx, ex, did, Path(tmp), mode, f"bench_{mode}_{r}", args.count,
                             args.period)
                 results[mode].append(res)

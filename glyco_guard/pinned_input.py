@@ -12,10 +12,12 @@ RMW_GID_STORAGE_SIZE = 16 bytes (it was 24 before Iron), equal to the publisher'
 `get_publishers_info_by_topic`; the `implementation_identifier` at the head of `rmw_gid_t` is
 checked on every take as a guard against layout drift.
 
-Threading: the subscription sits in a callback group the executor never takes from; a background
-thread with its own rcl wait set takes the messages and queues them; an rclpy guard condition wakes
-the node's executor, whose callback drains the queue and calls the user callbacks. All node logic
-stays in the executor thread.
+Threading: the subscription sits in a callback group the executor never takes from. With
+take_in='thread' (default) a background thread with its own rcl wait set takes the messages and
+queues them; an rclpy guard condition wakes the node's executor, whose callback drains the queue
+and calls the user callbacks. With take_in='executor' a Waitable lets the executor wait on the
+subscription and take it through ctypes itself: no second thread, about the cost of a plain
+subscription (bench/pinned_input.py). Either way all node logic stays in the executor thread.
 
 This relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`) and on the C
 layouts of rcl/rmw/rcutils of Jazzy; requirements.txt pins rclpy.
@@ -43,6 +45,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_rmw_implementation_identifier
+from rclpy.waitable import NumberOfEntities, Waitable
 
 RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE_SIZE 16u`
 RCL_RET_OK = 0
@@ -277,14 +280,22 @@ class PinnedSubscription:
     `on_message(msg, info)` and `on_foreign(msg, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
-    then its messages are foreign with node name '<unknown>'. Call `destroy()` before destroying
-    the node; a node destroyed without it only makes the thread stop within `wait_timeout_s`.
+    then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
+    callbacks of one PinnedSubscription must not run concurrently.
+
+    `take_in`: 'thread' (a take thread hands messages over through a guard condition) or
+    'executor' (the executor takes them through a Waitable; cheaper, see the module docstring).
+    Call `destroy()` before destroying the node; a node destroyed without it only makes the
+    thread stop within `wait_timeout_s`.
     """
 
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1) -> None:
+                 wait_timeout_s: float = 0.1, take_in: str = "thread") -> None:
+        if take_in not in ("thread", "executor"):
+            raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
+        self.take_in = take_in
         self.node = node
         self.msg_type = msg_type
         self.on_message = on_message
@@ -306,13 +317,18 @@ class PinnedSubscription:
         self._context = node.context
         self.subscription = node.create_subscription(msg_type, topic, lambda _m: None, qos,
                                                      callback_group=PinnedGroup(), raw=True)
-        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
         self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME),
                                               autostart=False)
         self._stop = threading.Event()
+        self._guard = self._waitable = None
         self._thread = threading.Thread(target=self._take_loop, daemon=True,
                                         name=f"pinned:{self.subscription.topic_name}")
+        if take_in == "executor":
+            self._waitable = _ExecutorTake(self, callback_group or node.default_callback_group)
+            node.add_waitable(self._waitable)
+            return
+        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
         _live.add(self)
         self._context.on_shutdown(self._on_context_shutdown)
         self._thread.start()
@@ -370,21 +386,23 @@ class PinnedSubscription:
 
     def _drain(self) -> None:
         while self._queue:
-            msg, info = self._queue.popleft()
-            gid = info.publisher_gid
-            if gid in self._held:             # keep this publisher's order behind its held ones
-                self._held[gid].append((msg, info))
-                self.held += 1
-                continue
-            name = self._resolve(gid)
-            if name is None:
-                self.held += 1
-                self._held[gid] = deque([(msg, info)])
-                self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
-                if self._retry_timer.is_canceled():
-                    self._retry_timer.reset()
-                continue
-            self._dispatch(msg, info, name)
+            self._receive(*self._queue.popleft())
+
+    def _receive(self, msg, info: TakeInfo) -> None:
+        gid = info.publisher_gid
+        if gid in self._held:             # keep this publisher's order behind its held ones
+            self._held[gid].append((msg, info))
+            self.held += 1
+            return
+        name = self._resolve(gid)
+        if name is None:
+            self.held += 1
+            self._held[gid] = deque([(msg, info)])
+            self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
+            if self._retry_timer.is_canceled():
+                self._retry_timer.reset()
+            return
+        self._dispatch(msg, info, name)
 
     def _retry_held(self) -> None:
         now = time.monotonic()
@@ -458,9 +476,12 @@ class PinnedSubscription:
         """Stop the take thread, then destroy the subscription, guard condition and timer."""
         self._stop_thread()
         _live.discard(self)
-        for destroy, entity in ((self.node.destroy_subscription, self.subscription),
+        for destroy, entity in ((self.node.remove_waitable, self._waitable),
+                                (self.node.destroy_subscription, self.subscription),
                                 (self.node.destroy_guard_condition, self._guard),
                                 (self.node.destroy_timer, self._retry_timer)):
+            if entity is None:
+                continue
             try:
                 destroy(entity)
             except Exception:   # noqa: BLE001 — the node is already gone
@@ -469,3 +490,45 @@ class PinnedSubscription:
     @property
     def thread_alive(self) -> bool:
         return self._thread.is_alive()
+
+
+class _ExecutorTake(Waitable):
+    """take_in='executor': the executor waits on the subscription itself (through this waitable,
+    while the subscription's own group keeps the executor from taking it) and takes one message
+    per execution with its GID. No second thread and no hand-over: one wake per message."""
+
+    def __init__(self, pinned: PinnedSubscription, callback_group) -> None:
+        super().__init__(callback_group)
+        self._pinned = pinned
+        self._sub = pinned.subscription
+        self._taker = _SerializedTaker()
+        self._index: Optional[int] = None
+        self._entered = False
+
+    def __enter__(self):   # the executor holds every waitable while it waits on them
+        self._entered = False
+        self._sub.handle.__enter__()   # InvalidHandle once destroyed: the executor skips us
+        self._entered = True
+
+    def __exit__(self, *exc):
+        if self._entered:
+            self._entered = False
+            self._sub.handle.__exit__(*exc)
+
+    def get_num_entities(self) -> NumberOfEntities:
+        return NumberOfEntities(num_subs=1)
+
+    def add_to_wait_set(self, wait_set) -> None:
+        # rclpy calls this even for a waitable whose __enter__ failed (not counted in the set)
+        self._index = wait_set.add_subscription(self._sub.handle) if self._entered else None
+
+    def is_ready(self, wait_set) -> bool:
+        return self._index is not None and wait_set.is_ready("subscription", self._index)
+
+    def take_data(self):
+        return self._taker.take(self._sub)
+
+    async def execute(self, taken) -> None:
+        if taken is not None:
+            data, info = taken
+            self._pinned._receive(deserialize_message(data, self._pinned.msg_type), info)

@@ -88,7 +88,8 @@ def test_taken_gid_is_the_publishers_endpoint_gid(tmp_path):
         node.destroy_node()
 
 
-def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
+@pytest.mark.parametrize("take_in", ["thread", "executor"])
+def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
     """Talker and intruder publish 20 messages each at the same time on u_applied: exactly the
     talker's reach on_message, in order; the intruder's are reported with '/intruder' and its GID."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -96,7 +97,7 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node="/talker")
+                                    rec.on_foreign, allowed_node="/talker", take_in=take_in)
         talker = _talker("talker", TALKER, 20, did, tmp_path)
         intruder = _talker("intruder", INTRUDER, 20, did, tmp_path)
         try:
@@ -139,7 +140,8 @@ def test_predicate_allowed_node(tmp_path):
         node.destroy_node()
 
 
-def test_tofu_pins_the_first_sole_publisher(tmp_path):
+@pytest.mark.parametrize("take_in", ["thread", "executor"])
+def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
     """allowed_node=None: the talker, alone on the topic, is pinned by its first message; an
     intruder that joins later is foreign."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -147,7 +149,7 @@ def test_tofu_pins_the_first_sole_publisher(tmp_path):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node=None)
+                                    rec.on_foreign, allowed_node=None, take_in=take_in)
         talker = _talker("talker", TALKER, -1, did, tmp_path)
         intruder = None
         try:
@@ -213,13 +215,15 @@ def test_destroy_and_shutdown_leave_no_thread():
         node.destroy_node()
 
 
-@pytest.mark.parametrize("mode", ["destroy", "no-destroy"])
-def test_sigint_stops_a_process_using_it(tmp_path, mode):
+@pytest.mark.parametrize("mode,take_in", [("destroy", "thread"), ("no-destroy", "thread"),
+                                          ("no-destroy", "executor")])
+def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
     """SIGINT to a node receiving pinned messages ends it with exit 0 on the first signal, also
     when the node is destroyed with the take thread still running (no crash, no hang)."""
     with domain() as did:
         talker = _talker("talker", TALKER, -1, did, tmp_path, period=0.005)
-        listener = start([str(HELPERS / "pinned_listener.py"), mode], did, tmp_path, "listener")
+        listener = start([str(HELPERS / "pinned_listener.py"), mode, take_in], did, tmp_path,
+                         "listener")
         try:
             assert wait_until(lambda: "first accepted" in listener.log_text(), timeout=30), \
                 listener.log_text()
