@@ -42,6 +42,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import HistoryPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_rmw_implementation_identifier
@@ -262,6 +263,14 @@ AllowedNode = Union[str, Callable[[str], bool], None]
 _live: "weakref.WeakSet[PinnedSubscription]" = weakref.WeakSet()
 
 
+def _keep_last_depth(qos) -> Optional[int]:
+    """The history depth of `qos` (a QoSProfile or a plain depth); None: no bound of ours."""
+    depth = qos if isinstance(qos, int) else qos.depth
+    if not isinstance(qos, int) and qos.history == HistoryPolicy.KEEP_ALL:
+        return None
+    return depth or None   # 0 = the middleware's default: leave the bound to the DDS reader
+
+
 @atexit.register
 def _stop_all_at_exit() -> None:
     """A take thread must not be inside rcl while the interpreter and the middleware tear down."""
@@ -306,6 +315,7 @@ class PinnedSubscription:
         self.accepted = 0
         self.foreign = 0
         self.held = 0   # messages that waited for the graph to name their publisher
+        # dropped (below): thread mode, oldest messages lost while the executor lagged > depth
         self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
@@ -314,6 +324,10 @@ class PinnedSubscription:
         self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
         self._held_deadline: dict[bytes, float] = {}  # unresolved GID -> monotonic give-up time
         self._queue: deque = deque()               # take thread -> executor
+        # KEEP_LAST depth bounds the hand-over queue as it bounds the DDS reader's: a stalled
+        # executor loses the oldest messages (counted), it does not grow memory without limit
+        self._queue_depth = _keep_last_depth(qos)
+        self.dropped = 0
         self._context = node.context
         self.subscription = node.create_subscription(msg_type, topic, lambda _m: None, qos,
                                                      callback_group=PinnedGroup(), raw=True)
@@ -357,6 +371,9 @@ class PinnedSubscription:
                         if taken is None:
                             break
                         data, info = taken
+                        if self._queue_depth and len(self._queue) >= self._queue_depth:
+                            self._queue.popleft()
+                            self.dropped += 1
                         self._queue.append((deserialize_message(data, self.msg_type), info))
                         batch += 1
                 if batch:

@@ -120,6 +120,31 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
         node.destroy_node()
 
 
+def test_stalled_executor_keeps_the_newest_depth_messages(tmp_path):
+    """Thread mode: while the executor does not spin, the hand-over queue keeps the newest
+    KEEP_LAST-depth messages and counts the dropped ones (bounded memory, like a DDS reader)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    with domain() as did, ros_context(did) as (ctx, executor):
+        node = Node("plant", context=ctx)
+        executor.add_node(node)
+        rec = _Record()
+        pinned = PinnedSubscription(node, Float64MultiArray, "u_applied",
+                                    QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE),
+                                    rec.on_message, rec.on_foreign, allowed_node="/talker")
+        talker = _talker("talker", TALKER, 20, did, tmp_path)
+        try:
+            assert wait_until(lambda: "done" in talker.log_text(), timeout=30), talker.log_text()
+            time.sleep(1.0)   # the take thread takes the tail; nobody spins the executor
+            assert wait_until(lambda: len(rec.accepted) == 5, timeout=10, spin=executor)
+        finally:
+            talker.stop()
+        assert rec.accepted == [(TALKER, i) for i in range(15, 20)]
+        # 15 unless the DDS reader (depth 5 too) already overwrote some before the thread took them
+        assert 10 <= pinned.dropped <= 15
+        pinned.destroy()
+        node.destroy_node()
+
+
 def test_predicate_allowed_node(tmp_path):
     """A callable allowed_node sees the publisher's fully-qualified node name."""
     with domain() as did, ros_context(did) as (ctx, executor):
