@@ -12,10 +12,12 @@ RMW_GID_STORAGE_SIZE = 16 bytes (it was 24 before Iron), equal to the publisher'
 `get_publishers_info_by_topic`; the `implementation_identifier` at the head of `rmw_gid_t` is
 checked on every take as a guard against layout drift.
 
-Threading: the subscription sits in a callback group the executor never takes from; a background
-thread with its own rcl wait set takes the messages and queues them; an rclpy guard condition wakes
-the node's executor, whose callback drains the queue and calls the user callbacks. All node logic
-stays in the executor thread.
+Threading: the subscription sits in a callback group the executor never takes from. With
+take_in='thread' (default) a background thread with its own rcl wait set takes the messages and
+queues them; an rclpy guard condition wakes the node's executor, whose callback drains the queue
+and calls the user callbacks. With take_in='executor' a Waitable lets the executor wait on the
+subscription and take it through ctypes itself: no second thread, about the cost of a plain
+subscription (bench/pinned_input.py). Either way all node logic stays in the executor thread.
 
 This relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`) and on the C
 layouts of rcl/rmw/rcutils of Jazzy; requirements.txt pins rclpy.
@@ -38,10 +40,13 @@ from typing import Any, Callable, Optional, Union
 
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import HistoryPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_rmw_implementation_identifier
+from rclpy.waitable import NumberOfEntities, Waitable
 
 RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE_SIZE 16u`
 RCL_RET_OK = 0
@@ -65,7 +70,7 @@ class _Uint8Array(ctypes.Structure):   # rcutils_uint8_array_t == rcl_serialized
 
 
 class _Gid(ctypes.Structure):
-    _fields_ = [("implementation_identifier", ctypes.c_char_p),
+    _fields_ = [("implementation_identifier", ctypes.c_void_p),   # const char *
                 ("data", ctypes.c_uint8 * RMW_GID_STORAGE_SIZE)]
 
 
@@ -173,26 +178,37 @@ class _SerializedTaker:
         if ret != RCL_RET_OK:
             raise RuntimeError(f"rcutils_uint8_array_init failed ({ret}): {self._lib.last_error()}")
         self._info = _MessageInfo()
+        self._array_ref, self._info_ref = ctypes.byref(self._array), ctypes.byref(self._info)
+        self._checked_identifier: Optional[int] = None   # GID identifier pointer, once verified
 
     def take(self, subscription: Subscription) -> Optional[tuple[bytes, TakeInfo]]:
         """(CDR bytes, info) of the next message, or None if there is none."""
         with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer
-            ret = self._lib.take(subscription.handle.pointer, ctypes.byref(self._array),
-                                 ctypes.byref(self._info), None)
-        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-            self._lib.reset_error()
+            return self.take_locked(subscription.handle.pointer, subscription.topic_name)
+
+    def take_locked(self, pointer: int, topic: str) -> Optional[tuple[bytes, TakeInfo]]:
+        """As `take`, on the rcl_subscription_t* `pointer`; the caller holds the handle."""
+        ret = self._lib.take(pointer, self._array_ref, self._info_ref, None)
+        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:   # nothing to take (rcl sets no error)
             return None
         if ret != RCL_RET_OK:
-            raise RuntimeError(f"rcl_take_serialized_message on {subscription.topic_name} failed "
-                               f"({ret}): {self._lib.last_error()}")
+            raise RuntimeError(f"rcl_take_serialized_message on {topic} failed ({ret}): "
+                               f"{self._lib.last_error()}")
         info = self._info
         gid = info.publisher_gid
-        if gid.implementation_identifier != self._rmw:   # a layout mismatch shows up here first
-            raise RuntimeError(f"rmw_message_info_t layout mismatch: GID identifier "
-                               f"{gid.implementation_identifier!r}, expected {self._rmw!r}")
+        if gid.implementation_identifier != self._checked_identifier:
+            self._check_identifier(gid.implementation_identifier)
         data = ctypes.string_at(self._array.buffer, self._array.buffer_length)
         return data, TakeInfo(bytes(gid.data), info.source_timestamp, info.received_timestamp,
                               info.publication_sequence_number)
+
+    def _check_identifier(self, pointer: Optional[int]) -> None:
+        """A wrong layout shows up first as a GID whose identifier is not the rmw's name."""
+        found = ctypes.string_at(pointer) if pointer else None
+        if found != self._rmw:
+            raise RuntimeError(f"rmw_message_info_t layout mismatch: GID implementation "
+                               f"identifier {found!r}, expected {self._rmw!r}")
+        self._checked_identifier = pointer
 
     def close(self) -> None:
         if self._array is not None:
@@ -247,6 +263,14 @@ AllowedNode = Union[str, Callable[[str], bool], None]
 _live: "weakref.WeakSet[PinnedSubscription]" = weakref.WeakSet()
 
 
+def _keep_last_depth(qos) -> Optional[int]:
+    """The history depth of `qos` (a QoSProfile or a plain depth); None: no bound of ours."""
+    depth = qos if isinstance(qos, int) else qos.depth
+    if not isinstance(qos, int) and qos.history == HistoryPolicy.KEEP_ALL:
+        return None
+    return depth or None   # 0 = the middleware's default: leave the bound to the DDS reader
+
+
 @atexit.register
 def _stop_all_at_exit() -> None:
     """A take thread must not be inside rcl while the interpreter and the middleware tear down."""
@@ -265,14 +289,22 @@ class PinnedSubscription:
     `on_message(msg, info)` and `on_foreign(msg, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
-    then its messages are foreign with node name '<unknown>'. Call `destroy()` before destroying
-    the node; a node destroyed without it only makes the thread stop within `wait_timeout_s`.
+    then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
+    callbacks of one PinnedSubscription must not run concurrently.
+
+    `take_in`: 'thread' (a take thread hands messages over through a guard condition) or
+    'executor' (the executor takes them through a Waitable; cheaper, see the module docstring).
+    Call `destroy()` before destroying the node; a node destroyed without it only makes the
+    thread stop within `wait_timeout_s`.
     """
 
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1) -> None:
+                 wait_timeout_s: float = 0.1, take_in: str = "thread") -> None:
+        if take_in not in ("thread", "executor"):
+            raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
+        self.take_in = take_in
         self.node = node
         self.msg_type = msg_type
         self.on_message = on_message
@@ -283,6 +315,8 @@ class PinnedSubscription:
         self.accepted = 0
         self.foreign = 0
         self.held = 0   # messages that waited for the graph to name their publisher
+        # dropped (below): thread mode, oldest messages lost while the executor lagged > depth
+        self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
         self.pinned_node: Optional[str] = None
@@ -290,16 +324,25 @@ class PinnedSubscription:
         self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
         self._held_deadline: dict[bytes, float] = {}  # unresolved GID -> monotonic give-up time
         self._queue: deque = deque()               # take thread -> executor
+        # KEEP_LAST depth bounds the hand-over queue as it bounds the DDS reader's: a stalled
+        # executor loses the oldest messages (counted), it does not grow memory without limit
+        self._queue_depth = _keep_last_depth(qos)
+        self.dropped = 0
         self._context = node.context
         self.subscription = node.create_subscription(msg_type, topic, lambda _m: None, qos,
                                                      callback_group=PinnedGroup(), raw=True)
-        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
         self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME),
                                               autostart=False)
         self._stop = threading.Event()
+        self._guard = self._waitable = None
         self._thread = threading.Thread(target=self._take_loop, daemon=True,
                                         name=f"pinned:{self.subscription.topic_name}")
+        if take_in == "executor":
+            self._waitable = _ExecutorTake(self, callback_group or node.default_callback_group)
+            node.add_waitable(self._waitable)
+            return
+        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
         _live.add(self)
         self._context.on_shutdown(self._on_context_shutdown)
         self._thread.start()
@@ -313,6 +356,7 @@ class PinnedSubscription:
         taker = _SerializedTaker()
         try:
             wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
+            topic = self.subscription.topic_name
             while not self._stop.is_set() and self._context.ok():
                 with self.subscription.handle:
                     wait_set.clear_entities()
@@ -321,16 +365,23 @@ class PinnedSubscription:
                     if not wait_set.get_ready_entities("subscription"):
                         continue
                     batch = 0
+                    pointer = self.subscription.handle.pointer
                     while not self._stop.is_set():
-                        taken = taker.take(self.subscription)
+                        taken = taker.take_locked(pointer, topic)
                         if taken is None:
                             break
                         data, info = taken
+                        if self._queue_depth and len(self._queue) >= self._queue_depth:
+                            self._queue.popleft()
+                            self.dropped += 1
                         self._queue.append((deserialize_message(data, self.msg_type), info))
                         batch += 1
                 if batch:
                     self._guard.trigger()
-        except Exception as exc:   # noqa: BLE001 — a dying node, or rcl refused: stop, say why
+                    self.take_thread_cpu_s = time.thread_time()
+        except InvalidHandle:      # the node (subscription, guard) was destroyed: nothing to do
+            pass
+        except Exception as exc:   # noqa: BLE001 — rcl refused, context gone: stop, say why
             if not self._stop.is_set() and self._context.ok():
                 try:
                     self.node.get_logger().error(f"pinned {self.subscription.topic_name}: take "
@@ -352,21 +403,23 @@ class PinnedSubscription:
 
     def _drain(self) -> None:
         while self._queue:
-            msg, info = self._queue.popleft()
-            gid = info.publisher_gid
-            if gid in self._held:             # keep this publisher's order behind its held ones
-                self._held[gid].append((msg, info))
-                self.held += 1
-                continue
-            name = self._resolve(gid)
-            if name is None:
-                self.held += 1
-                self._held[gid] = deque([(msg, info)])
-                self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
-                if self._retry_timer.is_canceled():
-                    self._retry_timer.reset()
-                continue
-            self._dispatch(msg, info, name)
+            self._receive(*self._queue.popleft())
+
+    def _receive(self, msg, info: TakeInfo) -> None:
+        gid = info.publisher_gid
+        if gid in self._held:             # keep this publisher's order behind its held ones
+            self._held[gid].append((msg, info))
+            self.held += 1
+            return
+        name = self._resolve(gid)
+        if name is None:
+            self.held += 1
+            self._held[gid] = deque([(msg, info)])
+            self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
+            if self._retry_timer.is_canceled():
+                self._retry_timer.reset()
+            return
+        self._dispatch(msg, info, name)
 
     def _retry_held(self) -> None:
         now = time.monotonic()
@@ -440,9 +493,12 @@ class PinnedSubscription:
         """Stop the take thread, then destroy the subscription, guard condition and timer."""
         self._stop_thread()
         _live.discard(self)
-        for destroy, entity in ((self.node.destroy_subscription, self.subscription),
+        for destroy, entity in ((self.node.remove_waitable, self._waitable),
+                                (self.node.destroy_subscription, self.subscription),
                                 (self.node.destroy_guard_condition, self._guard),
                                 (self.node.destroy_timer, self._retry_timer)):
+            if entity is None:
+                continue
             try:
                 destroy(entity)
             except Exception:   # noqa: BLE001 — the node is already gone
@@ -451,3 +507,45 @@ class PinnedSubscription:
     @property
     def thread_alive(self) -> bool:
         return self._thread.is_alive()
+
+
+class _ExecutorTake(Waitable):
+    """take_in='executor': the executor waits on the subscription itself (through this waitable,
+    while the subscription's own group keeps the executor from taking it) and takes one message
+    per execution with its GID. No second thread and no hand-over: one wake per message."""
+
+    def __init__(self, pinned: PinnedSubscription, callback_group) -> None:
+        super().__init__(callback_group)
+        self._pinned = pinned
+        self._sub = pinned.subscription
+        self._taker = _SerializedTaker()
+        self._index: Optional[int] = None
+        self._entered = False
+
+    def __enter__(self):   # the executor holds every waitable while it waits on them
+        self._entered = False
+        self._sub.handle.__enter__()   # InvalidHandle once destroyed: the executor skips us
+        self._entered = True
+
+    def __exit__(self, *exc):
+        if self._entered:
+            self._entered = False
+            self._sub.handle.__exit__(*exc)
+
+    def get_num_entities(self) -> NumberOfEntities:
+        return NumberOfEntities(num_subs=1)
+
+    def add_to_wait_set(self, wait_set) -> None:
+        # rclpy calls this even for a waitable whose __enter__ failed (not counted in the set)
+        self._index = wait_set.add_subscription(self._sub.handle) if self._entered else None
+
+    def is_ready(self, wait_set) -> bool:
+        return self._index is not None and wait_set.is_ready("subscription", self._index)
+
+    def take_data(self):
+        return self._taker.take(self._sub)
+
+    async def execute(self, taken) -> None:
+        if taken is not None:
+            data, info = taken
+            self._pinned._receive(deserialize_message(data, self._pinned.msg_type), info)

@@ -88,7 +88,8 @@ def test_taken_gid_is_the_publishers_endpoint_gid(tmp_path):
         node.destroy_node()
 
 
-def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
+@pytest.mark.parametrize("take_in", ["thread", "executor"])
+def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
     """Talker and intruder publish 20 messages each at the same time on u_applied: exactly the
     talker's reach on_message, in order; the intruder's are reported with '/intruder' and its GID."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -96,7 +97,7 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node="/talker")
+                                    rec.on_foreign, allowed_node="/talker", take_in=take_in)
         talker = _talker("talker", TALKER, 20, did, tmp_path)
         intruder = _talker("intruder", INTRUDER, 20, did, tmp_path)
         try:
@@ -115,6 +116,31 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
         entry = pinned.foreign_publishers[gids["/intruder"].hex()]
         assert (entry.node_name, entry.count) == ("/intruder", 20)
         assert list(pinned.foreign_publishers) == [gids["/intruder"].hex()]
+        pinned.destroy()
+        node.destroy_node()
+
+
+def test_stalled_executor_keeps_the_newest_depth_messages(tmp_path):
+    """Thread mode: while the executor does not spin, the hand-over queue keeps the newest
+    KEEP_LAST-depth messages and counts the dropped ones (bounded memory, like a DDS reader)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    with domain() as did, ros_context(did) as (ctx, executor):
+        node = Node("plant", context=ctx)
+        executor.add_node(node)
+        rec = _Record()
+        pinned = PinnedSubscription(node, Float64MultiArray, "u_applied",
+                                    QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE),
+                                    rec.on_message, rec.on_foreign, allowed_node="/talker")
+        talker = _talker("talker", TALKER, 20, did, tmp_path)
+        try:
+            assert wait_until(lambda: "done" in talker.log_text(), timeout=30), talker.log_text()
+            time.sleep(1.0)   # the take thread takes the tail; nobody spins the executor
+            assert wait_until(lambda: len(rec.accepted) == 5, timeout=10, spin=executor)
+        finally:
+            talker.stop()
+        assert rec.accepted == [(TALKER, i) for i in range(15, 20)]
+        # 15 unless the DDS reader (depth 5 too) already overwrote some before the thread took them
+        assert 10 <= pinned.dropped <= 15
         pinned.destroy()
         node.destroy_node()
 
@@ -139,7 +165,8 @@ def test_predicate_allowed_node(tmp_path):
         node.destroy_node()
 
 
-def test_tofu_pins_the_first_sole_publisher(tmp_path):
+@pytest.mark.parametrize("take_in", ["thread", "executor"])
+def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
     """allowed_node=None: the talker, alone on the topic, is pinned by its first message; an
     intruder that joins later is foreign."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -147,7 +174,7 @@ def test_tofu_pins_the_first_sole_publisher(tmp_path):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node=None)
+                                    rec.on_foreign, allowed_node=None, take_in=take_in)
         talker = _talker("talker", TALKER, -1, did, tmp_path)
         intruder = None
         try:
@@ -213,13 +240,15 @@ def test_destroy_and_shutdown_leave_no_thread():
         node.destroy_node()
 
 
-@pytest.mark.parametrize("mode", ["destroy", "no-destroy"])
-def test_sigint_stops_a_process_using_it(tmp_path, mode):
+@pytest.mark.parametrize("mode,take_in", [("destroy", "thread"), ("no-destroy", "thread"),
+                                          ("no-destroy", "executor")])
+def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
     """SIGINT to a node receiving pinned messages ends it with exit 0 on the first signal, also
     when the node is destroyed with the take thread still running (no crash, no hang)."""
     with domain() as did:
         talker = _talker("talker", TALKER, -1, did, tmp_path, period=0.005)
-        listener = start([str(HELPERS / "pinned_listener.py"), mode], did, tmp_path, "listener")
+        listener = start([str(HELPERS / "pinned_listener.py"), mode, take_in], did, tmp_path,
+                         "listener")
         try:
             assert wait_until(lambda: "first accepted" in listener.log_text(), timeout=30), \
                 listener.log_text()
