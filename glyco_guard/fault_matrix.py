@@ -171,7 +171,8 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
     bad = [k for k, ok in in_step if not ok and k >= FAULT_AT - 1]
     end = FAULT_AT
     if fault.intruder is not None and (out / "intruder.json").exists():
-        end = FAULT_AT + 1      # the injection lasts ~1 s: a few samples at most
+        sent = json.loads((out / "intruder.json").read_text())
+        end = (sent.get("last_sample") or FAULT_AT) + 1     # the plant's sample when it stopped
     recovery = 0
     if bad:
         last_bad = max(bad)

@@ -116,6 +116,8 @@ class Intruder(Node):
             self._write_log()
             return
         m, raw = self.current
+        self.first_sample = getattr(self, "first_sample", m["sample"])
+        self.last_sample = m["sample"]
         if self.kind == "u_applied":
             self.pub.publish(input_msg.to_joint_state(m["sample"], self.value, [self.value] * 2))
         elif self.kind == "u_desired":
@@ -145,6 +147,8 @@ class Intruder(Node):
         if self.log_path:
             with open(self.log_path, "w") as fh:
                 json.dump({"kind": self.kind, "sent": self.sent,
+                           "first_sample": getattr(self, "first_sample", None),
+                           "last_sample": getattr(self, "last_sample", None),
                            "answers": getattr(self, "answers", None)}, fh)
 
 

@@ -301,7 +301,7 @@ class PinnedSubscription:
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1, take_in: str = "thread") -> None:
+                 wait_timeout_s: float = 0.1, take_in: str = "executor") -> None:
         if take_in not in ("thread", "executor"):
             raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
         self.take_in = take_in

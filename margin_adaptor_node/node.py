@@ -39,6 +39,10 @@ from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# the measurement reader keeps 50: a flood from another writer on the topic must not push the
+# plant's sample out of the queue before it is taken (KEEP_LAST is per reader, across writers)
+MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -91,7 +95,7 @@ class MarginAdaptorNode(Node):
             self.get_logger().info(f"resumed from {path} after sample {self.core.last_sample}")
         self.foreign: dict[str, dict] = {}
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
             PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", STATUS_QOS,
                                self._on_filter_status, on_foreign=self._on_foreign,

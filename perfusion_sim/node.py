@@ -48,6 +48,8 @@ from sensor_msgs.msg import JointState
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# input readers keep 50: a flood from another writer must not push the filter's answer out
+INPUT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 # parameter defaults are the cores' dataclass defaults (one definition)
 _REACTOR_DEFAULTS = asdict(ReactorConfig())
@@ -124,10 +126,10 @@ class PerfusionSimNode(Node):
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         self.foreign: dict[str, dict] = {}       # sender gid -> {node, topic, count}
-        self.sub_u = PinnedSubscription(self, JointState, "u_applied", RELIABLE, self._on_u_applied,
+        self.sub_u = PinnedSubscription(self, JointState, "u_applied", INPUT_READER, self._on_u_applied,
                                         on_foreign=self._on_foreign,
                                         allowed_node=self._peer(gp("filter_node")))
-        self.sub_tick = PinnedSubscription(self, Int64, "scenario/tick", RELIABLE, self._on_tick,
+        self.sub_tick = PinnedSubscription(self, Int64, "scenario/tick", INPUT_READER, self._on_tick,
                                            on_foreign=self._on_foreign,
                                            allowed_node=self._peer(gp("supervisor_node")))
         self.create_service(Trigger, "~/start", self._on_start)

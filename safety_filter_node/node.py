@@ -45,6 +45,10 @@ from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# the measurement reader keeps 50: a flood from another writer on the topic must not push the
+# plant's sample out of the queue before it is taken (KEEP_LAST is per reader, across writers)
+MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -154,7 +158,7 @@ class SafetyFilterNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         controller = gp("controller_node")
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
             PinnedSubscription(self, Float64, "u_desired", RELIABLE, self._on_u_desired,
                                on_foreign=self._on_foreign,
