@@ -549,3 +549,33 @@ class _ExecutorTake(Waitable):
         if taken is not None:
             data, info = taken
             self._pinned._receive(deserialize_message(data, self._pinned.msg_type), info)
+
+
+def peer_name(node, name: str) -> str:
+    """A peer node's fully-qualified name: `name` as is if absolute, else in `node`'s namespace."""
+    if name.startswith("/"):
+        return name
+    return f"{node.get_namespace().rstrip('/')}/{name}"
+
+
+class ForeignSenders:
+    """What one node has rejected from foreign publishers, across its pinned subscriptions: the
+    `on_foreign` callback they share, a count per sender, and the diagnostics value that lists them
+    (node name, GID, count) so the event is on /diagnostics and in the bag."""
+
+    def __init__(self, node) -> None:
+        self._node = node
+        self.by_gid: dict[str, dict] = {}
+        self.last = ""
+
+    def __call__(self, msg, info: TakeInfo, node_name: str) -> None:   # noqa: ARG002
+        entry = self.by_gid.setdefault(info.gid_hex, {"node": node_name, "count": 0})
+        entry["count"] += 1
+        self.last = f"rejected a message from foreign node {node_name} (gid {info.gid_hex})"
+
+    @property
+    def total(self) -> int:
+        return sum(e["count"] for e in self.by_gid.values())
+
+    def describe(self) -> str:
+        return "; ".join(f"{e['node']} gid {gid} x{e['count']}" for gid, e in self.by_gid.items())

@@ -29,7 +29,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from glyco_guard import diagnostics
-from glyco_guard.pinned_input import PinnedSubscription
+from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, read_tree
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
@@ -93,13 +93,13 @@ class MarginAdaptorNode(Node):
         self.sequencer = AdaptorSequencer(gp("status_timeout_s"), resume_after=self.core.last_sample)
         if self.core.last_sample >= 0:
             self.get_logger().info(f"resumed from {path} after sample {self.core.last_sample}")
-        self.foreign: dict[str, dict] = {}
+        self.foreign = ForeignSenders(self)
         self.subs = [
             PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
-                               on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
+                               on_foreign=self._on_foreign, allowed_node=peer_name(self, gp("plant_node"))),
             PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", STATUS_QOS,
                                self._on_filter_status, on_foreign=self._on_foreign,
-                               allowed_node=self._peer(gp("filter_node")))]
+                               allowed_node=peer_name(self, gp("filter_node")))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.01, self._tick, clock=steady)
@@ -116,19 +116,11 @@ class MarginAdaptorNode(Node):
         self.last_measurement_time = None
 
     # ------------------------------------------------------------------ inputs
-    def _peer(self, name: str) -> str:
-        ns = self.get_namespace().rstrip("/")
-        return name if name.startswith("/") else f"{ns}/{name}"
-
     def _on_foreign(self, msg, info, node_name: str):
-        gid = info.publisher_gid.hex()
-        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
-        entry["count"] += 1
+        self.foreign(msg, info, node_name)
         self.bad_measurements += 1
         self.health.note()
-        self.last_reason = f"rejected a message from foreign node {node_name} (gid {gid})"
-        if entry["count"] == 1:
-            self.get_logger().warn(self.last_reason)
+        self.last_reason = self.foreign.last
 
     def _on_filter_status(self, msg: DiagnosticStatus, info=None):
         v = status_values(msg)
@@ -276,7 +268,8 @@ class MarginAdaptorNode(Node):
                   "measurement_age_s": diagnostics.age_s(self.last_measurement_time), "phase": st["phase"], "theta": st["theta_requested"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
                   "theta_rejections": self.rejections, "rejected_inputs": self.bad_measurements,
-                  "last_event": self.last_reason, **st["counts"]}
+                  "last_event": self.last_reason, "foreign_publishers": self.foreign.describe(),
+                  "unattributed_costs": self.sequencer.counts["unattributed"], **st["counts"]}
         self.pub_diag.publish(diagnostics.build(
             f"{self.get_name()}: margin adaptor", level, st["phase"], self.get_fully_qualified_name(),
             values, self.get_clock().now().to_msg()))

@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
 from glyco_guard import diagnostics
-from glyco_guard.pinned_input import PinnedSubscription
+from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
 from glyco_guard.closed_loop import build_plant
@@ -125,13 +125,13 @@ class PerfusionSimNode(Node):
         self.pub_p = self.create_publisher(Float64, "p_g0", LATCHED)
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.foreign: dict[str, dict] = {}       # sender gid -> {node, topic, count}
+        self.foreign = ForeignSenders(self)
         self.sub_u = PinnedSubscription(self, JointState, "u_applied", INPUT_READER, self._on_u_applied,
                                         on_foreign=self._on_foreign,
-                                        allowed_node=self._peer(gp("filter_node")))
+                                        allowed_node=peer_name(self, gp("filter_node")))
         self.sub_tick = PinnedSubscription(self, Int64, "scenario/tick", INPUT_READER, self._on_tick,
                                            on_foreign=self._on_foreign,
-                                           allowed_node=self._peer(gp("supervisor_node")))
+                                           allowed_node=peer_name(self, gp("supervisor_node")))
         self.create_service(Trigger, "~/start", self._on_start)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
@@ -176,19 +176,11 @@ class PerfusionSimNode(Node):
         response.success, response.message = True, f"stepping from sample {self.sim.k}"
         return response
 
-    def _peer(self, name: str) -> str:
-        ns = self.get_namespace().rstrip("/")
-        return name if name.startswith("/") else f"{ns}/{name}"
-
     def _on_foreign(self, msg, info, node_name: str):
-        gid = info.publisher_gid.hex()
-        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
-        entry["count"] += 1
+        self.foreign(msg, info, node_name)
         self.counts["rejected_inputs"] += 1
         self.health.note()
-        self.last_reason = f"rejected a message from foreign node {node_name} (gid {gid})"
-        if entry["count"] == 1:
-            self.get_logger().warn(self.last_reason)
+        self.last_reason = self.foreign.last
 
     def _on_tick(self, msg: Int64, info=None):
         if msg.data == self.sim.k and self._waiting():
@@ -285,11 +277,10 @@ class PerfusionSimNode(Node):
         values = dict(self.counts, sample=self.sim.k, mode=self.mode, started=self.started,
                       inputs_certified=g["certified"], fallback_plan=g["plan"],
                       fallback_hold=g["hold"], fallback_safe=g["safe"],
-                      rejected_foreign=sum(v["count"] for v in self.foreign.values()),
+                      rejected_foreign=self.foreign.total,
                       rejected_late=g["late"], rejected_ahead=g["ahead"],
                       rejected_duplicate=g["duplicate"], rejected_invalid=g["invalid"],
-                      foreign_publishers="; ".join(f"{v['node']} gid {gid} x{v['count']}"
-                                                   for gid, v in self.foreign.items()),
+                      foreign_publishers=self.foreign.describe(),
                       done=self._done(), disturbance_scale=self.sim.disturbance_scale,
                       waiting_for_input_s=f"{age:.3f}", u_applied_age_s=diagnostics.age_s(self.last_u_time),
                       step_ms=f"{self.step_ms:.3f}",

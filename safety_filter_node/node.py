@@ -34,7 +34,7 @@ from std_msgs.msg import Float64
 
 from glyco_guard import diagnostics
 from glyco_guard.caller_identity import CallerResolver, setter_rejection
-from glyco_guard.pinned_input import PinnedSubscription
+from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_guard.ros_main import spin_node
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
 from perfusion_sim import input_msg
@@ -137,7 +137,7 @@ class SafetyFilterNode(Node):
             raise SystemExit(f"safety_filter: invalid configuration: {exc}") from None
         self.core = PredictiveFilter(model, cfg)
         self.core.set_theta(gp("theta"))
-        self.theta_setter = self._peer(gp("adaptor_node"))
+        self.theta_setter = peer_name(self, gp("adaptor_node"))
         self.theta_foreign: dict[str, int] = {}     # why a set was refused (names the caller) -> count
         self.resolver = CallerResolver(self)
         self.add_on_set_parameters_callback(self._validate_params)
@@ -152,20 +152,20 @@ class SafetyFilterNode(Node):
         self.last_rec = None
         self.counts = {"samples": 0, "modified": 0, "fallbacks": 0, "rejected_inputs": 0,
                        "theta_rejections": 0, "stale": 0}
-        self.foreign: dict[str, dict] = {}
+        self.foreign = ForeignSenders(self)
         self.pub_u = self.create_publisher(JointState, "u_applied", RELIABLE)
         self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         controller = gp("controller_node")
         self.subs = [
             PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
-                               on_foreign=self._on_foreign, allowed_node=self._peer(gp("plant_node"))),
+                               on_foreign=self._on_foreign, allowed_node=peer_name(self, gp("plant_node"))),
             PinnedSubscription(self, Float64, "u_desired", RELIABLE, self._on_u_desired,
                                on_foreign=self._on_foreign,
-                               allowed_node=self._peer(controller) if controller else None),
+                               allowed_node=peer_name(self, controller) if controller else None),
             PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
                                self._on_adaptor, on_foreign=self._on_foreign,
-                               allowed_node=self._peer(gp("adaptor_node")))]
+                               allowed_node=peer_name(self, gp("adaptor_node")))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.01, self._check_due, clock=steady)
@@ -201,19 +201,11 @@ class SafetyFilterNode(Node):
                 self.core.set_theta(p.value)
 
     # ------------------------------------------------------------------ inputs
-    def _peer(self, name: str) -> str:
-        ns = self.get_namespace().rstrip("/")
-        return name if name.startswith("/") else f"{ns}/{name}"
-
     def _on_foreign(self, msg, info, node_name: str):
-        gid = info.publisher_gid.hex()
-        entry = self.foreign.setdefault(gid, {"node": node_name, "count": 0})
-        entry["count"] += 1
+        self.foreign(msg, info, node_name)
         self.counts["rejected_inputs"] += 1
         self.health.note()
-        self.last_event = f"rejected a message from foreign node {node_name} (gid {gid})"
-        if entry["count"] == 1:
-            self.get_logger().warn(self.last_event)
+        self.last_event = self.foreign.last
 
     def _reject(self, what: str):
         self.counts["rejected_inputs"] += 1
@@ -306,8 +298,7 @@ class SafetyFilterNode(Node):
         values = dict(c, sample=self.last_sample, theta=json.dumps(self.core.theta.tolist()),
                       measurements_rejected=pc["foreign"] + pc["invalid"] + pc["ahead"],
                       measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
-                      foreign_publishers="; ".join(f"{v['node']} gid {gid} x{v['count']}"
-                                                   for gid, v in self.foreign.items()),
+                      foreign_publishers=self.foreign.describe(),
                       theta_foreign_setters="; ".join(f"{k} x{n}" for k, n in self.theta_foreign.items()),
                       measurement_age_s=diagnostics.age_s(self.last_measurement_time),
                       u_desired_age_s=diagnostics.age_s(self.last_u_desired_time),
