@@ -110,7 +110,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                        _ros_params(fault.controller))
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
                 str(samples), "--out", str(out / "run"), "--config", str(params), "--domain",
-                str(did), "--controller-cmd", ctl]
+                str(did), "--controller-cmd", ctl, "--progress-every", "1"]
         if not fault.record:
             argv.append("--no-record")
         # progress every sample (the fault is timed on it): not quiet

@@ -32,6 +32,7 @@ from std_msgs.msg import Float64, Int64
 from controller_node.p_controller import PController, PControllerConfig
 from perfusion_sim import input_msg
 from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+from perfusion_sim.sample_index import SampleIndexGuard
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -49,14 +50,15 @@ class FaultyController(Node):
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
         self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
         self.last = -1
+        self.index = SampleIndexGuard()
 
     def _on_measurement(self, msg):
         try:
             m = from_joint_state(msg)
         except MeasurementError:
             return
-        if m["sample"] <= self.last:
-            return
+        if self.index.judge(m["sample"], self.last) != "accepted":
+            return                 # a repeat, or an index nobody can believe (sample_index.py)
         self.last = m["sample"]
         u = self.core.compute(m["p_g0"])
         if m["sample"] in self.silent:

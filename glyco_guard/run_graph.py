@@ -69,6 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="restarts allowed per node (not the plant) before the run fails; 0 = none")
     parser.add_argument("--tick-timeout", type=float, default=1.0,
                         help="lockstep: seconds to wait for the adaptor's status before ticking anyway")
+    parser.add_argument("--progress-every", type=int, default=100, metavar="N",
+                        help="print a progress line every N samples (and at the end)")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -420,7 +422,7 @@ def run(args) -> int:
                     last_k, stalled_since = k, time.monotonic()
                 elif time.monotonic() - stalled_since > 120:
                     raise RuntimeError(f"no progress for 120 s at sample {k}")
-                if not args.quiet and (k >= last_print + 100 or k >= samples):
+                if not args.quiet and (k >= last_print + args.progress_every or k >= samples):
                     last_print = k if k < samples else math.inf
                     _print_progress(min(k, samples), samples, collect, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and any(
