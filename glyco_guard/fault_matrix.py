@@ -17,6 +17,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -53,6 +54,7 @@ class Fault:
     kill: str | None = None                            # node to SIGKILL at FAULT_AT
     sigterm_run: bool = False
     record: bool = False                               # with the audit recorder
+    disk_full: bool = False                            # --out on a small tmpfs, filled at FAULT_AT
     expect_status: tuple = ("ok", "degraded")
 
 
@@ -73,6 +75,7 @@ FAULTS = {f.name: f for f in [
     Fault("kill_audit_recorder", kill="audit_recorder", record=True),
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, expect_status=("failed",)),
+    Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
 ]}
 
 
@@ -97,10 +100,13 @@ def _wait_for_sample(out: Path, sample: int, run: Child, timeout: float = 240.0)
 
 
 def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = None,
-              python: str = sys.executable, timeout: float = 400.0) -> dict:
+              python: str = sys.executable, timeout: float = 400.0, run_dir: Path | None = None,
+              at_fault=None) -> dict:
     """Run one line of the matrix into `out` (fresh folder); returns `measure(...)`."""
     import domain_coordinator
     out.mkdir(parents=True, exist_ok=True)
+    if fault.disk_full:
+        return _run_on_a_small_disk(fault, out, samples, domain, python, timeout)
     params = fault_params(out.parent / f"{out.name}_params.yaml")
     with domain_coordinator.domain_id() as did:
         did = domain if domain is not None else did
@@ -109,7 +115,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
         ctl = " ".join([python, "-m", "glyco_guard.faults", "controller", "--ros-args"] +
                        _ros_params(fault.controller))
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
-                str(samples), "--out", str(out / "run"), "--config", str(params), "--domain",
+                str(samples), "--out", str(run_dir or out / "run"), "--config", str(params), "--domain",
                 str(did), "--controller-cmd", ctl, "--progress-every", "1"]
         if not fault.record:
             argv.append("--no-record")
@@ -126,9 +132,11 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
                                   *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
                                  log_path=out / "intruder.log")
-            if fault.kill or fault.sigterm_run:
+            if fault.kill or fault.sigterm_run or at_fault is not None:
                 _wait_for_sample(out, FAULT_AT, run)
-                if fault.sigterm_run:
+                if at_fault is not None:
+                    at_fault()
+                elif fault.sigterm_run:
                     run.send_signal(signal.SIGTERM)
                 else:
                     pids = json.loads((out / "run" / "pids.json").read_text())
@@ -143,6 +151,31 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 intruder.stop()
     wall = time.monotonic() - t0
     return measure(fault, out, samples, code, wall)
+
+
+def _run_on_a_small_disk(fault, out, samples, domain, python, timeout) -> dict:
+    """The run's --out on its own 64 MiB tmpfs; at FAULT_AT a file fills it. Needs root (mount)."""
+    if os.geteuid() != 0:
+        raise PermissionError("the disk_full fault mounts a tmpfs and needs root; run it as root")
+    disk = out / "disk"
+    disk.mkdir(exist_ok=True)
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(disk)], check=True)
+
+    def fill():
+        with open(disk / "filler", "wb") as fh:
+            try:
+                while True:
+                    fh.write(b"\0" * (1 << 20))
+                    fh.flush()
+            except OSError:
+                pass
+    try:
+        r = run_fault(Fault(fault.name, record=fault.record, expect_status=fault.expect_status), out,
+                      samples, domain, python, timeout, run_dir=disk / "run", at_fault=fill)
+        shutil.copytree(disk / "run", out / "run", dirs_exist_ok=True)
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+    return dict(measure(fault, out, samples, r["exit_code"], r["wall_s"]), fault=fault.name)
 
 
 def _rows(path: Path) -> list[dict]:

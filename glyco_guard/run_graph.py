@@ -23,6 +23,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -313,6 +314,7 @@ def run(args) -> int:
     except (run_output.OutputDirError, run_output.DomainError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
+    reserve = _reserve_space(out)
     gen = node_params(cfg, args, out)
     params_path = out / "params.yaml"
     params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
@@ -338,7 +340,8 @@ def run(args) -> int:
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
         ctx = Context()
-        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=_no_rclpy_signals())
+        rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
+                   signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
         executor = SingleThreadedExecutor(context=ctx)
         node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
@@ -467,19 +470,26 @@ def run(args) -> int:
             collect["errors"].append(error("audit_recorder", None, drained["error"]))
     try:
         _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed)
-    except OSError as exc:      # a full disk: the summary says so if it can be written at all
+    except OSError as exc:      # a full disk: free the reserve so that the summary still fits
         collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc}"))
+        reserve.unlink(missing_ok=True)
         exit_code = exit_code or 1
     summary["errors"] = collect["errors"]
     summary["warnings"] = _warnings(summary)
     summary["status"] = "failed" if failed is not None or exit_code else \
         ("degraded" if collect["errors"] or summary["warnings"] else "ok")
+    text = json.dumps(summary, indent=2, default=_json_default) + "\n"
     try:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        try:
+            (out / "summary.json").write_text(text)
+        except OSError:
+            reserve.unlink(missing_ok=True)
+            (out / "summary.json").write_text(text)
         wrote = f"wrote {out}"
     except OSError as exc:
         wrote = f"could not write {out / 'summary.json'}: {exc.strerror}"
         exit_code = exit_code or 1
+    reserve.unlink(missing_ok=True)
     for err in collect["errors"]:
         print(f"glyco-guard run: {err['node']} (sample {err['sample']}): {err['reason']}", file=sys.stderr)
     first = f"; first reason: {collect['errors'][0]['node']}: {collect['errors'][0]['reason']}" \
@@ -509,6 +519,23 @@ def _warnings(summary: dict) -> list[str]:
     for node, n in summary.get("restarts", {}).items():
         out.append(f"{node} restarted {n} time(s)")
     return out
+
+
+RESERVE_BYTES = 4 << 20
+
+
+def _reserve_space(out: Path) -> Path:
+    """Hold 4 MiB of the output disk from the start: if the disk fills during the run, freeing it
+    lets summary.json (status, errors) still be written — a run that fails must say so."""
+    path = out / ".space_reserve"
+    try:
+        with open(path, "wb") as fh:
+            fh.write(b"\0" * RESERVE_BYTES)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError:
+        path.unlink(missing_ok=True)
+    return path
 
 
 def _no_rclpy_signals():
@@ -546,10 +573,16 @@ def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, fa
         {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
          "t": walls}) + "\n")
     for name, values in collect["diagnostics"].items():
-        if name.startswith("audit_recorder") and values.get("level") == "ERROR":
-            collect["errors"].append(error("audit_recorder", None,
-                                           f"reported ERROR: {values.get('message')} (last error: "
-                                           f"{values.get('last error')}); the bag is incomplete"))
+        if values.get("level") != "ERROR":
+            continue
+        node = name.split(":")[0]
+        if node == "audit_recorder":
+            collect["errors"].append(error(node, None, f"reported ERROR: {values.get('message')} "
+                                           f"(last error: {values.get('last error')}); the bag is "
+                                           "incomplete"))
+        else:
+            collect["errors"].append(error(node, values.get("sample"), f"reported ERROR at the end: "
+                                           f"{values.get('message')} ({values.get('last_event')})"))
 
 
 CASE_STUDIES = ("paper", "paper-literal")

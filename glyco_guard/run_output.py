@@ -21,7 +21,8 @@ from pathlib import Path
 CALLER_FILES = {"run.log"}
 # what a previous `glyco-guard run` leaves (run_graph.run, the case-study analysis, the adaptor)
 RUN_ARTEFACTS = {"summary.json", "report.md", "params.yaml", "trajectory.csv", "sample_times.json",
-                 "bag", "logs", "margin_adaptor_state.json", "margin_adaptor_state.json.journal"}
+                 "bag", "logs", "margin_adaptor_state.json", "margin_adaptor_state.json.journal",
+                 "pids.json", ".space_reserve"}
 DOMAIN_MAX = 232   # the largest ROS_DOMAIN_ID the default DDS port mapping allows
 
 
@@ -34,7 +35,8 @@ class DomainError(ValueError):
 
 
 def _is_artefact(p: Path) -> bool:
-    return p.name in RUN_ARTEFACTS or (p.suffix == ".png" and p.is_file())
+    return p.name in RUN_ARTEFACTS or (p.suffix == ".png" and p.is_file()) or \
+        (p.name.startswith("bag.") and p.name[4:].isdigit() and p.is_dir())   # a restarted recorder
 
 
 def prepare_out(out: Path | str, force: bool = False) -> Path:

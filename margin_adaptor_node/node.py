@@ -105,6 +105,7 @@ class MarginAdaptorNode(Node):
         self.create_timer(0.01, self._tick, clock=steady)
 
         self.done_sample = self.core.last_sample
+        self.persistence_errors = 0
         self.pending_set = None                   # (sample, theta) of a set request in flight
         self.retry_at = 0                         # sample from which a rejected request is retried
         self.backoff = 1
@@ -170,8 +171,8 @@ class MarginAdaptorNode(Node):
                 self.get_logger().warn(self.last_reason)
             if k >= 1:
                 if due.theta_prev is None:
-                    self.core.tell(float("nan"), self.in_force if self.in_force is not None
-                                   else float("nan"), sample=k)
+                    self._tell(float("nan"), self.in_force if self.in_force is not None
+                               else float("nan"), k)
                 elif m["invalid"]:
                     self.bad_measurements += 1
                     self.health.note()
@@ -181,7 +182,7 @@ class MarginAdaptorNode(Node):
                     cost = violation_cost(m["q_glc"], m["p_g0"], self.cost_config)
                 if due.theta_prev is not None:
                     self.in_force = due.theta_prev
-                    self.core.tell(cost, self.in_force, sample=k)
+                    self._tell(cost, self.in_force, k)
             # the standing request goes to the filter whenever it is not in force (k = 0: always,
             # the filter's start value is not known yet); a rejected one is retried with backoff
             wanted = float(self.core.theta_request)
@@ -189,6 +190,18 @@ class MarginAdaptorNode(Node):
                 self._send(k, wanted)
                 return
             self._finish(k)
+
+    def _tell(self, cost: float, theta, k: int) -> None:
+        """Tell the core; a state file that cannot be written (disk full, read-only) must not stop
+        the learning: the state stays in memory, the error is counted and the node reports ERROR
+        (a restart would then resume from the last state that did reach the disk)."""
+        try:
+            self.core.tell(cost, theta, sample=k)
+        except OSError as exc:
+            self.persistence_errors += 1
+            self.last_reason = f"sample {k}: cannot persist the adaptor state: {exc}"
+            if self.persistence_errors == 1:
+                self.get_logger().error(self.last_reason)
 
     def _send(self, k: int, theta: float):
         """Ask the filter for θ; sent once its parameter service is discovered (a request sent
@@ -263,8 +276,8 @@ class MarginAdaptorNode(Node):
 
     def _diagnostics(self):
         st = self.core.status()
-        level = self.health.level()
-        values = {"sample": self.done_sample,
+        level = self.health.level(error=self.persistence_errors > 0)
+        values = {"sample": self.done_sample, "persistence_errors": self.persistence_errors,
                   "measurement_age_s": diagnostics.age_s(self.last_measurement_time), "phase": st["phase"], "theta": st["theta_requested"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
                   "theta_rejections": self.rejections, "rejected_inputs": self.bad_measurements,

@@ -142,3 +142,13 @@ def _trajectory(run):
     import csv
     with (run / "trajectory.csv").open() as fh:
         return list(csv.DictReader(fh))
+
+
+def test_a_full_disk_is_reported_and_the_plant_stays_on_certified_inputs(matrix):
+    r, run = matrix("disk_full")
+    s = summary_of(run)
+    assert s["status"] in ("degraded", "failed"), s["status"]
+    assert r["uncertified_applied"] == 0 and r["u_in_bounds"], r
+    assert s["samples"] == SAMPLES, s["samples"]          # the plant does not need the disk
+    reasons = " ".join(e["reason"] for e in s["errors"])
+    assert "audit_recorder" in {e["node"] for e in s["errors"]} and "incomplete" in reasons, s["errors"]
