@@ -77,7 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     mod = importlib.import_module(args._module)
     if args._command.startswith("bag "):
         return int(mod.run(args, args._command.split()[1]) or 0)
-    return int(mod.run(args) or 0)
+    from glyco_guard.config import ConfigFileError
+    try:
+        return int(mod.run(args) or 0)
+    except ConfigFileError as exc:  # a bad parameter file: one line naming file, node, key
+        print(f"glyco-guard {args._command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -68,9 +68,15 @@ def load_params_file(path: Path | str) -> dict:
     return out
 
 
-def load_config(*paths: Path | str, include_base: bool = True) -> dict:
-    """Merged {node_name: params} for every node, base file first."""
+def load_config(*paths: Path | str, include_base: bool = True, validate: bool = True) -> dict:
+    """Merged {node_name: params} for every node, base file first.
+
+    `validate` (default) first checks every key, type and range (config_validation.py), so the
+    ROS 2 run and the in-process experiments refuse a typo before anything starts."""
     files = ([BASE_CONFIG] if include_base else []) + [Path(p) for p in paths]
+    if validate:
+        from glyco_guard.config_validation import validate as check
+        check(files)
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:
         doc = load_params_file(path)

@@ -26,8 +26,11 @@ def filter_config_from_params(params: dict, where: str = "safety_filter") -> Fil
             raise ValueError(f"{where}.{name}.sense: must be upper or lower, got {sense!r}")
         constraints.append({"name": name, "signal": spec.get("signal"), sense: spec.get("bound"),
                             "theta_index": spec.get("theta_index", 0)})
+    # a block of a constraint no longer listed (an overlay changed `constraints`) is ignored, as
+    # the node ignores parameters it does not declare
     scalars = {k: v for k, v in params.items()
-               if k not in NODE_ONLY and k not in names}
+               if k not in NODE_ONLY and k not in names
+               and not (isinstance(v, dict) and k not in FilterConfig.__dataclass_fields__)}
     theta = params.get("theta", params.get("theta_min", 0.0))
     theta0 = theta[0] if isinstance(theta, list) else theta
     return FilterConfig.from_dict(dict(scalars, constraints=constraints, theta_default=theta0),

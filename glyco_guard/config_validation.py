@@ -1,0 +1,209 @@
+"""Check parameter files before any node starts: unknown keys, wrong types, out-of-range values.
+
+Why here and not in the nodes: a ROS 2 node silently ignores a parameter it never declares
+(`horizn: 5` just leaves the horizon at 3), and a wrongly typed one kills the node seconds into
+start-up with a message in its log. `validate()` names file, node and key in one line instead.
+
+Sources, none of them a copy: the key tree and leaf types come from the cores' config dataclasses
+(`param_schema.core_trees`, the same defaults the nodes declare) plus the one table per node of
+node-only parameters (`param_schema.NODE_EXTRAS`); ranges and cross-field rules come from the cores'
+own `from_dict` validators, run on the files merged so far, so a value is blamed on the first file
+after which the merged configuration is invalid.
+
+Types follow ROS 2: a node's double parameter does not accept an integer (`deadline_ms: 50`), so
+that is an error; the `scenario` block is read by glyco-guard alone and takes either.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from pathlib import Path
+
+from glyco_guard import param_schema as ps
+from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, load_params_file
+
+__all__ = ["ConfigFileError", "validate"]
+
+
+def validate(files: list[Path]) -> None:
+    """Raise ConfigFileError ("<file>: <node>: <key>: what is wrong") for the first problem found
+    in `files` (merged in order, as load_config and repeated --params-file do)."""
+    schemas = _schemas()
+    merged: dict = {name: {} for name in NODE_NAMES}
+    for path in files:
+        doc = load_params_file(path)
+        for node, block in doc.items():
+            if node == "**":
+                _walk(block, ps.WILDCARD, f"{path}: /**")
+                continue
+            schema = dict(schemas[node])
+            if node == "safety_filter":   # one block per named constraint
+                names = block.get("constraints", merged["safety_filter"].get("constraints"))
+                for name in names if isinstance(names, list) else []:
+                    if isinstance(name, str) and name not in schema:
+                        schema[name] = ps.CONSTRAINT_BLOCK
+            _walk(block, schema, f"{path}: {node}")
+        wildcard = doc.pop("**", {})
+        for name in NODE_NAMES:
+            merged[name] = _merge(_merge(merged[name], wildcard), doc.get(name, {}))
+        for name in NODE_NAMES:
+            try:
+                _CORE_CHECKS[name](merged[name])
+            except ValueError as exc:
+                raise ConfigFileError(f"{path}: {_node_message(name, exc)}") from None
+
+
+# ------------------------------------------------------------------------------ key tree and leaves
+def _schemas() -> dict[str, dict]:
+    """{node: {key: Param | sub-schema}} from the core trees, the vector fields and NODE_EXTRAS."""
+    vectors = ps.vector_fields()
+
+    def from_tree(tree: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, default in tree.items():
+            if isinstance(default, dict):
+                out[key] = from_tree(default, f"{prefix}{key}.")
+            elif f"{prefix}{key}" in vectors:
+                out[key] = ps.Param("float_or_list", default)
+            else:
+                out[key] = ps.Param(_kind(default), default)
+        return out
+
+    schemas = {node: from_tree(tree) for node, tree in ps.core_trees().items()}
+    for node, extras in ps.NODE_EXTRAS.items():
+        schemas[node].update(extras)
+    schemas["scenario"]["events"] = [ps.EVENT_KEYS]   # a list of mappings
+    schemas["scenario"]["sweep"] = ps.SWEEP_KEYS
+    return schemas
+
+
+def _kind(default) -> str:
+    if isinstance(default, bool):
+        return "bool"
+    if isinstance(default, int):
+        return "int"
+    if isinstance(default, float):
+        return "float"
+    if isinstance(default, (list, tuple)):
+        return "str_list"
+    return "str"
+
+
+def _unknown(name: str, known, where: str) -> ConfigFileError:
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ConfigFileError(f"{where}: unknown parameter {name!r}{hint}")
+
+
+def _walk(block, schema: dict, where: str, prefix: str = "") -> None:
+    if not isinstance(block, dict):
+        raise ConfigFileError(f"{where}: {prefix.rstrip('.')}: must be a mapping of "
+                              f"{', '.join(sorted(map(str, schema)))}, got {block!r}")
+    for key, value in block.items():
+        name = f"{prefix}{key}"
+        spec = schema.get(key)
+        if spec is None:
+            raise _unknown(name, [f"{prefix}{k}" for k in schema], where)
+        if isinstance(spec, list):          # list of mappings (scenario.events)
+            if not isinstance(value, list):
+                raise ConfigFileError(f"{where}: {name}: must be a list of mappings, got {value!r}")
+            for i, item in enumerate(value):
+                _walk(item, spec[0], where, f"{name}[{i}].")
+        elif isinstance(spec, dict):
+            _walk(value, spec, where, f"{name}.")
+        else:
+            _check_leaf(spec, value, name, where)
+
+
+def _is_float(v) -> bool:
+    return isinstance(v, float)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+_KINDS = {
+    "float": (_is_float, "a float"),
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "str_list": (lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+                 "a list of strings"),
+    "float_or_list": (lambda v: _is_float(v) or (isinstance(v, list) and bool(v)
+                                                 and all(_is_float(x) for x in v)),
+                      "a float or a non-empty list of floats"),
+    "number": (_is_number, "a number"),
+}
+
+
+def _check_leaf(p: ps.Param, value, name: str, where: str) -> None:
+    test, what = _KINDS[p.kind]
+    if not test(value):
+        hint = ""
+        if p.kind in ("float", "float_or_list") and _is_number(value):
+            hint = f" (ROS 2 does not convert an integer: write {float(value)!r})"
+        raise ConfigFileError(f"{where}: {name}: must be {what}{hint}, got {value!r}")
+    for v in value if isinstance(value, list) else [value]:
+        if _is_number(v) and not math.isfinite(v):
+            raise ConfigFileError(f"{where}: {name}: must be finite, got {value!r}")
+        if _is_number(v) and ((p.lo is not None and v < p.lo) or (p.hi is not None and v > p.hi)):
+            bounds = f"in [{p.lo}, {p.hi}]" if p.hi is not None else f">= {p.lo}"
+            raise ConfigFileError(f"{where}: {name}: must be {bounds}, got {value!r}")
+    if p.choices and value not in p.choices:
+        raise ConfigFileError(f"{where}: {name}: must be one of {list(p.choices)}, got {value!r}")
+
+
+# ------------------------------------------------------------------------------ the cores' validators
+def _node_message(node: str, exc: Exception) -> str:
+    """'safety_filter.horizon: ...' -> 'safety_filter: horizon: ...' (one format for every rule)."""
+    text = str(exc)
+    if node == "safety_filter":  # the core calls the initial margin theta_default
+        text = text.replace("theta_default", "theta")
+    if text.startswith(node + "."):
+        return f"{node}: {text[len(node) + 1:]}"
+    if text.startswith(node + ":"):
+        return text
+    return f"{node}: {text}"
+
+
+def _without_extras(node: str, block: dict) -> dict:
+    extras = ps.NODE_EXTRAS[node]
+    return {k: v for k, v in block.items() if k not in extras or extras[k].default is ps.CORE}
+
+
+def _check_perfusion_sim(b: dict) -> None:
+    from perfusion_sim.glycosylation import glycosylation_map
+    from perfusion_sim.reactor import ReactorConfig
+    from perfusion_sim.simulator import UncertaintyConfig
+    ReactorConfig.from_dict(b.get("reactor"), "perfusion_sim.reactor")
+    UncertaintyConfig.from_dict(b.get("uncertainty"), "perfusion_sim.uncertainty")
+    glycosylation_map(b.get("glycosylation"))
+
+
+def _check_controller(b: dict) -> None:
+    from controller_node.p_controller import PControllerConfig
+    PControllerConfig.from_dict(_without_extras("controller", b), "controller")
+
+
+def _check_safety_filter(b: dict) -> None:
+    from perfusion_sim.reactor import ReactorConfig
+    from safety_filter_node.params import filter_config_from_params
+    filter_config_from_params(b, "safety_filter")
+    ReactorConfig.from_dict(b.get("reactor"), "safety_filter.reactor")
+
+
+def _check_margin_adaptor(b: dict) -> None:
+    from margin_adaptor_node.adaptor import AdaptorConfig
+    AdaptorConfig.from_dict(_without_extras("margin_adaptor", b), "margin_adaptor")
+
+
+def _check_scenario(b: dict) -> None:
+    from glyco_guard.closed_loop import Event
+    for i, e in enumerate(b.get("events") or []):
+        Event.from_dict(e, f"scenario.events[{i}]")
+
+
+_CORE_CHECKS = {"perfusion_sim": _check_perfusion_sim, "controller": _check_controller,
+                "safety_filter": _check_safety_filter, "margin_adaptor": _check_margin_adaptor,
+                "audit_recorder": lambda b: None, "scenario": _check_scenario}

@@ -1,0 +1,166 @@
+"""Parameter files are checked before anything starts: one line naming file, node and key."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from glyco_guard.config import BASE_CONFIG, CONFIG_DIR, ConfigFileError, load_config, scenario_file
+from glyco_guard.config_validation import validate
+from ros_fixtures import REPO
+
+
+def write(tmp_path: Path, text: str, name: str = "x.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def check(tmp_path, text, message):
+    """The file on top of the base config fails with exactly `<file>: message`."""
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigFileError) as err:
+        validate([BASE_CONFIG, path])
+    assert str(err.value) == f"{path}: {message}"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIG_DIR.glob("*.yaml")))
+def test_every_shipped_config_validates(name):
+    chain = [BASE_CONFIG] if name == BASE_CONFIG.name else [BASE_CONFIG, CONFIG_DIR / name]
+    if name in ("intro.yaml", "theta_sweep.yaml"):   # loaded on top of a case-study scenario
+        chain = [BASE_CONFIG, scenario_file("paper"), CONFIG_DIR / name]
+    validate(chain)
+    validate(chain + [REPO / "test" / "helpers" / "repeatable.yaml"])
+
+
+def test_unknown_key_with_suggestion(tmp_path):
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    horizn: 5\n",
+          "safety_filter: unknown parameter 'horizn' (did you mean 'horizon'?)")
+
+
+def test_unknown_nested_key(tmp_path):
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    reactor:\n      medium:\n        Gln2: 1.0\n",
+          "perfusion_sim: unknown parameter 'reactor.medium.Gln2' (did you mean 'reactor.medium.Gln'?)")
+    check(tmp_path, "margin_adaptor:\n  ros__parameters:\n    fdsa:\n      n_evals: 4\n",
+          "margin_adaptor: unknown parameter 'fdsa.n_evals' (did you mean 'fdsa.n_eval'?)")
+    check(tmp_path, "audit_recorder:\n  ros__parameters:\n    zzz: 1\n",
+          "audit_recorder: unknown parameter 'zzz'")
+    check(tmp_path, "/**:\n  ros__parameters:\n    sed: 3\n",
+          "/**: unknown parameter 'sed' (did you mean 'seed'?)")
+
+
+def test_node_only_parameters_are_known_and_checked(tmp_path):
+    ok = write(tmp_path, "safety_filter:\n  ros__parameters:\n    stale_timeout_s: 2.0\n    mode: realtime\n"
+                         "perfusion_sim:\n  ros__parameters:\n    step_timeout_s: 1.0\n"
+                         "    missed_step_policy: safe\n"
+                         "audit_recorder:\n  ros__parameters:\n    output_dir: /tmp/b\n    coalesce_s: 0.0\n",
+               "ok.yaml")
+    validate([BASE_CONFIG, ok])
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    missed_step_policy: skip\n",
+          "perfusion_sim: missed_step_policy: must be one of ['hold', 'safe'], got 'skip'")
+    check(tmp_path, "audit_recorder:\n  ros__parameters:\n    coalesce_s: 0.5\n",
+          "audit_recorder: coalesce_s: must be in [0.0, 0.1], got 0.5")
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    stale_timeout_s: 0.0\n",
+          "safety_filter: stale_timeout_s: must be in [0.001, 3600.0], got 0.0")
+
+
+def test_wrong_types(tmp_path):
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    deadline_ms: 50\n",
+          "safety_filter: deadline_ms: must be a float (ROS 2 does not convert an integer: write 50.0), "
+          "got 50")
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    horizon: 3.0\n",
+          "safety_filter: horizon: must be an integer, got 3.0")
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    uncertainty:\n      measured_rate_includes_noise: 1\n",
+          "perfusion_sim: uncertainty.measured_rate_includes_noise: must be true or false, got 1")
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    reactor: 3.0\n",
+          "perfusion_sim: reactor: must be a mapping of flow, glucose_high, glucose_low, guard_eps, "
+          "medium, volume, xv, got 3.0")
+    check(tmp_path, "audit_recorder:\n  ros__parameters:\n    topics: measurement\n",
+          "audit_recorder: topics: must be a list of strings, got 'measurement'")
+
+
+def test_out_of_range_from_the_cores_validators(tmp_path):
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    horizon: -3\n",
+          "safety_filter: horizon: must be finite and in [1, 500], got -3")
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    reactor:\n      volume: -1.0\n",
+          "perfusion_sim: reactor.volume: must be > 0 and finite, got -1.0")
+    check(tmp_path, "margin_adaptor:\n  ros__parameters:\n    monitor:\n      rho_monitor: 1.5\n",
+          "margin_adaptor: monitor.rho_monitor: must be < 1, got 1.5")
+    check(tmp_path, "controller:\n  ros__parameters:\n    exploration: 0.995\n",
+          "controller: exploration: must be in [0.0, 0.99], got 0.995")
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.3\n",
+          "safety_filter: theta_min: 0.3 exceeds theta_max 0.2")
+
+
+def test_constraint_blocks(tmp_path):
+    ok = write(tmp_path, "safety_filter:\n  ros__parameters:\n    constraints: [q_hi]\n"
+                         "    q_hi:\n      signal: p_g0\n      sense: lower\n      bound: 30.0\n", "ok.yaml")
+    validate([BASE_CONFIG, ok])
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    q_glc_max:\n      bund: 1.0\n",
+          "safety_filter: unknown parameter 'q_glc_max.bund' (did you mean 'q_glc_max.bound'?)")
+    check(tmp_path, "safety_filter:\n  ros__parameters:\n    q_glc_max:\n      sense: above\n",
+          "safety_filter: q_glc_max.sense: must be one of ['upper', 'lower'], got 'above'")
+
+
+def test_scenario_block(tmp_path):
+    check(tmp_path, "scenario:\n  ros__parameters:\n    sampels: 10\n",
+          "scenario: unknown parameter 'sampels' (did you mean 'samples'?)")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    samples: -1\n",
+          "scenario: samples: must be in [0, 1000000000], got -1")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    seed: x\n",
+          "scenario: seed: must be an integer, got 'x'")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    stop_after_windows: 0\n",
+          "scenario: stop_after_windows: must be in [1, 1000000], got 0")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    theta: abc\n",
+          "scenario: theta: must be a number, got 'abc'")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    adaptor: 1\n",
+          "scenario: adaptor: must be true or false, got 1")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    events:\n"
+                    "      - {parameter: disturbance_scale, value: 0.7, at_sampel: 3}\n",
+          "scenario: unknown parameter 'events[0].at_sampel' (did you mean 'events[0].at_sample'?)")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    events:\n"
+                    "      - {parameter: flow, value: 0.7, at_sample: 3}\n",
+          "scenario: events[0].parameter: only 'disturbance_scale' is supported, got 'flow'")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    events:\n"
+                    "      - {parameter: disturbance_scale, value: 0.7}\n",
+          "scenario: events[0]: give exactly one of at_sample, after_windows")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    events:\n"
+                    "      - {parameter: disturbance_scale, value: 0.7, after_windows: -2}\n",
+          "scenario: events[0].after_windows: must be >= 0, got -2")
+    check(tmp_path, "scenario:\n  ros__parameters:\n    sweep:\n      point: 3\n",
+          "scenario: unknown parameter 'sweep.point' (did you mean 'sweep.points'?)")
+
+
+def test_the_file_that_breaks_the_merge_is_named(tmp_path):
+    first = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.5\n", "a.yaml")
+    second = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n    theta: 0.45\n",
+                   "b.yaml")
+    third = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.3\n", "c.yaml")
+    validate([BASE_CONFIG, first, second])
+    bare = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n", "b2.yaml")
+    with pytest.raises(ConfigFileError,   # the base's theta 0.0 is now below theta_min
+                       match=f"^{bare}: safety_filter: theta: 0.0 outside \\[0.4, 0.5\\]$"):
+        validate([BASE_CONFIG, first, bare])
+    with pytest.raises(ConfigFileError, match=f"^{third}: safety_filter: theta_min: 0.4 exceeds"):
+        validate([BASE_CONFIG, first, second, third])
+
+
+def test_load_config_validates(tmp_path):
+    path = write(tmp_path, "controller:\n  ros__parameters:\n    gain: 0.1\n")
+    with pytest.raises(ConfigFileError, match="unknown parameter 'gain'"):
+        load_config(path)
+    assert load_config(path, validate=False)["controller"]["gain"] == 0.1
+
+
+def test_cli_refuses_before_any_node_starts(tmp_path):
+    path = write(tmp_path, "safety_filter:\n  ros__parameters:\n    horizn: 5\n")
+    for cmd in (["run", "--scenario", "smoke", "--out", str(tmp_path / "r"), "--config", str(path)],
+                ["experiment", "openloop-vs-feedback", "--out", str(tmp_path / "e"),
+                 "--config", str(path)]):
+        r = subprocess.run([sys.executable, "-m", "glyco_guard.cli", *cmd], cwd=REPO,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.strip().splitlines() == [
+            f"glyco-guard {cmd[0] if cmd[0] == 'run' else cmd[1]}: {path}: safety_filter: "
+            "unknown parameter 'horizn' (did you mean 'horizon'?)"], r.stderr
+        assert not (tmp_path / "r" / "logs").exists()
