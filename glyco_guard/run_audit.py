@@ -12,7 +12,7 @@ Use from `run_graph.run()`:
     counter = PublishedCounter(ctx, NAMESPACE, per_sample_topics(adaptor)); executor.add_node(counter.node)
     counter.wait_subscribed(executor)            # after _wait_ready, before the plant's ~/start
     ... stop every publisher ...
-    report = wait_until_recorded(executor, counter)   # then stop the recorder
+    report = wait_until_recorded(executor, counter, alive=recorder_is_running)  # then stop it
     summary.update(chain_summary(out / "bag"))        # after the recorder stopped
 """
 from __future__ import annotations
@@ -69,7 +69,7 @@ class PublishedCounter:
     def _count(self, topic: str, data: bytes, info: dict) -> None:  # noqa: ARG002
         self.counts[topic] += 1
 
-    def wait_subscribed(self, executor, timeout_s: float = 15.0) -> list[str]:
+    def wait_subscribed(self, executor, timeout_s: float = 5.0) -> list[str]:
         """Subscribe to every topic and wait until each has a matched publisher; returns the topics
         that never got one (their counts then stay 0, which only makes the drain wait shorter)."""
         deadline = time.monotonic() + timeout_s
@@ -102,10 +102,11 @@ def _flush_counts(node, client, executor, timeout_s: float) -> dict | None:
 
 
 def wait_until_recorded(executor, counter: PublishedCounter, recorder: str = "audit_recorder",
-                        timeout_s: float = 10.0) -> dict:
+                        timeout_s: float = 10.0, alive=None) -> dict:
     """After the publishers stopped: poll the recorder's `~/flush` until, for every counted topic,
     recorded >= published. Returns {"ok", "drain_s", "published", "recorded", "missing", "error"};
-    "error" is one line naming what is missing when the timeout passed first."""
+    "error" is one line naming what is missing when the timeout passed first. Gives up at once if
+    `alive()` turns False (the recorder process died) or the recorder reports it stopped writing."""
     from std_srvs.srv import Trigger
     t0 = time.monotonic()
     counter.drain()
@@ -122,8 +123,10 @@ def wait_until_recorded(executor, counter: PublishedCounter, recorder: str = "au
                     recorded = answer.get("recorded", {})
                     missing = {t: {"published": n, "recorded": recorded.get(t, 0)}
                                for t, n in counter.counts.items() if recorded.get(t, 0) < n}
-                    if not missing:
+                    if not missing or answer.get("error"):
                         break
+            if alive is not None and not alive():
+                break
             executor.spin_once(timeout_sec=0.05)
     finally:
         counter.node.destroy_client(client)
@@ -133,7 +136,11 @@ def wait_until_recorded(executor, counter: PublishedCounter, recorder: str = "au
     if missing:
         why = "the recorder did not answer ~/flush" if answer is None else \
             "; ".join(f"{t}: {m['recorded']} of {m['published']}" for t, m in missing.items())
-        out["error"] = f"audit recorder incomplete after {timeout_s:.0f} s: {why}"
+        if answer is not None and answer.get("error"):
+            why += f" (it stopped writing: {answer['error']})"
+        elif alive is not None and not alive():
+            why += " (the recorder process exited)"
+        out["error"] = f"audit recorder incomplete after {out['drain_s']:.1f} s: {why}"
     return out
 
 

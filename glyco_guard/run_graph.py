@@ -315,7 +315,8 @@ def run(args) -> int:
                        if n in children and n != "audit_recorder"}
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
                 if counter is not None:
-                    drained = run_audit.wait_until_recorded(executor, counter)
+                    drained = run_audit.wait_until_recorded(
+                        executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
                     results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()

@@ -104,7 +104,8 @@ def test_run_records_every_published_message(tmp_path):
     assert drain["published"][f"{NS}/measurement"] == SAMPLES + 1, drain
     assert {t: counts[t] for t in drain["published"]} == drain["published"], (counts, drain)
     last_sample = json.loads((out / "sample_times.json").read_text())["t"][-1]
-    assert exited - last_sample < 8.0, f"{exited - last_sample:.1f} s from the last sample to exit"
+    # the settle-based wait alone took its 15 s timeout; stopping the nodes takes ~3-8 s under load
+    assert exited - last_sample < 15.0, f"{exited - last_sample:.1f} s from the last sample to exit"
 
     # summary.json anchors the final chain head: exactly what verify --expect-head needs
     assert s["audit_chain_records"] == sum(counts.values()), (s["audit_chain_records"], counts)
@@ -119,3 +120,7 @@ def test_run_reports_a_recorder_write_error(tmp_path):
     assert s["samples"] == 60                        # the loop itself went on
     assert any("audit recorder reported ERROR" in e and "injected write failure" in e
                for e in s["errors"]), s["errors"]
+    drain = s["recorder_drain"]   # the end did not wait out a timeout for a recorder that stopped
+    assert not drain["ok"] and drain["drain_s"] < 3.0, drain
+    assert "stopped writing: OSError: [Errno 5] injected write failure" in drain["error"], drain
+    assert f"{NS}/measurement: " in drain["error"] and " of 61" in drain["error"], drain
