@@ -317,7 +317,7 @@ def run(args) -> int:
                 if counter is not None:
                     drained = run_audit.wait_until_recorded(
                         executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
-                    results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
+                results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)

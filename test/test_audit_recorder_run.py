@@ -124,3 +124,20 @@ def test_run_reports_a_recorder_write_error(tmp_path):
     assert not drain["ok"] and drain["drain_s"] < 3.0, drain
     assert "stopped writing: OSError: [Errno 5] injected write failure" in drain["error"], drain
     assert f"{NS}/measurement: " in drain["error"] and " of 61" in drain["error"], drain
+
+
+def test_recorder_is_stopped_and_anchored_when_start_up_fails(tmp_path):
+    """No drain without a counter, but the recorder is still stopped by the run (SIGINT, exit 0)."""
+    import sys
+    crash = f"{sys.executable} -c raise(SystemExit(3))"
+    s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", "50",
+                "--controller-cmd", crash, expect_code=1)
+    rec = s["nodes"]["audit_recorder"]
+    assert rec["exit_code"] == 0 and rec["stopped_by"] == "SIGINT", s["nodes"]
+    assert "recorder_drain" not in s
+    bag = tmp_path / "run" / "bag"
+    if (bag / "audit_chain.jsonl").exists():   # the recorder got as far as creating its bag
+        anchored = cli("verify", str(bag), "--expect-head", s["audit_chain_head"])
+        assert anchored.returncode == 0, anchored.stdout
+    else:                                      # stopped during its start-up: said, not hidden
+        assert s["audit_chain_head"] is None and "cannot read the chain" in s["audit_chain_error"], s
