@@ -164,3 +164,24 @@ def test_cli_refuses_before_any_node_starts(tmp_path):
             f"glyco-guard {cmd[0] if cmd[0] == 'run' else cmd[1]}: {path}: safety_filter: "
             "unknown parameter 'horizn' (did you mean 'horizon'?)"], r.stderr
         assert not (tmp_path / "r" / "logs").exists()
+
+
+NODE_FILES = {"perfusion_sim": "perfusion_sim/node.py", "controller": "controller_node/node.py",
+              "safety_filter": "safety_filter_node/node.py", "margin_adaptor": "margin_adaptor_node/node.py",
+              "audit_recorder": "audit_recorder/node.py"}
+
+
+@pytest.mark.parametrize("node", sorted(NODE_FILES))
+def test_schema_matches_what_the_node_declares(node):
+    """Until the nodes declare from param_schema: every literal name a node declares is known to the
+    validator (else a valid file is refused), and the node-only table invents no parameter."""
+    import re
+    from glyco_guard import param_schema as ps
+    from glyco_guard.config_validation import _schemas
+    source = (REPO / NODE_FILES[node]).read_text()
+    declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
+    assert declared, node
+    known = set(_schemas()[node])
+    assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
+    node_only = {k for k, p in ps.NODE_EXTRAS[node].items() if p.default is not ps.CORE}
+    assert node_only - {"seed", "use_sim_time"} <= declared, sorted(node_only - declared)
