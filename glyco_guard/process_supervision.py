@@ -116,12 +116,19 @@ class Child:
         if self._proc.poll() is None:
             self._proc.send_signal(sig)
 
-    def stop(self, timeout: float = 10.0) -> StopResult:
-        """SIGINT, wait `timeout`; SIGTERM, wait `timeout`; SIGKILL. Idempotent."""
+    def stop(self, timeout: float = 10.0, interrupted: bool = False) -> StopResult:
+        """SIGINT, wait `timeout`; SIGTERM, wait `timeout`; SIGKILL. Idempotent. `interrupted`: the
+        SIGINT was already sent (`stop_all`): wait for it, do not send it twice."""
         if self.result is not None:
             return self.result
-        sent = None
+        sent = "SIGINT" if interrupted else None
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if interrupted and sig == signal.SIGINT:
+                try:
+                    self._proc.wait(timeout)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
             if self.poll() is not None:
                 break
             self.send_signal(sig)
@@ -135,6 +142,11 @@ class Child:
         self._log.close()
         self.result = StopResult(self._proc.returncode, sent, self._peak_rss_kib)
         return self.result
+
+    def interrupt(self) -> None:
+        """Send SIGINT now (the first step of `stop`), without waiting."""
+        self.peak_rss_kib()
+        self.send_signal(signal.SIGINT)
 
     def kill(self) -> StopResult:
         """SIGKILL now (crash simulation); no cleanup runs in the child."""
@@ -153,3 +165,12 @@ class Child:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def stop_all(children: Mapping[str, Child], timeout: float = 10.0) -> dict[str, StopResult]:
+    """Stop several children at once: SIGINT to all, then wait for each (escalating per child as
+    `Child.stop` does). Stopping them one after another costs the sum of their shutdowns."""
+    for child in children.values():
+        if child.result is None:
+            child.interrupt()
+    return {name: child.stop(timeout, interrupted=True) for name, child in children.items()}

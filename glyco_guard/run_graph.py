@@ -34,7 +34,7 @@ import yaml
 
 from glyco_guard import run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.process_supervision import Child, ros_env
+from glyco_guard.process_supervision import Child, ros_env, stop_all
 
 NAMESPACE = "/perfusion"
 NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -445,14 +445,13 @@ def run(args) -> int:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
-            for _ in range(10):               # let the last diagnostics arrive
-                executor.spin_once(timeout_sec=0.02)
-            for n in names:
-                if n in children and n != "audit_recorder":
-                    results[n] = children[n].stop(timeout=10.0)
+            executor.spin_once(timeout_sec=0.05)     # what has already arrived
+            results.update(stop_all({n: c for n, c in children.items() if n != "audit_recorder"},
+                                    timeout=10.0))
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
                 if counter is not None:
-                    drained = run_audit.wait_until_recorded(executor, counter)
+                    drained = run_audit.wait_until_recorded(
+                        executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             executor.shutdown()
             node.destroy_node()
