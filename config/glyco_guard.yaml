@@ -72,7 +72,7 @@ safety_filter:
     fallback_input: 1.0           # after the last certified plan runs out: all low-glucose medium
     solver: sqp_qpoases
     proximal: 1.0e-4              # SQP step damping on u_1.. and slacks (same optimum; 1e-8 stalled)
-    stale_timeout_s: 5.0          # steady clock: missing u_desired -> fallback
+    stale_timeout_s: 2.0          # steady clock: missing u_desired -> fallback (< the plant's step_timeout_s)
     constraints: [q_glc_max]
     q_glc_max:
       signal: q_glc

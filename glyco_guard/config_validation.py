@@ -51,6 +51,20 @@ def validate(files: list[Path]) -> None:
                 _CORE_CHECKS[name](merged[name])
             except ValueError as exc:
                 raise ConfigFileError(f"{path}: {_node_message(name, exc)}") from None
+    if files:
+        _check_timeouts(merged, files[-1])
+
+
+def _check_timeouts(merged: dict, path: Path) -> None:
+    """The filter's certified fallback must reach the plant before the plant's own deadline."""
+    d = {n: {k: p.default for k, p in ps.NODE_EXTRAS[n].items()} for n in ("safety_filter",
+                                                                              "perfusion_sim")}
+    stale = merged["safety_filter"].get("stale_timeout_s", d["safety_filter"]["stale_timeout_s"])
+    step = merged["perfusion_sim"].get("step_timeout_s", d["perfusion_sim"]["step_timeout_s"])
+    if isinstance(stale, (int, float)) and isinstance(step, (int, float)) and not stale < step:
+        raise ConfigFileError(f"{path}: safety_filter: stale_timeout_s ({stale}) must be below "
+                              f"perfusion_sim: step_timeout_s ({step}), so the filter's certified "
+                              "fallback reaches the plant before the plant's own deadline")
 
 
 # ------------------------------------------------------------------------------ key tree and leaves

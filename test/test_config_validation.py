@@ -51,13 +51,16 @@ def test_unknown_nested_key(tmp_path):
 
 def test_node_only_parameters_are_known_and_checked(tmp_path):
     ok = write(tmp_path, "safety_filter:\n  ros__parameters:\n    stale_timeout_s: 2.0\n    mode: realtime\n"
-                         "perfusion_sim:\n  ros__parameters:\n    step_timeout_s: 1.0\n"
+                         "perfusion_sim:\n  ros__parameters:\n    step_timeout_s: 3.0\n"
                          "    missed_step_policy: safe\n"
                          "audit_recorder:\n  ros__parameters:\n    output_dir: /tmp/b\n    coalesce_s: 0.0\n",
                "ok.yaml")
     validate([BASE_CONFIG, ok])
     check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    missed_step_policy: skip\n",
-          "perfusion_sim: missed_step_policy: must be one of ['hold', 'safe'], got 'skip'")
+          "perfusion_sim: missed_step_policy: must be one of ['plan', 'hold', 'safe'], got 'skip'")
+    check(tmp_path, "perfusion_sim:\n  ros__parameters:\n    step_timeout_s: 1.5\n",
+          "safety_filter: stale_timeout_s (2.0) must be below perfusion_sim: step_timeout_s (1.5), so "
+          "the filter's certified fallback reaches the plant before the plant's own deadline")
     check(tmp_path, "audit_recorder:\n  ros__parameters:\n    coalesce_s: 0.5\n",
           "audit_recorder: coalesce_s: must be in [0.0, 0.1], got 0.5")
     check(tmp_path, "safety_filter:\n  ros__parameters:\n    stale_timeout_s: 0.0\n",
