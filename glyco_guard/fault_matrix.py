@@ -55,6 +55,7 @@ class Fault:
     sigterm_run: bool = False
     record: bool = False                               # with the audit recorder
     disk_full: bool = False                            # --out on a small tmpfs, filled at FAULT_AT
+    extra_samples: int = 0                             # a restart needs time: run this much longer
     expect_status: tuple = ("ok", "degraded")
 
 
@@ -69,10 +70,10 @@ FAULTS = {f.name: f for f in [
     Fault("measurement_far_ahead", intruder={"kind": "measurement_ahead", "node": "perfusion_sim"}),
     Fault("foreign_tick", intruder={"kind": "tick"}),
     Fault("foreign_theta", intruder={"kind": "theta", "value": 0.15}),
-    Fault("kill_controller", kill="controller"),
-    Fault("kill_safety_filter", kill="safety_filter"),
-    Fault("kill_margin_adaptor", kill="margin_adaptor"),
-    Fault("kill_audit_recorder", kill="audit_recorder", record=True),
+    Fault("kill_controller", kill="controller", extra_samples=40),
+    Fault("kill_safety_filter", kill="safety_filter", extra_samples=40),
+    Fault("kill_margin_adaptor", kill="margin_adaptor", extra_samples=40),
+    Fault("kill_audit_recorder", kill="audit_recorder", extra_samples=40, record=True),
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
@@ -105,6 +106,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
     """Run one line of the matrix into `out` (fresh folder); returns `measure(...)`."""
     import domain_coordinator
     out.mkdir(parents=True, exist_ok=True)
+    samples += fault.extra_samples
     if fault.disk_full:
         return _run_on_a_small_disk(fault, out, samples, domain, python, timeout)
     params = fault_params(out.parent / f"{out.name}_params.yaml")
@@ -216,6 +218,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
             "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
+            "samples_requested": samples,
             "completed": summary.get("samples") == samples and summary.get("status") != "failed",
             "u_in_bounds": all(0.0 <= float(r["u_applied"]) <= 1.0 for r in rows
                                if math.isfinite(float(r["u_applied"]))),

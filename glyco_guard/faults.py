@@ -37,6 +37,8 @@ from perfusion_sim.sample_index import SampleIndexGuard
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class FaultyController(Node):
@@ -48,7 +50,8 @@ class FaultyController(Node):
         self.silent = range(p("silent_from", -1), p("silent_to", -1))
         self.core = PController(PControllerConfig(), seed=p("seed", 0))
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
-        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        # a deep reader queue, as the filter's: a flood of copies must not displace the real sample
+        self.create_subscription(JointState, "measurement", self._on_measurement, READER)
         self.last = -1
         self.index = SampleIndexGuard()
 

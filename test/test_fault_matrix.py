@@ -39,7 +39,7 @@ def summary_of(run):
 def test_fault_leaves_only_certified_inputs_and_the_loop_back_in_step(matrix, name):
     r, run = matrix(name)
     assert r["status"] in FAULTS[name].expect_status, r
-    assert r["completed"] and r["samples"] == SAMPLES, r
+    assert r["completed"] and r["samples"] == r["samples_requested"] >= SAMPLES, r
     assert r["uncertified_applied"] == 0, r
     assert r["u_in_bounds"], r
     assert r["recovery_samples"] <= 2, r
