@@ -57,6 +57,7 @@ NODE_EXTRAS: dict[str, dict[str, Param]] = {
                                  description="node whose scenario/tick is accepted"),
         "wait_for_tick": Param("bool", False, description="lockstep: also wait for scenario/tick k"),
         "autostart": Param("bool", False, description="start stepping without a ~/start call"),
+        "first_sample": Param("int", 0, 0, 10**9, description="start at this sample (a resumed run)"),
     },
     "controller": {
         "seed": SEED, "use_sim_time": USE_SIM_TIME,

@@ -48,7 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
     parser.add_argument("--seed", type=int, default=None, help="override the seed")
-    parser.add_argument("--out", required=True,
+    parser.add_argument("--resume", default=None, metavar="DIR",
+                        help="resume the stopped run in DIR: same command, the adaptor from its state, "
+                             "the plant from the next sample (into DIR/resume.<n>/)")
+    parser.add_argument("--out", required=False,
                         help="output folder: new or empty (a caller's run.log is allowed)")
     parser.add_argument("--force", action="store_true",
                         help="use a non-empty --out: a previous run's artefacts there are removed, "
@@ -95,7 +98,10 @@ def node_params(cfg: dict, args, out: Path) -> dict:
                               reactor=cfg["perfusion_sim"].get("reactor", {}))
     if "theta" in sc:
         p["safety_filter"]["theta"] = float(sc["theta"])
-    p["margin_adaptor"].update(state_path=str(out / "margin_adaptor_state.json"))
+    p["margin_adaptor"].update(state_path=str(Path(getattr(args, "state_dir", None) or out)
+                                              / "margin_adaptor_state.json"))
+    if getattr(args, "first_sample", 0):
+        p["perfusion_sim"]["first_sample"] = args.first_sample
     p["audit_recorder"].update(output_dir=str(out / "bag"))
     return {"seed": seed, "samples": samples, "adaptor": adaptor,
             # '/**/name': matches the node in any namespace (plain 'name' would not match /perfusion/name)
@@ -154,7 +160,8 @@ def _supervisor_node(ctx, events, adaptor, collect):
                 collect["rejected"].append(f"measurement: {exc}")
                 return
             k = m["sample"]
-            if k in collect["measurement"] or k > max(collect["measurement"], default=-1) + 100:
+            if k in collect["measurement"] or \
+                    (collect["measurement"] and k > max(collect["measurement"]) + 100):
                 return               # latched repeat, or an index the plant cannot have reached
             collect["measurement"][k] = m
             if k > self.next_tick and not self.busy:
@@ -296,6 +303,35 @@ def error(node: str, sample, reason: str) -> dict:
 RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
 
 
+RESUMED_ARGS = ("scenario", "config", "samples", "seed", "mode", "time_scale", "no_record",
+                "controller_cmd", "controller_remap", "respawn_limit", "tick_timeout")
+
+
+def _resume_args(args) -> str | None:
+    """Fill `args` from the stopped run in args.resume; returns an error line or None."""
+    prev_dir = Path(args.resume)
+    try:
+        prev = json.loads((prev_dir / "summary.json").read_text())
+        command = prev["command"]
+    except (OSError, ValueError, KeyError) as exc:
+        return f"--resume {prev_dir}: not a run folder with a summary.json from this version ({exc})"
+    if not (prev_dir / "margin_adaptor_state.json").exists() and prev.get("adaptor", True):
+        return f"--resume {prev_dir}: no margin_adaptor_state.json to resume from"
+    parts = sorted(prev_dir.glob("resume.*/summary.json"))
+    last = json.loads(parts[-1].read_text()) if parts else prev
+    for key in RESUMED_ARGS:
+        setattr(args, key, command[key])
+    args.first_sample = int(last.get("first_sample", 0)) + int(last["samples"])
+    if args.first_sample >= int(command["total_samples"]):
+        return f"--resume {prev_dir}: the run already has all {command['total_samples']} samples"
+    args.state_dir = str(prev_dir)
+    args.out = str(prev_dir / f"resume.{len(parts) + 1}")
+    print(f"glyco-guard run: resuming {prev_dir} ({prev['status']}) from sample {args.first_sample}: "
+          f"the adaptor from its state file, the plant restarted at its initial state with the "
+          f"disturbances of sample {args.first_sample}; results in {args.out}", flush=True)
+    return None
+
+
 def run(args) -> int:
     import rclpy
     from rclpy.context import Context
@@ -303,6 +339,14 @@ def run(args) -> int:
 
     from glyco_guard.closed_loop import Event
 
+    if args.resume:
+        why = _resume_args(args)
+        if why:
+            print(f"glyco-guard run: {why}", file=sys.stderr)
+            return 2
+    elif not args.out:
+        print("glyco-guard run: give --out DIR (or --resume DIR)", file=sys.stderr)
+        return 2
     try:
         cfg = load_config(scenario_file(args.scenario), *args.config)
     except ConfigFileError as exc:
@@ -462,6 +506,11 @@ def run(args) -> int:
     if failed is not None:
         collect["errors"].insert(0, failed)
     summary = _summarise(collect, results, gen, args, wall_s, events)
+    summary["command"] = dict({k: getattr(args, k) for k in RESUMED_ARGS},
+                              total_samples=gen["samples"])
+    summary["first_sample"] = getattr(args, "first_sample", 0)
+    if args.resume:
+        summary["resumed_from"] = str(args.resume)
     summary["ros_domain_id"] = domain
     if drained is not None:
         summary["recorder_drain"] = drained

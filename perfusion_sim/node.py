@@ -98,6 +98,9 @@ class PerfusionSimNode(Node):
             description="node whose scenario/tick is accepted", read_only=True))
         declare(self, "wait_for_tick", False, ParameterDescriptor(
             description="lockstep: also wait for scenario/tick k before stepping", read_only=True))
+        declare(self, "first_sample", 0, int_descriptor(
+            "start at this sample index (a resumed run: the plant restarts at its initial state, "
+            "its disturbances at the draws of this sample)", 0, 10**9, read_only=True))
         declare(self, "autostart", False, ParameterDescriptor(
             description="start stepping without a ~/start call", read_only=True))
 
@@ -117,6 +120,9 @@ class PerfusionSimNode(Node):
             self.sim = build_plant(params, seed=gp("seed"))
         except ValueError as exc:
             raise SystemExit(f"perfusion_sim: invalid configuration: {exc}") from None
+        if gp("first_sample"):
+            self.sim.k = gp("first_sample")
+            self.sim.t_min = gp("first_sample") * SAMPLE_MINUTES
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 

@@ -152,3 +152,19 @@ def test_a_full_disk_is_reported_and_the_plant_stays_on_certified_inputs(matrix)
     assert s["samples"] == SAMPLES, s["samples"]          # the plant does not need the disk
     reasons = " ".join(e["reason"] for e in s["errors"])
     assert "audit_recorder" in {e["node"] for e in s["errors"]} and "incomplete" in reasons, s["errors"]
+
+
+def test_a_run_stopped_by_sigterm_resumes_and_says_so(matrix):
+    r, run = matrix("sigterm_run")
+    first = summary_of(run)
+    res = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "run", "--resume", str(run),
+                          "--quiet"], capture_output=True, text=True, timeout=600,
+                         env=dict(__import__("os").environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert f"resuming {run}" in res.stdout and f"from sample {first['samples']}" in res.stdout
+    part = json.loads((run / "resume.1" / "summary.json").read_text())
+    assert part["resumed_from"] == str(run) and part["first_sample"] == first["samples"]
+    assert part["first_sample"] + part["samples"] == first["command"]["total_samples"]
+    assert part["status"] in ("ok", "degraded"), part["errors"]
+    log = (run / "resume.1" / "logs" / "margin_adaptor.log").read_text()
+    assert "resumed from" in log, log[-1500:]
