@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_lazy(top, "run", "glyco_guard.run_graph",
               "run a scenario over ROS 2: every node its own process, lockstep or real time")
+    _add_lazy(top, "serve", "glyco_guard.serve",
+              "start some of a run's nodes on this host (multi-host: the run waits for them)")
 
     bag = top.add_parser("bag", help="audit bag tools", description="Audit bag tools.")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from glyco_guard import run_audit, run_output
+from glyco_guard import multihost, run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -70,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tick-timeout", type=float, default=1.0,
                         help="lockstep: seconds to wait for the adaptor's status before ticking anyway")
     parser.add_argument("--quiet", action="store_true")
+    multihost.add_arguments(parser)
 
 
 # ---------------------------------------------------------------------------------------- params
@@ -307,8 +308,10 @@ def run(args) -> int:
         return 2
     try:
         requested, domain_source = run_output.requested_domain(args.domain)
+        local_nodes = multihost.parse_nodes(args.nodes)
+        disc = multihost.parse_discovery(args.discovery)
         out = run_output.prepare_out(args.out, force=args.force)
-    except (run_output.OutputDirError, run_output.DomainError) as exc:
+    except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
     gen = node_params(cfg, args, out)
@@ -324,6 +327,7 @@ def run(args) -> int:
     stop_windows = cfg["scenario"].get("stop_after_windows")
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
+    remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
     collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
                "events": [], "errors": [], "ticks": 0, "ticks_without_adaptor": 0, "foreign": {},
                "rejected": [], "restarts": {}, "bags": []}
@@ -332,7 +336,8 @@ def run(args) -> int:
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     with run_output.ros_domain(requested) as domain:
         print(f"glyco-guard run: ROS_DOMAIN_ID={domain} (from {domain_source})", flush=True)
-        env = ros_env(domain, log_dir=out / "logs" / "ros")
+        env = multihost.discovery_env(ros_env(domain, log_dir=out / "logs" / "ros"), disc)
+        multihost.apply_to_process(disc)
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
         ctx = Context()
@@ -367,7 +372,8 @@ def run(args) -> int:
 
         try:
             for name in names:
-                start(name)
+                if name not in remote:
+                    start(name)
             rec = int("audit_recorder" in names)
             sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")]) \
                 if args.mode == "lockstep" else 0
@@ -382,7 +388,10 @@ def run(args) -> int:
             if adaptor:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
+            multihost.wait_for_remote(node, executor, children, remote, NAMESPACE, args.wait_remote,
+                                      disc, domain)
             start_client = _wait_ready(node, executor, children, expect,
+                                       timeout=max(90.0, args.wait_remote) if remote else 90.0,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1})
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
@@ -459,6 +468,7 @@ def run(args) -> int:
         collect["errors"].insert(0, failed)
     summary = _summarise(collect, results, gen, args, wall_s, events)
     summary["ros_domain_id"] = domain
+    summary.update(multihost.summary_part(collect, names, remote, disc, out))
     if drained is not None:
         summary["recorder_drain"] = drained
         if drained["error"]:
@@ -506,6 +516,7 @@ def _warnings(summary: dict) -> list[str]:
         out.append(f"theta set refused by {node}: {who}")
     for node, n in summary.get("restarts", {}).items():
         out.append(f"{node} restarted {n} time(s)")
+    out += multihost.outage_warnings(summary)
     return out
 
 
@@ -534,7 +545,8 @@ def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, fa
                   f"lost before recording ({lost['by_topic']})", file=sys.stderr)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
-    if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"]:
+    if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"] \
+            and (out / "margin_adaptor_state.json").exists():     # not if the adaptor ran elsewhere
         # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
         summary.update({k: v for k, v in _case_study_report(out, cfg, gen, collect, wall_s).items()
                         if k not in summary})

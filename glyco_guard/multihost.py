@@ -1,0 +1,215 @@
+"""The graph over more than one host: `--nodes`, `--discovery`, `--wait-remote`, outages, link delays.
+
+Why a module of its own: `glyco-guard run` and `glyco-guard serve` share it, and run_graph.py only
+calls it at a few places (arguments, environment, the remote wait, the summary).
+
+- `--nodes`: the nodes this host starts (default: all, i.e. one host as before). The supervisor's
+  readiness check counts subscribers and publishers over the whole DDS graph, so nodes on another
+  host count as soon as discovery has matched them; `wait_for_remote` first waits for the remote
+  nodes by name so that a missing host is reported as such (`--wait-remote S`).
+- `--discovery`: `localhost` (nothing leaves loopback), `subnet` (SPDP multicast on every interface,
+  ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET), `peers:HOST[,HOST...]` (unicast to the named hosts,
+  ROS_STATIC_PEERS, and `config/fastdds_unicast.xml`, which turns multicast off, for networks
+  without it). Both ends of a link must use the same mode and ROS_DOMAIN_ID.
+- `outages(collect)`: spans of samples the plant stepped without the filter's answer, or the filter's
+  statuses never reached the supervisor, with the wall seconds between the last answered sample
+  before and the first after (summary.json `outages`).
+- `link_delays(bag)`: per topic, the recorder's receive time minus the sender's source timestamp
+  (DDS, the sender's wall clock): one-way latency plus the clock offset between the two hosts
+  (summary.json `link_delay_ms`); on one host, latency only.
+"""
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import socket
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ALL_NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
+UNICAST_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds_unicast.xml"
+
+
+class MultiHostError(ValueError):
+    """A --nodes/--discovery value that cannot work; the message is one line."""
+
+
+@dataclass(frozen=True)
+class Discovery:
+    mode: str                       # localhost | subnet | peers
+    peers: tuple[str, ...] = ()
+
+    def __str__(self) -> str:
+        return self.mode if self.mode != "peers" else "peers:" + ",".join(self.peers)
+
+
+def parse_discovery(value: str) -> Discovery:
+    v = value.strip()
+    if v in ("localhost", "subnet"):
+        return Discovery(v)
+    if v.startswith("peers:"):
+        peers = tuple(p.strip() for p in v[len("peers:"):].split(",") if p.strip())
+        if not peers:
+            raise MultiHostError("--discovery peers: needs at least one host, e.g. peers:10.0.0.2")
+        for p in peers:
+            try:
+                ipaddress.ip_address(p)
+            except ValueError:
+                try:
+                    socket.getaddrinfo(p, None, socket.AF_INET)
+                except OSError:
+                    raise MultiHostError(f"--discovery peers: cannot resolve host {p!r}") from None
+        return Discovery("peers", peers)
+    raise MultiHostError(f"--discovery {value!r}: use localhost, subnet or peers:HOST[,HOST...]")
+
+
+def parse_nodes(value: str | None, allowed=ALL_NODES) -> tuple[str, ...]:
+    if value is None:
+        return tuple(allowed)
+    names = tuple(n.strip() for n in value.split(",") if n.strip())
+    unknown = [n for n in names if n not in allowed]
+    if unknown or not names:
+        raise MultiHostError(f"--nodes {value!r}: unknown node(s) {', '.join(unknown) or '(none)'}; "
+                             f"choose from {','.join(allowed)}")
+    return tuple(n for n in allowed if n in names)
+
+
+def add_arguments(parser: argparse.ArgumentParser, *, serve: bool = False) -> None:
+    parser.add_argument("--nodes", default=None, metavar="N[,N...]",
+                        help="nodes to start on this host (default: all); the others are expected "
+                             "over the network" if not serve else "nodes to start on this host")
+    parser.add_argument("--discovery", default="localhost", metavar="MODE",
+                        help="localhost (default) | subnet (multicast discovery on the LAN) | "
+                             "peers:HOST[,HOST...] (unicast only, no multicast needed)")
+    if not serve:
+        parser.add_argument("--wait-remote", type=float, default=90.0, metavar="S",
+                            help="seconds to wait for the nodes of other hosts (default 90)")
+
+
+def discovery_env(env: dict, disc: Discovery) -> dict:
+    """The ROS/Fast DDS environment for `disc` (on top of process_supervision.ros_env's)."""
+    env = dict(env)
+    for key in ("ROS_STATIC_PEERS", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        env.pop(key, None)
+    if disc.mode == "localhost":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    elif disc.mode == "subnet":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    else:
+        # SUBNET: LOCALHOST would restrict the transports to loopback; the profile turns multicast off,
+        # and 127.0.0.1 among the peers lets the nodes of this host find each other without it
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+        env["ROS_STATIC_PEERS"] = ";".join(("127.0.0.1",) + disc.peers)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(UNICAST_PROFILE)
+    return env
+
+
+def apply_to_process(disc: Discovery) -> None:
+    """The supervisor's own rclpy context reads the environment at rclpy.init: set it here too."""
+    import os
+    new = discovery_env(dict(os.environ), disc)
+    for key in ("ROS_STATIC_PEERS", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        if key not in new:
+            os.environ.pop(key, None)
+    os.environ.update(new)
+
+
+def remote_nodes(local: tuple[str, ...], wanted: list[str]) -> list[str]:
+    return [n for n in wanted if n not in local]
+
+
+def wait_for_remote(node, executor, children, remote: list[str], namespace: str, timeout: float,
+                    disc: Discovery, domain: int) -> None:
+    """Block until every node of `remote` is in the graph (by name in `namespace`); else one line
+    naming what is missing and how to start it."""
+    if not remote:
+        return
+    deadline = time.monotonic() + timeout
+    missing = list(remote)
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+        for name, child in children.items():
+            if child.poll() is not None:
+                raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
+                                   f"(log: {child.log_path})")
+        present = {n for n, ns in node.get_node_names_and_namespaces() if ns == namespace}
+        missing = [n for n in remote if n not in present]
+        if not missing:
+            return
+    raise RuntimeError(
+        f"remote node(s) not found after {timeout:g} s: {', '.join(missing)} (on domain {domain}, "
+        f"discovery {disc}); start them on the other host with `glyco-guard serve --nodes "
+        f"{','.join(missing)} --domain {domain} --discovery ...` and check the link and firewall "
+        f"(UDP {7400 + 250 * domain}-{7400 + 250 * domain + 11 + 2 * 20})")
+
+
+def outages(collect: dict) -> list[dict]:
+    """Spans of samples without the remote filter's answer (plant fallback) or without its status
+    at the supervisor, merged; seconds from the last answered sample before to the first after."""
+    from perfusion_sim.measurement_msg import INPUT_SOURCES
+    m, f, walls = collect["measurement"], collect["filter"], collect["filter_wall"]
+    bad = []
+    for k in sorted(m):
+        if k + 1 not in m:
+            continue
+        src = int(m[k + 1]["input_source"])
+        certified = 0 <= src < len(INPUT_SOURCES) and INPUT_SOURCES[src] == "certified"
+        if not certified or k not in f:
+            bad.append(k)
+    spans, out = [], []
+    for k in bad:
+        if spans and k == spans[-1][1] + 1:
+            spans[-1][1] = k
+        else:
+            spans.append([k, k])
+    for start, end in spans:
+        before = max((j for j in walls if j < start), default=None)
+        after = min((j for j in walls if j > end), default=None)
+        seconds = round(walls[after] - walls[before], 2) if before is not None and after is not None \
+            else None
+        out.append({"start_sample": start, "end_sample": end, "samples": end - start + 1,
+                    "filter_statuses_missing": sum(1 for j in range(start, end + 1) if j not in f),
+                    "plant_fallbacks": sum(1 for j in range(start, end + 1)
+                                           if j + 1 in m and int(m[j + 1]["input_source"]) != 0),
+                    "seconds": seconds})
+    return out
+
+
+def link_delays(bag: Path, topics=("measurement", "u_applied", "u_desired", "safety_filter/status",
+                                   "margin_adaptor/status")) -> dict:
+    """Per topic: receive (recorder) − source timestamp (sender), ms: median, p95, max, count."""
+    from audit_recorder.hashchain import observe
+    by_topic: dict[str, list[float]] = {}
+    try:
+        for o in observe(bag):
+            name = o.topic.rsplit("/perfusion/", 1)[-1]
+            if name in topics and o.publish_time:
+                by_topic.setdefault(name, []).append((o.log_time - o.publish_time) / 1e6)
+    except (OSError, ValueError) as exc:
+        return {"error": str(exc)}
+    out = {}
+    for name, v in sorted(by_topic.items()):
+        v.sort()
+        out[name] = {"median": round(statistics.median(v), 3), "p95": round(v[int(0.95 * (len(v) - 1))], 3),
+                     "max": round(v[-1], 3), "min": round(v[0], 3), "count": len(v)}
+    return out
+
+
+def summary_part(collect: dict, names: list[str], remote: list[str], disc: Discovery, out: Path) -> dict:
+    """summary.json keys of a (possibly) multi-host run: which nodes ran where, the outages, and
+    the recorder's view of each topic's delay (only if the recorder ran on this host)."""
+    part = {"hosts": {"local_nodes": [n for n in names if n not in remote], "remote_nodes": list(remote),
+                      "discovery": str(disc), "hostname": socket.gethostname()},
+            "outages": outages(collect)}
+    if "audit_recorder" in names and "audit_recorder" not in remote and (out / "bag").is_dir():
+        part["link_delay_ms"] = link_delays(out / "bag")
+    return part
+
+
+def outage_warnings(summary: dict) -> list[str]:
+    return [f"outage: samples {o['start_sample']}-{o['end_sample']} ({o['samples']} sample(s), "
+            f"{o['seconds']} s) without the filter's answer: {o['plant_fallbacks']} plant fallback(s), "
+            f"{o['filter_statuses_missing']} filter status(es) missing"
+            for o in summary.get("outages", [])]

@@ -1,0 +1,130 @@
+"""Two "hosts" on one machine: two network namespaces joined by a veth pair (test and bench only).
+
+Why: a multi-host run must be tested with real DDS over a real link that can be cut, and CI has one
+machine. Each namespace has its own interfaces, routes and UDP ports, so Fast DDS in one cannot reach
+the other except over the veth (10.x addresses, private to the pair). Shared memory is the catch:
+/dev/shm is shared between network namespaces, and Fast DDS would carry data over it between
+participants it believes are on one host, bypassing the link. `host_argv()` therefore gives every
+"host" its own mount namespace with a private /dev/shm (`unshare -m` + tmpfs), as on two machines.
+
+    with veth_pair("gg123") as lab:
+        Child(lab.a.argv([...]), ...)          # runs inside namespace a, own /dev/shm
+        lab.link_down(); lab.link_up()
+
+Root only (`ip netns`); `require_root()` says so in one line. Everything created is deleted in a
+`finally`, also when the body raises; names carry the creator's pid so concurrent users never clash.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Iterator, Sequence
+
+MULTICAST = "224.0.0.0/4"
+
+
+class NetlabError(RuntimeError):
+    """The namespaces cannot be set up (not root, no `ip`, a name taken)."""
+
+
+def require_root() -> None:
+    if os.geteuid() != 0:
+        raise NetlabError("multi-host lab needs root (ip netns, veth): run as root, e.g. in CI")
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    """`ip ARGS` (argv, no shell); raises NetlabError with ip's own message."""
+    r = subprocess.run(["ip", *args], capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise NetlabError(f"ip {' '.join(args)}: {r.stderr.strip()}")
+    return r
+
+
+@dataclass(frozen=True)
+class Host:
+    netns: str
+    dev: str
+    addr: str          # this end's address (no prefix)
+    multicast: bool    # False: the network between the hosts drops multicast
+
+    def argv(self, argv: Sequence[str]) -> list[str]:
+        """Run `argv` in this namespace with a private /dev/shm (the pid is the final program's:
+        `ip netns exec` and `unshare` exec, and the shell execs)."""
+        inner = "mount -t tmpfs -o size=256m gg_shm /dev/shm && exec \"$@\""
+        return ["ip", "netns", "exec", self.netns, "unshare", "--mount", "--propagation", "private",
+                "sh", "-c", inner, "sh", *argv]
+
+    def routes(self) -> None:
+        """The multicast route (the namespace has no default route)."""
+        ip("-n", self.netns, "route", "replace", MULTICAST, "dev", self.dev)
+
+@dataclass(frozen=True)
+class Lab:
+    a: Host
+    b: Host
+
+    def link_down(self) -> None:
+        """Cut the link (carrier down on both ends, as a pulled cable)."""
+        ip("-n", self.a.netns, "link", "set", self.a.dev, "down")
+
+    def link_up(self) -> None:
+        """Restore the link; the kernel dropped the routes through it on `down`, so re-add them."""
+        ip("-n", self.a.netns, "link", "set", self.a.dev, "up")
+        self.a.routes()
+        self.b.routes()
+
+
+def _subnet(tag: int) -> str:
+    return f"10.{200 + (tag >> 16) % 50}.{(tag >> 8) & 255}.{tag & 252}"
+
+
+@contextmanager
+def veth_pair(prefix: str | None = None, multicast: bool = True) -> Iterator[Lab]:
+    """Namespaces `<prefix>a`/`<prefix>b` with `<prefix>va`/`<prefix>vb` and a /30 of 10.x: a veth
+    pair, or with `multicast=False` each end's peer in a switch namespace `<prefix>s` whose bridge
+    forwards no multicast (`mcast_flood off` on its ports, snooping off; ARP and unicast pass):
+    a network that does not carry multicast. (A missing multicast route or the interface's
+    MULTICAST flag off do not stop Fast DDS's SPDP multicast, measured; tc/iptables modules are
+    not on every CI kernel.)"""
+    require_root()
+    tag = os.getpid()
+    prefix = prefix or f"gg{tag}"
+    if len(prefix) > 12:
+        raise NetlabError(f"prefix {prefix!r}: at most 12 characters (interface names)")
+    base = _subnet(tag).rsplit(".", 1)
+    last = int(base[1])
+    a = Host(prefix + "a", prefix + "va", f"{base[0]}.{last + 1}", multicast)
+    b = Host(prefix + "b", prefix + "vb", f"{base[0]}.{last + 2}", multicast)
+    switch = prefix + "s"
+    created = []
+    try:
+        for ns in (a.netns, b.netns) + (() if multicast else (switch,)):
+            ip("netns", "add", ns)
+            created.append(ns)
+        if multicast:
+            ip("link", "add", a.dev, "type", "veth", "peer", "name", b.dev)
+        else:
+            br = prefix + "br"
+            ip("-n", switch, "link", "add", br, "type", "bridge", "mcast_snooping", "0")
+            for h, port in ((a, prefix + "pa"), (b, prefix + "pb")):
+                ip("link", "add", h.dev, "type", "veth", "peer", "name", port)
+                ip("link", "set", port, "netns", switch)
+                ip("-n", switch, "link", "set", port, "master", br)
+                ip("-n", switch, "link", "set", port, "type", "bridge_slave", "mcast_flood", "off")
+                ip("-n", switch, "link", "set", port, "up")
+            ip("-n", switch, "link", "set", br, "up")
+        for h in (a, b):
+            ip("link", "set", h.dev, "netns", h.netns)
+            ip("-n", h.netns, "addr", "add", f"{h.addr}/30", "dev", h.dev)
+            ip("-n", h.netns, "link", "set", "lo", "up")
+            ip("-n", h.netns, "link", "set", h.dev, "up")
+            h.routes()
+        yield Lab(a, b)
+    finally:
+        for ns in created:          # deleting a namespace deletes the veth ends (and pairs) in it
+            ip("netns", "del", ns, check=False)
+        for dev in (a.dev, b.dev):  # only if one never moved into a namespace
+            if ip("link", "show", dev, check=False).returncode == 0:
+                ip("link", "del", dev, check=False)

@@ -1,0 +1,154 @@
+"""`glyco-guard serve --nodes safety_filter,margin_adaptor --scenario S --domain D --discovery ...`:
+the nodes of one run that live on this host, kept alive as `glyco-guard run` keeps its own.
+
+Why a command of its own: on a second host there is no supervisor (the plant's host runs it and
+waits for these nodes over the network), but the nodes still need the run's merged parameters (the
+same params.yaml `run` writes, from the same scenario, --config files, mode, seed and samples; the
+host-local paths, such as the adaptor's state file and the recorder's bag, under this host's --out),
+restarts within the same limits, and a clean stop. SIGTERM/SIGINT (systemd, Ctrl-C) stop the nodes
+(SIGINT, wait, SIGTERM, wait, SIGKILL) and write DIR/summary.json; exit code 0 then, 1 if a node
+died more often than --respawn-limit allows. One serve per run: a filter that has seen sample k
+ignores a new run's sample 0 (indices only go up), so start it with the run and stop it after.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import yaml
+
+from glyco_guard import multihost, run_output
+from glyco_guard.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.process_supervision import Child, ros_env
+
+SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="smoke", help="the run's scenario (config/<name>.yaml)")
+    parser.add_argument("--config", action="append", default=[], help="the run's extra parameter file(s)")
+    parser.add_argument("--samples", type=int, default=None, help="as given to the run")
+    parser.add_argument("--seed", type=int, default=None, help="as given to the run")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--time-scale", type=float, default=1.0, help="as given to the run")
+    parser.add_argument("--domain", type=int, default=None, metavar="D",
+                        help="the run's ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID; required either way)")
+    parser.add_argument("--out", default=None,
+                        help="folder for params.yaml, logs, state, summary.json (default "
+                             "runs/serve-<UTC time>); new or empty")
+    parser.add_argument("--force", action="store_true", help="reuse a non-empty --out (see run)")
+    parser.add_argument("--respawn-limit", type=int, default=3,
+                        help="restarts allowed per node before serve fails; 0 = none")
+    parser.add_argument("--quiet", action="store_true")
+    multihost.add_arguments(parser, serve=True)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _raise_stop(signum, _frame):
+    raise _Stop(signal.Signals(signum).name)
+
+
+def run(args) -> int:
+    from glyco_guard.run_graph import MODULES, NAMESPACE, node_params
+    try:
+        cfg = load_config(scenario_file(args.scenario), *args.config)
+        nodes = multihost.parse_nodes(args.nodes, SERVABLE) if args.nodes else None
+        if nodes is None:
+            raise multihost.MultiHostError(f"--nodes is required, e.g. --nodes safety_filter,"
+                                           f"margin_adaptor (choose from {','.join(SERVABLE)})")
+        disc = multihost.parse_discovery(args.discovery)
+        domain, source = run_output.requested_domain(args.domain)
+        if domain is None:
+            raise run_output.DomainError("--domain D is required: the run's ROS_DOMAIN_ID "
+                                         "(printed by `glyco-guard run`)")
+        out = run_output.prepare_out(args.out or f"runs/serve-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}",
+                                     force=args.force)
+    except (ConfigFileError, multihost.MultiHostError, run_output.OutputDirError,
+            run_output.DomainError) as exc:
+        print(f"glyco-guard serve: {exc}", file=sys.stderr)
+        return 2
+    gen = node_params(cfg, SimpleNamespace(seed=args.seed, samples=args.samples, mode=args.mode,
+                                           time_scale=args.time_scale), out)
+    if "margin_adaptor" in nodes and not gen["adaptor"]:
+        print(f"glyco-guard serve: scenario {args.scenario} runs without the adaptor; drop "
+              "margin_adaptor from --nodes", file=sys.stderr)
+        return 2
+    params_path = out / "params.yaml"
+    params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
+    env = multihost.discovery_env(ros_env(domain, log_dir=out / "logs" / "ros"), disc)
+    env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    ros_args = ["--ros-args", "--params-file", str(params_path), "-r", f"__ns:={NAMESPACE}"]
+    children: dict[str, Child] = {}
+    restarts: dict[str, int] = {}
+    errors: list[dict] = []
+    ended: dict[str, dict] = {}
+
+    def start(name: str, n: int = 0) -> None:
+        argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
+        if name == "audit_recorder":
+            argv += ["-p", f"output_dir:={out / ('bag' if n == 0 else f'bag.{n}')}"]
+        log = out / "logs" / (f"{name}.log" if n == 0 else f"{name}.{n}.log")
+        children[name] = Child(argv, env=env, log_path=log, defer_sigint=True)
+        (out / "pids.json").write_text(json.dumps({k: c.pid for k, c in children.items()}) + "\n")
+
+    print(f"glyco-guard serve: {','.join(nodes)} on ROS_DOMAIN_ID={domain} (from {source}), "
+          f"discovery {disc}, {args.mode}; logs in {out / 'logs'}", flush=True)
+    t0, exit_code, stopped_by = time.monotonic(), 0, None
+    previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        for name in nodes:
+            start(name)
+        while True:
+            time.sleep(0.2)
+            for name, child in list(children.items()):
+                code = child.poll()
+                if code is None:
+                    continue
+                res = child.stop()
+                n = restarts.get(name, 0)
+                ended[f"{name}#{n}"] = {"exit_code": res.returncode, "stopped_by": res.signal}
+                if n >= args.respawn_limit:
+                    del children[name]
+                    raise RuntimeError(f"node {name} died with exit code {code} after {n} restart(s) "
+                                       f"(log: {child.log_path})")
+                restarts[name] = n + 1
+                errors.append({"node": name, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                               "reason": f"died with exit code {code}; restart {n + 1} of "
+                                         f"{args.respawn_limit}"})
+                print(f"glyco-guard serve: node {name} died (exit code {code}); restarting it "
+                      f"({n + 1}/{args.respawn_limit})", file=sys.stderr, flush=True)
+                start(name, n + 1)
+    except _Stop as exc:
+        stopped_by = str(exc)
+    except RuntimeError as exc:
+        errors.insert(0, {"node": "glyco_guard", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                          "reason": str(exc)})
+        print(f"glyco-guard serve: {exc}", file=sys.stderr, flush=True)
+        exit_code = 1
+    finally:
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)      # a second signal must not cut the stop short
+        for name, child in children.items():
+            res = child.stop(timeout=10.0)
+            ended[f"{name}#{restarts.get(name, 0)}"] = {
+                "exit_code": res.returncode, "stopped_by": res.signal,
+                "peak_rss_mb": None if res.peak_rss_kib is None else round(res.peak_rss_kib / 1024, 1)}
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    summary = {"command": "serve", "nodes": list(nodes), "scenario": args.scenario, "mode": args.mode,
+               "seed": gen["seed"], "samples": gen["samples"], "ros_domain_id": domain,
+               "discovery": str(disc), "stopped_by": stopped_by, "restarts": restarts,
+               "errors": errors, "processes": ended, "wall_s": round(time.monotonic() - t0, 2),
+               "status": "failed" if exit_code else ("degraded" if errors else "ok")}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"glyco-guard serve: {summary['status'].upper()}: stopped by {stopped_by or 'a failure'} "
+          f"after {summary['wall_s']} s, restarts {restarts or 0}; wrote {out}", flush=True)
+    return exit_code
