@@ -16,11 +16,18 @@ Root only (`ip netns`); `require_root()` says so in one line. Everything created
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
+import sys
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator, Sequence
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+from glyco_guard.process_supervision import Child
+
+REPO = Path(__file__).resolve().parents[1]
 
 MULTICAST = "224.0.0.0/4"
 
@@ -128,3 +135,52 @@ def veth_pair(prefix: str | None = None, multicast: bool = True) -> Iterator[Lab
         for dev in (a.dev, b.dev):  # only if one never moved into a namespace
             if ip("link", "show", dev, check=False).returncode == 0:
                 ip("link", "del", dev, check=False)
+
+
+def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
+                 discovery: str = "subnet", host_a_nodes: str = "perfusion_sim,controller,audit_recorder",
+                 host_b_nodes: str = "safety_filter,margin_adaptor", run_extra: Sequence[str] = (),
+                 during: Callable[[Child], None] | None = None, timeout: float = 600.0,
+                 python: str = sys.executable) -> dict:
+    """`glyco-guard serve` in namespace b, `glyco-guard run` (the supervisor) in namespace a, with
+    the same scenario arguments `common`; `discovery`: subnet, or peers (each names the other's
+    address). `during(run)` runs while the run does (e.g. cuts the link). Both are always stopped
+    (SIGINT, SIGTERM, SIGKILL). Returns exit codes, both summaries and the log paths."""
+    disc_a = discovery if discovery != "peers" else f"peers:{lab.b.addr}"
+    disc_b = discovery if discovery != "peers" else f"peers:{lab.a.addr}"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    env.pop("ROS_DOMAIN_ID", None)
+    out.mkdir(parents=True, exist_ok=True)
+    cli = [python, "-m", "glyco_guard.cli"]
+    serve = Child(lab.b.argv(cli + ["serve", "--nodes", host_b_nodes, "--domain", str(domain),
+                                    "--discovery", disc_b, "--out", str(out / "host_b"), *common]),
+                  env=env, log_path=out / "serve.log", cwd=REPO)
+    run = Child(lab.a.argv(cli + ["run", "--nodes", host_a_nodes, "--domain", str(domain),
+                                  "--discovery", disc_a, "--out", str(out / "host_a"), *common,
+                                  *run_extra]),
+                env=env, log_path=out / "run.log", cwd=REPO)
+    code = None
+    try:
+        if during is not None:
+            during(run)
+        try:
+            code = run.wait(timeout)
+        except subprocess.TimeoutExpired:
+            code = None
+    finally:
+        run_res = run.stop(timeout=20)
+        serve_res = serve.stop(timeout=20)
+
+    def load(p: Path) -> dict:
+        return json.loads(p.read_text()) if p.exists() else {}
+    return {"run_code": code if code is not None else run_res.returncode, "timed_out": code is None,
+            "serve_code": serve_res.returncode, "run": load(out / "host_a" / "summary.json"),
+            "serve": load(out / "host_b" / "summary.json"), "run_log": out / "run.log",
+            "serve_log": out / "serve.log", "serve_pids": load(out / "host_b" / "pids.json"),
+            "run_pids": load(out / "host_a" / "pids.json")}
+
+
+def netns_of(pid: int) -> str:
+    """The named network namespace a process is in ('' if none of the named ones)."""
+    r = ip("netns", "identify", str(pid), check=False)
+    return r.stdout.strip()

@@ -1,0 +1,145 @@
+"""Two hosts, real DDS over a real link: the plant, controller, recorder and supervisor in one
+network namespace (`glyco-guard run --nodes ...`), the filter and adaptor in another (`glyco-guard
+serve`), joined by veth (glyco_guard/netlab.py: private 10.x addresses, a private /dev/shm per host so
+no data can bypass the link, everything deleted in a finally).
+
+Needs root (ip netns). Not root: the tests FAIL with that reason (they are part of CI, which runs as
+root); set GLYCO_GUARD_NO_NETNS=1 to skip them knowingly.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from glyco_guard import netlab
+from ros_fixtures import HELPERS, domain
+
+SAMPLES = 120
+COMMON = ["--scenario", "smoke", "--samples", str(SAMPLES), "--config", str(HELPERS / "repeatable.yaml"),
+          "--quiet"]
+
+
+@pytest.fixture(autouse=True)
+def _root():
+    if os.environ.get("GLYCO_GUARD_NO_NETNS"):
+        pytest.skip("GLYCO_GUARD_NO_NETNS set: multi-host tests skipped on purpose")
+    if os.geteuid() != 0:
+        pytest.fail("test_multihost needs root (ip netns, veth); run as root as CI does, or set "
+                    "GLYCO_GUARD_NO_NETNS=1 to skip it knowingly", pytrace=False)
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def _bag_measurements(bag: Path) -> int:
+    from audit_recorder.hashchain import observe
+    try:
+        return sum(1 for o in observe(bag) if o.topic == "/perfusion/measurement")
+    except (OSError, ValueError):
+        return 0
+
+
+def _where(tmp_path: Path, run, timeout: float = 120.0) -> dict:
+    """While the run runs: the network namespace of each node process (from both pids.json)."""
+    import json
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and run.poll() is None:
+        try:
+            pids = {**json.loads((tmp_path / "host_b" / "pids.json").read_text()),
+                    **json.loads((tmp_path / "host_a" / "pids.json").read_text())}
+        except (OSError, ValueError):
+            pids = {}
+        if {"safety_filter", "margin_adaptor", "perfusion_sim"} <= set(pids):
+            return {n: netlab.netns_of(p) for n, p in pids.items()}
+        time.sleep(0.2)
+    return {}
+
+
+def _assert_crossed_the_link(where: dict, s: dict, lab: netlab.Lab) -> None:
+    """The filter and adaptor really ran in the other namespace, the plant in this one."""
+    assert where.get("safety_filter") == where.get("margin_adaptor") == lab.b.netns, where
+    assert where.get("perfusion_sim") == where.get("controller") == lab.a.netns, where
+    assert s["hosts"]["remote_nodes"] == ["safety_filter", "margin_adaptor"]
+
+
+def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
+    """Multicast discovery (subnet) across the veth: bit-for-bit the in-process loop."""
+    where = {}
+    with domain() as did, netlab.veth_pair() as lab:
+        res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="subnet",
+                                  during=lambda run: where.update(_where(tmp_path, run)),
+                                  run_extra=["--compare-inprocess", "--wait-remote", "120"], timeout=400)
+        log = res["run_log"].read_text(errors="replace")[-3000:]
+        assert res["run_code"] == 0, log
+        s = res["run"]
+        _assert_crossed_the_link(where, s, lab)
+        assert s["status"] == "ok", (s["errors"], s["warnings"])
+        assert s["samples"] == SAMPLES and s["equivalence_samples"] == SAMPLES
+        assert s["equivalence_max_abs_diff"] <= 1e-9, s["equivalence_by_signal"]
+        assert s["outages"] == [] and s["missed_steps"] == 0
+        # the bag holds every per-sample message the graph published, none lost before recording
+        assert s["recorder_drain"]["ok"] and not s["recorder_drain"]["missing"], s["recorder_drain"]
+        assert all(n == SAMPLES + 1 for n in s["recorder_drain"]["recorded"].values()), s["recorder_drain"]
+        assert s["recorder_lost_before_recording"]["total"] == 0
+        assert s["link_delay_ms"]["u_applied"]["count"] == SAMPLES + 1
+    assert res["serve_code"] == 0 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
+    assert res["serve"]["stopped_by"] == "SIGINT"
+
+
+OUTAGE_S = 30.0
+CUT_AT = 30          # measurements in the bag when the link is cut
+
+
+def test_link_down_30s_fallback_then_back_in_step(tmp_path):
+    """Unicast-only discovery (peers) over a switch that drops multicast; the link is cut for 30 s."""
+    cut, where = {}, {}
+
+    def during(run):
+        where.update(_where(tmp_path, run))
+        bag = tmp_path / "host_a" / "bag"
+        deadline = time.monotonic() + 240
+        while _bag_measurements(bag) < CUT_AT and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert run.poll() is None, "the run ended before the link was cut"
+        cut["at_bag"] = _bag_measurements(bag)
+        lab.link_down()
+        t0 = time.monotonic()
+        time.sleep(OUTAGE_S)
+        lab.link_up()
+        cut["down_s"] = time.monotonic() - t0
+
+    with domain() as did, netlab.veth_pair(multicast=False) as lab:
+        res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="peers", during=during,
+                                  run_extra=["--wait-remote", "120"], timeout=400)
+        log = res["run_log"].read_text(errors="replace")[-3000:]
+        assert res["run_code"] == 0, log
+        s = res["run"]
+        _assert_crossed_the_link(where, s, lab)
+    assert s["samples"] == SAMPLES, log                       # the run completed
+    assert s["status"] == "degraded" and s["uncertified_applied"] == 0
+    assert len(s["outages"]) == 1, s["outages"]
+    o = s["outages"][0]
+    assert o["start_sample"] >= cut["at_bag"] - 2, (o, cut)
+    assert OUTAGE_S - 2 <= o["seconds"] <= OUTAGE_S + 30, (o, cut)
+    assert o["plant_fallbacks"] >= 3 and o["filter_statuses_missing"] >= 3, o
+    assert any(w.startswith("outage: samples") for w in s["warnings"])
+    rows = _rows(tmp_path / "host_a" / "trajectory.csv")
+    span = [r for r in rows if o["start_sample"] <= int(r["k"]) <= o["end_sample"]]
+    assert {r["input_source"] for r in span} <= {"plan", "safe", "certified"}
+    assert any(r["input_source"] in ("plan", "safe") for r in span)
+    after = [r for r in rows if int(r["k"]) > o["end_sample"]]
+    assert len(after) >= 20 and all(r["input_source"] == "certified" and r["fallback"] == "none"
+                                    for r in after), after[:3]
+    # the recording host lost nothing it received: every per-sample message that reached this host
+    # is in the bag (the supervisor's own counts), and it holds every measurement the plant published
+    d = s["recorder_drain"]
+    assert d["ok"] and not d["missing"], d
+    assert d["recorded"]["/perfusion/measurement"] == SAMPLES + 1
+    assert s["recorder_lost_before_recording"]["by_topic"] is not None
+    assert res["serve_code"] == 0
