@@ -55,7 +55,7 @@ def _where(tmp_path: Path, run, timeout: float = 120.0) -> dict:
                     **json.loads((tmp_path / "host_a" / "pids.json").read_text())}
         except (OSError, ValueError):
             pids = {}
-        if {"safety_filter", "margin_adaptor", "perfusion_sim"} <= set(pids):
+        if {"safety_filter", "margin_adaptor", "perfusion_sim", "controller", "audit_recorder"} <= set(pids):
             return {n: netlab.netns_of(p) for n, p in pids.items()}
         time.sleep(0.2)
     return {}
