@@ -204,8 +204,23 @@ def summary_part(collect: dict, names: list[str], remote: list[str], disc: Disco
                       "discovery": str(disc), "hostname": socket.gethostname()},
             "outages": outages(collect)}
     if "audit_recorder" in names and "audit_recorder" not in remote and (out / "bag").is_dir():
-        part["link_delay_ms"] = link_delays(out / "bag")
+        part["link_delay_ms"] = delays = link_delays(out / "bag")
+        part["remote_clock_ahead_s"] = remote_clock_ahead(delays, remote)
     return part
+
+
+PUBLISHER = {"measurement": "perfusion_sim", "u_desired": "controller", "u_applied": "safety_filter",
+             "safety_filter/status": "safety_filter", "margin_adaptor/status": "margin_adaptor"}
+
+
+def remote_clock_ahead(delays: dict, remote) -> float | None:
+    """How far the remote host's wall clock is ahead of this one's, in s (± the latency difference,
+    ms): the delay of topics published remotely minus that of local ones, negated. None on one host."""
+    rem = [d["median"] for t, d in delays.items() if t in PUBLISHER and PUBLISHER[t] in remote]
+    loc = [d["median"] for t, d in delays.items() if t in PUBLISHER and PUBLISHER[t] not in remote]
+    if not rem or not loc or "error" in delays:
+        return None
+    return round(-(statistics.median(rem) - statistics.median(loc)) / 1e3, 3)
 
 
 def outage_warnings(summary: dict) -> list[str]:

@@ -141,11 +141,11 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
                  discovery: str = "subnet", host_a_nodes: str = "perfusion_sim,controller,audit_recorder",
                  host_b_nodes: str = "safety_filter,margin_adaptor", run_extra: Sequence[str] = (),
                  during: Callable[[Child], None] | None = None, timeout: float = 600.0,
-                 python: str = sys.executable) -> dict:
+                 python: str = sys.executable, serve_env: dict | None = None) -> dict:
     """`glyco-guard serve` in namespace b, `glyco-guard run` (the supervisor) in namespace a, with
     the same scenario arguments `common`; `discovery`: subnet, or peers (each names the other's
     address). `during(run)` runs while the run does (e.g. cuts the link). Both are always stopped
-    (SIGINT, SIGTERM, SIGKILL). Returns exit codes, both summaries and the log paths."""
+    (SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
     disc_a = discovery if discovery != "peers" else f"peers:{lab.b.addr}"
     disc_b = discovery if discovery != "peers" else f"peers:{lab.a.addr}"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
@@ -154,7 +154,7 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
     cli = [python, "-m", "glyco_guard.cli"]
     serve = Child(lab.b.argv(cli + ["serve", "--nodes", host_b_nodes, "--domain", str(domain),
                                     "--discovery", disc_b, "--out", str(out / "host_b"), *common]),
-                  env=env, log_path=out / "serve.log", cwd=REPO)
+                  env=dict(env, **(serve_env or {})), log_path=out / "serve.log", cwd=REPO)
     run = Child(lab.a.argv(cli + ["run", "--nodes", host_a_nodes, "--domain", str(domain),
                                   "--discovery", disc_a, "--out", str(out / "host_a"), *common,
                                   *run_extra]),
@@ -184,3 +184,15 @@ def netns_of(pid: int) -> str:
     """The named network namespace a process is in ('' if none of the named ones)."""
     r = ip("netns", "identify", str(pid), check=False)
     return r.stdout.strip()
+
+
+def clock_offset_library(build_dir: Path) -> Path:
+    """Compile glyco_guard/clock_offset.c (gcc) into build_dir; LD_PRELOAD it with
+    GG_CLOCK_OFFSET_S=S to run a process's wall clock S seconds off (the machine's stays)."""
+    src = Path(__file__).with_name("clock_offset.c")
+    lib = Path(build_dir) / "libgg_clock_offset.so"
+    r = subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-o", str(lib), str(src), "-ldl"],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise NetlabError(f"cannot build {src.name} (gcc): {r.stderr.strip()[:300]}")
+    return lib

@@ -143,3 +143,27 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
     assert d["recorded"]["/perfusion/measurement"] == SAMPLES + 1
     assert s["recorder_lost_before_recording"]["by_topic"] is not None
     assert res["serve_code"] == 0
+
+
+RT_SAMPLES = 40
+OFFSET_S = 3600.0
+
+
+def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
+    """Real time, host b's wall clock +1 h (LD_PRELOAD shim; the machine's clock untouched): the
+    sequencing (sample indices, steady-clock watchdogs) does not care, and the skew is measured."""
+    lib = netlab.clock_offset_library(tmp_path)
+    common = ["--scenario", "smoke", "--samples", str(RT_SAMPLES), "--mode", "realtime",
+              "--time-scale", "0.002", "--quiet"]           # 0.6 s per sample
+    with domain() as did, netlab.veth_pair() as lab:
+        res = netlab.two_host_run(lab, tmp_path, did, common, discovery="subnet",
+                                  run_extra=["--wait-remote", "120"], timeout=400,
+                                  serve_env={"LD_PRELOAD": str(lib), "GG_CLOCK_OFFSET_S": str(OFFSET_S)})
+    log = res["run_log"].read_text(errors="replace")[-3000:]
+    assert res["run_code"] == 0, log
+    s = res["run"]
+    assert s["samples"] == RT_SAMPLES and s["uncertified_applied"] == 0
+    assert abs(s["remote_clock_ahead_s"] - OFFSET_S) < 0.5, s["link_delay_ms"]
+    certified = s["plant_inputs"]["certified"]
+    assert certified >= RT_SAMPLES - 3, s["plant_inputs"]      # the filter answered in time
+    assert res["serve_code"] == 0
