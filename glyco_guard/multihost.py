@@ -220,7 +220,7 @@ def remote_clock_ahead(delays: dict, remote) -> float | None:
     loc = [d["median"] for t, d in delays.items() if t in PUBLISHER and PUBLISHER[t] not in remote]
     if not rem or not loc or "error" in delays:
         return None
-    return round(-(statistics.median(rem) - statistics.median(loc)) / 1e3, 3)
+    return round(-(statistics.median(rem) - statistics.median(loc)) / 1e3, 3) + 0.0   # no -0.0
 
 
 def outage_warnings(summary: dict) -> list[str]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from contextlib import contextmanager
@@ -141,11 +142,12 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
                  discovery: str = "subnet", host_a_nodes: str = "perfusion_sim,controller,audit_recorder",
                  host_b_nodes: str = "safety_filter,margin_adaptor", run_extra: Sequence[str] = (),
                  during: Callable[[Child], None] | None = None, timeout: float = 600.0,
-                 python: str = sys.executable, serve_env: dict | None = None) -> dict:
+                 python: str = sys.executable, serve_env: dict | None = None,
+                 serve_stop: int = signal.SIGINT) -> dict:
     """`glyco-guard serve` in namespace b, `glyco-guard run` (the supervisor) in namespace a, with
     the same scenario arguments `common`; `discovery`: subnet, or peers (each names the other's
     address). `during(run)` runs while the run does (e.g. cuts the link). Both are always stopped
-    (SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
+    (serve first with `serve_stop`, then SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
     disc_a = discovery if discovery != "peers" else f"peers:{lab.b.addr}"
     disc_b = discovery if discovery != "peers" else f"peers:{lab.a.addr}"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
@@ -169,6 +171,11 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
             code = None
     finally:
         run_res = run.stop(timeout=20)
+        serve.send_signal(serve_stop)           # as systemd or Ctrl-C would; stop() escalates if needed
+        try:
+            serve.wait(30)
+        except subprocess.TimeoutExpired:
+            pass
         serve_res = serve.stop(timeout=20)
 
     def load(p: Path) -> dict:

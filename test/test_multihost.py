@@ -9,7 +9,9 @@ root); set GLYCO_GUARD_NO_NETNS=1 to skip them knowingly.
 from __future__ import annotations
 
 import csv
+import json
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -47,7 +49,6 @@ def _bag_measurements(bag: Path) -> int:
 
 def _where(tmp_path: Path, run, timeout: float = 120.0) -> dict:
     """While the run runs: the network namespace of each node process (from both pids.json)."""
-    import json
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and run.poll() is None:
         try:
@@ -167,3 +168,47 @@ def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
     certified = s["plant_inputs"]["certified"]
     assert certified >= RT_SAMPLES - 3, s["plant_inputs"]      # the filter answered in time
     assert res["serve_code"] == 0
+
+
+def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
+    """SIGKILL of the filter on host b: serve restarts it, the plant falls back meanwhile, the run
+    completes in step; SIGTERM then stops serve cleanly (exit 0, summary written)."""
+    killed = {}
+
+    def during(run):
+        bag = tmp_path / "host_a" / "bag"
+        deadline = time.monotonic() + 240
+        while _bag_measurements(bag) < 25 and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        pid = json.loads((tmp_path / "host_b" / "pids.json").read_text())["safety_filter"]
+        os.kill(pid, signal.SIGKILL)
+        killed["pid"] = pid
+
+    with domain() as did, netlab.veth_pair() as lab:
+        res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="subnet", during=during,
+                                  run_extra=["--wait-remote", "120"], timeout=400,
+                                  serve_stop=signal.SIGTERM)
+    log = res["run_log"].read_text(errors="replace")[-3000:]
+    assert res["run_code"] == 0, log
+    s, sv = res["run"], res["serve"]
+    assert sv["restarts"] == {"safety_filter": 1}, sv
+    assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
+    assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
+    assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0 and s["outages"], s["outages"]
+    rows = _rows(tmp_path / "host_a" / "trajectory.csv")
+    last = max(o["end_sample"] for o in s["outages"])
+    assert all(r["input_source"] == "certified" for r in rows if int(r["k"]) > last)
+    assert last < SAMPLES - 20, s["outages"]
+
+
+def test_run_names_the_missing_remote_nodes(tmp_path):
+    """No host b at all: the run fails after --wait-remote with one line naming what is missing."""
+    from ros_fixtures import run_cli
+    with domain() as did:
+        out = tmp_path / "run"
+        run_cli(out, "--scenario", "smoke", "--samples", "5", "--domain", str(did), "--nodes",
+                "perfusion_sim,controller", "--no-record", "--wait-remote", "8", expect_code=1,
+                extra_env={"ROS_DOMAIN_ID": str(did)})
+        text = (out / "run.log").read_text()
+    assert "remote node(s) not found after 8 s: safety_filter, margin_adaptor" in text, text[-1500:]
+    assert "glyco-guard serve --nodes safety_filter,margin_adaptor" in text
