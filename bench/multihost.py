@@ -91,7 +91,8 @@ def _stats(runs: list[dict], inproc: np.ndarray) -> dict:
         med = [r["delays"][hop]["median"] for r in runs if hop in r["delays"]]
         p95 = [r["delays"][hop]["p95"] for r in runs if hop in r["delays"]]
         if med:
-            hops[hop] = {"median_ms": round(float(np.median(med)), 3), "p95_ms": round(float(np.median(p95)), 3)}
+            hops[hop] = {"median_ms": round(float(np.median(med)), 3),
+                         "p95_ms": round(float(np.median(p95)), 3)}
     return {"loop_ms_median": round(float(np.median(loop)), 3),
             "loop_ms_p95": round(float(np.percentile(loop, 95)), 3),
             "overhead_ms_median": round(float(np.median(over)), 3),
@@ -122,8 +123,9 @@ def main() -> int:
     result["delta_two_minus_one"] = {
         "loop_ms_median": round(m["loop_ms_median"] - b["loop_ms_median"], 3),
         "overhead_ms_median": round(m["overhead_ms_median"] - b["overhead_ms_median"], 3),
-        "hop_latency_median_ms": {h: round(m["hop_latency"][h]["median_ms"] - b["hop_latency"][h]["median_ms"], 3)
-                                  for h in m["hop_latency"] if h in b["hop_latency"]}}
+        "hop_latency_median_ms": {
+            h: round(m["hop_latency"][h]["median_ms"] - b["hop_latency"][h]["median_ms"], 3)
+            for h in m["hop_latency"] if h in b["hop_latency"]}}
     print(f"{'':28s} {'one host (baseline)':>20s} {'two hosts (veth)':>18s}")
     for key in ("loop_ms_median", "loop_ms_p95", "overhead_ms_median", "overhead_ms_p95"):
         print(f"{key:28s} {b[key]:20.3f} {m[key]:18.3f}")

@@ -147,10 +147,12 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
     """`glyco-guard serve` in namespace b, `glyco-guard run` (the supervisor) in namespace a, with
     the same scenario arguments `common`; `discovery`: subnet, or peers (each names the other's
     address). `during(run)` runs while the run does (e.g. cuts the link). Both are always stopped
-    (serve first with `serve_stop`, then SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
+    (serve first with `serve_stop`, then SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment
+    of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
     disc_a = discovery if discovery != "peers" else f"peers:{lab.b.addr}"
     disc_b = discovery if discovery != "peers" else f"peers:{lab.a.addr}"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
     env.pop("ROS_DOMAIN_ID", None)
     out.mkdir(parents=True, exist_ok=True)
     cli = [python, "-m", "glyco_guard.cli"]

@@ -69,8 +69,8 @@ def run(args) -> int:
         if domain is None:
             raise run_output.DomainError("--domain D is required: the run's ROS_DOMAIN_ID "
                                          "(printed by `glyco-guard run`)")
-        out = run_output.prepare_out(args.out or f"runs/serve-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}",
-                                     force=args.force)
+        default_out = f"runs/serve-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+        out = run_output.prepare_out(args.out or default_out, force=args.force)
     except (ConfigFileError, multihost.MultiHostError, run_output.OutputDirError,
             run_output.DomainError) as exc:
         print(f"glyco-guard serve: {exc}", file=sys.stderr)
