@@ -69,6 +69,10 @@ def parse_nodes(value: str | None, allowed=ALL_NODES) -> tuple[str, ...]:
     if value is None:
         return tuple(allowed)
     names = tuple(n.strip() for n in value.split(",") if n.strip())
+    elsewhere = [n for n in names if n in ALL_NODES and n not in allowed]
+    if elsewhere:
+        raise MultiHostError(f"--nodes: {', '.join(elsewhere)} cannot be served; it runs with the "
+                             f"supervisor (glyco-guard run --nodes ...); choose from {','.join(allowed)}")
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:
         raise MultiHostError(f"--nodes {value!r}: unknown node(s) {', '.join(unknown) or '(none)'}; "
