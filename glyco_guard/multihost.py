@@ -93,20 +93,22 @@ def add_arguments(parser: argparse.ArgumentParser, *, serve: bool = False) -> No
 
 
 def discovery_env(env: dict, disc: Discovery) -> dict:
-    """The ROS/Fast DDS environment for `disc` (on top of process_supervision.ros_env's)."""
+    """The ROS/Fast DDS environment for `disc` (on top of process_supervision.ros_env's). A Fast DDS
+    profile the user set (FASTRTPS_/FASTDDS_DEFAULT_PROFILES_FILE, e.g. for security) is kept; in
+    peers mode ours is used only if there is none (then the user's must turn multicast off)."""
     env = dict(env)
-    for key in ("ROS_STATIC_PEERS", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        env.pop(key, None)
+    env.pop("ROS_STATIC_PEERS", None)          # only the peers named by --discovery
     if disc.mode == "localhost":
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     elif disc.mode == "subnet":
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
     else:
-        # SUBNET: LOCALHOST would restrict the transports to loopback; the profile turns multicast off,
-        # and 127.0.0.1 among the peers lets the nodes of this host find each other without it
+        # SUBNET (measured: LOCALHOST works too with peers); the profile turns multicast off, and
+        # 127.0.0.1 among the peers lets the nodes of this host find each other without it
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
         env["ROS_STATIC_PEERS"] = ";".join(("127.0.0.1",) + disc.peers)
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(UNICAST_PROFILE)
+        if not (env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
+            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(UNICAST_PROFILE)
     return env
 
 
@@ -114,9 +116,8 @@ def apply_to_process(disc: Discovery) -> None:
     """The supervisor's own rclpy context reads the environment at rclpy.init: set it here too."""
     import os
     new = discovery_env(dict(os.environ), disc)
-    for key in ("ROS_STATIC_PEERS", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        if key not in new:
-            os.environ.pop(key, None)
+    if "ROS_STATIC_PEERS" not in new:
+        os.environ.pop("ROS_STATIC_PEERS", None)
     os.environ.update(new)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from glyco_guard import netlab
+from glyco_guard import multihost, netlab
 from ros_fixtures import HELPERS, domain
 
 SAMPLES = 120
@@ -25,7 +25,7 @@ COMMON = ["--scenario", "smoke", "--samples", str(SAMPLES), "--config", str(HELP
           "--quiet"]
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture
 def _root():
     if os.environ.get("GLYCO_GUARD_NO_NETNS"):
         pytest.skip("GLYCO_GUARD_NO_NETNS set: multi-host tests skipped on purpose")
@@ -69,6 +69,7 @@ def _assert_crossed_the_link(where: dict, s: dict, lab: netlab.Lab) -> None:
     assert s["hosts"]["remote_nodes"] == ["safety_filter", "margin_adaptor"]
 
 
+@pytest.mark.usefixtures("_root")
 def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
     """Multicast discovery (subnet) across the veth: bit-for-bit the in-process loop."""
     where = {}
@@ -97,6 +98,7 @@ OUTAGE_S = 30.0
 CUT_AT = 30          # measurements in the bag when the link is cut
 
 
+@pytest.mark.usefixtures("_root")
 def test_link_down_30s_fallback_then_back_in_step(tmp_path):
     """Unicast-only discovery (peers) over a switch that drops multicast; the link is cut for 30 s."""
     cut, where = {}, {}
@@ -150,6 +152,7 @@ RT_SAMPLES = 40
 OFFSET_S = 3600.0
 
 
+@pytest.mark.usefixtures("_root")
 def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
     """Real time, host b's wall clock +1 h (LD_PRELOAD shim; the machine's clock untouched): the
     sequencing (sample indices, steady-clock watchdogs) does not care, and the skew is measured."""
@@ -170,6 +173,7 @@ def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
     assert res["serve_code"] == 0
 
 
+@pytest.mark.usefixtures("_root")
 def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
     """SIGKILL of the filter on host b: serve restarts it, the plant falls back meanwhile, the run
     completes in step; SIGTERM then stops serve cleanly (exit 0, summary written)."""
@@ -201,6 +205,7 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
     assert last < SAMPLES - 20, s["outages"]
 
 
+@pytest.mark.usefixtures("_root")
 def test_run_names_the_missing_remote_nodes(tmp_path):
     """No host b at all: the run fails after --wait-remote with one line naming what is missing."""
     from ros_fixtures import run_cli
@@ -212,3 +217,34 @@ def test_run_names_the_missing_remote_nodes(tmp_path):
         text = (out / "run.log").read_text()
     assert "remote node(s) not found after 8 s: safety_filter, margin_adaptor" in text, text[-1500:]
     assert "glyco-guard serve --nodes safety_filter,margin_adaptor" in text
+
+
+def test_discovery_environment():
+    """What each --discovery mode sets for the nodes (pure; runs without root)."""
+    base = {"ROS_STATIC_PEERS": "stray", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    assert multihost.discovery_env(base, multihost.parse_discovery("localhost")) == \
+        {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    peers = multihost.discovery_env({}, multihost.parse_discovery("peers:10.1.2.3,10.1.2.4"))
+    assert peers["ROS_STATIC_PEERS"] == "127.0.0.1;10.1.2.3;10.1.2.4"
+    assert peers["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("config/fastdds_unicast.xml")
+    assert Path(peers["FASTRTPS_DEFAULT_PROFILES_FILE"]).is_file()
+    own = multihost.discovery_env({"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"},
+                                  multihost.parse_discovery("peers:10.1.2.3"))
+    assert own["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml"
+    for bad in ("peers:", "multicast", "peers:no.such.host.invalid"):
+        with pytest.raises(multihost.MultiHostError):
+            multihost.parse_discovery(bad)
+    with pytest.raises(multihost.MultiHostError, match="cannot be served"):
+        multihost.parse_nodes("perfusion_sim", ("safety_filter",))
+    assert multihost.parse_nodes("margin_adaptor,perfusion_sim") == ("perfusion_sim", "margin_adaptor")
+
+
+def test_outages_from_what_the_supervisor_collected():
+    """Consecutive samples without the filter's answer merge into one outage, timed from the last
+    answered sample before to the first after."""
+    meas = {k: {"input_source": 0 if k < 5 or k > 8 else 3} for k in range(12)}
+    filt = {k: {} for k in range(12) if not 4 < k < 8}
+    walls = {k: float(k) for k in filt}
+    got = multihost.outages({"measurement": meas, "filter": filt, "filter_wall": walls})
+    assert got == [{"start_sample": 4, "end_sample": 7, "samples": 4, "filter_statuses_missing": 3,
+                    "plant_fallbacks": 4, "seconds": 5.0}]
