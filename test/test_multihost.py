@@ -62,6 +62,20 @@ def _where(tmp_path: Path, run, timeout: float = 120.0) -> dict:
     return {}
 
 
+def _remote_diagnostics_stamps(bag: Path, node: str = "safety_filter") -> list[float]:
+    """Header stamps (s) of the /diagnostics arrays `node` published (its ROS time)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    out = []
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if any(st.name.startswith(f"{node}:") for st in msg.status):
+                out.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+    return out
+
+
 def _assert_crossed_the_link(where: dict, s: dict, lab: netlab.Lab) -> None:
     """The filter and adaptor really ran in the other namespace, the plant in this one."""
     assert where.get("safety_filter") == where.get("margin_adaptor") == lab.b.netns, where
@@ -90,6 +104,10 @@ def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
         assert all(n == SAMPLES + 1 for n in s["recorder_drain"]["recorded"].values()), s["recorder_drain"]
         assert s["recorder_lost_before_recording"]["total"] == 0
         assert s["link_delay_ms"]["u_applied"]["count"] == SAMPLES + 1
+        # lockstep: host b's ROS time is host a's /clock (plant time, 5 min per sample), not its wall clock
+        stamps = _remote_diagnostics_stamps(tmp_path / "host_a" / "bag")
+        assert stamps and all(0 <= t <= (SAMPLES + 1) * 300.0 for t in stamps), stamps[:5]
+        assert max(stamps) >= 0.5 * SAMPLES * 300.0, stamps[-5:]
     assert res["serve_code"] == 0 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
     assert res["serve"]["stopped_by"] == "SIGINT"
 
