@@ -28,8 +28,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from glyco_guard.config import CONFIG_DIR
+
 ALL_NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
-UNICAST_PROFILE = Path(__file__).resolve().parents[1] / "config" / "fastdds_unicast.xml"
+UNICAST_PROFILE = CONFIG_DIR / "fastdds_unicast.xml"      # shipped next to the scenario files
 
 
 class MultiHostError(ValueError):

@@ -17,7 +17,6 @@ import json
 import signal
 import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import yaml
