@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from glyco_guard import multihost, netlab
 from ros_fixtures import HELPERS, domain
@@ -189,6 +190,14 @@ def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
     certified = s["plant_inputs"]["certified"]
     assert certified >= RT_SAMPLES - 3, s["plant_inputs"]      # the filter answered in time
     assert res["serve_code"] == 0
+    # host b's nodes ran with the run's parameters and host b's own paths
+    p = yaml.safe_load((tmp_path / "host_b" / "params.yaml").read_text())
+    assert p["/**/safety_filter"]["ros__parameters"]["mode"] == "realtime"
+    assert p["/**/safety_filter"]["ros__parameters"]["wait_for_adaptor"] is False
+    assert p["/**/safety_filter"]["ros__parameters"]["use_sim_time"] is False
+    state = Path(p["/**/margin_adaptor"]["ros__parameters"]["state_path"])
+    assert state.parent == tmp_path / "host_b" and state.is_file()
+    assert not (tmp_path / "host_a" / "margin_adaptor_state.json").exists()
 
 
 @pytest.mark.usefixtures("_root")
