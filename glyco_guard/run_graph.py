@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from glyco_guard import run_audit, run_output
+from glyco_guard import live_view, run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -70,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tick-timeout", type=float, default=1.0,
                         help="lockstep: seconds to wait for the adaptor's status before ticking anyway")
     parser.add_argument("--quiet", action="store_true")
+    live_view.add_arguments(parser)
 
 
 # ---------------------------------------------------------------------------------------- params
@@ -340,6 +341,7 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
+        live = live_view.start_for_run(args, ctx, NAMESPACE, cfg)   # --live: Foxglove, own thread
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
             if name == "controller" and args.controller_cmd:
@@ -449,6 +451,8 @@ def run(args) -> int:
                 if counter is not None:
                     drained = run_audit.wait_until_recorded(executor, counter)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
+            if live is not None:
+                live.close()
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)

@@ -1,0 +1,231 @@
+"""Live view: the graph's topics over the Foxglove WebSocket protocol (foxglove-sdk), read-only.
+
+An operator opens Foxglove, "Open connection" → Foxglove WebSocket → ws://HOST:PORT, and imports
+config/foxglove_layout.json. Every topic of the namespace plus /diagnostics and /parameter_events is
+advertised with its ROS 2 schema (encoding `ros2msg`, text from the rosbags typestore, the same the
+audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove decodes them itself.
+
+Why a thread with raw subscriptions and `TakeLoop` (audit_recorder/take_loop.py): the host process
+(the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop from its executor; the live
+view must not put ~15 more callbacks per sample on that executor. Its own node is never added to an
+executor: one reused wait set (GIL released while waiting), every ready subscription drained per
+wake-up, bursts coalesced (`coalesce_s`), bytes handed to the SDK without deserialising. Readers
+copy reliability/durability from the publishers with a deep KEEP_LAST history, never KEEP_ALL, so a
+stalled viewer can never block a publisher of the loop.
+
+Besides the ROS topics, three small JSON channels make the string-valued status records plottable
+(Foxglove's Plot panel does not plot strings): `/glyco_guard/live/filter` and `.../adaptor` (every
+value of safety_filter/status and margin_adaptor/status, numbers parsed), `.../limits` (the q_glc
+bound and the P_G0 target from the run's configuration, re-logged with every q_glc so a plot draws
+the line). The server has no client-publish, parameter or service capability: a viewer cannot
+change the graph.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+DEFAULT_PORT = 8765
+GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
+DERIVED = "/glyco_guard/live"
+DISCOVER_PERIOD_S = 1.0
+
+
+def limits_from_config(cfg: dict) -> dict:
+    """The operator's reference lines: every filter constraint's bound, and the P_G0 target."""
+    out = {}
+    sf = cfg.get("safety_filter", {})
+    for name in sf.get("constraints", []) or []:
+        c = sf.get(name, {})
+        if "bound" in c:
+            out[f"{c.get('signal', name)}_{'max' if c.get('sense', 'upper') == 'upper' else 'min'}"] = \
+                float(c["bound"])
+    p = cfg.get("controller", {}).get("p_g0_opt", cfg.get("margin_adaptor", {}).get("cost", {})
+                                      .get("p_g0_opt"))
+    if p is not None:
+        out["p_g0_target"] = float(p)
+    return out
+
+
+def _number(v: str):
+    try:
+        return float(v)
+    except ValueError:
+        return {"True": True, "False": False}.get(v, v)
+
+
+class LiveView:
+    """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread.
+
+    `port=0` picks a free port (see `.port`). `host` defaults to loopback: the view is an
+    information disclosure to anyone who can reach the port (docs/security.md), so binding all
+    interfaces is an explicit choice (`--live-host 0.0.0.0`)."""
+
+    def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 limits: dict | None = None, coalesce_s: float = 0.005, name: str = "glyco_guard"):
+        import foxglove
+
+        self.namespace = "/" + namespace.strip("/")
+        self.limits = dict(limits or {})
+        self.coalesce_s = coalesce_s
+        self._fx_context = foxglove.Context()
+        self._server = foxglove.start_server(name=name, host=host, port=port,
+                                             context=self._fx_context)
+        self.port = self._server.port
+        self.host = host
+        self._context = context
+        self._channels: dict = {}         # topic -> foxglove.Channel
+        self._derived = {which: foxglove.Channel(      # advertised up front, before any status
+            f"{DERIVED}/{which}", message_encoding="json", context=self._fx_context,
+            schema=foxglove.Schema(name=f"glyco_guard.live.{which}", encoding="jsonschema",
+                                   data=json.dumps({"type": "object"}).encode()))
+            for which in ("filter", "adaptor", "limits")}
+        self.forwarded = 0                 # messages handed to the SDK
+        self.wakes = 0
+        self.errors: list[str] = []
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="glyco_guard_live_view", daemon=True)
+        self._thread.start()
+        self._ready.wait(10.0)
+
+    # -- public --------------------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._channels)
+
+    def close(self) -> None:
+        """Stop the thread, the server and the node (idempotent)."""
+        self._stop.set()
+        self._thread.join(5.0)
+        try:
+            self._server.stop()
+        except Exception:  # noqa: BLE001 - already stopped
+            pass
+
+    # -- thread --------------------------------------------------------------------------------
+    def _run(self) -> None:
+        from rclpy.node import Node
+
+        from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
+
+        try:
+            self._node = Node("glyco_guard_live_view", namespace=self.namespace,
+                              context=self._context, start_parameter_services=False)
+            self._group = TakeLoopGroup()
+            self._loop = TakeLoop(self._context)
+        except Exception as exc:  # noqa: BLE001 - reported, the run goes on without a view
+            self.errors.append(f"live view: cannot create its node: {exc}")
+            self._ready.set()
+            return
+        self._ready.set()
+        next_discover = 0.0
+        try:
+            while not self._stop.is_set() and self._context.ok():
+                now = time.monotonic()
+                if now >= next_discover:
+                    self._discover()
+                    next_discover = now + DISCOVER_PERIOD_S
+                n = self._loop.spin_once(min(0.2, max(0.0, next_discover - time.monotonic())))
+                if n:
+                    self.wakes += 1
+                    if self.coalesce_s:
+                        time.sleep(self.coalesce_s)   # let the rest of the sample's burst arrive
+        except Exception as exc:  # noqa: BLE001 - context shut down under us, or a bug: say so
+            if self._context.ok():
+                self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
+        finally:
+            try:
+                self._node.destroy_node()
+            except Exception:  # noqa: BLE001 - context already gone
+                pass
+
+    def _discover(self) -> None:
+        import foxglove
+
+        from audit_recorder.bag_writer import TYPESTORE
+        from audit_recorder.node import _message_class, subscription_qos
+
+        node = self._node
+        prefix = self.namespace.rstrip("/") + "/"
+        for topic, types in node.get_topic_names_and_types():
+            if topic in self._channels or not (topic.startswith(prefix) or topic in GLOBAL_TOPICS):
+                continue
+            if len(types) != 1 or types[0] not in TYPESTORE.fielddefs:
+                continue
+            publishers = [p for p in node.get_publishers_info_by_topic(topic)
+                          if p.node_name != node.get_name()]
+            if not publishers:
+                continue          # only subscribers so far: wait to see what QoS is offered
+            msgtype = types[0]
+            msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+            channel = foxglove.Channel(
+                topic, message_encoding="cdr", context=self._fx_context,
+                schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
+            qos = subscription_qos([p.qos_profile for p in publishers], depth=1000)
+            on_message = self._handler(topic, channel, msgtype)
+            sub = node.create_subscription(_message_class(msgtype), topic, on_message, qos,
+                                           callback_group=self._group, raw=True)
+            self._loop.add(sub, on_message)
+            self._channels[topic] = channel
+
+    def _handler(self, topic: str, channel, msgtype: str):
+        derived = None
+        if topic.endswith("/safety_filter/status"):
+            derived = "filter"
+        elif topic.endswith("/margin_adaptor/status"):
+            derived = "adaptor"
+        is_q = topic == self.namespace.rstrip("/") + "/q_glc"
+
+        def on_message(data: bytes, info: dict) -> None:
+            t = info.get("received_timestamp") or time.time_ns()
+            channel.log(data, log_time=t)
+            self.forwarded += 1
+            if derived:
+                self._log_status(derived, data, t)
+            elif is_q and self.limits:
+                self._log_json("limits", self.limits, t)
+        return on_message
+
+    def _log_status(self, which: str, data: bytes, t: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.serialization import deserialize_message
+        msg = deserialize_message(data, DiagnosticStatus)
+        values = {kv.key: _number(kv.value) for kv in msg.values}
+        values["message"] = msg.message
+        self._log_json(which, values, t)
+
+    def _log_json(self, which: str, values: dict, t: int) -> None:
+        self._derived[which].log(json.dumps(values).encode(), log_time=t)
+
+
+# ---------------------------------------------------------------------------------- command line
+def add_arguments(parser) -> None:
+    """`--live [PORT]` and `--live-host` for `glyco-guard run` (and `serve`)."""
+    parser.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                        metavar="PORT", help=f"serve a Foxglove live view on ws://HOST:PORT "
+                                             f"(default port {DEFAULT_PORT}; 0 = any free port)")
+    parser.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                        help="interface the live view binds (default loopback; 0.0.0.0 = all, "
+                             "see docs/deployment.md)")
+
+
+def start_for_run(args, context, namespace: str, cfg: dict) -> "LiveView | None":
+    """Start the view if `--live` was given; print where to connect. A view that cannot start
+    (port taken) stops the run before any node starts: the operator asked for it."""
+    if getattr(args, "live", None) is None:
+        return None
+    try:
+        view = LiveView(context, namespace, port=args.live, host=args.live_host,
+                        limits=limits_from_config(cfg))
+    except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
+        raise SystemExit(f"glyco-guard run: --live: cannot serve on {args.live_host}:{args.live}: "
+                         f"{exc}") from exc
+    print(f"glyco-guard run: live view on {view.url} (Foxglove: Open connection -> Foxglove "
+          f"WebSocket; layout config/foxglove_layout.json)", flush=True)
+    return view

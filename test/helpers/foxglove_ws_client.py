@@ -1,0 +1,93 @@
+"""A minimal Foxglove WebSocket protocol client (websockets), for the live-view test and bench.
+
+Why our own: it checks the wire protocol the way Foxglove speaks it — subprotocol negotiation,
+`serverInfo`/`advertise` JSON, `subscribe`, binary MessageData frames (opcode 0x01, u32
+subscription id, u64 log time, payload; little endian) — with nothing of the server's SDK.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+import threading
+import time
+
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+MESSAGE_DATA = 0x01
+
+
+class FoxgloveClient:
+    """Connects in a background thread, subscribes to every advertised channel whose topic is in
+    `topics` (None = all, including ones advertised later), and keeps every message received."""
+
+    def __init__(self, url: str, topics=None, subprotocols=SUBPROTOCOLS, connect_timeout=30.0):
+        self.url, self.topics, self.subprotocols = url, topics, list(subprotocols)
+        self.channels: dict[int, dict] = {}      # channel id -> advertised channel
+        self.by_sub: dict[int, int] = {}         # subscription id -> channel id
+        self.messages: list[tuple[str, int, bytes]] = []   # (topic, log_time ns, payload)
+        self.server_info: dict | None = None
+        self.subprotocol: str | None = None
+        self.error: BaseException | None = None
+        self._connect_timeout = connect_timeout
+        self._stop = threading.Event()
+        self._connected = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self._thread.start()
+
+    def wait_connected(self, timeout: float = 30.0) -> bool:
+        return self._connected.wait(timeout)
+
+    def of(self, topic: str) -> list[tuple[int, bytes]]:
+        return [(t, p) for tp, t, p in list(self.messages) if tp == topic]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(10.0)
+
+    async def _main(self) -> None:
+        import websockets
+        deadline = time.monotonic() + self._connect_timeout
+        while True:                      # the server may start after us: retry until the deadline
+            try:
+                ws = await websockets.connect(self.url, subprotocols=self.subprotocols,
+                                              max_size=None, open_timeout=5)
+                break
+            except (OSError, asyncio.TimeoutError, websockets.InvalidHandshake) as exc:
+                if time.monotonic() > deadline or self._stop.is_set():
+                    self.error = exc
+                    self._connected.set()
+                    return
+                await asyncio.sleep(0.2)
+        self.subprotocol = ws.subprotocol
+        self._connected.set()
+        next_sub = 1
+        try:
+            while not self._stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(frame, bytes):
+                    if frame[0] == MESSAGE_DATA:
+                        sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                        ch = self.channels.get(self.by_sub.get(sub_id))
+                        if ch is not None:
+                            self.messages.append((ch["topic"], log_time, bytes(frame[13:])))
+                    continue
+                msg = json.loads(frame)
+                if msg.get("op") == "serverInfo":
+                    self.server_info = msg
+                elif msg.get("op") == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        self.channels[ch["id"]] = ch
+                        if self.topics is None or ch["topic"] in self.topics:
+                            self.by_sub[next_sub] = ch["id"]
+                            subs.append({"id": next_sub, "channelId": ch["id"]})
+                            next_sub += 1
+                    if subs:
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        except Exception as exc:  # noqa: BLE001 - kept for the test to report
+            self.error = exc
+        finally:
+            await ws.close()
