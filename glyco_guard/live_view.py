@@ -30,6 +30,14 @@ DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
 DERIVED = "/glyco_guard/live"
 DISCOVER_PERIOD_S = 1.0
+# subscribed before the graph starts (a lockstep run can be over in less than one discovery
+# period); anything else in the namespace is picked up by discovery
+CORE_TOPICS = {"measurement": "sensor_msgs/msg/JointState", "u_desired": "std_msgs/msg/Float64",
+               "u_applied": "sensor_msgs/msg/JointState", "q_glc": "std_msgs/msg/Float64",
+               "p_g0": "std_msgs/msg/Float64", "safety_filter/status": "diagnostic_msgs/msg/DiagnosticStatus",
+               "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
+               "scenario/tick": "std_msgs/msg/Int64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+               "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
 
 
 def limits_from_config(cfg: dict) -> dict:
@@ -49,10 +57,19 @@ def limits_from_config(cfg: dict) -> dict:
 
 
 def _number(v: str):
+    """A status value as JSON: numbers, booleans, null and JSON lists/maps parsed, else the text."""
     try:
         return float(v)
     except ValueError:
-        return {"True": True, "False": False}.get(v, v)
+        pass
+    if v in ("True", "False", "None"):
+        return {"True": True, "False": False, "None": None}[v]
+    if v[:1] in ("[", "{"):
+        try:
+            return json.loads(v)
+        except ValueError:
+            pass
+    return v
 
 
 class LiveView:
@@ -123,6 +140,16 @@ class LiveView:
             self.errors.append(f"live view: cannot create its node: {exc}")
             self._ready.set()
             return
+        try:
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+            # reliable + volatile matches every reliable publisher, latched or not; we are there
+            # before the first message, so nothing latched is missed
+            up_front = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            for rel, msgtype in CORE_TOPICS.items():
+                topic = rel if rel.startswith("/") else f"{self.namespace.rstrip('/')}/{rel}"
+                self._subscribe(topic, msgtype, up_front)
+        except Exception as exc:  # noqa: BLE001 - reported; discovery may still find them
+            self.errors.append(f"live view: {exc}")
         self._ready.set()
         next_discover = 0.0
         try:
@@ -146,10 +173,8 @@ class LiveView:
                 pass
 
     def _discover(self) -> None:
-        import foxglove
-
         from audit_recorder.bag_writer import TYPESTORE
-        from audit_recorder.node import _message_class, subscription_qos
+        from audit_recorder.node import subscription_qos
 
         node = self._node
         prefix = self.namespace.rstrip("/") + "/"
@@ -162,17 +187,32 @@ class LiveView:
                           if p.node_name != node.get_name()]
             if not publishers:
                 continue          # only subscribers so far: wait to see what QoS is offered
-            msgtype = types[0]
-            msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
-            channel = foxglove.Channel(
-                topic, message_encoding="cdr", context=self._fx_context,
-                schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
-            qos = subscription_qos([p.qos_profile for p in publishers], depth=1000)
-            on_message = self._handler(topic, channel, msgtype)
-            sub = node.create_subscription(_message_class(msgtype), topic, on_message, qos,
-                                           callback_group=self._group, raw=True)
-            self._loop.add(sub, on_message)
-            self._channels[topic] = channel
+            self._subscribe(topic, types[0],
+                            subscription_qos([p.qos_profile for p in publishers], depth=1000))
+
+    def _subscribe(self, topic: str, msgtype: str, qos) -> None:
+        import foxglove
+
+        from audit_recorder.bag_writer import TYPESTORE
+        from audit_recorder.node import _message_class
+
+        msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+        channel = foxglove.Channel(
+            topic, message_encoding="cdr", context=self._fx_context,
+            schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
+        on_message = self._handler(topic, channel, msgtype)
+        sub = self._node.create_subscription(_message_class(msgtype), topic, on_message, qos,
+                                             callback_group=self._group, raw=True)
+        self._loop.add(sub, on_message)
+        self._channels[topic] = channel
+
+    def count_in(self, expected_subscribers: dict) -> dict:
+        """Add this view's readers to a readiness table {topic: subscribers wanted}, so a
+        supervisor waiting for the graph's own subscribers is not satisfied by the view's."""
+        for topic in expected_subscribers:
+            if topic in self._channels:
+                expected_subscribers[topic] += 1
+        return expected_subscribers
 
     def _handler(self, topic: str, channel, msgtype: str):
         derived = None

@@ -384,6 +384,8 @@ def run(args) -> int:
             if adaptor:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
+            if live is not None:
+                live.count_in(expect)         # its readers are not the graph's
             start_client = _wait_ready(node, executor, children, expect,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1})
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag

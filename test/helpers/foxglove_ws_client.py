@@ -28,6 +28,7 @@ class FoxgloveClient:
         self.server_info: dict | None = None
         self.subprotocol: str | None = None
         self.error: BaseException | None = None
+        self.closed_by_server = False
         self._connect_timeout = connect_timeout
         self._stop = threading.Event()
         self._connected = threading.Event()
@@ -87,6 +88,8 @@ class FoxgloveClient:
                             next_sub += 1
                     if subs:
                         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        except websockets.ConnectionClosedOK:
+            self.closed_by_server = True      # the run ended and stopped its server
         except Exception as exc:  # noqa: BLE001 - kept for the test to report
             self.error = exc
         finally:

@@ -1,0 +1,133 @@
+"""The live view inside a real `glyco-guard run --live PORT`: what a Foxglove client receives is the bag.
+
+A protocol client of our own (websockets, test/helpers/foxglove_ws_client.py) connects before the
+graph starts, subscribes to every channel the view advertises, and after the run its u_applied and
+q_glc messages are decoded from CDR with rosbags' typestore and compared with the audit bag (rosbags
+AnyReader): same samples, same values, same bytes. The operator layout must only name channels the
+view advertised, so a renamed topic or field fails here, not as a blank panel in the control room.
+"""
+import json
+import os
+import socket
+import sys
+import time
+
+from rosbags.highlevel import AnyReader
+
+from audit_recorder.bag_writer import TYPESTORE
+from glyco_guard import live_layout
+from glyco_guard.process_supervision import Child
+from ros_fixtures import HELPERS, REPO, run_cli
+
+sys.path.insert(0, str(HELPERS))
+from foxglove_ws_client import FoxgloveClient  # noqa: E402
+
+NS = "/perfusion"
+SAMPLES = 40
+REQUIRED = [f"{NS}/measurement", f"{NS}/u_desired", f"{NS}/u_applied", f"{NS}/q_glc", f"{NS}/p_g0",
+            f"{NS}/safety_filter/status", f"{NS}/margin_adaptor/status", "/diagnostics",
+            "/parameter_events"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _bag(bag_dir):
+    """topic -> [(decoded message, raw CDR)] in the bag, in order."""
+    out = {}
+    with AnyReader([bag_dir], default_typestore=TYPESTORE) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((reader.deserialize(raw, conn.msgtype), bytes(raw)))
+    return out
+
+
+def test_live_view_streams_what_the_bag_records(tmp_path):
+    port = _free_port()
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120)   # retries until up
+    try:
+        s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", str(SAMPLES),
+                    "--live", str(port))
+        time.sleep(0.5)
+    finally:
+        client.close()
+    assert client.error is None, repr(client.error)
+    assert client.subprotocol == "foxglove.sdk.v1", client.subprotocol
+    # the view adds no error and no sender to the graph (a fallback from the filter's wall-clock
+    # deadline on a loaded 2-core machine is possible and not the view's doing)
+    assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
+    assert s["foreign_publishers"] == {} and s["samples"] == SAMPLES, s
+    run_log = (tmp_path / "run" / "run.log").read_text()
+    assert f"live view on ws://127.0.0.1:{port}" in run_log
+
+    # every required topic advertised with its ROS 2 schema (what Foxglove needs to decode CDR)
+    advertised = {ch["topic"]: ch for ch in client.channels.values()}
+    for topic in REQUIRED:
+        ch = advertised.get(topic)
+        assert ch is not None, f"{topic} not advertised: {sorted(advertised)}"
+        assert (ch["encoding"], ch["schemaEncoding"]) == ("cdr", "ros2msg"), ch
+        assert ch["schema"] == TYPESTORE.generate_msgdef(ch["schemaName"], ros_version=2)[0], topic
+        assert client.of(topic), f"nothing received on {topic}"
+
+    bag = _bag(tmp_path / "run" / "bag")
+
+    # u_applied (sensor_msgs/JointState: sample, u_applied, plan.*): decoded from the live CDR
+    live_u = [TYPESTORE.deserialize_cdr(p, "sensor_msgs/msg/JointState") for _, p in
+              client.of(f"{NS}/u_applied")]
+    bag_u = [m for m, _ in bag[f"{NS}/u_applied"]]
+    assert len(live_u) == len(bag_u) >= SAMPLES       # the filter may answer the last measurement
+    for a, b in zip(live_u, bag_u):
+        assert list(a.name) == list(b.name) and list(a.name[:2]) == ["sample", "u_applied"]
+        assert list(a.position) == list(b.position)          # sample k, u_k, certified plan
+    assert [int(m.position[0]) for m in live_u] == list(range(len(bag_u)))
+
+    # q_glc (std_msgs/Float64), every sample including the initial measurement
+    live_q = [TYPESTORE.deserialize_cdr(p, "std_msgs/msg/Float64").data
+              for _, p in client.of(f"{NS}/q_glc")]
+    assert live_q == [m.data for m, _ in bag[f"{NS}/q_glc"]] and len(live_q) == SAMPLES + 1
+    # not re-encoded on the way: the very bytes DDS delivered to the recorder
+    assert [p for _, p in client.of(f"{NS}/q_glc")] == [r for _, r in bag[f"{NS}/q_glc"]]
+
+    # the derived JSON channel carries the filter's record: theta in force per sample = the bag's
+    bag_theta = {}
+    for m, _ in bag[f"{NS}/safety_filter/status"]:
+        v = {kv.key: kv.value for kv in m.values}
+        bag_theta[int(v["sample"])] = float(v["theta"])
+    live_filter = [json.loads(p) for _, p in client.of("/glyco_guard/live/filter")]
+    assert {int(v["sample"]): v["theta"] for v in live_filter} == bag_theta
+    limits = [json.loads(p) for _, p in client.of("/glyco_guard/live/limits")]
+    assert limits and limits[-1] == {"q_glc_max": 1.67, "p_g0_target": 35.0}
+
+    # the shipped layout is the generated one, and every path in it names an advertised channel
+    shipped = json.loads(live_layout.LAYOUT_FILE.read_text())
+    assert shipped == live_layout.build(NS), "config/foxglove_layout.json is stale: regenerate it"
+    for path in live_layout.topic_paths(shipped):
+        topic = path.split(".", 1)[0]
+        assert topic in advertised, f"layout path {path}: no channel {topic}"
+        if "." in path and topic.startswith("/glyco_guard/live/"):
+            field = path.split(".", 1)[1]
+            got = [json.loads(p) for _, p in client.of(topic)]
+            assert any(field in v for v in got), f"layout path {path}: no field {field}"
+
+
+def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
+    """An operator who asked for a view must hear that it could not start (not a silent run)."""
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = tmp_path / "run"
+        run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--out", str(out), "--quiet",
+                     "--scenario", "smoke", "--samples", "5", "--live", str(port)],
+                    env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"),
+                    log_path=tmp_path / "run.log", cwd=REPO)
+        try:
+            code = run.wait(120)
+        finally:
+            run.stop(timeout=20)
+    log = run.log_text()
+    assert code != 0, log
+    assert f"--live: cannot serve on 127.0.0.1:{port}" in log, log
+    assert not (out / "pids.json").exists(), "nodes were started although the view failed"
