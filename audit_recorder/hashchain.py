@@ -65,6 +65,10 @@ class ChainWriter:
                  fsync_interval_s: float = 0.5) -> None:
         if fsync_interval_s < 0:
             raise ValueError(f"fsync_interval_s must be >= 0, not {fsync_interval_s}")
+        if hmac_key is not None and not hmac_key:
+            # an empty key file would give a 'sha256' header over HMAC digests: a bag no one
+            # could ever verify (docs/security.md, audit key)
+            raise ValueError("empty HMAC key (is the key file empty?)")
         self.path = Path(bag_dir) / CHAIN_FILE
         self._key = hmac_key
         self._fsync = fsync

@@ -168,7 +168,7 @@ class AuditRecorder(Node):
             self.writer = BagWriter(out, segment_max_bytes=max_bytes, segment_max_seconds=max_seconds,
                                     hmac_key=key, fsync_interval_s=fsync_interval,
                                     fail_after=int(fail_after) if fail_after else None)
-        except OSError as exc:
+        except (OSError, ValueError) as exc:
             raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._subscriptions_by_topic: dict[str, object] = {}

@@ -101,6 +101,9 @@ class LiveView:
         self.forwarded = 0                 # messages handed to the SDK
         self.wakes = 0
         self.errors: list[str] = []
+        self.cpu_s = 0.0
+        self.report = False
+        self._reported = False
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="glyco_guard_live_view", daemon=True)
@@ -116,14 +119,27 @@ class LiveView:
     def topics(self) -> list[str]:
         return sorted(self._channels)
 
-    def close(self) -> None:
-        """Stop the thread, the server and the node (idempotent)."""
+    def close(self) -> dict:
+        """Stop the thread, the server and the node (idempotent); returns `stats()`, printed
+        when `report` is set (the run's log then says what the view cost)."""
         self._stop.set()
         self._thread.join(5.0)
         try:
             self._server.stop()
         except Exception:  # noqa: BLE001 - already stopped
             pass
+        stats = self.stats()
+        if self.report and not self._reported:
+            self._reported = True
+            print("glyco-guard run: live view: " + json.dumps(stats), flush=True)
+        return stats
+
+    def stats(self) -> dict:
+        """Messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
+        cpu_ms = self.cpu_s * 1e3
+        return {"forwarded": self.forwarded, "wakes": self.wakes, "cpu_ms": round(cpu_ms, 1),
+                "cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
+                "errors": self.errors}
 
     # -- thread --------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -167,6 +183,7 @@ class LiveView:
             if self._context.ok():
                 self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
         finally:
+            self.cpu_s = time.thread_time()      # this thread's CPU since it started
             try:
                 self._node.destroy_node()
             except Exception:  # noqa: BLE001 - context already gone
@@ -266,6 +283,7 @@ def start_for_run(args, context, namespace: str, cfg: dict) -> "LiveView | None"
     except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
         raise SystemExit(f"glyco-guard run: --live: cannot serve on {args.live_host}:{args.live}: "
                          f"{exc}") from exc
+    view.report = True
     print(f"glyco-guard run: live view on {view.url} (Foxglove: Open connection -> Foxglove "
           f"WebSocket; layout config/foxglove_layout.json)", flush=True)
     return view
