@@ -55,6 +55,8 @@ def live_run(out: Path, samples: int) -> tuple[dict, dict]:
     ratio = (len(client.of(f"{NS}/u_applied")) + len(client.of(f"{NS}/q_glc"))) / \
         (summary["filter_statuses_received"] + summary["measurements_received"])
     got["ratio"] = round(ratio, 4)
+    stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
+    got["view"] = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else None
     return summary, got
 
 
@@ -99,6 +101,8 @@ def main() -> int:
             "load_average_1min_after": round(os.getloadavg()[0], 2)},
         "client_received_over_published": {
             "ratio": min(f["ratio"] for f in forwarded), "last": forwarded[-1]},
+        "live_view_process_cpu_per_message_ms": [
+            (f["view"] or {}).get("process_serving_cpu_ms_per_message") for f in forwarded],
     }
     for name, f in figures.items():
         print(f"{name:52s} " + "  ".join(f"{k}={v}" for k, v in f.items()))

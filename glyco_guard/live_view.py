@@ -5,13 +5,14 @@ config/foxglove_layout.json. Every topic of the namespace plus /diagnostics and 
 advertised with its ROS 2 schema (encoding `ros2msg`, text from the rosbags typestore, the same the
 audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove decodes them itself.
 
-Why a thread with raw subscriptions and `TakeLoop` (audit_recorder/take_loop.py): the host process
-(the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop from its executor; the live
-view must not put ~15 more callbacks per sample on that executor. Its own node is never added to an
-executor: one reused wait set (GIL released while waiting), every ready subscription drained per
-wake-up, bursts coalesced (`coalesce_s`), bytes handed to the SDK without deserialising. Readers
-copy reliability/durability from the publishers with a deep KEEP_LAST history, never KEEP_ALL, so a
-stalled viewer can never block a publisher of the loop.
+Why its own process (`LiveView` starts `python -m glyco_guard.live_view`, on the caller's domain):
+the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop; as a thread
+of it (`LiveViewServer`, the first version) the view shared the supervisor's GIL, and on this loaded
+2-core machine that added tens of ms per sample (bench/live_view_overhead.py). In the child, one
+`TakeLoop` (audit_recorder/take_loop.py) serves raw subscriptions: one reused wait set, every ready
+subscription drained per wake-up, bursts coalesced (`coalesce_s`), CDR bytes handed to the SDK
+without deserialising. Readers copy reliability/durability from the publishers with a deep
+KEEP_LAST history, never KEEP_ALL, so a stalled viewer can never block a publisher of the loop.
 
 Besides the ROS topics, three small JSON channels make the string-valued status records plottable
 (Foxglove's Plot panel does not plot strings): `/glyco_guard/live/filter` and `.../adaptor` (every
@@ -72,8 +73,9 @@ def _number(v: str):
     return v
 
 
-class LiveView:
-    """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread.
+class LiveViewServer:
+    """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread
+    (run inside the live-view process; usable in any process that can spare the GIL).
 
     `port=0` picks a free port (see `.port`). `host` defaults to loopback: the view is an
     information disclosure to anyone who can reach the port (docs/security.md), so binding all
@@ -102,6 +104,7 @@ class LiveView:
         self.wakes = 0
         self.errors: list[str] = []
         self.cpu_s = 0.0
+        self._cpu_ready = 0.0
         self.report = False
         self._reported = False
         self._stop = threading.Event()
@@ -136,9 +139,9 @@ class LiveView:
 
     def stats(self) -> dict:
         """Messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
-        cpu_ms = self.cpu_s * 1e3
-        return {"forwarded": self.forwarded, "wakes": self.wakes, "cpu_ms": round(cpu_ms, 1),
-                "cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
+        cpu_ms = (self.cpu_s - self._cpu_ready) * 1e3 if self.cpu_s else 0.0
+        return {"forwarded": self.forwarded, "wakes": self.wakes, "serving_cpu_ms": round(cpu_ms, 1),
+                "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
                 "errors": self.errors}
 
     # -- thread --------------------------------------------------------------------------------
@@ -166,6 +169,7 @@ class LiveView:
                 self._subscribe(topic, msgtype, up_front)
         except Exception as exc:  # noqa: BLE001 - reported; discovery may still find them
             self.errors.append(f"live view: {exc}")
+        self._cpu_ready = time.thread_time()    # start-up (imports, schemas) is not the loop's cost
         self._ready.set()
         next_discover = 0.0
         try:
@@ -261,6 +265,121 @@ class LiveView:
         self._derived[which].log(json.dumps(values).encode(), log_time=t)
 
 
+# ---------------------------------------------------------------------------------- process
+class LiveView:
+    """The live view as a child process on `context`'s ROS domain; same interface as the server.
+
+    Returns once the child's readers exist and its port is bound (or raises RuntimeError with the
+    child's reason: port taken, no foxglove-sdk). `env` = the environment the graph's nodes get
+    (discovery settings!), default `ros_env(domain)`. `close()` stops it (SIGINT, then harder) and
+    returns the child's stats (messages forwarded, its CPU)."""
+
+    def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 limits: dict | None = None, env: dict | None = None, log_path=None,
+                 start_timeout_s: float = 60.0):
+        import sys
+        import tempfile
+        from pathlib import Path
+
+        from glyco_guard.process_supervision import Child, ros_env
+
+        self.namespace, self.host = "/" + namespace.strip("/"), host
+        domain = context.get_domain_id()
+        env = dict(ros_env(domain) if env is None else env, ROS_DOMAIN_ID=str(domain))
+        if log_path is None:
+            log_path = Path(tempfile.mkdtemp(prefix="glyco_guard_live_")) / "live_view.log"
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        self.log_path = Path(log_path)
+        self._child = Child([sys.executable, "-m", "glyco_guard.live_view", "--namespace",
+                             self.namespace, "--port", str(port), "--host", host,
+                             "--limits", json.dumps(limits or {})], env=env, log_path=log_path)
+        deadline = time.monotonic() + start_timeout_s
+        ready = None
+        while ready is None:
+            text = self.log_path.read_text(errors="replace")
+            ready = next((json.loads(line[6:]) for line in text.splitlines()
+                          if line.startswith("READY ")), None)
+            if ready is None and (self._child.poll() is not None or time.monotonic() > deadline):
+                self._child.stop(timeout=5.0)
+                why = [ln for ln in text.splitlines() if ln.startswith("ERROR ")]
+                raise RuntimeError(why[-1][6:] if why else f"live view did not start (log: "
+                                   f"{self.log_path}): {text[-500:]}")
+            time.sleep(0.05)
+        self.port, self._topics = int(ready["port"]), list(ready["topics"])
+        self.report = False
+        self._stats = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._topics)
+
+    def count_in(self, expected_subscribers: dict) -> dict:
+        """Add the view's readers to a readiness table {topic: subscribers wanted}, so a supervisor
+        waiting for the graph's own subscribers is not satisfied by the view's (and waits until
+        discovery has shown it the view's)."""
+        for topic in expected_subscribers:
+            if topic in self._topics:
+                expected_subscribers[topic] += 1
+        return expected_subscribers
+
+    def close(self) -> dict:
+        if self._stats is None:
+            result = self._child.stop(timeout=5.0)
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines()
+                     if ln.startswith("STATS ")]
+            self._stats = json.loads(lines[-1][6:]) if lines else {"exit": result.returncode}
+            self._stats["peak_rss_mb"] = None if result.peak_rss_kib is None else \
+                round(result.peak_rss_kib / 1024, 1)
+            if self.report:
+                print("glyco-guard run: live view: " + json.dumps(self._stats), flush=True)
+        return self._stats
+
+
+def main(argv=None) -> int:
+    """The live-view process: serve until SIGINT/SIGTERM, print READY/STATS/ERROR lines."""
+    import argparse
+    import signal
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    parser = argparse.ArgumentParser(prog="python -m glyco_guard.live_view")
+    parser.add_argument("--namespace", default="/perfusion")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT)
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--limits", default="{}")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
+                                limits=json.loads(args.limits))
+    except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
+        print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
+        rclpy.try_shutdown(context=ctx)
+        return 2
+    cpu_ready = time.process_time()
+    print("READY " + json.dumps({"port": server.port, "topics": server.topics}), flush=True)
+    while not stop.wait(0.5):
+        pass
+    stats = server.close()
+    # the whole process: Python, the SDK's server threads, DDS threads
+    stats["process_serving_cpu_ms"] = round((time.process_time() - cpu_ready) * 1e3, 1)
+    stats["process_serving_cpu_ms_per_message"] = round(
+        stats["process_serving_cpu_ms"] / max(stats["forwarded"], 1), 4)
+    print("STATS " + json.dumps(stats), flush=True)
+    rclpy.try_shutdown(context=ctx)
+    return 0
+
+
 # ---------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
     """`--live [PORT]` and `--live-host` for `glyco-guard run` (and `serve`)."""
@@ -272,18 +391,24 @@ def add_arguments(parser) -> None:
                              "see docs/deployment.md)")
 
 
-def start_for_run(args, context, namespace: str, cfg: dict) -> "LiveView | None":
+def start_for_run(args, context, namespace: str, cfg: dict, env: dict | None = None):
     """Start the view if `--live` was given; print where to connect. A view that cannot start
     (port taken) stops the run before any node starts: the operator asked for it."""
     if getattr(args, "live", None) is None:
         return None
+    from pathlib import Path
     try:
         view = LiveView(context, namespace, port=args.live, host=args.live_host,
-                        limits=limits_from_config(cfg))
-    except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
-        raise SystemExit(f"glyco-guard run: --live: cannot serve on {args.live_host}:{args.live}: "
-                         f"{exc}") from exc
+                        limits=limits_from_config(cfg), env=env,
+                        log_path=Path(args.out) / "logs" / "live_view.log")
+    except RuntimeError as exc:
+        raise SystemExit(f"glyco-guard run: --live: {exc}") from exc
     view.report = True
     print(f"glyco-guard run: live view on {view.url} (Foxglove: Open connection -> Foxglove "
           f"WebSocket; layout config/foxglove_layout.json)", flush=True)
     return view
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -341,7 +341,7 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
-        live = live_view.start_for_run(args, ctx, NAMESPACE, cfg)   # --live: Foxglove, own thread
+        live = live_view.start_for_run(args, ctx, NAMESPACE, cfg, env)   # --live: Foxglove
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
             if name == "controller" and args.controller_cmd:
