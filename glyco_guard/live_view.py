@@ -73,6 +73,34 @@ def _number(v: str):
     return v
 
 
+def status_from_cdr(data: bytes) -> tuple[str, list[tuple[str, str]]]:
+    """(message, [(key, value)]) of a CDR diagnostic_msgs/DiagnosticStatus (little endian).
+
+    Why by hand: rclpy's deserialize_message builds ~30 KeyValue objects per status (~0.3 ms on
+    this loaded VM); this reads the strings straight from the buffer. Layout: 4-byte encapsulation
+    header; byte level; strings name, message, hardware_id; sequence<KeyValue{string key, value}>;
+    a string is a uint32 length (with the NUL) aligned to 4 from the body's start."""
+    import struct
+    if data[1] != 1:
+        raise ValueError("not little-endian CDR")
+    body, pos = memoryview(data)[4:], 1
+
+    def string():
+        nonlocal pos
+        pos += -pos % 4
+        (n,) = struct.unpack_from("<I", body, pos)
+        text = bytes(body[pos + 4:pos + 3 + n]).decode()
+        pos += 4 + n
+        return text
+    string()                            # name
+    message = string()
+    string()                            # hardware_id
+    pos += -pos % 4
+    (count,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    return message, [(string(), string()) for _ in range(count)]
+
+
 class LiveViewServer:
     """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread
     (run inside the live-view process; usable in any process that can spare the GIL).
@@ -82,16 +110,14 @@ class LiveViewServer:
     interfaces is an explicit choice (`--live-host 0.0.0.0`)."""
 
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 limits: dict | None = None, coalesce_s: float = 0.005, name: str = "glyco_guard"):
+                 limits: dict | None = None, coalesce_s: float = 0.02, name: str = "glyco_guard"):
         import foxglove
 
         self.namespace = "/" + namespace.strip("/")
         self.limits = dict(limits or {})
-        self.coalesce_s = coalesce_s
+        self.coalesce_s = coalesce_s   # a person watches: 20 ms batching is invisible, saves wake-ups
         self._fx_context = foxglove.Context()
-        self._server = foxglove.start_server(name=name, host=host, port=port,
-                                             context=self._fx_context)
-        self.port = self._server.port
+        self._server = None
         self.host = host
         self._context = context
         self._channels: dict = {}         # topic -> foxglove.Channel
@@ -111,7 +137,18 @@ class LiveViewServer:
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="glyco_guard_live_view", daemon=True)
         self._thread.start()
-        self._ready.wait(10.0)
+        self._ready.wait(30.0)
+        # the server only now: a client connecting while channels were still being created could
+        # subscribe to one the server did not know yet ("subscribe to unknown channel", measured
+        # with foxglove-sdk 0.30.3), and that subscription was lost for good
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port,
+                                                 context=self._fx_context)
+        except Exception:
+            self._stop.set()
+            self._thread.join(5.0)
+            raise
+        self.port = self._server.port
 
     # -- public --------------------------------------------------------------------------------
     @property
@@ -128,7 +165,8 @@ class LiveViewServer:
         self._stop.set()
         self._thread.join(5.0)
         try:
-            self._server.stop()
+            if self._server is not None:
+                self._server.stop()
         except Exception:  # noqa: BLE001 - already stopped
             pass
         stats = self.stats()
@@ -254,11 +292,9 @@ class LiveViewServer:
         return on_message
 
     def _log_status(self, which: str, data: bytes, t: int) -> None:
-        from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.serialization import deserialize_message
-        msg = deserialize_message(data, DiagnosticStatus)
-        values = {kv.key: _number(kv.value) for kv in msg.values}
-        values["message"] = msg.message
+        message, pairs = status_from_cdr(data)
+        values = {k: _number(v) for k, v in pairs}
+        values["message"] = message
         self._log_json(which, values, t)
 
     def _log_json(self, which: str, values: dict, t: int) -> None:

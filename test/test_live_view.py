@@ -131,3 +131,19 @@ def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
     assert code != 0, log
     assert f"--live: cannot serve on 127.0.0.1:{port}" in log, log
     assert not (out / "pids.json").exists(), "nodes were started although the view failed"
+
+
+def test_status_parser_reads_what_rclpy_serialises():
+    """The view reads status records from CDR by hand (cheaper than rclpy): same result, any text."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    from glyco_guard.live_view import _number, status_from_cdr
+    for n in (0, 1, 3, 4, 5, 31):
+        m = DiagnosticStatus(level=DiagnosticStatus.WARN, name="n" * n, message="θ ünï" * n,
+                             hardware_id="/perfusion/" + "x" * n,
+                             values=[KeyValue(key=f"k{i}", value="v" * i) for i in range(n)])
+        assert status_from_cdr(serialize_message(m)) == (m.message, [(v.key, v.value)
+                                                                    for v in m.values])
+    assert [_number(v) for v in ("0.25", "True", "None", "[1, 2]", "sqp")] == \
+        [0.25, True, None, [1, 2], "sqp"]
