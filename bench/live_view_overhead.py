@@ -103,9 +103,17 @@ def main() -> int:
             "ratio": min(f["ratio"] for f in forwarded), "last": forwarded[-1]},
         "live_view_process_cpu_per_message_ms": [
             (f["view"] or {}).get("process_serving_cpu_ms_per_message") for f in forwarded],
+        # the view's whole process (Python, SDK threads, DDS) per sample of the loop
+        "live_view_process_cpu_per_sample_ms": [
+            round((f["view"] or {}).get("process_serving_cpu_ms", 0) / args.samples, 3)
+            for f in forwarded],
     }
+    if args.json:   # first: a printing problem must not lose a 10-minute measurement
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
     for name, f in figures.items():
-        print(f"{name:52s} " + "  ".join(f"{k}={v}" for k, v in f.items()))
+        print(f"{name:52s} " + ("  ".join(f"{k}={v}" for k, v in f.items())
+                                if isinstance(f, dict) else str(f)))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")

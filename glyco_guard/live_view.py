@@ -7,8 +7,10 @@ audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove dec
 
 Why its own process (`LiveView` starts `python -m glyco_guard.live_view`, on the caller's domain):
 the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop; as a thread
-of it (`LiveViewServer`, the first version) the view shared the supervisor's GIL, and on this loaded
-2-core machine that added tens of ms per sample (bench/live_view_overhead.py). In the child, one
+of it (`LiveViewServer`, the first version) the view shares the supervisor's GIL on that critical
+path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at load 14-20 whose
+baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
+construction). In the child, one
 `TakeLoop` (audit_recorder/take_loop.py) serves raw subscriptions: one reused wait set, every ready
 subscription drained per wake-up, bursts coalesced (`coalesce_s`), CDR bytes handed to the SDK
 without deserialising. Readers copy reliability/durability from the publishers with a deep
