@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from glyco_guard import multihost, run_audit, run_output
+from glyco_guard import live_view, multihost, run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env, stop_all
 
@@ -77,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print a progress line every N samples (and at the end)")
     parser.add_argument("--quiet", action="store_true")
     multihost.add_arguments(parser)
+    live_view.add_arguments(parser)
 
 
 # ---------------------------------------------------------------------------------------- params
@@ -394,6 +395,7 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = _supervisor_node(ctx, events, adaptor, collect)
         executor.add_node(node)
+        live = live_view.start_for_run(args, ctx, NAMESPACE, cfg, env)   # --live: Foxglove
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
             if name == "controller" and args.controller_cmd:
@@ -439,6 +441,8 @@ def run(args) -> int:
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             multihost.wait_for_remote(node, executor, children, remote, NAMESPACE, args.wait_remote,
                                       disc, domain)
+            if live is not None:
+                live.count_in(expect)         # its readers are not the graph's
             start_client = _wait_ready(node, executor, children, expect,
                                        timeout=max(90.0, args.wait_remote) if remote else 90.0,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1})
@@ -506,6 +510,8 @@ def run(args) -> int:
                     drained = run_audit.wait_until_recorded(
                         executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
+            if live is not None:
+                live.close()
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)

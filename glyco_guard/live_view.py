@@ -1,0 +1,452 @@
+"""Live view: the graph's topics over the Foxglove WebSocket protocol (foxglove-sdk), read-only.
+
+An operator opens Foxglove, "Open connection" → Foxglove WebSocket → ws://HOST:PORT, and imports
+config/foxglove_layout.json. Every topic of the namespace plus /diagnostics and /parameter_events is
+advertised with its ROS 2 schema (encoding `ros2msg`, text from the rosbags typestore, the same the
+audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove decodes them itself.
+
+Why its own process (`LiveView` starts `python -m glyco_guard.live_view`, on the caller's domain):
+the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop; as a thread
+of it (`LiveViewServer`, the first version) the view shares the supervisor's GIL on that critical
+path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at load 14-20 whose
+baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
+construction). In the child, one
+`TakeLoop` (audit_recorder/take_loop.py) serves raw subscriptions: one reused wait set, every ready
+subscription drained per wake-up, bursts coalesced (`coalesce_s`), CDR bytes handed to the SDK
+without deserialising. Readers copy reliability/durability from the publishers with a deep
+KEEP_LAST history, never KEEP_ALL, so a stalled viewer can never block a publisher of the loop.
+
+Besides the ROS topics, three small JSON channels make the string-valued status records plottable
+(Foxglove's Plot panel does not plot strings): `/glyco_guard/live/filter` and `.../adaptor` (every
+value of safety_filter/status and margin_adaptor/status, numbers parsed), `.../limits` (the q_glc
+bound and the P_G0 target from the run's configuration, re-logged with every q_glc so a plot draws
+the line). The server has no client-publish, parameter or service capability: a viewer cannot
+change the graph.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+DEFAULT_PORT = 8765
+GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
+DERIVED = "/glyco_guard/live"
+DISCOVER_PERIOD_S = 1.0
+# subscribed before the graph starts (a lockstep run can be over in less than one discovery
+# period); anything else in the namespace is picked up by discovery
+CORE_TOPICS = {"measurement": "sensor_msgs/msg/JointState", "u_desired": "std_msgs/msg/Float64",
+               "u_applied": "sensor_msgs/msg/JointState", "q_glc": "std_msgs/msg/Float64",
+               "p_g0": "std_msgs/msg/Float64", "safety_filter/status": "diagnostic_msgs/msg/DiagnosticStatus",
+               "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
+               "scenario/tick": "std_msgs/msg/Int64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+               "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
+
+
+def limits_from_config(cfg: dict) -> dict:
+    """The operator's reference lines: every filter constraint's bound, and the P_G0 target."""
+    out = {}
+    sf = cfg.get("safety_filter", {})
+    for name in sf.get("constraints", []) or []:
+        c = sf.get(name, {})
+        if "bound" in c:
+            out[f"{c.get('signal', name)}_{'max' if c.get('sense', 'upper') == 'upper' else 'min'}"] = \
+                float(c["bound"])
+    p = cfg.get("controller", {}).get("p_g0_opt", cfg.get("margin_adaptor", {}).get("cost", {})
+                                      .get("p_g0_opt"))
+    if p is not None:
+        out["p_g0_target"] = float(p)
+    return out
+
+
+def _number(v: str):
+    """A status value as JSON: numbers, booleans, null and JSON lists/maps parsed, else the text."""
+    try:
+        return float(v)
+    except ValueError:
+        pass
+    if v in ("True", "False", "None"):
+        return {"True": True, "False": False, "None": None}[v]
+    if v[:1] in ("[", "{"):
+        try:
+            return json.loads(v)
+        except ValueError:
+            pass
+    return v
+
+
+def status_from_cdr(data: bytes) -> tuple[str, list[tuple[str, str]]]:
+    """(message, [(key, value)]) of a CDR diagnostic_msgs/DiagnosticStatus (little endian).
+
+    Why by hand: rclpy's deserialize_message builds ~30 KeyValue objects per status (~0.3 ms on
+    this loaded VM); this reads the strings straight from the buffer. Layout: 4-byte encapsulation
+    header; byte level; strings name, message, hardware_id; sequence<KeyValue{string key, value}>;
+    a string is a uint32 length (with the NUL) aligned to 4 from the body's start."""
+    import struct
+    if data[1] != 1:
+        raise ValueError("not little-endian CDR")
+    body, pos = memoryview(data)[4:], 1
+
+    def string():
+        nonlocal pos
+        pos += -pos % 4
+        (n,) = struct.unpack_from("<I", body, pos)
+        text = bytes(body[pos + 4:pos + 3 + n]).decode()
+        pos += 4 + n
+        return text
+    string()                            # name
+    message = string()
+    string()                            # hardware_id
+    pos += -pos % 4
+    (count,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    return message, [(string(), string()) for _ in range(count)]
+
+
+class LiveViewServer:
+    """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread
+    (run inside the live-view process; usable in any process that can spare the GIL).
+
+    `port=0` picks a free port (see `.port`). `host` defaults to loopback: the view is an
+    information disclosure to anyone who can reach the port (docs/security.md), so binding all
+    interfaces is an explicit choice (`--live-host 0.0.0.0`)."""
+
+    def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 limits: dict | None = None, coalesce_s: float = 0.02, name: str = "glyco_guard"):
+        import foxglove
+
+        self.namespace = "/" + namespace.strip("/")
+        self.limits = dict(limits or {})
+        self.coalesce_s = coalesce_s   # a person watches: 20 ms batching is invisible, saves wake-ups
+        self._fx_context = foxglove.Context()
+        self._server = None
+        self.host = host
+        self._context = context
+        self._channels: dict = {}         # topic -> foxglove.Channel
+        self._derived = {which: foxglove.Channel(      # advertised up front, before any status
+            f"{DERIVED}/{which}", message_encoding="json", context=self._fx_context,
+            schema=foxglove.Schema(name=f"glyco_guard.live.{which}", encoding="jsonschema",
+                                   data=json.dumps({"type": "object"}).encode()))
+            for which in ("filter", "adaptor", "limits")}
+        self.forwarded = 0                 # messages handed to the SDK
+        self.wakes = 0
+        self.errors: list[str] = []
+        self.cpu_s = 0.0
+        self._cpu_ready = 0.0
+        self.report = False
+        self._reported = False
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="glyco_guard_live_view", daemon=True)
+        self._thread.start()
+        self._ready.wait(30.0)
+        # the server only now: a client connecting while channels were still being created could
+        # subscribe to one the server did not know yet ("subscribe to unknown channel", measured
+        # with foxglove-sdk 0.30.3), and that subscription was lost for good
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port,
+                                                 context=self._fx_context)
+        except Exception:
+            self._stop.set()
+            self._thread.join(5.0)
+            raise
+        self.port = self._server.port
+
+    # -- public --------------------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._channels)
+
+    def close(self) -> dict:
+        """Stop the thread, the server and the node (idempotent); returns `stats()`, printed
+        when `report` is set (the run's log then says what the view cost)."""
+        self._stop.set()
+        self._thread.join(5.0)
+        try:
+            if self._server is not None:
+                self._server.stop()
+        except Exception:  # noqa: BLE001 - already stopped
+            pass
+        stats = self.stats()
+        if self.report and not self._reported:
+            self._reported = True
+            print("glyco-guard run: live view: " + json.dumps(stats), flush=True)
+        return stats
+
+    def stats(self) -> dict:
+        """Messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
+        cpu_ms = (self.cpu_s - self._cpu_ready) * 1e3 if self.cpu_s else 0.0
+        return {"forwarded": self.forwarded, "wakes": self.wakes, "serving_cpu_ms": round(cpu_ms, 1),
+                "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
+                "errors": self.errors}
+
+    # -- thread --------------------------------------------------------------------------------
+    def _run(self) -> None:
+        from rclpy.node import Node
+
+        from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
+
+        try:
+            self._node = Node("glyco_guard_live_view", namespace=self.namespace,
+                              context=self._context, start_parameter_services=False)
+            self._group = TakeLoopGroup()
+            self._loop = TakeLoop(self._context)
+        except Exception as exc:  # noqa: BLE001 - reported, the run goes on without a view
+            self.errors.append(f"live view: cannot create its node: {exc}")
+            self._ready.set()
+            return
+        try:
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+            # reliable + volatile matches every reliable publisher, latched or not; we are there
+            # before the first message, so nothing latched is missed
+            up_front = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            for rel, msgtype in CORE_TOPICS.items():
+                topic = rel if rel.startswith("/") else f"{self.namespace.rstrip('/')}/{rel}"
+                self._subscribe(topic, msgtype, up_front)
+        except Exception as exc:  # noqa: BLE001 - reported; discovery may still find them
+            self.errors.append(f"live view: {exc}")
+        self._cpu_ready = time.thread_time()    # start-up (imports, schemas) is not the loop's cost
+        self._ready.set()
+        next_discover = 0.0
+        try:
+            while not self._stop.is_set() and self._context.ok():
+                now = time.monotonic()
+                if now >= next_discover:
+                    self._discover()
+                    next_discover = now + DISCOVER_PERIOD_S
+                n = self._loop.spin_once(min(0.2, max(0.0, next_discover - time.monotonic())))
+                if n:
+                    self.wakes += 1
+                    if self.coalesce_s:
+                        time.sleep(self.coalesce_s)   # let the rest of the sample's burst arrive
+        except Exception as exc:  # noqa: BLE001 - context shut down under us, or a bug: say so
+            if self._context.ok():
+                self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
+        finally:
+            self.cpu_s = time.thread_time()      # this thread's CPU since it started
+            try:
+                self._node.destroy_node()
+            except Exception:  # noqa: BLE001 - context already gone
+                pass
+
+    def _discover(self) -> None:
+        from audit_recorder.bag_writer import TYPESTORE
+        from audit_recorder.node import subscription_qos
+
+        node = self._node
+        prefix = self.namespace.rstrip("/") + "/"
+        for topic, types in node.get_topic_names_and_types():
+            if topic in self._channels or not (topic.startswith(prefix) or topic in GLOBAL_TOPICS):
+                continue
+            if len(types) != 1 or types[0] not in TYPESTORE.fielddefs:
+                continue
+            publishers = [p for p in node.get_publishers_info_by_topic(topic)
+                          if p.node_name != node.get_name()]
+            if not publishers:
+                continue          # only subscribers so far: wait to see what QoS is offered
+            self._subscribe(topic, types[0],
+                            subscription_qos([p.qos_profile for p in publishers], depth=1000))
+
+    def _subscribe(self, topic: str, msgtype: str, qos) -> None:
+        import foxglove
+
+        from audit_recorder.bag_writer import TYPESTORE
+        from audit_recorder.node import _message_class
+
+        msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+        channel = foxglove.Channel(
+            topic, message_encoding="cdr", context=self._fx_context,
+            schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
+        on_message = self._handler(topic, channel, msgtype)
+        sub = self._node.create_subscription(_message_class(msgtype), topic, on_message, qos,
+                                             callback_group=self._group, raw=True)
+        self._loop.add(sub, on_message)
+        self._channels[topic] = channel
+
+    def count_in(self, expected_subscribers: dict) -> dict:
+        """Add this view's readers to a readiness table {topic: subscribers wanted}, so a
+        supervisor waiting for the graph's own subscribers is not satisfied by the view's."""
+        for topic in expected_subscribers:
+            if topic in self._channels:
+                expected_subscribers[topic] += 1
+        return expected_subscribers
+
+    def _handler(self, topic: str, channel, msgtype: str):
+        derived = None
+        if topic.endswith("/safety_filter/status"):
+            derived = "filter"
+        elif topic.endswith("/margin_adaptor/status"):
+            derived = "adaptor"
+        is_q = topic == self.namespace.rstrip("/") + "/q_glc"
+
+        def on_message(data: bytes, info: dict) -> None:
+            t = info.get("received_timestamp") or time.time_ns()
+            channel.log(data, log_time=t)
+            self.forwarded += 1
+            if derived:
+                self._log_status(derived, data, t)
+            elif is_q and self.limits:
+                self._log_json("limits", self.limits, t)
+        return on_message
+
+    def _log_status(self, which: str, data: bytes, t: int) -> None:
+        message, pairs = status_from_cdr(data)
+        values = {k: _number(v) for k, v in pairs}
+        values["message"] = message
+        self._log_json(which, values, t)
+
+    def _log_json(self, which: str, values: dict, t: int) -> None:
+        self._derived[which].log(json.dumps(values).encode(), log_time=t)
+
+
+# ---------------------------------------------------------------------------------- process
+class LiveView:
+    """The live view as a child process on `context`'s ROS domain; same interface as the server.
+
+    Returns once the child's readers exist and its port is bound (or raises RuntimeError with the
+    child's reason: port taken, no foxglove-sdk). `env` = the environment the graph's nodes get
+    (discovery settings!), default `ros_env(domain)`. `close()` stops it (SIGINT, then harder) and
+    returns the child's stats (messages forwarded, its CPU)."""
+
+    def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 limits: dict | None = None, env: dict | None = None, log_path=None,
+                 start_timeout_s: float = 60.0):
+        import sys
+        import tempfile
+        from pathlib import Path
+
+        from glyco_guard.process_supervision import Child, ros_env
+
+        self.namespace, self.host = "/" + namespace.strip("/"), host
+        domain = context.get_domain_id()
+        env = dict(ros_env(domain) if env is None else env, ROS_DOMAIN_ID=str(domain))
+        if log_path is None:
+            log_path = Path(tempfile.mkdtemp(prefix="glyco_guard_live_")) / "live_view.log"
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        self.log_path = Path(log_path)
+        self._child = Child([sys.executable, "-m", "glyco_guard.live_view", "--namespace",
+                             self.namespace, "--port", str(port), "--host", host,
+                             "--limits", json.dumps(limits or {})], env=env, log_path=log_path)
+        deadline = time.monotonic() + start_timeout_s
+        ready = None
+        while ready is None:
+            text = self.log_path.read_text(errors="replace")
+            ready = next((json.loads(line[6:]) for line in text.splitlines()
+                          if line.startswith("READY ")), None)
+            if ready is None and (self._child.poll() is not None or time.monotonic() > deadline):
+                self._child.stop(timeout=5.0)
+                why = [ln for ln in text.splitlines() if ln.startswith("ERROR ")]
+                raise RuntimeError(why[-1][6:] if why else f"live view did not start (log: "
+                                   f"{self.log_path}): {text[-500:]}")
+            time.sleep(0.05)
+        self.port, self._topics = int(ready["port"]), list(ready["topics"])
+        self.report = False
+        self._stats = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._topics)
+
+    def count_in(self, expected_subscribers: dict) -> dict:
+        """Add the view's readers to a readiness table {topic: subscribers wanted}, so a supervisor
+        waiting for the graph's own subscribers is not satisfied by the view's (and waits until
+        discovery has shown it the view's)."""
+        for topic in expected_subscribers:
+            if topic in self._topics:
+                expected_subscribers[topic] += 1
+        return expected_subscribers
+
+    def close(self) -> dict:
+        if self._stats is None:
+            result = self._child.stop(timeout=5.0)
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines()
+                     if ln.startswith("STATS ")]
+            self._stats = json.loads(lines[-1][6:]) if lines else {"exit": result.returncode}
+            self._stats["peak_rss_mb"] = None if result.peak_rss_kib is None else \
+                round(result.peak_rss_kib / 1024, 1)
+            if self.report:
+                print("glyco-guard run: live view: " + json.dumps(self._stats), flush=True)
+        return self._stats
+
+
+def main(argv=None) -> int:
+    """The live-view process: serve until SIGINT/SIGTERM, print READY/STATS/ERROR lines."""
+    import argparse
+    import signal
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    parser = argparse.ArgumentParser(prog="python -m glyco_guard.live_view")
+    parser.add_argument("--namespace", default="/perfusion")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT)
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--limits", default="{}")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
+                                limits=json.loads(args.limits))
+    except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
+        print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
+        rclpy.try_shutdown(context=ctx)
+        return 2
+    cpu_ready = time.process_time()
+    print("READY " + json.dumps({"port": server.port, "topics": server.topics}), flush=True)
+    while not stop.wait(0.5):
+        pass
+    stats = server.close()
+    # the whole process: Python, the SDK's server threads, DDS threads
+    stats["process_serving_cpu_ms"] = round((time.process_time() - cpu_ready) * 1e3, 1)
+    stats["process_serving_cpu_ms_per_message"] = round(
+        stats["process_serving_cpu_ms"] / max(stats["forwarded"], 1), 4)
+    print("STATS " + json.dumps(stats), flush=True)
+    rclpy.try_shutdown(context=ctx)
+    return 0
+
+
+# ---------------------------------------------------------------------------------- command line
+def add_arguments(parser) -> None:
+    """`--live [PORT]` and `--live-host` for `glyco-guard run` (and `serve`)."""
+    parser.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                        metavar="PORT", help=f"serve a Foxglove live view on ws://HOST:PORT "
+                                             f"(default port {DEFAULT_PORT}; 0 = any free port)")
+    parser.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                        help="interface the live view binds (default loopback; 0.0.0.0 = all, "
+                             "see docs/deployment.md)")
+
+
+def start_for_run(args, context, namespace: str, cfg: dict, env: dict | None = None):
+    """Start the view if `--live` was given; print where to connect. A view that cannot start
+    (port taken) stops the run before any node starts: the operator asked for it."""
+    if getattr(args, "live", None) is None:
+        return None
+    from pathlib import Path
+    try:
+        view = LiveView(context, namespace, port=args.live, host=args.live_host,
+                        limits=limits_from_config(cfg), env=env,
+                        log_path=Path(args.out) / "logs" / "live_view.log")
+    except RuntimeError as exc:
+        raise SystemExit(f"glyco-guard run: --live: {exc}") from exc
+    view.report = True
+    print(f"glyco-guard run: live view on {view.url} (Foxglove: Open connection -> Foxglove "
+          f"WebSocket; layout config/foxglove_layout.json)", flush=True)
+    return view
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
