@@ -561,7 +561,9 @@ def run(args) -> int:
     print(f"glyco-guard run: {summary['status'].upper()}: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
           flush=True)
-    return exit_code or (1 if summary["status"] == "failed" else 0)
+    # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
+    # incomplete, results not written) even if the loop completed
+    return exit_code or (1 if summary["status"] == "failed" or collect["errors"] else 0)
 
 
 def _warnings(summary: dict) -> list[str]:

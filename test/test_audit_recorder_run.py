@@ -120,8 +120,9 @@ def test_run_reports_a_recorder_write_error(tmp_path):
     s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", "60", expect_code=1,
                 extra_env={"GLYCO_GUARD_RECORDER_FAIL_AFTER": "20"})
     assert s["samples"] == 60                        # the loop itself went on
-    assert any("audit recorder reported ERROR" in e and "injected write failure" in e
-               for e in s["errors"]), s["errors"]
+    assert any(e["node"] == "audit_recorder" and "reported ERROR" in e["reason"] and
+               "injected write failure" in e["reason"] for e in s["errors"]), s["errors"]
+    assert s["status"] == "degraded"                  # the loop completed, the audit trail did not
     drain = s["recorder_drain"]   # the end did not wait out a timeout for a recorder that stopped
     assert not drain["ok"] and drain["drain_s"] < 3.0, drain
     assert "stopped writing: OSError: [Errno 5] injected write failure" in drain["error"], drain

@@ -130,7 +130,8 @@ def test_stalled_executor_keeps_the_newest_depth_messages(tmp_path):
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied",
                                     QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE),
-                                    rec.on_message, rec.on_foreign, allowed_node="/talker")
+                                    rec.on_message, rec.on_foreign, allowed_node="/talker",
+                                    take_in="thread")
         talker = _talker("talker", TALKER, 20, did, tmp_path)
         try:
             assert wait_until(lambda: "done" in talker.log_text(), timeout=30), talker.log_text()
@@ -227,13 +228,13 @@ def test_destroy_and_shutdown_leave_no_thread():
         with ros_context(did) as (ctx, executor):
             node = Node("plant", context=ctx)
             pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(),
-                                        lambda m, i: None)
+                                        lambda m, i: None, take_in="thread")
             assert pinned.thread_alive
             pinned.destroy()
             assert not pinned.thread_alive and not _pinned_threads()
             assert node.get_subscriptions_info_by_topic("/u_applied") == []
             forgotten = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(),
-                                           lambda m, i: None)
+                                           lambda m, i: None, take_in="thread")
             assert forgotten.thread_alive
         # rclpy.shutdown(context=ctx) ran without forgotten.destroy()
         assert wait_until(lambda: not _pinned_threads(), timeout=2.0)

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from perfusion_sim import input_msg
-from perfusion_sim.measurement_msg import from_joint_state, to_joint_state
+from perfusion_sim.measurement_msg import MeasurementError, from_joint_state, to_joint_state
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 from ros_fixtures import domain, ros_context, start, wait_until
 
@@ -37,10 +37,15 @@ class Probe(Node):
         self.create_subscription(DiagnosticStatus, "margin_adaptor/status", self._adaptor, STATUS)
         self.create_subscription(JointState, "u_applied",
                                  lambda m: self.u_applied.append(input_msg.from_joint_state(m)), 50)
-        self.create_subscription(JointState, "measurement",
-                                 lambda m: self.measurements.append(from_joint_state(m)), LATCHED)
+        self.create_subscription(JointState, "measurement", self._measurement, LATCHED)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._diag, 50)
         self.adaptor = {}
+
+    def _measurement(self, msg):
+        try:
+            self.measurements.append(from_joint_state(msg))
+        except MeasurementError:
+            pass                     # the test's own malformed copies
 
     def _status(self, msg):
         v = {kv.key: kv.value for kv in msg.values}

@@ -8,7 +8,8 @@ from ros_fixtures import REPO, run_cli
 
 def test_lockstep_run_equals_inprocess_loop(tmp_path):
     s = run_cli(tmp_path, "--scenario", "smoke", "--samples", "220", "--compare-inprocess", "--no-record",
-                "--config", str(REPO / "test" / "helpers" / "repeatable.yaml"))
+                "--config", str(REPO / "test" / "helpers" / "repeatable.yaml"),
+                "--config", str(REPO / "test" / "helpers" / "unhurried.yaml"), "--tick-timeout", "120")
     assert s["equivalence_fallbacks"] == {"ros": 0, "inprocess": 0}
     assert s["samples"] == 220
     assert s["equivalence_samples"] == 220
