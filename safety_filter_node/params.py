@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from safety_filter_node.predictive_filter import FilterConfig
 
-NODE_ONLY = {"theta", "constraints", "wait_for_adaptor", "mode", "stale_timeout_s", "reactor",
-             "use_sim_time", "seed"}
+from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
+
+# what the node declares beyond FilterConfig (one table: glyco_guard/param_schema.py), + the model
+NODE_ONLY = (set(NODE_EXTRAS["safety_filter"]) - {"theta_min", "theta_max"}) | {"reactor"}
 
 
 def filter_config_from_params(params: dict, where: str = "safety_filter") -> FilterConfig:

@@ -233,9 +233,10 @@ def test_plant_applies_only_the_filters_answer_to_the_current_sample(tmp_path):
             got = [(by_sample()[k]["u_applied"], by_sample()[k]["input_source"]) for k in (3, 4, 5)]
             assert got == [(0.91, 1), (0.92, 1), (1.0, 3)], got
             assert wait_until(lambda: probe.diag.get("perfusion_sim", {}).get("rejected_invalid") == "3"
-                              and probe.diag["perfusion_sim"].get("rejected_late") == "1"
+                              # the handshake's repeats of sample 0 add late/duplicate ones
+                              and int(probe.diag["perfusion_sim"].get("rejected_late")) >= 1
                               and probe.diag["perfusion_sim"].get("rejected_ahead") == "1"
-                              and probe.diag["perfusion_sim"].get("rejected_duplicate") == "1"
+                              and int(probe.diag["perfusion_sim"].get("rejected_duplicate")) >= 1
                               and f"{NS}/probe" in probe.diag["perfusion_sim"].get("foreign_publishers", "")
                               and int(probe.diag["perfusion_sim"].get("missed_steps")) >= 3, 10, spin=ex), \
                 probe.diag.get("perfusion_sim")

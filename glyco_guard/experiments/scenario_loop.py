@@ -7,7 +7,9 @@ from perfusion_sim.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.params import filter_config_from_params
 from safety_filter_node.predictive_filter import PredictiveFilter
 
-ADAPTOR_NODE_ONLY = {"state_path", "filter_node", "use_sim_time", "seed"}
+from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
+
+ADAPTOR_NODE_ONLY = set(NODE_EXTRAS["margin_adaptor"])   # what the node declares beyond its core
 
 
 def adaptor_config(cfg: dict) -> AdaptorConfig:
