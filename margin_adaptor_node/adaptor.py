@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fdsa import GRADIENTS, FdsaConfig, FdsaLearner
+from .fdsa import BOUNDARIES, GRADIENTS, FdsaConfig, FdsaLearner
 from .monitor import DETECTORS, MonitorConfig, check_window
 from .violation_cost import PENALTIES, CostConfig
 
@@ -59,6 +59,12 @@ def _number(path, value, *, integer=False, gt=None, ge=None, lt=None):
 def _choice(path, value, choices):
     if value not in choices:
         raise ValueError(f"{path}: must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _bool(path, value):
+    if not isinstance(value, bool):
+        raise ValueError(f"{path}: must be true or false, got {value!r}")
     return value
 
 
@@ -93,6 +99,8 @@ _FDSA_CHECKS = {
     "theta0": _margin, "theta_min": _margin, "theta_max": _margin,
     "gradient": lambda p, v: _choice(p, v, GRADIENTS),
     "spsa_seed": lambda p, v: _number(p, v, integer=True, ge=0),
+    "boundary": lambda p, v: _choice(p, v, BOUNDARIES),
+    "interior_start": lambda p, v: _bool(p, v),
 }
 _MONITOR_CHECKS = {
     "n_monitor": lambda p, v: _number(p, v, integer=True, ge=2),

@@ -9,6 +9,13 @@ Deviations from the paper's printed text (recorded in docs/paper_deviations.md):
 - the evaluation points θ_j ± c_j are projected onto [θ_min, θ_max] too, and the finite difference uses the
   actual distance between the two projected points (θ_0 = 0 = θ_min gives points c_j and 0, so the
   denominator is c_j, not 2c_j). This keeps DJ an unbiased slope of the chord that was really measured.
+- boundary handling (issue #14; measured in docs/paper_deviations.md): with "project" (the paper's Π) a
+  descent step that leaves [θ_min, θ_max] is cut to the bound, and from θ_0 = θ_min a step cut to 0 was
+  taken for convergence. "cut_not_small" keeps Π but never counts a step the projection shortened as
+  small (convergence needs an unprojected |a_j·DJ| < ρ); "reflect" mirrors the step at the bound
+  (θ_min + (θ_min − raw)), so the learner leaves the bound and the test runs on the real step.
+  `interior_start` lifts the episode's start to at least θ_min + c_1 (the first pair is then
+  symmetric: θ_min + 2c_1 and θ_min).
 - SPSA (one simultaneous ±1 perturbation for all components) is optional; its perturbation of iteration j
   is drawn from a generator seeded by (spsa_seed, episode, j), so a resumed learner draws the same one.
 """
@@ -19,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 GRADIENTS = ("fdsa", "spsa")
+BOUNDARIES = ("project", "cut_not_small", "reflect")
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,8 @@ class FdsaConfig:
     theta_max: float | tuple = 0.2
     gradient: str = "fdsa"       # "fdsa": a ± pair per component; "spsa": one ± pair in total
     spsa_seed: int = 0
+    boundary: str = "project"    # one of BOUNDARIES ("project" = the paper)
+    interior_start: bool = False # start each episode at >= θ_min + c_1 (and <= θ_max − c_1)
 
     @property
     def dim(self) -> int:
@@ -61,6 +71,10 @@ class FdsaLearner:
         self.episode = episode
         self.lo, self.hi = cfg.bounds()
         self.theta = self.project(theta_start)
+        if cfg.interior_start:
+            _, c1 = gains(1, cfg)
+            self.theta = np.clip(self.theta, np.minimum(self.lo + c1, (self.lo + self.hi) / 2),
+                                 np.maximum(self.hi - c1, (self.lo + self.hi) / 2))
         self.j = 1
         self.small_steps = 0
         self.converged = False
@@ -107,16 +121,24 @@ class FdsaLearner:
             return None
         a_j, c_j = gains(self.j, self.cfg)
         dj = self._gradient()
-        theta_next = self.project(self.theta - a_j * dj)
+        raw = self.theta - a_j * dj
+        if self.cfg.boundary == "reflect":
+            raw = np.where(raw < self.lo, 2 * self.lo - raw, raw)
+            raw = np.where(raw > self.hi, 2 * self.hi - raw, raw)
+        theta_next = self.project(raw)
         step = float(np.max(np.abs(theta_next - self.theta)))
-        self.small_steps = self.small_steps + 1 if step < self.cfg.rho_learning else 0
+        cut = bool(np.any(np.abs(theta_next - raw) > 1e-15))
+        small = step < self.cfg.rho_learning
+        if self.cfg.boundary == "cut_not_small" and cut:
+            small = float(np.max(np.abs(raw - self.theta))) < self.cfg.rho_learning
+        self.small_steps = self.small_steps + 1 if small else 0
         self.converged = self.small_steps >= self.cfg.consecutive
         self.exhausted = not self.converged and self.j >= self.cfg.max_iterations
         record = {
             "episode": self.episode, "j": self.j, "theta": self.theta.tolist(), "c_j": c_j, "a_j": a_j,
             "points": [p.tolist() for p in self.points], "J": list(self.values),
             "J_plus": self.values[0::2], "J_minus": self.values[1::2], "DJ": dj.tolist(),
-            "theta_next": theta_next.tolist(), "step": step,
+            "theta_next": theta_next.tolist(), "step": step, "cut_by_projection": cut,
             "converged": self.converged, "exhausted": self.exhausted,
         }
         self.theta = theta_next

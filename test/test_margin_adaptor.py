@@ -1,5 +1,6 @@
 """Behaviour of the constraint adaptor (FDSA + cost monitor) on the synthetic cost, its persistence and
 its input checks."""
+import dataclasses
 import json
 
 import numpy as np
@@ -57,6 +58,68 @@ def test_first_iteration_projects_minus_point_and_uses_actual_width():
     assert it["DJ"][0] == pytest.approx((1.0 - 2.0) / 0.016)  # width 0.016, not 2·c_1
     a_1, _ = gains(1, a.config.fdsa)
     assert it["theta_next"][0] == pytest.approx(a_1 / 0.016)  # descent: θ − a·DJ moves up, away from the high cost
+
+
+def _first_pair(cfg, j_plus, j_minus):
+    learner = FdsaLearner(cfg, 0.0)
+    learner.tell_mean(j_plus)
+    return learner, learner.tell_mean(j_minus)
+
+
+def test_paper_projection_declares_convergence_at_the_bound_when_the_first_difference_is_positive():
+    """The trap of issue #14: from θ0 = θ_min the pair is (c_1, 0); J(c_1) > J(0) gives a step cut to 0."""
+    learner, rec = _first_pair(FdsaConfig(), 1.2, 1.0)
+    assert rec["cut_by_projection"] and rec["step"] == 0.0
+    assert learner.converged and learner.theta[0] == 0.0
+
+
+def test_cut_not_small_never_converges_from_a_step_the_projection_cut():
+    learner, rec = _first_pair(FdsaConfig(boundary="cut_not_small"), 1.2, 1.0)
+    assert rec["cut_by_projection"] and not learner.converged and learner.theta[0] == 0.0
+    # a genuinely small unprojected step at the bound still counts
+    learner, rec = _first_pair(FdsaConfig(boundary="cut_not_small"), 1.0 + 1e-3, 1.0)
+    assert learner.converged
+
+
+def test_reflect_mirrors_the_step_at_the_bound_and_leaves_it():
+    cfg = FdsaConfig(boundary="reflect")
+    learner, rec = _first_pair(cfg, 1.2, 1.0)
+    a_1, c_1 = gains(1, cfg)
+    raw = -a_1 * (1.2 - 1.0) / c_1
+    assert learner.theta[0] == pytest.approx(-raw) and learner.theta[0] > cfg.rho_learning
+    assert not learner.converged
+    hi = FdsaLearner(dataclasses.replace(cfg, theta_max=0.015), 0.0)
+    hi.tell_mean(0.0)
+    hi.tell_mean(1.0)                                   # raw step a_1/0.015 ≈ 0.023 > θ_max = 0.015
+    assert hi.theta[0] == pytest.approx(0.03 - a_1 / 0.015) and 0.0 < hi.theta[0] < 0.015
+
+
+def test_interior_start_makes_the_first_pair_symmetric_inside_the_bounds():
+    cfg = FdsaConfig(interior_start=True)
+    learner = FdsaLearner(cfg, 0.0)
+    _, c_1 = gains(1, cfg)
+    assert learner.theta[0] == pytest.approx(c_1)
+    assert [p[0] for p in learner.points] == pytest.approx([2 * c_1, 0.0])
+    assert FdsaLearner(cfg, 0.1).theta[0] == pytest.approx(0.1)   # an interior start is kept
+    a = Adaptor(AdaptorConfig.from_dict({"fdsa": {"interior_start": True, "boundary": "reflect"}}))
+    assert a.theta_request == pytest.approx(2 * c_1)
+
+
+def test_consecutive_needs_that_many_small_steps_in_a_row():
+    cfg = FdsaConfig(consecutive=3, boundary="reflect")
+    learner = FdsaLearner(cfg, 0.05)
+    n = 0
+    while not learner.done:
+        learner.tell_mean(1.0)                          # flat: every step is 0
+        n += 1
+    assert learner.converged and learner.j == 3 and n == 6
+
+
+@pytest.mark.parametrize("data, message", [({"fdsa": {"boundary": "bounce"}}, "fdsa.boundary"),
+                                           ({"fdsa": {"interior_start": 1}}, "fdsa.interior_start")])
+def test_boundary_options_are_validated(data, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptorConfig.from_dict(data)
 
 
 def test_theta_stays_in_bounds_and_steps_descend():
