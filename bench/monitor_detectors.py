@@ -1,47 +1,174 @@
-"""Compare the cost-monitor detectors: false alarms per 100 stationary windows and delay after a mean drop.
+"""Cost-monitor detectors: stationary false-alarm rate (ARL0) and detection delay of the 30 % cut.
 
-    .venv/bin/python bench/monitor_detectors.py [--trials 1000] [--seed 0] [--json FILE]
+    .venv/bin/python bench/monitor_detectors.py [--plant-seeds 10] [--windows 100] [--trials 1000]
+        [--json FILE]
 
-Each trial: a fresh 48-sample baseline at θ_opt of the synthetic cost, 10 stationary windows, then windows
-from the cost scaled by (1 − drop) until the first alarm.
+Two cost sources, the same detectors on both:
+- synthetic (iid gamma samples, 48-sample window-mean sd 0.02; `margin_adaptor_node.synthetic`):
+  the old table, where the iid assumption of Welch holds;
+- plant (`paper` scenario, feedback + filter at θ = 0.02, no adaptor): per seed one stationary run of
+  B + `--windows` monitor windows (B = baseline windows) and one run with disturbance_scale 0.7 from
+  window B + 10 on (the paper's cut), then 20 windows. The plant's cost is autocorrelated over about an
+  hour (the mismatch is held 60 min, the plant's slow modes are hours), which is what breaks the
+  band's and Welch's stated rates.
+ARL0 = monitored stationary windows / alarms (the detector restarts with a fresh baseline of B
+windows after each alarm); 95 % CI of the rate by the exact Poisson interval. Delay = windows after
+the cut to the first alarm (1 = the first window after it); "FA 1-10" = seeds with an alarm in the 10
+windows before the cut.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from margin_adaptor_node.monitor import DETECTORS, MonitorConfig  # noqa: E402
+from margin_adaptor_node.monitor import MonitorConfig, check_window  # noqa: E402
 from margin_adaptor_node.synthetic import SyntheticCost, detector_trials  # noqa: E402
+
+N = 48
+VARIANTS = {  # name -> MonitorConfig overrides
+    "band (paper)": {"detector": "band"},
+    "welch": {"detector": "welch"},
+    "welch, B=4": {"detector": "welch", "baseline_windows": 4},
+    "batch_t, B=4": {"detector": "batch_t", "baseline_windows": 4},
+    "cusum, B=4": {"detector": "cusum", "baseline_windows": 4},
+    "cusum, B=4, α=0.02": {"detector": "cusum", "baseline_windows": 4, "alpha": 0.02},
+    "cusum, B=6": {"detector": "cusum", "baseline_windows": 6},
+}
+
+
+def _plant_run(job):
+    from glyco_guard.closed_loop import Event
+    from glyco_guard.experiments.case_study import run_fixed, scenario_config
+    seed, samples, change_at = job
+    cfg = scenario_config("paper")
+    ev = [Event(parameter="disturbance_scale", value=0.7, at_sample=change_at)] if change_at else []
+    return np.asarray(run_fixed(cfg, seed, samples, use_filter=True, theta=0.02, events=ev)["cost"], float)
+
+
+def plant_streams(seeds, windows: int, b_max: int, jobs: int = 2, cache: Path | None = None):
+    """Stationary and cut streams per seed (cached in `cache`, an .npz, keyed by the arguments)."""
+    key = f"{list(seeds)}-{windows}-{b_max}"
+    if cache is not None and cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        if str(z["key"]) == key:
+            return list(z["st"]), list(z["ch"])
+    stationary = [(s, (b_max + windows) * N, None) for s in seeds]
+    # one stream per seed with the cut after b_max + 10 windows (every B ends its baseline there)
+    change = [(s, (b_max + 10 + 20) * N, (b_max + 10) * N) for s in seeds]
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        st = list(ex.map(_plant_run, stationary + change))
+    st, ch = st[:len(seeds)], st[len(seeds):]
+    if cache is not None:
+        np.savez(cache, key=key, st=np.array(st), ch=np.array(ch))
+    return st, ch
+
+
+def stationary_alarms(stream, cfg: MonitorConfig) -> tuple[int, int]:
+    """(alarms, monitored windows) over one stationary stream, re-baselining after every alarm."""
+    wins = stream[: len(stream) // N * N].reshape(-1, N)
+    b, i, alarms, monitored = cfg.baseline_windows, 0, 0, 0
+    while i + b < len(wins):
+        baseline, i, prev = wins[i:i + b].ravel(), i + b, []
+        while i < len(wins):
+            d = check_window(baseline, wins[i], cfg, prev)
+            i, monitored = i + 1, monitored + 1
+            if d.triggered:
+                alarms += 1
+                break
+            prev.append(d.J_monitor)
+    return alarms, monitored
+
+
+def change_delay(stream, cfg: MonitorConfig, b_max: int) -> tuple[int, int | None]:
+    """(alarms in the 10 windows before the cut, windows after the cut to the first alarm)."""
+    wins = stream.reshape(-1, N)
+    b = cfg.baseline_windows
+    start = b_max - b                     # the baseline ends where it ends for the largest B
+    baseline, prev, before = wins[start:b_max].ravel(), [], 0
+    for k in range(10):
+        d = check_window(baseline, wins[b_max + k], cfg, prev)
+        before += d.triggered
+        prev = [] if d.triggered else prev + [d.J_monitor]
+    for k in range(20):
+        d = check_window(baseline, wins[b_max + 10 + k], cfg, prev)
+        prev.append(d.J_monitor)
+        if d.triggered:
+            return before, k + 1
+    return before, None
+
+
+def poisson_ci(k: int, t: float) -> tuple[float, float]:
+    lo = stats.chi2.ppf(0.025, 2 * k) / 2 if k else 0.0
+    hi = stats.chi2.ppf(0.975, 2 * k + 2) / 2
+    return lo / t, hi / t
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--window-sd", type=float, default=0.02)
-    parser.add_argument("--drops", type=float, nargs="+", default=[0.3, 0.15, 0.1])
-    parser.add_argument("--json", type=Path)
-    args = parser.parse_args(argv)
-    cost = SyntheticCost(window_sd=args.window_sd)
-    rows = []
-    print(f"{'detector':8} {'drop':>5} {'FA/100 win':>10} {'mean delay':>10} {'max':>4} {'<=2 win':>7} {'missed':>6}")
-    for detector in DETECTORS:
-        for drop in args.drops:
-            r = detector_trials(cost, cost.theta_opt, MonitorConfig(detector=detector),
-                                np.random.default_rng(args.seed), n_trials=args.trials, drop=drop)
-            r["drop"] = drop
-            rows.append(r)
-            print(f"{detector:8} {drop:5.2f} {r['false_alarms_per_100_windows']:10.2f} "
-                  f"{r['detection_delay_mean'] or float('nan'):10.2f} {r['detection_delay_max'] or 0:4d} "
-                  f"{r['detected_within_2']:7.3f} {r['missed']:6d}", flush=True)
-    if args.json:
-        args.json.write_text(json.dumps({"window_sd": args.window_sd, "results": rows}, indent=2))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=1000, help="synthetic trials")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plant-seeds", type=int, default=10, help="0: synthetic only")
+    ap.add_argument("--windows", type=int, default=100, help="stationary plant windows per seed")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/glyco_guard_monitor_streams.npz"),
+                    help="plant streams cache (.npz); reused when seeds/windows/B match")
+    ap.add_argument("--no-synthetic", action="store_true")
+    a = ap.parse_args(argv)
+    out = {"synthetic": [], "plant": []}
+    cost = SyntheticCost(window_sd=0.02)
+    print("synthetic iid cost (window-mean sd 0.02), 30 % drop")
+    print(f"{'detector':22} {'FA/100 win':>10} {'mean delay':>10} {'missed':>6}")
+    for name, ov in ({} if a.no_synthetic else VARIANTS).items():
+        r = detector_trials(cost, cost.theta_opt, MonitorConfig(**ov), np.random.default_rng(a.seed),
+                            n_trials=a.trials, drop=0.3)
+        out["synthetic"].append({"name": name, **r})
+        print(f"{name:22} {r['false_alarms_per_100_windows']:10.2f} "
+              f"{r['detection_delay_mean'] or float('nan'):10.2f} {r['missed']:6d}", flush=True)
+    if a.plant_seeds:
+        import time
+        seeds = list(range(1, a.plant_seeds + 1))
+        b_max = max(MonitorConfig(**ov).baseline_windows for ov in VARIANTS.values())
+        t0 = time.perf_counter()
+        st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache)
+        wall = time.perf_counter() - t0
+        sds = [float(np.std(s[: len(s) // N * N].reshape(-1, N).mean(axis=1), ddof=1)) for s in st]
+        print(f"\nplant `paper`, filter θ = 0.02, seeds {seeds[0]}-{seeds[-1]}: window-mean sd "
+              f"{np.mean(sds):.3f} (mean cost {np.mean([s.mean() for s in st]):.3f}); streams {wall:.0f} s")
+        print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 seeds':>13} "
+              f"{'delay median':>12} {'missed':>6}")
+        for name, ov in VARIANTS.items():
+            cfg = MonitorConfig(**ov)
+            al = mon = 0
+            for s in st:
+                x, y = stationary_alarms(s[(b_max - cfg.baseline_windows) * N:], cfg)
+                al, mon = al + x, mon + y
+            lo, hi = poisson_ci(al, mon)
+            arl = mon / al if al else float("inf")
+            res = [change_delay(s, cfg, b_max) for s in ch]
+            fa_seeds = sum(r[0] > 0 for r in res)
+            delays = [r[1] for r in res]
+            found = [d for d in delays if d is not None]
+            med = float(np.median([d if d is not None else 99 for d in delays]))
+            row = {"name": name, "config": ov, "alarms": al, "windows": mon, "arl0": arl,
+                   "arl0_ci95": [1 / hi, (1 / lo) if lo else None],
+                   "seeds_with_false_alarm_in_1_10": fa_seeds, "seeds": len(seeds),
+                   "delays": delays, "delay_median": med, "missed": len(delays) - len(found)}
+            out["plant"].append(row)
+            ci_hi = "inf" if not lo else f"{1 / lo:.0f}"
+            print(f"{name:22} {al:6d}/{mon:<7d} {arl:8.1f} [{1 / hi:5.1f}, {ci_hi:>5}] "
+                  f"{fa_seeds:>6d}/{len(seeds):<6d} {med:12.1f} {len(delays) - len(found):6d}", flush=True)
+        out["plant_window_mean_sd"] = float(np.mean(sds))
+    if a.json:
+        a.json.write_text(json.dumps(out, indent=2, default=float))
     return 0
 
 

@@ -82,8 +82,9 @@ class ClosedLoop:
 
     def __init__(self, plant: PerfusionSimulator, controller: PController, safety_filter=None,
                  adaptor=None, theta: float = 0.0, cost_config: CostConfig | None = None,
-                 events: list[Event] | None = None):
+                 events: list[Event] | None = None, mismatch_source=None):
         self.plant = plant
+        self.mismatch_source = mismatch_source   # callable -> m for an "oracle" filter (ceiling)
         self.controller = controller
         self.filter = safety_filter
         self.adaptor = adaptor
@@ -129,7 +130,10 @@ class ClosedLoop:
         m = self.measurement
         u_d = self.controller.compute(m.p_g0)
         if self.filter is not None:
-            rec = self.filter.filter(m.x, u_d, self.theta)
+            if self.mismatch_source is not None:
+                rec = self.filter.filter(m.x, u_d, self.theta, mismatch=self.mismatch_source())
+            else:
+                rec = self.filter.filter(m.x, u_d, self.theta)
             u, modified, fallback, solve_ms = rec.u_applied, rec.modified, rec.fallback, rec.solve_ms
         else:
             u, modified, fallback, solve_ms = u_d, False, None, 0.0

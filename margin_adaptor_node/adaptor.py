@@ -107,6 +107,10 @@ _MONITOR_CHECKS = {
     "rho_monitor": lambda p, v: _number(p, v, gt=0, lt=1),
     "detector": lambda p, v: _choice(p, v, DETECTORS),
     "alpha": lambda p, v: _number(p, v, gt=0, lt=1),
+    "baseline_windows": lambda p, v: _number(p, v, integer=True, ge=1),
+    "batch_len": lambda p, v: _number(p, v, integer=True, ge=1),
+    "cusum_k": lambda p, v: _number(p, v, ge=0),
+    "cusum_horizon": lambda p, v: _number(p, v, integer=True, ge=1),
 }
 _COST_CHECKS = {
     "lam": lambda p, v: _number(p, v, ge=0), "q_glc_ref": _number, "p_g0_opt": _number,
@@ -153,6 +157,11 @@ class AdaptorConfig:
             "monitor": _section(MonitorConfig, data.get("monitor"), f"{path}.monitor", _MONITOR_CHECKS),
             "cost": _section(CostConfig, data.get("cost"), f"{path}.cost", _COST_CHECKS),
         }
+        mon = kwargs["monitor"]
+        if mon.detector in ("batch_t", "cusum") and mon.n_monitor * mon.baseline_windows // mon.batch_len < 2:
+            raise ValueError(f"{path}.monitor.baseline_windows: detector {mon.detector} needs a baseline "
+                             f"of at least 2 batches of batch_len = {mon.batch_len} samples, got "
+                             f"{mon.baseline_windows} x {mon.n_monitor}")
         if "settle_samples" in data:
             kwargs["settle_samples"] = _number(f"{path}.settle_samples", data["settle_samples"],
                                                integer=True, ge=0)
@@ -342,7 +351,9 @@ class Adaptor:
         else:
             self.counts["accepted"] += 1
             self.window.append(float(cost))
-            needed = self.config.fdsa.n_eval if self.phase == "learning" else self.config.monitor.n_monitor
+            mon = self.config.monitor
+            needed = (self.config.fdsa.n_eval if self.phase == "learning" else
+                      mon.n_monitor * mon.baseline_windows if self.phase == "baseline" else mon.n_monitor)
             if len(self.window) >= needed:
                 changed = self._close_window()
                 return (self.theta_request if changed else None), True
@@ -420,7 +431,9 @@ class Adaptor:
             self.J_star = float(np.mean(window))
             self.phase = "monitoring"
         else:
-            decision = check_window(self.baseline, window, self.config.monitor)
+            episode = self.counts["episodes"] - 1
+            since = [w["J_monitor"] for w in self.history["windows"] if w["episode"] == episode]
+            decision = check_window(self.baseline, window, self.config.monitor, since)
             self.J_monitor = decision.J_monitor
             self.counts["windows"] += 1
             self.history["windows"].append({"sample": self.counts["samples"], "episode": self.counts["episodes"] - 1,

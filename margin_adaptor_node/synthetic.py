@@ -58,11 +58,19 @@ def detector_trials(cost: SyntheticCost, theta: float, cfg: MonitorConfig, rng: 
     dropped = cost.shifted(1.0 - drop, cost.theta_opt)
     alarms, delays = 0, []
     for _ in range(n_trials):
-        baseline = cost.sample(theta, rng, n)
-        alarms += sum(check_window(baseline, cost.sample(theta, rng, n), cfg).triggered
-                      for _ in range(n_windows))
-        delay = next((k for k in range(1, max_delay + 1)
-                      if check_window(baseline, dropped.sample(theta, rng, n), cfg).triggered), None)
+        baseline = cost.sample(theta, rng, n * cfg.baseline_windows)
+        previous = []                     # window means since the baseline (cusum); reset by an alarm
+        for _ in range(n_windows):
+            d = check_window(baseline, cost.sample(theta, rng, n), cfg, previous)
+            alarms += d.triggered
+            previous = [] if d.triggered else previous + [d.J_monitor]
+        delay = None
+        for k in range(1, max_delay + 1):
+            d = check_window(baseline, dropped.sample(theta, rng, n), cfg, previous)
+            previous.append(d.J_monitor)
+            if d.triggered:
+                delay = k
+                break
         delays.append(delay)
     found = [d for d in delays if d is not None]
     return {"detector": cfg.detector, "trials": n_trials, "windows": n_trials * n_windows,

@@ -143,6 +143,13 @@ class PerfusionSimulator:
             self._next_slow += unc.slow_noise_hold_min
         return 1.0 + self.disturbance_scale * (self._fast + self._slow)
 
+    def current_mismatch(self, include_fast: bool = False) -> np.ndarray:
+        """The multiplicative plant-model mismatch of every state's reaction term in force now: the
+        held slow component (1 + scale·ν_slow), optionally with the 0.5-min white one. For the
+        oracle filter of the ceiling experiment only; a real plant does not expose it."""
+        part = self._slow + (self._fast if include_fast else 0.0)
+        return 1.0 + self.disturbance_scale * part
+
     def _breakpoints(self, t0: float, t1: float, delay: float) -> list[float]:
         unc = self.uncertainty
         pts = {t0, t1, t0 + delay}

@@ -110,27 +110,35 @@ def compile_functions(jobs: list) -> list:
 
 
 class KernelSet:
-    """step(x, u) -> x+, rhs(x, u), jrhs(x, u) (nx x nx+1), sig(x) -> (g, s), jsig(x) (nc x nx)."""
+    """step(x, u[, m]) -> x+, rhs(x, u[, m]), jrhs(x, u[, m]) (nx x nx+1), sig(x) -> (g, s),
+    jsig(x) (nc x nx)."""
 
     def __init__(self, model, sig_fn: ca.Function, nx: int, dt: float, substeps: int,
-                 compile: bool, x_test):
-        ones = ca.DM.ones(nx)
+                 compile: bool, x_test, with_mismatch: bool = False):
+        """with_mismatch: step, rhs and jrhs take a third input m (nx), the multiplicative mismatch of
+        every state's reaction term (the plant's `m`); without it m = 1 is baked in (the paper)."""
         x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u")
+        m = ca.SX.sym("m", nx) if with_mismatch else ca.DM.ones(nx)
+        extra = [m] if with_mismatch else []
+        self.with_mismatch = with_mismatch
         self.nx, self.h, self.substeps = nx, dt / substeps, substeps
-        k = model.rhs_fn(x, u, ones)
-        step = model.rk4_function(substeps, "pf_step_rk4")(x, u, ones, dt)
+        k = model.rhs_fn(x, u, m)
+        step = model.rk4_function(substeps, "pf_step_rk4")(x, u, m, dt)
         g, s = sig_fn(x)
+        tag = "_m" if with_mismatch else ""
         fns = {
-            "step": ca.Function("pf_step", [x, u], [step]),
-            "rhs": ca.Function("pf_rhs", [x, u], [k]),
-            "jrhs": ca.Function("pf_jrhs", [x, u], [ca.densify(ca.jacobian(k, ca.vertcat(x, u)))]),
+            "step": ca.Function(f"pf_step{tag}", [x, u] + extra, [step]),
+            "rhs": ca.Function(f"pf_rhs{tag}", [x, u] + extra, [k]),
+            "jrhs": ca.Function(f"pf_jrhs{tag}", [x, u] + extra,
+                                [ca.densify(ca.jacobian(k, ca.vertcat(x, u)))]),
             "sig": ca.Function("pf_sig", [x], [g, s]),
             "jsig": ca.Function("pf_jsig", [x], [ca.densify(ca.jacobian(g, x))]),
         }
         xt = np.asarray(x_test, dtype=float)
+        test_args = {1: [xt], 2: [xt, 0.5], 3: [xt, 0.5, np.full(nx, 1.1)]}
         if compile:
-            done = compile_functions([(fn, [xt, 0.5] if fn.n_in() == 2 else [xt], key in ("step", "sig"))
+            done = compile_functions([(fn, test_args[fn.n_in()], key in ("step", "sig"))
                                       for key, fn in fns.items()])
         else:
             done = [(fn, False) for fn in fns.values()]
@@ -139,40 +147,40 @@ class KernelSet:
             setattr(self, key, fn)
             self.compiled[key] = ok
 
-    def step_jacobian(self, x, u):
-        """(A, B) of the sample step at (x, u), MX, by the chain rule over the RK4 stages."""
+    def step_jacobian(self, x, u, *m):
+        """(A, B) of the sample step at (x, u) (and m if with_mismatch), MX, chain rule over RK4."""
         nx, h = self.nx, self.h
         E = ca.DM(np.eye(nx, nx + 1))               # d x / d(x, u)
         eu = ca.DM(np.eye(1, nx + 1, nx))           # d u / d(x, u)
         dx = E
         for _ in range(self.substeps):
-            k1 = self.rhs(x, u)
-            d1 = ca.mtimes(self.jrhs(x, u), ca.vertcat(dx, eu))
+            k1 = self.rhs(x, u, *m)
+            d1 = ca.mtimes(self.jrhs(x, u, *m), ca.vertcat(dx, eu))
             x2 = x + h / 2 * k1
-            k2 = self.rhs(x2, u)
-            d2 = ca.mtimes(self.jrhs(x2, u), ca.vertcat(dx + h / 2 * d1, eu))
+            k2 = self.rhs(x2, u, *m)
+            d2 = ca.mtimes(self.jrhs(x2, u, *m), ca.vertcat(dx + h / 2 * d1, eu))
             x3 = x + h / 2 * k2
-            k3 = self.rhs(x3, u)
-            d3 = ca.mtimes(self.jrhs(x3, u), ca.vertcat(dx + h / 2 * d2, eu))
+            k3 = self.rhs(x3, u, *m)
+            d3 = ca.mtimes(self.jrhs(x3, u, *m), ca.vertcat(dx + h / 2 * d2, eu))
             x4 = x + h * k3
-            k4 = self.rhs(x4, u)
-            d4 = ca.mtimes(self.jrhs(x4, u), ca.vertcat(dx + h * d3, eu))
+            k4 = self.rhs(x4, u, *m)
+            d4 = ca.mtimes(self.jrhs(x4, u, *m), ca.vertcat(dx + h * d3, eu))
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             dx = dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
         return dx[:, :nx], dx[:, nx]
 
 
-def condensed_jacobian(ks: KernelSet, x0, U, nc: int):
+def condensed_jacobian(ks: KernelSet, x0, U, nc: int, *m):
     """(states x_1..x_N as MX list, dg/dU as MX (N*nc x N), rows ordered [g_1; g_2; ...])."""
     N = U.numel()
     S = ca.MX(ks.nx, N)
     xs, rows = [], []
     x = x0
     for i in range(N):
-        A, B = ks.step_jacobian(x, U[i])
+        A, B = ks.step_jacobian(x, U[i], *m)
         S = ca.mtimes(A, S) if i else S
         S = S + ca.mtimes(B, ca.DM(np.eye(1, N, i)))
-        x = ks.step(x, U[i])
+        x = ks.step(x, U[i], *m)
         xs.append(x)
         rows.append(ca.mtimes(ks.jsig(x), S))
     return xs, ca.vertcat(*rows)

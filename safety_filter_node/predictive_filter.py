@@ -65,6 +65,7 @@ SOLVERS = {
     "ipopt": ("ipopt", None),
 }
 SHOOTING = ("condensed", "single", "multiple")
+ESTIMATES = ("none", "one_step", "oracle")
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,14 @@ class FilterConfig:
     jit: bool = False                       # single/multiple: jit the whole NLP (minutes to build)
     compile_kernels: bool = True            # compile the model kernels once, cached on disk
     glycosylation: dict = field(default_factory=dict)   # map for the "p_g0" signal
+    # multiplicative plant-model mismatch m of every state's reaction term in the prediction (issue
+    # #14): "none" = the paper (m = 1); "one_step" = estimated every sample from the last one-step
+    # residual, clipped to [estimate_min, estimate_max], optionally smoothed (m <- s m_old + (1-s) m_new);
+    # "oracle" = given by the caller (`filter(..., mismatch=m)`, the ceiling experiment)
+    disturbance_estimate: str = "none"
+    estimate_min: float = 0.2
+    estimate_max: float = 2.0
+    estimate_smoothing: float = 0.0
 
     @property
     def n_theta(self) -> int:
@@ -136,7 +145,9 @@ class FilterConfig:
                                      ("deadline_ms", 1e-3, 1e7, False), ("fallback_input", 0.0, 1.0, False),
                                      ("max_iter", 1, 10000, True), ("feas_tol", 0.0, 1.0, False),
                                      ("snap_tol", 0.0, 1.0, False), ("tol_du", 1e-12, 1.0, False),
-                                     ("proximal", 0.0, 1e3, False)):
+                                     ("proximal", 0.0, 1e3, False), ("estimate_min", 0.0, 1e3, False),
+                                     ("estimate_max", 0.0, 1e3, False),
+                                     ("estimate_smoothing", 0.0, 0.999, False)):
             if key in d:
                 kw[key] = _number(f"{where}.{key}", d[key], lo, hi, integer)
         for key in ("jit", "compile_kernels"):
@@ -144,7 +155,8 @@ class FilterConfig:
                 if not isinstance(d[key], bool):
                     raise ValueError(f"{where}.{key}: must be true or false, got {d[key]!r}")
                 kw[key] = d[key]
-        for key, allowed in (("solver", tuple(SOLVERS)), ("shooting", SHOOTING)):
+        for key, allowed in (("solver", tuple(SOLVERS)), ("shooting", SHOOTING),
+                             ("disturbance_estimate", ESTIMATES)):
             if key in d:
                 if d[key] not in allowed:
                     raise ValueError(f"{where}.{key}: must be one of {list(allowed)}, got {d[key]!r}")
@@ -156,6 +168,8 @@ class FilterConfig:
         if "constraints" in d:
             kw["constraints"] = cls._constraints(d["constraints"], f"{where}.constraints")
         cfg = cls(**kw)
+        if cfg.estimate_min > cfg.estimate_max:
+            raise ValueError(f"{where}.estimate_min: {cfg.estimate_min} exceeds estimate_max {cfg.estimate_max}")
         if cfg.theta_min > cfg.theta_max:
             raise ValueError(f"{where}.theta_min: {cfg.theta_min} exceeds theta_max {cfg.theta_max}")
         if not cfg.theta_min <= cfg.theta_default <= cfg.theta_max:
@@ -221,6 +235,8 @@ class FilterRecord:
     iterations: int
     solve_ms: float                 # wall clock of the solver call
     total_ms: float                 # wall clock of the whole filter call
+    mismatch: list = field(default_factory=list)   # m used in the prediction ([] = m = 1)
+    estimate_ms: float = 0.0        # wall clock of the mismatch estimate (one_step)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -237,10 +253,11 @@ class PredictiveFilter:
         self._theta = np.full(cfg.n_theta, cfg.theta_default)
         self._step = model.rk4_function(cfg.substeps, "filter_rk4")
         self._dt = cfg.sample_minutes / MINUTES_PER_DAY
+        self._with_m = cfg.disturbance_estimate != "none"
         self._build_signals()
         x_test = model.feed_vector(0.5) + 1.0
         self.kernels = KernelSet(model, self._g, N_STATES, self._dt, cfg.substeps,
-                                 cfg.compile_kernels, x_test)
+                                 cfg.compile_kernels, x_test, with_mismatch=self._with_m)
         self._build_predict()
         self._build_solver()
         self._fault_fail = False
@@ -266,8 +283,8 @@ class PredictiveFilter:
         self._g = ca.Function("g", [x], [ca.vertcat(*rows), ca.vertcat(*sig_rows)])
         self._theta_map = np.array([c.theta_index for c in self.config.constraints])
 
-    def _step_x(self, x, u):
-        return self._step(x, u, ca.DM.ones(N_STATES), self._dt)
+    def _step_x(self, x, u, m=None):
+        return self._step(x, u, ca.DM.ones(N_STATES) if m is None else m, self._dt)
 
     def _build_predict(self):
         """predict(x_k, U) -> (g over i = 0..N as n_c x (N+1), signals n_c x (N+1)).
@@ -277,14 +294,15 @@ class PredictiveFilter:
         ks = self.kernels
         x0 = ca.MX.sym("x0", N_STATES)
         U = ca.MX.sym("U", self.N)
+        ms = [ca.MX.sym("m", N_STATES)] if self._with_m else []
         x, gs, ss = x0, [], []
         g, s = ks.sig(x)
         gs.append(g), ss.append(s)
         for i in range(self.N):
-            x = ks.step(x, U[i])
+            x = ks.step(x, U[i], *ms)
             g, s = ks.sig(x)
             gs.append(g), ss.append(s)
-        self._predict = ca.Function("predict", [x0, U], [ca.horzcat(*gs), ca.horzcat(*ss)])
+        self._predict = ca.Function("predict", [x0, U] + ms, [ca.horzcat(*gs), ca.horzcat(*ss)])
         self._predict_many = self._predict.map(3)
         self._predict_two = self._predict.map(2)
 
@@ -295,18 +313,20 @@ class PredictiveFilter:
         x0 = ca.MX.sym("x0", N_STATES)
         ud = ca.MX.sym("ud")
         th = ca.MX.sym("theta", cfg.n_theta)
+        ms = [ca.MX.sym("m", N_STATES)] if self._with_m else []
+        mm = ms[0] if ms else None
         th_rows = th[self._theta_map.tolist()] if nc > 1 or cfg.n_theta > 1 else th
         cons, lbg, ubg, w = [], [], [], [U, E]
         self._condensed = cfg.shooting == "condensed" and SOLVERS[cfg.solver][0] == "sqpmethod"
         if self._condensed:
-            xs, JU = condensed_jacobian(self.kernels, x0, U, nc)
+            xs, JU = condensed_jacobian(self.kernels, x0, U, nc, *ms)
             for i in range(N):
                 cons.append(self.kernels.sig(xs[i])[0] + th_rows - E[i * nc:(i + 1) * nc])
             lbg, ubg = [-ca.inf] * (N * nc), [0.0] * (N * nc)
         elif cfg.shooting in ("single", "condensed"):    # condensed with IPOPT: single shooting
             x = x0
             for i in range(N):
-                x = self._step_x(x, U[i])
+                x = self._step_x(x, U[i], mm)
                 cons.append(self._g(x)[0] + th_rows - E[i * nc:(i + 1) * nc])
                 lbg += [-ca.inf] * nc
                 ubg += [0.0] * nc
@@ -316,7 +336,7 @@ class PredictiveFilter:
             x = x0
             for i in range(N):
                 xi = X[i * N_STATES:(i + 1) * N_STATES]
-                cons.append(self._step_x(x, U[i]) - xi)
+                cons.append(self._step_x(x, U[i], mm) - xi)
                 lbg += [0.0] * N_STATES
                 ubg += [0.0] * N_STATES
                 cons.append(self._g(xi)[0] + th_rows - E[i * nc:(i + 1) * nc])
@@ -326,7 +346,7 @@ class PredictiveFilter:
         wv = ca.vertcat(*w)
         self._nw = wv.numel()
         f = (ud - U[0]) ** 2 + cfg.slack_weight * ca.sum1(E)
-        p = ca.vertcat(x0, ud, th)
+        p = ca.vertcat(x0, ud, th, *ms)
         nlp = {"x": wv, "p": p, "f": f, "g": ca.vertcat(*cons)}
         self._jac_fg = None
         if self._condensed:
@@ -377,6 +397,10 @@ class PredictiveFilter:
         self._plan = None
         self._plan_age = 0
         self._k = 0
+        self._last_xu = None          # (x, u_applied) of the last call, for the one-step estimate
+        self._m_est = None
+        self._m_now = None
+        self._estimate_ms = 0.0
 
     def set_theta(self, theta) -> None:
         """Store the margins used when `filter` gets theta=None; raises ValueError if out of range."""
@@ -399,8 +423,35 @@ class PredictiveFilter:
         self._fault_fail = bool(fail)
         self._fault_delay_ms = float(delay_ms)
 
-    def filter(self, x, u_d, theta=None) -> FilterRecord:
-        """Certify u_d or return its minimal modification; never raises for bad x, u_d or θ."""
+    def mismatch_estimate(self, x) -> np.ndarray:
+        """One-step estimate of m from x_k and the last call's (x_{k-1}, u_{k-1}), without storing it.
+
+        Per state, the residual r = x_k − f(x_{k-1}, u_{k-1}, 1) divided by that state's reaction
+        contribution over the sample, d = f(·, ·, 2) − f(·, ·, 1) (exact when the states' terms do not
+        interact within a sample); 1 where |d| is negligible; clipped to [estimate_min, estimate_max]
+        and smoothed with the previous estimate."""
+        cfg = self.config
+        if self._last_xu is None:
+            return np.ones(N_STATES) if self._m_est is None else self._m_est.copy()
+        xp, up = self._last_xu
+        ks = self.kernels
+        ones = np.ones(N_STATES)
+        f1 = np.array(ks.step(xp, up, ones)).ravel()
+        d = np.array(ks.step(xp, up, 2 * ones)).ravel() - f1
+        r = np.asarray(x, float) - f1
+        ok = np.abs(d) > 1e-9 * (1.0 + np.abs(xp))
+        m = np.ones(N_STATES)
+        m[ok] = 1.0 + r[ok] / d[ok]
+        m = np.clip(m, cfg.estimate_min, cfg.estimate_max)
+        if self._m_est is not None and cfg.estimate_smoothing > 0:
+            m = cfg.estimate_smoothing * self._m_est + (1 - cfg.estimate_smoothing) * m
+        return m
+
+    def filter(self, x, u_d, theta=None, mismatch=None) -> FilterRecord:
+        """Certify u_d or return its minimal modification; never raises for bad x, u_d or θ.
+
+        mismatch: the m to predict with when disturbance_estimate is "oracle" (ignored otherwise;
+        a missing or invalid one is flagged and takes the fallback)."""
         t_start = time.perf_counter()
         self._k += 1
         fail, delay = self._fault_fail, self._fault_delay_ms
@@ -412,8 +463,20 @@ class PredictiveFilter:
         if isinstance(th, str):
             flags.append(f"theta {th}")
             th = self._theta
+        self._m_now, self._estimate_ms = None, 0.0
+        if self._with_m and not flags:
+            t_e = time.perf_counter()
+            if self.config.disturbance_estimate == "oracle":
+                m = self._as_array(mismatch if mismatch is not None else np.nan, N_STATES, "mismatch", flags)
+            else:
+                m = self.mismatch_estimate(x)
+                self._m_est = m
+            self._m_now = m
+            self._estimate_ms = (time.perf_counter() - t_e) * 1e3
         if flags:
-            return self._fallback(t_start, ud, th, flags, "invalid input", "", 0, 0.0)
+            rec = self._fallback(t_start, ud, th, flags, "invalid input", "", 0, 0.0)
+            self._remember(x, rec)
+            return rec
         t_solve = time.perf_counter()
         if delay:
             time.sleep(delay / 1e3)
@@ -424,10 +487,19 @@ class PredictiveFilter:
         if not failure and (time.perf_counter() - t_start) * 1e3 > self.config.deadline_ms:
             failure = f"deadline {self.config.deadline_ms} ms overrun"
         if failure:
-            return self._fallback(t_start, ud, th, flags, failure, status, iters, solve_ms)
-        self._plan, self._plan_age = plan, 0
-        return self._record(t_start, ud, plan[0], True, "none", 0, "", flags, th, g_all, s_all, plan,
-                            status, iters, solve_ms)
+            rec = self._fallback(t_start, ud, th, flags, failure, status, iters, solve_ms)
+        else:
+            self._plan, self._plan_age = plan, 0
+            rec = self._record(t_start, ud, plan[0], True, "none", 0, "", flags, th, g_all, s_all, plan,
+                               status, iters, solve_ms)
+        self._remember(x, rec)
+        return rec
+
+    def _remember(self, x, rec) -> None:
+        if self.config.disturbance_estimate != "one_step":
+            return
+        ok = x is not None and np.size(x) == N_STATES and np.all(np.isfinite(x))
+        self._last_xu = (np.asarray(x, float).copy(), float(rec.u_applied)) if ok else None
 
     # ------------------------------------------------------------------ internals
     def _certify(self, x, ud, th):
@@ -440,7 +512,8 @@ class PredictiveFilter:
         tail = self._shifted_tail()
         cands = [np.r_[ud, tail if tail is not None else np.full(self.N - 1, ud)],
                  np.full(self.N, ud), np.r_[ud, np.full(self.N - 1, cfg.fallback_input)]]
-        g_c, s_c = self._predict_many(np.tile(x, (3, 1)).T, np.array(cands).T)
+        mx = self._m_args(3)
+        g_c, s_c = self._predict_many(np.tile(x, (3, 1)).T, np.array(cands).T, *mx)
         for n, cand in enumerate(cands):
             g, s = self._split(g_c, s_c, n, th)
             if np.all(np.isfinite(g)) and np.all(g[:, 1:] <= cfg.feas_tol):
@@ -454,7 +527,8 @@ class PredictiveFilter:
             w0[0] = ud
             w0[1:self.N] = tail
             w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
-            sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th]), lbx=self._lbx, ubx=self._ubx,
+            sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th, *self._m_args(0)]),
+                              lbx=self._lbx, ubx=self._ubx,
                               lbg=self._lbg, ubg=self._ubg)
             stats = self.solver.stats()
             status = str(stats.get("return_status", ""))
@@ -474,7 +548,8 @@ class PredictiveFilter:
         snap = abs(plan[0] - ud) <= cfg.snap_tol    # solver tolerance: re-check u_d itself too
         trial = np.r_[ud, plan[1:]]
         if snap:                                    # both plans in one mapped simulation
-            g_c, s_c = self._predict_two(np.tile(x, (2, 1)).T, np.array([plan, trial]).T)
+            g_c, s_c = self._predict_two(np.tile(x, (2, 1)).T, np.array([plan, trial]).T,
+                                         *self._m_args(2))
             (g_all, s_all), (g_t, s_t) = self._split(g_c, s_c, 0, th), self._split(g_c, s_c, 1, th)
         else:
             g_all, s_all = self._eval(x, plan, th)
@@ -485,6 +560,13 @@ class PredictiveFilter:
                     <= np.maximum(0.0, g_all[:, 1:]).sum() + cfg.feas_tol):
                 plan, g_all, s_all = trial, g_t, s_t
         return plan, g_all, s_all, status, iters, ""
+
+    def _m_args(self, copies: int) -> list:
+        """[] without a mismatch input; else [m] (copies = 0) or [m tiled as columns]."""
+        if not self._with_m:
+            return []
+        m = np.asarray(self._m_now, float)
+        return [m] if copies == 0 else [np.tile(m, (copies, 1)).T]
 
     def _shifted_tail(self):
         """u_1..u_{N-1} guess from the last certified plan, shifted by its age, last element held."""
@@ -499,7 +581,7 @@ class PredictiveFilter:
 
     def _eval(self, x, plan, th):
         """Independent forward simulation: g + θ over i = 0..N and the raw signals."""
-        g, s = self._predict(x, plan)
+        g, s = self._predict(x, plan, *self._m_args(0))
         return np.array(g) + th[self._theta_map][:, None], np.array(s)
 
     def _fallback(self, t_start, ud, th, flags, failure, status, iters, solve_ms):
@@ -531,7 +613,9 @@ class PredictiveFilter:
             fallback_step=j, failure=failure, input_flags=list(flags), theta=[float(t) for t in th],
             max_slack=max_slack, slack=slack, predicted=pred, g_now=gnow,
             planned=[float(v) for v in plan], solver_status=status, iterations=iters,
-            solve_ms=solve_ms, total_ms=(time.perf_counter() - t_start) * 1e3)
+            solve_ms=solve_ms, total_ms=(time.perf_counter() - t_start) * 1e3,
+            mismatch=[] if self._m_now is None else [float(v) for v in self._m_now],
+            estimate_ms=self._estimate_ms)
 
     def _check_theta(self, theta):
         """θ as an array of n_theta, or a string saying why not."""

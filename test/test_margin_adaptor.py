@@ -324,7 +324,7 @@ def test_samples_under_another_theta_and_settle_samples_are_not_counted():
     ({"fdsa": {"theta0": 0.5}}, "margin_adaptor.fdsa.theta0: must lie in"),
     ({"fdsa": {"gradient": "adam"}}, "margin_adaptor.fdsa.gradient"),
     ({"monitor": {"rho_monitor": 1.5}}, "margin_adaptor.monitor.rho_monitor: must be < 1"),
-    ({"monitor": {"detector": "cusum"}}, "margin_adaptor.monitor.detector"),
+    ({"monitor": {"detector": "sprt"}}, "margin_adaptor.monitor.detector"),
     ({"cost": {"penalty": "abs"}}, "margin_adaptor.cost.penalty"),
     ({"cost": {"lam": True}}, "margin_adaptor.cost.lam"),
     ({"fdsa": {"typo": 1}}, "margin_adaptor.fdsa.typo: unknown key"),

@@ -64,11 +64,13 @@ def cost_config(cfg: dict) -> CostConfig:
 
 
 def run_fixed(cfg: dict, seed: int, samples: int, *, use_filter: bool, theta: float = 0.0,
-              events: list | None = None, model=None) -> dict:
-    """Feedback only (use_filter False) or feedback + filter at a fixed θ, no adaptor."""
+              events: list | None = None, model=None, oracle: bool = False) -> dict:
+    """Feedback only (use_filter False) or feedback + filter at a fixed θ, no adaptor
+    (oracle: the filter predicts with the plant's true current mismatch)."""
     c = copy.deepcopy(cfg)
     c["scenario"]["events"] = []
-    loop = build_loop(c, seed, use_filter=use_filter, use_adaptor=False, theta=theta, model=model)
+    loop = build_loop(c, seed, use_filter=use_filter, use_adaptor=False, theta=theta, model=model,
+                      oracle=oracle)
     loop.events = list(events or [])
     return loop.run(samples).arrays()
 

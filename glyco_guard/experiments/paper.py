@@ -25,6 +25,7 @@ import numpy as np
 from glyco_guard.experiments.case_study import (PAPER, calibration_of, cost_config, events_from_scale,
                                                 recompute_cost, run_fixed, run_until_windows,
                                                 scenario_config)
+from glyco_guard.experiments.stats import paired_reduction
 from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, plt, prepare_out,
                                             save_figure, write_report, write_summary)
 
@@ -47,7 +48,7 @@ def _window_indices(close_sample: int, n: int) -> np.ndarray:
     return np.arange(close_sample - n, close_sample)
 
 
-def _segments(history: dict, n_eval: int, n_mon: int, change_idx: int | None) -> dict:
+def _segments(history: dict, n_eval: int, n_mon: int, change_idx: int | None, n_base: int | None = None) -> dict:
     """Index sets and per-episode results from the adaptor's history."""
     iters = history.get("iterations", [])
     wins = history.get("windows", [])
@@ -64,7 +65,7 @@ def _segments(history: dict, n_eval: int, n_mon: int, change_idx: int | None) ->
               "windows": ws}
         if ws:
             first = int(ws[0]["sample"])
-            ep["baseline_idx"] = _window_indices(first - n_mon, n_mon)
+            ep["baseline_idx"] = _window_indices(first - n_mon, n_base or n_mon)
             ep["J_star"] = float(ws[0]["J_star"])
         out["episodes"][e] = ep
     out["change_idx"] = change_idx
@@ -73,6 +74,13 @@ def _segments(history: dict, n_eval: int, n_mon: int, change_idx: int | None) ->
 
 def _idx_windows(ws, n_mon):
     return [_window_indices(int(w["sample"]), n_mon) for w in ws]
+
+
+def _paired_or_none(f, b):
+    try:
+        return paired_reduction(f, b)
+    except ValueError:
+        return None
 
 
 # ---------------------------------------------------------------------------------------- analysis
@@ -92,6 +100,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     n_eval = int(fd.get("n_eval", 48))
     n_mon = int(cfg["margin_adaptor"]["monitor"].get("n_monitor", 48))
     rho = float(cfg["margin_adaptor"]["monitor"].get("rho_monitor", 0.1))
+    n_base = n_mon * int(cfg["margin_adaptor"]["monitor"].get("baseline_windows", 1))
     scale0 = float(cfg["perfusion_sim"].get("uncertainty", {}).get("disturbance_scale", 1.0))
     ds = tr.get("disturbance_scale")
     if ds is None or len(ds) != n:
@@ -112,7 +121,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     fb = run_fixed(cfg, seed, n, use_filter=False, events=events)
     cost_fb = np.asarray(fb["cost"], float)
 
-    seg = _segments(adaptor_history, n_eval, n_mon, change_idx)
+    seg = _segments(adaptor_history, n_eval, n_mon, change_idx, n_base)
     eps = seg["episodes"]
     ep0 = eps.get(0, {})
     before = [w for w in ep0.get("windows", []) if change_idx is None or int(w["sample"]) <= change_idx]
@@ -136,6 +145,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
         re_ep = next((e for e in sorted(eps) if e > 0 and eps[e]["theta_start"] is not None and
                       eps[e].get("learn_end_sample", -1) > change_idx), None)
     th_re = c_re = c_fb_re = None
+    ci_re = None
     re_iters = re_conv = None
     if re_ep is not None:
         e = eps[re_ep]
@@ -145,6 +155,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
             idx_re = idx_re[(idx_re >= 0) & (idx_re < n)]
             c_re = float(np.mean(cost[idx_re]))
             c_fb_re = float(np.mean(cost_fb[idx_re]))
+            ci_re = _paired_or_none(cost[idx_re], cost_fb[idx_re])
     summary = {
         "scenario": scenario, "source": source, "seed": seed,
         "theta_star": ep0.get("theta_star"), "iterations_to_converge": ep0.get("iterations"),
@@ -165,6 +176,16 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
         "mean_cost_whole_run": {"filter": float(np.mean(cost)), "feedback_only": float(np.mean(cost_fb))},
         "paper": PAPER,
     }
+    # issue #14: every cost and reduction with a 95 % CI (block bootstrap over whole-hour blocks of
+    # the paired run, glyco_guard.experiments.stats); the paper's window beside the whole run
+    whole = paired_reduction(cost, cost_fb)
+    window = _paired_or_none(cost[idx_star], cost_fb[idx_star]) if idx_star.size else None
+    summary["whole_run"] = whole
+    summary["paper_window"] = window
+    summary["relearned_window"] = ci_re
+    summary["reduction_whole_run_pct"] = whole["reduction_pct"]
+    summary["reduction_whole_run_pct_ci95"] = whole["reduction_pct_ci95"]
+    summary["cost_reduction_pct_ci95"] = window["reduction_pct_ci95"] if window else None
     if sweep:
         summary["sweep_argmin"] = sweep.get("theta_argmin")
         summary["sweep_min_cost"] = sweep.get("cost_min")

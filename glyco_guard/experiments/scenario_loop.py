@@ -17,8 +17,12 @@ def adaptor_config(cfg: dict) -> AdaptorConfig:
 
 def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adaptor: bool | None = None,
                theta: float | None = None, model: ReactorModel | None = None,
-               uncertainty_overrides: dict | None = None) -> ClosedLoop:
-    """Plant + controller (+ filter) (+ adaptor) + scenario events, as `glyco-guard run` wires them."""
+               uncertainty_overrides: dict | None = None, filter_overrides: dict | None = None,
+               oracle: bool = False) -> ClosedLoop:
+    """Plant + controller (+ filter) (+ adaptor) + scenario events, as `glyco-guard run` wires them.
+
+    filter_overrides: FilterConfig fields on top of the safety_filter block; oracle: the filter
+    predicts with the plant's true current mismatch (disturbance_estimate "oracle", ceiling only)."""
     sc = cfg["scenario"]
     use_filter = sc.get("filter", True) if use_filter is None else use_filter
     use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
@@ -26,7 +30,10 @@ def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adap
     model = model or ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
     plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
     controller = build_controller(cfg["controller"], seed)
-    fcfg = filter_config_from_params(cfg["safety_filter"])
+    fparams = dict(cfg["safety_filter"], **(filter_overrides or {}))
+    if oracle:
+        fparams["disturbance_estimate"] = "oracle"
+    fcfg = filter_config_from_params(fparams)
     filt = PredictiveFilter(model, fcfg) if use_filter else None
     acfg = adaptor_config(cfg)
     adaptor = Adaptor(acfg) if use_adaptor else None
@@ -36,4 +43,4 @@ def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adap
         filt.set_theta(theta)
     events = [Event.from_dict(e, f"scenario.events[{i}]") for i, e in enumerate(sc.get("events") or [])]
     return ClosedLoop(plant, controller, filt, adaptor, theta=theta, cost_config=acfg.cost,
-                      events=events)
+                      events=events, mismatch_source=plant.current_mismatch if oracle and filt else None)

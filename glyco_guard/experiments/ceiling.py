@@ -1,0 +1,144 @@
+"""`glyco-guard experiment ceiling`: what a one-sided filter can reach on this plant, and what clipping can.
+
+On one seed and one realisation (the same plant, exploration and P_G0-noise draws: they do not depend
+on u), all paired sample by sample with the feedback controller alone:
+- feedback only;
+- the paper's filter (nominal model) at fixed θ on `--thetas`;
+- the **oracle** filter: the same filter whose prediction uses the plant's true current multiplicative
+  mismatch m (the held slow component of every state's reaction term, `current_mismatch`), at the
+  same θ grid; the best θ of the grid on these very samples is the ceiling (in-sample, so optimistic:
+  a ceiling);
+- the after-the-fact clip: the feedback-only run with q_glc replaced by min(q_glc, q_glc_ref) and
+  P_G0 moved by the map's change (its measurement noise kept), cost recomputed — no dynamics, no
+  causality: what a perfect upper clipper of q_glc would give, not a reachable filter.
+Every cost and reduction carries a 95 % CI (block bootstrap over whole-hour blocks of the paired
+difference, glyco_guard.experiments.stats). `ceiling_on(...)` is shared with the case-study analysis
+(`paper.analyse`), which runs it on the case study's own samples and disturbance change.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from glyco_guard.experiments.case_study import calibration_of, cost_config, run_fixed, scenario_config
+from glyco_guard.experiments.common import (add_common_arguments, plt, prepare_out, save_figure,
+                                            write_report, write_summary)
+from glyco_guard.experiments.stats import paired_reduction
+from margin_adaptor_node.violation_cost import violation_cost
+from perfusion_sim.glycosylation import glycosylation_map
+
+ORACLE_THETAS = (0.0, 0.01, 0.02)
+
+
+def add_arguments(parser) -> None:
+    add_common_arguments(parser, default_seed=1)
+    parser.add_argument("--scenario", default="paper", help="uncertainty of this scenario file")
+    parser.add_argument("--samples", type=int, default=1152, help="Fig. 1 length by default")
+    parser.add_argument("--thetas", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.026])
+    parser.add_argument("--jobs", type=int, default=2)
+
+
+def clipped_cost(fb: dict, cfg: dict) -> np.ndarray:
+    """Cost of the feedback-only run with q_glc clipped at the bound after the fact."""
+    cc = cost_config(cfg)
+    g0 = glycosylation_map(cfg["perfusion_sim"].get("glycosylation"))
+    q = np.asarray(fb["q_glc"], float)
+    qc = np.minimum(q, cc.q_glc_ref)
+    shift = np.array([float(g0(a)) - float(g0(b)) for a, b in zip(qc, q)])
+    return np.asarray(violation_cost(qc, np.asarray(fb["p_g0"], float) + shift, cc), float)
+
+
+def _run(job):
+    cfg, seed, samples, use_filter, theta, oracle, events = job
+    tr = run_fixed(cfg, seed, samples, use_filter=use_filter, theta=theta, events=events, oracle=oracle)
+    return {k: np.asarray(tr[k]) for k in ("q_glc", "p_g0", "cost")}
+
+
+def _map(work, jobs):
+    if jobs <= 1:
+        return [_run(w) for w in work]
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        return list(ex.map(_run, work))
+
+
+def ceiling_on(cfg: dict, seed: int, samples: int, cost_fb, fb: dict, events=None,
+               thetas=ORACLE_THETAS, jobs: int = 1) -> dict:
+    """Oracle filter at the best θ of `thetas`, and the after-the-fact clip, paired with cost_fb."""
+    t0 = time.perf_counter()
+    runs = _map([(cfg, seed, samples, True, float(th), True, events) for th in thetas], jobs)
+    costs = [np.asarray(r["cost"], float) for r in runs]
+    means = [float(np.mean(c)) for c in costs]
+    best = int(np.argmin(means))
+    oracle = paired_reduction(costs[best], cost_fb)
+    clip = paired_reduction(clipped_cost(fb, cfg), cost_fb)
+    return {"oracle_thetas": [float(t) for t in thetas], "oracle_cost_per_theta": means,
+            "oracle_theta_best": float(thetas[best]), "oracle": oracle, "clip": clip,
+            "ceiling_reduction_pct": oracle["reduction_pct"],
+            "ceiling_reduction_pct_ci95": oracle["reduction_pct_ci95"],
+            "clip_reduction_pct": clip["reduction_pct"], "clip_reduction_pct_ci95": clip["reduction_pct_ci95"],
+            "wall_s": round(time.perf_counter() - t0, 1), "_oracle_cost_best": costs[best]}
+
+
+def _fmt_ci(r, key="reduction_pct"):
+    lo, hi = r[f"{key}_ci95"]
+    return f"{r[key]:.1f} % [{lo:.1f}, {hi:.1f}]"
+
+
+def run(args) -> int:
+    out = prepare_out(args.out)
+    cfg = scenario_config(args.scenario, args.config)
+    t0 = time.perf_counter()
+    thetas = [float(t) for t in args.thetas]
+    work = [(cfg, args.seed, args.samples, False, 0.0, False, None)]
+    work += [(cfg, args.seed, args.samples, True, th, False, None) for th in thetas]
+    work += [(cfg, args.seed, args.samples, True, th, True, None) for th in thetas]
+    runs = _map(work, args.jobs)
+    fb, nominal, oracle = runs[0], runs[1:1 + len(thetas)], runs[1 + len(thetas):]
+    cfb = np.asarray(fb["cost"], float)
+    rows = {"feedback_only": {"cost": float(cfb.mean())}}
+    nom = {f"{th:g}": paired_reduction(r["cost"], cfb) for th, r in zip(thetas, nominal)}
+    orc = {f"{th:g}": paired_reduction(r["cost"], cfb) for th, r in zip(thetas, oracle)}
+    clip = paired_reduction(clipped_cost(fb, cfg), cfb)
+    best_nom = min(nom, key=lambda k: nom[k]["cost_filter"])
+    best_orc = min(orc, key=lambda k: orc[k]["cost_filter"])
+    wall = time.perf_counter() - t0
+    summary = {"scenario": args.scenario, "seed": args.seed, "samples": args.samples,
+               "thetas": thetas, "cost_feedback_only": rows["feedback_only"]["cost"],
+               "filter": nom, "oracle": orc, "clip": clip,
+               "filter_theta_best": float(best_nom), "oracle_theta_best": float(best_orc),
+               "filter_reduction_pct": nom[best_nom]["reduction_pct"],
+               "ceiling_reduction_pct": orc[best_orc]["reduction_pct"],
+               "ceiling_reduction_pct_ci95": orc[best_orc]["reduction_pct_ci95"],
+               "clip_reduction_pct": clip["reduction_pct"], "calibration": calibration_of(args.scenario, cfg),
+               "wall_s": round(wall, 1), "paper": {"reduction_pct": 60.0}}
+    write_summary(out, summary)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, d, col in (("paper filter (nominal model)", nom, "tab:red"), ("oracle filter (true m)", orc, "tab:green")):
+        y = [d[f"{t:g}"]["reduction_pct"] for t in thetas]
+        e = np.array([[d[f"{t:g}"]["reduction_pct"] - d[f"{t:g}"]["reduction_pct_ci95"][0],
+                       d[f"{t:g}"]["reduction_pct_ci95"][1] - d[f"{t:g}"]["reduction_pct"]] for t in thetas]).T
+        ax.errorbar(thetas, y, yerr=e, marker="o", color=col, label=name, capsize=3)
+    ax.axhline(clip["reduction_pct"], color="tab:blue", ls="--", label="after-the-fact clip of q_glc")
+    ax.axhline(60, color="tab:purple", ls=":", label="paper > 60 %")
+    ax.set_xlabel("θ")
+    ax.set_ylabel("reduction vs feedback only (%), 95 % CI")
+    ax.legend(fontsize=8)
+    save_figure(fig, out, "fig_ceiling")
+    lines = [f"Command: `{summary['command']}`; scenario `{args.scenario}`, seed {args.seed}, "
+             f"{args.samples} samples from the u0 steady state, no disturbance change; {wall:.0f} s.", "",
+             f"Feedback only: {cfb.mean():.3f}. Reductions paired with it (95 % CI, block bootstrap "
+             "over whole-hour blocks):", "", "| θ | paper filter | oracle filter (true current m) |",
+             "| --- | --- | --- |"]
+    lines += [f"| {t:g} | {_fmt_ci(nom[f'{t:g}'])} | {_fmt_ci(orc[f'{t:g}'])} |" for t in thetas]
+    lines += ["", f"After-the-fact clip of q_glc at the bound on the feedback-only run: {_fmt_ci(clip)} "
+              "(no dynamics and no causality: an upper bound for any clipper, not a filter).", "",
+              f"Ceiling of a one-sided predictive filter on this plant: {_fmt_ci(orc[best_orc])} at "
+              f"θ = {best_orc} (in-sample best of the grid). The paper's > 60 % is above it.", "",
+              "Figure: fig_ceiling.png."]
+    write_report(out, f"Ceiling on this plant ({args.scenario})", lines)
+    print(f"[ceiling {args.scenario}] seed {args.seed}: feedback {cfb.mean():.3f}; filter best "
+          f"{_fmt_ci(nom[best_nom])} at θ {best_nom}; oracle {_fmt_ci(orc[best_orc])} at θ {best_orc}; "
+          f"clip {_fmt_ci(clip)}; {wall:.0f} s; wrote {out}")
+    return 0
