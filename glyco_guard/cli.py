@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in EXPERIMENTS.items():
         _add_lazy(exp_sub, name, module, help_text)
 
+    _add_lazy(top, "campaign", "glyco_guard.campaign",
+              "the case study over many seeds/scenarios/variants as Dask tasks (resumable)")
+
     _add_lazy(top, "run", "glyco_guard.run_graph",
               "run a scenario over ROS 2: every node its own process, lockstep or real time")
 

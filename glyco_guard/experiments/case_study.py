@@ -26,6 +26,7 @@ CALIBRATION = {
     },
     "paper-literal": {"fitted": [], "targets": {}, "calibration_seed": None},
 }
+CALIBRATION["paper-robust"] = CALIBRATION["paper"]      # same plant and uncertainty, method options only
 PAPER = {"intro_feedback": 1.43, "intro_theta0": 1.06, "intro_theta01": 1.28, "theta_star": 0.026,
          "cost_feedback_only": 1.34, "cost_theta_star": 0.53, "reduction_pct": 60.0,
          "theta_relearned": 0.021, "cost_relearned": 0.38}

@@ -17,6 +17,7 @@ difference, glyco_guard.experiments.stats). `ceiling_on(...)` is shared with the
 """
 from __future__ import annotations
 
+import copy
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -52,8 +53,15 @@ def clipped_cost(fb: dict, cfg: dict) -> np.ndarray:
 
 def _run(job):
     cfg, seed, samples, use_filter, theta, oracle, events = job
+    if oracle == "one_step":       # the filter's own per-state estimate (disturbance_estimate option)
+        cfg = copy.deepcopy(cfg)
+        cfg["safety_filter"]["disturbance_estimate"] = "one_step"
+        oracle = False
+    t0 = time.perf_counter()
     tr = run_fixed(cfg, seed, samples, use_filter=use_filter, theta=theta, events=events, oracle=oracle)
-    return {k: np.asarray(tr[k]) for k in ("q_glc", "p_g0", "cost")}
+    out = {k: np.asarray(tr[k]) for k in ("q_glc", "p_g0", "cost", "solve_ms")}
+    out["wall_s"] = time.perf_counter() - t0
+    return out
 
 
 def _map(work, jobs):
@@ -94,28 +102,38 @@ def run(args) -> int:
     work = [(cfg, args.seed, args.samples, False, 0.0, False, None)]
     work += [(cfg, args.seed, args.samples, True, th, False, None) for th in thetas]
     work += [(cfg, args.seed, args.samples, True, th, True, None) for th in thetas]
+    work += [(cfg, args.seed, args.samples, True, th, "one_step", None) for th in thetas]
     runs = _map(work, args.jobs)
-    fb, nominal, oracle = runs[0], runs[1:1 + len(thetas)], runs[1 + len(thetas):]
+    nt = len(thetas)
+    fb, nominal, oracle, est = runs[0], runs[1:1 + nt], runs[1 + nt:1 + 2 * nt], runs[1 + 2 * nt:]
     cfb = np.asarray(fb["cost"], float)
     rows = {"feedback_only": {"cost": float(cfb.mean())}}
     nom = {f"{th:g}": paired_reduction(r["cost"], cfb) for th, r in zip(thetas, nominal)}
     orc = {f"{th:g}": paired_reduction(r["cost"], cfb) for th, r in zip(thetas, oracle)}
+    one = {f"{th:g}": paired_reduction(r["cost"], cfb) for th, r in zip(thetas, est)}
+    per_sample = {name: {"wall_ms_per_sample": 1e3 * float(np.mean([r["wall_s"] for r in rs])) / args.samples,
+                         "solve_ms_median": float(np.median(np.concatenate([r["solve_ms"] for r in rs])))}
+                  for name, rs in (("feedback_only", [fb]), ("filter", nominal), ("oracle", oracle),
+                                   ("one_step", est))}
     clip = paired_reduction(clipped_cost(fb, cfg), cfb)
     best_nom = min(nom, key=lambda k: nom[k]["cost_filter"])
     best_orc = min(orc, key=lambda k: orc[k]["cost_filter"])
+    best_one = min(one, key=lambda k: one[k]["cost_filter"])
     wall = time.perf_counter() - t0
     summary = {"scenario": args.scenario, "seed": args.seed, "samples": args.samples,
                "thetas": thetas, "cost_feedback_only": rows["feedback_only"]["cost"],
-               "filter": nom, "oracle": orc, "clip": clip,
+               "filter": nom, "oracle": orc, "one_step": one, "clip": clip, "cost_per_sample": per_sample,
                "filter_theta_best": float(best_nom), "oracle_theta_best": float(best_orc),
                "filter_reduction_pct": nom[best_nom]["reduction_pct"],
+               "one_step_theta_best": float(best_one), "one_step_reduction_pct": one[best_one]["reduction_pct"],
                "ceiling_reduction_pct": orc[best_orc]["reduction_pct"],
                "ceiling_reduction_pct_ci95": orc[best_orc]["reduction_pct_ci95"],
                "clip_reduction_pct": clip["reduction_pct"], "calibration": calibration_of(args.scenario, cfg),
                "wall_s": round(wall, 1), "paper": {"reduction_pct": 60.0}}
     write_summary(out, summary)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name, d, col in (("paper filter (nominal model)", nom, "tab:red"), ("oracle filter (true m)", orc, "tab:green")):
+    for name, d, col in (("paper filter (nominal model)", nom, "tab:red"), ("oracle filter (true m)", orc, "tab:green"),
+                         ("filter + one-step m estimate", one, "tab:orange")):
         y = [d[f"{t:g}"]["reduction_pct"] for t in thetas]
         e = np.array([[d[f"{t:g}"]["reduction_pct"] - d[f"{t:g}"]["reduction_pct_ci95"][0],
                        d[f"{t:g}"]["reduction_pct_ci95"][1] - d[f"{t:g}"]["reduction_pct"]] for t in thetas]).T
@@ -129,16 +147,24 @@ def run(args) -> int:
     lines = [f"Command: `{summary['command']}`; scenario `{args.scenario}`, seed {args.seed}, "
              f"{args.samples} samples from the u0 steady state, no disturbance change; {wall:.0f} s.", "",
              f"Feedback only: {cfb.mean():.3f}. Reductions paired with it (95 % CI, block bootstrap "
-             "over whole-hour blocks):", "", "| θ | paper filter | oracle filter (true current m) |",
-             "| --- | --- | --- |"]
-    lines += [f"| {t:g} | {_fmt_ci(nom[f'{t:g}'])} | {_fmt_ci(orc[f'{t:g}'])} |" for t in thetas]
+             "over whole-hour blocks):", "",
+             "| θ | paper filter | filter + one-step m estimate | oracle filter (true current m) |",
+             "| --- | --- | --- | --- |"]
+    lines += [f"| {t:g} | {_fmt_ci(nom[f'{t:g}'])} | {_fmt_ci(one[f'{t:g}'])} | {_fmt_ci(orc[f'{t:g}'])} |"
+              for t in thetas]
+    lines += ["", "Cost per sample (wall ms of the whole closed-loop sample, mean over the θ runs; "
+              "median solver ms): " + ", ".join(f"{k} {v['wall_ms_per_sample']:.2f} / {v['solve_ms_median']:.2f}"
+                                                 for k, v in per_sample.items()) + "."]
     lines += ["", f"After-the-fact clip of q_glc at the bound on the feedback-only run: {_fmt_ci(clip)} "
               "(no dynamics and no causality: an upper bound for any clipper, not a filter).", "",
               f"Ceiling of a one-sided predictive filter on this plant: {_fmt_ci(orc[best_orc])} at "
               f"θ = {best_orc} (in-sample best of the grid). The paper's > 60 % is above it.", "",
               "Figure: fig_ceiling.png."]
     write_report(out, f"Ceiling on this plant ({args.scenario})", lines)
+    cost_line = ", ".join(f"{k} {v['wall_ms_per_sample']:.2f}" for k, v in per_sample.items())
     print(f"[ceiling {args.scenario}] seed {args.seed}: feedback {cfb.mean():.3f}; filter best "
           f"{_fmt_ci(nom[best_nom])} at θ {best_nom}; oracle {_fmt_ci(orc[best_orc])} at θ {best_orc}; "
-          f"clip {_fmt_ci(clip)}; {wall:.0f} s; wrote {out}")
+          f"one-step estimate {_fmt_ci(one[best_one])} at θ {best_one}; clip {_fmt_ci(clip)}; "
+          f"ms/sample {cost_line}; "
+          f"{wall:.0f} s; wrote {out}")
     return 0

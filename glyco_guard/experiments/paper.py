@@ -86,7 +86,8 @@ def _paired_or_none(f, b):
 # ---------------------------------------------------------------------------------------- analysis
 def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: dict, wall_s: float,
             source: str, scenario: str | None = None, sweep: dict | None = None,
-            figures: bool = True, intro: bool = True) -> dict:
+            figures: bool = True, intro: bool = True, ceiling: bool | None = None,
+            _keep: dict | None = None) -> dict:
     """Summary, figures and report of a case-study run (see the module docstring)."""
     t0 = time.perf_counter()
     out = Path(out)
@@ -179,6 +180,8 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     # issue #14: every cost and reduction with a 95 % CI (block bootstrap over whole-hour blocks of
     # the paired run, glyco_guard.experiments.stats); the paper's window beside the whole run
     whole = paired_reduction(cost, cost_fb)
+    if _keep is not None:                  # the campaign pools the per-sample pairs over seeds
+        _keep["cost_filter"], _keep["cost_feedback_only"] = cost, cost_fb
     window = _paired_or_none(cost[idx_star], cost_fb[idx_star]) if idx_star.size else None
     summary["whole_run"] = whole
     summary["paper_window"] = window
@@ -186,6 +189,20 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     summary["reduction_whole_run_pct"] = whole["reduction_pct"]
     summary["reduction_whole_run_pct_ci95"] = whole["reduction_pct_ci95"]
     summary["cost_reduction_pct_ci95"] = window["reduction_pct_ci95"] if window else None
+    # issue #14: this plant's ceiling on the same seed and samples (scenario.ceiling or ceiling=True)
+    if ceiling is None:
+        ceiling = bool(cfg["scenario"].get("ceiling", False))
+    if ceiling:
+        from glyco_guard.experiments.ceiling import ORACLE_THETAS, ceiling_on
+        thetas = tuple(cfg["scenario"].get("ceiling_thetas", ORACLE_THETAS))
+        ce = ceiling_on(cfg, seed, n, cost_fb, fb, events, thetas=thetas)
+        oracle_cost = ce.pop("_oracle_cost_best")
+        if _keep is not None:
+            _keep["cost_oracle"] = oracle_cost
+        summary["ceiling"] = ce
+        summary["ceiling_reduction_pct"] = ce["ceiling_reduction_pct"]
+        summary["ceiling_reduction_pct_ci95"] = ce["ceiling_reduction_pct_ci95"]
+        summary["clip_reduction_pct"] = ce["clip_reduction_pct"]
     if sweep:
         summary["sweep_argmin"] = sweep.get("theta_argmin")
         summary["sweep_min_cost"] = sweep.get("cost_min")
@@ -329,29 +346,46 @@ def _f(v, fmt="{:.3f}"):
     return "–" if v is None else fmt.format(v)
 
 
+def _ci(r: dict | None, key: str, fmt="{:.3f}") -> str:
+    """'value [lo, hi]' of r[key] with r[key + '_ci95'], '–' if missing."""
+    if not r or r.get(key) is None:
+        return "–"
+    lo, hi = r[f"{key}_ci95"]
+    return f"{fmt.format(r[key])} [{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
 def report_rows(s: dict, intro: dict | None = None) -> list[str]:
-    """The "paper | this run" table rows (also used by the tests)."""
+    """The "paper | this run | ceiling on this plant" table rows (also used by the tests)."""
     intro = intro or {}
-    rows = ["| quantity | paper | this run | fitted / predicted |", "| --- | --- | --- | --- |"]
+    ce = s.get("ceiling") or {}
+    wr, pw = s.get("whole_run"), s.get("paper_window")
+    pct = "{:.1f} %"
+    rows = ["| quantity | paper | this run | ceiling on this plant | fitted / predicted |",
+            "| --- | --- | --- | --- | --- |"]
     fitted = bool(s["calibration"]["fitted"])
     fp = "fitted" if fitted else "predicted (literal, nothing fitted)"
     rows += [
-        f"| Fig. 1 feedback only | 1.43 | {_f(intro.get('cost_feedback_only'))} | {fp} |",
-        f"| Fig. 1 filter θ = 0 | 1.06 | {_f(intro.get('cost_theta_0'))} | {fp} |",
-        f"| Fig. 1 filter θ = 0.1 | 1.28 | {_f(intro.get('cost_theta_0p1'))} | predicted |",
-        f"| θ* from θ0 = 0 | 0.026 | {_f(s['theta_star'], '{:.4f}')} | predicted |",
+        f"| Fig. 1 feedback only | 1.43 | {_f(intro.get('cost_feedback_only'))} | – | {fp} |",
+        f"| Fig. 1 filter θ = 0 | 1.06 | {_f(intro.get('cost_theta_0'))} | – | {fp} |",
+        f"| Fig. 1 filter θ = 0.1 | 1.28 | {_f(intro.get('cost_theta_0p1'))} | – | predicted |",
+        f"| θ* from θ0 = 0 | 0.026 | {_f(s['theta_star'], '{:.4f}')} | – | predicted |",
         f"| FDSA iterations to converge | a few | {s['iterations_to_converge']} "
-        f"({'converged' if s['converged'] else 'NOT converged'}) | predicted |",
-        f"| cost, feedback only (Fig. 6) | 1.34 | {_f(s['cost_feedback_only'])} | predicted |",
-        f"| cost, filter at θ* (Fig. 6) | 0.53 | {_f(s['cost_filter_theta_star'])} | predicted |",
-        f"| reduction | > 60 % | {_f(s['cost_reduction_pct'], '{:.1f} %')} | predicted |",
-        f"| alarms in monitor counts 1–10 | 0 | {s['monitor_alarms_before_change']} | predicted |",
+        f"({'converged' if s['converged'] else 'NOT converged'}) | – | predicted |",
+        f"| cost, feedback only (Fig. 6) | 1.34 | {_ci(pw, 'cost_feedback_only') if pw else _f(s['cost_feedback_only'])} | – | predicted |",
+        f"| cost, filter at θ* (Fig. 6) | 0.53 | {_ci(pw, 'cost_filter') if pw else _f(s['cost_filter_theta_star'])} | – | predicted |",
+        f"| reduction | > 60 % | {_ci(pw, 'reduction_pct', pct) if pw else _f(s['cost_reduction_pct'], '{:.1f} %')} | – | predicted |",
+        f"| cost, feedback only, whole run (paired) | – | {_ci(wr, 'cost_feedback_only')} | same run | predicted |",
+        f"| cost, filter, whole run (paired) | – | {_ci(wr, 'cost_filter')} | {_ci(ce.get('oracle'), 'cost_filter')} "
+        f"(oracle, θ = {ce.get('oracle_theta_best', '–')}) | predicted |",
+        f"| reduction, whole run (paired) | > 60 % | {_ci(wr, 'reduction_pct', pct)} | "
+        f"{_ci(ce.get('oracle'), 'reduction_pct', pct)} (oracle filter); clip {_ci(ce.get('clip'), 'reduction_pct', pct)} | predicted |",
+        f"| alarms in monitor counts 1–10 | 0 | {s['monitor_alarms_before_change']} | – | predicted |",
         f"| detection after disturbances x 0.7 | count 11 (1st window) | "
-        f"{'never' if s['detection_windows_after_change'] is None else 'window ' + str(s['detection_windows_after_change'])} | predicted |",
-        f"| re-learned θ | 0.021 | {_f(s['theta_star_relearned'], '{:.4f}')} | predicted |",
-        f"| cost after re-learning | 0.38 | {_f(s['cost_relearned'])} | predicted |",
+        f"{'never' if s['detection_windows_after_change'] is None else 'window ' + str(s['detection_windows_after_change'])} | – | predicted |",
+        f"| re-learned θ | 0.021 | {_f(s['theta_star_relearned'], '{:.4f}')} | – | predicted |",
+        f"| cost after re-learning | 0.38 | {_f(s['cost_relearned'])} | – | predicted |",
         "| feedback / open loop to ±0.5 pt of 35 % | 50 / > 500 min | 50 / 335 min "
-        "(`glyco-guard experiment openloop-vs-feedback`) | predicted |",
+        "(`glyco-guard experiment openloop-vs-feedback`) | – | predicted |",
     ]
     return rows
 
@@ -380,6 +414,14 @@ def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
         f"feedback only over the re-learned samples: {_f(s['cost_feedback_only_relearned'])}.",
         f"Whole-run mean cost: filter {s['mean_cost_whole_run']['filter']:.3f}, feedback only "
         f"{s['mean_cost_whole_run']['feedback_only']:.3f}.", "",
+        "Two window definitions side by side: the paper's (J* baseline + the monitor windows before the "
+        "change, rows 'cost, ... (Fig. 6)' and 'reduction') and the whole run, paired sample by sample "
+        "with the feedback-only run (rows '... whole run'). Every [lo, hi] is a 95 % CI by block "
+        "bootstrap over whole-hour blocks (12 samples) of the paired run "
+        "(glyco_guard/experiments/stats.py). The ceiling column (when computed): the same filter "
+        "predicting with the plant's true current mismatch at the best θ of "
+        f"{(s.get('ceiling') or {}).get('oracle_thetas', '–')} on these samples, and the after-the-fact "
+        "clip of q_glc at the bound on the feedback-only run (`glyco-guard experiment ceiling`).", "",
         "Figures: fig3_theta_adaptation.png, fig4_monitor.png, fig5_cost_vs_theta.png, "
         "fig6_feedback_vs_filter.png, fig_violation_cost_over_time.png.", "",
         "Differences from the paper and what explains them:",
@@ -395,6 +437,41 @@ def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
         "ρ = 0.1 and for DJ at c_1 = 0.016); docs/case_study_calibration.md §3-4.",
     ]
     write_report(out, f"Case study ({scenario}) — paper vs this run", lines)
+
+
+def side_by_side(out, summaries: dict) -> Path:
+    """report_side_by_side.md: the headline figures of several case-study summaries (e.g. `paper`
+    and `paper-robust`, name -> summary dict) in one table, for the main job."""
+    out = Path(out)
+    names = list(summaries)
+    pct = "{:.1f} %"
+    rows_def = [
+        ("θ*", lambda s: _f(s.get("theta_star"), "{:.4f}"), "0.026"),
+        ("FDSA iterations (converged)", lambda s: f"{s.get('iterations_to_converge')} ({s.get('converged')})", "a few"),
+        ("reduction, paper window", lambda s: _ci(s.get("paper_window"), "reduction_pct", pct), "> 60 %"),
+        ("reduction, whole run (paired)", lambda s: _ci(s.get("whole_run"), "reduction_pct", pct), "> 60 %"),
+        ("ceiling on this plant (oracle filter)", lambda s: _ci((s.get("ceiling") or {}).get("oracle"), "reduction_pct", pct), "–"),
+        ("cost, filter, whole run", lambda s: _ci(s.get("whole_run"), "cost_filter"), "–"),
+        ("cost, feedback only, whole run", lambda s: _ci(s.get("whole_run"), "cost_feedback_only"), "–"),
+        ("alarms in monitor counts 1–10", lambda s: str(s.get("monitor_alarms_before_change")), "0"),
+        ("detection after the 30 % cut (windows)", lambda s: str(s.get("detection_windows_after_change")), "1"),
+        ("re-learned θ", lambda s: _f(s.get("theta_star_relearned"), "{:.4f}"), "0.021"),
+        ("cost after re-learning", lambda s: _f(s.get("cost_relearned")), "0.38"),
+        ("samples / wall s", lambda s: f"{s.get('samples')} / {s.get('wall_s')}", "–"),
+    ]
+    lines = ["| quantity | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
+             "|" + " --- |" * (2 + len(names))]
+    for label, get, paper_value in rows_def:
+        lines.append(f"| {label} | {paper_value} | " + " | ".join(get(summaries[n]) for n in names) + " |")
+    seeds = {n: summaries[n].get("seed") for n in names}
+    lines += ["", f"Seeds: {seeds}. [lo, hi]: 95 % CI, block bootstrap over whole-hour blocks of the paired run."]
+    return write_report_named(out, "report_side_by_side.md", "Case study side by side", lines)
+
+
+def write_report_named(out: Path, name: str, title: str, lines: list[str]) -> Path:
+    path = Path(out) / name
+    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
+    return path
 
 
 # ---------------------------------------------------------------------------------------------- run

@@ -71,3 +71,29 @@ def pooled_reduction(pairs, block: int = BLOCK, n_boot: int = N_BOOT, seed: int 
             "cost_filter": float(tot_f / sum(f.size for f, _ in fb)),
             "cost_feedback_only": float(tot_b / sum(b.size for _, b in fb)),
             "reduction_pct": float(100.0 * (1.0 - tot_f / tot_b)), "reduction_pct_ci95": _ci(reds)}
+
+
+def pooled_ratio(triples, block: int = BLOCK, n_boot: int = N_BOOT, seed: int = 0) -> dict:
+    """triples: [(cost_filter, cost_ceiling, cost_feedback)] per seed, paired sample by sample.
+    Pooled reduction of the filter, of the ceiling and their ratio, each with a 95 % CI from the
+    same two-stage resamples (seeds, then whole-hour blocks)."""
+    bl = [tuple(_blocks(a, block) for a in t) for t in triples]
+    if not bl:
+        raise ValueError("no seeds")
+    def red(sf, sc, sb):
+        return 100.0 * (1.0 - sf / sb), 100.0 * (1.0 - sc / sb)
+    rf, rc = red(*(sum(t[i].sum() for t in bl) for i in range(3)))
+    rng = np.random.default_rng(seed)
+    bf, bc, br = np.empty(n_boot), np.empty(n_boot), np.empty(n_boot)
+    for r in range(n_boot):
+        acc = np.zeros(3)
+        for s in rng.integers(0, len(bl), size=len(bl)):
+            i = rng.integers(0, bl[s][0].size, size=bl[s][0].size)
+            acc += [bl[s][0][i].sum(), bl[s][1][i].sum(), bl[s][2][i].sum()]
+        bf[r], bc[r] = red(*acc)
+        br[r] = bf[r] / bc[r] if bc[r] else np.nan
+    return {"seeds": len(bl), "block_samples": block, "n_boot": n_boot,
+            "reduction_pct": float(rf), "reduction_pct_ci95": _ci(bf),
+            "ceiling_reduction_pct": float(rc), "ceiling_reduction_pct_ci95": _ci(bc),
+            "ratio_to_ceiling": float(rf / rc) if rc else None,
+            "ratio_to_ceiling_ci95": _ci(br[np.isfinite(br)]) if np.isfinite(br).any() else None}

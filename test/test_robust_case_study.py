@@ -1,0 +1,158 @@
+"""Issue #14: monitor detectors with a stated false-alarm rate on autocorrelated costs, block-bootstrap
+CIs, the filter's mismatch estimate / oracle, and the ceiling's after-the-fact clip."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
+from margin_adaptor_node.monitor import MonitorConfig, check_window, cusum_threshold
+from glyco_guard.experiments.stats import paired_reduction, pooled_reduction
+
+
+def held_cost(rng, n, mean=1.0, hold=12, sd_held=0.5, sd_white=0.3):
+    """Cost with an hour-long held component (like the plant's mismatch): strongly autocorrelated."""
+    held = np.repeat(rng.normal(0, sd_held, n // hold + 1), hold)[:n]
+    return mean * (1.0 + held) + rng.normal(0, sd_white, n)
+
+
+def false_alarm_rate(cfg, rng, runs=150, windows=10):
+    alarms = total = 0
+    for _ in range(runs):
+        base = held_cost(rng, 48 * cfg.baseline_windows)
+        prev = []
+        for _ in range(windows):
+            d = check_window(base, held_cost(rng, 48), cfg, prev)
+            total += 1
+            alarms += d.triggered
+            prev = [] if d.triggered else prev + [d.J_monitor]
+    return alarms / total
+
+
+def test_welch_breaks_on_autocorrelated_cost_batch_t_keeps_its_rate():
+    rng = np.random.default_rng(0)
+    welch = false_alarm_rate(MonitorConfig(detector="welch", baseline_windows=4), rng)
+    batch = false_alarm_rate(MonitorConfig(detector="batch_t", baseline_windows=4, alpha=0.01), rng)
+    assert welch > 0.10              # iid assumption: sd of the mean understated ~2x
+    assert batch < 0.03              # stated 0.01; binomial sd over 1500 windows ≈ 0.0026
+
+
+def test_cusum_threshold_holds_the_stated_rate_over_the_horizon_and_detects_a_persistent_shift():
+    cfg = MonitorConfig(detector="cusum", baseline_windows=4, alpha=0.01)
+    rng = np.random.default_rng(1)
+    runs, early, delays = 400, 0, []
+    for _ in range(runs):
+        base = rng.normal(1.0, 2.0, 192)
+        prev, alarm = [], False
+        for _ in range(10):
+            d = check_window(base, rng.normal(1.0, 2.0, 48), cfg, prev)
+            prev.append(d.J_monitor)
+            alarm |= d.triggered
+        early += alarm
+    p = early / runs
+    assert 0.04 < p < 0.16            # stated: 1 - 0.99^10 = 0.096
+    for _ in range(100):              # a 2-sd drop of the window mean (sd 2/sqrt(48))
+        base = rng.normal(1.0, 2.0, 192)
+        prev = []
+        for k in range(1, 21):
+            d = check_window(base, rng.normal(1.0 - 2 * 2.0 / np.sqrt(48), 2.0, 48), cfg, prev)
+            prev.append(d.J_monitor)
+            if d.triggered:
+                delays.append(k)
+                break
+    assert np.median(delays) <= 4
+    # a shorter baseline needs a higher threshold (J*'s error is shared by every window)
+    assert cusum_threshold(0.01, 0.5, 4, 4) > cusum_threshold(0.01, 0.5, 16, 4) > cusum_threshold(0.01, 0.5, 32, 4)
+
+
+def test_baseline_windows_lengthen_the_baseline_in_the_adaptor():
+    cfg = AdaptorConfig.from_dict({"fdsa": {"n_eval": 4, "max_iterations": 1},
+                                   "monitor": {"n_monitor": 24, "detector": "cusum",
+                                               "baseline_windows": 3}})
+    a = Adaptor(cfg)
+    rng = np.random.default_rng(2)
+    while a.phase != "monitoring":
+        a.tell(float(rng.random()), a.theta_request)
+    assert len(a.baseline) == 72
+    with pytest.raises(ValueError, match="baseline_windows"):
+        AdaptorConfig.from_dict({"monitor": {"detector": "cusum", "batch_len": 48}})
+
+
+def test_block_bootstrap_ci_is_wider_than_iid_and_covers_the_true_reduction():
+    rng = np.random.default_rng(3)
+    covered, widths_block, widths_iid = 0, [], []
+    for _ in range(60):
+        fb = held_cost(rng, 1152, mean=1.0)
+        f = 0.7 * held_cost(rng, 1152, mean=1.0)          # true reduction 30 %
+        r = paired_reduction(f, fb, n_boot=400, seed=1)
+        lo, hi = r["reduction_pct_ci95"]
+        covered += lo <= 30.0 <= hi
+        widths_block.append(hi - lo)
+        it = paired_reduction(f, fb, block=1, n_boot=400, seed=1)["reduction_pct_ci95"]
+        widths_iid.append(it[1] - it[0])
+    assert covered >= 51                                  # ≥ 85 % of 60
+    assert np.mean(widths_block) > 1.8 * np.mean(widths_iid)
+    same = paired_reduction(fb, fb, n_boot=200)
+    assert same["reduction_pct"] == 0 and same["reduction_pct_ci95"] == [0.0, 0.0]
+    pooled = pooled_reduction([(0.5 * fb, fb), (fb, fb)], n_boot=200)
+    assert pooled["reduction_pct"] == pytest.approx(25.0)
+    assert pooled["reduction_pct_ci95"][0] < 25.0 < pooled["reduction_pct_ci95"][1]
+
+
+# ------------------------------------------------------------------------------ filter estimate
+@pytest.fixture(scope="module")
+def model():
+    from perfusion_sim.reactor import ReactorModel
+    return ReactorModel()
+
+
+def test_one_step_estimate_recovers_a_held_mismatch_and_oracle_with_ones_is_the_paper(model):
+    from perfusion_sim.reactor import STATE_GLC
+    from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+    from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+    base = FilterConfig(deadline_ms=1e6)
+    paper_f = PredictiveFilter(model, base)
+    oracle_f = PredictiveFilter(model, dataclasses.replace(base, disturbance_estimate="oracle"))
+    est_f = PredictiveFilter(model, dataclasses.replace(base, disturbance_estimate="one_step"))
+    sim = PerfusionSimulator(uncertainty=UncertaintyConfig(
+        state_noise=0.0, slow_noise=0.4, slow_noise_hold_min=1e4, pg0_noise=0.0, input_delay_max_min=0.0,
+        measured_rate_includes_noise=False), seed=5, u_initial=0.857, model=model)
+    meas = sim.measure()
+    errors, same = [], []
+    for k in range(6):
+        u_d = 0.80
+        r0 = paper_f.filter(meas.x, u_d, 0.0)
+        r1 = oracle_f.filter(meas.x, u_d, 0.0, mismatch=np.ones(22))
+        r2 = est_f.filter(meas.x, u_d, 0.0)
+        same.append(r0.u_applied == r1.u_applied and r0.planned == r1.planned)
+        if k >= 1:
+            true = sim.current_mismatch()
+            errors.append(abs(r2.mismatch[STATE_GLC] - true[STATE_GLC]))
+        assert r2.estimate_ms > 0 and len(r2.mismatch) == 22
+        meas = sim.step(r2.u_applied)
+    assert all(same)
+    assert max(errors) < 0.02 * abs(sim.current_mismatch()[STATE_GLC])
+    bad = oracle_f.filter(meas.x, 0.8, 0.0)                  # oracle without m: flagged, fallback
+    assert bad.fallback != "none" and any("mismatch" in f for f in bad.input_flags)
+    with pytest.raises(ValueError, match="disturbance_estimate"):
+        FilterConfig.from_dict({"disturbance_estimate": "kalman"})
+
+
+def test_after_the_fact_clip_removes_every_violation_and_lowers_the_cost():
+    from glyco_guard.experiments.case_study import cost_config, scenario_config
+    from glyco_guard.experiments.ceiling import clipped_cost
+    from margin_adaptor_node.violation_cost import violation_cost
+    cfg = scenario_config("paper")
+    cc = cost_config(cfg)
+    q = np.array([1.5, 1.67, 1.9, 2.2])
+    from perfusion_sim.glycosylation import glycosylation_map
+    g0 = glycosylation_map(cfg["perfusion_sim"].get("glycosylation"))
+    p = np.array([float(g0(v)) for v in q]) + 0.3
+    fb = {"q_glc": q, "p_g0": p}
+    c = clipped_cost(fb, cfg)
+    raw = np.asarray(violation_cost(q, p, cc), float)
+    assert np.all(c[:2] == raw[:2])                       # at or below the bound: unchanged
+    assert np.all(c[2:] < raw[2:])
+    assert c[2] == pytest.approx(c[3])                    # both clipped to the same q and P_G0 shift
