@@ -156,3 +156,59 @@ def test_after_the_fact_clip_removes_every_violation_and_lowers_the_cost():
     assert np.all(c[:2] == raw[:2])                       # at or below the bound: unchanged
     assert np.all(c[2:] < raw[2:])
     assert c[2] == pytest.approx(c[3])                    # both clipped to the same q and P_G0 shift
+
+
+# ------------------------------------------------------------------------------ campaign plumbing
+def test_campaign_parses_seed_ranges_and_variants():
+    from glyco_guard.campaign import parse_seeds, parse_variant
+    assert parse_seeds("1-3,7,2") == [1, 2, 3, 7]
+    assert parse_seeds("1-20") == list(range(1, 21))
+    with pytest.raises(ValueError):
+        parse_seeds("5-1")
+    assert parse_variant("c3=margin_adaptor.fdsa.consecutive=3,safety_filter.horizon=6") == (
+        "c3", {"margin_adaptor.fdsa.consecutive": 3, "safety_filter.horizon": 6})
+    assert parse_variant("base") == ("base", {})
+    with pytest.raises(ValueError, match="dotted.path=value"):
+        parse_variant("x=nonsense")
+
+
+def test_short_robust_case_study_has_cis_ceiling_and_side_by_side(tmp_path):
+    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.experiments import paper
+    from glyco_guard.experiments.case_study import run_until_windows
+    short = tmp_path / "short.yaml"
+    short.write_text(SHORT_YAML)
+    cfg = load_config(scenario_file("paper-robust"), short)
+    cfg["scenario"]["ceiling_thetas"] = [0.0, 0.02]
+    loop, tr, wall = run_until_windows(cfg, 2)
+    s = paper.analyse(tmp_path / "robust", cfg, 2, tr, loop.adaptor.history, wall, "test",
+                      scenario="paper-robust", figures=False, intro=False)
+    for k in ("seed", "theta_star", "iterations_to_converge", "cost_feedback_only", "cost_filter_theta_star",
+              "cost_reduction_pct", "monitor_alarms_before_change", "detection_windows_after_change",
+              "theta_star_relearned", "cost_relearned", "reduction_whole_run_pct",
+              "reduction_whole_run_pct_ci95", "ceiling_reduction_pct", "clip_reduction_pct"):
+        assert k in s
+    lo, hi = s["reduction_whole_run_pct_ci95"]
+    assert lo <= s["reduction_whole_run_pct"] <= hi
+    assert s["ceiling"]["oracle_theta_best"] in (0.0, 0.02)
+    assert s["whole_run"]["samples"] == len(tr["k"]) // 12 * 12
+    report = (tmp_path / "robust" / "report.md").read_text()
+    assert "| quantity | paper | this run | ceiling on this plant |" in report
+    assert "(oracle filter); clip" in report
+    path = paper.side_by_side(tmp_path, {"paper": s, "paper-robust": s})
+    text = path.read_text()
+    assert "| quantity | paper | `paper` | `paper-robust` |" in text and "ceiling on this plant" in text
+
+
+SHORT_YAML = """
+margin_adaptor:
+  ros__parameters:
+    fdsa: {n_eval: 8, max_iterations: 3}
+    monitor: {n_monitor: 24, baseline_windows: 2}
+scenario:
+  ros__parameters:
+    samples: 400
+    stop_after_windows: 4
+    events:
+      - {parameter: disturbance_scale, value: 0.7, after_windows: 2}
+"""
