@@ -3,6 +3,9 @@
     .venv/bin/python bench/case_study_acceptance.py [--scenario paper] [--seeds 1 2 3 4 5 6]
         [--sweep DIR/summary.json] [--out /tmp/case_study_acceptance]
 
+With `--from-campaign OUT.json` the runs come from `glyco-guard campaign` (Dask) and the issue #14
+lines are printed instead.
+
 Lines checked per seed (docs/case_study_calibration.md): reduction >= 60 %; FDSA from θ0 = 0 converged
 in <= 15 iterations with θ* > 0; J(θ*) (sweep curve at θ*) within 10 % of the sweep minimum; no alarm
 in the 10 windows before the change; detection within 2 windows after it; re-learned θ < θ*; cost after
@@ -35,13 +38,49 @@ def checks(s: dict) -> dict:
     return c
 
 
+def issue14_checks(out: dict) -> dict:
+    """Issue #14 lines on a `glyco-guard campaign` result (per group): seeds passing / required."""
+    res = {}
+    for name, g in out["groups"].items():
+        seeds, pool = g["seeds"], g["pooled"]
+        n = len(seeds)
+        ratio = pool.get("ratio_to_ceiling")
+        res[name] = {
+            "fdsa_leaves_boundary_in_basin": (sum(bool(r["theta_star_in_basin"]) for r in seeds), 0.9 * n),
+            "pooled_reduction_ge_90pct_of_ceiling": (ratio, 0.9),
+            "no_false_alarm_1_10": (sum(r["monitor_alarms_before_change"] == 0 for r in seeds), 0.8 * n),
+            "median_detection_delay_le_4": (pool.get("detection_delay_median"), 4),
+            "relearned_cost_below_J_star": (sum(bool(r.get("cost_relearned_below_J_star")) for r in seeds), 0.8 * n),
+        }
+    return res
+
+
+def from_campaign(path: Path) -> int:
+    """Print the issue #14 acceptance lines of a campaign result (the runs themselves ran on Dask)."""
+    out = json.loads(Path(path).read_text())
+    for name, checks in issue14_checks(out).items():
+        print(f"scenario {name} ({len(out['groups'][name]['seeds'])} seeds), pooled "
+              f"{out['groups'][name]['pooled'].get('reduction_whole_run_pct')} % CI "
+              f"{out['groups'][name]['pooled'].get('ci95')}, ceiling "
+              f"{out['groups'][name]['pooled'].get('ceiling_reduction_pct')} %")
+        for line, (value, need) in checks.items():
+            ok = value is not None and (value <= need if line.startswith("median") else value >= need)
+            print(f"  {line:40} {value!s:>10} (need {'<=' if line.startswith('median') else '>='} {need:g}): "
+                  f"{'pass' if ok else 'FAIL'}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--from-campaign", type=Path, default=None,
+                    help="OUT.json of `glyco-guard campaign`: print the issue #14 lines and exit")
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
     ap.add_argument("--sweep", default=None)
     ap.add_argument("--out", default="/tmp/case_study_acceptance")
     a = ap.parse_args()
+    if a.from_campaign:
+        return from_campaign(a.from_campaign)
     sweep = json.loads(Path(a.sweep).read_text()) if a.sweep else None
     cfg = scenario_config(a.scenario)
     rows = []

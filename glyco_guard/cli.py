@@ -22,6 +22,8 @@ EXPERIMENTS = {
     "paper": ("glyco_guard.experiments.paper", "the case study: learn, monitor, change, re-learn"),
     "paper-literal": ("glyco_guard.experiments.paper_literal",
                       "the case study with the uncertainty exactly as printed"),
+    "paper-robust": ("glyco_guard.experiments.paper_robust",
+                     "the case study with the issue #14 options (robust FDSA, CUSUM monitor, mismatch estimate)"),
     "ceiling": ("glyco_guard.experiments.ceiling",
                 "this plant's ceiling: oracle filter (true mismatch) and after-the-fact clip"),
 }
