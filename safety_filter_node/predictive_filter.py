@@ -254,6 +254,7 @@ class PredictiveFilter:
         self._step = model.rk4_function(cfg.substeps, "filter_rk4")
         self._dt = cfg.sample_minutes / MINUTES_PER_DAY
         self._with_m = cfg.disturbance_estimate != "none"
+        self._step_pair = None
         self._build_signals()
         x_test = model.feed_vector(0.5) + 1.0
         self.kernels = KernelSet(model, self._g, N_STATES, self._dt, cfg.substeps,
@@ -434,10 +435,13 @@ class PredictiveFilter:
         if self._last_xu is None:
             return np.ones(N_STATES) if self._m_est is None else self._m_est.copy()
         xp, up = self._last_xu
-        ks = self.kernels
+        if self._step_pair is None:            # both nominal and doubled-m steps in one call
+            self._step_pair = self.kernels.step.map(2)
         ones = np.ones(N_STATES)
-        f1 = np.array(ks.step(xp, up, ones)).ravel()
-        d = np.array(ks.step(xp, up, 2 * ones)).ravel() - f1
+        xs = np.array(self._step_pair(np.tile(xp, (2, 1)).T, np.array([[up, up]]),
+                                      np.stack([ones, 2 * ones], axis=1)))
+        f1 = xs[:, 0]
+        d = xs[:, 1] - f1
         r = np.asarray(x, float) - f1
         ok = np.abs(d) > 1e-9 * (1.0 + np.abs(xp))
         m = np.ones(N_STATES)
