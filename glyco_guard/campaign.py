@@ -159,7 +159,8 @@ def pooled(records: list[dict], run_dir: Path) -> dict:
     out.update({
         "theta_star_in_basin_seeds": sum(bool(r["theta_star_in_basin"]) for r in records),
         "no_false_alarm_1_10_seeds": sum(a == 0 for a in alarms),
-        "detection_delay_median": float(np.median([d if d is not None else np.inf for d in det])) if n else None,
+        # undetected seeds count as infinitely late; None when the median itself is undetected
+        "detection_delay_median": _finite(float(np.median([d if d is not None else np.inf for d in det]))) if n else None,
         "detected_seeds": sum(d is not None for d in det),
         "relearned_below_J_star_seeds": sum(bool(r["cost_relearned_below_J_star"]) for r in records),
         "relearned_below_cost_filter_theta_star_seeds": sum(bool(r["cost_relearned_below_cost_filter_theta_star"])
@@ -167,6 +168,10 @@ def pooled(records: list[dict], run_dir: Path) -> dict:
         "wall_s_per_run_median": float(np.median([r["wall_s"] for r in records])) if n else None,
     })
     return out
+
+
+def _finite(v):
+    return v if v is not None and np.isfinite(v) else None
 
 
 def _f(v, fmt="{:.3f}"):
