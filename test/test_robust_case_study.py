@@ -212,3 +212,28 @@ scenario:
     events:
       - {parameter: disturbance_scale, value: 0.7, after_windows: 2}
 """
+
+
+def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
+    """A run finished earlier (run_case, the Dask task itself, called directly) is skipped: no
+    cluster is started, and OUT carries the issue's per-seed and pooled keys."""
+    import json
+    from glyco_guard import campaign
+    short = tmp_path / "short.yaml"
+    short.write_text(SHORT_YAML.replace("samples: 400", "samples: 300") +
+                     "    ceiling_thetas: [0.01]\n")
+    run_dir = tmp_path / "c_runs" / "runs" / "paper-robust" / "base"
+    rec = campaign.run_case("paper-robust", "base", {}, 4, str(run_dir), (str(short),))
+    assert (run_dir / "seed4.json").is_file() and (run_dir / "seed4.npz").is_file()
+    out = tmp_path / "c.json"
+    rc = campaign.main(["--scenario", "paper-robust", "--seeds", "4", "--json", str(out),
+                        "--out", str(tmp_path / "c_runs"), "--config", str(short)])
+    assert rc == 0
+    d = json.loads(out.read_text())
+    assert d["runs_executed"] == 0 and d["runs_skipped"] == 1
+    for k in campaign.SEED_KEYS:
+        assert k in d["seeds"][0]
+    assert d["seeds"][0]["reduction_whole_run_pct"] == pytest.approx(rec["reduction_whole_run_pct"])
+    for k in ("reduction_whole_run_pct", "ceiling_reduction_pct", "ci95"):
+        assert k in d["pooled"]
+    assert (tmp_path / "c_runs" / "report.md").is_file() and (tmp_path / "c_runs" / "fig_campaign.png").is_file()
