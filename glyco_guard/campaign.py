@@ -84,6 +84,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sweep", type=Path, default=None, help="theta-sweep summary.json for the basin")
     parser.add_argument("--fresh", action="store_true", help="rerun finished runs instead of skipping them")
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
+    parser.add_argument("--deadline-ms", type=float, default=60000.0,
+                        help="filter wall-clock deadline (default lifted: on a loaded machine a 50 ms "
+                             "deadline turns late solves into fallbacks and the results into a load test; "
+                             "0 keeps the scenario's)")
 
 
 # ----------------------------------------------------------------------------------------- task
@@ -232,6 +236,8 @@ def run(args) -> int:
     from dask.distributed import Client, LocalCluster, as_completed
     seeds = parse_seeds(args.seeds)
     variants = [parse_variant(v) for v in args.variants] or [("base", {})]
+    if args.deadline_ms:
+        variants = [(n, {"safety_filter.deadline_ms": args.deadline_ms, **ov}) for n, ov in variants]
     out = args.out or args.json.parent / (args.json.stem + "_runs")
     out.mkdir(parents=True, exist_ok=True)
     basin = DEFAULT_BASIN

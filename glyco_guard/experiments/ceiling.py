@@ -39,6 +39,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--samples", type=int, default=1152, help="Fig. 1 length by default")
     parser.add_argument("--thetas", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.026])
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--deadline-ms", type=float, default=60000.0,
+                        help="filter deadline (lifted by default so load does not turn solves into fallbacks)")
 
 
 def clipped_cost(fb: dict, cfg: dict) -> np.ndarray:
@@ -97,6 +99,8 @@ def _fmt_ci(r, key="reduction_pct"):
 def run(args) -> int:
     out = prepare_out(args.out)
     cfg = scenario_config(args.scenario, args.config)
+    if args.deadline_ms:
+        cfg["safety_filter"]["deadline_ms"] = float(args.deadline_ms)
     t0 = time.perf_counter()
     thetas = [float(t) for t in args.thetas]
     work = [(cfg, args.seed, args.samples, False, 0.0, False, None)]
