@@ -105,6 +105,53 @@ def change_delay(stream, cfg: MonitorConfig, b_max: int) -> tuple[int, int | Non
     return before, None
 
 
+def surrogate_streams(n: int, windows: int, b_max: int, seed: int, held_sd: float = 0.6,
+                      white_sd: float = 0.3, hold: int = 12):
+    """Autocorrelated stand-in for the plant's cost: J·(1 + ν_h) + white, ν_h held for `hold`
+    samples (the plant's 60-min mismatch), window-mean sd ≈ J·held_sd/2 ≈ 0.3 at J = 1; the cut
+    multiplies mean and noise by 0.7. Cheap, so ARL0 can be measured over thousands of windows."""
+    rng = np.random.default_rng(seed)
+
+    def stream(k, scale_from=None):
+        m = k // hold + 1
+        held = np.repeat(rng.uniform(-np.sqrt(3), np.sqrt(3), m) * held_sd, hold)[:k]
+        c = 1.0 + held + rng.normal(0, white_sd, k)
+        if scale_from is not None:
+            c[scale_from:] *= 0.7
+        return np.maximum(c, 0.0)
+    st = [stream((b_max + windows) * N) for _ in range(n)]
+    ch = [stream((b_max + 30) * N, (b_max + 10) * N) for _ in range(n)]
+    return st, ch
+
+
+def evaluate(st, ch, b_max, label, out_rows):
+    sds = [float(np.std(s[: len(s) // N * N].reshape(-1, N).mean(axis=1), ddof=1)) for s in st]
+    print(f"\n{label}: {len(st)} streams, window-mean sd {np.mean(sds):.3f} "
+          f"(mean cost {np.mean([s.mean() for s in st]):.3f})")
+    print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 streams':>15} "
+          f"{'delay median':>12} {'missed':>6}")
+    for name, ov in VARIANTS.items():
+        cfg = MonitorConfig(**ov)
+        al = mon = 0
+        for s in st:
+            x, y = stationary_alarms(s[(b_max - cfg.baseline_windows) * N:], cfg)
+            al, mon = al + x, mon + y
+        lo, hi = poisson_ci(al, mon)
+        arl = mon / al if al else float("inf")
+        res = [change_delay(s, cfg, b_max) for s in ch]
+        fa = sum(r[0] > 0 for r in res)
+        delays = [r[1] for r in res]
+        med = float(np.median([d if d is not None else 99 for d in delays]))
+        missed = sum(d is None for d in delays)
+        out_rows.append({"source": label, "name": name, "config": ov, "alarms": al, "windows": mon,
+                         "arl0": arl, "arl0_ci95": [1 / hi, (1 / lo) if lo else None],
+                         "streams_with_false_alarm_in_1_10": fa, "streams": len(ch),
+                         "delay_median": med, "missed": missed, "window_mean_sd": float(np.mean(sds))})
+        ci_hi = "inf" if not lo else f"{1 / lo:.0f}"
+        print(f"{name:22} {al:6d}/{mon:<7d} {arl:8.1f} [{1 / hi:5.1f}, {ci_hi:>5}] "
+              f"{fa:>8d}/{len(ch):<6d} {med:12.1f} {missed:6d}", flush=True)
+
+
 def poisson_ci(k: int, t: float) -> tuple[float, float]:
     lo = stats.chi2.ppf(0.025, 2 * k) / 2 if k else 0.0
     hi = stats.chi2.ppf(0.975, 2 * k + 2) / 2
@@ -122,6 +169,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/glyco_guard_monitor_streams.npz"),
                     help="plant streams cache (.npz); reused when seeds/windows/B match")
     ap.add_argument("--no-synthetic", action="store_true")
+    ap.add_argument("--surrogate", type=int, default=0,
+                    help="also N autocorrelated surrogate streams (hour-held noise, plant-like window sd)")
     a = ap.parse_args(argv)
     out = {"synthetic": [], "plant": []}
     cost = SyntheticCost(window_sd=0.02)
@@ -133,6 +182,11 @@ def main(argv=None) -> int:
         out["synthetic"].append({"name": name, **r})
         print(f"{name:22} {r['false_alarms_per_100_windows']:10.2f} "
               f"{r['detection_delay_mean'] or float('nan'):10.2f} {r['missed']:6d}", flush=True)
+    if a.surrogate:
+        b_max = max(MonitorConfig(**ov).baseline_windows for ov in VARIANTS.values())
+        out["surrogate"] = []
+        st, ch = surrogate_streams(a.surrogate, a.windows, b_max, a.seed)
+        evaluate(st, ch, b_max, "autocorrelated surrogate (hour-held noise)", out["surrogate"])
     if a.plant_seeds:
         import time
         seeds = list(range(1, a.plant_seeds + 1))
