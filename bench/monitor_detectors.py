@@ -41,6 +41,9 @@ VARIANTS = {  # name -> MonitorConfig overrides
     "cusum, B=4": {"detector": "cusum", "baseline_windows": 4},
     "cusum, B=4, α=0.02": {"detector": "cusum", "baseline_windows": 4, "alpha": 0.02},
     "cusum, B=6": {"detector": "cusum", "baseline_windows": 6},
+    "cusum, B=6, batch 24": {"detector": "cusum", "baseline_windows": 6, "batch_len": 24},
+    "batch_t, B=6, batch 24": {"detector": "batch_t", "baseline_windows": 6, "batch_len": 24},
+    "cusum, B=6, batch 48": {"detector": "cusum", "baseline_windows": 6, "batch_len": 48},
 }
 
 
