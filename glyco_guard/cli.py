@@ -22,6 +22,10 @@ EXPERIMENTS = {
     "paper": ("glyco_guard.experiments.paper", "the case study: learn, monitor, change, re-learn"),
     "paper-literal": ("glyco_guard.experiments.paper_literal",
                       "the case study with the uncertainty exactly as printed"),
+    "paper-robust": ("glyco_guard.experiments.paper_robust",
+                     "the case study with the issue #14 options (robust FDSA, CUSUM monitor, mismatch estimate)"),
+    "ceiling": ("glyco_guard.experiments.ceiling",
+                "this plant's ceiling: oracle filter (true mismatch) and after-the-fact clip"),
 }
 
 # bag tool name -> module
@@ -58,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
     for name, (module, help_text) in EXPERIMENTS.items():
         _add_lazy(exp_sub, name, module, help_text)
+
+    _add_lazy(top, "campaign", "glyco_guard.campaign",
+              "the case study over many seeds/scenarios/variants as Dask tasks (resumable)")
 
     _add_lazy(top, "run", "glyco_guard.run_graph",
               "run a scenario over ROS 2: every node its own process, lockstep or real time")

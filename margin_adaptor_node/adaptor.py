@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fdsa import GRADIENTS, FdsaConfig, FdsaLearner
+from .fdsa import BOUNDARIES, GRADIENTS, FdsaConfig, FdsaLearner
 from .monitor import DETECTORS, MonitorConfig, check_window
 from .violation_cost import PENALTIES, CostConfig
 
@@ -59,6 +59,12 @@ def _number(path, value, *, integer=False, gt=None, ge=None, lt=None):
 def _choice(path, value, choices):
     if value not in choices:
         raise ValueError(f"{path}: must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _bool(path, value):
+    if not isinstance(value, bool):
+        raise ValueError(f"{path}: must be true or false, got {value!r}")
     return value
 
 
@@ -93,12 +99,18 @@ _FDSA_CHECKS = {
     "theta0": _margin, "theta_min": _margin, "theta_max": _margin,
     "gradient": lambda p, v: _choice(p, v, GRADIENTS),
     "spsa_seed": lambda p, v: _number(p, v, integer=True, ge=0),
+    "boundary": lambda p, v: _choice(p, v, BOUNDARIES),
+    "interior_start": lambda p, v: _bool(p, v),
 }
 _MONITOR_CHECKS = {
     "n_monitor": lambda p, v: _number(p, v, integer=True, ge=2),
     "rho_monitor": lambda p, v: _number(p, v, gt=0, lt=1),
     "detector": lambda p, v: _choice(p, v, DETECTORS),
     "alpha": lambda p, v: _number(p, v, gt=0, lt=1),
+    "baseline_windows": lambda p, v: _number(p, v, integer=True, ge=1),
+    "batch_len": lambda p, v: _number(p, v, integer=True, ge=1),
+    "cusum_k": lambda p, v: _number(p, v, ge=0),
+    "cusum_horizon": lambda p, v: _number(p, v, integer=True, ge=1),
 }
 _COST_CHECKS = {
     "lam": lambda p, v: _number(p, v, ge=0), "q_glc_ref": _number, "p_g0_opt": _number,
@@ -145,6 +157,11 @@ class AdaptorConfig:
             "monitor": _section(MonitorConfig, data.get("monitor"), f"{path}.monitor", _MONITOR_CHECKS),
             "cost": _section(CostConfig, data.get("cost"), f"{path}.cost", _COST_CHECKS),
         }
+        mon = kwargs["monitor"]
+        if mon.detector in ("batch_t", "cusum") and mon.n_monitor * mon.baseline_windows // mon.batch_len < 2:
+            raise ValueError(f"{path}.monitor.baseline_windows: detector {mon.detector} needs a baseline "
+                             f"of at least 2 batches of batch_len = {mon.batch_len} samples, got "
+                             f"{mon.baseline_windows} x {mon.n_monitor}")
         if "settle_samples" in data:
             kwargs["settle_samples"] = _number(f"{path}.settle_samples", data["settle_samples"],
                                                integer=True, ge=0)
@@ -340,7 +357,9 @@ class Adaptor:
         else:
             self.counts["accepted"] += 1
             self.window.append(float(cost))
-            needed = self.config.fdsa.n_eval if self.phase == "learning" else self.config.monitor.n_monitor
+            mon = self.config.monitor
+            needed = (self.config.fdsa.n_eval if self.phase == "learning" else
+                      mon.n_monitor * mon.baseline_windows if self.phase == "baseline" else mon.n_monitor)
             if len(self.window) >= needed:
                 changed = self._close_window()
                 return (self.theta_request if changed else None), True
@@ -420,7 +439,9 @@ class Adaptor:
             self.J_star = float(np.mean(window))
             self.phase = "monitoring"
         else:
-            decision = check_window(self.baseline, window, self.config.monitor)
+            episode = self.counts["episodes"] - 1
+            since = [w["J_monitor"] for w in self.history["windows"] if w["episode"] == episode]
+            decision = check_window(self.baseline, window, self.config.monitor, since)
             self.J_monitor = decision.J_monitor
             self.counts["windows"] += 1
             self.history["windows"].append({"sample": self.counts["samples"], "episode": self.counts["episodes"] - 1,

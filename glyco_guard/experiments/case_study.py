@@ -26,6 +26,7 @@ CALIBRATION = {
     },
     "paper-literal": {"fitted": [], "targets": {}, "calibration_seed": None},
 }
+CALIBRATION["paper-robust"] = CALIBRATION["paper"]      # same plant and uncertainty, method options only
 PAPER = {"intro_feedback": 1.43, "intro_theta0": 1.06, "intro_theta01": 1.28, "theta_star": 0.026,
          "cost_feedback_only": 1.34, "cost_theta_star": 0.53, "reduction_pct": 60.0,
          "theta_relearned": 0.021, "cost_relearned": 0.38}
@@ -64,11 +65,13 @@ def cost_config(cfg: dict) -> CostConfig:
 
 
 def run_fixed(cfg: dict, seed: int, samples: int, *, use_filter: bool, theta: float = 0.0,
-              events: list | None = None, model=None) -> dict:
-    """Feedback only (use_filter False) or feedback + filter at a fixed θ, no adaptor."""
+              events: list | None = None, model=None, oracle: bool = False) -> dict:
+    """Feedback only (use_filter False) or feedback + filter at a fixed θ, no adaptor
+    (oracle: the filter predicts with the plant's true current mismatch)."""
     c = copy.deepcopy(cfg)
     c["scenario"]["events"] = []
-    loop = build_loop(c, seed, use_filter=use_filter, use_adaptor=False, theta=theta, model=model)
+    loop = build_loop(c, seed, use_filter=use_filter, use_adaptor=False, theta=theta, model=model,
+                      oracle=oracle)
     loop.events = list(events or [])
     return loop.run(samples).arrays()
 
