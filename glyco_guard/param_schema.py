@@ -124,6 +124,9 @@ NODE_EXTRAS: dict[str, dict[str, Param]] = {
         "theta": Param("number", None, -1e6, 1e6, description="fixed margin for the filter"),
         "stop_after_windows": Param("int", None, 1, 10**6,
                                     description="stop once the adaptor reports this many windows"),
+        "ceiling": Param("bool", False, description="analysis: add this plant's ceiling (oracle filter)"),
+        "ceiling_thetas": Param("float_or_list", [0.0, 0.01, 0.02],
+                                description="analysis: the fixed margins the oracle ceiling tries"),
     },
 }
 

@@ -653,7 +653,7 @@ def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, fa
                                            f"{values.get('message')} ({values.get('last_event')})"))
 
 
-CASE_STUDIES = ("paper", "paper-literal")
+CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
 
 
 def _case_study_report(out: Path, cfg: dict, gen: dict, collect: dict, wall_s: float) -> dict:
