@@ -216,30 +216,34 @@ def test_plant_applies_only_the_filters_answer_to_the_current_sample(tmp_path):
                               and rogue.get_subscription_count(), 60, spin=ex), node.log_text()
             by_sample = lambda: {m["sample"]: m for m in probe.measurements}  # noqa: E731 (latched repeats)
             send = lambda k, u, plan=(): pub.publish(input_msg.to_joint_state(k, u, plan))  # noqa: E731
-            # handshake: answer sample 0 until the plant steps, so the link is known to be up
-            while 1 not in by_sample():
-                send(0, 0.857, [0.95, 0.97])
-                assert wait_until(lambda: 1 in by_sample(), 0.5, spin=ex) or len(probe.measurements) < 50
-            # sample 1: garbage first (bad values, wrong samples, a foreign sender), then the answer
-            for k, u in [(1, math.nan), (1, 1.7), (1, -math.inf), (0, 0.5), (5, 0.5)]:
-                send(k, u)
-            rogue.publish(input_msg.to_joint_state(1, 0.0))
-            send(1, 0.9, [0.91, 0.92])
-            send(1, 0.2)                                   # a duplicate: not applied
-            assert wait_until(lambda: 2 in by_sample(), 10, spin=ex), node.log_text()
-            assert by_sample()[2]["u_applied"] == 0.9 and by_sample()[2]["input_source"] == 0
-            # samples 2, 3, 4 get no answer: the plan certified at 1, then the safe input
-            assert wait_until(lambda: 5 in by_sample(), 20, spin=ex), node.log_text()
-            got = [(by_sample()[k]["u_applied"], by_sample()[k]["input_source"]) for k in (3, 4, 5)]
+            # handshake: answer the current sample until the plant applies an answer (the plant
+            # steps on its 2 s deadline meanwhile, so the sample it waits on moves)
+            newest = lambda: max(by_sample())  # noqa: E731
+            while not any(m["input_source"] == 0 for m in by_sample().values()):
+                send(newest(), 0.857, [0.95, 0.97])
+                wait_until(lambda: False, 0.2, spin=ex)
+            k = newest()
+            # sample k: garbage first (bad values, wrong samples, a foreign sender), then the answer
+            for j, u in [(k, math.nan), (k, 1.7), (k, -math.inf), (k - 1, 0.5), (k + 4, 0.5)]:
+                send(j, u)
+            rogue.publish(input_msg.to_joint_state(k, 0.0))
+            send(k, 0.9, [0.91, 0.92])
+            send(k, 0.2)                                   # a duplicate: not applied
+            assert wait_until(lambda: k + 1 in by_sample(), 10, spin=ex), node.log_text()
+            assert by_sample()[k + 1]["u_applied"] == 0.9 and by_sample()[k + 1]["input_source"] == 0
+            # samples k+1, k+2, k+3 get no answer: the plan certified at k, then the safe input
+            assert wait_until(lambda: k + 4 in by_sample(), 20, spin=ex), node.log_text()
+            got = [(by_sample()[j]["u_applied"], by_sample()[j]["input_source"])
+                   for j in (k + 2, k + 3, k + 4)]
             assert got == [(0.91, 1), (0.92, 1), (1.0, 3)], got
             assert wait_until(lambda: probe.diag.get("perfusion_sim", {}).get("rejected_invalid") == "3"
-                              # the handshake's repeats of sample 0 add late/duplicate ones
-                              and int(probe.diag["perfusion_sim"].get("rejected_late")) >= 1
-                              and probe.diag["perfusion_sim"].get("rejected_ahead") == "1"
-                              and int(probe.diag["perfusion_sim"].get("rejected_duplicate")) >= 1
+                              # late: the answer to k-1, and the second answer to k (the plant
+                              # stepped on the first at once: a duplicate then names a past sample)
+                              and int(probe.diag["perfusion_sim"].get("rejected_late")) >= 2
+                              and int(probe.diag["perfusion_sim"].get("rejected_ahead")) >= 1
                               and f"{NS}/probe" in probe.diag["perfusion_sim"].get("foreign_publishers", "")
                               and int(probe.diag["perfusion_sim"].get("missed_steps")) >= 3, 10, spin=ex), \
-                probe.diag.get("perfusion_sim")
+                json.dumps(probe.diag.get("perfusion_sim"))
         finally:
             node.stop()
 
