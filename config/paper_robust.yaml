@@ -41,7 +41,7 @@ scenario:
     events:
       - {parameter: disturbance_scale, value: 0.7, after_windows: 10}
     ceiling: true
-    ceiling_thetas: [0.0, 0.01, 0.02]
+    ceiling_thetas: [0.01, 0.02]
 
 /**:
   ros__parameters:

@@ -237,3 +237,17 @@ def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
     for k in ("reduction_whole_run_pct", "ceiling_reduction_pct", "ci95"):
         assert k in d["pooled"]
     assert (tmp_path / "c_runs" / "report.md").is_file() and (tmp_path / "c_runs" / "fig_campaign.png").is_file()
+
+
+def test_run_fixed_applies_the_same_events_to_every_run_that_shares_them():
+    """The ceiling reuses the feedback-only run's event list for its oracle runs: an Event that
+    fired in one run must fire again in the next (it once did not, and the oracle ran without the cut)."""
+    from glyco_guard.closed_loop import Event
+    from glyco_guard.experiments.case_study import run_fixed, scenario_config
+    cfg = scenario_config("paper")
+    events = [Event(parameter="disturbance_scale", value=0.7, at_sample=5)]
+    a = run_fixed(cfg, 1, 10, use_filter=False, events=events)
+    b = run_fixed(cfg, 1, 10, use_filter=False, events=events)
+    assert list(a["disturbance_scale"]) == list(b["disturbance_scale"])
+    assert b["disturbance_scale"][-1] == 0.7 and b["disturbance_scale"][0] == 1.0
+    assert np.array_equal(a["cost"], b["cost"])

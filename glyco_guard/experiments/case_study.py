@@ -8,6 +8,7 @@ A window closing at adaptor sample n therefore averages cost[n - n_win .. n - 1]
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 
 import numpy as np
@@ -72,7 +73,8 @@ def run_fixed(cfg: dict, seed: int, samples: int, *, use_filter: bool, theta: fl
     c["scenario"]["events"] = []
     loop = build_loop(c, seed, use_filter=use_filter, use_adaptor=False, theta=theta, model=model,
                       oracle=oracle)
-    loop.events = list(events or [])
+    # fresh copies: an Event remembers that it fired, and the same list serves several runs
+    loop.events = [dataclasses.replace(e, fired_at=None) for e in (events or [])]
     return loop.run(samples).arrays()
 
 
