@@ -236,11 +236,15 @@ def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:
         return max(c["late_samples"]) + 1
     if "silent_to" in c:
         return c["silent_to"]
-    if fault.kill in ("safety_filter", "controller"):
-        back = [int(r["k"]) for r in rows if int(r["k"]) > FAULT_AT and r["fallback"] != "no answer"
-                and math.isfinite(float(r["u_desired"]))]
-        return min(back, default=default)
-    if fault.kill == "margin_adaptor":
-        back = [int(r["k"]) for r in rows if int(r["k"]) > FAULT_AT and r["phase"]]
-        return min(back, default=default)
+    if fault.kill in ("safety_filter", "controller", "margin_adaptor"):
+        # the node is back at its first output after the first sample that missed it
+        def up(r):
+            if fault.kill == "margin_adaptor":
+                return bool(r["phase"])
+            return r["fallback"] != "no answer" and math.isfinite(float(r["u_desired"]))
+        first_down = min((int(r["k"]) for r in rows if int(r["k"]) >= FAULT_AT and not up(r)),
+                         default=None)
+        if first_down is None:
+            return default
+        return min((int(r["k"]) for r in rows if int(r["k"]) > first_down and up(r)), default=default)
     return default

@@ -116,7 +116,8 @@ class Intruder(Node):
         if self.started_at is None:
             self.started_at = time.monotonic()
             self.get_logger().warn(f"injecting {self.kind} from sample {self.current[0]['sample']}")
-        if time.monotonic() - self.started_at > self.duration_s:
+        if time.monotonic() - self.started_at > self.duration_s and \
+                (self.kind != "theta" or self.sent):      # theta: once its set went out
             self.done = True
             self._write_log()
             return

@@ -217,6 +217,7 @@ def _supervisor_node(ctx, events, adaptor, collect):
                 collect["diagnostics"][st.name] = {
                     "level": diagnostics.level_name(st.level), "message": st.message,
                     **{kv.key: kv.value for kv in st.values}}
+                collect["diagnostics_at"][st.name.split(":")[0]] = time.monotonic()
 
         def _advance(self):
             """Apply due events for the next sample, then tick it (in order, one at a time)."""
@@ -379,7 +380,7 @@ def run(args) -> int:
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
     collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
                "events": [], "errors": [], "ticks": 0, "ticks_without_adaptor": 0, "foreign": {},
-               "rejected": [], "restarts": {}, "bags": []}
+               "rejected": [], "restarts": {}, "bags": [], "diagnostics_at": {}}
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -502,7 +503,8 @@ def run(args) -> int:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
-            executor.spin_once(timeout_sec=0.05)     # what has already arrived
+            _last_diagnostics(executor, collect, [n for n in children if n != "audit_recorder"
+                                                  and children[n].poll() is None])
             results.update(stop_all({n: c for n, c in children.items() if n != "audit_recorder"},
                                     timeout=10.0))
             if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
@@ -609,6 +611,15 @@ def _no_rclpy_signals():
     """The supervisor handles SIGINT/SIGTERM itself (to write the summary), not rclpy."""
     from rclpy.signals import SignalHandlerOptions
     return SignalHandlerOptions.NO
+
+
+def _last_diagnostics(executor, collect, nodes, timeout_s: float = 1.2) -> None:
+    """Before stopping the nodes: one more 1 Hz diagnostics round from each, so the summary holds
+    what happened in the run's last second too (a refusal, a rejection)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s and \
+            any(collect["diagnostics_at"].get(n, 0.0) < t0 for n in nodes if n != "controller"):
+        executor.spin_once(timeout_sec=0.02)
 
 
 def _settle(executor, collect, k, samples, timeout_s: float = 2.0):
