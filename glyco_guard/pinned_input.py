@@ -281,7 +281,10 @@ def _stop_all_at_exit() -> None:
 class PinnedSubscription:
     """A subscription that accepts messages only from an allowed publisher and reports the others.
 
-    `allowed_node`: the publishing node's fully-qualified name ('/perfusion/safety_filter'), or a
+    `allowed_node`: the publishing node's fully-qualified name ('/perfusion/safety_filter') — the
+    first writer under that name is then pinned by GID: a second one under the same name is foreign
+    while the first is in the graph and has sent within `takeover_after_s`; it takes over once the
+    first is gone or silent (a restarted node) — or a
     predicate on it; or None for trust on first use: the first message pins its publisher (by GID)
     if that publisher is then the only one on the topic; messages before that are foreign. Under
     TOFU a restarted publisher has a new GID and is foreign: call `unpin()` to trust again.
@@ -301,7 +304,8 @@ class PinnedSubscription:
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1, take_in: str = "executor") -> None:
+                 wait_timeout_s: float = 0.1, take_in: str = "executor",
+                 takeover_after_s: float = 2.0) -> None:
         if take_in not in ("thread", "executor"):
             raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
         self.take_in = take_in
@@ -318,7 +322,9 @@ class PinnedSubscription:
         # dropped (below): thread mode, oldest messages lost while the executor lagged > depth
         self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
-        self.pinned_gid: Optional[bytes] = None   # TOFU: the pinned publisher
+        self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
+        self._pinned_seen = 0.0
+        self.takeover_after_s = takeover_after_s
         self.pinned_node: Optional[str] = None
         self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
         self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
@@ -465,7 +471,27 @@ class PinnedSubscription:
             return gid == self.pinned_gid
         if callable(self._allowed):
             return bool(self._allowed(name))
-        return name == self._allowed
+        if name != self._allowed:
+            return False
+        # the name is right; the writer must be the one that has held it: a second publisher under
+        # the same node name (a spoofed name, or a leftover process) is foreign while the first is
+        # in the graph; when it is gone (the node restarted), the new one takes over
+        now = time.monotonic()
+        if self.pinned_gid is None or gid == self.pinned_gid:
+            self._pin(gid, name, now)
+            return True
+        # a SIGKILLed node stays in the graph until its DDS lease runs out (~20 s): a writer silent
+        # for `takeover_after_s` yields too, so a restarted node is heard within seconds
+        if now - self._pinned_seen > self.takeover_after_s or \
+                all(bytes(i.endpoint_gid) != self.pinned_gid for i in self._refresh()):
+            self.node.get_logger().info(f"{self.subscription.topic_name}: {name} restarted "
+                                        f"(GID {self.pinned_gid.hex()} -> {gid.hex()})")
+            self._pin(gid, name, now)
+            return True
+        return False
+
+    def _pin(self, gid: bytes, name: str, now: float) -> None:
+        self.pinned_gid, self.pinned_node, self._pinned_seen = gid, name, now
 
     def _dispatch(self, msg, info: TakeInfo, name: str) -> None:
         if name != UNKNOWN_NODE and self._is_allowed(info.publisher_gid, name):
@@ -473,6 +499,8 @@ class PinnedSubscription:
             self.on_message(msg, info)
             return
         self.foreign += 1
+        if isinstance(self._allowed, str) and name == self._allowed:
+            name = f"{name} (a second publisher under this node name)"
         entry = self.foreign_publishers.setdefault(info.gid_hex, ForeignPublisher(name))
         entry.node_name = name if name != UNKNOWN_NODE else entry.node_name
         if entry.count == 0:
