@@ -536,10 +536,15 @@ def run(args) -> int:
             collect["errors"].append(error("audit_recorder", None, drained["error"]))
     try:
         _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed)
-    except OSError as exc:      # a full disk: free the reserve so that the summary still fits
-        collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc}"))
+    except OSError as exc:      # a full disk: free the reserve, so that the results still fit
+        collect["errors"].append(error("glyco_guard", None, f"the disk filled up: {exc}; "
+                                       "results written into the space reserved at the start"))
         reserve.unlink(missing_ok=True)
-        exit_code = exit_code or 1
+        try:
+            _finish_summary(summary, collect, cfg, gen, args, out, wall_s, 1, failed)
+        except OSError as exc2:
+            collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc2}"))
+            exit_code = exit_code or 1
     summary["errors"] = collect["errors"]
     summary["warnings"] = _warnings(summary)
     summary["status"] = "failed" if failed is not None or exit_code else \
