@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from glyco_guard.process_supervision import raise_if_one_exited
+
 from glyco_guard.config import CONFIG_DIR
 
 ALL_NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -137,10 +139,7 @@ def wait_for_remote(node, executor, children, remote: list[str], namespace: str,
     missing = list(remote)
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
-        for name, child in children.items():
-            if child.poll() is not None:
-                raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
-                                   f"(log: {child.log_path})")
+        raise_if_one_exited(children)
         present = {n for n, ns in node.get_node_names_and_namespaces() if ns == namespace}
         missing = [n for n in remote if n not in present]
         if not missing:

@@ -174,3 +174,11 @@ def stop_all(children: Mapping[str, Child], timeout: float = 10.0) -> dict[str, 
         if child.result is None:
             child.interrupt()
     return {name: child.stop(timeout, interrupted=True) for name, child in children.items()}
+
+
+def raise_if_one_exited(children: Mapping[str, Child]) -> None:
+    """During start-up: a child that has already exited is an error naming it, its code and log."""
+    for name, child in children.items():
+        if child.poll() is not None:
+            raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
+                               f"(log: {child.log_path})")

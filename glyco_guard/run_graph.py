@@ -34,7 +34,7 @@ import yaml
 
 from glyco_guard import live_view, multihost, run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.process_supervision import Child, ros_env, stop_all
+from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
 
 NAMESPACE = "/perfusion"
 NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -270,10 +270,7 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
-        for name, child in children.items():
-            if child.poll() is not None:
-                raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
-                                   f"(log: {child.log_path})")
+        raise_if_one_exited(children)
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in expect.items()
                    if node.count_subscribers(topic) < n] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
