@@ -11,10 +11,11 @@ can drive the plant) and carries none. The rules, each with a unit test:
 - a u_desired received while measurement k waits is k's answer; a second one for the same k
   replaces it (the first was a late answer to k-1 that arrived after k's measurement).
 - a u_desired received while nothing waits is held as the early answer to the next measurement
-  (it overtook it on the wire), unless the last sample was decided without one (then it is the late
-  answer to that sample and is dropped). An early answer is used after `grace_s` unless a newer one
-  arrives: that newer one is the real answer and the early one was late. This is what brings a
-  controller that was late back in step within a sample.
+  (it overtook it on the wire, or the executor took it first), unless the last sample was decided
+  without one (then it is the late answer to that sample and is dropped). Within 2 samples of a
+  sample decided without an answer, an early answer is used only after `grace_s` unless a newer
+  one arrives (that newer one is the real answer, the early one was late): this brings a controller
+  that was late back in step. Otherwise it is used at once (no wait in normal operation).
 - lockstep: sample k is computed once it has its u_desired and (with `wait_for_adaptor`) the
   adaptor's status for k; if either is missing for `stale_timeout_s`, it is computed anyway —
   without a u_desired that is the filter's certified fallback, never a pass-through.
@@ -69,6 +70,7 @@ class InputPairing:
         self.u_current: tuple[float, float] | None = None     # (u_d, arrival) for current sample
         self.u_early: tuple[float, float] | None = None       # (u_d, arrival) before its measurement
         self.last_was_stale = False
+        self.since_stale = 10**9       # decisions since the last one made without a u_desired
         self.adaptor_sample = -1
         self._index = SampleIndexGuard(self.config.max_ahead)
         self.u_latest: tuple[float, float] | None = None      # real time: the freshest u_desired
@@ -139,7 +141,9 @@ class InputPairing:
         adaptor_ok = not cfg.wait_for_adaptor or self.adaptor_sample >= c.sample
         waited = now - c.since
         if self.u_current is not None and adaptor_ok:
-            early = self.u_current[1] < c.since
+            # an early answer is ambiguous only shortly after a sample went without one (then it may
+            # be a late answer to the previous sample): only then wait the grace for a newer one
+            early = self.u_current[1] < c.since and self.since_stale <= 2
             if not early or waited >= cfg.grace_s:
                 return self._decide(self.u_current[0], False, "")
             return None
@@ -155,6 +159,7 @@ class InputPairing:
         self.current, self.u_current = None, None
         self.last_answered = c.sample
         self.last_was_stale = stale
+        self.since_stale = 0 if stale else self.since_stale + 1
         return Decision(c.sample, u_d, stale, reason)
 
     @property
@@ -167,6 +172,6 @@ class InputPairing:
         if c is None:
             return None
         t = c.since + self.config.stale_timeout_s
-        if self.u_current is not None and self.u_current[1] < c.since:
+        if self.u_current is not None and self.u_current[1] < c.since and self.since_stale <= 2:
             t = min(t, c.since + self.config.grace_s)
         return max(0.0, t - now)

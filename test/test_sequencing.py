@@ -138,13 +138,26 @@ def test_measurement_then_u_desired_is_computed_at_once():
     assert (d.sample, d.u_d, d.stale) == (0, 0.9, False)
 
 
-def test_an_early_u_desired_is_used_for_the_next_measurement_after_the_grace():
+def test_an_early_u_desired_is_used_at_once_in_normal_operation():
     p = P(grace_s=0.02)
     p.on_u_desired(0.7, 0.0)                    # overtook its measurement
     p.on_measurement(0, 0.001)
-    assert p.due(0.002) is None                 # a newer answer may still come
-    d = p.due(0.03)
+    d = p.due(0.001)                            # no sample went without an answer: no wait
     assert (d.sample, d.u_d) == (0, 0.7)
+
+
+def test_after_a_stale_sample_an_early_u_desired_waits_the_grace():
+    p = P(grace_s=0.02, stale_timeout_s=1.0)
+    p.on_measurement(0, 0.0)
+    assert p.due(1.0).stale
+    p.on_measurement(1, 1.001)
+    p.on_u_desired(0.5, 1.002)
+    p.due(1.002)
+    p.on_u_desired(0.7, 1.003)                  # early for 2, but possibly a late answer
+    p.on_measurement(2, 1.004)
+    assert p.due(1.005) is None                 # a newer answer may still come
+    d = p.due(1.03)
+    assert (d.sample, d.u_d) == (2, 0.7)
 
 
 def test_a_late_answer_is_replaced_by_the_real_one_within_the_grace():
