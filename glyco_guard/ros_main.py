@@ -29,6 +29,13 @@ def spin_node(node_class, args=None) -> int:
     except SystemExit as exc:
         print(f"FATAL: {exc}", file=sys.stderr, flush=True)
         return 1
+    except Exception as exc:  # noqa: BLE001
+        if node is None and not rclpy.ok():
+            # SIGINT/SIGTERM while the node was being built: rclpy's handler shut the context
+            # down under it (RCLError "context is invalid"); a stop during start-up is a clean exit
+            print(f"stopped during start-up ({type(exc).__name__})", file=sys.stderr, flush=True)
+            return 0
+        raise
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
