@@ -75,7 +75,7 @@ FAULTS = {f.name: f for f in [
     Fault("kill_margin_adaptor", kill="margin_adaptor", extra_samples=40),
     Fault("kill_audit_recorder", kill="audit_recorder", extra_samples=40, record=True),
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
-    Fault("sigterm_run", sigterm_run=True, expect_status=("failed",)),
+    Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
 ]}
 

@@ -134,7 +134,7 @@ def test_sigterm_to_the_run_writes_a_failed_summary(matrix):
     s = summary_of(run)
     assert s["status"] == "failed" and r["exit_code"] == 143, r
     assert "SIGTERM" in s["errors"][0]["reason"]
-    assert 0 < s["samples"] < SAMPLES
+    assert 0 < s["samples"] < r["samples_requested"]      # stopped mid-run (400 samples to go)
     assert all(n["exit_code"] == 0 for n in s["nodes"].values()), s["nodes"]
 
 
