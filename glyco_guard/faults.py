@@ -81,6 +81,7 @@ class Intruder(Node):
         self.value = p("value", 0.0)
         self.log_path = p("log", "")
         self.sent = 0
+        self.first_sample = self.last_sample = None     # the plant's samples during the injection
         self.current = None
         self.started_at = None
         self.done = False
@@ -122,7 +123,8 @@ class Intruder(Node):
             self._write_log()
             return
         m, raw = self.current
-        self.first_sample = getattr(self, "first_sample", m["sample"])
+        if self.first_sample is None:
+            self.first_sample = m["sample"]
         self.last_sample = m["sample"]
         if self.kind == "u_applied":
             self.pub.publish(input_msg.to_joint_state(m["sample"], self.value, [self.value] * 2))
@@ -153,8 +155,7 @@ class Intruder(Node):
         if self.log_path:
             with open(self.log_path, "w") as fh:
                 json.dump({"kind": self.kind, "sent": self.sent,
-                           "first_sample": getattr(self, "first_sample", None),
-                           "last_sample": getattr(self, "last_sample", None),
+                           "first_sample": self.first_sample, "last_sample": self.last_sample,
                            "answers": getattr(self, "answers", None)}, fh)
 
 

@@ -4,7 +4,7 @@ serve`), joined by veth (glyco_guard/netlab.py: private 10.x addresses, a privat
 no data can bypass the link, everything deleted in a finally).
 
 Needs root (ip netns). Not root: the tests FAIL with that reason (they are part of CI, which runs as
-root); set GLYCO_GUARD_NO_NETNS=1 to skip them knowingly.
+root); there is no switch to skip them.
 """
 from __future__ import annotations
 
@@ -28,11 +28,8 @@ COMMON = ["--scenario", "smoke", "--samples", str(SAMPLES), "--config", str(HELP
 
 @pytest.fixture
 def _root():
-    if os.environ.get("GLYCO_GUARD_NO_NETNS"):
-        pytest.skip("GLYCO_GUARD_NO_NETNS set: multi-host tests skipped on purpose")
     if os.geteuid() != 0:
-        pytest.fail("test_multihost needs root (ip netns, veth); run as root as CI does, or set "
-                    "GLYCO_GUARD_NO_NETNS=1 to skip it knowingly", pytrace=False)
+        pytest.fail("test_multihost needs root (ip netns, veth); run as root as CI does", pytrace=False)
 
 
 def _rows(path: Path) -> list[dict]:
