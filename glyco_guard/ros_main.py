@@ -16,6 +16,16 @@ from rclpy.executors import ExternalShutdownException
 from glyco_guard.caller_identity import CallerAwareExecutor
 
 
+def watchdog_period(timeout_s: float, resolution: float = 0.05, shortest_s: float = 0.01,
+                    longest_s: float = 0.1) -> float:
+    """Period of a node's timeout poll: a twentieth of the timeout, within [10 ms, 100 ms].
+
+    Messages drive the work; the poll only notices silence, so it needs a resolution relative to
+    the timeout, not a fixed 10 ms (each wake costs a wait-set build, ~0.5 ms of Python, on the
+    cores the solver and the integrator share)."""
+    return min(longest_s, max(shortest_s, float(timeout_s) * resolution))
+
+
 def spin_node(node_class, args=None) -> int:
     rclpy.init(args=args)
     node = None

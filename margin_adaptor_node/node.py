@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 
 from glyco_guard import diagnostics
 from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_guard.ros_main import spin_node
+from glyco_guard.ros_main import spin_node, watchdog_period
 from glyco_guard.ros_params import declare, declare_tree, read_tree
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
 from margin_adaptor_node.sequencer import AdaptorSequencer
@@ -102,7 +102,7 @@ class MarginAdaptorNode(Node):
                                allowed_node=peer_name(self, gp("filter_node")))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
-        self.create_timer(0.01, self._tick, clock=steady)
+        self.create_timer(watchdog_period(gp("status_timeout_s")), self._tick, clock=steady)
 
         self.done_sample = self.core.last_sample
         self.persistence_errors = 0

@@ -35,7 +35,7 @@ from std_msgs.msg import Float64
 from glyco_guard import diagnostics
 from glyco_guard.caller_identity import CallerResolver, setter_rejection
 from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_guard.ros_main import spin_node
+from glyco_guard.ros_main import spin_node, watchdog_period
 from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
 from perfusion_sim import input_msg
 from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
@@ -168,7 +168,7 @@ class SafetyFilterNode(Node):
                                allowed_node=peer_name(self, gp("adaptor_node")))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
-        self.create_timer(0.01, self._check_due, clock=steady)
+        self.create_timer(watchdog_period(gp("stale_timeout_s")), self._check_due, clock=steady)
         self.solve_ms = deque(maxlen=600)
         self.last_event = ""
         self.health = diagnostics.RecentWarnings()
