@@ -9,7 +9,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*", "bench"]),
-    package_data={"perfusion_sim": ["data/*.csv", "data/*.md", "data/*.txt"],
+    package_data={"perfusion_model": ["data/*.csv", "data/*.md", "data/*.txt"],
                   "glyco_guard": ["clock_offset.c"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
@@ -22,7 +22,7 @@ setup(
     maintainer="glyco_guard maintainers",
     maintainer_email="maintainers@glyco-guard.org",
     description="Predictive modular constraint handling for glycosylation in perfusion culture",
-    license="Apache-2.0 (code); CC-BY-NC-SA-4.0 (perfusion_sim/data)",
+    license="Apache-2.0 (code); CC-BY-NC-SA-4.0 (perfusion_model/data)",
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [

@@ -77,7 +77,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 
 from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
-from glyco_guard import diagnostics
+from glyco_ros import diagnostics
 
 from .bag_writer import TYPESTORE, BagWriter
 from .completeness import SequenceGaps

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from controller_node.p_controller import PController, PControllerConfig
-from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
+from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 

@@ -30,7 +30,7 @@ sys.path[:0] = [str(REPO), str(REPO / "test"), str(REPO / "test" / "helpers")]
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from glyco_guard.pinned_input import PinnedSubscription  # noqa: E402
+from glyco_ros.pinned_input import PinnedSubscription  # noqa: E402
 from pinned_talker import QOS  # noqa: E402
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until  # noqa: E402
 

@@ -21,7 +21,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel  # noqa: E402
+from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel  # noqa: E402
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig  # noqa: E402
 
 

@@ -17,9 +17,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from controller_node.p_controller import PController, PControllerConfig
-from glyco_guard import diagnostics
-from glyco_guard.ros_main import spin_node
-from glyco_guard.ros_params import declare, float_descriptor, int_descriptor
+from glyco_ros import diagnostics
+from glyco_ros.ros_main import spin_node
+from glyco_ros.ros_params import declare, float_descriptor, int_descriptor
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -37,9 +37,13 @@ BAG_COMMANDS = {
 }
 
 
-def _add_lazy(subparsers, name: str, module: str, help_text: str, prefix: str = "") -> None:
+def _add_lazy(subparsers, name: str, module: str, help_text: str, prefix: str = "",
+              chosen: tuple[str, ...] = ()) -> None:
+    """Register `name`; import its module (for its arguments) only if argv chose it."""
     parser = subparsers.add_parser(name, help=help_text, description=help_text)
     parser.set_defaults(_module=module, _command=prefix + name)
+    if (prefix + name).split() != list(chosen[:len((prefix + name).split())]):
+        return
     try:
         mod = importlib.import_module(module)
     except ImportError as exc:  # a piece not yet installed: say so when it is used
@@ -51,7 +55,11 @@ def _add_lazy(subparsers, name: str, module: str, help_text: str, prefix: str = 
         mod.add_arguments(parser)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for `argv`: every command is listed, but only the chosen one's module is imported
+    (its arguments), so `glyco-guard --help` loads no solver, ROS or Dask (None: all, for docs)."""
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")][:2]
+    chosen = tuple(words)
     parser = argparse.ArgumentParser(
         prog="glyco-guard",
         description="Predictive modular constraint handling for G0 glycosylation in perfusion culture.")
@@ -61,25 +69,25 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run an in-process experiment (same cores as the ROS 2 nodes).")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
     for name, (module, help_text) in EXPERIMENTS.items():
-        _add_lazy(exp_sub, name, module, help_text)
+        _add_lazy(exp_sub, name, module, help_text, "experiment ", chosen)
 
     _add_lazy(top, "campaign", "glyco_guard.campaign",
-              "the case study over many seeds/scenarios/variants as Dask tasks (resumable)")
+              "the case study over many seeds/scenarios/variants as Dask tasks (resumable)", chosen=chosen)
 
     _add_lazy(top, "run", "glyco_guard.run_graph",
-              "run a scenario over ROS 2: every node its own process, lockstep or real time")
+              "run a scenario over ROS 2: every node its own process, lockstep or real time", chosen=chosen)
     _add_lazy(top, "serve", "glyco_guard.serve",
-              "start some of a run's nodes on this host (multi-host: the run waits for them)")
+              "start some of a run's nodes on this host (multi-host: the run waits for them)", chosen=chosen)
 
     bag = top.add_parser("bag", help="audit bag tools", description="Audit bag tools.")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     for name, (module, help_text) in BAG_COMMANDS.items():
-        _add_lazy(bag_sub, name, module, help_text, prefix="bag ")
+        _add_lazy(bag_sub, name, module, help_text, prefix="bag ", chosen=chosen)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     if getattr(args, "_import_error", None):
         print(f"glyco-guard {args._command}: not available ({args._import_error})", file=sys.stderr)
         return 2

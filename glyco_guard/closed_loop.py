@@ -20,8 +20,7 @@ import numpy as np
 
 from controller_node.p_controller import PController, PControllerConfig
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost
-from perfusion_sim.reactor import ReactorConfig, ReactorModel
-from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+from perfusion_sim.simulator import PerfusionSimulator
 
 
 @dataclass
@@ -163,19 +162,6 @@ class ClosedLoop:
             if progress is not None and ((i + 1) % 100 == 0 or i + 1 == samples):
                 progress(i + 1, samples, self, time.perf_counter() - t0)
         return self.trajectory
-
-
-def build_plant(params: dict, seed: int, model: ReactorModel | None = None,
-                uncertainty_overrides: dict | None = None, u_initial: float | None = None
-                ) -> PerfusionSimulator:
-    """A plant from the `perfusion_sim` parameter block (the node's YAML)."""
-    unc = dict(params.get("uncertainty", {}))
-    unc.update(uncertainty_overrides or {})
-    return PerfusionSimulator(
-        reactor=ReactorConfig.from_dict(params.get("reactor")),
-        uncertainty=UncertaintyConfig.from_dict(unc),
-        glycosylation=params.get("glycosylation"), seed=seed,
-        u_initial=params.get("u_initial", 0.857) if u_initial is None else u_initial, model=model)
 
 
 def build_controller(params: dict, seed: int, **overrides) -> PController:

@@ -187,8 +187,8 @@ def _without_extras(node: str, block: dict) -> dict:
 
 
 def _check_perfusion_sim(b: dict) -> None:
-    from perfusion_sim.glycosylation import glycosylation_map
-    from perfusion_sim.reactor import ReactorConfig
+    from perfusion_model.glycosylation import glycosylation_map
+    from perfusion_model.reactor import ReactorConfig
     from perfusion_sim.simulator import UncertaintyConfig
     ReactorConfig.from_dict(b.get("reactor"), "perfusion_sim.reactor")
     UncertaintyConfig.from_dict(b.get("uncertainty"), "perfusion_sim.uncertainty")
@@ -201,7 +201,7 @@ def _check_controller(b: dict) -> None:
 
 
 def _check_safety_filter(b: dict) -> None:
-    from perfusion_sim.reactor import ReactorConfig
+    from perfusion_model.reactor import ReactorConfig
     from safety_filter_node.params import filter_config_from_params
     filter_config_from_params(b, "safety_filter")
     ReactorConfig.from_dict(b.get("reactor"), "safety_filter.reactor")

@@ -30,9 +30,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Int64
 
 from controller_node.p_controller import PController, PControllerConfig
-from perfusion_sim import input_msg
-from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
-from perfusion_sim.sample_index import SampleIndexGuard
+from glyco_ros import input_msg
+from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.sample_index import SampleIndexGuard
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

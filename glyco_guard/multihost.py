@@ -153,7 +153,7 @@ def wait_for_remote(node, executor, children, remote: list[str], namespace: str,
 def outages(collect: dict) -> list[dict]:
     """Spans of samples without the remote filter's answer (plant fallback) or without its status
     at the supervisor, merged; seconds from the last answered sample before to the first after."""
-    from perfusion_sim.measurement_msg import INPUT_SOURCES
+    from glyco_ros.measurement_msg import INPUT_SOURCES
     m, f, walls = collect["measurement"], collect["filter"], collect["filter_wall"]
     bad = []
     for k in sorted(m):

@@ -44,7 +44,7 @@ def _die_with_parent() -> None:
 def _die_with_parent_sigint_deferred() -> None:
     """As `_die_with_parent`, and SIGINT blocked across exec: a SIGINT in the interpreter's first
     milliseconds stays pending instead of raising KeyboardInterrupt somewhere in its start-up;
-    `glyco_guard.node_launcher` installs its handler, then unblocks (the pending signal is then
+    `glyco_ros.node_launcher` installs its handler, then unblocks (the pending signal is then
     delivered to that handler: a clean exit)."""
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     _set_parent_death_signal()
@@ -73,7 +73,7 @@ class Child:
 
     def __init__(self, argv: Sequence[str], *, env: Mapping[str, str], log_path: str | os.PathLike,
                  cwd: str | os.PathLike | None = None, defer_sigint: bool = False) -> None:
-        """`defer_sigint`: for `glyco_guard.node_launcher` children only (they install a handler)."""
+        """`defer_sigint`: for `glyco_ros.node_launcher` children only (they install a handler)."""
         self.argv = list(argv)
         self.log_path = Path(log_path)
         self._log = open(self.log_path, "ab")

@@ -121,9 +121,9 @@ def _supervisor_node(ctx, events, adaptor, collect):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Int64
 
-    from glyco_guard import diagnostics
-    from glyco_guard.pinned_input import PinnedSubscription
-    from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+    from glyco_ros import diagnostics
+    from glyco_ros.pinned_input import PinnedSubscription
+    from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 
     # deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
     # momentary stall must not let a newer sample overwrite one it has not read yet
@@ -399,7 +399,7 @@ def run(args) -> int:
             if name == "controller" and args.controller_cmd:
                 return args.controller_cmd.split() + ros_args + \
                     [a for r in args.controller_remap for a in ("-r", r)]
-            argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
+            argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
             if name == "audit_recorder":
                 bag = out / ("bag" if restart == 0 else f"bag.{restart}")
                 collect["bags"].append(str(bag))
@@ -410,7 +410,7 @@ def run(args) -> int:
             argv = argv_of(name, restart)
             log = out / "logs" / (f"{name}.log" if restart == 0 else f"{name}.{restart}.log")
             children[name] = Child(argv, env=env, log_path=log,
-                                   defer_sigint=argv[2:3] == ["glyco_guard.node_launcher"])
+                                   defer_sigint=argv[2:3] == ["glyco_ros.node_launcher"])
             pids[name] = children[name].pid
             (out / "pids.json").write_text(json.dumps(pids) + "\n")   # for operators and fault tests
 
@@ -711,7 +711,7 @@ def _diag_value(collect, prefix, key, default=0):
 def trajectory_arrays(collect) -> dict:
     """Per sample k the plant stepped: the filter's record (NaN where the filter did not answer k),
     q_glc measured after k, and where the plant's input for k came from (input_source)."""
-    from perfusion_sim.measurement_msg import INPUT_SOURCES
+    from glyco_ros.measurement_msg import INPUT_SOURCES
     f, m = collect["filter"], collect["measurement"]
     ks = sorted(k for k in m if k + 1 in m)
     nan = float("nan")

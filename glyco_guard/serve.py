@@ -91,7 +91,7 @@ def run(args) -> int:
     ended: dict[str, dict] = {}
 
     def start(name: str, n: int = 0) -> None:
-        argv = [sys.executable, "-m", "glyco_guard.node_launcher", MODULES[name]] + ros_args
+        argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
         if name == "audit_recorder":
             argv += ["-p", f"output_dir:={out / ('bag' if n == 0 else f'bag.{n}')}"]
         log = out / "logs" / (f"{name}.log" if n == 0 else f"{name}.{n}.log")

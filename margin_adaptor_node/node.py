@@ -28,14 +28,14 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from glyco_guard import diagnostics
-from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_guard.ros_main import spin_node, watchdog_period
-from glyco_guard.ros_params import declare, declare_tree, read_tree
+from glyco_ros import diagnostics
+from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
+from glyco_ros.ros_main import spin_node, watchdog_period
+from glyco_ros.ros_params import declare, declare_tree, read_tree
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
 from margin_adaptor_node.sequencer import AdaptorSequencer
 from margin_adaptor_node.violation_cost import violation_cost
-from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from perfusion_sim.sample_index import ACCEPTED, SampleIndexGuard
+from glyco_ros.sample_index import ACCEPTED, SampleIndexGuard
 
 FOREIGN = "foreign"
 

@@ -3,7 +3,7 @@
 Publishes (relative names): `measurement` (sensor_msgs/JointState, named entries, stamped in sim
 time), `q_glc` and `p_g0` (std_msgs/Float64, for generic controllers), `/clock` in lockstep, and
 `/diagnostics` at 1 Hz. Subscribes `u_applied` (sensor_msgs/JointState: the sample it answers, the
-input, the filter's certified plan; perfusion_sim/input_msg.py) from the safety filter's publisher
+input, the filter's certified plan; glyco_ros/input_msg.py) from the safety filter's publisher
 only, and `scenario/tick` (std_msgs/Int64 k: the scenario executor has applied the events due at k)
 from the supervisor's only. What is applied is decided by `input_gate.PlantInputGate`: the filter's
 answer to the current sample, once; else the bounded fallback (`missed_step_policy`: plan | hold |
@@ -32,16 +32,16 @@ from std_msgs.msg import Float64, Int64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
-from glyco_guard import diagnostics
-from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_guard.ros_main import spin_node
-from glyco_guard.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
-from glyco_guard.closed_loop import build_plant
-from perfusion_sim import input_msg
+from glyco_ros import diagnostics
+from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
+from glyco_ros.ros_main import spin_node
+from glyco_ros.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
+from perfusion_sim.params import build_plant
+from glyco_ros import input_msg
 from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
-from perfusion_sim.measurement_msg import to_joint_state
-from perfusion_sim.glycosylation import MichaelisMentenG0
-from perfusion_sim.reactor import ReactorConfig
+from glyco_ros.measurement_msg import to_joint_state
+from perfusion_model.glycosylation import MichaelisMentenG0
+from perfusion_model.reactor import ReactorConfig
 from perfusion_sim.simulator import SAMPLE_MINUTES, UncertaintyConfig
 from sensor_msgs.msg import JointState
 

@@ -18,9 +18,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .glycosylation import glycosylation_map
-from .model_data import GLC, WMAX_SCALE
-from .reactor import (MINUTES_PER_DAY, N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
+from perfusion_model.glycosylation import glycosylation_map
+from perfusion_model.model_data import GLC, WMAX_SCALE
+from perfusion_model.reactor import (MINUTES_PER_DAY, N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
                       ReactorModel)
 
 SAMPLE_MINUTES = 5.0

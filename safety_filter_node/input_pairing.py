@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from perfusion_sim.sample_index import ACCEPTED, AHEAD, INVALID, REPEAT, SampleIndexGuard
+from glyco_ros.sample_index import ACCEPTED, AHEAD, INVALID, REPEAT, SampleIndexGuard
 
 FOREIGN = "foreign"
 LATE = "late"

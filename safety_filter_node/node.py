@@ -4,7 +4,7 @@ Subscribes `measurement` (sensor_msgs/JointState, from the plant's publisher onl
 (std_msgs/Float64, from the controller's publisher only: `controller_node`, or '' = the only
 publisher present when the first one arrives) and `margin_adaptor/status` (from the adaptor only);
 publishes `u_applied` (sensor_msgs/JointState: sample k, the input, the rest of the certified plan;
-perfusion_sim/input_msg.py), a latched `~/status` (diagnostic_msgs/DiagnosticStatus: the audit
+glyco_ros/input_msg.py), a latched `~/status` (diagnostic_msgs/DiagnosticStatus: the audit
 record of every sample as named key values) and `/diagnostics` at 1 Hz. The margin is the parameter
 `theta` (double, finite, within the read-only `theta_min`/`theta_max`): validated in the on-set
 callback, applied in the post-set callback, so every change is on /parameter_events.
@@ -32,15 +32,15 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from glyco_guard import diagnostics
-from glyco_guard.caller_identity import CallerResolver, setter_rejection
-from glyco_guard.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_guard.ros_main import spin_node, watchdog_period
-from glyco_guard.ros_params import declare, declare_tree, float_descriptor, read_tree
-from perfusion_sim import input_msg
-from perfusion_sim.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros import diagnostics
+from glyco_ros.caller_identity import CallerResolver, setter_rejection
+from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
+from glyco_ros.ros_main import spin_node, watchdog_period
+from glyco_ros.ros_params import declare, declare_tree, float_descriptor, read_tree
+from glyco_ros import input_msg
+from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
-from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from perfusion_model.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -8,10 +8,41 @@ from __future__ import annotations
 
 from safety_filter_node.predictive_filter import FilterConfig
 
-from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
+from glyco_ros.param_table import MODE, SEED, USE_SIM_TIME, Param
 
-# what the node declares beyond FilterConfig (one table: glyco_guard/param_schema.py), + the model
-NODE_ONLY = (set(NODE_EXTRAS["safety_filter"]) - {"theta_min", "theta_max"}) | {"reactor"}
+# what the node declares beyond FilterConfig (one table, read by the node and the config check)
+NODE_PARAMS = {
+    "seed": SEED, "use_sim_time": USE_SIM_TIME, "mode": MODE,
+    "theta_min": Param("float", 0.0, description="lowest accepted theta"),
+    "theta_max": Param("float", 0.2, description="highest accepted theta"),
+    "theta": Param("float_or_list", 0.0, read_only=False,
+                   description="constraint margin(s), within [theta_min, theta_max]"),
+    "constraints": Param("str_list", ["q_glc_max"],
+                         description="names of the soft constraints (one block each)"),
+    "wait_for_adaptor": Param("bool", False,
+                              description="lockstep: wait for margin_adaptor/status of each sample"),
+    "stale_timeout_s": Param("float", 2.0, 0.001, 3600.0,
+                             description="steady s before a missing input triggers the fallback"),
+    "grace_s": Param("float", 0.02, 0.0, 10.0,
+                     description="an early u_desired is used after this long unless a newer one comes"),
+    "max_ahead": Param("int", 12, 0, 10**9,
+                       description="a measurement index further ahead needs the next to confirm it"),
+    "plant_node": Param("str", "perfusion_sim", description="node whose measurement is filtered"),
+    "controller_node": Param("str", "controller",
+                             description="node whose u_desired is filtered ('' = trust on first use)"),
+    "adaptor_node": Param("str", "margin_adaptor", description="the one node allowed to set theta"),
+}
+
+# the safety filter's per-constraint block `<name>: {...}` (one per entry of `constraints`)
+CONSTRAINT_BLOCK = {
+    "signal": Param("str", "q_glc", description="q_glc | p_g0 | state:<NAME>"),
+    "sense": Param("str", "upper", choices=("upper", "lower")),
+    "bound": Param("float", 1.67),
+    "theta_index": Param("int", 0, 0, 1000),
+}
+
+# + the model
+NODE_ONLY = (set(NODE_PARAMS) - {"theta_min", "theta_max"}) | {"reactor"}
 
 
 def filter_config_from_params(params: dict, where: str = "safety_filter") -> FilterConfig:

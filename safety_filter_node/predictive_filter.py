@@ -47,16 +47,20 @@ Failure policy (each line is tested in test/test_safety_filter_policy.py):
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from perfusion_sim.glycosylation import glycosylation_map
+from perfusion_model.glycosylation import glycosylation_map
 from safety_filter_node.filter_kernels import KernelSet, condensed_jacobian
-from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
+from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
 
 SOLVERS = {
     "sqp_qpoases": ("sqpmethod", "qpoases"),
@@ -66,6 +70,23 @@ SOLVERS = {
 }
 SHOOTING = ("condensed", "single", "multiple")
 ESTIMATES = ("none", "one_step", "oracle")
+
+
+@contextlib.contextmanager
+def _c_stdout_silenced():
+    """File descriptor 1 to /dev/null while a solver is built: qpOASES writes its licence banner from C++
+    at construction (twice per filter, into every node log and console) even with printLevel none."""
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 1)
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 @dataclass(frozen=True)
@@ -358,7 +379,8 @@ class PredictiveFilter:
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._lbx = np.concatenate([np.zeros(N + nc * N), -np.inf * np.ones(self._nw - N - nc * N)])
         self._ubx = np.concatenate([np.ones(N), np.inf * np.ones(self._nw - N)])
-        self.solver = self._make_nlpsol(nlp, wv, p)
+        with _c_stdout_silenced():      # qpOASES prints its licence banner whatever printLevel says
+            self.solver = self._make_nlpsol(nlp, wv, p)
 
     def _make_nlpsol(self, nlp, wv, p):
         """Constant Hessian (objective + `proximal`) for the SQP variants, exact for IPOPT."""

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from collections import Counter, defaultdict
 
+import pytest
+
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
@@ -54,6 +56,7 @@ def cli(*args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.ros
 def test_records_every_published_message(tmp_path):
     bag, log = tmp_path / "bag", tmp_path / "published.json"
     with domain() as did:
@@ -113,6 +116,7 @@ def test_records_every_published_message(tmp_path):
     assert [float(r[-1]) for r in y_rows if r[-2] == "data"] == published["/plant1/y"]
 
 
+@pytest.mark.ros
 def test_sigterm_closes_the_bag(tmp_path):
     bag = tmp_path / "bag"
     with domain() as did:
@@ -130,6 +134,7 @@ def test_sigterm_closes_the_bag(tmp_path):
     assert hashchain.verify(bag).ok
 
 
+@pytest.mark.ros
 def test_sigint_takes_what_is_queued_before_closing(tmp_path):
     """A burst on a latched depth-1 topic, then SIGINT at once: nothing is overwritten or left behind.
 

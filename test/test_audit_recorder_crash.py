@@ -11,6 +11,9 @@ from audit_recorder.recover import recover
 from audit_recorder.segments import is_finalised, segment_paths
 from ros_fixtures import domain, start, start_recorder, wait_until
 from test_audit_recorder import chain_counts, cli, talker_messages
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 
 def test_sigkill_then_recover_loses_at_most_the_message_in_flight(tmp_path):

@@ -12,6 +12,9 @@ from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, SequenceGaps
 from audit_recorder.node import FAIL_AFTER_ENV
 from ros_fixtures import domain, ros_context, start, start_recorder, wait_until
 from test_audit_recorder import chain_counts, cli, published_by_topic, talker_messages
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 
 def test_unwritable_output_dir_fails_at_start(tmp_path):

@@ -16,6 +16,9 @@ from audit_recorder.bag_writer import TYPESTORE
 from audit_recorder.segments import segment_paths
 from ros_fixtures import run_cli
 from test_audit_recorder import cli
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 NS = "/perfusion"
 SAMPLES = 200

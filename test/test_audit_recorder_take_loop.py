@@ -14,6 +14,8 @@ from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
 from ros_fixtures import domain, ros_context, start_recorder, wait_until
 from test_audit_recorder import chain_counts
 
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
+
 TOPICS = ("a", "b", "c")
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -1,7 +1,7 @@
 """Caller identity of parameter-service requests, over real DDS between real processes.
 
 Why: θ may be changed only by the margin adaptor; a set_parameters call from any other node must be
-rejected, counted and reported with that node's name and GID (glyco_guard.caller_identity).
+rejected, counted and reported with that node's name and GID (glyco_ros.caller_identity).
 """
 from __future__ import annotations
 
@@ -23,8 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until  # noqa: E402
 from theta_owner import ThetaOwner  # noqa: E402
 
-from glyco_guard import caller_identity  # noqa: E402
-from glyco_guard.caller_identity import CallerAwareExecutor, current_caller  # noqa: E402
+from glyco_ros import caller_identity  # noqa: E402
+from glyco_ros.caller_identity import CallerAwareExecutor, current_caller  # noqa: E402
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 OWNER = "/perfusion/theta_owner"
 ALLOWED = "/perfusion/margin_adaptor"
@@ -243,7 +245,7 @@ def test_async_callback_keeps_its_caller_and_lends_it_to_no_one():
 def test_spin_node_still_reports_a_start_failure_as_fatal_exit_1(tmp_path):
     """spin_node now builds its own executor; a node that cannot start still exits 1 with FATAL."""
     import subprocess
-    code = ("import sys\nfrom glyco_guard.ros_main import spin_node\n"
+    code = ("import sys\nfrom glyco_ros.ros_main import spin_node\n"
             "class Bad:\n    def __init__(self):\n        raise SystemExit('bad theta_max')\n"
             "sys.exit(spin_node(Bad))\n")
     with domain() as did:
@@ -257,7 +259,7 @@ def test_unknown_guid_resolves_to_unknown_and_waits_only_once():
     """A GUID no client endpoint has is '<unknown>' after the short retry; asked again soon, it is
     looked up without the wait (unresolvable requests must not stall the owner's executor)."""
     import time
-    from glyco_guard.caller_identity import UNKNOWN, CallerInfo, CallerResolver
+    from glyco_ros.caller_identity import UNKNOWN, CallerInfo, CallerResolver
     with domain() as did, ros_context(did) as (ctx, _):
         node = Node("resolver", context=ctx)
         try:

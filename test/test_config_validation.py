@@ -155,6 +155,7 @@ def test_load_config_validates(tmp_path):
     assert load_config(path, validate=False)["controller"]["gain"] == 0.1
 
 
+@pytest.mark.ros
 def test_cli_refuses_before_any_node_starts(tmp_path):
     path = write(tmp_path, "safety_filter:\n  ros__parameters:\n    horizn: 5\n")
     for cmd in (["run", "--scenario", "smoke", "--out", str(tmp_path / "r"), "--config", str(path)],

@@ -1,9 +1,9 @@
-"""glyco_guard.diagnostics: levels survive serialisation as the real bytes constants."""
+"""glyco_ros.diagnostics: levels survive serialisation as the real bytes constants."""
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.serialization import deserialize_message, serialize_message
 
-from glyco_guard import diagnostics
+from glyco_ros import diagnostics
 
 
 @pytest.mark.parametrize("level", ["OK", "WARN", "ERROR", "STALE"])
@@ -28,7 +28,7 @@ def test_unknown_level_is_rejected():
 
 
 def test_recent_warnings_level_follows_the_window():
-    from glyco_guard.diagnostics import RecentWarnings
+    from glyco_ros.diagnostics import RecentWarnings
     now = [100.0]
     health = RecentWarnings(window_s=60.0)
     health._clock = lambda: now[0]

@@ -16,6 +16,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from glyco_guard.fault_matrix import FAULTS, run_fault
 
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
+
 SAMPLES = 60
 
 

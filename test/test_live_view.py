@@ -21,6 +21,9 @@ from ros_fixtures import HELPERS, REPO, run_cli
 
 sys.path.insert(0, str(HELPERS))
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 NS = "/perfusion"
 SAMPLES = 40

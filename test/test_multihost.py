@@ -21,6 +21,8 @@ import yaml
 from glyco_guard import multihost, netlab
 from ros_fixtures import HELPERS, domain
 
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
+
 SAMPLES = 120
 COMMON = ["--scenario", "smoke", "--samples", str(SAMPLES), "--config", str(HELPERS / "repeatable.yaml"),
           "--quiet"]

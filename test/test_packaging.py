@@ -4,10 +4,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 COLCON = Path(sys.executable).parent / "colcon"
 
 
+@pytest.mark.ros
 def test_colcon_identifies_and_builds_ament_python(tmp_path):
     colcon = str(COLCON) if COLCON.exists() else shutil.which("colcon")
     assert colcon, "colcon is a test dependency (requirements.txt)"

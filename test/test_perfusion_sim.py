@@ -8,17 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from glyco_guard.config import ConfigFileError, load_config, load_params_file
-from perfusion_sim.glycosylation import glycosylation_map
-from perfusion_sim.model_data import (DATA_DIR, METABOLITES, ModelDataError, load_model_data,
+from perfusion_model.glycosylation import glycosylation_map
+from perfusion_model.model_data import (DATA_DIR, METABOLITES, ModelDataError, load_model_data,
                                       load_validation_set)
-from perfusion_sim.reactor import (N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
+from perfusion_model.reactor import (N_STATES, STATE_GLC, STATE_NAMES, ConfigError, ReactorConfig,
                                    ReactorModel)
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
-
-
-@pytest.fixture(scope="module")
-def model():
-    return ReactorModel()
 
 
 def test_loader_shapes_and_names():

@@ -14,9 +14,11 @@ import pytest
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from glyco_guard.pinned_input import (RMW_GID_STORAGE_SIZE, PinnedGroup, PinnedSubscription,
+from glyco_ros.pinned_input import (RMW_GID_STORAGE_SIZE, PinnedGroup, PinnedSubscription,
                                       take_with_gid)
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 TALKER, INTRUDER = 1.0, 2.0
 

@@ -3,6 +3,9 @@ import sys
 
 from glyco_guard.process_supervision import Child, ros_env
 from ros_fixtures import wait_until
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 READY = "import sys, signal, time; {setup}; print('ready', flush=True); time.sleep(120)"
 

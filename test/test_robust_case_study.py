@@ -102,14 +102,8 @@ def test_block_bootstrap_ci_is_wider_than_iid_and_covers_the_true_reduction():
 
 
 # ------------------------------------------------------------------------------ filter estimate
-@pytest.fixture(scope="module")
-def model():
-    from perfusion_sim.reactor import ReactorModel
-    return ReactorModel()
-
-
 def test_one_step_estimate_recovers_a_held_mismatch_and_oracle_with_ones_is_the_paper(model):
-    from perfusion_sim.reactor import STATE_GLC
+    from perfusion_model.reactor import STATE_GLC
     from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
     from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
     base = FilterConfig(deadline_ms=1e6)
@@ -147,7 +141,7 @@ def test_after_the_fact_clip_removes_every_violation_and_lowers_the_cost():
     cfg = scenario_config("paper")
     cc = cost_config(cfg)
     q = np.array([1.5, 1.67, 1.9, 2.2])
-    from perfusion_sim.glycosylation import glycosylation_map
+    from perfusion_model.glycosylation import glycosylation_map
     g0 = glycosylation_map(cfg["perfusion_sim"].get("glycosylation"))
     p = np.array([float(g0(v)) for v in q]) + 0.3
     fb = {"q_glc": q, "p_g0": p}

@@ -15,10 +15,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from perfusion_sim import input_msg
-from perfusion_sim.measurement_msg import MeasurementError, from_joint_state, to_joint_state
+from glyco_ros import input_msg
+from glyco_ros.measurement_msg import MeasurementError, from_joint_state, to_joint_state
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 from ros_fixtures import domain, ros_context, start, wait_until
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -4,6 +4,9 @@ import json
 import sys
 
 from ros_fixtures import REPO, run_cli
+import pytest
+
+pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
 
 def test_lockstep_run_equals_inprocess_loop(tmp_path):

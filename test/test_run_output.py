@@ -24,6 +24,7 @@ def assert_one_line_exit_2(result, *needles):
         assert needle in lines[0], lines[0]
 
 
+@pytest.mark.ros
 def test_out_is_a_file(tmp_path):
     f = tmp_path / "x"
     f.write_text("not a folder")
@@ -32,6 +33,7 @@ def test_out_is_a_file(tmp_path):
     assert_one_line_exit_2(glyco_run("--out", str(f)), f"--out {f}: is a file, not a folder")
 
 
+@pytest.mark.ros
 def test_out_unwritable(tmp_path):
     (tmp_path / "file").write_text("")
     under_file = tmp_path / "file" / "run"
@@ -47,6 +49,7 @@ def test_out_unwritable(tmp_path):
     assert_one_line_exit_2(glyco_run("--out", target), f"--out {target}: cannot write there")
 
 
+@pytest.mark.ros
 def test_non_empty_out_is_refused_unless_forced(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
@@ -84,12 +87,14 @@ def test_domain_choice():
         requested_domain(300, {})
 
 
+@pytest.mark.ros
 def test_bad_domain_is_refused_before_anything_starts(tmp_path):
     result = glyco_run("--out", str(tmp_path / "r"), env={"ROS_DOMAIN_ID": "abc"})
     assert_one_line_exit_2(result, "ROS_DOMAIN_ID 'abc'")
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.ros
 def test_run_uses_the_requested_domain(tmp_path):
     """--domain wins over ROS_DOMAIN_ID; the graph really runs there (samples arrive)."""
     with domain() as did, domain() as other:
@@ -99,6 +104,7 @@ def test_run_uses_the_requested_domain(tmp_path):
     assert f"ROS_DOMAIN_ID={did} (from --domain)" in (tmp_path / "a" / "run.log").read_text()
 
 
+@pytest.mark.ros
 def test_run_honours_ros_domain_id(tmp_path):
     with domain() as did:
         s = run_cli(tmp_path / "b", "--scenario", "smoke", "--samples", "20", "--no-record",

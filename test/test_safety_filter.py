@@ -1,23 +1,21 @@
 """Predictive filter: prediction model, pass-through, minimality against an independent search,
 and the slack-active (uncurable violation) case. Real CasADi solvers throughout."""
 import functools
+import subprocess
+import sys
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from controller_node.p_controller import PController, PControllerConfig
-from perfusion_sim.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
+from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 Q_REF = 1.67
 THETA = 0.026
-
-
-@pytest.fixture(scope="module")
-def model():
-    return ReactorModel()
 
 
 @pytest.fixture(scope="module")
@@ -228,3 +226,17 @@ def test_condensed_answers_match_single_shooting(model, plant_states, horizon):
                 assert a.max_slack == pytest.approx(b.max_slack, rel=1e-6, abs=1e-9)
                 solved += a.iterations > 0
     assert solved >= 3
+
+
+def test_building_a_filter_prints_no_solver_banner():
+    """qpOASES writes its licence banner from C++ at construction; a node's console and log stay clean."""
+    code = ("from perfusion_model.reactor import ReactorModel\n"
+            "from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter\n"
+            "print('before', flush=True)\n"
+            "PredictiveFilter(ReactorModel(), FilterConfig())\n"
+            "print('after', flush=True)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["before", "after"], out.stdout
+    assert "qpOASES" not in out.stderr

@@ -4,15 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from perfusion_sim.reactor import ReactorModel
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 THETA = 0.026
-
-
-@pytest.fixture(scope="module")
-def model():
-    return ReactorModel()
 
 
 @pytest.fixture

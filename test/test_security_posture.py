@@ -65,6 +65,7 @@ def test_enforce_without_a_keystore_fails(tmp_path):
     {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "enforce"},    # lower case = Permissive
     {"ROS_SECURITY_ENABLE": "TRUE", "ROS_SECURITY_STRATEGY": "Enforce"},    # only "true" counts
 ], ids=["enable-only", "permissive", "enforce-lowercase", "ENABLE-uppercase"])
+@pytest.mark.ros
 def test_security_asked_for_without_a_keystore_runs_in_the_clear(tmp_path, env):
     """The trap: no error, no warning, and an unsecured node hears every message."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -96,6 +97,7 @@ def test_an_empty_audit_key_is_refused_not_silently_unverifiable(tmp_path):
         BagWriter(tmp_path / "bag", hmac_key=b"")
 
 
+@pytest.mark.ros
 def test_recorder_with_an_empty_key_file_exits_saying_why(tmp_path):
     from ros_fixtures import start_recorder
     key = tmp_path / "audit.key"

@@ -2,7 +2,7 @@
 
 perfusion_sim.input_gate (what the plant applies), safety_filter_node.input_pairing (which
 measurement the filter answers with which u_desired), margin_adaptor_node.sequencer (which cost goes
-with which θ), perfusion_sim.sample_index (which indices are believed).
+with which θ), glyco_ros.sample_index (which indices are believed).
 """
 import math
 
@@ -12,7 +12,7 @@ from hypothesis import given, settings, strategies as st
 from margin_adaptor_node.sequencer import AdaptorSequencer
 from perfusion_sim import input_gate as gate_mod
 from perfusion_sim.input_gate import FallbackPolicy, PlantInputGate
-from perfusion_sim.sample_index import SampleIndexGuard
+from glyco_ros.sample_index import SampleIndexGuard
 from safety_filter_node.input_pairing import InputPairing, PairingConfig
 
 

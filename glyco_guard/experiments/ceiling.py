@@ -28,7 +28,7 @@ from glyco_guard.experiments.common import (add_common_arguments, plt, prepare_o
                                             write_report, write_summary)
 from glyco_guard.experiments.stats import paired_reduction
 from margin_adaptor_node.violation_cost import violation_cost
-from perfusion_sim.glycosylation import glycosylation_map
+from perfusion_model.glycosylation import glycosylation_map
 
 ORACLE_THETAS = (0.0, 0.01, 0.02)
 

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from glyco_guard.closed_loop import ClosedLoop, build_controller, build_plant
+from glyco_guard.closed_loop import ClosedLoop, build_controller
+from perfusion_sim.params import build_plant
 from glyco_guard.config import load_config
 from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, minutes_to_band,
                                             plt, prepare_out, save_figure, write_report, write_summary)
 from margin_adaptor_node.violation_cost import CostConfig
-from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from perfusion_model.reactor import ReactorConfig, ReactorModel
 
 QUIET = {"state_noise": 0.0, "slow_noise": 0.0, "pg0_noise": 0.0, "input_delay_max_min": 0.0,
          "input_uncertainty": 0.0}
@@ -58,7 +59,7 @@ def run(args) -> int:
     u0 = float(cfg["controller"].get("u0", 0.857))
     x0 = model.steady_state(u0)
     q0 = model.q_glc(x0)
-    from perfusion_sim.glycosylation import glycosylation_map
+    from perfusion_model.glycosylation import glycosylation_map
     g0 = glycosylation_map(cfg["perfusion_sim"].get("glycosylation"))
     fb_band = minutes_to_band(runs[("noise_free", "feedback")]["p_g0"])
     ol_band = minutes_to_band(runs[("noise_free", "openloop")]["p_g0"])

@@ -1,9 +1,10 @@
 """Build the in-process closed loop of a scenario from the very parameter blocks the nodes read."""
 from __future__ import annotations
 
-from glyco_guard.closed_loop import ClosedLoop, Event, build_controller, build_plant
+from glyco_guard.closed_loop import ClosedLoop, Event, build_controller
+from perfusion_sim.params import build_plant
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
-from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from perfusion_model.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.params import filter_config_from_params
 from safety_filter_node.predictive_filter import PredictiveFilter
 

@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, String
 from diagnostic_msgs.msg import DiagnosticArray
 
-from glyco_guard import diagnostics
+from glyco_ros import diagnostics
 
 SIGNALS = ("y", "u_desired", "u_applied")
 

@@ -10,8 +10,8 @@ import threading
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from glyco_guard.pinned_input import PinnedSubscription
-from glyco_guard.ros_main import spin_node
+from glyco_ros.pinned_input import PinnedSubscription
+from glyco_ros.ros_main import spin_node
 from pinned_talker import QOS
 
 

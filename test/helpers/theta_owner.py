@@ -1,6 +1,6 @@
 """A tiny node owning a `theta` double parameter that only `allowed_setter` may change remotely.
 
-The example of glyco_guard.caller_identity the safety filter copies: the on-set callback asks who
+The example of glyco_ros.caller_identity the safety filter copies: the on-set callback asks who
 sent the set_parameters request being handled; a local set (the node's own code, no service call)
 is the node itself and is accepted. Every rejection is counted and reported on the latched
 `~/status` (std_msgs/String, JSON) and in the log, with the caller's node name and GID.
@@ -18,8 +18,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from glyco_guard.caller_identity import CallerResolver, current_caller, setter_rejection
-from glyco_guard.ros_main import spin_node
+from glyco_ros.caller_identity import CallerResolver, current_caller, setter_rejection
+from glyco_ros.ros_main import spin_node
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -13,7 +13,7 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from glyco_guard.caller_identity import CallerAwareExecutor
+from glyco_ros.caller_identity import CallerAwareExecutor
 
 
 def watchdog_period(timeout_s: float, resolution: float = 0.05, shortest_s: float = 0.01,

@@ -15,8 +15,7 @@ import math
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from .reactor import STATE_NAMES
-from .simulator import Measurement
+from perfusion_model.reactor import STATE_NAMES
 
 SCALARS = ("sample", "t_min", "q_glc", "p_g0", "q_glc_nominal", "p_g0_true", "mu", "u_applied",
            "delay_min", "disturbance_scale", "input_source")
@@ -24,8 +23,9 @@ INPUT_SOURCES = ("certified", "plan", "hold", "safe")
 NAMES = list(SCALARS) + [f"x.{s}" for s in STATE_NAMES]
 
 
-def to_joint_state(m: Measurement, disturbance_scale: float, stamp=None,
+def to_joint_state(m, disturbance_scale: float, stamp=None,
                    input_source: str | None = None) -> JointState:
+    """`m`: a perfusion_sim.simulator.Measurement (read by attribute: the codec needs no simulator)."""
     msg = JointState()
     if stamp is not None:
         msg.header.stamp = stamp

@@ -1,4 +1,4 @@
-"""`python -m glyco_guard.node_launcher MODULE [--ros-args ...]`: start a node so that a stop request
+"""`python -m glyco_ros.node_launcher MODULE [--ros-args ...]`: start a node so that a stop request
 during its start-up is a clean exit.
 
 Why: a node's first imports (rclpy, CasADi, SciPy) take seconds on a cold machine. Python's default
@@ -24,7 +24,7 @@ def _stop_during_start_up(signum, _frame) -> None:
 
 def main() -> int:
     if len(sys.argv) < 2:
-        print("usage: python -m glyco_guard.node_launcher MODULE [--ros-args ...]", file=sys.stderr)
+        print("usage: python -m glyco_ros.node_launcher MODULE [--ros-args ...]", file=sys.stderr)
         return 2
     module = sys.argv[1]
     signal.signal(signal.SIGINT, _stop_during_start_up)

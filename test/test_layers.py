@@ -1,0 +1,43 @@
+"""The layers hold at run time too: each node's process loads its own package, the ROS plumbing and
+the model, and nothing of the other nodes or of glyco_guard (the static contract is .importlinter).
+
+A fresh interpreter imports the node module as glyco_ros.node_launcher does and reports which
+first-party packages are in sys.modules.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FIRST_PARTY = ("glyco_guard", "perfusion_sim", "safety_filter_node", "margin_adaptor_node",
+               "controller_node", "audit_recorder", "glyco_ros", "perfusion_model")
+NODES = {   # node module -> the first-party packages its process may load
+    "perfusion_sim.node": {"perfusion_sim", "glyco_ros", "perfusion_model"},
+    "safety_filter_node.node": {"safety_filter_node", "glyco_ros", "perfusion_model"},
+    "margin_adaptor_node.node": {"margin_adaptor_node", "glyco_ros", "perfusion_model"},
+    "controller_node.node": {"controller_node", "glyco_ros", "perfusion_model"},
+    "audit_recorder.node": {"audit_recorder", "glyco_ros", "perfusion_model"},
+}
+
+
+def loaded_packages(module: str) -> set[str]:
+    code = (f"import importlib, json, sys; importlib.import_module({module!r}); "
+            f"print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}} & set({list(FIRST_PARTY)!r}))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.parametrize("module", sorted(NODES))
+def test_a_node_process_loads_only_its_own_package_the_plumbing_and_the_model(module):
+    loaded = loaded_packages(module)
+    assert module.split(".")[0] in loaded
+    assert loaded <= NODES[module], f"{module} also loads {sorted(loaded - NODES[module])}"
+
+
+def test_the_plant_process_loads_no_controller_or_adaptor_module():
+    loaded = loaded_packages("perfusion_sim.node")
+    assert not loaded & {"controller_node", "margin_adaptor_node", "safety_filter_node", "glyco_guard"}
