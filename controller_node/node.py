@@ -8,18 +8,19 @@ from __future__ import annotations
 import sys
 import math
 import time
+from dataclasses import asdict
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
+from controller_node.params import NODE_PARAMS
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import diagnostics
 from glyco_ros.ros_main import spin_node
-from glyco_ros.ros_params import declare, float_descriptor, int_descriptor
+from glyco_ros.ros_params import declare_table
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -29,16 +30,7 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller")
-        d = PControllerConfig()
-        declare(self, "seed", 0, ParameterDescriptor(description="exploration seed", read_only=True))
-        declare(self, "u0", d.u0, float_descriptor("baseline input", 0.0, 1.0, read_only=True))
-        declare(self, "p_g0_opt", d.p_g0_opt, float_descriptor("P_G0 set point, %", 0.0, 100.0, True))
-        declare(self, "gain_per_point", d.gain_per_point,
-                float_descriptor("du per percentage point of P_G0 error", -10.0, 10.0, True))
-        declare(self, "exploration", d.exploration,
-                float_descriptor("relative explorative noise on u0", 0.0, 0.99, True))
-        declare(self, "exploration_hold_samples", d.exploration_hold_samples,
-                int_descriptor("samples each exploration draw is held", 1, 100000, True))
+        declare_table(self, NODE_PARAMS, core=asdict(PControllerConfig()))
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))

@@ -18,11 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perfusion_model.operating_point import P_G0_OPT, U_NOMINAL
+
 
 @dataclass(frozen=True)
 class PControllerConfig:
-    u0: float = 0.857
-    p_g0_opt: float = 35.0
+    u0: float = U_NOMINAL
+    p_g0_opt: float = P_G0_OPT
     gain_per_point: float = 0.08      # du per percentage point of P_G0 error
     exploration: float = 0.0          # e: relative explorative noise on u0 (paper: 0.05)
     exploration_hold_samples: int = 1

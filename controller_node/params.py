@@ -1,13 +1,15 @@
-"""The controller node's parameters beyond PControllerConfig: one table (read by the node and the config check)."""
+"""The controller node's parameters: one table (read by the node and the config check). The core's
+fields take PControllerConfig's defaults (CORE); the table adds the node's ranges."""
 from __future__ import annotations
 
-from glyco_ros.param_table import CORE, SEED, USE_SIM_TIME, Param
+from glyco_ros.param_table import CORE, USE_SIM_TIME, Param
 
-# core fields: the node's descriptor ranges
 NODE_PARAMS = {
-    "seed": SEED, "use_sim_time": USE_SIM_TIME,
-    "u0": Param("float", CORE, 0.0, 1.0), "p_g0_opt": Param("float", CORE, 0.0, 100.0),
-    "gain_per_point": Param("float", CORE, -10.0, 10.0),
-    "exploration": Param("float", CORE, 0.0, 0.99),
-    "exploration_hold_samples": Param("int", CORE, 1, 100000),
+    "seed": Param("int", 0, 0, 2**31 - 1, description="exploration seed"),
+    "use_sim_time": USE_SIM_TIME,
+    "u0": Param("float", CORE, 0.0, 1.0, description="baseline input"),
+    "p_g0_opt": Param("float", CORE, 0.0, 100.0, description="P_G0 set point, %"),
+    "gain_per_point": Param("float", CORE, -10.0, 10.0, description="du per percentage point of P_G0 error"),
+    "exploration": Param("float", CORE, 0.0, 0.99, description="relative explorative noise on u0"),
+    "exploration_hold_samples": Param("int", CORE, 1, 100000, description="samples each exploration draw is held"),
 }

@@ -57,10 +57,8 @@ def validate(files: list[Path]) -> None:
 
 def _check_timeouts(merged: dict, path: Path) -> None:
     """The filter's certified fallback must reach the plant before the plant's own deadline."""
-    d = {n: {k: p.default for k, p in ps.NODE_EXTRAS[n].items()} for n in ("safety_filter",
-                                                                              "perfusion_sim")}
-    stale = merged["safety_filter"].get("stale_timeout_s", d["safety_filter"]["stale_timeout_s"])
-    step = merged["perfusion_sim"].get("step_timeout_s", d["perfusion_sim"]["step_timeout_s"])
+    stale = merged["safety_filter"].get("stale_timeout_s", ps.default("safety_filter", "stale_timeout_s"))
+    step = merged["perfusion_sim"].get("step_timeout_s", ps.default("perfusion_sim", "step_timeout_s"))
     if isinstance(stale, (int, float)) and isinstance(step, (int, float)) and not stale < step:
         raise ConfigFileError(f"{path}: safety_filter: stale_timeout_s ({stale}) must be below "
                               f"perfusion_sim: step_timeout_s ({step}), so the filter's certified "

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from glyco_guard.process_supervision import Child
+from perfusion_model.operating_point import Q_GLC_REF
 
-BOUND = 1.67
+BOUND = Q_GLC_REF
 STALE_S = 1.0          # the filter's u_desired watchdog in the matrix
 STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filter answers first)
 FAULT_AT = 40          # the sample at which each fault starts

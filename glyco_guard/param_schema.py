@@ -36,6 +36,22 @@ NODE_EXTRAS: dict[str, dict[str, Param]] = {
     },
 }
 
+
+
+def default(node: str, key: str):
+    """The default a node declares for a table entry, a CORE one read from its core dataclass."""
+    p = NODE_EXTRAS[node][key]
+    if p.default is not CORE:
+        return p.default
+    if node == "perfusion_sim":
+        from perfusion_sim.params import fallback_core
+        return fallback_core()[key]
+    if node == "safety_filter":
+        from safety_filter_node.params import core_defaults
+        return core_defaults()[key]
+    return core_trees()[node][key]
+
+
 # scenario.events[i] and scenario.sweep (config/theta_sweep.yaml)
 EVENT_KEYS = {"parameter": Param("str", "disturbance_scale"), "value": Param("number"),
               "at_sample": Param("int", None, 0), "after_windows": Param("int", None, 0)}

@@ -14,6 +14,8 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from glyco_ros.param_table import CORE, Param
+
 
 def _flatten(tree: dict, prefix: str = "") -> dict:
     out = {}
@@ -40,6 +42,43 @@ def declare(node: Node, name: str, default, descriptor: ParameterDescriptor):
         return node.declare_parameter(name, default, descriptor)
     except (InvalidParameterTypeException, InvalidParameterValueException, TypeError) as exc:
         raise SystemExit(f"{node.get_name()}: parameter {name!r}: {exc}") from None
+
+
+def descriptor_for(name: str, p: Param) -> ParameterDescriptor:
+    """The ROS descriptor a table entry generates: description (+ the choices), read-only, range."""
+    text = p.description or name
+    if p.choices:
+        text += f" (one of: {', '.join(map(str, p.choices))})"
+    d = ParameterDescriptor(description=text, read_only=p.read_only,
+                            dynamic_typing=p.kind == "float_or_list")
+    if p.kind == "str_list":
+        d.type = Parameter.Type.STRING_ARRAY.value
+    if p.lo is not None and p.hi is not None:
+        if p.kind == "float":
+            d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi))]
+        elif p.kind == "int":
+            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
+    return d
+
+
+def declare_table(node: Node, table: dict[str, Param], core: dict | None = None, skip=()) -> None:
+    """Declare every entry of a package's parameter table (`<pkg>/params.py`), ranges included.
+
+    A CORE default is read from `core` (the core dataclass as a dict), so each default lives in one
+    place; a value outside `choices` stops the node with the parameter named. `use_sim_time` is
+    rclpy's own; `skip` names entries the node declares itself (their default depends on others)."""
+    for name, p in table.items():
+        if name == "use_sim_time" or name in skip:
+            continue
+        default = core[name] if p.default is CORE else p.default
+        if p.kind == "float" and isinstance(default, int) and not isinstance(default, bool):
+            default = float(default)
+        if p.kind == "str_list":
+            default = Parameter.Type.STRING_ARRAY if not default else list(default)
+        declare(node, name, default, descriptor_for(name, p))
+        if p.choices and node.get_parameter(name).value not in p.choices:
+            raise SystemExit(f"{node.get_name()}: parameter {name!r}: must be one of "
+                             f"{', '.join(map(str, p.choices))}, got {node.get_parameter(name).value!r}")
 
 
 def read_tree(node: Node, prefix: str) -> dict:

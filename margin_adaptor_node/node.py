@@ -20,7 +20,6 @@ import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -31,7 +30,8 @@ from sensor_msgs.msg import JointState
 from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
-from glyco_ros.ros_params import declare, declare_tree, read_tree
+from glyco_ros.ros_params import declare_table, declare_tree, read_tree
+from margin_adaptor_node.params import NODE_PARAMS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
 from margin_adaptor_node.sequencer import AdaptorSequencer
 from margin_adaptor_node.violation_cost import violation_cost
@@ -66,16 +66,7 @@ class MarginAdaptorNode(Node):
     def __init__(self):
         super().__init__("margin_adaptor")
         declare_tree(self, _ros_tree(AdaptorConfig()), "", description="adaptor configuration")
-        declare(self, "state_path", "", ParameterDescriptor(
-            description="JSON file of the complete adaptor state ('' = not persisted)", read_only=True))
-        declare(self, "set_timeout_s", 5.0, ParameterDescriptor(
-            description="steady seconds to wait for the filter's answer to a theta request"))
-        declare(self, "filter_node", "safety_filter", ParameterDescriptor(
-            description="node whose 'theta' parameter this adaptor sets", read_only=True))
-        declare(self, "plant_node", "perfusion_sim", ParameterDescriptor(read_only=True))
-        declare(self, "status_timeout_s", 1.0, ParameterDescriptor(
-            description="steady seconds to wait for the filter's status of sample k-1 before the "
-                        "cost of k is told unattributed", read_only=True))
+        declare_table(self, NODE_PARAMS)
         tree = {k: read_tree(self, k) for k in ("fdsa", "monitor", "cost")}
         tree.update(settle_samples=self.get_parameter("settle_samples").value,
                     theta_tolerance=self.get_parameter("theta_tolerance").value)

@@ -14,18 +14,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perfusion_model.operating_point import P_G0_OPT, Q_GLC_REF
+
 PENALTIES = ("symmetric", "one_sided_above", "printed")
 
 
 @dataclass(frozen=True)
 class CostConfig:
     lam: float = 10.0           # λ, cost per unit of q_glc above its reference
-    q_glc_ref: float = 1.67     # pmol/(cell·day), corresponds to P_G0,opt without uncertainty
-    p_g0_opt: float = 35.0      # %, optimal G0 glycoform percentage
+    q_glc_ref: float = Q_GLC_REF     # pmol/(cell·day), corresponds to P_G0,opt without uncertainty
+    p_g0_opt: float = P_G0_OPT      # %, optimal G0 glycoform percentage
     penalty: str = "symmetric"  # one of PENALTIES
 
 
-def operating_penalty(p_g0, p_g0_opt: float = 35.0, penalty: str = "symmetric"):
+def operating_penalty(p_g0, p_g0_opt: float = P_G0_OPT, penalty: str = "symmetric"):
     """P_k, the cost of operating away from P_G0,opt (in percentage points)."""
     dev = np.asarray(p_g0, dtype=float) - p_g0_opt
     if penalty == "symmetric":

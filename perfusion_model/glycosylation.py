@@ -11,14 +11,15 @@ import math
 from dataclasses import dataclass
 
 from .reactor import ConfigError
+from .operating_point import P_G0_OPT, Q_GLC_REF
 
 
 @dataclass(frozen=True)
 class MichaelisMentenG0:
     """P_G0(q) = 100 (1 - Gamma_max q / (K + q)) with K fixed by one calibration point."""
 
-    q_ref: float = 1.67          # pmol/(cell day)
-    p_ref: float = 35.0          # % at q_ref
+    q_ref: float = Q_GLC_REF     # pmol/(cell day)
+    p_ref: float = P_G0_OPT      # % at q_ref
     gamma_max: float = 1.0
 
     def __post_init__(self):

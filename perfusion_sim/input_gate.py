@@ -23,6 +23,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from perfusion_model.operating_point import U_NOMINAL
+
 ACCEPTED = "accepted"
 FOREIGN = "foreign"          # not the filter's publisher
 INVALID = "invalid"          # non-finite or out-of-range input, or a malformed sample index
@@ -82,7 +84,7 @@ class PlantInputGate:
     `decide()` when the plant steps."""
 
     policy: FallbackPolicy = field(default_factory=FallbackPolicy)
-    u_initial: float = 0.857
+    u_initial: float = U_NOMINAL
 
     def __post_init__(self):
         self.sample: int | None = None        # the sample the plant waits an input for

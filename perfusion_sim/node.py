@@ -23,7 +23,7 @@ import time
 from dataclasses import asdict
 
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -35,8 +35,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node
-from glyco_ros.ros_params import declare, declare_tree, float_descriptor, int_descriptor, read_tree
-from perfusion_sim.params import build_plant
+from glyco_ros.ros_params import declare_table, declare_tree, read_tree
+from perfusion_sim.params import NODE_PARAMS, build_plant, fallback_core
 from glyco_ros import input_msg
 from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
@@ -65,49 +65,14 @@ def sim_time_msg(t_min: float) -> Time:
 class PerfusionSimNode(Node):
     def __init__(self):
         super().__init__("perfusion_sim")
-        declare(self, "seed", 0, ParameterDescriptor(description="seed of every plant uncertainty",
-                                                     read_only=True))
-        declare(self, "u_initial", 0.857, float_descriptor("start at the steady state of this u",
-                                                           0.0, 1.0, read_only=True))
+        declare_table(self, NODE_PARAMS, core=fallback_core())
         declare_tree(self, _REACTOR_DEFAULTS, "reactor.", description="reactor constant (read-only)")
         declare_tree(self, _UNCERTAINTY_DEFAULTS, "uncertainty.",
                      description="uncertainty magnitude (read-only)")
         declare_tree(self, _GLYCO_DEFAULTS, "glycosylation.", description="glycosylation map (read-only)")
-        declare(self, "disturbance_scale", 1.0,
-                float_descriptor("scales every uncertainty from the next sample on", 0.0, 10.0))
-        declare(self, "mode", "lockstep", ParameterDescriptor(
-            description="lockstep (sim time, waits for u_applied) or realtime", read_only=True))
-        declare(self, "time_scale", 1.0, float_descriptor(
-            "realtime: wall seconds per plant second", 1e-6, 1e6, read_only=True))
-        declare(self, "samples", 0, int_descriptor("stop stepping after this many samples (0 = never)",
-                                                   0, 10**9, read_only=True))
-        declare(self, "step_timeout_s", 4.0, float_descriptor(
-            "lockstep: wall seconds to wait for u_applied before the step is missed", 0.01, 3600.0))
-        fallback = FallbackPolicy()
-        declare(self, "missed_step_policy", fallback.policy, ParameterDescriptor(
-            description="no certified input in time: plan (the filter's last certified plan, then "
-                        "safe_input), hold (last input, at most hold_max_samples, then safe_input) "
-                        "or safe", read_only=True))
-        declare(self, "hold_max_samples", fallback.hold_max_samples, int_descriptor(
-            "hold policy: consecutive samples held before safe_input", 0, 288, read_only=True))
-        declare(self, "safe_input", fallback.safe_input,
-                float_descriptor("the conservative input (u = 1 lowers q_glc most)", 0.0, 1.0, True))
-        declare(self, "filter_node", "safety_filter", ParameterDescriptor(
-            description="node whose u_applied is applied (name in this namespace)", read_only=True))
-        declare(self, "supervisor_node", "glyco_guard_supervisor", ParameterDescriptor(
-            description="node whose scenario/tick is accepted", read_only=True))
-        declare(self, "wait_for_tick", False, ParameterDescriptor(
-            description="lockstep: also wait for scenario/tick k before stepping", read_only=True))
-        declare(self, "first_sample", 0, int_descriptor(
-            "start at this sample index (a resumed run: the plant restarts at its initial state, "
-            "its disturbances at the draws of this sample)", 0, 10**9, read_only=True))
-        declare(self, "autostart", False, ParameterDescriptor(
-            description="start stepping without a ~/start call", read_only=True))
 
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode = gp("mode")
-        if self.mode not in ("lockstep", "realtime"):
-            raise SystemExit(f"perfusion_sim: parameter 'mode': must be lockstep or realtime, got {self.mode!r}")
         try:
             policy = FallbackPolicy(gp("missed_step_policy"), gp("hold_max_samples"), gp("safe_input"))
         except ValueError as exc:

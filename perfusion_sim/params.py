@@ -2,31 +2,49 @@
 check) and the plant built from its parameter block: one path for the node and the in-process loop."""
 from __future__ import annotations
 
-from glyco_ros.param_table import MODE, SEED, USE_SIM_TIME, Param
+from perfusion_model.operating_point import U_NOMINAL
+from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
 NODE_PARAMS = {
-    "seed": SEED, "use_sim_time": USE_SIM_TIME, "mode": MODE,
-    "u_initial": Param("float", 0.857, 0.0, 1.0, description="start at the steady state of this u"),
+    "seed": Param("int", 0, 0, 2**31 - 1, description="seed of every plant uncertainty"),
+    "use_sim_time": USE_SIM_TIME, "mode": MODE,
+    "u_initial": Param("float", U_NOMINAL, 0.0, 1.0, description="start at the steady state of this u"),
     "disturbance_scale": Param("float", 1.0, 0.0, 10.0, read_only=False,
                                description="scales every uncertainty from the next sample on"),
-    "time_scale": Param("float", 1.0, 1e-6, 1e6, description="realtime: wall s per plant s"),
-    "samples": Param("int", 0, 0, 10**9, description="stop after this many samples (0 = never)"),
+    "time_scale": Param("float", 1.0, 1e-6, 1e6, description="realtime: wall seconds per plant second"),
+    "samples": Param("int", 0, 0, 10**9, description="stop stepping after this many samples (0 = never)"),
     "step_timeout_s": Param("float", 4.0, 0.01, 3600.0, read_only=False,
-                            description="lockstep: wall s to wait for u_applied"),
-    "missed_step_policy": Param("str", "plan", choices=("plan", "hold", "safe"),
+                            description="lockstep: wall seconds to wait for u_applied before the step "
+                                        "is missed"),
+    # defaults: perfusion_sim.input_gate.FallbackPolicy (CORE)
+    "missed_step_policy": Param("str", CORE, choices=("plan", "hold", "safe"),
                                 description="no certified input in time: plan (the filter's last "
-                                            "certified plan, then safe_input), hold, or safe"),
-    "hold_max_samples": Param("int", 3, 0, 288, description="hold: samples held before safe_input"),
-    "safe_input": Param("float", 1.0, 0.0, 1.0, description="the conservative input"),
-    "filter_node": Param("str", "safety_filter", description="node whose u_applied is applied"),
+                                            "certified plan, then safe_input), hold (last input, at "
+                                            "most hold_max_samples, then safe_input) or safe"),
+    "hold_max_samples": Param("int", CORE, 0, 288,
+                              description="hold policy: consecutive samples held before safe_input"),
+    "safe_input": Param("float", CORE, 0.0, 1.0,
+                        description="the conservative input (u = 1 lowers q_glc most)"),
+    "filter_node": Param("str", "safety_filter",
+                         description="node whose u_applied is applied (name in this namespace)"),
     "supervisor_node": Param("str", "glyco_guard_supervisor",
                              description="node whose scenario/tick is accepted"),
-    "wait_for_tick": Param("bool", False, description="lockstep: also wait for scenario/tick k"),
+    "wait_for_tick": Param("bool", False, description="lockstep: also wait for scenario/tick k before stepping"),
     "autostart": Param("bool", False, description="start stepping without a ~/start call"),
-    "first_sample": Param("int", 0, 0, 10**9, description="start at this sample (a resumed run)"),
+    "first_sample": Param("int", 0, 0, 10**9,
+                          description="start at this sample index (a resumed run: the plant restarts at "
+                                      "its initial state, its disturbances at the draws of this sample)"),
 }
+
+
+def fallback_core() -> dict:
+    """The CORE defaults of the table: the input gate's FallbackPolicy."""
+    from perfusion_sim.input_gate import FallbackPolicy
+    fb = FallbackPolicy()
+    return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
+            "safe_input": fb.safe_input}
 
 
 def build_plant(params: dict, seed: int, model: ReactorModel | None = None,

@@ -36,11 +36,12 @@ from glyco_ros import diagnostics
 from glyco_ros.caller_identity import CallerResolver, setter_rejection
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
-from glyco_ros.ros_params import declare, declare_tree, float_descriptor, read_tree
+from glyco_ros.ros_params import declare, declare_table, declare_tree, read_tree
 from glyco_ros import input_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
+from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params
 from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -86,43 +87,18 @@ class SafetyFilterNode(Node):
             if key not in ("theta_min", "theta_max"):
                 declare(self, key, default, ParameterDescriptor(description=f"filter {key}",
                                                                 read_only=True))
-        declare(self, "theta_min", 0.0, float_descriptor("lowest accepted theta", read_only=True))
-        declare(self, "theta_max", 0.2, float_descriptor("highest accepted theta", read_only=True))
-        declare(self, "constraints", ["q_glc_max"], ParameterDescriptor(
-            description="names of the soft constraints; each has <name>.signal/.upper|.lower/.theta_index",
-            read_only=True))
+        declare_table(self, NODE_PARAMS, core=core_defaults(), skip=("theta",))
         names = self.get_parameter("constraints").value
         for name in names:
-            declare(self, f"{name}.signal", "q_glc", ParameterDescriptor(read_only=True))
-            declare(self, f"{name}.sense", "upper", ParameterDescriptor(
-                description="upper or lower", read_only=True))
-            declare(self, f"{name}.bound", 1.67, ParameterDescriptor(read_only=True))
-            declare(self, f"{name}.theta_index", 0, ParameterDescriptor(read_only=True))
+            declare_table(self, {f"{name}.{k}": p for k, p in CONSTRAINT_BLOCK.items()})
         declare_tree(self, _REACTOR_DEFAULTS, "reactor.", description="prediction model (read-only)")
-        declare(self, "wait_for_adaptor", False, ParameterDescriptor(
-            description="lockstep: wait for margin_adaptor/status of each sample", read_only=True))
-        declare(self, "mode", "lockstep", ParameterDescriptor(read_only=True))
-        pairing = PairingConfig()
-        declare(self, "stale_timeout_s", pairing.stale_timeout_s, float_descriptor(
-            "steady-clock seconds before a missing input triggers the fallback", 0.001, 3600.0,
-            read_only=True))
-        declare(self, "grace_s", pairing.grace_s, float_descriptor(
-            "an early u_desired is used after this long unless a newer one arrives", 0.0, 10.0, True))
-        declare(self, "max_ahead", pairing.max_ahead, ParameterDescriptor(
-            description="a measurement index further ahead is believed only when the next confirms it",
-            read_only=True))
-        declare(self, "plant_node", "perfusion_sim", ParameterDescriptor(read_only=True))
-        declare(self, "controller_node", "controller", ParameterDescriptor(
-            description="node whose u_desired is filtered ('' = the only publisher at the first "
-                        "message, trust on first use)", read_only=True))
-        declare(self, "adaptor_node", "margin_adaptor", ParameterDescriptor(read_only=True))
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
-        constraints = [{"name": n, "signal": gp(f"{n}.signal"), gp(f"{n}.sense"): gp(f"{n}.bound"),
-                        "theta_index": gp(f"{n}.theta_index")} for n in names]
-        cfg_dict = {k: gp(k) for k in _SCALARS}
-        cfg_dict["constraints"] = constraints
+        # the same path as the in-process loop: the parameter block -> filter_config_from_params
+        block = {k: gp(k) for k in _SCALARS}
+        block.update(theta_min=gp("theta_min"), theta_max=gp("theta_max"), constraints=names)
+        block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
         try:
-            cfg = FilterConfig.from_dict(dict(cfg_dict, theta_default=gp("theta_min")))
+            cfg = filter_config_from_params(block)
             theta_default = cfg.theta_min
             # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
             # counted; the accepted range is in theta_min/theta_max (read-only)
@@ -130,8 +106,7 @@ class SafetyFilterNode(Node):
                     ParameterDescriptor(description="constraint margin(s) theta, finite, within "
                                         f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]",
                                         dynamic_typing=True))
-            cfg = FilterConfig.from_dict(dict(cfg_dict, theta_default=float(
-                np.atleast_1d(gp("theta"))[0])))
+            cfg = filter_config_from_params(dict(block, theta=gp("theta")))
             model = ReactorModel(ReactorConfig.from_dict(read_tree(self, "reactor")))
         except ValueError as exc:
             raise SystemExit(f"safety_filter: invalid configuration: {exc}") from None

@@ -6,39 +6,53 @@ names, and per name `<name>.signal`, `<name>.sense` (upper | lower), `<name>.bou
 """
 from __future__ import annotations
 
+import dataclasses
+
+from perfusion_model.operating_point import Q_GLC_REF
 from safety_filter_node.predictive_filter import FilterConfig
 
-from glyco_ros.param_table import MODE, SEED, USE_SIM_TIME, Param
+from glyco_ros.param_table import CORE, MODE, SEED, USE_SIM_TIME, Param
 
 # what the node declares beyond FilterConfig (one table, read by the node and the config check)
 NODE_PARAMS = {
     "seed": SEED, "use_sim_time": USE_SIM_TIME, "mode": MODE,
-    "theta_min": Param("float", 0.0, description="lowest accepted theta"),
-    "theta_max": Param("float", 0.2, description="highest accepted theta"),
+    # CORE: FilterConfig's (theta range) and PairingConfig's (watchdogs) defaults
+    "theta_min": Param("float", CORE, description="lowest accepted theta"),
+    "theta_max": Param("float", CORE, description="highest accepted theta"),
     "theta": Param("float_or_list", 0.0, read_only=False,
-                   description="constraint margin(s), within [theta_min, theta_max]"),
+                   description="constraint margin(s), finite, within [theta_min, theta_max] (dynamic "
+                               "typing: every rejection goes through the node's validator and is counted)"),
     "constraints": Param("str_list", ["q_glc_max"],
-                         description="names of the soft constraints (one block each)"),
-    "wait_for_adaptor": Param("bool", False,
+                         description="names of the soft constraints; each has <name>.signal/.sense/"
+                                     ".bound/.theta_index"),
+    "wait_for_adaptor": Param("bool", CORE,
                               description="lockstep: wait for margin_adaptor/status of each sample"),
-    "stale_timeout_s": Param("float", 2.0, 0.001, 3600.0,
-                             description="steady s before a missing input triggers the fallback"),
-    "grace_s": Param("float", 0.02, 0.0, 10.0,
-                     description="an early u_desired is used after this long unless a newer one comes"),
-    "max_ahead": Param("int", 12, 0, 10**9,
-                       description="a measurement index further ahead needs the next to confirm it"),
+    "stale_timeout_s": Param("float", CORE, 0.001, 3600.0,
+                             description="steady-clock seconds before a missing input triggers the fallback"),
+    "grace_s": Param("float", CORE, 0.0, 10.0,
+                     description="an early u_desired is used after this long unless a newer one arrives"),
+    "max_ahead": Param("int", CORE, 0, 10**9,
+                       description="a measurement index further ahead is believed only when the next confirms it"),
     "plant_node": Param("str", "perfusion_sim", description="node whose measurement is filtered"),
     "controller_node": Param("str", "controller",
-                             description="node whose u_desired is filtered ('' = trust on first use)"),
+                             description="node whose u_desired is filtered ('' = the only publisher at the "
+                                         "first message, trust on first use)"),
     "adaptor_node": Param("str", "margin_adaptor", description="the one node allowed to set theta"),
 }
+
+
+def core_defaults() -> dict:
+    """The CORE defaults of the table (FilterConfig's theta range, PairingConfig's watchdogs)."""
+    from safety_filter_node.input_pairing import PairingConfig
+    cfg = FilterConfig()
+    return dict(dataclasses.asdict(PairingConfig()), theta_min=cfg.theta_min, theta_max=cfg.theta_max)
 
 # the safety filter's per-constraint block `<name>: {...}` (one per entry of `constraints`)
 CONSTRAINT_BLOCK = {
     "signal": Param("str", "q_glc", description="q_glc | p_g0 | state:<NAME>"),
-    "sense": Param("str", "upper", choices=("upper", "lower")),
-    "bound": Param("float", 1.67),
-    "theta_index": Param("int", 0, 0, 1000),
+    "sense": Param("str", "upper", choices=("upper", "lower"), description="bound side"),
+    "bound": Param("float", Q_GLC_REF, description="the bound"),
+    "theta_index": Param("int", 0, 0, 1000, description="which entry of theta is this constraint's margin"),
 }
 
 # + the model

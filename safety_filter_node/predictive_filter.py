@@ -59,6 +59,7 @@ import casadi as ca
 import numpy as np
 
 from perfusion_model.glycosylation import glycosylation_map
+from perfusion_model.operating_point import Q_GLC_REF
 from safety_filter_node.filter_kernels import KernelSet, condensed_jacobian
 from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
 
@@ -100,7 +101,7 @@ class ConstraintSpec:
     theta_index: int = 0
 
 
-DEFAULT_CONSTRAINTS = (ConstraintSpec("q_glc_max", "q_glc", 1.67, "upper", 0),)
+DEFAULT_CONSTRAINTS = (ConstraintSpec("q_glc_max", "q_glc", Q_GLC_REF, "upper", 0),)
 
 
 def _number(where: str, value, lo=-math.inf, hi=math.inf, integer=False):
@@ -123,8 +124,8 @@ class FilterConfig:
     substeps: int = 1                       # RK4 steps per sample (1 matches the plant to ~3e-8)
     slack_weight: float = 1e8
     constraints: tuple = DEFAULT_CONSTRAINTS
-    theta_min: float = -1.0
-    theta_max: float = 1.0
+    theta_min: float = 0.0      # a negative margin loosens the constraint: opt-in
+    theta_max: float = 0.2      # of the default q_glc bound (1.67); a margin in other units sets its own
     theta_default: float = 0.0
     deadline_ms: float = 50.0
     fallback_input: float = 1.0

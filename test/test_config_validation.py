@@ -177,15 +177,13 @@ NODE_FILES = {"perfusion_sim": "perfusion_sim/node.py", "controller": "controlle
 
 @pytest.mark.parametrize("node", sorted(NODE_FILES))
 def test_schema_matches_what_the_node_declares(node):
-    """Until the nodes declare from param_schema: every literal name a node declares is known to the
-    validator (else a valid file is refused), and the node-only table invents no parameter."""
+    """The node declares its package's table (the one the validator reads), and every name it still
+    declares by hand is known to the validator (else a valid file would be refused)."""
     import re
-    from glyco_guard import param_schema as ps
     from glyco_guard.config_validation import _schemas
     source = (REPO / NODE_FILES[node]).read_text()
     declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
-    assert declared, node
     known = set(_schemas()[node])
     assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
-    node_only = {k for k, p in ps.NODE_EXTRAS[node].items() if p.default is not ps.CORE}
-    assert node_only - {"seed", "use_sim_time"} <= declared, sorted(node_only - declared)
+    if node != "audit_recorder":
+        assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"

@@ -16,11 +16,12 @@ from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
 
 Q_REF = 1.67
 THETA = 0.026
+WIDE_THETA = {"theta_min": -1.0, "theta_max": 1.0}   # the tests probe margins beyond the deployed [0, 0.2]
 
 
 @pytest.fixture(scope="module")
 def filt(model):
-    return PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    return PredictiveFilter(model, FilterConfig(deadline_ms=1e6, **WIDE_THETA))
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +145,7 @@ def test_minimal_modification_matches_independent_bisection(model, filt, plant_s
 def test_uncurable_violation_uses_slack_and_recovers(model):
     """From the u = 0.3 steady state q_glc is far above 1.67: no plan reaches it in 3 samples."""
     x = model.steady_state(0.3)
-    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6, **WIDE_THETA))
     assert model.q_glc(x) > 2.0
     for u_d in (0.0, 0.3, 0.9):
         r = f.filter(x, u_d, THETA)
@@ -164,7 +165,7 @@ def test_partly_curable_violation_is_exact_penalty_optimum(model):
     x = model.steady_state(0.8)
     theta = Q_REF - rollout_q(model, x, [1.0] * 3)[1]        # step 2 just reachable with u = 1
     theta += 0.002                                           # ... now not: slack at steps 1 and 2
-    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6, **WIDE_THETA))
     r = f.filter(x, 0.2, theta)
     q_ind = rollout_q(model, x, [1.0] * 3)
     assert r.u_applied == pytest.approx(1.0, abs=1e-6)
@@ -188,7 +189,7 @@ def test_two_constraints_with_own_margins(model, plant_states):
 def test_condensed_jacobian_matches_casadi_ad(model, filt):
     """The hand-written O(N) condensing (filter_kernels) against CasADi's AD of single shooting."""
     N, nc = 5, 1
-    f = PredictiveFilter(model, FilterConfig(horizon=N, deadline_ms=1e6))
+    f = PredictiveFilter(model, FilterConfig(horizon=N, deadline_ms=1e6, **WIDE_THETA))
     step = model.rk4_function(1)
     x0, U, E = ca.SX.sym("x0", N_STATES), ca.SX.sym("U", N), ca.SX.sym("E", N)
     x, g = x0, []
@@ -211,8 +212,8 @@ def test_condensed_jacobian_matches_casadi_ad(model, filt):
 def test_condensed_answers_match_single_shooting(model, plant_states, horizon):
     """Default (condensed, compiled kernels) against the previous single-shooting solver with the
     kernels in the CasADi VM: same certification, same input, same slack."""
-    new = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6))
-    old = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6, shooting="single",
+    new = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6, **WIDE_THETA))
+    old = PredictiveFilter(model, FilterConfig(horizon=horizon, deadline_ms=1e6, **WIDE_THETA, shooting="single",
                                                compile_kernels=False))
     rng = np.random.default_rng(7)
     solved = 0

@@ -11,7 +11,7 @@ THETA = 0.026
 
 @pytest.fixture
 def filt(model):
-    return PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    return PredictiveFilter(model, FilterConfig(deadline_ms=1e6, theta_min=-1.0))   # the tests use θ = -0.01
 
 
 @pytest.fixture(scope="module")
@@ -41,14 +41,14 @@ def test_failure_walks_the_last_plan_then_conservative_then_recovers(filt, x_hot
 
 
 def test_fresh_filter_failure_uses_fallback_input(model, x_hot):
-    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6, fallback_input=0.9))
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=1e6, fallback_input=0.9, theta_min=-1.0))
     f.inject_fault(fail=True)
     r = f.filter(x_hot, 0.2, THETA)
     assert r.fallback == "conservative" and r.u_applied == 0.9 and r.modified
 
 
 def test_deadline_overrun_discards_answer_and_recovers(model, x_hot):
-    f = PredictiveFilter(model, FilterConfig(deadline_ms=200.0))
+    f = PredictiveFilter(model, FilterConfig(deadline_ms=200.0, theta_min=-1.0))
     good = f.filter(x_hot, 0.2, -0.01)
     f.inject_fault(delay_ms=250.0)
     r = f.filter(x_hot, 0.2, -0.01)
