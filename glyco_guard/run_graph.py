@@ -35,6 +35,7 @@ import yaml
 from glyco_guard import live_view, multihost, run_audit, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
+from glyco_ros.status_msg import AdaptorStatus
 
 NAMESPACE = "/perfusion"
 NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -124,6 +125,7 @@ def _supervisor_node(ctx, events, adaptor, collect):
     from glyco_ros import diagnostics
     from glyco_ros.pinned_input import PinnedSubscription
     from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+    from glyco_ros.status_msg import FilterStatus, StatusError, values_of
 
     # deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
     # momentary stall must not let a newer sample overwrite one it has not read yet
@@ -172,33 +174,29 @@ def _supervisor_node(ctx, events, adaptor, collect):
                 for j in [j for j in self.pending if j < k]:
                     del self.pending[j]
             if not adaptor:
-                self.pending[k] = {"windows": 0}
+                self.pending[k] = AdaptorStatus(k)
             elif k >= self.next_tick:
                 self.measured_at[k] = time.monotonic()
             self._advance()
 
         def _on_filter(self, msg, info=None):
-            v = {kv.key: kv.value for kv in msg.values}
             try:
-                k = int(v["sample"])
-                float(v["u_applied"]), float(v["theta"]), float(v["u_d"])
-            except (KeyError, ValueError):
-                collect["rejected"].append(f"filter status without a usable sample/u/theta: {v}")
+                st = FilterStatus.from_msg(msg)
+            except StatusError as exc:
+                collect["rejected"].append(f"{exc}: {values_of(msg)}")
                 return
-            collect["filter"][k] = v
-            collect["filter_wall"][k] = time.monotonic()
+            collect["filter"][st.sample] = st
+            collect["filter_wall"][st.sample] = time.monotonic()
 
         def _on_adaptor(self, msg, info=None):
-            v = {kv.key: kv.value for kv in msg.values}
             try:
-                k = int(v["sample"])
-                int(v.get("windows", 0) or 0)
-            except (KeyError, ValueError):
-                collect["rejected"].append(f"adaptor status without a usable sample: {v}")
+                st = AdaptorStatus.from_msg(msg)
+            except StatusError as exc:
+                collect["rejected"].append(f"{exc}: {values_of(msg)}")
                 return
-            collect["adaptor"][k] = v
-            if k >= self.next_tick:
-                self.pending[k] = v
+            collect["adaptor"][st.sample] = st
+            if st.sample >= self.next_tick:
+                self.pending[st.sample] = st
             self._advance()
 
         def tick_overdue(self, timeout_s: float):
@@ -207,8 +205,9 @@ def _supervisor_node(ctx, events, adaptor, collect):
             since = self.measured_at.get(self.next_tick)
             if since is not None and not self.busy and self.next_tick not in self.pending and \
                     time.monotonic() - since > timeout_s:
-                last = collect["adaptor"].get(max(collect["adaptor"], default=-1), {"windows": 0})
-                self.pending[self.next_tick] = {"windows": last.get("windows", 0)}
+                last = collect["adaptor"].get(max(collect["adaptor"], default=-1))
+                self.pending[self.next_tick] = AdaptorStatus(self.next_tick,
+                                                             windows=last.windows if last else 0)
                 collect["ticks_without_adaptor"] += 1
                 self._advance()
 
@@ -216,7 +215,7 @@ def _supervisor_node(ctx, events, adaptor, collect):
             for st in msg.status:
                 collect["diagnostics"][st.name] = {
                     "level": diagnostics.level_name(st.level), "message": st.message,
-                    **{kv.key: kv.value for kv in st.values}}
+                    **values_of(st)}
                 collect["diagnostics_at"][st.name.split(":")[0]] = time.monotonic()
 
         def _advance(self):
@@ -225,7 +224,7 @@ def _supervisor_node(ctx, events, adaptor, collect):
                 k = self.next_tick
                 v = self.pending.pop(k)
                 self.measured_at.pop(k, None)
-                windows = int(v.get("windows", 0) or 0)
+                windows = v.windows
                 due = [ev for ev in events if ev.fired_at is None and (
                     (ev.at_sample is not None and k >= ev.at_sample) or
                     (ev.after_windows is not None and windows >= ev.after_windows))]
@@ -484,7 +483,7 @@ def run(args) -> int:
                     last_print = k if k < samples else math.inf
                     _print_progress(min(k, samples), samples, collect, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and any(
-                    int(v.get("windows", 0)) >= stop_windows for v in collect["adaptor"].values())
+                    v.windows >= stop_windows for v in collect["adaptor"].values())
                 if k >= samples or done_windows:
                     _settle(executor, collect, k, samples)
                     break
@@ -685,17 +684,14 @@ def _json_default(v):
 
 def _print_progress(k, samples, collect, elapsed):
     """One line: sample k of K, adaptor phase, θ in force, the monitored cost, the sample's cost."""
-    a = collect["adaptor"].get(max((j for j in collect["adaptor"] if j <= k), default=-1), {})
-    f = collect["filter"].get(k) or collect["filter"].get(k - 1, {})
+    a = collect["adaptor"].get(max((j for j in collect["adaptor"] if j <= k), default=-1)) or AdaptorStatus(k)
+    f = collect["filter"].get(k) or collect["filter"].get(k - 1)
 
     def num(value, fmt="{:.4f}"):
-        try:
-            return fmt.format(float(value))
-        except (TypeError, ValueError):
-            return "-"
-    print(f"[run] sample {k}/{samples}  phase={a.get('phase', '-')}  theta={num(f.get('theta'))}  "
-          f"J*={num(a.get('J_star'), '{:.3f}')}  J_monitor={num(a.get('J_monitor'), '{:.3f}')}  "
-          f"windows={a.get('windows', 0)}  ({elapsed:.1f} s)", flush=True)
+        return "-" if value is None or not math.isfinite(value) else fmt.format(value)
+    print(f"[run] sample {k}/{samples}  phase={a.phase or '-'}  theta={num(f.theta if f else None)}  "
+          f"J*={num(a.J_star, '{:.3f}')}  J_monitor={num(a.J_monitor, '{:.3f}')}  "
+          f"windows={a.windows}  ({elapsed:.1f} s)", flush=True)
 
 
 def _diag_value(collect, prefix, key, default=0):
@@ -717,7 +713,7 @@ def trajectory_arrays(collect) -> dict:
     nan = float("nan")
 
     def fv(k, key, cast=float, default=nan):
-        return cast(f[k][key]) if k in f else default
+        return cast(getattr(f[k], key)) if k in f else default
     return {"k": np.array(ks, dtype=int),
             "u_applied": np.array([fv(k, "u_applied") for k in ks]),
             "u_plant": np.array([m[k + 1]["u_applied"] for k in ks]),
@@ -725,11 +721,11 @@ def trajectory_arrays(collect) -> dict:
             "theta": np.array([fv(k, "theta") for k in ks]),
             "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
             "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
-            "modified": np.array([fv(k, "modified", lambda v: v == "True", False) for k in ks]),
+            "modified": np.array([fv(k, "modified", bool, False) for k in ks]),
             "fallback": [fv(k, "fallback", str, "no answer") for k in ks],
             "input_source": [INPUT_SOURCES[int(m[k + 1]["input_source"])]
                              if 0 <= m[k + 1]["input_source"] < len(INPUT_SOURCES) else "?" for k in ks],
-            "phase": np.array([collect["adaptor"].get(k, {}).get("phase", "") for k in ks]),
+            "phase": np.array([collect["adaptor"][k].phase if k in collect["adaptor"] else "" for k in ks]),
             "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
 
 

@@ -19,7 +19,7 @@ import sys
 import json
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -30,6 +30,8 @@ from sensor_msgs.msg import JointState
 from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
+from glyco_ros import status_msg
+from glyco_ros.status_msg import FilterStatus, StatusError
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from margin_adaptor_node.params import NODE_PARAMS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
@@ -45,10 +47,6 @@ MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def status_values(msg: DiagnosticStatus) -> dict:
-    return {kv.key: kv.value for kv in msg.values}
 
 
 def _ros_tree(cfg: AdaptorConfig) -> dict:
@@ -115,14 +113,14 @@ class MarginAdaptorNode(Node):
         self.last_reason = self.foreign.last
 
     def _on_filter_status(self, msg: DiagnosticStatus, info=None):
-        v = status_values(msg)
         try:
-            sample, theta = int(v["sample"]), float(v["theta"])
-        except (KeyError, ValueError):
-            sample, theta = None, None
+            st = FilterStatus.from_msg(msg)
+            sample, theta, why = st.sample, st.theta, ""
+        except StatusError as exc:
+            sample, theta, why = None, None, str(exc)
         if not self.sequencer.on_filter_status(sample, theta):
             self.bad_measurements += 1
-            self.last_reason = f"unusable filter status (sample {v.get('sample')!r}, theta {v.get('theta')!r})"
+            self.last_reason = f"unusable filter status ({why or f'sample {sample}, theta {theta}'})"
             return
         self._process()
 
@@ -260,10 +258,8 @@ class MarginAdaptorNode(Node):
                   "windows": st["counts"]["windows"], "alarms": st["counts"]["alarms"],
                   "iterations": st["counts"]["iterations"], "theta_rejections": self.rejections,
                   "counts": json.dumps(st["counts"])}
-        self.pub_status.publish(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
-            message=f"sample {k}: {st['phase']}", hardware_id=self.get_fully_qualified_name(),
-            values=[KeyValue(key=key, value=str(v)) for key, v in values.items()]))
+        self.pub_status.publish(status_msg.to_msg(self.get_fully_qualified_name(), DiagnosticStatus.OK,
+                                                  f"sample {k}: {st['phase']}", values))
 
     def _diagnostics(self):
         st = self.core.status()

@@ -23,7 +23,7 @@ from collections import deque
 from dataclasses import asdict
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -36,6 +36,8 @@ from glyco_ros import diagnostics
 from glyco_ros.caller_identity import CallerResolver, setter_rejection
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
+from glyco_ros import status_msg
+from glyco_ros.status_msg import AdaptorStatus, StatusError
 from glyco_ros.ros_params import declare, declare_table, declare_tree, read_tree
 from glyco_ros import input_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
@@ -189,12 +191,10 @@ class SafetyFilterNode(Node):
         self.get_logger().warn(what)
 
     def _on_adaptor(self, msg: DiagnosticStatus, info=None):
-        for kv in msg.values:
-            if kv.key == "sample":
-                try:
-                    self.pairing.on_adaptor_status(int(kv.value))
-                except ValueError:
-                    self._reject(f"adaptor status with a bad sample {kv.value!r}")
+        try:
+            self.pairing.on_adaptor_status(AdaptorStatus.from_msg(msg).sample)
+        except StatusError as exc:
+            self._reject(str(exc))
         self._check_due()
 
     def _on_u_desired(self, msg: Float64, info=None):
@@ -256,12 +256,11 @@ class SafetyFilterNode(Node):
             self.health.note()
         self.solve_ms.append(rec.total_ms)
         values = record_values(rec, m["sample"])
-        self.pub_status.publish(DiagnosticStatus(
-            level=DiagnosticStatus.OK if rec.fallback == "none" else DiagnosticStatus.WARN,
-            name=self.get_fully_qualified_name(), hardware_id=self.get_fully_qualified_name(),
-            message=f"sample {m['sample']}: " + ("modified" if rec.modified else "unchanged") +
-                    ("" if rec.fallback == "none" else f", fallback {rec.fallback}: {rec.failure}"),
-            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+        self.pub_status.publish(status_msg.to_msg(
+            self.get_fully_qualified_name(),
+            DiagnosticStatus.OK if rec.fallback == "none" else DiagnosticStatus.WARN,
+            f"sample {m['sample']}: " + ("modified" if rec.modified else "unchanged") +
+            ("" if rec.fallback == "none" else f", fallback {rec.fallback}: {rec.failure}"), values))
 
     def _diagnostics(self):
         c = self.counts
