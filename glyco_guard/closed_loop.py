@@ -12,44 +12,15 @@ Order of one sample k (the ROS lockstep graph reproduces it exactly, see docs/ro
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from glyco_guard.scenario_events import Event, due_events
 from controller_node.p_controller import PController, PControllerConfig
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost
 from perfusion_sim.simulator import PerfusionSimulator
-
-
-@dataclass
-class Event:
-    """Set a plant parameter once a trigger is met: at sample `at_sample`, or after `after_windows`
-    monitoring windows of the adaptor have closed (the paper's "after the 10th monitoring count")."""
-
-    parameter: str
-    value: float
-    at_sample: int | None = None
-    after_windows: int | None = None
-    fired_at: int | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict, where: str = "scenario.events") -> "Event":
-        if d.get("parameter") != "disturbance_scale":
-            raise ValueError(f"{where}.parameter: only 'disturbance_scale' is supported, "
-                             f"got {d.get('parameter')!r}")
-        value = d.get("value")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or value < 0:
-            raise ValueError(f"{where}.value: must be a finite number >= 0, got {value!r}")
-        triggers = [k for k in ("at_sample", "after_windows") if d.get(k) is not None]
-        if len(triggers) != 1:
-            raise ValueError(f"{where}: give exactly one of at_sample, after_windows")
-        n = d[triggers[0]]
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"{where}.{triggers[0]}: must be an integer >= 0, got {n!r}")
-        return cls(parameter="disturbance_scale", value=float(value), **{triggers[0]: n})
 
 
 @dataclass
@@ -114,14 +85,8 @@ class ClosedLoop:
 
     def _fire_events(self) -> None:
         windows = self.adaptor.counts["windows"] if self.adaptor is not None else 0
-        for ev in self.events:
-            if ev.fired_at is not None:
-                continue
-            due = (ev.at_sample is not None and self.plant.k >= ev.at_sample) or \
-                  (ev.after_windows is not None and windows >= ev.after_windows)
-            if due:
-                self.plant.set_disturbance_scale(ev.value)
-                ev.fired_at = self.plant.k
+        for ev in due_events(self.events, self.plant.k, windows):
+            self.plant.set_disturbance_scale(ev.value)
 
     def step(self) -> None:
         self._tell_adaptor()

@@ -211,7 +211,7 @@ def _check_margin_adaptor(b: dict) -> None:
 
 
 def _check_scenario(b: dict) -> None:
-    from glyco_guard.closed_loop import Event
+    from glyco_guard.scenario_events import Event
     for i, e in enumerate(b.get("events") or []):
         Event.from_dict(e, f"scenario.events[{i}]")
 

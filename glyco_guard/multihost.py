@@ -11,7 +11,7 @@ calls it at a few places (arguments, environment, the remote wait, the summary).
   ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET), `peers:HOST[,HOST...]` (unicast to the named hosts,
   ROS_STATIC_PEERS, and `config/fastdds_unicast.xml`, which turns multicast off, for networks
   without it). Both ends of a link must use the same mode and ROS_DOMAIN_ID.
-- `outages(collect)`: spans of samples the plant stepped without the filter's answer, or the filter's
+- `outages(record)`: spans of samples the plant stepped without the filter's answer, or the filter's
   statuses never reached the supervisor, with the wall seconds between the last answered sample
   before and the first after (summary.json `outages`).
 - `link_delays(bag)`: per topic, the recorder's receive time minus the sender's source timestamp
@@ -150,11 +150,11 @@ def wait_for_remote(node, executor, children, remote: list[str], namespace: str,
         f"(UDP {7400 + 250 * domain}-{7400 + 250 * domain + 11 + 2 * 20})")
 
 
-def outages(collect: dict) -> list[dict]:
+def outages(record) -> list[dict]:
     """Spans of samples without the remote filter's answer (plant fallback) or without its status
     at the supervisor, merged; seconds from the last answered sample before to the first after."""
     from glyco_ros.measurement_msg import INPUT_SOURCES
-    m, f, walls = collect["measurement"], collect["filter"], collect["filter_wall"]
+    m, f, walls = record.measurement, record.filter, record.filter_wall
     bad = []
     for k in sorted(m):
         if k + 1 not in m:
@@ -202,12 +202,12 @@ def link_delays(bag: Path, topics=("measurement", "u_applied", "u_desired", "saf
     return out
 
 
-def summary_part(collect: dict, names: list[str], remote: list[str], disc: Discovery, out: Path) -> dict:
+def summary_part(record, names: list[str], remote: list[str], disc: Discovery, out: Path) -> dict:
     """summary.json keys of a (possibly) multi-host run: which nodes ran where, the outages, and
     the recorder's view of each topic's delay (only if the recorder ran on this host)."""
     part = {"hosts": {"local_nodes": [n for n in names if n not in remote], "remote_nodes": list(remote),
                       "discovery": str(disc), "hostname": socket.gethostname()},
-            "outages": outages(collect)}
+            "outages": outages(record)}
     if "audit_recorder" in names and "audit_recorder" not in remote and (out / "bag").is_dir():
         part["link_delay_ms"] = delays = link_delays(out / "bag")
         part["remote_clock_ahead_s"] = remote_clock_ahead(delays, remote)

@@ -20,7 +20,6 @@ the console's last line states the outcome and the first reason.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -29,19 +28,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
-from glyco_guard import live_view, multihost, run_audit, run_output
+from glyco_guard import live_view, multihost, run_audit, run_output, run_summary
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.graph_names import MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
+from glyco_guard.run_record import RunRecord, error
 from glyco_ros.status_msg import AdaptorStatus
-
-NAMESPACE = "/perfusion"
-NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
-MODULES = {"perfusion_sim": "perfusion_sim.node", "controller": "controller_node.node",
-           "safety_filter": "safety_filter_node.node", "margin_adaptor": "margin_adaptor_node.node",
-           "audit_recorder": "audit_recorder.node"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,156 +106,6 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- ROS side
-def _supervisor_node(ctx, events, adaptor, collect):
-    """The supervisor's rclpy node: scenario events, ticks, progress, trajectory collection."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Int64
-
-    from glyco_ros import diagnostics
-    from glyco_ros.pinned_input import PinnedSubscription
-    from glyco_ros.measurement_msg import MeasurementError, from_joint_state
-    from glyco_ros.status_msg import FilterStatus, StatusError, values_of
-
-    # deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
-    # momentary stall must not let a newer sample overwrite one it has not read yet
-    latched = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    status_qos = latched
-
-    class Supervisor(Node):
-        def __init__(self):
-            super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx)
-            self.plant_params = AsyncParameterClient(self, "perfusion_sim")
-            self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)
-            self.subs = [
-                PinnedSubscription(self, JointState, "measurement", latched, self._on_measurement,
-                                   on_foreign=self._on_foreign,
-                                   allowed_node=f"{NAMESPACE}/perfusion_sim"),
-                PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", status_qos,
-                                   self._on_filter, on_foreign=self._on_foreign,
-                                   allowed_node=f"{NAMESPACE}/safety_filter"),
-                PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", status_qos,
-                                   self._on_adaptor, on_foreign=self._on_foreign,
-                                   allowed_node=f"{NAMESPACE}/margin_adaptor")]
-            self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
-            self.pending = {}          # sample -> adaptor status values (or measurement) to tick
-            self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
-            self.next_tick = 0
-            self.busy = False
-
-        def _on_foreign(self, msg, info, node_name):
-            collect["foreign"][info.publisher_gid.hex()] = node_name
-
-        def _on_measurement(self, msg, info=None):
-            try:
-                m = from_joint_state(msg)
-            except MeasurementError as exc:
-                collect["rejected"].append(f"measurement: {exc}")
-                return
-            k = m["sample"]
-            if k in collect["measurement"] or \
-                    (collect["measurement"] and k > max(collect["measurement"]) + 100):
-                return               # latched repeat, or an index the plant cannot have reached
-            collect["measurement"][k] = m
-            if k > self.next_tick and not self.busy:
-                # the plant stepped without some ticks (its deadline): the tick that counts is k's
-                self.next_tick = k
-                for j in [j for j in self.pending if j < k]:
-                    del self.pending[j]
-            if not adaptor:
-                self.pending[k] = AdaptorStatus(k)
-            elif k >= self.next_tick:
-                self.measured_at[k] = time.monotonic()
-            self._advance()
-
-        def _on_filter(self, msg, info=None):
-            try:
-                st = FilterStatus.from_msg(msg)
-            except StatusError as exc:
-                collect["rejected"].append(f"{exc}: {values_of(msg)}")
-                return
-            collect["filter"][st.sample] = st
-            collect["filter_wall"][st.sample] = time.monotonic()
-
-        def _on_adaptor(self, msg, info=None):
-            try:
-                st = AdaptorStatus.from_msg(msg)
-            except StatusError as exc:
-                collect["rejected"].append(f"{exc}: {values_of(msg)}")
-                return
-            collect["adaptor"][st.sample] = st
-            if st.sample >= self.next_tick:
-                self.pending[st.sample] = st
-            self._advance()
-
-        def tick_overdue(self, timeout_s: float):
-            """Lockstep: the adaptor's status for the next sample did not come (adaptor dead or
-            restarting): tick anyway after `timeout_s`, with the last known window count."""
-            since = self.measured_at.get(self.next_tick)
-            if since is not None and not self.busy and self.next_tick not in self.pending and \
-                    time.monotonic() - since > timeout_s:
-                last = collect["adaptor"].get(max(collect["adaptor"], default=-1))
-                self.pending[self.next_tick] = AdaptorStatus(self.next_tick,
-                                                             windows=last.windows if last else 0)
-                collect["ticks_without_adaptor"] += 1
-                self._advance()
-
-        def _on_diag(self, msg):
-            for st in msg.status:
-                collect["diagnostics"][st.name] = {
-                    "level": diagnostics.level_name(st.level), "message": st.message,
-                    **values_of(st)}
-                collect["diagnostics_at"][st.name.split(":")[0]] = time.monotonic()
-
-        def _advance(self):
-            """Apply due events for the next sample, then tick it (in order, one at a time)."""
-            while not self.busy and self.next_tick in self.pending:
-                k = self.next_tick
-                v = self.pending.pop(k)
-                self.measured_at.pop(k, None)
-                windows = v.windows
-                due = [ev for ev in events if ev.fired_at is None and (
-                    (ev.at_sample is not None and k >= ev.at_sample) or
-                    (ev.after_windows is not None and windows >= ev.after_windows))]
-                if due:
-                    self.busy = True
-                    for ev in due:
-                        ev.fired_at = k
-                    fut = self.plant_params.set_parameters(
-                        [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
-                    fut.add_done_callback(lambda f, k=k: self._after_event(f, k))
-                    return
-                self._tick(k)
-
-        def _after_event(self, future, k):
-            try:
-                res = future.result()
-                ok = all(r.successful for r in res.results)
-                why = [r.reason for r in res.results]
-            except Exception as exc:  # noqa: BLE001 - the plant's service went away
-                ok, why = False, str(exc)
-            if not ok:
-                collect["errors"].append(error("perfusion_sim", k, f"scenario event rejected: {why}"))
-            collect["events"].append({"sample": k})
-            self.busy = False
-            self._tick(k)
-            self._advance()
-
-        def _tick(self, k):
-            self.pub_tick.publish(Int64(data=k))
-            collect["ticks"] += 1
-            self.next_tick = k + 1
-            for j in [j for j in self.pending if j <= k]:
-                del self.pending[j]
-
-    return Supervisor()
-
-
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None):
     """Block until the plant's start service, every subscription in `expect` and every publisher
     in `expect_publishers` exist."""
@@ -291,12 +135,6 @@ class StopRequested(Exception):
 
 def _raise_stop(signum, _frame):
     raise StopRequested(signal.Signals(signum).name)
-
-
-def error(node: str, sample, reason: str) -> dict:
-    """One entry of summary.json's `errors`."""
-    return {"node": node, "sample": sample, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "reason": reason}
 
 
 RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -336,7 +174,8 @@ def run(args) -> int:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from glyco_guard.closed_loop import Event
+    from glyco_guard.scenario_events import Event
+    from glyco_guard.supervisor_node import Supervisor
 
     if args.resume:
         why = _resume_args(args)
@@ -374,9 +213,7 @@ def run(args) -> int:
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
-    collect = {"measurement": {}, "filter": {}, "filter_wall": {}, "adaptor": {}, "diagnostics": {},
-               "events": [], "errors": [], "ticks": 0, "ticks_without_adaptor": 0, "foreign": {},
-               "rejected": [], "restarts": {}, "bags": [], "diagnostics_at": {}}
+    record = RunRecord()
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -390,7 +227,7 @@ def run(args) -> int:
         rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
                    signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
         executor = SingleThreadedExecutor(context=ctx)
-        node = _supervisor_node(ctx, events, adaptor, collect)
+        node = Supervisor(ctx, events, adaptor, record)
         executor.add_node(node)
         live = live_view.start_for_run(args, ctx, NAMESPACE, cfg, env)   # --live: Foxglove
 
@@ -401,7 +238,7 @@ def run(args) -> int:
             argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
             if name == "audit_recorder":
                 bag = out / ("bag" if restart == 0 else f"bag.{restart}")
-                collect["bags"].append(str(bag))
+                record.bags.append(str(bag))
                 argv += ["-p", f"output_dir:={bag}"]
             return argv
 
@@ -416,7 +253,7 @@ def run(args) -> int:
         pids: dict[str, int] = {}
 
         def sample_now() -> int:
-            return max(collect["measurement"], default=-1)
+            return max(record.measurement, default=-1)
 
         try:
             for name in names:
@@ -457,8 +294,8 @@ def run(args) -> int:
                     code = child.poll()
                     if code is None:
                         continue
-                    results.setdefault(f"{name}#{collect['restarts'].get(name, 0)}", child.stop())
-                    n = collect["restarts"].get(name, 0)
+                    results.setdefault(f"{name}#{record['restarts'].get(name, 0)}", child.stop())
+                    n = record.restarts.get(name, 0)
                     if name not in RESPAWNABLE:
                         raise RuntimeError(f"node {name} died with exit code {code} at sample "
                                            f"{sample_now()} (log: {child.log_path}); the plant is not "
@@ -466,8 +303,8 @@ def run(args) -> int:
                     if n >= args.respawn_limit:
                         raise RuntimeError(f"node {name} died with exit code {code} at sample "
                                            f"{sample_now()} after {n} restart(s) (log: {child.log_path})")
-                    collect["restarts"][name] = n + 1
-                    collect["errors"].append(error(name, sample_now(),
+                    record.restarts[name] = n + 1
+                    record.errors.append(error(name, sample_now(),
                                                    f"died with exit code {code}; restart {n + 1} of "
                                                    f"{args.respawn_limit}"))
                     print(f"glyco-guard run: node {name} died (exit code {code}) at sample "
@@ -481,11 +318,11 @@ def run(args) -> int:
                     raise RuntimeError(f"no progress for 120 s at sample {k}")
                 if not args.quiet and (k >= last_print + args.progress_every or k >= samples):
                     last_print = k if k < samples else math.inf
-                    _print_progress(min(k, samples), samples, collect, time.monotonic() - t_wall)
+                    _print_progress(min(k, samples), samples, record, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and any(
-                    v.windows >= stop_windows for v in collect["adaptor"].values())
+                    v.windows >= stop_windows for v in record.adaptor.values())
                 if k >= samples or done_windows:
-                    _settle(executor, collect, k, samples)
+                    _settle(executor, record, k, samples)
                     break
         except StopRequested as exc:
             failed = error("glyco_guard", sample_now(), f"stopped by {exc} before the run completed")
@@ -499,7 +336,7 @@ def run(args) -> int:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
-            _last_diagnostics(executor, collect, [n for n in children if n != "audit_recorder"
+            _last_diagnostics(executor, record, [n for n in children if n != "audit_recorder"
                                                   and children[n].poll() is None])
             results.update(stop_all({n: c for n, c in children.items() if n != "audit_recorder"},
                                     timeout=10.0))
@@ -517,35 +354,35 @@ def run(args) -> int:
         signal.signal(sig, handler)
     wall_s = time.monotonic() - t_wall
     if failed is not None:
-        collect["errors"].insert(0, failed)
-    summary = _summarise(collect, results, gen, args, wall_s, events)
+        record.errors.insert(0, failed)
+    summary = run_summary.summarise(record, results, gen, args, wall_s, events)
     summary["command"] = dict({k: getattr(args, k) for k in RESUMED_ARGS},
                               total_samples=gen["samples"])
     summary["first_sample"] = getattr(args, "first_sample", 0)
     if args.resume:
         summary["resumed_from"] = str(args.resume)
     summary["ros_domain_id"] = domain
-    summary.update(multihost.summary_part(collect, names, remote, disc, out))
+    summary.update(multihost.summary_part(record, names, remote, disc, out))
     if drained is not None:
         summary["recorder_drain"] = drained
         if drained["error"]:
-            collect["errors"].append(error("audit_recorder", None, drained["error"]))
+            record.errors.append(error("audit_recorder", None, drained["error"]))
     try:
-        _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed)
+        run_summary.finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, failed)
     except OSError as exc:      # a full disk: free the reserve, so that the results still fit
-        collect["errors"].append(error("glyco_guard", None, f"the disk filled up: {exc}; "
+        record.errors.append(error("glyco_guard", None, f"the disk filled up: {exc}; "
                                        "results written into the space reserved at the start"))
         reserve.unlink(missing_ok=True)
         try:
-            _finish_summary(summary, collect, cfg, gen, args, out, wall_s, 1, failed)
+            run_summary.finish_summary(summary, record, cfg, gen, args, out, wall_s, 1, failed)
         except OSError as exc2:
-            collect["errors"].append(error("glyco_guard", None, f"cannot write results: {exc2}"))
+            record.errors.append(error("glyco_guard", None, f"cannot write results: {exc2}"))
             exit_code = exit_code or 1
-    summary["errors"] = collect["errors"]
-    summary["warnings"] = _warnings(summary)
+    summary["errors"] = record.errors
+    summary["warnings"] = run_summary.warnings(summary)
     summary["status"] = "failed" if failed is not None or exit_code else \
-        ("degraded" if collect["errors"] or summary["warnings"] else "ok")
-    text = json.dumps(summary, indent=2, default=_json_default) + "\n"
+        ("degraded" if record.errors or summary["warnings"] else "ok")
+    text = json.dumps(summary, indent=2, default=run_summary.json_default) + "\n"
     try:
         try:
             (out / "summary.json").write_text(text)
@@ -557,38 +394,16 @@ def run(args) -> int:
         wrote = f"could not write {out / 'summary.json'}: {exc.strerror}"
         exit_code = exit_code or 1
     reserve.unlink(missing_ok=True)
-    for err in collect["errors"]:
+    for err in record.errors:
         print(f"glyco-guard run: {err['node']} (sample {err['sample']}): {err['reason']}", file=sys.stderr)
-    first = f"; first reason: {collect['errors'][0]['node']}: {collect['errors'][0]['reason']}" \
-        if collect["errors"] else ""
+    first = f"; first reason: {record['errors'][0]['node']}: {record['errors'][0]['reason']}" \
+        if record.errors else ""
     print(f"glyco-guard run: {summary['status'].upper()}: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
           flush=True)
     # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
     # incomplete, results not written) even if the loop completed
-    return exit_code or (1 if summary["status"] == "failed" or collect["errors"] else 0)
-
-
-def _warnings(summary: dict) -> list[str]:
-    """What an operator must hear about although the run completed: the graph was not all well."""
-    out = []
-    pi = summary.get("plant_inputs", {})
-    if summary.get("missed_steps"):
-        out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
-                   f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
-                   f"safe input {pi.get('safe', 0)})")
-    if summary.get("fallbacks"):
-        out.append(f"safety_filter: {summary['fallbacks']} sample(s) answered with its fallback")
-    if summary.get("rejected_inputs"):
-        out.append(f"{summary['rejected_inputs']} message(s) rejected by the nodes (see diagnostics)")
-    for node, who in summary.get("foreign_publishers", {}).items():
-        out.append(f"foreign publisher(s) seen by {node}: {who}")
-    for node, who in summary.get("theta_foreign_setters", {}).items():
-        out.append(f"theta set refused by {node}: {who}")
-    for node, n in summary.get("restarts", {}).items():
-        out.append(f"{node} restarted {n} time(s)")
-    out += multihost.outage_warnings(summary)
-    return out
+    return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
 
 
 RESERVE_BYTES = 4 << 20
@@ -614,78 +429,27 @@ def _no_rclpy_signals():
     return SignalHandlerOptions.NO
 
 
-def _last_diagnostics(executor, collect, nodes, timeout_s: float = 1.2) -> None:
+def _last_diagnostics(executor, record, nodes, timeout_s: float = 1.2) -> None:
     """Before stopping the nodes: one more 1 Hz diagnostics round from each, so the summary holds
     what happened in the run's last second too (a refusal, a rejection)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s and \
-            any(collect["diagnostics_at"].get(n, 0.0) < t0 for n in nodes if n != "controller"):
+            any(record.diagnostics_at.get(n, 0.0) < t0 for n in nodes if n != "controller"):
         executor.spin_once(timeout_sec=0.02)
 
 
-def _settle(executor, collect, k, samples, timeout_s: float = 2.0):
+def _settle(executor, record, k, samples, timeout_s: float = 2.0):
     """The plant has stepped every sample: wait briefly for the last filter/adaptor statuses."""
     deadline = time.monotonic() + timeout_s
     last = min(k, samples) - 1
-    while time.monotonic() < deadline and last not in collect["filter"]:
+    while time.monotonic() < deadline and last not in record.filter:
         executor.spin_once(timeout_sec=0.02)
 
 
-def _finish_summary(summary, collect, cfg, gen, args, out, wall_s, exit_code, failed):
-    if "audit_recorder" in summary["nodes"]:   # the final head, not the last 1 Hz snapshot
-        summary.update(run_audit.chain_summary(out / "bag"))
-        for values in summary["recorder"].values():
-            values["chain head"] = summary["audit_chain_head"]
-        summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
-        if lost["total"]:
-            print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
-                  f"lost before recording ({lost['by_topic']})", file=sys.stderr)
-    if args.compare_inprocess and exit_code == 0:
-        summary.update(compare_inprocess(cfg, gen, collect, summary["samples"]))
-    if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"] \
-            and (out / "margin_adaptor_state.json").exists():     # not if the adaptor ran elsewhere
-        # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
-        summary.update({k: v for k, v in _case_study_report(out, cfg, gen, collect, wall_s).items()
-                        if k not in summary})
-    _write_trajectory(out / "trajectory.csv", collect)
-    walls = [collect["filter_wall"][k] for k in sorted(collect["filter_wall"])]
-    (out / "sample_times.json").write_text(json.dumps(
-        {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
-         "t": walls}) + "\n")
-    for name, values in collect["diagnostics"].items():
-        if values.get("level") != "ERROR":
-            continue
-        node = name.split(":")[0]
-        if node == "audit_recorder":
-            collect["errors"].append(error(node, None, f"reported ERROR: {values.get('message')} "
-                                           f"(last error: {values.get('last error')}); the bag is "
-                                           "incomplete"))
-        else:
-            collect["errors"].append(error(node, values.get("sample"), f"reported ERROR at the end: "
-                                           f"{values.get('message')} ({values.get('last_event')})"))
-
-
-CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
-
-
-def _case_study_report(out: Path, cfg: dict, gen: dict, collect: dict, wall_s: float) -> dict:
-    """Figures, report.md and the case-study keys of summary.json from what the graph did."""
-    from glyco_guard.experiments.paper import analyse
-    state = json.loads((out / "margin_adaptor_state.json").read_text())
-    return analyse(out, cfg, gen["seed"], trajectory_arrays(collect), state["state"]["history"],
-                   wall_s, source="ROS 2 lockstep (separate processes)")
-
-
-def _json_default(v):
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    return str(v)
-
-
-def _print_progress(k, samples, collect, elapsed):
+def _print_progress(k, samples, record, elapsed):
     """One line: sample k of K, adaptor phase, θ in force, the monitored cost, the sample's cost."""
-    a = collect["adaptor"].get(max((j for j in collect["adaptor"] if j <= k), default=-1)) or AdaptorStatus(k)
-    f = collect["filter"].get(k) or collect["filter"].get(k - 1)
+    a = record.adaptor.get(max((j for j in record.adaptor if j <= k), default=-1)) or AdaptorStatus(k)
+    f = record.filter.get(k) or record.filter.get(k - 1)
 
     def num(value, fmt="{:.4f}"):
         return "-" if value is None or not math.isfinite(value) else fmt.format(value)
@@ -694,122 +458,3 @@ def _print_progress(k, samples, collect, elapsed):
           f"windows={a.windows}  ({elapsed:.1f} s)", flush=True)
 
 
-def _diag_value(collect, prefix, key, default=0):
-    for name, values in collect["diagnostics"].items():
-        if name.startswith(prefix) and key in values:
-            try:
-                return int(float(values[key]))
-            except ValueError:
-                return default
-    return default
-
-
-def trajectory_arrays(collect) -> dict:
-    """Per sample k the plant stepped: the filter's record (NaN where the filter did not answer k),
-    q_glc measured after k, and where the plant's input for k came from (input_source)."""
-    from glyco_ros.measurement_msg import INPUT_SOURCES
-    f, m = collect["filter"], collect["measurement"]
-    ks = sorted(k for k in m if k + 1 in m)
-    nan = float("nan")
-
-    def fv(k, key, cast=float, default=nan):
-        return cast(getattr(f[k], key)) if k in f else default
-    return {"k": np.array(ks, dtype=int),
-            "u_applied": np.array([fv(k, "u_applied") for k in ks]),
-            "u_plant": np.array([m[k + 1]["u_applied"] for k in ks]),
-            "u_desired": np.array([fv(k, "u_d") for k in ks]),
-            "theta": np.array([fv(k, "theta") for k in ks]),
-            "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
-            "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
-            "modified": np.array([fv(k, "modified", bool, False) for k in ks]),
-            "fallback": [fv(k, "fallback", str, "no answer") for k in ks],
-            "input_source": [INPUT_SOURCES[int(m[k + 1]["input_source"])]
-                             if 0 <= m[k + 1]["input_source"] < len(INPUT_SOURCES) else "?" for k in ks],
-            "phase": np.array([collect["adaptor"][k].phase if k in collect["adaptor"] else "" for k in ks]),
-            "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
-
-
-def _summarise(collect, results, gen, args, wall_s, events) -> dict:
-    tr = trajectory_arrays(collect)
-    per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
-                    "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1)}
-                for n, r in results.items()}
-    rejected = sum(_diag_value(collect, f"{n}:", "rejected_inputs") for n in
-                   ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
-    recorder = {k: v for k, v in collect["diagnostics"].items() if k.startswith("audit_recorder")}
-    return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
-            "samples": int(len(tr["k"])),
-            "missed_steps": _diag_value(collect, "perfusion_sim:", "missed_steps"),
-            "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
-            # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe);
-            # `hold` is the only input no one certified (bounded by hold_max_samples)
-            "plant_inputs": {src: int(sum(1 for v in tr["input_source"] if v == src))
-                             for src in ("certified", "plan", "hold", "safe")},
-            "uncertified_applied": int(sum(1 for v in tr["input_source"] if v not in
-                                           ("certified", "plan", "safe"))),
-            "restarts": dict(collect["restarts"]),
-            "ticks_without_adaptor": collect["ticks_without_adaptor"],
-            "foreign_publishers": dict(collect["foreign"], **{
-                name.split(":")[0]: values["foreign_publishers"]
-                for name, values in collect["diagnostics"].items()
-                if values.get("foreign_publishers")}),
-            "theta_foreign_setters": {name.split(":")[0]: values["theta_foreign_setters"]
-                                      for name, values in collect["diagnostics"].items()
-                                      if values.get("theta_foreign_setters")},
-            "supervisor_rejected": collect["rejected"][:20],
-            "bags": collect["bags"],
-            "rejected_inputs": rejected,
-            "theta_rejections": _diag_value(collect, "safety_filter:", "theta_rejections"),
-            "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
-            "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |
-                                           ~np.isfinite(tr["u_plant"]))),
-            "wall_s": round(wall_s, 2),
-            "samples_per_s": round(len(tr["k"]) / wall_s, 2) if wall_s > 0 else None,
-            "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
-                       for e in events],
-            "ticks_published": collect["ticks"],
-            "measurements_received": len(collect["measurement"]),
-            "filter_statuses_received": len(collect["filter"]),
-            "filter_statuses_missing": max(collect["filter"], default=-1) + 1 - len(collect["filter"]),
-            "adaptor_statuses_received": len(collect["adaptor"]),
-            "nodes": per_node, "recorder": recorder,
-            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
-
-
-def _recorder_losses(bag: Path) -> dict:
-    """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
-    from audit_recorder.bag_writer import read_metadata
-    from audit_recorder.completeness import LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY
-    try:
-        custom = read_metadata(bag)["custom_data"]
-        return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY]}
-    except (OSError, KeyError, TypeError, ValueError):
-        return {"total": None, "by_topic": "no finalised metadata.yaml"}
-
-
-def _write_trajectory(path: Path, collect) -> None:
-    tr = trajectory_arrays(collect)
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback",
-                "input_source", "phase"]
-        w.writerow(cols)
-        for i in range(len(tr["k"])):
-            w.writerow([tr[c][i] for c in cols])
-
-
-def compare_inprocess(cfg: dict, gen: dict, collect: dict, samples: int) -> dict:
-    """Run the in-process loop with the same configuration and seed; max |difference| per signal."""
-    from glyco_guard.experiments.scenario_loop import build_loop
-    loop = build_loop(cfg, gen["seed"])
-    tr = loop.run(samples).arrays()
-    ros = trajectory_arrays(collect)
-    n = min(len(ros["k"]), len(tr["u_applied"]))
-    diffs = {key: float(np.max(np.abs(ros[key][:n] - tr[key][:n]))) if n else math.inf
-             for key in ("u_applied", "q_glc", "theta")}
-    return {"equivalence_samples": n, "equivalence_max_abs_diff": max(diffs.values()),
-            "equivalence_by_signal": diffs,
-            # a deadline overrun (wall clock) in either run makes the two legitimately differ
-            "equivalence_fallbacks": {"ros": int(sum(fb != "none" for fb in ros["fallback"][:n])),
-                                      "inprocess": int(sum(fb not in ("none", "")
-                                                           for fb in tr["fallback"][:n]))}}

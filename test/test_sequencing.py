@@ -295,3 +295,16 @@ def test_adaptor_resumes_after_its_persisted_sample_and_rejects_strays():
     assert not s.on_filter_status(40, math.nan)
     assert s.on_filter_status(40, 0.01)
     assert s.next(0.0).sample == 41
+
+
+# ------------------------------------------------------------------------------ scenario events
+def test_scenario_events_fire_once_when_their_trigger_holds():
+    from glyco_guard.scenario_events import Event, due_events
+    at = Event("disturbance_scale", 0.7, at_sample=5)
+    after = Event("disturbance_scale", 0.5, after_windows=2)
+    events = [at, after]
+    assert due_events(events, 4, windows=1) == []
+    assert due_events(events, 5, windows=1) == [at] and at.fired_at == 5
+    assert due_events(events, 6, windows=1) == []            # fired once
+    assert due_events(events, 9, windows=2) == [after] and after.fired_at == 9
+    assert due_events(events, 10, windows=5) == []

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from glyco_guard.closed_loop import Event
+from glyco_guard.scenario_events import Event
 from glyco_guard.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost

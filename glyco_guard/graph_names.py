@@ -1,0 +1,6 @@
+"""The graph's names, one place: its namespace, its nodes and the module each node runs."""
+NAMESPACE = "/perfusion"
+NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
+MODULES = {"perfusion_sim": "perfusion_sim.node", "controller": "controller_node.node",
+           "safety_filter": "safety_filter_node.node", "margin_adaptor": "margin_adaptor_node.node",
+           "audit_recorder": "audit_recorder.node"}

@@ -1,0 +1,32 @@
+"""The supervisor's typed record of a run: what it heard, per sample and per node, while the graph ran
+(summarised into summary.json by run_summary)."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from glyco_ros.status_msg import AdaptorStatus, FilterStatus
+
+
+@dataclass
+class RunRecord:
+    measurement: dict[int, dict] = field(default_factory=dict)       # sample -> decoded measurement
+    filter: dict[int, FilterStatus] = field(default_factory=dict)    # sample -> the filter's answer
+    filter_wall: dict[int, float] = field(default_factory=dict)      # sample -> steady arrival time
+    adaptor: dict[int, AdaptorStatus] = field(default_factory=dict)  # sample -> the adaptor's state
+    diagnostics: dict[str, dict] = field(default_factory=dict)       # status name -> last values
+    diagnostics_at: dict[str, float] = field(default_factory=dict)   # node -> steady time last heard
+    events: list[dict] = field(default_factory=list)                 # scenario events applied
+    errors: list[dict] = field(default_factory=list)                 # error() entries
+    ticks: int = 0
+    ticks_without_adaptor: int = 0
+    foreign: dict[str, str] = field(default_factory=dict)            # publisher GID -> node name
+    rejected: list[str] = field(default_factory=list)                # unusable status records
+    restarts: dict[str, int] = field(default_factory=dict)           # node -> respawns
+    bags: list[str] = field(default_factory=list)
+
+
+def error(node: str, sample, reason: str) -> dict:
+    """One entry of summary.json's `errors`."""
+    return {"node": node, "sample": sample, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "reason": reason}

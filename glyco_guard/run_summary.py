@@ -1,0 +1,207 @@
+"""What a `glyco-guard run` writes at its end: summary.json's figures, trajectory.csv, sample
+times, the case-study analysis and the in-process comparison, all from the run's `RunRecord`."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from glyco_guard import multihost, run_audit
+from glyco_guard.run_record import RunRecord, error
+
+CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
+
+
+def warnings(summary: dict) -> list[str]:
+    """What an operator must hear about although the run completed: the graph was not all well."""
+    out = []
+    pi = summary.get("plant_inputs", {})
+    if summary.get("missed_steps"):
+        out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
+                   f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
+                   f"safe input {pi.get('safe', 0)})")
+    if summary.get("fallbacks"):
+        out.append(f"safety_filter: {summary['fallbacks']} sample(s) answered with its fallback")
+    if summary.get("rejected_inputs"):
+        out.append(f"{summary['rejected_inputs']} message(s) rejected by the nodes (see diagnostics)")
+    for node, who in summary.get("foreign_publishers", {}).items():
+        out.append(f"foreign publisher(s) seen by {node}: {who}")
+    for node, who in summary.get("theta_foreign_setters", {}).items():
+        out.append(f"theta set refused by {node}: {who}")
+    for node, n in summary.get("restarts", {}).items():
+        out.append(f"{node} restarted {n} time(s)")
+    out += multihost.outage_warnings(summary)
+    return out
+
+
+def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, failed):
+    if "audit_recorder" in summary["nodes"]:   # the final head, not the last 1 Hz snapshot
+        summary.update(run_audit.chain_summary(out / "bag"))
+        for values in summary["recorder"].values():
+            values["chain head"] = summary["audit_chain_head"]
+        summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
+        if lost["total"]:
+            print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
+                  f"lost before recording ({lost['by_topic']})", file=sys.stderr)
+    if args.compare_inprocess and exit_code == 0:
+        summary.update(compare_inprocess(cfg, gen, record, summary["samples"]))
+    if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"] \
+            and (out / "margin_adaptor_state.json").exists():     # not if the adaptor ran elsewhere
+        # the case study's keys (theta_star, cost_reduction_pct, ...) at the top of summary.json
+        summary.update({k: v for k, v in _case_study_report(out, cfg, gen, record, wall_s).items()
+                        if k not in summary})
+    write_trajectory(out / "trajectory.csv", record)
+    walls = [record.filter_wall[k] for k in sorted(record.filter_wall)]
+    (out / "sample_times.json").write_text(json.dumps(
+        {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
+         "t": walls}) + "\n")
+    for name, values in record.diagnostics.items():
+        if values.get("level") != "ERROR":
+            continue
+        node = name.split(":")[0]
+        if node == "audit_recorder":
+            record.errors.append(error(node, None, f"reported ERROR: {values.get('message')} "
+                                           f"(last error: {values.get('last error')}); the bag is "
+                                           "incomplete"))
+        else:
+            record.errors.append(error(node, values.get("sample"), f"reported ERROR at the end: "
+                                           f"{values.get('message')} ({values.get('last_event')})"))
+
+
+def _case_study_report(out: Path, cfg: dict, gen: dict, record: RunRecord, wall_s: float) -> dict:
+    """Figures, report.md and the case-study keys of summary.json from what the graph did."""
+    from glyco_guard.experiments.paper import analyse
+    state = json.loads((out / "margin_adaptor_state.json").read_text())
+    return analyse(out, cfg, gen["seed"], trajectory_arrays(record), state["state"]["history"],
+                   wall_s, source="ROS 2 lockstep (separate processes)")
+
+
+def json_default(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return str(v)
+
+
+def _diag_value(record, prefix, key, default=0):
+    for name, values in record.diagnostics.items():
+        if name.startswith(prefix) and key in values:
+            try:
+                return int(float(values[key]))
+            except ValueError:
+                return default
+    return default
+
+
+def trajectory_arrays(record) -> dict:
+    """Per sample k the plant stepped: the filter's record (NaN where the filter did not answer k),
+    q_glc measured after k, and where the plant's input for k came from (input_source)."""
+    from glyco_ros.measurement_msg import INPUT_SOURCES
+    f, m = record.filter, record.measurement
+    ks = sorted(k for k in m if k + 1 in m)
+    nan = float("nan")
+
+    def fv(k, key, cast=float, default=nan):
+        return cast(getattr(f[k], key)) if k in f else default
+    return {"k": np.array(ks, dtype=int),
+            "u_applied": np.array([fv(k, "u_applied") for k in ks]),
+            "u_plant": np.array([m[k + 1]["u_applied"] for k in ks]),
+            "u_desired": np.array([fv(k, "u_d") for k in ks]),
+            "theta": np.array([fv(k, "theta") for k in ks]),
+            "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
+            "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
+            "modified": np.array([fv(k, "modified", bool, False) for k in ks]),
+            "fallback": [fv(k, "fallback", str, "no answer") for k in ks],
+            "input_source": [INPUT_SOURCES[int(m[k + 1]["input_source"])]
+                             if 0 <= m[k + 1]["input_source"] < len(INPUT_SOURCES) else "?" for k in ks],
+            "phase": np.array([record.adaptor[k].phase if k in record.adaptor else "" for k in ks]),
+            "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
+
+
+def summarise(record, results, gen, args, wall_s, events) -> dict:
+    tr = trajectory_arrays(record)
+    per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
+                    "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1)}
+                for n, r in results.items()}
+    rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in
+                   ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
+    recorder = {k: v for k, v in record.diagnostics.items() if k.startswith("audit_recorder")}
+    return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
+            "samples": int(len(tr["k"])),
+            "missed_steps": _diag_value(record, "perfusion_sim:", "missed_steps"),
+            "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
+            # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe);
+            # `hold` is the only input no one certified (bounded by hold_max_samples)
+            "plant_inputs": {src: int(sum(1 for v in tr["input_source"] if v == src))
+                             for src in ("certified", "plan", "hold", "safe")},
+            "uncertified_applied": int(sum(1 for v in tr["input_source"] if v not in
+                                           ("certified", "plan", "safe"))),
+            "restarts": dict(record.restarts),
+            "ticks_without_adaptor": record.ticks_without_adaptor,
+            "foreign_publishers": dict(record.foreign, **{
+                name.split(":")[0]: values["foreign_publishers"]
+                for name, values in record.diagnostics.items()
+                if values.get("foreign_publishers")}),
+            "theta_foreign_setters": {name.split(":")[0]: values["theta_foreign_setters"]
+                                      for name, values in record.diagnostics.items()
+                                      if values.get("theta_foreign_setters")},
+            "supervisor_rejected": record.rejected[:20],
+            "bags": record.bags,
+            "rejected_inputs": rejected,
+            "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
+            "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
+            "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |
+                                           ~np.isfinite(tr["u_plant"]))),
+            "wall_s": round(wall_s, 2),
+            "samples_per_s": round(len(tr["k"]) / wall_s, 2) if wall_s > 0 else None,
+            "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
+                       for e in events],
+            "ticks_published": record.ticks,
+            "measurements_received": len(record.measurement),
+            "filter_statuses_received": len(record.filter),
+            "filter_statuses_missing": max(record.filter, default=-1) + 1 - len(record.filter),
+            "adaptor_statuses_received": len(record.adaptor),
+            "nodes": per_node, "recorder": recorder,
+            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
+
+
+def _recorder_losses(bag: Path) -> dict:
+    """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
+    from audit_recorder.bag_writer import read_metadata
+    from audit_recorder.completeness import LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY
+    try:
+        custom = read_metadata(bag)["custom_data"]
+        return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY]}
+    except (OSError, KeyError, TypeError, ValueError):
+        return {"total": None, "by_topic": "no finalised metadata.yaml"}
+
+
+def write_trajectory(path: Path, record) -> None:
+    tr = trajectory_arrays(record)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback",
+                "input_source", "phase"]
+        w.writerow(cols)
+        for i in range(len(tr["k"])):
+            w.writerow([tr[c][i] for c in cols])
+
+
+def compare_inprocess(cfg: dict, gen: dict, record: RunRecord, samples: int) -> dict:
+    """Run the in-process loop with the same configuration and seed; max |difference| per signal."""
+    from glyco_guard.experiments.scenario_loop import build_loop
+    loop = build_loop(cfg, gen["seed"])
+    tr = loop.run(samples).arrays()
+    ros = trajectory_arrays(record)
+    n = min(len(ros["k"]), len(tr["u_applied"]))
+    diffs = {key: float(np.max(np.abs(ros[key][:n] - tr[key][:n]))) if n else math.inf
+             for key in ("u_applied", "q_glc", "theta")}
+    return {"equivalence_samples": n, "equivalence_max_abs_diff": max(diffs.values()),
+            "equivalence_by_signal": diffs,
+            # a deadline overrun (wall clock) in either run makes the two legitimately differ
+            "equivalence_fallbacks": {"ros": int(sum(fb != "none" for fb in ros["fallback"][:n])),
+                                      "inprocess": int(sum(fb not in ("none", "")
+                                                           for fb in tr["fallback"][:n]))}}

@@ -1,0 +1,152 @@
+"""The supervisor's rclpy node (`glyco-guard run`): scenario ticks and events, and the run record."""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Int64
+
+from glyco_guard.graph_names import NAMESPACE
+from glyco_guard.run_record import RunRecord, error
+from glyco_guard.scenario_events import Event, due_events
+from glyco_ros import diagnostics
+from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.pinned_input import PinnedSubscription
+from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
+
+# deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
+# momentary stall must not let a newer sample overwrite one it has not read yet
+LATCHED = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Supervisor(Node):
+    """Ticks the lockstep loop on the adaptor's status, fires the scenario's events before the sample
+    they are due at, and records what every node reports (`RunRecord`)."""
+
+    def __init__(self, ctx, events: list[Event], adaptor: bool, record: RunRecord):
+        super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx)
+        self.events, self.adaptor, self.record = events, adaptor, record
+        self.plant_params = AsyncParameterClient(self, "perfusion_sim")
+        self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)
+        self.subs = [
+            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+                               on_foreign=self._on_foreign,
+                               allowed_node=f"{NAMESPACE}/perfusion_sim"),
+            PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", LATCHED,
+                               self._on_filter, on_foreign=self._on_foreign,
+                               allowed_node=f"{NAMESPACE}/safety_filter"),
+            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", LATCHED,
+                               self._on_adaptor, on_foreign=self._on_foreign,
+                               allowed_node=f"{NAMESPACE}/margin_adaptor")]
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.pending = {}          # sample -> adaptor status values (or measurement) to tick
+        self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
+        self.next_tick = 0
+        self.busy = False
+
+    def _on_foreign(self, msg, info, node_name):
+        self.record.foreign[info.publisher_gid.hex()] = node_name
+
+    def _on_measurement(self, msg, info=None):
+        try:
+            m = from_joint_state(msg)
+        except MeasurementError as exc:
+            self.record.rejected.append(f"measurement: {exc}")
+            return
+        k = m["sample"]
+        if k in self.record.measurement or \
+                (self.record.measurement and k > max(self.record.measurement) + 100):
+            return               # latched repeat, or an index the plant cannot have reached
+        self.record.measurement[k] = m
+        if k > self.next_tick and not self.busy:
+            # the plant stepped without some ticks (its deadline): the tick that counts is k's
+            self.next_tick = k
+            for j in [j for j in self.pending if j < k]:
+                del self.pending[j]
+        if not self.adaptor:
+            self.pending[k] = AdaptorStatus(k)
+        elif k >= self.next_tick:
+            self.measured_at[k] = time.monotonic()
+        self._advance()
+
+    def _on_filter(self, msg, info=None):
+        try:
+            st = FilterStatus.from_msg(msg)
+        except StatusError as exc:
+            self.record.rejected.append(f"{exc}: {values_of(msg)}")
+            return
+        self.record.filter[st.sample] = st
+        self.record.filter_wall[st.sample] = time.monotonic()
+
+    def _on_adaptor(self, msg, info=None):
+        try:
+            st = AdaptorStatus.from_msg(msg)
+        except StatusError as exc:
+            self.record.rejected.append(f"{exc}: {values_of(msg)}")
+            return
+        self.record.adaptor[st.sample] = st
+        if st.sample >= self.next_tick:
+            self.pending[st.sample] = st
+        self._advance()
+
+    def tick_overdue(self, timeout_s: float):
+        """Lockstep: the adaptor's status for the next sample did not come (adaptor dead or
+        restarting): tick anyway after `timeout_s`, with the last known window count."""
+        since = self.measured_at.get(self.next_tick)
+        if since is not None and not self.busy and self.next_tick not in self.pending and \
+                time.monotonic() - since > timeout_s:
+            last = self.record.adaptor.get(max(self.record.adaptor, default=-1))
+            self.pending[self.next_tick] = AdaptorStatus(self.next_tick,
+                                                         windows=last.windows if last else 0)
+            self.record.ticks_without_adaptor += 1
+            self._advance()
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            self.record.diagnostics[st.name] = {
+                "level": diagnostics.level_name(st.level), "message": st.message,
+                **values_of(st)}
+            self.record.diagnostics_at[st.name.split(":")[0]] = time.monotonic()
+
+    def _advance(self):
+        """Apply due events for the next sample, then tick it (in order, one at a time)."""
+        while not self.busy and self.next_tick in self.pending:
+            k = self.next_tick
+            v = self.pending.pop(k)
+            self.measured_at.pop(k, None)
+            windows = v.windows
+            due = due_events(self.events, k, windows)
+            if due:
+                self.busy = True
+                fut = self.plant_params.set_parameters(
+                    [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
+                fut.add_done_callback(lambda f, k=k: self._after_event(f, k))
+                return
+            self._tick(k)
+
+    def _after_event(self, future, k):
+        try:
+            res = future.result()
+            ok = all(r.successful for r in res.results)
+            why = [r.reason for r in res.results]
+        except Exception as exc:  # noqa: BLE001 - the plant's service went away
+            ok, why = False, str(exc)
+        if not ok:
+            self.record.errors.append(error("perfusion_sim", k, f"scenario event rejected: {why}"))
+        self.record.events.append({"sample": k})
+        self.busy = False
+        self._tick(k)
+        self._advance()
+
+    def _tick(self, k):
+        self.pub_tick.publish(Int64(data=k))
+        self.record.ticks += 1
+        self.next_tick = k + 1
+        for j in [j for j in self.pending if j <= k]:
+            del self.pending[j]
