@@ -24,7 +24,8 @@ import numpy as np
 from controller_node.p_controller import PController, PControllerConfig
 from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
-from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+from safety_filter_node.filter_config import FilterConfig
+from safety_filter_node.predictive_filter import PredictiveFilter
 
 THETA = 0.026
 BASELINE_WALL_S = 30.0

@@ -67,7 +67,7 @@ def core_trees() -> dict[str, dict]:
     from perfusion_model.glycosylation import MichaelisMentenG0
     from perfusion_model.reactor import ReactorConfig
     from perfusion_sim.simulator import UncertaintyConfig
-    from safety_filter_node.predictive_filter import FilterConfig
+    from safety_filter_node.filter_config import FilterConfig
 
     reactor = dataclasses.asdict(ReactorConfig())
     filter_scalars = {f.name: getattr(FilterConfig(), f.name) for f in dataclasses.fields(FilterConfig)

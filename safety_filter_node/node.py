@@ -44,7 +44,8 @@ from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params
-from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+from safety_filter_node.filter_config import FilterConfig
+from safety_filter_node.predictive_filter import PredictiveFilter
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

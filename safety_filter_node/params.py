@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 from perfusion_model.operating_point import Q_GLC_REF
-from safety_filter_node.predictive_filter import FilterConfig
+from safety_filter_node.filter_config import FilterConfig
 
 from glyco_ros.param_table import CORE, MODE, SEED, USE_SIM_TIME, Param
 

@@ -138,6 +138,7 @@ def test_hmac_chain_needs_the_key(tmp_path):
     assert not wrong.ok and wrong.failed_index == 0
 
 
+@pytest.mark.slow
 def test_copied_and_renamed_bag_still_verifies_and_tampering_is_still_caught(bag, tmp_path):
     """Segments are found by their own names, not the folder's: an archived copy stays verifiable."""
     import shutil

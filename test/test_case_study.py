@@ -28,6 +28,7 @@ def _short(cfg):
 
 
 @pytest.mark.parametrize("scenario", ["paper", "paper-literal"])
+@pytest.mark.slow
 def test_short_run_summary_keys_and_report(tmp_path, scenario):
     cfg = _short(scenario_config(scenario))
     loop, tr, wall = run_until_windows(cfg, 3)
@@ -71,6 +72,7 @@ def test_feedback_only_same_realisation_as_filtered_run(tmp_path):
     assert np.array_equal(a["q_glc"], b["q_glc"])
 
 
+@pytest.mark.slow
 def test_theta_sweep_quick(tmp_path):
     from glyco_guard.experiments.theta_sweep import sweep, sweep_config
     r = sweep(sweep_config("paper"), np.array([0.0, 0.1]), [1], warmup=4, windows=2, n_win=8, jobs=1)

@@ -1,9 +1,12 @@
 """The open-loop-vs-feedback experiment end to end through the command line."""
 import json
 
+import pytest
+
 from glyco_guard.cli import main
 
 
+@pytest.mark.slow
 def test_openloop_vs_feedback_summary_and_figures(tmp_path):
     assert main(["experiment", "openloop-vs-feedback", "--out", str(tmp_path), "--samples", "200"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())

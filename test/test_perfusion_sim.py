@@ -24,6 +24,7 @@ def test_loader_shapes_and_names():
     assert data.base_medium["Glc"] == 60.0
 
 
+@pytest.mark.slow
 def test_ilro_regression_289_steady_states():
     medium, c_ss, _ = load_validation_set()
     model = ReactorModel(ReactorConfig(xv=21.730262, guard_eps=0.0))

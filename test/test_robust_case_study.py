@@ -31,6 +31,7 @@ def false_alarm_rate(cfg, rng, runs=150, windows=10):
     return alarms / total
 
 
+@pytest.mark.slow
 def test_welch_breaks_on_autocorrelated_cost_batch_t_keeps_its_rate():
     rng = np.random.default_rng(0)
     welch = false_alarm_rate(MonitorConfig(detector="welch", baseline_windows=4), rng)
@@ -105,7 +106,8 @@ def test_block_bootstrap_ci_is_wider_than_iid_and_covers_the_true_reduction():
 def test_one_step_estimate_recovers_a_held_mismatch_and_oracle_with_ones_is_the_paper(model):
     from perfusion_model.reactor import STATE_GLC
     from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
-    from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+    from safety_filter_node.filter_config import FilterConfig
+    from safety_filter_node.predictive_filter import PredictiveFilter
     base = FilterConfig(deadline_ms=1e6)
     paper_f = PredictiveFilter(model, base)
     oracle_f = PredictiveFilter(model, dataclasses.replace(base, disturbance_estimate="oracle"))
@@ -166,6 +168,7 @@ def test_campaign_parses_seed_ranges_and_variants():
         parse_variant("x=nonsense")
 
 
+@pytest.mark.slow
 def test_short_robust_case_study_has_cis_ceiling_and_side_by_side(tmp_path):
     from glyco_guard.config import load_config, scenario_file
     from glyco_guard.experiments import paper
@@ -208,6 +211,7 @@ scenario:
 """
 
 
+@pytest.mark.slow
 def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
     """A run finished earlier (run_case, the Dask task itself, called directly) is skipped: no
     cluster is started, and OUT carries the issue's per-seed and pooled keys."""

@@ -12,7 +12,8 @@ import pytest
 from controller_node.p_controller import PController, PControllerConfig
 from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
-from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+from safety_filter_node.filter_config import FilterConfig
+from safety_filter_node.predictive_filter import PredictiveFilter
 
 Q_REF = 1.67
 THETA = 0.026
@@ -126,6 +127,7 @@ def test_feasible_u_d_passes_unchanged(model, filt, plant_states):
     assert checked >= 10
 
 
+@pytest.mark.slow
 def test_minimal_modification_matches_independent_bisection(model, filt, plant_states):
     rng = np.random.default_rng(2)
     modified = 0
@@ -209,6 +211,7 @@ def test_condensed_jacobian_matches_casadi_ad(model, filt):
 
 
 @pytest.mark.parametrize("horizon", [3, 12])
+@pytest.mark.slow
 def test_condensed_answers_match_single_shooting(model, plant_states, horizon):
     """Default (condensed, compiled kernels) against the previous single-shooting solver with the
     kernels in the CasADi VM: same certification, same input, same slack."""
@@ -232,7 +235,8 @@ def test_condensed_answers_match_single_shooting(model, plant_states, horizon):
 def test_building_a_filter_prints_no_solver_banner():
     """qpOASES writes its licence banner from C++ at construction; a node's console and log stay clean."""
     code = ("from perfusion_model.reactor import ReactorModel\n"
-            "from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter\n"
+            "from safety_filter_node.filter_config import FilterConfig\n"
+            "from safety_filter_node.predictive_filter import PredictiveFilter\n"
             "print('before', flush=True)\n"
             "PredictiveFilter(ReactorModel(), FilterConfig())\n"
             "print('after', flush=True)\n")

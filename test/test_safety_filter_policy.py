@@ -4,14 +4,24 @@ import math
 import numpy as np
 import pytest
 
-from safety_filter_node.predictive_filter import FilterConfig, PredictiveFilter
+from safety_filter_node.filter_config import FilterConfig
+from safety_filter_node.predictive_filter import PredictiveFilter
 
 THETA = 0.026
 
 
-@pytest.fixture
-def filt(model):
+@pytest.fixture(scope="module")
+def shared_filter(model):
     return PredictiveFilter(model, FilterConfig(deadline_ms=1e6, theta_min=-1.0))   # the tests use θ = -0.01
+
+
+@pytest.fixture
+def filt(shared_filter):
+    """The module's filter as new: no plan, no injected fault, the default margin (built once: ~1 s)."""
+    shared_filter.reset()
+    shared_filter.inject_fault()
+    shared_filter.set_theta(shared_filter.config.theta_default)
+    return shared_filter
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +115,7 @@ def test_record_is_auditable(filt, x_hot):
     assert len(d["planned"]) == filt.N and len(d["predicted"]["q_glc_max"]) == filt.N
 
 
+@pytest.mark.slow
 def test_no_solver_failures_in_the_case_study_loop():
     """Regression: with a 1e-8 proximal term the SQP hit Maximum_Iterations_Exceeded on ~1 % of the
     calibrated case study's samples (44 certified fallbacks in a 6000-sample ROS run)."""
