@@ -63,7 +63,6 @@ from datetime import datetime, timezone
 from functools import partial
 
 import rclpy
-from rcl_interfaces.msg import IntegerRange, FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Infinite
 from rclpy.executors import (ExternalShutdownException, ShutdownException, SingleThreadedExecutor,
@@ -79,7 +78,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
 from glyco_ros import diagnostics
 
+from glyco_ros.ros_params import declare_table
+
 from .bag_writer import TYPESTORE, BagWriter
+from .params import NODE_PARAMS
 from .completeness import SequenceGaps
 from .take_loop import TakeLoop, TakeLoopGroup
 
@@ -134,34 +136,13 @@ def _message_class(msgtype: str):
 class AuditRecorder(Node):
     def __init__(self) -> None:
         super().__init__("audit_recorder")
+        declare_table(self, NODE_PARAMS)
+        gp = lambda name: self.get_parameter(name).value  # noqa: E731
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-        out = self.declare_parameter(
-            "output_dir", f"audit_bags/audit_{stamp}",
-            ParameterDescriptor(description="bag directory to create", read_only=True)).value
-        max_bytes = self.declare_parameter(
-            "segment_max_bytes", 0, ParameterDescriptor(
-                description="new segment past this many bytes (0 = no limit)",
-                integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)])).value
-        max_seconds = self.declare_parameter(
-            "segment_max_seconds", 86400.0, ParameterDescriptor(
-                description="new segment after this many seconds (0 = no limit)",
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)])).value
-        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            description="topics to record; empty = every topic discovered"))
-        self.declare_parameter("namespace_only", True, ParameterDescriptor(
-            description="discover only the node's namespace (+ /parameter_events, /diagnostics, /clock)"))
-        key_file = self.declare_parameter("hmac_key_file", "", ParameterDescriptor(
-            description="HMAC key for the hash chain (empty = plain SHA-256)", read_only=True)).value
-        fsync_interval = self.declare_parameter("fsync_interval_s", 0.5, ParameterDescriptor(
-            description="fsync bag + chain at most this many seconds apart (0 = every message)",
-            read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])).value
-        self.queue_depth = self.declare_parameter("queue_depth", 1000, ParameterDescriptor(
-            description="reader history depth of every subscription (at least)", read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])).value
-        self.coalesce_s = self.declare_parameter("coalesce_s", 0.005, ParameterDescriptor(
-            description="after taking messages, wait this long before the next take (0 = never)",
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)])).value
+        out = gp("output_dir") or f"audit_bags/audit_{stamp}"
+        max_bytes, max_seconds = gp("segment_max_bytes"), gp("segment_max_seconds")
+        key_file, fsync_interval = gp("hmac_key_file"), gp("fsync_interval_s")
+        self.queue_depth, self.coalesce_s = gp("queue_depth"), gp("coalesce_s")
         fail_after = os.environ.get(FAIL_AFTER_ENV)
         try:
             key = open(key_file, "rb").read().strip() if key_file else None

@@ -5,18 +5,20 @@ from glyco_ros.param_table import SEED, USE_SIM_TIME, Param
 
 NODE_PARAMS = {
     "seed": SEED, "use_sim_time": USE_SIM_TIME,
-    "output_dir": Param("str", "", description="bag directory to create"),
+    "output_dir": Param("str", "", description="bag directory to create ('' = audit_bags/audit_<UTC stamp>)"),
     "segment_max_bytes": Param("int", 0, 0, 2**62, read_only=False,
                                description="new segment past this many bytes (0 = no limit)"),
     "segment_max_seconds": Param("float", 86400.0, 0.0, 1e9, read_only=False,
                                  description="new segment after this many seconds (0 = no limit)"),
-    "topics": Param("str_list", [], description="topics to record; empty = discover"),
+    "topics": Param("str_list", [], read_only=False, description="topics to record; empty = every topic discovered"),
     "namespace_only": Param("bool", True, read_only=False,
-                            description="discover only the namespace (+ global topics)"),
-    "hmac_key_file": Param("str", "", description="HMAC key for the hash chain ('' = SHA-256)"),
+                            description="discover only the node's namespace (+ /parameter_events, "
+                                        "/diagnostics, /clock)"),
+    "hmac_key_file": Param("str", "", description="HMAC key for the hash chain (empty = plain SHA-256)"),
     "fsync_interval_s": Param("float", 0.5, 0.0, 3600.0,
-                              description="fsync bag + chain at most this far apart"),
-    "queue_depth": Param("int", 1000, 1, 1_000_000, description="reader history depth"),
+                              description="fsync bag + chain at most this many seconds apart (0 = every message)"),
+    "queue_depth": Param("int", 1000, 1, 1_000_000,
+                         description="reader history depth of every subscription (at least)"),
     "coalesce_s": Param("float", 0.005, 0.0, 0.1, read_only=False,
-                        description="after taking messages, wait this long before the next take"),
+                        description="after taking messages, wait this long before the next take (0 = never)"),
 }

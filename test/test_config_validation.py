@@ -165,7 +165,7 @@ def test_cli_refuses_before_any_node_starts(tmp_path):
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         assert r.stderr.strip().splitlines() == [
-            f"glyco-guard {cmd[0] if cmd[0] == 'run' else cmd[1]}: {path}: safety_filter: "
+            f"glyco-guard {cmd[0] if cmd[0] == 'run' else ' '.join(cmd[:2])}: {path}: safety_filter: "
             "unknown parameter 'horizn' (did you mean 'horizon'?)"], r.stderr
         assert not (tmp_path / "r" / "logs").exists()
 
@@ -185,5 +185,4 @@ def test_schema_matches_what_the_node_declares(node):
     declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
     known = set(_schemas()[node])
     assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
-    if node != "audit_recorder":
-        assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"
+    assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"
