@@ -41,3 +41,24 @@ def test_a_node_process_loads_only_its_own_package_the_plumbing_and_the_model(mo
 def test_the_plant_process_loads_no_controller_or_adaptor_module():
     loaded = loaded_packages("perfusion_sim.node")
     assert not loaded & {"controller_node", "margin_adaptor_node", "safety_filter_node", "glyco_guard"}
+
+
+HEAVY = ("rclpy", "casadi", "dask", "distributed", "numpy", "scipy", "matplotlib")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["experiment", "--help"]])
+def test_cli_help_loads_only_what_the_chosen_command_needs(argv):
+    """`glyco-guard --help` imports no solver, ROS or Dask (bench/cli_startup.py times it);
+    `run --help` imports the supervisor's module, which keeps rclpy and CasADi for run time."""
+    code = ("import contextlib, io, json, sys\n"
+            "from glyco_guard.cli import build_parser\n"
+            f"argv = {argv!r}\n"
+            "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+            "    build_parser(argv).parse_args(argv)\n"
+            f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert not {"rclpy", "casadi", "dask", "distributed"} & set(loaded), loaded
+    if argv == ["--help"]:
+        assert loaded == [], loaded
