@@ -192,7 +192,8 @@ def test_short_robust_case_study_has_cis_ceiling_and_side_by_side(tmp_path):
     report = (tmp_path / "robust" / "report.md").read_text()
     assert "| quantity | paper | this run | ceiling on this plant |" in report
     assert "(oracle filter); clip" in report
-    path = paper.side_by_side(tmp_path, {"paper": s, "paper-robust": s})
+    from glyco_guard.experiments.paper_report import side_by_side
+    path = side_by_side(tmp_path, {"paper": s, "paper-robust": s})
     text = path.read_text()
     assert "| quantity | paper | `paper` | `paper-robust` |" in text and "ceiling on this plant" in text
 

@@ -16,7 +16,6 @@ Which samples each cost averages (trajectory indices i: input u[i], cost of the 
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -26,8 +25,9 @@ from glyco_guard.experiments.case_study import (PAPER, calibration_of, cost_conf
                                                 recompute_cost, run_fixed, run_until_windows,
                                                 scenario_config)
 from glyco_guard.experiments.stats import paired_reduction
-from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, plt, prepare_out,
-                                            save_figure, write_report, write_summary)
+from glyco_guard.experiments.common import add_common_arguments, prepare_out, write_summary
+from glyco_guard.experiments.paper_figures import figures as draw_figures
+from glyco_guard.experiments.paper_report import side_by_side, write_case_report  # noqa: F401  (side_by_side: CLI)
 
 SCENARIO = "paper"
 SUMMARY_KEYS = ("seed", "theta_star", "iterations_to_converge", "cost_feedback_only",
@@ -221,260 +221,14 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
                             "ranking_feedback_gt_theta01_gt_theta0":
                                 ic["cost_feedback_only"] > ic["cost_theta_0p1"] > ic["cost_theta_0"]}
     if figures:
-        _figures(out, tr, cost, fb, cost_fb, adaptor_history, seg, idx_star, change_idx, rho, cc, sweep)
+        draw_figures(out, tr, cost, fb, cost_fb, adaptor_history, seg, idx_star, change_idx, rho, cc, sweep)
     summary["analysis_s"] = round(time.perf_counter() - t0, 2)
     write_summary(out, summary)
-    _report(out, summary, cfg, scenario)
+    write_case_report(out, summary, cfg, scenario)
     return summary
 
 
-# ----------------------------------------------------------------------------------------- figures
-def _shade(ax, tr, n):
-    phase = tr.get("phase")
-    if phase is None or len(phase) != n or not any(str(p) for p in phase):
-        return
-    colors = {"learning": ("tab:blue", 0.12), "baseline": ("tab:green", 0.25),
-              "monitoring": ("tab:green", 0.12)}
-    t = np.arange(n) * SAMPLE_MIN / 60
-    start = 0
-    for i in range(1, n + 1):
-        if i == n or phase[i] != phase[start]:
-            c = colors.get(str(phase[start]))
-            if c:
-                ax.axvspan(t[start], t[min(i, n - 1)], color=c[0], alpha=c[1], lw=0)
-            start = i
-
-
-def _figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc, sweep):
-    n = len(cost)
-    t = np.arange(n) * SAMPLE_MIN / 60
-    th = np.asarray(tr["theta"], float)
-    # Fig 3: θ and window means
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    _shade(axes[0], tr, n)
-    axes[0].step(t, th, where="post", color="k")
-    axes[0].set_ylabel("θ in force")
-    _shade(axes[1], tr, n)
-    for r in hist.get("iterations", []):
-        s = int(r["sample"])
-        for m, (p, J) in enumerate(zip(r["points"], r["J"])):
-            ts = (s - (len(r["J"]) - m - 1) * 48) * SAMPLE_MIN / 60
-            axes[1].plot(ts, J, "o", color="tab:blue", ms=3)
-    for w in hist.get("windows", []):
-        axes[1].plot(int(w["sample"]) * SAMPLE_MIN / 60, w["J_monitor"], "s",
-                     color="tab:red" if w["triggered"] else "tab:green", ms=4)
-    if change_idx is not None:
-        for ax in axes:
-            ax.axvline(change_idx * SAMPLE_MIN / 60, color="tab:purple", ls="--", lw=1)
-    axes[1].set_ylabel("48-sample mean cost")
-    axes[1].set_xlabel("time (h)")
-    axes[0].set_title("θ adaptation (blue: learning, green: baseline/monitoring; dashed: disturbances x 0.7)")
-    save_figure(fig, out, "fig3_theta_adaptation")
-    # Fig 4: monitor windows with ±ρ·J*
-    wins = hist.get("windows", [])
-    if wins:
-        fig, ax = plt.subplots(figsize=(9, 3.5))
-        x = np.arange(1, len(wins) + 1)
-        jm = [w["J_monitor"] for w in wins]
-        lo = [w["band"][0] for w in wins]
-        hi = [w["band"][1] for w in wins]
-        ax.fill_between(x, lo, hi, step="mid", color="tab:green", alpha=0.2, label="±ρ·J*")
-        ax.step(x, [w["J_star"] for w in wins], where="mid", color="tab:green", label="J*")
-        ax.plot(x, jm, "o-", color="k", label="J_monitor")
-        for i, w in enumerate(wins):
-            if w["triggered"]:
-                ax.plot(i + 1, w["J_monitor"], "o", color="tab:red", ms=9, mfc="none")
-        nb = sum(1 for w in wins if change_idx is None or int(w["sample"]) <= change_idx)
-        ax.axvline(nb + 0.5, color="tab:purple", ls="--", label="disturbances x 0.7")
-        ax.set_xlabel("monitoring count")
-        ax.set_ylabel("cost")
-        ax.legend(fontsize=8)
-        save_figure(fig, out, "fig4_monitor")
-    # Fig 5: cost against θ (adaptor evaluations, + sweep)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for r in hist.get("iterations", []):
-        col = "tab:blue" if int(r["episode"]) == 0 else "tab:orange"
-        for p, J in zip(r["points"], r["J"]):
-            ax.plot(np.ravel(p)[0], J, "o", color=col, ms=4, alpha=0.7)
-    if sweep and sweep.get("theta_grid"):
-        g, c, sd = (np.asarray(sweep[k]) for k in ("theta_grid", "cost_mean", "cost_sem"))
-        ax.errorbar(g, c, yerr=sd, color="k", label="sweep (mean ± sem)")
-        ax.legend(fontsize=8)
-    ax.set_xlabel("θ")
-    ax.set_ylabel("48-sample mean cost")
-    ax.set_title("cost vs θ (blue: first learning, orange: re-learning)")
-    save_figure(fig, out, "fig5_cost_vs_theta")
-    # Fig 6: feedback only vs feedback + filter at θ*
-    if idx_star.size:
-        sl = slice(int(idx_star[0]), int(idx_star[-1]) + 1)
-        ts = t[sl]
-        fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
-        axes[0].plot(ts, fb["q_glc"][sl], color="tab:blue", lw=0.8, label="feedback only")
-        axes[0].plot(ts, tr["q_glc"][sl], color="tab:red", lw=0.8, label="feedback + filter (θ*)")
-        axes[0].axhline(cc.q_glc_ref, color="goldenrod", lw=2)
-        axes[0].set_ylabel("q_glc")
-        axes[0].legend(fontsize=8)
-        axes[1].plot(ts, fb["p_g0"][sl], color="tab:blue", lw=0.8)
-        axes[1].plot(ts, tr["p_g0"][sl], color="tab:red", lw=0.8)
-        axes[1].axhline(cc.p_g0_opt, color="goldenrod", lw=2)
-        axes[1].set_ylabel("P_G0 (%)")
-        axes[2].plot(ts, cost_fb[sl], color="tab:blue", lw=0.6,
-                     label=f"feedback only, mean {np.mean(cost_fb[idx_star]):.2f}")
-        axes[2].plot(ts, cost[sl], color="tab:red", lw=0.6,
-                     label=f"with filter, mean {np.mean(cost[idx_star]):.2f}")
-        axes[2].set_ylabel("L_k")
-        axes[2].set_xlabel("time (h)")
-        axes[2].legend(fontsize=8)
-        save_figure(fig, out, "fig6_feedback_vs_filter")
-    # violation cost over the whole run (48-sample running means)
-    fig, ax = plt.subplots(figsize=(10, 3.5))
-    k = 48
-    if n >= k:
-        ker = np.ones(k) / k
-        ax.plot(t[k - 1:], np.convolve(cost_fb, ker, "valid"), color="tab:blue", label="feedback only")
-        ax.plot(t[k - 1:], np.convolve(cost, ker, "valid"), color="tab:red", label="feedback + filter")
-    if change_idx is not None:
-        ax.axvline(change_idx * SAMPLE_MIN / 60, color="tab:purple", ls="--")
-    ax.set_xlabel("time (h)")
-    ax.set_ylabel("48-sample running mean of L_k")
-    ax.legend(fontsize=8)
-    save_figure(fig, out, "fig_violation_cost_over_time")
-
-
-# ------------------------------------------------------------------------------------------ report
-def _f(v, fmt="{:.3f}"):
-    return "–" if v is None else fmt.format(v)
-
-
-def _ci(r: dict | None, key: str, fmt="{:.3f}") -> str:
-    """'value [lo, hi]' of r[key] with r[key + '_ci95'], '–' if missing."""
-    if not r or r.get(key) is None:
-        return "–"
-    lo, hi = r[f"{key}_ci95"]
-    return f"{fmt.format(r[key])} [{fmt.format(lo)}, {fmt.format(hi)}]"
-
-
-def report_rows(s: dict, intro: dict | None = None) -> list[str]:
-    """The "paper | this run | ceiling on this plant" table rows (also used by the tests)."""
-    intro = intro or {}
-    ce = s.get("ceiling") or {}
-    wr, pw = s.get("whole_run"), s.get("paper_window")
-    pct = "{:.1f} %"
-    rows = ["| quantity | paper | this run | ceiling on this plant | fitted / predicted |",
-            "| --- | --- | --- | --- | --- |"]
-    fitted = bool(s["calibration"]["fitted"])
-    fp = "fitted" if fitted else "predicted (literal, nothing fitted)"
-    rows += [
-        f"| Fig. 1 feedback only | 1.43 | {_f(intro.get('cost_feedback_only'))} | – | {fp} |",
-        f"| Fig. 1 filter θ = 0 | 1.06 | {_f(intro.get('cost_theta_0'))} | – | {fp} |",
-        f"| Fig. 1 filter θ = 0.1 | 1.28 | {_f(intro.get('cost_theta_0p1'))} | – | predicted |",
-        f"| θ* from θ0 = 0 | 0.026 | {_f(s['theta_star'], '{:.4f}')} | – | predicted |",
-        f"| FDSA iterations to converge | a few | {s['iterations_to_converge']} "
-        f"({'converged' if s['converged'] else 'NOT converged'}) | – | predicted |",
-        f"| cost, feedback only (Fig. 6) | 1.34 | {_ci(pw, 'cost_feedback_only') if pw else _f(s['cost_feedback_only'])} | – | predicted |",
-        f"| cost, filter at θ* (Fig. 6) | 0.53 | {_ci(pw, 'cost_filter') if pw else _f(s['cost_filter_theta_star'])} | – | predicted |",
-        f"| reduction | > 60 % | {_ci(pw, 'reduction_pct', pct) if pw else _f(s['cost_reduction_pct'], '{:.1f} %')} | – | predicted |",
-        f"| cost, feedback only, whole run (paired) | – | {_ci(wr, 'cost_feedback_only')} | same run | predicted |",
-        f"| cost, filter, whole run (paired) | – | {_ci(wr, 'cost_filter')} | {_ci(ce.get('oracle'), 'cost_filter')} "
-        f"(oracle, θ = {ce.get('oracle_theta_best', '–')}) | predicted |",
-        f"| reduction, whole run (paired) | > 60 % | {_ci(wr, 'reduction_pct', pct)} | "
-        f"{_ci(ce.get('oracle'), 'reduction_pct', pct)} (oracle filter); clip {_ci(ce.get('clip'), 'reduction_pct', pct)} | predicted |",
-        f"| alarms in monitor counts 1–10 | 0 | {s['monitor_alarms_before_change']} | – | predicted |",
-        f"| detection after disturbances x 0.7 | count 11 (1st window) | "
-        f"{'never' if s['detection_windows_after_change'] is None else 'window ' + str(s['detection_windows_after_change'])} | – | predicted |",
-        f"| re-learned θ | 0.021 | {_f(s['theta_star_relearned'], '{:.4f}')} | – | predicted |",
-        f"| cost after re-learning | 0.38 | {_f(s['cost_relearned'])} | – | predicted |",
-        "| feedback / open loop to ±0.5 pt of 35 % | 50 / > 500 min | 50 / 335 min "
-        "(`glyco-guard experiment openloop-vs-feedback`) | – | predicted |",
-    ]
-    return rows
-
-
-def _report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
-    intro = s.get("intro")
-    cal = s["calibration"]
-    lines = [
-        f"Source: {s['source']}. Scenario `{scenario}`, seed {s['seed']}, {s['samples']} samples, "
-        f"wall {s['wall_s']} s. Command: `{' '.join(['glyco-guard'] + sys.argv[1:])}`.", "",
-        "Calibration: " + (", ".join(f"`{k}` = {v}" for k, v in cal["fitted"].items()) +
-                           f" fitted to {cal['targets']} on seed {cal['calibration_seed']}"
-                           if cal["fitted"] else "none (the uncertainty exactly as printed)") +
-        ". Everything else below is a prediction. See docs/case_study_calibration.md.", "",
-    ] + report_rows(s, intro) + [
-        "",
-        "Definitions: cost_filter_theta_star = mean L_k over the J* baseline window plus the "
-        f"{s['monitor_windows_before_change']} monitor windows before the change "
-        f"({s['cost_samples_theta_star']} samples, all at θ*); cost_feedback_only = the feedback "
-        "controller alone (same seed, same plant and exploration draws, disturbance change at the same "
-        "sample) over exactly those samples; cost_relearned = baseline + monitor windows of the "
-        "re-learned episode. The Fig. 1 rows are three fixed-θ runs (feedback only, θ = 0, θ = 0.1) "
-        "of config/intro.yaml's length on the same seed and uncertainty (= `glyco-guard experiment "
-        "intro --scenario <this scenario> --seed <seed>`).", "",
-        f"Re-learning: {s['relearn_iterations']} iterations, converged {s['relearn_converged']}; "
-        f"feedback only over the re-learned samples: {_f(s['cost_feedback_only_relearned'])}.",
-        f"Whole-run mean cost: filter {s['mean_cost_whole_run']['filter']:.3f}, feedback only "
-        f"{s['mean_cost_whole_run']['feedback_only']:.3f}.", "",
-        "Two window definitions side by side: the paper's (J* baseline + the monitor windows before the "
-        "change, rows 'cost, ... (Fig. 6)' and 'reduction') and the whole run, paired sample by sample "
-        "with the feedback-only run (rows '... whole run'). Every [lo, hi] is a 95 % CI by block "
-        "bootstrap over whole-hour blocks (12 samples) of the paired run "
-        "(glyco_guard/experiments/stats.py). The ceiling column (when computed): the same filter "
-        "predicting with the plant's true current mismatch at the best θ of "
-        f"{(s.get('ceiling') or {}).get('oracle_thetas', '–')} on these samples, and the after-the-fact "
-        "clip of q_glc at the bound on the feedback-only run (`glyco-guard experiment ceiling`).", "",
-        "Figures: fig3_theta_adaptation.png, fig4_monitor.png, fig5_cost_vs_theta.png, "
-        "fig6_feedback_vs_filter.png, fig_violation_cost_over_time.png.", "",
-        "Differences from the paper and what explains them:",
-        "- plant, medium, q_glc units, glycosylation map: reconstructions (docs/paper_deviations.md, "
-        "Plant); q_glc is glucose-supply limited and P_G0's slope is 13.6 %/(pmol/(cell day));",
-        "- P_k symmetric |P_G0 - 35| (deviations: P_k reading) and gain 0.08/pt (Controller): set the "
-        "cost scale and the loop gain (~4) that suppresses slow disturbances;",
-        "- FDSA descent sign, projection, gain restart (deviations: Margin adaptor): as documented;",
-        "- measured q_glc and the slow plant-model mismatch (this scenario's calibration; "
-        "docs/case_study_calibration.md): the only fitted knobs;",
-        "- J(θ) flat, monitor false alarms, FDSA stopping at θ0 = 0: measured consequences of an "
-        "uncertainty slow enough to give Fig. 1's swings (48-sample window means too noisy for "
-        "ρ = 0.1 and for DJ at c_1 = 0.016); docs/case_study_calibration.md §3-4.",
-    ]
-    write_report(out, f"Case study ({scenario}) — paper vs this run", lines)
-
-
-def side_by_side(out, summaries: dict) -> Path:
-    """report_side_by_side.md: the headline figures of several case-study summaries (e.g. `paper`
-    and `paper-robust`, name -> summary dict) in one table, for the main job."""
-    out = Path(out)
-    names = list(summaries)
-    pct = "{:.1f} %"
-    rows_def = [
-        ("θ*", lambda s: _f(s.get("theta_star"), "{:.4f}"), "0.026"),
-        ("FDSA iterations (converged)", lambda s: f"{s.get('iterations_to_converge')} ({s.get('converged')})", "a few"),
-        ("reduction, paper window", lambda s: _ci(s.get("paper_window"), "reduction_pct", pct), "> 60 %"),
-        ("reduction, whole run (paired)", lambda s: _ci(s.get("whole_run"), "reduction_pct", pct), "> 60 %"),
-        ("ceiling on this plant (oracle filter)", lambda s: _ci((s.get("ceiling") or {}).get("oracle"), "reduction_pct", pct), "–"),
-        ("cost, filter, whole run", lambda s: _ci(s.get("whole_run"), "cost_filter"), "–"),
-        ("cost, feedback only, whole run", lambda s: _ci(s.get("whole_run"), "cost_feedback_only"), "–"),
-        ("alarms in monitor counts 1–10", lambda s: str(s.get("monitor_alarms_before_change")), "0"),
-        ("detection after the 30 % cut (windows)", lambda s: str(s.get("detection_windows_after_change")), "1"),
-        ("re-learned θ", lambda s: _f(s.get("theta_star_relearned"), "{:.4f}"), "0.021"),
-        ("cost after re-learning", lambda s: _f(s.get("cost_relearned")), "0.38"),
-        ("samples / wall s", lambda s: f"{s.get('samples')} / {s.get('wall_s')}", "–"),
-    ]
-    lines = ["| quantity | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
-             "|" + " --- |" * (2 + len(names))]
-    for label, get, paper_value in rows_def:
-        lines.append(f"| {label} | {paper_value} | " + " | ".join(get(summaries[n]) for n in names) + " |")
-    seeds = {n: summaries[n].get("seed") for n in names}
-    lines += ["", f"Seeds: {seeds}. [lo, hi]: 95 % CI, block bootstrap over whole-hour blocks of the paired run."]
-    return write_report_named(out, "report_side_by_side.md", "Case study side by side", lines)
-
-
-def write_report_named(out: Path, name: str, title: str, lines: list[str]) -> Path:
-    path = Path(out) / name
-    path.write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
-    return path
-
-
-# ---------------------------------------------------------------------------------------------- run
+# --------------------------------------------------------------------------------------- command line
 def run_scenario(args, scenario: str) -> int:
     out = prepare_out(args.out)
     cfg = scenario_config(scenario, args.config)

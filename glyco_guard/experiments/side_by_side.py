@@ -1,7 +1,7 @@
 """`python -m glyco_guard.experiments.side_by_side OUT RUN_DIR...`: one report of several case-study runs.
 
 The main job (scripts/run_main.sh) runs `paper` and `paper-robust` over ROS 2 and puts their
-headline figures side by side in OUT/report_side_by_side.md (glyco_guard.experiments.paper.side_by_side).
+headline figures side by side in OUT/report_side_by_side.md (glyco_guard.experiments.paper_report.side_by_side).
 """
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from glyco_guard.experiments.paper import side_by_side
+from glyco_guard.experiments.paper_report import side_by_side
 
 
 def main(argv: list[str] | None = None) -> int:
