@@ -206,7 +206,7 @@ def _check_safety_filter(b: dict) -> None:
 
 
 def _check_margin_adaptor(b: dict) -> None:
-    from margin_adaptor_node.adaptor import AdaptorConfig
+    from margin_adaptor_node.adaptor_config import AdaptorConfig
     AdaptorConfig.from_dict(_without_extras("margin_adaptor", b), "margin_adaptor")
 
 

@@ -63,7 +63,7 @@ SWEEP_KEYS = {"points": Param("int", 16, 2, 10_000), "theta_max": Param("number"
 def core_trees() -> dict[str, dict]:
     """{node: nested defaults} of the core config dataclasses, as the nodes declare them."""
     from controller_node.p_controller import PControllerConfig
-    from margin_adaptor_node.adaptor import AdaptorConfig
+    from margin_adaptor_node.adaptor_config import AdaptorConfig
     from perfusion_model.glycosylation import MichaelisMentenG0
     from perfusion_model.reactor import ReactorConfig
     from perfusion_sim.simulator import UncertaintyConfig

@@ -16,199 +16,27 @@ With a state_path the complete state (learner, partial windows, baseline samples
 written atomically whenever a window closes, and every other sample is appended (flushed) to a
 journal beside it; a restarted adaptor loads the snapshot, replays the journal through the same state
 machine and continues mid-window with exactly the decisions the uninterrupted one would have made. A
-state file that is not ours is never overwritten.
+state file that is not ours is never overwritten. Its settings: adaptor_config.py; the state file:
+adaptor_state.py.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
-import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .fdsa import BOUNDARIES, GRADIENTS, FdsaConfig, FdsaLearner
-from .monitor import DETECTORS, MonitorConfig, check_window
-from .violation_cost import PENALTIES, CostConfig
+from .adaptor_config import AdaptorConfig
+from .adaptor_state import STATE_FORMAT, STATE_VERSION, StateFileError, read_state_file, write_atomic
+from .fdsa import FdsaLearner
+from .monitor import check_window
 
-STATE_FORMAT = "glyco_guard.margin_adaptor.state"
-STATE_VERSION = 1
 PHASES = ("learning", "baseline", "monitoring")
 
 
-class StateFileError(ValueError):
-    """The state file cannot be resumed from (corrupt, foreign, or made with another config)."""
-
-
-# --------------------------------------------------------------------------------------------- config
-
-def _number(path, value, *, integer=False, gt=None, ge=None, lt=None):
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
-        raise ValueError(f"{path}: must be a finite {'integer' if integer else 'number'}, got {value!r}")
-    for bound, fails, word in ((gt, lambda b: value <= b, ">"), (ge, lambda b: value < b, ">="),
-                               (lt, lambda b: value >= b, "<")):
-        if bound is not None and fails(bound):
-            raise ValueError(f"{path}: must be {word} {bound}, got {value!r}")
-    return int(value) if integer else float(value)
-
-
-def _choice(path, value, choices):
-    if value not in choices:
-        raise ValueError(f"{path}: must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _bool(path, value):
-    if not isinstance(value, bool):
-        raise ValueError(f"{path}: must be true or false, got {value!r}")
-    return value
-
-
-def _margin(path, value):
-    """A scalar margin stays a float; a list becomes a tuple of floats (vector θ)."""
-    if isinstance(value, (list, tuple)):
-        if not value:
-            raise ValueError(f"{path}: must not be empty")
-        return tuple(_number(f"{path}[{i}]", v) for i, v in enumerate(value))
-    return _number(path, value)
-
-
-def _section(cls, data, path, checks):
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: must be a mapping, got {type(data).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in names:
-            raise ValueError(f"{path}.{key}: unknown key (known: {sorted(names)})")
-    return cls(**{k: checks[k](f"{path}.{k}", v) for k, v in data.items()})
-
-
-_FDSA_CHECKS = {
-    "a": lambda p, v: _number(p, v, gt=0), "A": lambda p, v: _number(p, v, ge=0),
-    "alpha": lambda p, v: _number(p, v, gt=0), "c": lambda p, v: _number(p, v, gt=0),
-    "gamma": lambda p, v: _number(p, v, ge=0), "n_eval": lambda p, v: _number(p, v, integer=True, ge=1),
-    "rho_learning": lambda p, v: _number(p, v, gt=0),
-    "consecutive": lambda p, v: _number(p, v, integer=True, ge=1),
-    "max_iterations": lambda p, v: _number(p, v, integer=True, ge=1),
-    "theta0": _margin, "theta_min": _margin, "theta_max": _margin,
-    "gradient": lambda p, v: _choice(p, v, GRADIENTS),
-    "spsa_seed": lambda p, v: _number(p, v, integer=True, ge=0),
-    "boundary": lambda p, v: _choice(p, v, BOUNDARIES),
-    "interior_start": lambda p, v: _bool(p, v),
-}
-_MONITOR_CHECKS = {
-    "n_monitor": lambda p, v: _number(p, v, integer=True, ge=2),
-    "rho_monitor": lambda p, v: _number(p, v, gt=0, lt=1),
-    "detector": lambda p, v: _choice(p, v, DETECTORS),
-    "alpha": lambda p, v: _number(p, v, gt=0, lt=1),
-    "baseline_windows": lambda p, v: _number(p, v, integer=True, ge=1),
-    "batch_len": lambda p, v: _number(p, v, integer=True, ge=1),
-    "cusum_k": lambda p, v: _number(p, v, ge=0),
-    "cusum_horizon": lambda p, v: _number(p, v, integer=True, ge=1),
-}
-_COST_CHECKS = {
-    "lam": lambda p, v: _number(p, v, ge=0), "q_glc_ref": _number, "p_g0_opt": _number,
-    "penalty": lambda p, v: _choice(p, v, PENALTIES),
-}
-
-
-def _check_margins(cfg: FdsaConfig, path: str) -> None:
-    dim = cfg.dim
-    for name in ("theta_min", "theta_max"):
-        size = np.size(getattr(cfg, name))
-        if size not in (1, dim):
-            raise ValueError(f"{path}.{name}: must be a scalar or have {dim} entries like theta0, got {size}")
-    lo, hi = cfg.bounds()
-    theta0 = np.asarray(cfg.theta0, float)
-    if np.any(lo >= hi):
-        raise ValueError(f"{path}.theta_max: must be > theta_min, got {cfg.theta_max!r} <= {cfg.theta_min!r}")
-    if np.any(theta0 < lo) or np.any(theta0 > hi):
-        raise ValueError(f"{path}.theta0: must lie in [theta_min, theta_max], got {cfg.theta0!r}")
-
-
-@dataclass(frozen=True)
-class AdaptorConfig:
-    fdsa: FdsaConfig = field(default_factory=FdsaConfig)
-    monitor: MonitorConfig = field(default_factory=MonitorConfig)
-    cost: CostConfig = field(default_factory=CostConfig)
-    settle_samples: int = 0          # samples discarded after every θ change
-    theta_tolerance: float = 1e-9    # |θ_in_force − θ_requested| up to this counts as "in force"
-
-    @classmethod
-    def from_dict(cls, data: dict | None, path: str = "margin_adaptor") -> "AdaptorConfig":
-        """Build from the plain dict of the YAML section; ValueError names the offending field."""
-        data = {} if data is None else data
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: must be a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ValueError(f"{path}.{key}: unknown key (known: {sorted(known)})")
-        fdsa = _section(FdsaConfig, data.get("fdsa"), f"{path}.fdsa", _FDSA_CHECKS)
-        _check_margins(fdsa, f"{path}.fdsa")
-        kwargs = {
-            "fdsa": fdsa,
-            "monitor": _section(MonitorConfig, data.get("monitor"), f"{path}.monitor", _MONITOR_CHECKS),
-            "cost": _section(CostConfig, data.get("cost"), f"{path}.cost", _COST_CHECKS),
-        }
-        mon = kwargs["monitor"]
-        if mon.detector in ("batch_t", "cusum") and mon.n_monitor * mon.baseline_windows // mon.batch_len < 2:
-            raise ValueError(f"{path}.monitor.baseline_windows: detector {mon.detector} needs a baseline "
-                             f"of at least 2 batches of batch_len = {mon.batch_len} samples, got "
-                             f"{mon.baseline_windows} x {mon.n_monitor}")
-        if "settle_samples" in data:
-            kwargs["settle_samples"] = _number(f"{path}.settle_samples", data["settle_samples"],
-                                               integer=True, ge=0)
-        if "theta_tolerance" in data:
-            kwargs["theta_tolerance"] = _number(f"{path}.theta_tolerance", data["theta_tolerance"], ge=0)
-        return cls(**kwargs)
-
-    def to_dict(self) -> dict:
-        """Plain JSON-able dict that from_dict accepts (tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
-
-
 # -------------------------------------------------------------------------------------------- adaptor
-
-def _write_atomic(path: Path, payload: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(payload, f, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
-def _read_state_file(path: Path) -> dict:
-    try:
-        payload = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise StateFileError(f"margin adaptor state file {path} cannot be read as JSON ({exc}); "
-                             "it is left untouched - move it away to start fresh") from exc
-    if not isinstance(payload, dict) or payload.get("format") != STATE_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise StateFileError(f"{path} is not a margin adaptor state file (format tag {found!r}, "
-                             f"expected {STATE_FORMAT!r}); it is left untouched")
-    if payload.get("version") != STATE_VERSION:
-        raise StateFileError(f"margin adaptor state file {path} has version {payload.get('version')!r}, "
-                             f"this adaptor reads version {STATE_VERSION}; it is left untouched")
-    return payload
-
 
 def _counts() -> dict:
     return {"samples": 0, "accepted": 0, "mismatched_theta": 0, "settle_discarded": 0,
@@ -224,7 +52,7 @@ class Adaptor:
         self.state_path = Path(state_path) if state_path is not None else None
         self._journal_file = None
         if self.state_path is not None and self.state_path.exists():
-            payload = _read_state_file(self.state_path)
+            payload = read_state_file(self.state_path)
             if payload.get("config") != self.config.to_dict():
                 raise StateFileError(f"margin adaptor state file {self.state_path} was written with a "
                                      "different configuration; it is left untouched - move it away to "
@@ -243,7 +71,7 @@ class Adaptor:
     def load(cls, state_path: str | os.PathLike) -> "Adaptor":
         """Resume from a state file with the configuration stored in it."""
         path = Path(state_path)
-        payload = _read_state_file(path)
+        payload = read_state_file(path)
         try:
             config = AdaptorConfig.from_dict(payload.get("config"))
         except ValueError as exc:
@@ -303,7 +131,7 @@ class Adaptor:
 
     def _save(self) -> None:
         if self.state_path is not None:
-            _write_atomic(self.state_path, {"format": STATE_FORMAT, "version": STATE_VERSION,
+            write_atomic(self.state_path, {"format": STATE_FORMAT, "version": STATE_VERSION,
                                             "config": self.config.to_dict(), "state": self._state()})
 
     # ----- API
