@@ -294,7 +294,7 @@ def run(args) -> int:
                     code = child.poll()
                     if code is None:
                         continue
-                    results.setdefault(f"{name}#{record['restarts'].get(name, 0)}", child.stop())
+                    results.setdefault(f"{name}#{record.restarts.get(name, 0)}", child.stop())
                     n = record.restarts.get(name, 0)
                     if name not in RESPAWNABLE:
                         raise RuntimeError(f"node {name} died with exit code {code} at sample "
@@ -396,7 +396,7 @@ def run(args) -> int:
     reserve.unlink(missing_ok=True)
     for err in record.errors:
         print(f"glyco-guard run: {err['node']} (sample {err['sample']}): {err['reason']}", file=sys.stderr)
-    first = f"; first reason: {record['errors'][0]['node']}: {record['errors'][0]['reason']}" \
+    first = f"; first reason: {record.errors[0]['node']}: {record.errors[0]['reason']}" \
         if record.errors else ""
     print(f"glyco-guard run: {summary['status'].upper()}: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
