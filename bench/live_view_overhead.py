@@ -1,16 +1,19 @@
-"""What the live view costs the loop: paired `glyco-guard run` with and without `--live`.
+"""What the live view costs the loop: `glyco-guard run` without `--live`, with it (sampled, the
+default) and with `--live-rate 0` (every message), interleaved in one invocation.
 
-    .venv/bin/python bench/live_view_overhead.py --repeat 5 --json docs/live_view_bench.json
+    .venv/bin/python bench/live_view_overhead.py --repeat 6 --json docs/live_view_bench.json
 
-Each pair is `glyco-guard run --scenario smoke --samples 400 --quiet` (recorder on in both) once
-plain and once with `--live PORT` while a Foxglove-protocol client (test/helpers/
-foxglove_ws_client.py) is subscribed to every channel — the view's real work, forwarding every
-message to a connected operator. The order inside a pair alternates (plain first, then live first)
-so a machine drifting between runs biases neither side. Per-sample wall time = the difference of
-consecutive arrival times of the filter status at the supervisor (DIR/sample_times.json, as in
-bench/recorder_overhead.py). Headline: median over pairs of the per-pair difference of medians
-(target <= 0.5 ms). Also printed: the baseline, p95s, and how many u_applied/q_glc messages the
-client got against what the graph published (1.0 = the view forwarded everything).
+A repeat is three `glyco-guard run --scenario smoke --samples 400 --quiet` runs (recorder on in
+all): plain, `--live PORT` and `--live PORT --live-rate 0`, each view with a Foxglove-protocol
+client (test/helpers/foxglove_ws_client.py) subscribed to every channel, so the view does its real
+work. The order rotates from repeat to repeat (each kind goes first, second and third equally
+often), so a machine drifting during the bench biases no kind. Per-sample wall time = the
+difference of consecutive arrival times of the filter status at the supervisor
+(DIR/sample_times.json, as in bench/recorder_overhead.py). Headline per mode: the median over
+repeats of (median with the view - median without it), target <= 0.5 ms, with the spread of the
+repeats. Also: the view process's own CPU (per sample and per second of run: sampling bounds the
+latter), and how many u_applied/q_glc messages the client got against what the graph published
+(1.0 in every-message mode; about rate x run time / samples when sampled).
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from foxglove_ws_client import FoxgloveClient  # noqa: E402
 from recorder_overhead import _glyco_guard_run, _ms_figures, _per_sample_ms  # noqa: E402
 
 NS = "/perfusion"
+KINDS = ("plain", "sampled", "every_message")
 
 
 def _free_port() -> int:
@@ -39,84 +43,103 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def live_run(out: Path, samples: int) -> tuple[dict, dict]:
+def live_run(out: Path, samples: int, *extra: str) -> dict:
+    """One run with the view and a subscribed client; what the client got, the view's stats."""
     port = _free_port()
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120)
     try:
-        summary = _glyco_guard_run(out, samples, "--live", str(port))
+        summary = _glyco_guard_run(out, samples, "--live", str(port), *extra)
         time.sleep(0.3)
     finally:
         client.close()
     if client.error is not None:
         raise RuntimeError(f"live client failed: {client.error!r}")
-    got = {"u_applied": f"{len(client.of(f'{NS}/u_applied'))}/{summary['filter_statuses_received']}",
-           "q_glc": f"{len(client.of(f'{NS}/q_glc'))}/{summary['measurements_received']}",
-           "messages_received": len(client.messages)}
-    ratio = (len(client.of(f"{NS}/u_applied")) + len(client.of(f"{NS}/q_glc"))) / \
-        (summary["filter_statuses_received"] + summary["measurements_received"])
-    got["ratio"] = round(ratio, 4)
+    n_u, n_q = len(client.of(f"{NS}/u_applied")), len(client.of(f"{NS}/q_glc"))
+    pub_u, pub_q = summary["filter_statuses_received"], summary["measurements_received"]
     stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
-    got["view"] = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else None
-    return summary, got
+    view = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else {}
+    times = json.loads((out / "sample_times.json").read_text())["t"]
+    loop_s = times[-1] - times[0]
+    cpu = view.get("process_serving_cpu_ms", float("nan"))
+    return {"u_applied": f"{n_u}/{pub_u}", "q_glc": f"{n_q}/{pub_q}",
+            "ratio": round((n_u + n_q) / (pub_u + pub_q), 4),
+            "messages_received": len(client.messages), "view": view,
+            "view_cpu_ms_per_sample": round(cpu / samples, 3),
+            # the view serves from its start to its stop, the loop is a part of that: an upper bound
+            "view_cpu_ms_per_loop_second": round(cpu / loop_s, 1)}
+
+
+def _added(pairs: list[float], target: float = 0.5) -> dict:
+    return {"median_of_repeats_ms": round(statistics.median(pairs), 3),
+            "min_ms": min(pairs), "max_ms": max(pairs),
+            "iqr_ms": [round(q, 3) for q in statistics.quantiles(pairs, n=4)[::2]]
+            if len(pairs) >= 2 else None,
+            "repeats_ms": pairs, "target_median_ms": target,
+            "met": statistics.median(pairs) <= target}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=400)
-    parser.add_argument("--repeat", type=int, default=5, help="pairs of runs")
+    parser.add_argument("--repeat", type=int, default=6, help="triples of runs")
+    parser.add_argument("--rate", type=float, default=None,
+                        help="--live-rate of the sampled runs (default: the product's default)")
+    parser.add_argument("--domain", type=int, default=None,
+                        help="ROS_DOMAIN_ID for every run (they run one at a time); default: a "
+                             "free one per run")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
     args = parser.parse_args()
-    plain_all, live_all, pairs, forwarded = [], [], [], []
-    load_before = round(os.getloadavg()[0], 2)
+    common = () if args.domain is None else ("--domain", str(args.domain))
+    extra = {"plain": (), "sampled": () if args.rate is None else ("--live-rate", str(args.rate)),
+             "every_message": ("--live-rate", "0")}
+    per_sample = {k: [] for k in KINDS}
+    added = {k: [] for k in KINDS[1:]}
+    got = {k: [] for k in KINDS[1:]}
+    load = [round(os.getloadavg()[0], 2)]
+    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="live_view_bench_") as tmp:
         for r in range(args.repeat):
-            order = ("plain", "live") if r % 2 == 0 else ("live", "plain")
-            ms = {}
+            order = KINDS[r % 3:] + KINDS[:r % 3]
+            med = {}
             for kind in order:
                 out = Path(tmp) / f"{kind}{r}"
-                if kind == "live":
-                    _, got = live_run(out, args.samples)
-                    forwarded.append(got)
+                if kind == "plain":
+                    _glyco_guard_run(out, args.samples, *common)
                 else:
-                    _glyco_guard_run(out, args.samples)
-                ms[kind] = _per_sample_ms(out)
-            plain_all += ms["plain"]
-            live_all += ms["live"]
-            pairs.append(round(statistics.median(ms["live"]) - statistics.median(ms["plain"]), 3))
-            print(f"pair {r + 1}/{args.repeat} ({order[0]} first): added {pairs[-1]:+.3f} ms per "
-                  f"sample (median {statistics.median(ms['plain']):.3f} -> "
-                  f"{statistics.median(ms['live']):.3f} ms); client got {forwarded[-1]}", flush=True)
-    a, b = _ms_figures(plain_all), _ms_figures(live_all)
-    added = statistics.median(pairs)
+                    got[kind].append(live_run(out, args.samples, *common, *extra[kind]))
+                ms = _per_sample_ms(out)
+                per_sample[kind] += ms
+                med[kind] = statistics.median(ms)
+            for kind in added:
+                added[kind].append(round(med[kind] - med["plain"], 3))
+            load.append(round(os.getloadavg()[0], 2))
+            print(f"repeat {r + 1}/{args.repeat} (order {', '.join(order)}; load {load[-1]}): "
+                  f"median per sample plain {med['plain']:.3f} ms, added sampled "
+                  f"{added['sampled'][-1]:+.3f}, every message {added['every_message'][-1]:+.3f} ms;"
+                  f" client got sampled {got['sampled'][-1]['u_applied']} u_applied, every "
+                  f"message {got['every_message'][-1]['u_applied']}", flush=True)
     figures = {
-        "baseline_per_sample (no --live)": a,
-        "live_per_sample (--live, client subscribed to all)": b,
-        "live_added_per_sample": {
-            "median_of_pairs_ms": round(added, 3), "pairs_ms": pairs,
-            "pooled_median_ms": round(b["median_ms"] - a["median_ms"], 3),
-            "pooled_p95_ms": round(b["p95_ms"] - a["p95_ms"], 3),
-            "target_median_ms": 0.5, "met": added <= 0.5,
-            "load_average_1min_before": load_before,
-            "load_average_1min_after": round(os.getloadavg()[0], 2)},
-        "client_received_over_published": {
-            "ratio": min(f["ratio"] for f in forwarded), "last": forwarded[-1]},
-        "live_view_process_cpu_per_message_ms": [
-            (f["view"] or {}).get("process_serving_cpu_ms_per_message") for f in forwarded],
-        # the view's whole process (Python, SDK threads, DDS) per sample of the loop
-        "live_view_process_cpu_per_sample_ms": [
-            round((f["view"] or {}).get("process_serving_cpu_ms", 0) / args.samples, 3)
-            for f in forwarded],
+        "command": "python bench/live_view_overhead.py " + " ".join(sys.argv[1:]),
+        "started": started, "cpus": os.cpu_count(),
+        "load_average_1min_before_and_after_each_repeat": load,
+        "per_sample": {k: _ms_figures(v) for k, v in per_sample.items()},
+        "added_per_sample": {k: _added(v) for k, v in added.items()},
+        "view_process_cpu_ms_per_sample": {k: [g["view_cpu_ms_per_sample"] for g in v]
+                                           for k, v in got.items()},
+        "view_process_cpu_ms_per_loop_second": {k: [g["view_cpu_ms_per_loop_second"] for g in v]
+                                                for k, v in got.items()},
+        "client_received_over_published": {k: {"ratios": [g["ratio"] for g in v], "last": v[-1]}
+                                           for k, v in got.items()},
     }
-    if args.json:   # first: a printing problem must not lose a 10-minute measurement
+    if args.json:   # first: a printing problem must not lose a long measurement
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
-    for name, f in figures.items():
-        print(f"{name:52s} " + ("  ".join(f"{k}={v}" for k, v in f.items())
-                                if isinstance(f, dict) else str(f)))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
+    for name in ("per_sample", "added_per_sample", "view_process_cpu_ms_per_sample",
+                 "view_process_cpu_ms_per_loop_second"):
+        for k, f in figures[name].items():
+            print(f"{name + ' ' + k:52s} " + ("  ".join(f"{a}={b}" for a, b in f.items())
+                                               if isinstance(f, dict) else str(f)))
     return 0
 
 

@@ -10,11 +10,23 @@ the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockst
 of it (`LiveViewServer`, the first version) the view shares the supervisor's GIL on that critical
 path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at load 14-20 whose
 baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
-construction). In the child, one
-`TakeLoop` (audit_recorder/take_loop.py) serves raw subscriptions: one reused wait set, every ready
-subscription drained per wake-up, bursts coalesced (`coalesce_s`), CDR bytes handed to the SDK
-without deserialising. Readers copy reliability/durability from the publishers with a deep
-KEEP_LAST history, never KEEP_ALL, so a stalled viewer can never block a publisher of the loop.
+construction).
+
+Sampled by default (`--live-rate HZ`, 20): readers keep only the newest message (KEEP_LAST(1);
+reliability/durability copied from the publishers, never KEEP_ALL, so a stalled viewer can never
+block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
+message of each reader and forwards it, and the JSON channels below follow at that rate. The view's
+CPU per second is then bounded and independent of the loop's rate: a lockstep run makes ~9
+messages per sample at 30-90 samples/s, and forwarding all of them cost the loop +5.5...+11 ms per
+sample on 2 cores (the view's ~0.45 ms of CPU per message competed with the nodes). Sampling is
+right for a viewer: an operator reads plots at human rates, and at the plant's 5-minute samples
+every message is forwarded anyway; the record is the audit bag, not the view. `/diagnostics` and
+`/parameter_events` keep a short queue and are forwarded whole: several writers share them, at ~1
+message per writer per second, and depth 1 would keep only the newest writer's. The process runs
+at a lower CPU priority (nice +10): the loop's nodes come first. `--live-rate 0` forwards every
+message as it arrives (one `TakeLoop`, audit_recorder/take_loop.py: a reused wait set, every ready
+reader drained per wake-up, deep KEEP_LAST readers), at the cost measured by
+bench/live_view_overhead.py.
 
 Besides the ROS topics, three small JSON channels make the string-valued status records plottable
 (Foxglove's Plot panel does not plot strings): `/glyco_guard/live/filter` and `.../adaptor` (every
@@ -33,6 +45,10 @@ DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
 DERIVED = "/glyco_guard/live"
 DISCOVER_PERIOD_S = 1.0
+DEFAULT_RATE_HZ = 20.0
+NICE = 10                 # the view's CPU priority below the graph's (a viewer can wait, the loop not)
+EVERY_MESSAGE_DEPTH = 1000
+SHARED_DEPTH = 10         # /diagnostics, /parameter_events in sampled mode: several writers, low rate
 # subscribed before the graph starts (a lockstep run can be over in less than one discovery
 # period); anything else in the namespace is picked up by discovery
 CORE_TOPICS = {"measurement": "sensor_msgs/msg/JointState", "u_desired": "std_msgs/msg/Float64",
@@ -112,12 +128,18 @@ class LiveViewServer:
     interfaces is an explicit choice (`--live-host 0.0.0.0`)."""
 
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 limits: dict | None = None, coalesce_s: float = 0.02, name: str = "glyco_guard"):
+                 limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
+                 coalesce_s: float = 0.02, name: str = "glyco_guard"):
         import foxglove
 
+        if rate_hz < 0:
+            raise ValueError(f"live view rate {rate_hz} Hz: must be >= 0 (0 = every message)")
         self.namespace = "/" + namespace.strip("/")
         self.limits = dict(limits or {})
-        self.coalesce_s = coalesce_s   # a person watches: 20 ms batching is invisible, saves wake-ups
+        self._limits_json = json.dumps(self.limits).encode()
+        self.rate_hz = rate_hz
+        self.coalesce_s = coalesce_s   # every-message mode: 20 ms batching is invisible, saves wake-ups
+        self._readers: list = []          # (subscription, on_message), for the sampled poll
         self._fx_context = foxglove.Context()
         self._server = None
         self.host = host
@@ -129,7 +151,7 @@ class LiveViewServer:
                                    data=json.dumps({"type": "object"}).encode()))
             for which in ("filter", "adaptor", "limits")}
         self.forwarded = 0                 # messages handed to the SDK
-        self.wakes = 0
+        self.wakes = 0                     # polls (sampled) or wake-ups with messages (every message)
         self.errors: list[str] = []
         self.cpu_s = 0.0
         self._cpu_ready = 0.0
@@ -178,9 +200,10 @@ class LiveViewServer:
         return stats
 
     def stats(self) -> dict:
-        """Messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
+        """Mode, messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
         cpu_ms = (self.cpu_s - self._cpu_ready) * 1e3 if self.cpu_s else 0.0
-        return {"forwarded": self.forwarded, "wakes": self.wakes, "serving_cpu_ms": round(cpu_ms, 1),
+        return {"rate_hz": self.rate_hz, "forwarded": self.forwarded, "wakes": self.wakes,
+                "serving_cpu_ms": round(cpu_ms, 1),
                 "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
                 "errors": self.errors}
 
@@ -203,21 +226,30 @@ class LiveViewServer:
             from rclpy.qos import QoSProfile, ReliabilityPolicy
             # reliable + volatile matches every reliable publisher, latched or not; we are there
             # before the first message, so nothing latched is missed
-            up_front = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
             for rel, msgtype in CORE_TOPICS.items():
                 topic = rel if rel.startswith("/") else f"{self.namespace.rstrip('/')}/{rel}"
-                self._subscribe(topic, msgtype, up_front)
+                self._subscribe(topic, msgtype, QoSProfile(depth=self._depth(topic),
+                                                           reliability=ReliabilityPolicy.RELIABLE))
         except Exception as exc:  # noqa: BLE001 - reported; discovery may still find them
             self.errors.append(f"live view: {exc}")
         self._cpu_ready = time.thread_time()    # start-up (imports, schemas) is not the loop's cost
         self._ready.set()
         next_discover = 0.0
+        period = 1.0 / self.rate_hz if self.rate_hz else 0.0
+        next_poll = time.monotonic()
         try:
             while not self._stop.is_set() and self._context.ok():
                 now = time.monotonic()
                 if now >= next_discover:
                     self._discover()
                     next_discover = now + DISCOVER_PERIOD_S
+                if period:
+                    self._stop.wait(max(0.0, min(next_poll, next_discover) - time.monotonic()))
+                    if time.monotonic() >= next_poll:
+                        self._poll()
+                        # on schedule, but never a burst of polls to catch up after a stall
+                        next_poll = max(next_poll + period, time.monotonic())
+                    continue
                 n = self._loop.spin_once(min(0.2, max(0.0, next_discover - time.monotonic())))
                 if n:
                     self.wakes += 1
@@ -248,8 +280,27 @@ class LiveViewServer:
                           if p.node_name != node.get_name()]
             if not publishers:
                 continue          # only subscribers so far: wait to see what QoS is offered
-            self._subscribe(topic, types[0],
-                            subscription_qos([p.qos_profile for p in publishers], depth=1000))
+            qos = subscription_qos([p.qos_profile for p in publishers])   # reliability, durability
+            qos.depth = self._depth(topic)
+            self._subscribe(topic, types[0], qos)
+
+    def _depth(self, topic: str) -> int:
+        """Reader history: everything in every-message mode; the newest one when sampled, except
+        on the shared low-rate topics (one writer's message must not hide another's)."""
+        if not self.rate_hz:
+            return EVERY_MESSAGE_DEPTH
+        return SHARED_DEPTH if topic in GLOBAL_TOPICS else 1
+
+    def _poll(self) -> None:
+        """Sampled mode: forward what each reader holds (its newest message), without a wait set.
+        `take_message` on the raw handle is what TakeLoop (and rclpy's wait_for_message) uses."""
+        self.wakes += 1
+        for sub, on_message in self._readers:
+            for _ in range(SHARED_DEPTH):
+                msg_info = sub.handle.take_message(sub.msg_type, True)
+                if msg_info is None:
+                    break
+                on_message(*msg_info)
 
     def _subscribe(self, topic: str, msgtype: str, qos) -> None:
         import foxglove
@@ -264,7 +315,10 @@ class LiveViewServer:
         on_message = self._handler(topic, channel, msgtype)
         sub = self._node.create_subscription(_message_class(msgtype), topic, on_message, qos,
                                              callback_group=self._group, raw=True)
-        self._loop.add(sub, on_message)
+        if self.rate_hz:
+            self._readers.append((sub, on_message))
+        else:
+            self._loop.add(sub, on_message)
         self._channels[topic] = channel
 
     def count_in(self, expected_subscribers: dict) -> dict:
@@ -289,17 +343,14 @@ class LiveViewServer:
             self.forwarded += 1
             if derived:
                 self._log_status(derived, data, t)
-            elif is_q and self.limits:
-                self._log_json("limits", self.limits, t)
+            elif is_q and self.limits:      # re-logged with q_glc, so a plot draws the line
+                self._derived["limits"].log(self._limits_json, log_time=t)
         return on_message
 
     def _log_status(self, which: str, data: bytes, t: int) -> None:
         message, pairs = status_from_cdr(data)
         values = {k: _number(v) for k, v in pairs}
         values["message"] = message
-        self._log_json(which, values, t)
-
-    def _log_json(self, which: str, values: dict, t: int) -> None:
         self._derived[which].log(json.dumps(values).encode(), log_time=t)
 
 
@@ -313,8 +364,8 @@ class LiveView:
     returns the child's stats (messages forwarded, its CPU)."""
 
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 limits: dict | None = None, env: dict | None = None, log_path=None,
-                 start_timeout_s: float = 60.0):
+                 limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
+                 env: dict | None = None, log_path=None, start_timeout_s: float = 60.0):
         import sys
         import tempfile
         from pathlib import Path
@@ -330,7 +381,8 @@ class LiveView:
         self.log_path = Path(log_path)
         self._child = Child([sys.executable, "-m", "glyco_guard.live_view", "--namespace",
                              self.namespace, "--port", str(port), "--host", host,
-                             "--limits", json.dumps(limits or {})], env=env, log_path=log_path)
+                             "--rate", str(rate_hz), "--limits", json.dumps(limits or {})],
+                            env=env, log_path=log_path)
         deadline = time.monotonic() + start_timeout_s
         ready = None
         while ready is None:
@@ -380,6 +432,7 @@ class LiveView:
 def main(argv=None) -> int:
     """The live-view process: serve until SIGINT/SIGTERM, print READY/STATS/ERROR lines."""
     import argparse
+    import os
     import signal
 
     import rclpy
@@ -390,8 +443,10 @@ def main(argv=None) -> int:
     parser.add_argument("--namespace", default="/perfusion")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT)
     parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ)
     parser.add_argument("--limits", default="{}")
     args = parser.parse_args(argv)
+    os.nice(NICE)     # before any thread exists (DDS, the SDK's server): they all inherit it
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -399,7 +454,7 @@ def main(argv=None) -> int:
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     try:
         server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
-                                limits=json.loads(args.limits))
+                                limits=json.loads(args.limits), rate_hz=args.rate)
     except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
         print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
         rclpy.try_shutdown(context=ctx)
@@ -420,13 +475,25 @@ def main(argv=None) -> int:
 
 # ---------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """`--live [PORT]` and `--live-host` for `glyco-guard run` (and `serve`)."""
+    """`--live [PORT]`, `--live-host` and `--live-rate` for `glyco-guard run`."""
     parser.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
                         metavar="PORT", help=f"serve a Foxglove live view on ws://HOST:PORT "
                                              f"(default port {DEFAULT_PORT}; 0 = any free port)")
     parser.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
                         help="interface the live view binds (default loopback; 0.0.0.0 = all, "
                              "see docs/deployment.md)")
+    parser.add_argument("--live-rate", type=_rate, default=DEFAULT_RATE_HZ, metavar="HZ",
+                        help=f"live view: forward the newest message of each topic HZ times a "
+                             f"second (default {DEFAULT_RATE_HZ:g}); 0 = every message (costs the "
+                             f"loop CPU per message; the audit bag has every message either way)")
+
+
+def _rate(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        import argparse
+        raise argparse.ArgumentTypeError(f"{text}: must be >= 0 (0 = every message)")
+    return value
 
 
 def start_for_run(args, context, namespace: str, cfg: dict, env: dict | None = None):
@@ -437,13 +504,15 @@ def start_for_run(args, context, namespace: str, cfg: dict, env: dict | None = N
     from pathlib import Path
     try:
         view = LiveView(context, namespace, port=args.live, host=args.live_host,
-                        limits=limits_from_config(cfg), env=env,
+                        limits=limits_from_config(cfg), rate_hz=args.live_rate, env=env,
                         log_path=Path(args.out) / "logs" / "live_view.log")
     except RuntimeError as exc:
         raise SystemExit(f"glyco-guard run: --live: {exc}") from exc
     view.report = True
-    print(f"glyco-guard run: live view on {view.url} (Foxglove: Open connection -> Foxglove "
-          f"WebSocket; layout config/foxglove_layout.json)", flush=True)
+    rate = f"newest message per topic at {args.live_rate:g} Hz" if args.live_rate else \
+        "every message"
+    print(f"glyco-guard run: live view on {view.url}, {rate} (Foxglove: Open connection -> "
+          f"Foxglove WebSocket; layout config/foxglove_layout.json)", flush=True)
     return view
 
 
