@@ -13,13 +13,17 @@ difference of consecutive arrival times of the filter status at the supervisor
 repeats of (median with the view - median without it), target <= 0.5 ms, with the spread of the
 repeats. Also: the view process's own CPU (per sample and per second of run: sampling bounds the
 latter), and how many u_applied/q_glc messages the client got against what the graph published
-(1.0 in every-message mode; about rate x run time / samples when sampled).
+(1.0 in every-message mode; about rate x run time / samples when sampled), and the CPU of the
+whole run (every process of it, from getrusage of the reaped children) per sample: what the view
+costs the machine, which on 2 cores is what it can take from the loop, less sensitive to other
+load than wall time.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
 import socket
 import statistics
 import sys
@@ -69,13 +73,19 @@ def live_run(out: Path, samples: int, *extra: str) -> dict:
             "view_cpu_ms_per_loop_second": round(cpu / loop_s, 1)}
 
 
-def _added(pairs: list[float], target: float = 0.5) -> dict:
-    return {"median_of_repeats_ms": round(statistics.median(pairs), 3),
-            "min_ms": min(pairs), "max_ms": max(pairs),
-            "iqr_ms": [round(q, 3) for q in statistics.quantiles(pairs, n=4)[::2]]
-            if len(pairs) >= 2 else None,
-            "repeats_ms": pairs, "target_median_ms": target,
-            "met": statistics.median(pairs) <= target}
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _added(pairs: list[float], target: float | None = None) -> dict:
+    out = {"median_of_repeats_ms": round(statistics.median(pairs), 3),
+           "min_ms": min(pairs), "max_ms": max(pairs),
+           "iqr_ms": [round(q, 3) for q in statistics.quantiles(pairs, n=4)[::2]]
+           if len(pairs) >= 2 else None, "repeats_ms": pairs}
+    if target is not None:
+        out.update(target_median_ms=target, met=statistics.median(pairs) <= target)
+    return out
 
 
 def main() -> int:
@@ -94,7 +104,9 @@ def main() -> int:
     extra = {"plain": (), "sampled": () if args.rate is None else ("--live-rate", str(args.rate)),
              "every_message": ("--live-rate", "0")}
     per_sample = {k: [] for k in KINDS}
+    run_cpu = {k: [] for k in KINDS}       # ms of CPU per sample, all processes of the run
     added = {k: [] for k in KINDS[1:]}
+    added_cpu = {k: [] for k in KINDS[1:]}
     got = {k: [] for k in KINDS[1:]}
     load = [round(os.getloadavg()[0], 2)]
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
@@ -104,19 +116,24 @@ def main() -> int:
             med = {}
             for kind in order:
                 out = Path(tmp) / f"{kind}{r}"
+                cpu0 = _children_cpu_s()
                 if kind == "plain":
                     _glyco_guard_run(out, args.samples, *common)
                 else:
                     got[kind].append(live_run(out, args.samples, *common, *extra[kind]))
+                run_cpu[kind].append(round((_children_cpu_s() - cpu0) * 1e3 / args.samples, 3))
                 ms = _per_sample_ms(out)
                 per_sample[kind] += ms
                 med[kind] = statistics.median(ms)
             for kind in added:
                 added[kind].append(round(med[kind] - med["plain"], 3))
+                added_cpu[kind].append(round(run_cpu[kind][-1] - run_cpu["plain"][-1], 3))
             load.append(round(os.getloadavg()[0], 2))
             print(f"repeat {r + 1}/{args.repeat} (order {', '.join(order)}; load {load[-1]}): "
                   f"median per sample plain {med['plain']:.3f} ms, added sampled "
-                  f"{added['sampled'][-1]:+.3f}, every message {added['every_message'][-1]:+.3f} ms;"
+                  f"{added['sampled'][-1]:+.3f}, every message {added['every_message'][-1]:+.3f} ms"
+                  f" (run CPU per sample {added_cpu['sampled'][-1]:+.3f}, "
+                  f"{added_cpu['every_message'][-1]:+.3f} ms);"
                   f" client got sampled {got['sampled'][-1]['u_applied']} u_applied, every "
                   f"message {got['every_message'][-1]['u_applied']}", flush=True)
     figures = {
@@ -124,7 +141,10 @@ def main() -> int:
         "started": started, "cpus": os.cpu_count(),
         "load_average_1min_before_and_after_each_repeat": load,
         "per_sample": {k: _ms_figures(v) for k, v in per_sample.items()},
-        "added_per_sample": {k: _added(v) for k, v in added.items()},
+        "added_per_sample": {k: _added(v, target=0.5) for k, v in added.items()},
+        # start-up included (the same in every kind): the differences are the view's
+        "run_cpu_ms_per_sample_all_processes": run_cpu,
+        "added_run_cpu_per_sample": {k: _added(v) for k, v in added_cpu.items()},
         "view_process_cpu_ms_per_sample": {k: [g["view_cpu_ms_per_sample"] for g in v]
                                            for k, v in got.items()},
         "view_process_cpu_ms_per_loop_second": {k: [g["view_cpu_ms_per_loop_second"] for g in v]
@@ -135,7 +155,8 @@ def main() -> int:
     if args.json:   # first: a printing problem must not lose a long measurement
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
-    for name in ("per_sample", "added_per_sample", "view_process_cpu_ms_per_sample",
+    for name in ("per_sample", "added_per_sample", "added_run_cpu_per_sample",
+                 "view_process_cpu_ms_per_sample",
                  "view_process_cpu_ms_per_loop_second"):
         for k, f in figures[name].items():
             print(f"{name + ' ' + k:52s} " + ("  ".join(f"{a}={b}" for a, b in f.items())

@@ -12,14 +12,16 @@ path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at 
 baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
 construction).
 
-Sampled by default (`--live-rate HZ`, 20): readers keep only the newest message (KEEP_LAST(1);
-reliability/durability copied from the publishers, never KEEP_ALL, so a stalled viewer can never
-block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
+Sampled by default (`--live-rate HZ`, 10): best-effort readers keep only the newest message
+(KEEP_LAST(1), durability copied from the publishers; never KEEP_ALL, so a stalled viewer can
+never block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
 message of each reader and forwards it, and the JSON channels below follow at that rate. The view's
-CPU per second is then bounded and independent of the loop's rate: a lockstep run makes ~9
+Python work per second is then bounded by the poll, not the loop's rate: a lockstep run makes ~9
 messages per sample at 30-90 samples/s, and forwarding all of them cost the loop +5.5...+11 ms per
-sample on 2 cores (the view's ~0.45 ms of CPU per message competed with the nodes). Sampling is
-right for a viewer: an operator reads plots at human rates, and at the plant's 5-minute samples
+sample on 2 cores (~0.45 ms of the view's CPU per message, competing with the nodes). Its DDS
+threads still receive every message of the topics it reads (~8-10 ms of CPU per second at ~25
+samples/s on the 2-core VM): that part follows the loop. Sampling is right for a viewer: an
+operator reads plots at human rates, and at the plant's 5-minute samples
 every message is forwarded anyway; the record is the audit bag, not the view. `/diagnostics` and
 `/parameter_events` keep a short queue and are forwarded whole: several writers share them, at ~1
 message per writer per second, and depth 1 would keep only the newest writer's. The process runs
@@ -44,8 +46,8 @@ import time
 DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
 DERIVED = "/glyco_guard/live"
-DISCOVER_PERIOD_S = 1.0
-DEFAULT_RATE_HZ = 20.0
+DISCOVER_PERIOD_S = 5.0   # finds topics beyond CORE_TOPICS; each look costs ~1-4 ms on a loaded VM
+DEFAULT_RATE_HZ = 10.0      # ~1 ms of the view's CPU per poll on the 2-core VM (SDK log, take, status)
 NICE = 10                 # the view's CPU priority below the graph's (a viewer can wait, the loop not)
 EVERY_MESSAGE_DEPTH = 1000
 SHARED_DEPTH = 10         # /diagnostics, /parameter_events in sampled mode: several writers, low rate
@@ -228,8 +230,8 @@ class LiveViewServer:
             # before the first message, so nothing latched is missed
             for rel, msgtype in CORE_TOPICS.items():
                 topic = rel if rel.startswith("/") else f"{self.namespace.rstrip('/')}/{rel}"
-                self._subscribe(topic, msgtype, QoSProfile(depth=self._depth(topic),
-                                                           reliability=ReliabilityPolicy.RELIABLE))
+                self._subscribe(topic, msgtype, self._qos(
+                    topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)))
         except Exception as exc:  # noqa: BLE001 - reported; discovery may still find them
             self.errors.append(f"live view: {exc}")
         self._cpu_ready = time.thread_time()    # start-up (imports, schemas) is not the loop's cost
@@ -280,16 +282,24 @@ class LiveViewServer:
                           if p.node_name != node.get_name()]
             if not publishers:
                 continue          # only subscribers so far: wait to see what QoS is offered
-            qos = subscription_qos([p.qos_profile for p in publishers])   # reliability, durability
-            qos.depth = self._depth(topic)
-            self._subscribe(topic, types[0], qos)
+            self._subscribe(topic, types[0],
+                            self._qos(topic, subscription_qos([p.qos_profile for p in publishers])))
 
-    def _depth(self, topic: str) -> int:
-        """Reader history: everything in every-message mode; the newest one when sampled, except
-        on the shared low-rate topics (one writer's message must not hide another's)."""
+    def _qos(self, topic: str, matching):
+        """The reader's QoS from `matching` (durability and reliability that match the publishers).
+
+        Every message: as matched, a deep history. Sampled: the newest message only (except on the
+        shared low-rate topics, where one writer's message must not hide another's), and best
+        effort: a lost sample is superseded by the next poll anyway, while a reliable reader costs
+        the view and every writer of the loop heartbeats and acknowledgements (measured: ~6 ms of
+        CPU per second in the view's DDS event thread alone). Best effort matches any writer."""
+        from rclpy.qos import ReliabilityPolicy
         if not self.rate_hz:
-            return EVERY_MESSAGE_DEPTH
-        return SHARED_DEPTH if topic in GLOBAL_TOPICS else 1
+            matching.depth = EVERY_MESSAGE_DEPTH
+            return matching
+        matching.depth = SHARED_DEPTH if topic in GLOBAL_TOPICS else 1
+        matching.reliability = ReliabilityPolicy.BEST_EFFORT
+        return matching
 
     def _poll(self) -> None:
         """Sampled mode: forward what each reader holds (its newest message), without a wait set.

@@ -3,8 +3,10 @@
 A protocol client of our own (websockets, test/helpers/foxglove_ws_client.py) connects before the
 graph starts, subscribes to every channel the view advertises, and after the run its u_applied and
 q_glc messages are decoded from CDR with rosbags' typestore and compared with the audit bag (rosbags
-AnyReader): same samples, same values, same bytes. The operator layout must only name channels the
-view advertised, so a renamed topic or field fails here, not as a blank panel in the control room.
+AnyReader). With `--live-rate 0` (every message): same samples, same values, same bytes. Sampled
+(the default): fewer messages, each one the bag's, in order, ending with the run's last. The
+operator layout must only name channels the view advertised, so a renamed topic or field fails
+here, not as a blank panel in the control room.
 """
 import json
 import os
@@ -44,23 +46,29 @@ def _bag(bag_dir):
     return out
 
 
-def test_live_view_streams_what_the_bag_records(tmp_path):
+def _run_with_client(out, samples: int, *extra: str):
+    """A run with `--live` and a client subscribed to everything; (summary, client, port)."""
     port = _free_port()
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120)   # retries until up
     try:
-        s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", str(SAMPLES),
-                    "--live", str(port))
+        s = run_cli(out, "--scenario", "smoke", "--samples", str(samples), "--live", str(port),
+                    *extra)
         time.sleep(0.5)
     finally:
         client.close()
     assert client.error is None, repr(client.error)
+    return s, client, port
+
+
+def test_every_message_live_view_streams_what_the_bag_records(tmp_path):
+    s, client, port = _run_with_client(tmp_path / "run", SAMPLES, "--live-rate", "0")
     assert client.subprotocol == "foxglove.sdk.v1", client.subprotocol
     # the view adds no error and no sender to the graph (a fallback from the filter's wall-clock
     # deadline on a loaded 2-core machine is possible and not the view's doing)
     assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
     assert s["foreign_publishers"] == {} and s["samples"] == SAMPLES, s
     run_log = (tmp_path / "run" / "run.log").read_text()
-    assert f"live view on ws://127.0.0.1:{port}" in run_log
+    assert f"live view on ws://127.0.0.1:{port}, every message" in run_log
 
     # every required topic advertised with its ROS 2 schema (what Foxglove needs to decode CDR)
     advertised = {ch["topic"]: ch for ch in client.channels.values()}
@@ -110,6 +118,68 @@ def test_live_view_streams_what_the_bag_records(tmp_path):
             field = path.split(".", 1)[1]
             got = [json.loads(p) for _, p in client.of(topic)]
             assert any(field in v for v in got), f"layout path {path}: no field {field}"
+
+
+def _is_subsequence(part: list, whole: list) -> bool:
+    it = iter(whole)
+    return all(any(x == y for y in it) for x in part)
+
+
+def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path):
+    """Default mode: the newest message per topic at 10 Hz. Every forwarded message must be one the
+    bag has (same bytes), none twice or out of order, enough of them to plot, and the last one the
+    run's last (a viewer ends on the final state, not a poll before it)."""
+    samples = 100
+    s, client, port = _run_with_client(tmp_path / "run", samples)
+    assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
+    assert s["foreign_publishers"] == {} and s["samples"] == samples, s
+    run_log = (tmp_path / "run" / "run.log").read_text()
+    assert f"live view on ws://127.0.0.1:{port}, newest message per topic at 10 Hz" in run_log
+    advertised = {ch["topic"] for ch in client.channels.values()}
+    assert set(REQUIRED) <= advertised, sorted(advertised)
+    bag = _bag(tmp_path / "run" / "bag")
+
+    # u_applied carries its sample: each forwarded one is the bag's message of that sample
+    bag_u = {int(m.position[0]): raw for m, raw in bag[f"{NS}/u_applied"]}
+    live_u = [(int(TYPESTORE.deserialize_cdr(p, "sensor_msgs/msg/JointState").position[0]), p)
+              for _, p in client.of(f"{NS}/u_applied")]
+    ks = [k for k, _ in live_u]
+    assert len(ks) >= 5 and ks == sorted(set(ks)), ks       # plottable; no repeats, in order
+    assert all(p == bag_u[k] for k, p in live_u), "a forwarded u_applied differs from the bag's"
+    assert ks[-1] == max(bag_u), (ks[-1], max(bag_u))
+
+    # q_glc (Float64, no sample field): an ordered subsequence of the bag's bytes, ending with its last
+    bag_q = [raw for _, raw in bag[f"{NS}/q_glc"]]
+    live_q = [p for _, p in client.of(f"{NS}/q_glc")]
+    assert len(live_q) >= 5 and _is_subsequence(live_q, bag_q) and live_q[-1] == bag_q[-1]
+
+    # the derived filter record follows at the same rate: theta per sample as in the bag
+    bag_theta = {int({kv.key: kv.value for kv in m.values}["sample"]):
+                 float({kv.key: kv.value for kv in m.values}["theta"])
+                 for m, _ in bag[f"{NS}/safety_filter/status"]}
+    live_filter = [json.loads(p) for _, p in client.of("/glyco_guard/live/filter")]
+    assert len(live_filter) >= 5
+    assert all(bag_theta[int(v["sample"])] == v["theta"] for v in live_filter)
+    # the shared topics are forwarded whole: every node's diagnostics reached the client
+    diag = [TYPESTORE.deserialize_cdr(p, "diagnostic_msgs/msg/DiagnosticArray")
+            for _, p in client.of("/diagnostics")]
+    names = {st.name.split(":")[0] for d in diag for st in d.status}
+    bag_names = {st.name.split(":")[0] for m, _ in bag["/diagnostics"] for st in m.status}
+    assert names == bag_names, (names, bag_names)
+
+
+def test_live_rate_must_not_be_negative():
+    import argparse
+
+    import pytest
+
+    from glyco_guard import live_view
+    parser = argparse.ArgumentParser()
+    live_view.add_arguments(parser)
+    assert parser.parse_args(["--live"]).live_rate == live_view.DEFAULT_RATE_HZ == 10.0
+    assert parser.parse_args(["--live-rate", "0"]).live_rate == 0.0
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--live-rate", "-1"])
 
 
 def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
