@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 from glyco_guard import multihost, netlab
+from glyco_guard.run_record import RunRecord
 from ros_fixtures import HELPERS, domain
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
@@ -271,6 +272,6 @@ def test_outages_from_what_the_supervisor_collected():
     meas = {k: {"input_source": 0 if k < 5 or k > 8 else 3} for k in range(12)}
     filt = {k: {} for k in range(12) if not 4 < k < 8}
     walls = {k: float(k) for k in filt}
-    got = multihost.outages({"measurement": meas, "filter": filt, "filter_wall": walls})
+    got = multihost.outages(RunRecord(measurement=meas, filter=filt, filter_wall=walls))
     assert got == [{"start_sample": 4, "end_sample": 7, "samples": 4, "filter_statuses_missing": 3,
                     "plant_fallbacks": 4, "seconds": 5.0}]
