@@ -75,20 +75,21 @@ class Supervisor(Node):
             self.measured_at[k] = time.monotonic()
         self._advance()
 
-    def _on_filter(self, msg, info=None):
+    def _decoded(self, msg, codec):
+        """The typed status record, or None (an unusable one is recorded as rejected)."""
         try:
-            st = FilterStatus.from_msg(msg)
+            return codec.from_msg(msg)
         except StatusError as exc:
             self.record.rejected.append(f"{exc}: {values_of(msg)}")
-            return
-        self.record.filter[st.sample] = st
-        self.record.filter_wall[st.sample] = time.monotonic()
+            return None
+
+    def _on_filter(self, msg, info=None):
+        if (st := self._decoded(msg, FilterStatus)) is not None:
+            self.record.filter[st.sample] = st
+            self.record.filter_wall[st.sample] = time.monotonic()
 
     def _on_adaptor(self, msg, info=None):
-        try:
-            st = AdaptorStatus.from_msg(msg)
-        except StatusError as exc:
-            self.record.rejected.append(f"{exc}: {values_of(msg)}")
+        if (st := self._decoded(msg, AdaptorStatus)) is None:
             return
         self.record.adaptor[st.sample] = st
         if st.sample >= self.next_tick:
