@@ -40,10 +40,14 @@ def spin_node(node_class, args=None) -> int:
         print(f"FATAL: {exc}", file=sys.stderr, flush=True)
         return 1
     except Exception as exc:  # noqa: BLE001
-        if node is None and not rclpy.ok():
-            # SIGINT/SIGTERM while the node was being built: rclpy's handler shut the context
-            # down under it (RCLError "context is invalid"); a stop during start-up is a clean exit
-            print(f"stopped during start-up ({type(exc).__name__})", file=sys.stderr, flush=True)
+        if not rclpy.ok():
+            # SIGINT/SIGTERM landed inside a C call: rclpy's handler shut the context down under
+            # it, and the call fails with whatever it was doing (RCLError "context is invalid"
+            # while the node is built; pybind11's "Unable to convert function return value" when
+            # the KeyboardInterrupt hits a take). The stop was asked for: a clean exit, one line.
+            when = "during start-up" if node is None else "while handling a callback"
+            print(f"stopped {when} ({type(exc).__name__}: {exc})".splitlines()[0], file=sys.stderr,
+                  flush=True)
             return 0
         raise
     finally:
