@@ -23,24 +23,33 @@ NODES = {   # node module -> the first-party packages its process may load
 }
 
 
-def loaded_packages(module: str) -> set[str]:
-    code = (f"import importlib, json, sys; importlib.import_module({module!r}); "
+def _code(module: str) -> str:
+    return (f"import importlib, json, sys; importlib.import_module({module!r}); "
             f"print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}} & set({list(FIRST_PARTY)!r}))))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
-    assert out.returncode == 0, out.stderr
-    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """{node module: first-party packages its fresh interpreter loaded}; the interpreters run side by side."""
+    procs = {m: subprocess.Popen([sys.executable, "-c", _code(m)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True, cwd=REPO) for m in NODES}
+    out = {}
+    for module, proc in procs.items():
+        stdout, stderr = proc.communicate(timeout=300)
+        assert proc.returncode == 0, stderr
+        out[module] = set(json.loads(stdout.strip().splitlines()[-1]))
+    return out
 
 
 @pytest.mark.parametrize("module", sorted(NODES))
-def test_a_node_process_loads_only_its_own_package_the_plumbing_and_the_model(module):
-    loaded = loaded_packages(module)
-    assert module.split(".")[0] in loaded
-    assert loaded <= NODES[module], f"{module} also loads {sorted(loaded - NODES[module])}"
+def test_a_node_process_loads_only_its_own_package_the_plumbing_and_the_model(loaded, module):
+    assert module.split(".")[0] in loaded[module]
+    assert loaded[module] <= NODES[module], f"{module} also loads {sorted(loaded[module] - NODES[module])}"
 
 
-def test_the_plant_process_loads_no_controller_or_adaptor_module():
-    loaded = loaded_packages("perfusion_sim.node")
-    assert not loaded & {"controller_node", "margin_adaptor_node", "safety_filter_node", "glyco_guard"}
+def test_the_plant_process_loads_no_controller_or_adaptor_module(loaded):
+    assert not loaded["perfusion_sim.node"] & {"controller_node", "margin_adaptor_node", "safety_filter_node",
+                                               "glyco_guard"}
 
 
 HEAVY = ("rclpy", "casadi", "dask", "distributed", "numpy", "scipy", "matplotlib")
