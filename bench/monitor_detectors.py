@@ -44,6 +44,12 @@ VARIANTS = {  # name -> MonitorConfig overrides
     "cusum, B=6, batch 24": {"detector": "cusum", "baseline_windows": 6, "batch_len": 24},
     "batch_t, B=6, batch 24": {"detector": "batch_t", "baseline_windows": 6, "batch_len": 24},
     "cusum, B=6, batch 48": {"detector": "cusum", "baseline_windows": 6, "batch_len": 48},
+    "cusum log, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log"},
+    "cusum log clip 2, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "cusum_clip": 2.0},
+    "cusum log clip 2, B=6": {"detector": "cusum", "baseline_windows": 6, "scale": "log", "cusum_clip": 2.0},
+    "cusum log clip 2, k=1": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "cusum_clip": 2.0,
+                              "cusum_k": 1.0},
+    "cusum log down, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "sides": "down"},
 }
 
 

@@ -1,9 +1,11 @@
 # `paper-robust` (issue #14): the `paper` case study (same plant, uncertainty, calibration, events) plus
 # the method options measured best in docs/paper_deviations.md and docs/case_study_calibration.md §6:
 #  - FDSA leaves the boundary: start at θ_min + c_1 and mirror a step at the bound (bench/fdsa_boundary.py);
-#  - a monitor with a stated false-alarm rate on autocorrelated costs: two-sided CUSUM of window means,
-#    sd from hour-batch means of a 4-window baseline, alpha = per-window false-alarm probability over
-#    the 10 counts after a baseline (bench/monitor_detectors.py);
+#  - a monitor with a stated false-alarm rate on autocorrelated costs: two-sided CUSUM of log window
+#    means (a relative change: the disturbance scale multiplies the cost), each window's z clipped to
+#    ±2 (one bad hour cannot alarm alone), sd from hour-batch means of a 4-window baseline, alpha =
+#    per-window false-alarm probability over the 10 counts after a baseline (bench/monitor_detectors.py,
+#    bench/monitor_replay.py);
 #  - the filter predicts with a per-state multiplicative mismatch estimated from the last one-step
 #    residual, clipped to [0.2, 2] (`glyco-guard experiment ceiling` measures it);
 #  - the analysis adds this plant's ceiling (oracle filter, best θ of ceiling_thetas) on the same samples.
@@ -33,6 +35,8 @@ margin_adaptor:
       alpha: 0.01
       cusum_k: 0.5
       cusum_horizon: 10
+      scale: log
+      cusum_clip: 2.0
 
 scenario:
   ros__parameters:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .fdsa import BOUNDARIES, GRADIENTS, FdsaConfig, FdsaLearner
-from .monitor import DETECTORS, MonitorConfig, check_window
+from .monitor import DETECTORS, SCALES, SIDES, MonitorConfig, check_window
 from .violation_cost import PENALTIES, CostConfig
 
 STATE_FORMAT = "glyco_guard.margin_adaptor.state"
@@ -111,6 +111,9 @@ _MONITOR_CHECKS = {
     "batch_len": lambda p, v: _number(p, v, integer=True, ge=1),
     "cusum_k": lambda p, v: _number(p, v, ge=0),
     "cusum_horizon": lambda p, v: _number(p, v, integer=True, ge=1),
+    "scale": lambda p, v: _choice(p, v, SCALES),
+    "sides": lambda p, v: _choice(p, v, SIDES),
+    "cusum_clip": lambda p, v: _number(p, v, ge=0),
 }
 _COST_CHECKS = {
     "lam": lambda p, v: _number(p, v, ge=0), "q_glc_ref": _number, "p_g0_opt": _number,

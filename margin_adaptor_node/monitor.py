@@ -35,6 +35,8 @@ import numpy as np
 from scipy import stats
 
 DETECTORS = ("band", "welch", "batch_t", "cusum")
+SCALES = ("linear", "log")
+SIDES = ("both", "down", "up")
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,9 @@ class MonitorConfig:
     batch_len: int = 12        # batch_t / cusum: samples per batch (12 = 1 h)
     cusum_k: float = 0.5       # cusum reference value, in sd of a window mean
     cusum_horizon: int = 10    # cusum: alpha holds per window over this many windows after a baseline
+    scale: str = "linear"      # batch_t / cusum: test J (linear) or log J (log: a relative change)
+    sides: str = "both"        # batch_t / cusum: alarm on a change either way, or only down / up
+    cusum_clip: float = 0.0    # cusum: each window's z clipped to ±clip (0: off), so one outlier window cannot alarm alone
 
 
 @dataclass(frozen=True)
@@ -72,7 +77,8 @@ def _siegmund_arl(k: float, h: float) -> float:
 
 @functools.lru_cache(maxsize=64)
 def cusum_threshold(alpha: float, k: float, n_base_batches: int = 0, window_batches: int = 4,
-                    horizon: int = 10, reps: int = 20000, seed: int = 12345) -> float:
+                    horizon: int = 10, reps: int = 20000, seed: int = 12345, sides: int = 2,
+                    clip: float = 0.0) -> float:
     """h that gives a per-window false-alarm probability alpha on a stationary cost.
 
     n_base_batches = 0: J* and the sd known; h from Siegmund's approximation for a two-sided ARL0
@@ -82,9 +88,10 @@ def cusum_threshold(alpha: float, k: float, n_base_batches: int = 0, window_batc
     The run-length target matters: J*'s error is common to every window of a run and a CUSUM
     accumulates it, so the run length is very skewed (a bad J* alarms early, a good one rarely);
     an h chosen for a mean ARL0 of 1/alpha gives 26 % of runs an alarm within 10 windows at
-    alpha = 0.01 with 16 batches. Deterministic (fixed seed), cached."""
+    alpha = 0.01 with 16 batches. sides: 2 (S+ and S-) or 1 (one of them; the same h for either by
+    symmetry). Deterministic (fixed seed), cached."""
     if n_base_batches <= 0:
-        target = 2.0 / alpha
+        target = sides / alpha
         lo, hi = 0.0, 50.0
         for _ in range(100):
             mid = (lo + hi) / 2
@@ -96,13 +103,15 @@ def cusum_threshold(alpha: float, k: float, n_base_batches: int = 0, window_batc
     sd = base.std(axis=1, ddof=1, keepdims=True) / math.sqrt(window_batches)
     sd = sd * math.sqrt(1.0 + window_batches / n_base_batches)
     z = (rng.standard_normal((reps, horizon)) / math.sqrt(window_batches) - j_star) / sd
+    if clip > 0:
+        z = np.clip(z, -clip, clip)
     sp = np.zeros(reps)
     sm = np.zeros(reps)
     peak = np.zeros(reps)
     for t in range(horizon):
         sp = np.maximum(0.0, sp + z[:, t] - k)
         sm = np.maximum(0.0, sm - z[:, t] - k)
-        peak = np.maximum(peak, np.maximum(sp, sm))
+        peak = np.maximum(peak, np.maximum(sp, sm) if sides == 2 else sp)
     return float(np.quantile(peak, (1.0 - alpha) ** horizon))
 
 
@@ -134,20 +143,30 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
         sd_w, nb = window_mean_sd(baseline, len(window), cfg.batch_len)
         # J* is itself a mean of len(baseline) samples: its variance adds to that of the difference
         sd = sd_w * math.sqrt(1.0 + len(window) / len(baseline))
-        if sd <= 0:
-            z_of = (lambda j: 0.0 if j == j_star else math.copysign(math.inf, j - j_star))
-        else:
-            z_of = (lambda j: (j - j_star) / sd)
+
+        def z_of(j):
+            """z of a window mean; log scale: a relative change, sd(log J) ≈ sd/J* (delta
+            method), j floored at 1e-3·J* so z stays finite."""
+            if sd <= 0:
+                return 0.0 if j == j_star else math.copysign(1e6, j - j_star)
+            if cfg.scale == "log" and j_star > 0:
+                return j_star * math.log(max(j, 1e-3 * j_star) / j_star) / sd
+            return (j - j_star) / sd
+
+        up, down = cfg.sides in ("both", "up"), cfg.sides in ("both", "down")
         if cfg.detector == "batch_t":
             t = z_of(j_mon)
-            p = float(2 * stats.t.sf(abs(t), nb - 1)) if math.isfinite(t) else 0.0
+            tail = abs(t) if cfg.sides == "both" else (t if up else -t)
+            p = float(stats.t.sf(tail, nb - 1)) * (2 if cfg.sides == "both" else 1)
             return MonitorDecision(j_mon, band, bool(p < cfg.alpha), p, t)
         h = cusum_threshold(cfg.alpha, cfg.cusum_k, nb, max(1, len(window) // cfg.batch_len),
-                            cfg.cusum_horizon)
+                            cfg.cusum_horizon, sides=2 if cfg.sides == "both" else 1, clip=cfg.cusum_clip)
         sp = sm = 0.0
         for j in list(previous) + [j_mon]:
             z = z_of(float(j))
-            sp, sm = max(0.0, sp + z - cfg.cusum_k), max(0.0, sm - z - cfg.cusum_k)
+            if cfg.cusum_clip > 0:
+                z = min(max(z, -cfg.cusum_clip), cfg.cusum_clip)
+            sp, sm = max(0.0, sp + z - cfg.cusum_k) * up, max(0.0, sm - z - cfg.cusum_k) * down
         stat = max(sp, sm)
         return MonitorDecision(j_mon, band, bool(stat > h), None, stat)
     raise ValueError(f"detector: must be one of {DETECTORS}, got {cfg.detector!r}")
