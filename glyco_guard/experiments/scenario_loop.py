@@ -1,9 +1,14 @@
 """Build the in-process closed loop of a scenario from the very parameter blocks the nodes read."""
 from __future__ import annotations
 
+import warnings
+
+import numpy as np
+
 from glyco_guard.closed_loop import ClosedLoop, Event, build_controller, build_plant
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_sim.reactor import ReactorConfig, ReactorModel
+from safety_filter_node.filter_kernels import compile_functions
 from safety_filter_node.params import filter_config_from_params
 from safety_filter_node.predictive_filter import PredictiveFilter
 
@@ -17,20 +22,40 @@ def adaptor_config(cfg: dict) -> AdaptorConfig:
     return AdaptorConfig.from_dict(block)
 
 
+def compile_plant_step(plant) -> bool:
+    """Swap the plant's RK4 step (CasADi VM, ~11 calls per sample) for the same Function compiled to
+    C (the filter's kernel cache, safety_filter_node.filter_kernels), ~2.5x faster per call. Kept
+    only if the compiled step returns bit-identical states at a test point (it does with cc -O1:
+    0 difference over 5000 chained steps); otherwise the VM stays. Returns whether it was swapped."""
+    fn = plant._rk4
+    m = 1.0 + 0.3 * np.sin(np.arange(plant.x.size))
+    args = [plant.x.copy(), 0.8, m, 0.5 / 1440.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        (ext, ok), = compile_functions([(fn, args, False)])
+    if not ok or not np.array_equal(np.array(fn(*args)), np.array(ext(*args))):
+        return False
+    plant._rk4 = ext
+    return True
+
+
 def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adaptor: bool | None = None,
                theta: float | None = None, model: ReactorModel | None = None,
                uncertainty_overrides: dict | None = None, filter_overrides: dict | None = None,
-               oracle: bool = False) -> ClosedLoop:
+               oracle: bool = False, compile_plant: bool = True) -> ClosedLoop:
     """Plant + controller (+ filter) (+ adaptor) + scenario events, as `glyco-guard run` wires them.
 
     filter_overrides: FilterConfig fields on top of the safety_filter block; oracle: the filter
-    predicts with the plant's true current mismatch (disturbance_estimate "oracle", ceiling only)."""
+    predicts with the plant's true current mismatch (disturbance_estimate "oracle", ceiling only);
+    compile_plant: the plant's RK4 step compiled (`compile_plant_step`, same numbers, faster)."""
     sc = cfg["scenario"]
     use_filter = sc.get("filter", True) if use_filter is None else use_filter
     use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
     plant_p = cfg["perfusion_sim"]
     model = model or ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
     plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
+    if compile_plant:
+        compile_plant_step(plant)
     controller = build_controller(cfg["controller"], seed)
     fparams = dict(cfg["safety_filter"], **(filter_overrides or {}))
     if oracle:
