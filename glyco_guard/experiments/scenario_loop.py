@@ -1,6 +1,7 @@
 """Build the in-process closed loop of a scenario from the very parameter blocks the nodes read."""
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
@@ -15,6 +16,8 @@ from safety_filter_node.predictive_filter import PredictiveFilter
 from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
 
 ADAPTOR_NODE_ONLY = set(NODE_EXTRAS["margin_adaptor"])   # what the node declares beyond its core
+# GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons)
+COMPILE_PLANT = os.environ.get("GLYCO_GUARD_COMPILE_PLANT", "1") != "0"
 
 
 def adaptor_config(cfg: dict) -> AdaptorConfig:
@@ -42,19 +45,20 @@ def compile_plant_step(plant) -> bool:
 def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adaptor: bool | None = None,
                theta: float | None = None, model: ReactorModel | None = None,
                uncertainty_overrides: dict | None = None, filter_overrides: dict | None = None,
-               oracle: bool = False, compile_plant: bool = True) -> ClosedLoop:
+               oracle: bool = False, compile_plant: bool | None = None) -> ClosedLoop:
     """Plant + controller (+ filter) (+ adaptor) + scenario events, as `glyco-guard run` wires them.
 
     filter_overrides: FilterConfig fields on top of the safety_filter block; oracle: the filter
     predicts with the plant's true current mismatch (disturbance_estimate "oracle", ceiling only);
-    compile_plant: the plant's RK4 step compiled (`compile_plant_step`, same numbers, faster)."""
+    compile_plant: the plant's RK4 step compiled (`compile_plant_step`, same numbers, faster;
+    default COMPILE_PLANT)."""
     sc = cfg["scenario"]
     use_filter = sc.get("filter", True) if use_filter is None else use_filter
     use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
     plant_p = cfg["perfusion_sim"]
     model = model or ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
     plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
-    if compile_plant:
+    if COMPILE_PLANT if compile_plant is None else compile_plant:
         compile_plant_step(plant)
     controller = build_controller(cfg["controller"], seed)
     fparams = dict(cfg["safety_filter"], **(filter_overrides or {}))
