@@ -1,12 +1,13 @@
 """Cost-monitor detectors: stationary false-alarm rate (ARL0) and detection delay of the 30 % cut.
 
     .venv/bin/python bench/monitor_detectors.py [--plant-seeds 10] [--windows 100] [--trials 1000]
-        [--json FILE]
+        [--scenario paper|paper-robust] [--theta 0.02] [--json FILE]
 
 Two cost sources, the same detectors on both:
 - synthetic (iid gamma samples, 48-sample window-mean sd 0.02; `margin_adaptor_node.synthetic`):
   the old table, where the iid assumption of Welch holds;
-- plant (`paper` scenario, feedback + filter at θ = 0.02, no adaptor): per seed one stationary run of
+- plant (`--scenario`, default `paper`; feedback + filter at θ = `--theta`, default 0.02, no adaptor;
+  `--deadline-ms` lifts the filter's wall-clock deadline, 0 keeps the scenario's): per seed one stationary run of
   B + `--windows` monitor windows (B = baseline windows) and one run with disturbance_scale 0.7 from
   window B + 10 on (the paper's cut), then 20 windows. The plant's cost is autocorrelated over about an
   hour (the mismatch is held 60 min, the plant's slow modes are hours), which is what breaks the
@@ -56,22 +57,28 @@ VARIANTS = {  # name -> MonitorConfig overrides
 def _plant_run(job):
     from glyco_guard.closed_loop import Event
     from glyco_guard.experiments.case_study import run_fixed, scenario_config
-    seed, samples, change_at = job
-    cfg = scenario_config("paper")
+    seed, samples, change_at, scenario, theta, deadline_ms = job
+    cfg = scenario_config(scenario)
+    if deadline_ms:
+        cfg["safety_filter"]["deadline_ms"] = float(deadline_ms)
     ev = [Event(parameter="disturbance_scale", value=0.7, at_sample=change_at)] if change_at else []
-    return np.asarray(run_fixed(cfg, seed, samples, use_filter=True, theta=0.02, events=ev)["cost"], float)
+    return np.asarray(run_fixed(cfg, seed, samples, use_filter=True, theta=theta, events=ev)["cost"], float)
 
 
-def plant_streams(seeds, windows: int, b_max: int, jobs: int = 2, cache: Path | None = None):
+def plant_streams(seeds, windows: int, b_max: int, jobs: int = 2, cache: Path | None = None,
+                  scenario: str = "paper", theta: float = 0.02, deadline_ms: float = 0.0):
     """Stationary and cut streams per seed (cached in `cache`, an .npz, keyed by the arguments)."""
     key = f"{list(seeds)}-{windows}-{b_max}"
+    if (scenario, theta, deadline_ms) != ("paper", 0.02, 0.0):
+        key += f"-{scenario}-{theta}-{deadline_ms}"
     if cache is not None and cache.exists():
         z = np.load(cache, allow_pickle=False)
         if str(z["key"]) == key:
             return list(z["st"]), list(z["ch"])
-    stationary = [(s, (b_max + windows) * N, None) for s in seeds]
+    extra = (scenario, theta, deadline_ms)
+    stationary = [(s, (b_max + windows) * N, None, *extra) for s in seeds]
     # one stream per seed with the cut after b_max + 10 windows (every B ends its baseline there)
-    change = [(s, (b_max + 10 + 20) * N, (b_max + 10) * N) for s in seeds]
+    change = [(s, (b_max + 10 + 20) * N, (b_max + 10) * N, *extra) for s in seeds]
     with ProcessPoolExecutor(max_workers=jobs) as ex:
         st = list(ex.map(_plant_run, stationary + change))
     st, ch = st[:len(seeds)], st[len(seeds):]
@@ -174,6 +181,9 @@ def main(argv=None) -> int:
     ap.add_argument("--plant-seeds", type=int, default=10, help="0: synthetic only")
     ap.add_argument("--windows", type=int, default=100, help="stationary plant windows per seed")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--scenario", default="paper", help="plant streams: scenario file")
+    ap.add_argument("--theta", type=float, default=0.02, help="plant streams: the filter's fixed θ")
+    ap.add_argument("--deadline-ms", type=float, default=0.0, help="plant streams: filter deadline (0: the scenario's)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/glyco_guard_monitor_streams.npz"),
                     help="plant streams cache (.npz); reused when seeds/windows/B match")
@@ -201,10 +211,10 @@ def main(argv=None) -> int:
         seeds = list(range(1, a.plant_seeds + 1))
         b_max = max(MonitorConfig(**ov).baseline_windows for ov in VARIANTS.values())
         t0 = time.perf_counter()
-        st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache)
+        st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache, a.scenario, a.theta, a.deadline_ms)
         wall = time.perf_counter() - t0
         sds = [float(np.std(s[: len(s) // N * N].reshape(-1, N).mean(axis=1), ddof=1)) for s in st]
-        print(f"\nplant `paper`, filter θ = 0.02, seeds {seeds[0]}-{seeds[-1]}: window-mean sd "
+        print(f"\nplant `{a.scenario}`, filter θ = {a.theta}, seeds {seeds[0]}-{seeds[-1]}: window-mean sd "
               f"{np.mean(sds):.3f} (mean cost {np.mean([s.mean() for s in st]):.3f}); streams {wall:.0f} s")
         print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 seeds':>13} "
               f"{'delay median':>12} {'missed':>6}")
@@ -230,6 +240,8 @@ def main(argv=None) -> int:
             print(f"{name:22} {al:6d}/{mon:<7d} {arl:8.1f} [{1 / hi:5.1f}, {ci_hi:>5}] "
                   f"{fa_seeds:>6d}/{len(seeds):<6d} {med:12.1f} {len(delays) - len(found):6d}", flush=True)
         out["plant_window_mean_sd"] = float(np.mean(sds))
+        out["plant_streams"] = {"scenario": a.scenario, "theta": a.theta, "deadline_ms": a.deadline_ms,
+                                "seeds": seeds, "windows": a.windows, "wall_s": wall}
     if a.json:
         a.json.write_text(json.dumps(out, indent=2, default=float))
     return 0
