@@ -96,7 +96,7 @@ def run_case(scenario: str, variant: str, overrides: dict, seed: int, out_dir: s
     """One case study; writes its JSON and NPZ into out_dir and returns the per-seed record."""
     from glyco_guard.experiments import paper
     from glyco_guard.experiments.case_study import run_until_windows, scenario_config, set_path
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cfg = scenario_config(scenario, extra_config)
     for path, value in overrides.items():
         cfg = set_path(cfg, path, value)
@@ -125,6 +125,8 @@ def run_case(scenario: str, variant: str, overrides: dict, seed: int, out_dir: s
         "iterations_to_converge": s.get("iterations_to_converge"), "converged": s.get("converged"),
         "theta_star_relearned": s.get("theta_star_relearned"), "samples": s.get("samples"),
         "wall_s": round(time.perf_counter() - t0, 1), "worker_pid": os.getpid(),
+        # CPU seconds of this process: on a machine shared with other jobs the honest cost of a run
+        "cpu_s": round(time.process_time() - c0, 1),
     })
     np.savez(d / f"seed{seed}.npz", **{k: np.asarray(v, float) for k, v in keep.items()})
     tmp = d / f".seed{seed}.json.tmp"
@@ -170,6 +172,8 @@ def pooled(records: list[dict], run_dir: Path) -> dict:
         "relearned_below_cost_filter_theta_star_seeds": sum(bool(r["cost_relearned_below_cost_filter_theta_star"])
                                                             for r in records),
         "wall_s_per_run_median": float(np.median([r["wall_s"] for r in records])) if n else None,
+        "cpu_s_per_run_median": (float(np.median([r["cpu_s"] for r in records]))
+                                 if n and all("cpu_s" in r for r in records) else None),
     })
     return out
 
@@ -185,14 +189,14 @@ def _f(v, fmt="{:.3f}"):
 def table(name: str, records: list[dict], pool: dict) -> list[str]:
     lines = [f"### `{name}`", "",
              "| seed | θ* | in basin | it | red. whole run % [CI] | ceiling % | alarms 1–10 | detect | "
-             "J θ* | J re | J* | wall s |", "|" + " --- |" * 12]
+             "J θ* | J re | J* | wall s | CPU s |", "|" + " --- |" * 13]
     for r in sorted(records, key=lambda r: r["seed"]):
         ci = r.get("reduction_whole_run_pct_ci95") or [None, None]
         lines.append(f"| {r['seed']} | {_f(r['theta_star'], '{:.4f}')} | {'yes' if r['theta_star_in_basin'] else 'no'} | "
                      f"{r['iterations_to_converge']} | {_f(r['reduction_whole_run_pct'], '{:.1f}')} "
                      f"[{_f(ci[0], '{:.1f}')}, {_f(ci[1], '{:.1f}')}] | {_f(r['ceiling_reduction_pct'], '{:.1f}')} | "
                      f"{r['monitor_alarms_before_change']} | {r['detection_windows_after_change']} | "
-                     f"{_f(r['cost_filter_theta_star'])} | {_f(r['cost_relearned'])} | {_f(r.get('J_star'))} | {r['wall_s']} |")
+                     f"{_f(r['cost_filter_theta_star'])} | {_f(r['cost_relearned'])} | {_f(r.get('J_star'))} | {r['wall_s']} | {r.get('cpu_s', '–')} |")
     ci = pool.get("ci95") or [None, None]
     cc = pool.get("ceiling_ci95") or [None, None]
     rc = pool.get("ratio_to_ceiling_ci95") or [None, None]

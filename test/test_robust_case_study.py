@@ -236,6 +236,7 @@ def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
     assert d["seeds"][0]["reduction_whole_run_pct"] == pytest.approx(rec["reduction_whole_run_pct"])
     for k in ("reduction_whole_run_pct", "ceiling_reduction_pct", "ci95"):
         assert k in d["pooled"]
+    assert 0 < rec["cpu_s"] and d["pooled"]["cpu_s_per_run_median"] == rec["cpu_s"]
     assert (tmp_path / "c_runs" / "report.md").is_file() and (tmp_path / "c_runs" / "fig_campaign.png").is_file()
 
 
