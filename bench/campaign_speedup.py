@@ -5,12 +5,14 @@
 --short runs a 300-sample version of the case study (n_eval 8, n_monitor 24) so the bench takes
 minutes; without it the full case study. Prints the wall time per worker count, the speed-up and
 the extrapolation to 20 seeds x 2 scenarios (issue #14 target: <= 15 min with 2 workers). On a
-machine shared with other jobs the speed-up is bounded by the cores actually free.
+machine shared with other jobs the speed-up is bounded by the cores actually free: the tasks' own
+CPU seconds (`cpu_s` of each run) and the load average are printed beside the wall time.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -51,9 +53,12 @@ def main() -> int:
         subprocess.run([exe, "campaign", "--scenario", a.scenario, "--seeds", a.seeds, "--workers",
                         str(workers), "--json", str(out), "--out", str(tmp / f"w{workers}"), *extra],
                        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        res[workers] = {"wall_s": time.perf_counter() - t0,
-                        "runs": json.loads(out.read_text())["runs_executed"]}
-        print(f"{workers} worker(s): {res[workers]['runs']} runs in {res[workers]['wall_s']:.1f} s", flush=True)
+        d = json.loads(out.read_text())
+        cpu = sum(r.get("cpu_s") or 0.0 for g in d["groups"].values() for r in g["seeds"])
+        res[workers] = {"wall_s": time.perf_counter() - t0, "runs": d["runs_executed"],
+                        "task_cpu_s": cpu, "loadavg_1min_after": os.getloadavg()[0]}
+        print(f"{workers} worker(s): {res[workers]['runs']} runs in {res[workers]['wall_s']:.1f} s "
+              f"(tasks' own CPU {cpu:.1f} s; load average after {os.getloadavg()[0]:.1f})", flush=True)
     sp = res[1]["wall_s"] / res[2]["wall_s"]
     per_run_2 = res[2]["wall_s"] / res[2]["runs"]
     print(f"speed-up 1 -> 2 workers: {sp:.2f}x; with 2 workers {per_run_2:.1f} s per run "
