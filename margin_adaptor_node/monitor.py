@@ -22,6 +22,12 @@ state is just the two sample lists:
   detector does (`cusum_threshold`); a persistent small shift is
   accumulated over windows instead of having to show in one. The statistic restarts with every
   baseline (the window means since it are passed in as `previous`).
+Options of batch_t and cusum (issue #14, second round): `scale: log` tests log J (a relative change,
+sd(log J) ≈ sd/J*): the disturbance scale multiplies the cost, and window means of this non-negative
+cost are right-skewed; `sides: down | up` alarm on one direction only (default both: the paper's cut
+lowers the cost, a stale margin under larger disturbances raises it); `cusum_clip` clips each
+window's z to ±clip (a winsorised CUSUM, simulated in the threshold too), so one bad window cannot
+alarm alone — a fresh statistic then needs ceil(h / (clip − k)) windows.
 Use `baseline_windows` > 1 with these two: the sd is estimated from n_batches = baseline_windows ·
 n_monitor / batch_len batch means, and one 48-sample baseline gives only 4 (3 degrees of freedom).
 """
