@@ -84,9 +84,13 @@ class Supervisor(Node):
             return None
 
     def _on_filter(self, msg, info=None):
-        if (st := self._decoded(msg, FilterStatus)) is not None:
-            self.record.filter[st.sample] = st
-            self.record.filter_wall[st.sample] = time.monotonic()
+        if (st := self._decoded(msg, FilterStatus)) is None:
+            return
+        if not {"u_applied", "u_d"} <= st.values.keys():     # the trajectory needs both
+            self.record.rejected.append(f"filter status without u_applied/u_d: {st.values}")
+            return
+        self.record.filter[st.sample] = st
+        self.record.filter_wall[st.sample] = time.monotonic()
 
     def _on_adaptor(self, msg, info=None):
         if (st := self._decoded(msg, AdaptorStatus)) is None:

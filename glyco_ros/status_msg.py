@@ -73,7 +73,7 @@ class FilterStatus:
 
     sample: int
     u_d: float                  # NaN: the sample was computed without a u_desired (stale)
-    u_applied: float
+    u_applied: float            # NaN if the record has none (the supervisor requires it, the adaptor not)
     theta: float                # the first margin in force
     modified: bool
     certified: bool
@@ -85,7 +85,7 @@ class FilterStatus:
         v = values_of(msg)
         return cls(sample=_required(v, "sample", _sample, "filter"),
                    u_d=number(v.get("u_d")),
-                   u_applied=_required(v, "u_applied", float, "filter"),
+                   u_applied=number(v.get("u_applied")),
                    theta=_required(v, "theta", number, "filter"),
                    modified=v.get("modified") == "True", certified=v.get("certified") == "True",
                    fallback=v.get("fallback", ""), values=v)

@@ -156,8 +156,12 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
     assert {r["input_source"] for r in span} <= {"plan", "safe", "certified"}
     assert any(r["input_source"] in ("plan", "safe") for r in span)
     after = [r for r in rows if int(r["k"]) > o["end_sample"]]
-    assert len(after) >= 20 and all(r["input_source"] == "certified" and r["fallback"] == "none"
-                                    for r in after), after[:3]
+    # back in step: the plant applies the filter's answer from the first sample after the outage;
+    # the filter may answer the first two with its certified plan (u_desired stale: the link's
+    # reliable writers repair each topic on their own heartbeat, seconds apart), then never again
+    assert len(after) >= 20 and all(r["input_source"] == "certified" for r in after), after[:3]
+    assert all(r["fallback"] in ("none", "plan") for r in after[:2]), after[:2]
+    assert all(r["fallback"] == "none" for r in after[2:]), after[:5]
     # the recording host lost nothing it received: every per-sample message that reached this host
     # is in the bag (the supervisor's own counts), and it holds every measurement the plant published
     d = s["recorder_drain"]

@@ -35,8 +35,8 @@ def test_several_margins_read_as_the_first():
 
 @pytest.mark.parametrize("key,value,message", [
     ("sample", None, "without 'sample'"), ("sample", "-3", "unreadable 'sample'"),
-    ("sample", "x", "unreadable 'sample'"), ("u_applied", None, "without 'u_applied'"),
-    ("u_applied", "nan", "non-finite 'u_applied'"), ("theta", "None", "non-finite 'theta'")])
+    ("sample", "x", "unreadable 'sample'"), ("theta", None, "without 'theta'"),
+    ("theta", "None", "non-finite 'theta'")])
 def test_a_filter_status_without_a_usable_key_is_refused_by_name(key, value, message):
     values = {k: str(v) for k, v in filter_values().items()}
     if value is None:
@@ -61,3 +61,10 @@ def test_adaptor_status_counts_and_missing_numbers():
 def test_number_reads_what_records_carry():
     assert number("1.5") == 1.5 and number("[2.0, 3.0]") == 2.0
     assert math.isnan(number("None")) and math.isnan(number("")) and number(None, 0.0) == 0.0
+
+
+def test_a_filter_status_without_u_applied_reads_as_nan():
+    """The adaptor needs only sample and θ (the supervisor checks u_applied itself)."""
+    msg = DiagnosticStatus(values=[KeyValue(key="sample", value="2"), KeyValue(key="theta", value="0.016")])
+    st = FilterStatus.from_msg(msg)
+    assert st.sample == 2 and st.theta == 0.016 and math.isnan(st.u_applied) and math.isnan(st.u_d)
