@@ -140,11 +140,13 @@ def surrogate_streams(n: int, windows: int, b_max: int, seed: int, held_sd: floa
     return st, ch
 
 
-def evaluate(st, ch, b_max, label, out_rows):
+def evaluate(st, ch, b_max, label, out_rows, unit: str = "streams", keep_delays: bool = False) -> float:
+    """ARL0 on the stationary streams `st`, false alarms and delay on the change streams `ch`, per
+    detector variant: printed and appended to out_rows; returns the streams' window-mean sd."""
     sds = [float(np.std(s[: len(s) // N * N].reshape(-1, N).mean(axis=1), ddof=1)) for s in st]
     print(f"\n{label}: {len(st)} streams, window-mean sd {np.mean(sds):.3f} "
           f"(mean cost {np.mean([s.mean() for s in st]):.3f})")
-    print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 streams':>15} "
+    print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 ' + unit:>15} "
           f"{'delay median':>12} {'missed':>6}")
     for name, ov in VARIANTS.items():
         cfg = MonitorConfig(**ov)
@@ -159,13 +161,17 @@ def evaluate(st, ch, b_max, label, out_rows):
         delays = [r[1] for r in res]
         med = float(np.median([d if d is not None else 99 for d in delays]))
         missed = sum(d is None for d in delays)
-        out_rows.append({"source": label, "name": name, "config": ov, "alarms": al, "windows": mon,
-                         "arl0": arl, "arl0_ci95": [1 / hi, (1 / lo) if lo else None],
-                         "streams_with_false_alarm_in_1_10": fa, "streams": len(ch),
-                         "delay_median": med, "missed": missed, "window_mean_sd": float(np.mean(sds))})
+        row = {"source": label, "name": name, "config": ov, "alarms": al, "windows": mon,
+               "arl0": arl, "arl0_ci95": [1 / hi, (1 / lo) if lo else None],
+               f"{unit}_with_false_alarm_in_1_10": fa, unit: len(ch),
+               "delay_median": med, "missed": missed, "window_mean_sd": float(np.mean(sds))}
+        if keep_delays:
+            row["delays"] = delays
+        out_rows.append(row)
         ci_hi = "inf" if not lo else f"{1 / lo:.0f}"
         print(f"{name:22} {al:6d}/{mon:<7d} {arl:8.1f} [{1 / hi:5.1f}, {ci_hi:>5}] "
               f"{fa:>8d}/{len(ch):<6d} {med:12.1f} {missed:6d}", flush=True)
+    return float(np.mean(sds))
 
 
 def poisson_ci(k: int, t: float) -> tuple[float, float]:
@@ -213,33 +219,9 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache, a.scenario, a.theta, a.deadline_ms)
         wall = time.perf_counter() - t0
-        sds = [float(np.std(s[: len(s) // N * N].reshape(-1, N).mean(axis=1), ddof=1)) for s in st]
-        print(f"\nplant `{a.scenario}`, filter θ = {a.theta}, seeds {seeds[0]}-{seeds[-1]}: window-mean sd "
-              f"{np.mean(sds):.3f} (mean cost {np.mean([s.mean() for s in st]):.3f}); streams {wall:.0f} s")
-        print(f"{'detector':22} {'alarms/windows':>14} {'ARL0 [95% CI]':>22} {'FA 1-10 seeds':>13} "
-              f"{'delay median':>12} {'missed':>6}")
-        for name, ov in VARIANTS.items():
-            cfg = MonitorConfig(**ov)
-            al = mon = 0
-            for s in st:
-                x, y = stationary_alarms(s[(b_max - cfg.baseline_windows) * N:], cfg)
-                al, mon = al + x, mon + y
-            lo, hi = poisson_ci(al, mon)
-            arl = mon / al if al else float("inf")
-            res = [change_delay(s, cfg, b_max) for s in ch]
-            fa_seeds = sum(r[0] > 0 for r in res)
-            delays = [r[1] for r in res]
-            found = [d for d in delays if d is not None]
-            med = float(np.median([d if d is not None else 99 for d in delays]))
-            row = {"name": name, "config": ov, "alarms": al, "windows": mon, "arl0": arl,
-                   "arl0_ci95": [1 / hi, (1 / lo) if lo else None],
-                   "seeds_with_false_alarm_in_1_10": fa_seeds, "seeds": len(seeds),
-                   "delays": delays, "delay_median": med, "missed": len(delays) - len(found)}
-            out["plant"].append(row)
-            ci_hi = "inf" if not lo else f"{1 / lo:.0f}"
-            print(f"{name:22} {al:6d}/{mon:<7d} {arl:8.1f} [{1 / hi:5.1f}, {ci_hi:>5}] "
-                  f"{fa_seeds:>6d}/{len(seeds):<6d} {med:12.1f} {len(delays) - len(found):6d}", flush=True)
-        out["plant_window_mean_sd"] = float(np.mean(sds))
+        out["plant_window_mean_sd"] = evaluate(
+            st, ch, b_max, f"plant `{a.scenario}`, filter θ = {a.theta}, seeds {seeds[0]}-{seeds[-1]} "
+            f"(streams {wall:.0f} s)", out["plant"], unit="seeds", keep_delays=True)
         out["plant_streams"] = {"scenario": a.scenario, "theta": a.theta, "deadline_ms": a.deadline_ms,
                                 "seeds": seeds, "windows": a.windows, "wall_s": wall}
     if a.json:
