@@ -8,7 +8,6 @@ from __future__ import annotations
 import sys
 import math
 import time
-from dataclasses import asdict
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
@@ -16,7 +15,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
-from controller_node.params import NODE_PARAMS
+from controller_node.params import NODE_PARAMS, core_defaults
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import diagnostics
 from glyco_ros.ros_main import spin_node
@@ -30,7 +29,7 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller")
-        declare_table(self, NODE_PARAMS, core=asdict(PControllerConfig()))
+        declare_table(self, NODE_PARAMS, core=core_defaults())
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))

@@ -2,6 +2,8 @@
 fields take PControllerConfig's defaults (CORE); the table adds the node's ranges."""
 from __future__ import annotations
 
+import dataclasses
+
 from glyco_ros.param_table import CORE, USE_SIM_TIME, Param
 
 NODE_PARAMS = {
@@ -13,3 +15,9 @@ NODE_PARAMS = {
     "exploration": Param("float", CORE, 0.0, 0.99, description="relative explorative noise on u0"),
     "exploration_hold_samples": Param("int", CORE, 1, 100000, description="samples each exploration draw is held"),
 }
+
+
+def core_defaults() -> dict:
+    """The CORE defaults of the table: PControllerConfig's."""
+    from controller_node.p_controller import PControllerConfig
+    return dataclasses.asdict(PControllerConfig())

@@ -12,10 +12,13 @@ from __future__ import annotations
 import dataclasses
 
 from audit_recorder.params import NODE_PARAMS as _RECORDER
+from controller_node import params as _controller_params
 from controller_node.params import NODE_PARAMS as _CONTROLLER
 from glyco_ros.param_table import CORE, SEED, WILDCARD, Param  # noqa: F401  (re-exported for the check)
 from margin_adaptor_node.params import NODE_PARAMS as _ADAPTOR
+from perfusion_sim import params as _plant_params
 from perfusion_sim.params import NODE_PARAMS as _PLANT
+from safety_filter_node import params as _filter_params
 from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS as _FILTER  # noqa: F401
 
 NODE_EXTRAS: dict[str, dict[str, Param]] = {
@@ -37,19 +40,17 @@ NODE_EXTRAS: dict[str, dict[str, Param]] = {
 }
 
 
+# the packages whose table has CORE entries: where those defaults come from (each package's own)
+_CORE_DEFAULTS = {"perfusion_sim": _plant_params.core_defaults, "controller": _controller_params.core_defaults,
+                  "safety_filter": _filter_params.core_defaults}
+
 
 def default(node: str, key: str):
     """The default a node declares for a table entry, a CORE one read from its core dataclass."""
     p = NODE_EXTRAS[node][key]
     if p.default is not CORE:
         return p.default
-    if node == "perfusion_sim":
-        from perfusion_sim.params import fallback_core
-        return fallback_core()[key]
-    if node == "safety_filter":
-        from safety_filter_node.params import core_defaults
-        return core_defaults()[key]
-    return core_trees()[node][key]
+    return _CORE_DEFAULTS[node]()[key]
 
 
 # scenario.events[i] and scenario.sweep (config/theta_sweep.yaml)

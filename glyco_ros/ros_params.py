@@ -7,7 +7,6 @@ typed override fails at start with the parameter named.
 """
 from __future__ import annotations
 
-import math
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -91,28 +90,3 @@ def read_tree(node: Node, prefix: str) -> dict:
             cursor = cursor.setdefault(part, {})
         cursor[parts[-1]] = param.value
     return out
-
-
-def float_descriptor(description: str, lo: float | None = None, hi: float | None = None,
-                     read_only: bool = False) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if lo is not None and hi is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
-    return d
-
-
-def int_descriptor(description: str, lo: int | None = None, hi: int | None = None,
-                   read_only: bool = False) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if lo is not None and hi is not None:
-        d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-    return d
-
-
-def check_finite_double(param: Parameter) -> str | None:
-    """Reason to reject a value for a double parameter (None if acceptable)."""
-    if param.type_ != Parameter.Type.DOUBLE:
-        return f"{param.name}: expected a double, got {param.type_.name}"
-    if not math.isfinite(param.value):
-        return f"{param.name}: must be finite, got {param.value}"
-    return None

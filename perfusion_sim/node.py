@@ -36,7 +36,7 @@ from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
-from perfusion_sim.params import NODE_PARAMS, build_plant, fallback_core
+from perfusion_sim.params import NODE_PARAMS, build_plant, core_defaults
 from glyco_ros import input_msg
 from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
@@ -65,7 +65,7 @@ def sim_time_msg(t_min: float) -> Time:
 class PerfusionSimNode(Node):
     def __init__(self):
         super().__init__("perfusion_sim")
-        declare_table(self, NODE_PARAMS, core=fallback_core())
+        declare_table(self, NODE_PARAMS, core=core_defaults())
         declare_tree(self, _REACTOR_DEFAULTS, "reactor.", description="reactor constant (read-only)")
         declare_tree(self, _UNCERTAINTY_DEFAULTS, "uncertainty.",
                      description="uncertainty magnitude (read-only)")

@@ -39,7 +39,7 @@ NODE_PARAMS = {
 }
 
 
-def fallback_core() -> dict:
+def core_defaults() -> dict:
     """The CORE defaults of the table: the input gate's FallbackPolicy."""
     from perfusion_sim.input_gate import FallbackPolicy
     fb = FallbackPolicy()
