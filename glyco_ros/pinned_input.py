@@ -39,7 +39,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.waitable import NumberOfEntities, Waitable
 
-from glyco_ros.serialized_take import RMW_GID_STORAGE_SIZE, TakeInfo, _SerializedTaker, take_with_gid  # noqa: F401
+from glyco_ros.serialized_take import TakeInfo, SerializedTaker
 
 UNKNOWN_NODE = "<unknown>"
 _UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
@@ -168,7 +168,7 @@ class PinnedSubscription:
         """Wait on the subscription alone, take every ready message with its GID, queue it and
         wake the executor. Ends on stop, on an invalid subscription/context, or on any rcl error
         (reported in the node's log)."""
-        taker = _SerializedTaker()
+        taker = SerializedTaker()
         try:
             wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
             topic = self.subscription.topic_name
@@ -355,7 +355,7 @@ class _ExecutorTake(Waitable):
         super().__init__(callback_group)
         self._pinned = pinned
         self._sub = pinned.subscription
-        self._taker = _SerializedTaker()
+        self._taker = SerializedTaker()
         self._index: Optional[int] = None
         self._entered = False
 

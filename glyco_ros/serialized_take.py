@@ -134,7 +134,7 @@ class TakeInfo:
         return self.publisher_gid.hex()
 
 
-class _SerializedTaker:
+class SerializedTaker:
     """One reusable serialized-message buffer; `take` is one rcl_take_serialized_message call.
     Not thread-safe: one taker per thread."""
 
@@ -195,7 +195,7 @@ def take_with_gid(subscription: Subscription) -> Optional[tuple[Any, TakeInfo]]:
     """Take one message of `subscription` with its publisher's GID: (msg, info), or None if there
     is nothing to take. Call it from the only thread that takes from this subscription (a
     subscription the executor also serves would race it: put it in a `PinnedGroup`)."""
-    taker = _SerializedTaker()
+    taker = SerializedTaker()
     try:
         taken = taker.take(subscription)
     finally:

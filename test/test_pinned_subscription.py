@@ -14,8 +14,8 @@ import pytest
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from glyco_ros.pinned_input import (RMW_GID_STORAGE_SIZE, PinnedGroup, PinnedSubscription,
-                                      take_with_gid)
+from glyco_ros.pinned_input import PinnedGroup, PinnedSubscription
+from glyco_ros.serialized_take import RMW_GID_STORAGE_SIZE, take_with_gid
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
