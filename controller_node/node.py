@@ -18,6 +18,8 @@ from std_msgs.msg import Float64
 from controller_node.params import NODE_PARAMS, core_defaults
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import diagnostics
+from glyco_ros.pinned_input import peer_name
+from glyco_ros.readiness import serve_ready, writer_check
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table
 
@@ -36,6 +38,9 @@ class ControllerNode(Node):
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         self.create_subscription(Float64, "p_g0", self._on_p_g0, LATCHED)
+        # u_desired is volatile: the supervisor starts the plant once the filter's reader is matched
+        filter_node = gp("filter_node")
+        serve_ready(self, [writer_check(self, self.pub, peer_name(self, filter_node) if filter_node else None)])
         self.create_timer(1.0, self._diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.samples = 0
         self.rejected = 0

@@ -9,6 +9,9 @@ from glyco_ros.param_table import CORE, USE_SIM_TIME, Param
 NODE_PARAMS = {
     "seed": Param("int", 0, 0, 2**31 - 1, description="exploration seed"),
     "use_sim_time": USE_SIM_TIME,
+    "filter_node": Param("str", "safety_filter", read_only=True,
+                         description="node whose u_desired reader must be matched before ~/ready "
+                                     "answers success ('' = any reader)"),
     "u0": Param("float", CORE, 0.0, 1.0, description="baseline input"),
     "p_g0_opt": Param("float", CORE, 0.0, 100.0, description="P_G0 set point, %"),
     "gain_per_point": Param("float", CORE, -10.0, 10.0, description="du per percentage point of P_G0 error"),

@@ -106,10 +106,15 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- ROS side
-def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None):
-    """Block until the plant's start service, every subscription in `expect` and every publisher
-    in `expect_publishers` exist."""
+def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
+                ready_services=()):
+    """Block until the plant's start service, every subscription in `expect`, every publisher in
+    `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
+    (its volatile writers and readers matched by its own participant: glyco_ros.readiness)."""
     start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
+    ready = {name: node.create_client(_trigger_type(), f"{name}/ready") for name in ready_services}
+    pending: dict = {}
+    answers = {name: "no ~/ready service yet" for name in ready_services}
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
@@ -118,7 +123,18 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
                    if node.count_subscribers(topic) < n] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if node.count_publishers(topic) < n]
+        for name, client in ready.items():
+            future = pending.get(name)
+            if future is not None and future.done():
+                del pending[name]
+                answer = future.result()
+                answers[name] = "connected" if answer.success else answer.message
+            elif future is None and answers[name] != "connected" and client.service_is_ready():
+                pending[name] = client.call_async(_trigger_type().Request())
+        missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
         if not missing and start_client.service_is_ready():
+            for client in ready.values():
+                node.destroy_client(client)
             return start_client
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
@@ -279,7 +295,11 @@ def run(args) -> int:
                 live.count_in(expect)         # its readers are not the graph's
             start_client = _wait_ready(node, executor, children, expect,
                                        timeout=max(90.0, args.wait_remote) if remote else 90.0,
-                                       expect_publishers={f"{NAMESPACE}/u_desired": 1})
+                                       expect_publishers={f"{NAMESPACE}/u_desired": 1},
+                                       # a replacement controller offers no ~/ready: only the
+                                       # filter's side of its hop is known (docs/ros_graph.md)
+                                       ready_services=["safety_filter"] + ([] if args.controller_cmd
+                                                                           else ["controller"]))
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 executor.add_node(counter.node)

@@ -40,6 +40,7 @@ from glyco_ros import status_msg
 from glyco_ros.status_msg import AdaptorStatus, StatusError
 from glyco_ros.ros_params import declare, declare_table, declare_tree, read_tree
 from glyco_ros import input_msg
+from glyco_ros.readiness import reader_check, serve_ready, writer_check
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
@@ -144,6 +145,10 @@ class SafetyFilterNode(Node):
             PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
                                self._on_adaptor, on_foreign=self._on_foreign,
                                allowed_node=peer_name(self, gp("adaptor_node")))]
+        # the two volatile hops through this node: the controller's answer in, ours to the plant out
+        serve_ready(self, [reader_check(self, self.subs[1].subscription,
+                                        peer_name(self, controller) if controller else None),
+                           writer_check(self, self.pub_u, peer_name(self, gp("plant_node")))])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(watchdog_period(gp("stale_timeout_s")), self._check_due, clock=steady)

@@ -229,9 +229,12 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
     assert sv["restarts"] == {"safety_filter": 1}, sv
     assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
     assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
-    assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0 and s["outages"], s["outages"]
+    assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0, s
+    # the samples the dead filter missed: the plant's fallback (an outage) if the new filter came
+    # up after the plant's step_timeout_s, else the new filter's own (its u_desired was lost)
+    assert s["outages"] or s["fallbacks"] >= 1, s
     rows = _rows(tmp_path / "host_a" / "trajectory.csv")
-    last = max(o["end_sample"] for o in s["outages"])
+    last = max((o["end_sample"] for o in s["outages"]), default=-1)
     assert all(r["input_source"] == "certified" for r in rows if int(r["k"]) > last)
     assert last < SAMPLES - 20, s["outages"]
 

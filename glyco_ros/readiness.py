@@ -1,0 +1,79 @@
+"""`~/ready`: is a volatile hop of the loop connected at the DDS level, not just visible in a graph?
+
+Why: a RELIABLE VOLATILE writer delivers a message only to the readers it has matched when it
+writes; a reader matched later never gets it. The loop's start-up answers (the controller's first
+u_desired, the filter's first u_applied) are written once, so the supervisor must not start the
+plant until the writer's own participant has matched its reader. Seeing both endpoints in the
+supervisor's graph proves nothing about that pair (discovery is pairwise), so the node that owns
+the endpoint answers `~/ready` (std_srvs/Trigger) from its own endpoint's matched count.
+
+The matched count is per endpoint, the graph listing per node: an endpoint is connected when it has
+matched at least as many peers as its own participant lists as QoS-compatible, and the named peer
+is among them. A listed peer with incompatible QoS (an operator's transient-local echo) never
+matches and is left out, so it cannot hold the start forever.
+"""
+from __future__ import annotations
+
+from typing import Callable, Optional, Sequence
+
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+Check = Callable[[], Optional[str]]   # None: connected; else what is missing, in words
+
+
+def _compatible(writer, reader) -> bool:
+    """Reliability and durability, the two policies our endpoints set (rclpy's qos_check_compatible
+    reads an unset deadline of ours against the graph's 'infinite' as a mismatch)."""
+    return not ((writer.reliability == ReliabilityPolicy.BEST_EFFORT
+                 and reader.reliability == ReliabilityPolicy.RELIABLE)
+                or (writer.durability == DurabilityPolicy.VOLATILE
+                    and reader.durability == DurabilityPolicy.TRANSIENT_LOCAL))
+
+
+def _fqn(info) -> str:
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def _missing(topic: str, matched: int, peers: list, want: Optional[str], role: str) -> Optional[str]:
+    names = {_fqn(i) for i in peers}
+    if want and want not in names:
+        return f"{topic}: no {role} of {want} discovered yet"
+    if matched < max(1, len(peers)):
+        return f"{topic}: {matched} of {max(1, len(peers))} {role}(s) matched"
+    return None
+
+
+def writer_check(node, publisher, reader_node: Optional[str] = None) -> Check:
+    """Connected once `publisher` has matched every compatible reader its node's graph lists on its
+    topic, `reader_node` (a fully-qualified node name, or None: anyone) among them."""
+    topic = publisher.topic_name
+
+    def check() -> Optional[str]:
+        peers = [i for i in node.get_subscriptions_info_by_topic(topic)
+                 if _compatible(publisher.qos_profile, i.qos_profile)]
+        return _missing(topic, publisher.get_subscription_count(), peers, reader_node, "reader")
+    return check
+
+
+def reader_check(node, subscription, writer_node: Optional[str] = None) -> Check:
+    """Connected once `subscription` has matched every compatible writer its node's graph lists on
+    its topic, `writer_node` (a fully-qualified node name, or None: anyone) among them."""
+    topic = subscription.topic_name
+
+    def check() -> Optional[str]:
+        peers = [i for i in node.get_publishers_info_by_topic(topic)
+                 if _compatible(i.qos_profile, subscription.qos_profile)]
+        return _missing(topic, subscription.get_publisher_count(), peers, writer_node, "writer")
+    return check
+
+
+def serve_ready(node, checks: Sequence[Check]) -> None:
+    """Offer `~/ready`: success when every check passes; the message says what is still missing."""
+    from std_srvs.srv import Trigger
+
+    def on_ready(_request, response):
+        missing = [m for m in (c() for c in checks) if m]
+        response.success = not missing
+        response.message = "; ".join(missing) or "connected"
+        return response
+    node.create_service(Trigger, "~/ready", on_ready)

@@ -1,0 +1,54 @@
+"""`~/ready` answers from the node's own endpoint: the controller is ready only once its own
+participant has matched the filter's u_desired reader, and a reader it can never match (incompatible
+QoS) neither counts nor blocks it."""
+from __future__ import annotations
+
+import pytest
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from ros_fixtures import domain, ros_context, start, wait_until
+
+pytestmark = pytest.mark.ros
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _ask(node, executor, client) -> Trigger.Response:
+    assert wait_until(client.service_is_ready, timeout=60, spin=executor)
+    future = client.call_async(Trigger.Request())
+    assert wait_until(future.done, timeout=30, spin=executor)
+    return future.result()
+
+
+def test_controller_is_ready_only_when_the_filters_reader_is_matched(tmp_path):
+    with domain() as did, ros_context(did) as (ctx, executor):
+        controller = start(["-m", "controller_node.node", "--ros-args", "-r", "__ns:=/perfusion"],
+                           did, tmp_path, "controller")
+        try:
+            asker = rclpy.create_node("asker", namespace="/perfusion", context=ctx)
+            executor.add_node(asker)
+            client = asker.create_client(Trigger, "controller/ready")
+            first = _ask(asker, executor, client)
+            assert not first.success
+            assert "no reader of /perfusion/safety_filter" in first.message, first.message
+
+            # a reader under the filter's name that asks for transient-local data never matches
+            # a volatile writer: it is not the filter's reader, and does not count
+            echo = rclpy.create_node("safety_filter", namespace="/perfusion", context=ctx)
+            executor.add_node(echo)
+            echo.create_subscription(Float64, "u_desired", lambda _m: None, LATCHED)
+            wait_until(lambda: False, timeout=1.0, spin=executor)      # let discovery run
+            assert not _ask(asker, executor, client).success
+
+            filt = rclpy.create_node("safety_filter", namespace="/perfusion", context=ctx)
+            executor.add_node(filt)
+            filt.create_subscription(Float64, "u_desired", lambda _m: None, RELIABLE)
+            assert wait_until(lambda: _ask(asker, executor, client).success, timeout=30,
+                              spin=executor)
+            assert _ask(asker, executor, client).message == "connected"
+        finally:
+            controller.stop()
