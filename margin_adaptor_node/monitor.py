@@ -38,7 +38,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 DETECTORS = ("band", "welch", "batch_t", "cusum")
 SCALES = ("linear", "log")
@@ -141,6 +140,7 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
     if cfg.detector == "band":
         return MonitorDecision(j_mon, band, bool(abs(j_mon - j_star) > half), None)
     if cfg.detector == "welch":
+        from scipy import stats     # here: importing scipy.stats costs ~1-3 s of every start
         p = float(stats.ttest_ind(window, baseline, equal_var=False).pvalue)
         if not np.isfinite(p):  # both samples constant: any difference of the means is certain
             p = 0.0 if j_mon != j_star else 1.0
@@ -163,6 +163,7 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
         if cfg.detector == "batch_t":
             t = z_of(j_mon)
             tail = abs(t) if cfg.sides == "both" else (t if up else -t)
+            from scipy import stats
             p = float(stats.t.sf(tail, nb - 1)) * (2 if cfg.sides == "both" else 1)
             return MonitorDecision(j_mon, band, bool(p < cfg.alpha), p, t)
         h = cusum_threshold(cfg.alpha, cfg.cusum_k, nb, max(1, len(window) // cfg.batch_len),

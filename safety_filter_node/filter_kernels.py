@@ -4,9 +4,9 @@ Kernels (one RK4 sample step, the model right-hand side and its 22 x 23 Jacobian
 signals and their state Jacobian) are small SX Functions. With `compile=True` each is turned into
 C by CasADi's code generator, compiled once with the system C compiler (`cc -O1`, ~15 s for all of
 them) and loaded with `casadi.external`; the shared library is cached on disk under a name that
-is the SHA-256 of the generated C source and the flags, so the key changes whenever the model,
-the configuration baked into a kernel (sample time, substeps, constraints) or CasADi's code
-generator changes. The cache directory is $GLYCO_GUARD_KERNEL_CACHE, else
+is the SHA-256 of the Function's serialized graph, the flags and CasADi's version, so the key
+changes whenever the model, the configuration baked into a kernel (sample time, substeps,
+constraints) or CasADi (its code generator) changes; the C is generated only on a miss. The cache directory is $GLYCO_GUARD_KERNEL_CACHE, else
 ~/.cache/glyco_guard/filter_kernels (a temporary directory if that is not writable). A kernel that
 cannot be compiled, or whose compiled output differs from the CasADi virtual machine's at a test
 point, is used uncompiled (same numbers, ~6x slower); `KernelSet.compiled` says which.
@@ -56,6 +56,14 @@ def _source(fn: ca.Function, reverse: bool) -> str:
     return cg.dump()
 
 
+def _key(fn: ca.Function, reverse: bool) -> str:
+    """The library's name: a hash of the Function's serialized graph (what determines the C; ~6x
+    cheaper than generating the C just to name it), the derivative wanted, the flags and CasADi's
+    version (its code generator)."""
+    blob = fn.serialize() + f"\0{reverse}\0{' '.join(JIT_FLAGS)}\0{ca.__version__}"
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
 def compile_functions(jobs: list) -> list:
     """jobs: (fn, test_args, reverse). Returns [(Function, compiled?)] in the same order.
 
@@ -67,12 +75,10 @@ def compile_functions(jobs: list) -> list:
     plans = []
     for fn, args, reverse in jobs:
         try:
-            src = _source(fn, reverse)
-            key = hashlib.sha256((src + "\0" + " ".join(JIT_FLAGS) + "\0" + ca.__version__)
-                                 .encode()).hexdigest()[:20]
-            lib = os.path.join(d, f"{fn.name()}_{key}.so")
+            lib = os.path.join(d, f"{fn.name()}_{_key(fn, reverse)}.so")
             proc = tmp = None
             if not os.path.exists(lib):
+                src = _source(fn, reverse)
                 tmp = tempfile.mkdtemp(dir=d)
                 c_file = os.path.join(tmp, f"{fn.name()}.c")
                 with open(c_file, "w") as fh:

@@ -24,16 +24,24 @@ def test_loader_shapes_and_names():
     assert data.base_medium["Glc"] == 60.0
 
 
-@pytest.mark.slow
 def test_ilro_regression_289_steady_states():
+    """Each of the 289 MATLAB steady states is a root of our balances to 1e-6 (the Newton step from
+    it is at most 1e-6: our root is that close), and on every 12th medium the steady-state solver,
+    started from the feed, lands on the MATLAB state."""
     medium, c_ss, _ = load_validation_set()
     model = ReactorModel(ReactorConfig(xv=21.730262, guard_eps=0.0))
     cols = [METABOLITES.index(m) for m in STATE_NAMES]
-    worst = 0.0
-    for i in range(medium.shape[0]):
-        x = model.steady_state(1.0, feed=medium[i, cols])
-        worst = max(worst, np.max(np.abs(x[:21] - c_ss[i, :21])))
+    x, c_in = ca.SX.sym("x", N_STATES), ca.SX.sym("c_in", N_STATES)
+    xdot = model.balance_fn(x, c_in, ca.DM.ones(N_STATES))
+    newton_step = ca.Function("step", [x, c_in], [-ca.solve(ca.jacobian(xdot, x), xdot)])
+    steps = [np.max(np.abs(np.array(newton_step(c_ss[i, cols], medium[i, cols])).ravel()[:21]))
+             for i in range(medium.shape[0])]
     assert medium.shape[0] == 289
+    assert max(steps) <= 1e-6, (int(np.argmax(steps)), max(steps))
+    worst = 0.0
+    for i in range(0, medium.shape[0], 12):
+        x_ss = model.steady_state(1.0, feed=medium[i, cols])
+        worst = max(worst, np.max(np.abs(x_ss[:21] - c_ss[i, :21])))
     assert worst <= 1e-6, worst
 
 

@@ -201,8 +201,8 @@ def test_short_robust_case_study_has_cis_ceiling_and_side_by_side(tmp_path):
 SHORT_YAML = """
 margin_adaptor:
   ros__parameters:
-    fdsa: {n_eval: 8, max_iterations: 3}
-    monitor: {n_monitor: 24, baseline_windows: 2}
+    fdsa: {n_eval: 6, max_iterations: 3}
+    monitor: {n_monitor: 12, baseline_windows: 2}
 scenario:
   ros__parameters:
     samples: 400

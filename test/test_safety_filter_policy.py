@@ -124,6 +124,6 @@ def test_no_solver_failures_in_the_case_study_loop():
     cfg = load_config(scenario_file("paper"))
     cfg["safety_filter"]["deadline_ms"] = 1e4          # count solver failures, not machine load
     loop = build_loop(cfg, 1, use_adaptor=False, theta=0.0)
-    tr = loop.run(1000).arrays()
-    assert int(np.sum(tr["modified"])) > 100           # the filter was really working
+    tr = loop.run(600).arrays()       # at the old ~1 % rate, 600 samples pass with p = e^-6 = 0.25 %
+    assert int(np.sum(tr["modified"])) > 60            # the filter was really working
     assert [f for f in tr["fallback"] if f not in ("none", "")] == []

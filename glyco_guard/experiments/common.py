@@ -8,13 +8,19 @@ import platform
 import sys
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 SAMPLE_MIN = 5.0
+
+
+def __getattr__(name: str):
+    """`plt` on first use: pyplot takes ~2 s to import, and most importers only write summaries."""
+    if name == "plt":
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        return plt
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def add_common_arguments(parser, default_seed: int = 0) -> None:
@@ -66,7 +72,7 @@ def save_figure(fig, out: Path, name: str) -> Path:
     path = out / f"{name}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    __getattr__("plt").close(fig)
     return path
 
 

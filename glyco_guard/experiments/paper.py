@@ -26,7 +26,6 @@ from glyco_guard.experiments.case_study import (PAPER, calibration_of, cost_conf
                                                 scenario_config)
 from glyco_guard.experiments.stats import paired_reduction
 from glyco_guard.experiments.common import add_common_arguments, prepare_out, write_summary
-from glyco_guard.experiments.paper_figures import figures as draw_figures
 from glyco_guard.experiments.paper_report import side_by_side, write_case_report  # noqa: F401  (side_by_side: CLI)
 
 SCENARIO = "paper"
@@ -221,6 +220,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
                             "ranking_feedback_gt_theta01_gt_theta0":
                                 ic["cost_feedback_only"] > ic["cost_theta_0p1"] > ic["cost_theta_0"]}
     if figures:
+        from glyco_guard.experiments.paper_figures import figures as draw_figures
         draw_figures(out, tr, cost, fb, cost_fb, adaptor_history, seg, idx_star, change_idx, rho, cc, sweep)
     summary["analysis_s"] = round(time.perf_counter() - t0, 2)
     write_summary(out, summary)

@@ -32,14 +32,16 @@ def figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc
     axes[0].step(t, th, where="post", color="k")
     axes[0].set_ylabel("θ in force")
     _shade(axes[1], tr, n)
-    for r in hist.get("iterations", []):
-        s = int(r["sample"])
-        for m, (p, J) in enumerate(zip(r["points"], r["J"])):
-            ts = (s - (len(r["J"]) - m - 1) * 48) * SAMPLE_MIN / 60
-            axes[1].plot(ts, J, "o", color="tab:blue", ms=3)
-    for w in hist.get("windows", []):
-        axes[1].plot(int(w["sample"]) * SAMPLE_MIN / 60, w["J_monitor"], "s",
-                     color="tab:red" if w["triggered"] else "tab:green", ms=4)
+    # one Line2D per marker colour, not per point (a 6000-sample run has hundreds of points)
+    pts = [((int(r["sample"]) - (len(r["J"]) - m - 1) * 48) * SAMPLE_MIN / 60, J)
+           for r in hist.get("iterations", []) for m, J in enumerate(r["J"])]
+    if pts:
+        axes[1].plot(*zip(*pts), "o", color="tab:blue", ms=3)
+    for triggered, colour in ((False, "tab:green"), (True, "tab:red")):
+        ws = [(int(w["sample"]) * SAMPLE_MIN / 60, w["J_monitor"])
+              for w in hist.get("windows", []) if bool(w["triggered"]) == triggered]
+        if ws:
+            axes[1].plot(*zip(*ws), "s", color=colour, ms=4)
     if change_idx is not None:
         for ax in axes:
             ax.axvline(change_idx * SAMPLE_MIN / 60, color="tab:purple", ls="--", lw=1)
@@ -58,9 +60,9 @@ def figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc
         ax.fill_between(x, lo, hi, step="mid", color="tab:green", alpha=0.2, label="±ρ·J*")
         ax.step(x, [w["J_star"] for w in wins], where="mid", color="tab:green", label="J*")
         ax.plot(x, jm, "o-", color="k", label="J_monitor")
-        for i, w in enumerate(wins):
-            if w["triggered"]:
-                ax.plot(i + 1, w["J_monitor"], "o", color="tab:red", ms=9, mfc="none")
+        alarms = [(i + 1, w["J_monitor"]) for i, w in enumerate(wins) if w["triggered"]]
+        if alarms:
+            ax.plot(*zip(*alarms), "o", color="tab:red", ms=9, mfc="none")
         nb = sum(1 for w in wins if change_idx is None or int(w["sample"]) <= change_idx)
         ax.axvline(nb + 0.5, color="tab:purple", ls="--", label="disturbances x 0.7")
         ax.set_xlabel("monitoring count")
@@ -69,10 +71,11 @@ def figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc
         save_figure(fig, out, "fig4_monitor")
     # Fig 5: cost against θ (adaptor evaluations, + sweep)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for r in hist.get("iterations", []):
-        col = "tab:blue" if int(r["episode"]) == 0 else "tab:orange"
-        for p, J in zip(r["points"], r["J"]):
-            ax.plot(np.ravel(p)[0], J, "o", color=col, ms=4, alpha=0.7)
+    for first, col in ((True, "tab:blue"), (False, "tab:orange")):
+        pj = [(np.ravel(p)[0], J) for r in hist.get("iterations", []) if (int(r["episode"]) == 0) == first
+              for p, J in zip(r["points"], r["J"])]
+        if pj:
+            ax.plot(*zip(*pj), "o", color=col, ms=4, alpha=0.7)
     if sweep and sweep.get("theta_grid"):
         g, c, sd = (np.asarray(sweep[k]) for k in ("theta_grid", "cost_mean", "cost_sem"))
         ax.errorbar(g, c, yerr=sd, color="k", label="sweep (mean ± sem)")
