@@ -53,26 +53,18 @@ A write error does not stop the node: it stops writing, counts what it drops and
 """
 from __future__ import annotations
 
-import importlib
 import json
 import os
-import signal
 import sys
-import time
 from datetime import datetime, timezone
 from functools import partial
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Infinite
-from rclpy.executors import (ExternalShutdownException, ShutdownException, SingleThreadedExecutor,
-                             TimeoutException)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                QosTime)
 
 from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
@@ -83,54 +75,16 @@ from glyco_ros.ros_params import declare_table
 from .bag_writer import TYPESTORE, BagWriter
 from .params import NODE_PARAMS
 from .completeness import SequenceGaps
+from .qos_map import message_class, subscription_qos, to_bag_qos
+from .run_loop import StopRequest, drain, serve
 from .take_loop import TakeLoop, TakeLoopGroup
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
 GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
-DRAIN_MAX_S = 2.0          # bound on the drain at a clean stop
-DRAIN_IDLE_S = 0.05        # ... which ends once nothing arrived for this long
-SERVICE_PERIOD_S = 0.1     # executor tick (parameters, timers) between recording waits
-SERVICE_CALLBACKS_PER_TICK = 4
 
 
 class RecorderStartError(RuntimeError):
     """The bag cannot be created: the recorder must not run without recording."""
-
-
-def _qos_time(duration) -> QosTime:
-    if duration.nanoseconds >= Infinite.nanoseconds:
-        return QosTime(2147483647, 4294967295)  # rmw's "infinite", as rosbag2 stores it
-    return QosTime(*divmod(duration.nanoseconds, 10**9))
-
-
-def to_bag_qos(p: QoSProfile) -> Qos:
-    """rclpy QoS (as offered by a publisher) -> rosbags Qos for the bag's offered_qos_profiles."""
-    return Qos(QosHistory(int(p.history)), p.depth, QosReliability(int(p.reliability)),
-               QosDurability(int(p.durability)), _qos_time(p.deadline), _qos_time(p.lifespan),
-               QosLiveliness(int(p.liveliness)), _qos_time(p.liveliness_lease_duration),
-               p.avoid_ros_namespace_conventions)
-
-
-def subscription_qos(offered: list[QoSProfile], depth: int = 1000) -> QoSProfile:
-    """Match all publishers: reliable/transient_local only if every publisher offers it.
-
-    The history is KEEP_LAST with at least `depth` (and at least every publisher's depth), never the
-    publisher's depth alone: a latched depth-1 topic would otherwise overwrite every sample the recorder
-    has not taken yet. Not KEEP_ALL: a full reliable KEEP_ALL reader would block the publishers, and
-    the recorder must never slow the loop it records."""
-    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
-    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=max([depth] + [p.depth for p in offered
-                             if p.history == HistoryPolicy.KEEP_LAST and 0 < p.depth < 2**31]),
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
-def _message_class(msgtype: str):
-    pkg, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
 class AuditRecorder(Node):
@@ -200,7 +154,7 @@ class AuditRecorder(Node):
             qos = subscription_qos(offered, self.queue_depth)
             self.writer.add_topic(topic, msgtype, [to_bag_qos(p) for p in offered])
             on_message = partial(self._on_message, topic)
-            sub = self.create_subscription(_message_class(msgtype), topic, on_message, qos,
+            sub = self.create_subscription(message_class(msgtype), topic, on_message, qos,
                                            callback_group=self._take_group, raw=True)
             self.take_loop.add(sub, on_message)
             self._subscriptions_by_topic[topic] = sub
@@ -291,67 +245,11 @@ class AuditRecorder(Node):
               f"chain head {head}", flush=True)
 
 
-class _StopRequest:
-    """SIGINT/SIGTERM -> a flag the main loop polls (count > 1: stop without draining)."""
-
-    def __init__(self) -> None:
-        self.count = 0
-        self._previous = {}
-
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._handle)
-
-    def restore(self) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def _handle(self, signum, frame) -> None:  # noqa: ARG002 - signal.signal signature
-        self.count += 1
-
-
-def tick(executor, max_callbacks: int = SERVICE_CALLBACKS_PER_TICK) -> None:
-    """Run what the executor has ready (parameter requests, timers, QoS events) without waiting."""
-    for _ in range(max_callbacks):
-        try:
-            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
-        except (TimeoutException, ShutdownException):
-            return
-        handler()
-        if handler.exception() is not None:
-            raise handler.exception()
-
-
-def serve(executor, node: AuditRecorder, stop: _StopRequest) -> None:
-    """Record until a stop is requested: recording waits, an executor tick every SERVICE_PERIOD_S."""
-    while not stop.count:
-        tick(executor)
-        node.sync_if_due()
-        deadline = time.monotonic() + SERVICE_PERIOD_S
-        while not stop.count and (left := deadline - time.monotonic()) > 0:
-            if node.take_loop.spin_once(left):
-                if node.coalesce_s:  # let the rest of the burst arrive: one wake-up per burst
-                    time.sleep(min(node.coalesce_s, max(0.0, deadline - time.monotonic())))
-
-
-def drain(node: AuditRecorder, max_s: float = DRAIN_MAX_S, idle_s: float = DRAIN_IDLE_S,
-          stop: _StopRequest | None = None) -> int:
-    """Take what DDS has already delivered: until nothing arrived for `idle_s`, at most `max_s`;
-    returns the messages taken."""
-    taken, deadline = 0, time.monotonic() + max_s
-    while time.monotonic() < deadline and (stop is None or stop.count < 2):
-        got = node.take_loop.spin_once(min(idle_s, max(0.0, deadline - time.monotonic())))
-        if not got:
-            break
-        taken += got
-    return taken
-
-
 def main(args=None) -> int:
     # rclpy's own handlers would shut the context down at SIGINT/SIGTERM, and a shut-down context
     # cannot be spun to take what is still queued: handle both signals here instead.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopRequest()
+    stop = StopRequest()
     stop.install()
     node = executor = None
     try:

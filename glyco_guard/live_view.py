@@ -269,7 +269,7 @@ class LiveViewServer:
 
     def _discover(self) -> None:
         from audit_recorder.bag_writer import TYPESTORE
-        from audit_recorder.node import subscription_qos
+        from audit_recorder.qos_map import subscription_qos
 
         node = self._node
         prefix = self.namespace.rstrip("/") + "/"
@@ -316,14 +316,14 @@ class LiveViewServer:
         import foxglove
 
         from audit_recorder.bag_writer import TYPESTORE
-        from audit_recorder.node import _message_class
+        from audit_recorder.qos_map import message_class
 
         msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
         channel = foxglove.Channel(
             topic, message_encoding="cdr", context=self._fx_context,
             schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
         on_message = self._handler(topic, channel, msgtype)
-        sub = self._node.create_subscription(_message_class(msgtype), topic, on_message, qos,
+        sub = self._node.create_subscription(message_class(msgtype), topic, on_message, qos,
                                              callback_group=self._group, raw=True)
         if self.rate_hz:
             self._readers.append((sub, on_message))

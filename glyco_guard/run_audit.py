@@ -52,7 +52,7 @@ class PublishedCounter:
         self.node.create_timer(DRAIN_PERIOD_S, self.drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _subscribe_new(self) -> None:
-        from audit_recorder.node import _message_class, subscription_qos
+        from audit_recorder.qos_map import message_class, subscription_qos
         for topic in self.topics:
             if topic in self._subs:
                 continue
@@ -61,7 +61,7 @@ class PublishedCounter:
                 continue
             qos = subscription_qos([p.qos_profile for p in pubs])
             on_message = partial(self._count, topic)
-            sub = self.node.create_subscription(_message_class(pubs[0].topic_type), topic, on_message,
+            sub = self.node.create_subscription(message_class(pubs[0].topic_type), topic, on_message,
                                                 qos, callback_group=self._group, raw=True)
             self._loop.add(sub, on_message)
             self._subs[topic] = sub
