@@ -36,6 +36,7 @@ from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from margin_adaptor_node.params import NODE_PARAMS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
 from margin_adaptor_node.sequencer import AdaptorSequencer
+from margin_adaptor_node.theta_request import ThetaRequest
 from margin_adaptor_node.violation_cost import violation_cost
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 
@@ -95,13 +96,10 @@ class MarginAdaptorNode(Node):
 
         self.done_sample = self.core.last_sample
         self.persistence_errors = 0
-        self.pending_set = None                   # (sample, theta) of a set request in flight
-        self.retry_at = 0                         # sample from which a rejected request is retried
-        self.backoff = 1
-        self.rejections = 0
+        self.request = ThetaRequest()             # the standing θ request: when, retries, in force
+        self.pending_future = None                # its parameter-service call, once sent
         self.bad_measurements = 0
         self.last_reason = ""
-        self.in_force = None                      # θ the filter reported for the last sample
         self.health = diagnostics.RecentWarnings()
         self.last_measurement_time = None
 
@@ -149,7 +147,7 @@ class MarginAdaptorNode(Node):
     def _process(self):
         """Handle the next sample once both its measurement and the θ that produced it are known
         (or the sequencer gave up waiting for the θ)."""
-        while self.pending_set is None:
+        while self.request.pending is None:
             due = self.sequencer.next(time.monotonic())
             if due is None:
                 return
@@ -159,9 +157,9 @@ class MarginAdaptorNode(Node):
                 self.last_reason = f"sample {k}: {due.reason}; cost told unattributed"
                 self.get_logger().warn(self.last_reason)
             if k >= 1:
+                in_force = self.request.in_force
                 if due.theta_prev is None:
-                    self._tell(float("nan"), self.in_force if self.in_force is not None
-                               else float("nan"), k)
+                    self._tell(float("nan"), in_force if in_force is not None else float("nan"), k)
                 elif m["invalid"]:
                     self.bad_measurements += 1
                     self.health.note()
@@ -170,12 +168,12 @@ class MarginAdaptorNode(Node):
                 else:
                     cost = violation_cost(m["q_glc"], m["p_g0"], self.cost_config)
                 if due.theta_prev is not None:
-                    self.in_force = due.theta_prev
-                    self._tell(cost, self.in_force, k)
+                    self.request.in_force = due.theta_prev
+                    self._tell(cost, due.theta_prev, k)
             # the standing request goes to the filter whenever it is not in force (k = 0: always,
             # the filter's start value is not known yet); a rejected one is retried with backoff
             wanted = float(self.core.theta_request)
-            if (k == 0 or wanted != self.in_force) and k >= self.retry_at:
+            if self.request.due(k, wanted):
                 self._send(k, wanted)
                 return
             self._finish(k)
@@ -195,58 +193,48 @@ class MarginAdaptorNode(Node):
     def _send(self, k: int, theta: float):
         """Ask the filter for θ; sent once its parameter service is discovered (a request sent
         before that would be lost), answered or timed out by `_check_pending`."""
-        self.pending_set = (k, theta)
+        self.request.start(k, theta, time.monotonic())
         self.pending_future = None
-        self.pending_since = time.monotonic()
         self._check_pending()
 
     def _check_pending(self):
-        if self.pending_set is None:
+        if self.request.pending is None:
             return
+        expired = self.request.expired(time.monotonic(), self.get_parameter("set_timeout_s").value)
         if self.pending_future is None:
             if not self.client.services_are_ready():
-                if time.monotonic() - self.pending_since > self.get_parameter("set_timeout_s").value:
+                if expired:
                     self._set_failed("filter parameter service not available")
                 return
-            theta = self.pending_set[1]
             self.pending_future = self.client.set_parameters(
-                [Parameter("theta", Parameter.Type.DOUBLE, theta)])
+                [Parameter("theta", Parameter.Type.DOUBLE, self.request.pending.theta)])
             self.pending_future.add_done_callback(self._on_set_done)
-        elif time.monotonic() - self.pending_since > self.get_parameter("set_timeout_s").value:
+        elif expired:
             self.pending_future.cancel()
             self._set_failed("set_parameters timed out")
 
     def _set_failed(self, reason: str):
-        k, theta = self.pending_set
-        self.pending_set = self.pending_future = None
-        self._rejected(k, theta, reason)
-        self._finish(k)
+        self.pending_future = None
+        self._finish(self._rejected(reason))
         self._process()
 
-    def _rejected(self, k: int, theta: float, reason: str):
-        self.rejections += 1
+    def _rejected(self, reason: str) -> int:
+        done = self.request.failed()
         self.health.note()
-        self.retry_at = k + self.backoff
-        self.backoff = min(self.backoff * 2, 64)
-        self.last_reason = f"filter rejected theta={theta}: {reason}"
-        self.get_logger().warn(self.last_reason + f"; retry at sample {self.retry_at}")
+        self.last_reason = f"filter rejected theta={done.theta}: {reason}"
+        self.get_logger().warn(self.last_reason + f"; retry at sample {self.request.retry_at}")
+        return done.sample
 
     def _on_set_done(self, future):
-        if self.pending_set is None or future is not self.pending_future:
+        if self.request.pending is None or future is not self.pending_future:
             return
-        k, theta = self.pending_set
-        self.pending_set = self.pending_future = None
+        self.pending_future = None
         try:
             result = future.result().results[0]
             ok, reason = result.successful, result.reason
         except Exception as exc:  # service gone, timeout: treat as a rejection
             ok, reason = False, f"{type(exc).__name__}: {exc}"
-        if ok:
-            self.backoff = 1
-            self.in_force = theta
-        else:
-            self._rejected(k, theta, reason)
-        self._finish(k)
+        self._finish(self.request.accepted().sample if ok else self._rejected(reason))
         self._process()
 
     def _finish(self, k: int):
@@ -256,7 +244,7 @@ class MarginAdaptorNode(Node):
                   "theta_star": st["theta_star"], "J_plus": st["J_plus"], "J_minus": st["J_minus"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
                   "windows": st["counts"]["windows"], "alarms": st["counts"]["alarms"],
-                  "iterations": st["counts"]["iterations"], "theta_rejections": self.rejections,
+                  "iterations": st["counts"]["iterations"], "theta_rejections": self.request.rejections,
                   "counts": json.dumps(st["counts"])}
         self.pub_status.publish(status_msg.to_msg(self.get_fully_qualified_name(), DiagnosticStatus.OK,
                                                   f"sample {k}: {st['phase']}", values))
@@ -267,7 +255,7 @@ class MarginAdaptorNode(Node):
         values = {"sample": self.done_sample, "persistence_errors": self.persistence_errors,
                   "measurement_age_s": diagnostics.age_s(self.last_measurement_time), "phase": st["phase"], "theta": st["theta_requested"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
-                  "theta_rejections": self.rejections, "rejected_inputs": self.bad_measurements,
+                  "theta_rejections": self.request.rejections, "rejected_inputs": self.bad_measurements,
                   "last_event": self.last_reason, "foreign_publishers": self.foreign.describe(),
                   "unattributed_costs": self.sequencer.counts["unattributed"], **st["counts"]}
         self.pub_diag.publish(diagnostics.build(

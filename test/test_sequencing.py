@@ -308,3 +308,40 @@ def test_scenario_events_fire_once_when_their_trigger_holds():
     assert due_events(events, 6, windows=1) == []            # fired once
     assert due_events(events, 9, windows=2) == [after] and after.fired_at == 9
     assert due_events(events, 10, windows=5) == []
+
+
+# ------------------------------------------------------------------ the adaptor's θ request
+def test_theta_request_asks_when_not_in_force_and_backs_off_after_failures():
+    from margin_adaptor_node.theta_request import ThetaRequest
+    r = ThetaRequest(max_backoff=4)
+    assert r.due(0, 0.01)                     # sample 0: always (the filter's start θ is unknown)
+    r.start(0, 0.01, now=0.0)
+    assert not r.due(0, 0.01) and not r.due(1, 0.02)      # one request at a time
+    assert r.accepted().theta == 0.01 and r.in_force == 0.01
+    assert not r.due(1, 0.01) and r.due(1, 0.02)          # in force: nothing to ask
+    retries = []
+    k = 1
+    for _ in range(4):                        # rejected four times: retried after 1, 2, 4, 4 samples
+        while not r.due(k, 0.02):
+            k += 1
+        retries.append(k)
+        r.start(k, 0.02, now=float(k))
+        assert r.failed().sample == k
+    assert [b - a for a, b in zip(retries, retries[1:])] == [1, 2, 4]
+    assert r.rejections == 4 and r.in_force == 0.01
+    while not r.due(k, 0.02):
+        k += 1
+    r.start(k, 0.02, now=float(k))
+    r.accepted()
+    assert r.backoff == 1 and r.in_force == 0.02 and not r.due(k + 1, 0.02)
+
+
+def test_theta_request_expires_by_the_timeout_given_at_each_check():
+    from margin_adaptor_node.theta_request import ThetaRequest
+    r = ThetaRequest()
+    assert not r.expired(100.0, 1.0)          # nothing in flight
+    r.start(3, 0.02, now=10.0)
+    assert not r.expired(10.9, 1.0) and r.expired(11.1, 1.0)
+    assert not r.expired(11.1, 5.0)           # set_timeout_s raised at run time: still waiting
+    with pytest.raises(RuntimeError):
+        r.start(4, 0.03, now=11.2)
