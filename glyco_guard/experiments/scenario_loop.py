@@ -1,6 +1,7 @@
 """Build the in-process closed loop of a scenario from the very parameter blocks the nodes read."""
 from __future__ import annotations
 
+import json
 import os
 import warnings
 
@@ -19,6 +20,18 @@ from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
 ADAPTOR_NODE_ONLY = set(NODE_EXTRAS["margin_adaptor"])   # what the node declares beyond its core
 # GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons)
 COMPILE_PLANT = os.environ.get("GLYCO_GUARD_COMPILE_PLANT", "1") != "0"
+
+
+_MODELS: dict[str, ReactorModel] = {}
+
+
+def reactor_model(reactor: dict | None) -> ReactorModel:
+    """One ReactorModel per reactor block and process (~0.5 s to build; read-only once built, so the
+    runs of an experiment or a campaign task share it, as the plant and the filter of one run do)."""
+    key = json.dumps(reactor or {}, sort_keys=True, default=str)
+    if key not in _MODELS:
+        _MODELS[key] = ReactorModel(ReactorConfig.from_dict(reactor))
+    return _MODELS[key]
 
 
 def adaptor_config(cfg: dict) -> AdaptorConfig:
@@ -57,7 +70,7 @@ def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adap
     use_filter = sc.get("filter", True) if use_filter is None else use_filter
     use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
     plant_p = cfg["perfusion_sim"]
-    model = model or ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
+    model = model or reactor_model(plant_p.get("reactor"))
     plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
     if COMPILE_PLANT if compile_plant is None else compile_plant:
         compile_plant_step(plant)
