@@ -4,3 +4,4 @@ NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audi
 MODULES = {"perfusion_sim": "perfusion_sim.node", "controller": "controller_node.node",
            "safety_filter": "safety_filter_node.node", "margin_adaptor": "margin_adaptor_node.node",
            "audit_recorder": "audit_recorder.node"}
+LIVE_VIEW_NODE = "glyco_guard_live_view"   # the operators' view: its readers are not the graph's

@@ -12,7 +12,14 @@ path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at 
 baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
 construction).
 
-Sampled by default (`--live-rate HZ`, 10): best-effort readers keep only the newest message
+On demand (sampled mode): a topic has a DDS reader only while a Foxglove client subscribes to its
+channel (or to a JSON channel derived from it); every channel is advertised from the start. An
+enabled view nobody watches therefore costs the loop nothing: no reader, so no DDS thread receives
+the loop's messages and no writer of the loop sends to it. A client's subscription makes the reader
+within one poll (1/rate); a latched topic then delivers its current value at once.
+
+Sampled by default (`--live-rate HZ`, 10): best-effort readers (reliable on latched topics, see
+`_qos`) keep only the newest message
 (KEEP_LAST(1), durability copied from the publishers; never KEEP_ALL, so a stalled viewer can
 never block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
 message of each reader and forwards it, and the JSON channels below follow at that rate. The view's
@@ -42,6 +49,9 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections import deque
+
+from glyco_guard.graph_names import LIVE_VIEW_NODE
 
 DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
@@ -141,7 +151,11 @@ class LiveViewServer:
         self._limits_json = json.dumps(self.limits).encode()
         self.rate_hz = rate_hz
         self.coalesce_s = coalesce_s   # every-message mode: 20 ms batching is invisible, saves wake-ups
-        self._readers: list = []          # (subscription, on_message), for the sampled poll
+        self._readers: dict = {}          # topic -> (subscription, on_message), for the sampled poll
+        self._specs: dict = {}            # topic -> (msgtype, qos): advertised, read on demand
+        self._demand: dict = {}           # channel topic -> clients subscribed to it
+        self._events: deque = deque()     # (topic, +1 | -1) from the SDK's thread to ours
+        self.readers_made = 0
         self._fx_context = foxglove.Context()
         self._server = None
         self.host = host
@@ -169,7 +183,8 @@ class LiveViewServer:
         # with foxglove-sdk 0.30.3), and that subscription was lost for good
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
-                                                 context=self._fx_context)
+                                                 context=self._fx_context,
+                                                 server_listener=_Demand(self._events))
         except Exception:
             self._stop.set()
             self._thread.join(5.0)
@@ -205,6 +220,7 @@ class LiveViewServer:
         """Mode, messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
         cpu_ms = (self.cpu_s - self._cpu_ready) * 1e3 if self.cpu_s else 0.0
         return {"rate_hz": self.rate_hz, "forwarded": self.forwarded, "wakes": self.wakes,
+                "readers_made": self.readers_made, "readers_at_end": len(self._readers),
                 "serving_cpu_ms": round(cpu_ms, 1),
                 "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
                 "errors": self.errors}
@@ -216,7 +232,7 @@ class LiveViewServer:
         from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
 
         try:
-            self._node = Node("glyco_guard_live_view", namespace=self.namespace,
+            self._node = Node(LIVE_VIEW_NODE, namespace=self.namespace,
                               context=self._context, start_parameter_services=False)
             self._group = TakeLoopGroup()
             self._loop = TakeLoop(self._context)
@@ -248,6 +264,7 @@ class LiveViewServer:
                 if period:
                     self._stop.wait(max(0.0, min(next_poll, next_discover) - time.monotonic()))
                     if time.monotonic() >= next_poll:
+                        self._apply_demand()
                         self._poll()
                         # on schedule, but never a burst of polls to catch up after a stall
                         next_poll = max(next_poll + period, time.monotonic())
@@ -290,22 +307,27 @@ class LiveViewServer:
 
         Every message: as matched, a deep history. Sampled: the newest message only (except on the
         shared low-rate topics, where one writer's message must not hide another's), and best
-        effort: a lost sample is superseded by the next poll anyway, while a reliable reader costs
-        the view and every writer of the loop heartbeats and acknowledgements (measured: ~6 ms of
-        CPU per second in the view's DDS event thread alone). Best effort matches any writer."""
+        effort on volatile topics: a lost sample is superseded by the next poll anyway, while a
+        reliable reader costs the view and every writer of the loop heartbeats and acknowledgements
+        (measured: ~6 ms of CPU per second in the view's DDS event thread alone). Best effort
+        matches any writer."""
         from rclpy.qos import ReliabilityPolicy
         if not self.rate_hz:
             matching.depth = EVERY_MESSAGE_DEPTH
             return matching
+        from rclpy.qos import DurabilityPolicy
         matching.depth = SHARED_DEPTH if topic in GLOBAL_TOPICS else 1
-        matching.reliability = ReliabilityPolicy.BEST_EFFORT
+        if matching.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+            # a latched topic stays reliable: Fast DDS hands a late reader the writer's current
+            # value only over the reliable protocol (measured: a best-effort one got nothing)
+            matching.reliability = ReliabilityPolicy.BEST_EFFORT
         return matching
 
     def _poll(self) -> None:
         """Sampled mode: forward what each reader holds (its newest message), without a wait set.
         `take_message` on the raw handle is what TakeLoop (and rclpy's wait_for_message) uses."""
         self.wakes += 1
-        for sub, on_message in self._readers:
+        for sub, on_message in self._readers.values():
             for _ in range(SHARED_DEPTH):
                 msg_info = sub.handle.take_message(sub.msg_type, True)
                 if msg_info is None:
@@ -316,28 +338,50 @@ class LiveViewServer:
         import foxglove
 
         from audit_recorder.bag_writer import TYPESTORE
-        from audit_recorder.qos_map import message_class
 
         msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
         channel = foxglove.Channel(
             topic, message_encoding="cdr", context=self._fx_context,
             schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
-        on_message = self._handler(topic, channel, msgtype)
-        sub = self._node.create_subscription(message_class(msgtype), topic, on_message, qos,
-                                             callback_group=self._group, raw=True)
-        if self.rate_hz:
-            self._readers.append((sub, on_message))
-        else:
-            self._loop.add(sub, on_message)
         self._channels[topic] = channel
+        if self.rate_hz:                  # sampled: a reader once a client wants the channel
+            self._specs[topic] = (msgtype, qos)
+            self._apply_demand()
+            return
+        self._loop.add(self._reader(topic, msgtype, qos), self._handler(topic, channel, msgtype))
 
-    def count_in(self, expected_subscribers: dict) -> dict:
-        """Add this view's readers to a readiness table {topic: subscribers wanted}, so a
-        supervisor waiting for the graph's own subscribers is not satisfied by the view's."""
-        for topic in expected_subscribers:
-            if topic in self._channels:
-                expected_subscribers[topic] += 1
-        return expected_subscribers
+    def _reader(self, topic: str, msgtype: str, qos):
+        from audit_recorder.qos_map import message_class
+        self.readers_made += 1
+        return self._node.create_subscription(message_class(msgtype), topic, lambda *_: None, qos,
+                                              callback_group=self._group, raw=True)
+
+    def _qos_now(self, topic: str):
+        """The reader's QoS from the publishers as offered now (None: none discovered yet). A
+        reader made mid-run comes after the first messages: with the publishers' durability a
+        latched topic hands over its current value at once."""
+        from audit_recorder.qos_map import subscription_qos
+        offered = [p.qos_profile for p in self._node.get_publishers_info_by_topic(topic)
+                   if p.node_name != self._node.get_name()]
+        return self._qos(topic, subscription_qos(offered)) if offered else None
+
+    def _apply_demand(self) -> None:
+        """Make or drop readers as clients (un)subscribe; runs in the view's thread only."""
+        while self._events:
+            topic, change = self._events.popleft()
+            self._demand[topic] = max(0, self._demand.get(topic, 0) + change)
+        ns = self.namespace.rstrip("/")
+        derived = {f"{ns}/safety_filter/status": f"{DERIVED}/filter",
+                   f"{ns}/margin_adaptor/status": f"{DERIVED}/adaptor", f"{ns}/q_glc": f"{DERIVED}/limits"}
+        for topic, (msgtype, qos) in self._specs.items():
+            wanted = self._demand.get(topic, 0) + self._demand.get(derived.get(topic, ""), 0)
+            if wanted and topic not in self._readers:
+                now = self._qos_now(topic)
+                if now is not None:       # no publisher yet: asked again at the next poll
+                    self._readers[topic] = (self._reader(topic, msgtype, now),
+                                            self._handler(topic, self._channels[topic], msgtype))
+            elif not wanted and topic in self._readers:
+                self._node.destroy_subscription(self._readers.pop(topic)[0])
 
     def _handler(self, topic: str, channel, msgtype: str):
         derived = None
@@ -364,11 +408,25 @@ class LiveViewServer:
         self._derived[which].log(json.dumps(values).encode(), log_time=t)
 
 
+class _Demand:
+    """foxglove ServerListener: clients' (un)subscriptions, queued for the view's thread (the SDK
+    calls from its own; rclpy endpoints are made and destroyed in ours)."""
+
+    def __init__(self, events: deque) -> None:
+        self._events = events
+
+    def on_subscribe(self, client, channel) -> None:  # noqa: ARG002 - the SDK's signature
+        self._events.append((channel.topic, +1))
+
+    def on_unsubscribe(self, client, channel) -> None:  # noqa: ARG002
+        self._events.append((channel.topic, -1))
+
+
 # ---------------------------------------------------------------------------------- process
 class LiveView:
     """The live view as a child process on `context`'s ROS domain; same interface as the server.
 
-    Returns once the child's readers exist and its port is bound (or raises RuntimeError with the
+    Returns once the child's channels are advertised and its port is bound (or raises RuntimeError with the
     child's reason: port taken, no foxglove-sdk). `env` = the environment the graph's nodes get
     (discovery settings!), default `ros_env(domain)`. `close()` stops it (SIGINT, then harder) and
     returns the child's stats (messages forwarded, its CPU)."""
@@ -416,15 +474,6 @@ class LiveView:
     @property
     def topics(self) -> list[str]:
         return sorted(self._topics)
-
-    def count_in(self, expected_subscribers: dict) -> dict:
-        """Add the view's readers to a readiness table {topic: subscribers wanted}, so a supervisor
-        waiting for the graph's own subscribers is not satisfied by the view's (and waits until
-        discovery has shown it the view's)."""
-        for topic in expected_subscribers:
-            if topic in self._topics:
-                expected_subscribers[topic] += 1
-        return expected_subscribers
 
     def close(self) -> dict:
         if self._stats is None:

@@ -32,7 +32,7 @@ import yaml
 
 from glyco_guard import live_view, multihost, run_audit, run_output, run_summary
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.graph_names import MODULES, NAMESPACE, NODES
+from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
 from glyco_ros.status_msg import AdaptorStatus
@@ -120,7 +120,7 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in expect.items()
-                   if node.count_subscribers(topic) < n] + \
+                   if _graph_subscribers(node, topic) < n] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if node.count_publishers(topic) < n]
         for name, client in ready.items():
@@ -137,6 +137,12 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
                 node.destroy_client(client)
             return start_client
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
+
+
+def _graph_subscribers(node, topic: str) -> int:
+    """Subscribers of `topic` that are the graph's: an operator's live view (readers made while a
+    Foxglove client watches) must not stand in for a node that has not subscribed yet."""
+    return sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name != LIVE_VIEW_NODE)
 
 
 def _trigger_type():
@@ -291,8 +297,6 @@ def run(args) -> int:
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             multihost.wait_for_remote(node, executor, children, remote, NAMESPACE, args.wait_remote,
                                       disc, domain)
-            if live is not None:
-                live.count_in(expect)         # its readers are not the graph's
             start_client = _wait_ready(node, executor, children, expect,
                                        timeout=max(90.0, args.wait_remote) if remote else 90.0,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1},

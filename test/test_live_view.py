@@ -220,3 +220,39 @@ def test_status_parser_reads_what_rclpy_serialises():
                                                                     for v in m.values])
     assert [_number(v) for v in ("0.25", "True", "None", "[1, 2]", "sqp")] == \
         [0.25, True, None, [1, 2], "sqp"]
+
+
+def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
+    """Nobody watching: the view holds no reader, so the loop's writers have no one to send to.
+    A client subscribing to q_glc makes the reader (its messages arrive); closing it drops it."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from glyco_guard.live_view import LiveViewServer
+    from ros_fixtures import domain, ros_context, wait_until
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with domain() as did, ros_context(did) as (ctx, executor):
+        plant = rclpy.create_node("perfusion_sim", namespace=NS, context=ctx)
+        executor.add_node(plant)
+        pub = plant.create_publisher(Float64, "q_glc", latched)
+        pub.publish(Float64(data=1.5))
+        view = LiveViewServer(ctx, NS, port=0, rate_hz=20.0)
+        try:
+            assert f"{NS}/q_glc" in view.topics            # advertised from the start ...
+            wait_until(lambda: False, timeout=1.0, spin=executor)
+            assert pub.get_subscription_count() == 0 and view.stats()["readers_made"] == 0  # ... not read
+            client = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc"])
+            try:
+                assert wait_until(lambda: pub.get_subscription_count() == 1, 20, spin=executor)
+                assert wait_until(lambda: client.of(f"{NS}/q_glc"), 20, spin=executor)  # the latched value
+                pub.publish(Float64(data=1.6))
+                assert wait_until(lambda: len(client.of(f"{NS}/q_glc")) >= 2, 20, spin=executor)
+            finally:
+                client.close()
+            assert wait_until(lambda: pub.get_subscription_count() == 0, 20, spin=executor)
+            assert view.stats()["readers_made"] == 1 and view.stats()["readers_at_end"] == 0
+        finally:
+            view.close()
