@@ -1,13 +1,15 @@
-"""What the live view costs the loop: `glyco-guard run` without `--live`, with it (sampled, the
-default) and with `--live-rate 0` (every message), interleaved in one invocation.
+"""What the live view costs the loop: `glyco-guard run` without `--live`, with it but nobody
+watching (`unwatched`: the sampled view makes readers only for channels a client subscribes to),
+with it watched (sampled, the default) and with `--live-rate 0` (every message), interleaved in one
+invocation.
 
     .venv/bin/python bench/live_view_overhead.py --repeat 6 --json docs/live_view_bench.json
 
-A repeat is three `glyco-guard run --scenario smoke --samples 400 --quiet` runs (recorder on in
-all): plain, `--live PORT` and `--live PORT --live-rate 0`, each view with a Foxglove-protocol
-client (test/helpers/foxglove_ws_client.py) subscribed to every channel, so the view does its real
-work. The order rotates from repeat to repeat (each kind goes first, second and third equally
-often), so a machine drifting during the bench biases no kind. Per-sample wall time = the
+A repeat is four `glyco-guard run --scenario smoke --samples 400 --quiet` runs (recorder on in
+all): plain, `--live PORT` without a client, `--live PORT` and `--live PORT --live-rate 0`, the last
+two with a Foxglove-protocol client (test/helpers/foxglove_ws_client.py) subscribed to every
+channel, so the view does its real work. The order rotates from repeat to repeat (each kind goes
+first, second, third and fourth equally often), so a machine drifting during the bench biases no kind. Per-sample wall time = the
 difference of consecutive arrival times of the filter status at the supervisor
 (DIR/sample_times.json, as in bench/recorder_overhead.py). Headline per mode: the median over
 repeats of (median with the view - median without it), target <= 0.5 ms, with the spread of the
@@ -38,7 +40,7 @@ from foxglove_ws_client import FoxgloveClient  # noqa: E402
 from recorder_overhead import _glyco_guard_run, _ms_figures, _per_sample_ms  # noqa: E402
 
 NS = "/perfusion"
-KINDS = ("plain", "sampled", "every_message")
+KINDS = ("plain", "unwatched", "sampled", "every_message")
 
 
 def _free_port() -> int:
@@ -88,37 +90,31 @@ def _added(pairs: list[float], target: float | None = None) -> dict:
     return out
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=400)
-    parser.add_argument("--repeat", type=int, default=6, help="triples of runs")
-    parser.add_argument("--rate", type=float, default=None,
-                        help="--live-rate of the sampled runs (default: the product's default)")
-    parser.add_argument("--domain", type=int, default=None,
-                        help="ROS_DOMAIN_ID for every run (they run one at a time); default: a "
-                             "free one per run")
-    parser.add_argument("--json", help="write the figures here")
-    parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
-    args = parser.parse_args()
+def measure(args) -> dict:
+    """The interleaved repeats of `args` (see main's options); the figures as a dict."""
     common = () if args.domain is None else ("--domain", str(args.domain))
-    extra = {"plain": (), "sampled": () if args.rate is None else ("--live-rate", str(args.rate)),
+    sampled = () if args.rate is None else ("--live-rate", str(args.rate))
+    extra = {"plain": (), "unwatched": sampled, "sampled": sampled,
              "every_message": ("--live-rate", "0")}
     per_sample = {k: [] for k in KINDS}
     run_cpu = {k: [] for k in KINDS}       # ms of CPU per sample, all processes of the run
     added = {k: [] for k in KINDS[1:]}
     added_cpu = {k: [] for k in KINDS[1:]}
-    got = {k: [] for k in KINDS[1:]}
+    got = {k: [] for k in KINDS[2:]}
     load = [round(os.getloadavg()[0], 2)]
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="live_view_bench_") as tmp:
         for r in range(args.repeat):
-            order = KINDS[r % 3:] + KINDS[:r % 3]
+            order = KINDS[r % 4:] + KINDS[:r % 4]
             med = {}
             for kind in order:
                 out = Path(tmp) / f"{kind}{r}"
                 cpu0 = _children_cpu_s()
                 if kind == "plain":
                     _glyco_guard_run(out, args.samples, *common)
+                elif kind == "unwatched":
+                    _glyco_guard_run(out, args.samples, *common, "--live", str(_free_port()),
+                                     *extra[kind])
                 else:
                     got[kind].append(live_run(out, args.samples, *common, *extra[kind]))
                 run_cpu[kind].append(round((_children_cpu_s() - cpu0) * 1e3 / args.samples, 3))
@@ -130,9 +126,10 @@ def main() -> int:
                 added_cpu[kind].append(round(run_cpu[kind][-1] - run_cpu["plain"][-1], 3))
             load.append(round(os.getloadavg()[0], 2))
             print(f"repeat {r + 1}/{args.repeat} (order {', '.join(order)}; load {load[-1]}): "
-                  f"median per sample plain {med['plain']:.3f} ms, added sampled "
-                  f"{added['sampled'][-1]:+.3f}, every message {added['every_message'][-1]:+.3f} ms"
-                  f" (run CPU per sample {added_cpu['sampled'][-1]:+.3f}, "
+                  f"median per sample plain {med['plain']:.3f} ms, added unwatched "
+                  f"{added['unwatched'][-1]:+.3f}, sampled {added['sampled'][-1]:+.3f}, every "
+                  f"message {added['every_message'][-1]:+.3f} ms (run CPU per sample "
+                  f"{added_cpu['unwatched'][-1]:+.3f}, {added_cpu['sampled'][-1]:+.3f}, "
                   f"{added_cpu['every_message'][-1]:+.3f} ms);"
                   f" client got sampled {got['sampled'][-1]['u_applied']} u_applied, every "
                   f"message {got['every_message'][-1]['u_applied']}", flush=True)
@@ -152,6 +149,22 @@ def main() -> int:
         "client_received_over_published": {k: {"ratios": [g["ratio"] for g in v], "last": v[-1]}
                                            for k, v in got.items()},
     }
+    return figures
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=400)
+    parser.add_argument("--repeat", type=int, default=6, help="rounds of the four kinds of run")
+    parser.add_argument("--rate", type=float, default=None,
+                        help="--live-rate of the sampled runs (default: the product's default)")
+    parser.add_argument("--domain", type=int, default=None,
+                        help="ROS_DOMAIN_ID for every run (they run one at a time); default: a "
+                             "free one per run")
+    parser.add_argument("--json", help="write the figures here")
+    parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
+    args = parser.parse_args()
+    figures = measure(args)
     if args.json:   # first: a printing problem must not lose a long measurement
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")

@@ -10,7 +10,11 @@ differenced; overhead = that minus the in-process loop's time for the same sampl
 skew): u_applied and the two statuses cross the link in the two-host graph, measurement and
 u_desired never do (they stay on host a).
 
-    .venv/bin/python bench/multihost.py [--samples 300] [--repeat 1] [--json OUT]
+Then the live view's added cost per sample on localhost (bench/live_view_overhead.py, the same
+interleaved runs: without `--live`, with it unwatched, with a client subscribed to everything),
+target <= 0.5 ms.
+
+    .venv/bin/python bench/multihost.py [--samples 300] [--repeat 1] [--live-repeat 4] [--json OUT]
 """
 from __future__ import annotations
 
@@ -105,6 +109,8 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=1, help="alternating pairs of runs")
     ap.add_argument("--discovery", default="subnet", choices=("subnet", "peers"))
+    ap.add_argument("--live-repeat", type=int, default=4,
+                    help="rounds of bench/live_view_overhead.py's runs (0 = leave the view out)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     import domain_coordinator
@@ -136,6 +142,16 @@ def main() -> int:
                   f"{m['hop_latency'][hop]['median_ms']:18.3f}  ms median ({cross})")
     print(f"in-process per sample: {result['inprocess_ms_median']} ms; missed steps one/two: "
           f"{b['missed_steps']}/{m['missed_steps']}")
+    if args.live_repeat:
+        sys.path.insert(0, str(REPO / "bench"))
+        import live_view_overhead
+        live = live_view_overhead.measure(argparse.Namespace(
+            samples=400, repeat=args.live_repeat, rate=None, domain=None, dir=tempfile.gettempdir()))
+        result["live_view_added_ms_per_sample"] = live["added_per_sample"]
+        result["live_view_added_run_cpu_ms_per_sample"] = live["added_run_cpu_per_sample"]
+        for kind, f in live["added_per_sample"].items():
+            print(f"live view added per sample, {kind:13s} median {f['median_of_repeats_ms']:+.3f} ms "
+                  f"(repeats {f['repeats_ms']}; target <= 0.5: {'met' if f['met'] else 'NOT met'})")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
