@@ -40,11 +40,13 @@ def spin_node(node_class, args=None) -> int:
         print(f"FATAL: {exc}", file=sys.stderr, flush=True)
         return 1
     except Exception as exc:  # noqa: BLE001
-        if not rclpy.ok():
+        if not rclpy.ok() or "KeyboardInterrupt" in str(exc):
             # SIGINT/SIGTERM landed inside a C call: rclpy's handler shut the context down under
             # it, and the call fails with whatever it was doing (RCLError "context is invalid"
             # while the node is built; pybind11's "Unable to convert function return value" when
-            # the KeyboardInterrupt hits a take). The stop was asked for: a clean exit, one line.
+            # the KeyboardInterrupt hits a take; CasADi's "Error in Function::call ...
+            # KeyboardInterrupt" inside a solve, seen before rclpy's context is down). The stop
+            # was asked for: a clean exit, one line.
             when = "during start-up" if node is None else "while handling a callback"
             print(f"stopped {when} ({type(exc).__name__}: {exc})".splitlines()[0], file=sys.stderr,
                   flush=True)
