@@ -43,28 +43,29 @@ def _missing(topic: str, matched: int, peers: list, want: Optional[str], role: s
     return None
 
 
+def _check(endpoint, listed, matched, writes: bool, peer: Optional[str], role: str) -> Check:
+    topic = endpoint.topic_name
+
+    def check() -> Optional[str]:
+        peers = [i for i in listed(topic)
+                 if (_compatible(endpoint.qos_profile, i.qos_profile) if writes
+                     else _compatible(i.qos_profile, endpoint.qos_profile))]
+        return _missing(topic, matched(), peers, peer, role)
+    return check
+
+
 def writer_check(node, publisher, reader_node: Optional[str] = None) -> Check:
     """Connected once `publisher` has matched every compatible reader its node's graph lists on its
     topic, `reader_node` (a fully-qualified node name, or None: anyone) among them."""
-    topic = publisher.topic_name
-
-    def check() -> Optional[str]:
-        peers = [i for i in node.get_subscriptions_info_by_topic(topic)
-                 if _compatible(publisher.qos_profile, i.qos_profile)]
-        return _missing(topic, publisher.get_subscription_count(), peers, reader_node, "reader")
-    return check
+    return _check(publisher, node.get_subscriptions_info_by_topic, publisher.get_subscription_count,
+                  True, reader_node, "reader")
 
 
 def reader_check(node, subscription, writer_node: Optional[str] = None) -> Check:
     """Connected once `subscription` has matched every compatible writer its node's graph lists on
     its topic, `writer_node` (a fully-qualified node name, or None: anyone) among them."""
-    topic = subscription.topic_name
-
-    def check() -> Optional[str]:
-        peers = [i for i in node.get_publishers_info_by_topic(topic)
-                 if _compatible(i.qos_profile, subscription.qos_profile)]
-        return _missing(topic, subscription.get_publisher_count(), peers, writer_node, "writer")
-    return check
+    return _check(subscription, node.get_publishers_info_by_topic, subscription.get_publisher_count,
+                  False, writer_node, "writer")
 
 
 def serve_ready(node, checks: Sequence[Check]) -> None:
