@@ -300,10 +300,12 @@ def run(args) -> int:
             start_client = _wait_ready(node, executor, children, expect,
                                        timeout=max(90.0, args.wait_remote) if remote else 90.0,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1},
-                                       # a replacement controller offers no ~/ready: only the
-                                       # filter's side of its hop is known (docs/ros_graph.md)
-                                       ready_services=["safety_filter"] + ([] if args.controller_cmd
-                                                                           else ["controller"]))
+                                       # a replacement controller (here or on another host)
+                                       # need not offer ~/ready: then only the filter's side of
+                                       # its hop is known (docs/ros_graph.md)
+                                       ready_services=["safety_filter"] + (
+                                           [] if args.controller_cmd or "controller" in remote
+                                           else ["controller"]))
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 executor.add_node(counter.node)
