@@ -152,7 +152,7 @@ class LiveViewServer:
         self.rate_hz = rate_hz
         self.coalesce_s = coalesce_s   # every-message mode: 20 ms batching is invisible, saves wake-ups
         self._readers: dict = {}          # topic -> (subscription, on_message), for the sampled poll
-        self._specs: dict = {}            # topic -> (msgtype, qos): advertised, read on demand
+        self._specs: dict = {}            # topic -> msgtype: advertised, read on demand
         self._demand: dict = {}           # channel topic -> clients subscribed to it
         self._events: deque = deque()     # (topic, +1 | -1) from the SDK's thread to ours
         self.readers_made = 0
@@ -311,11 +311,10 @@ class LiveViewServer:
         reliable reader costs the view and every writer of the loop heartbeats and acknowledgements
         (measured: ~6 ms of CPU per second in the view's DDS event thread alone). Best effort
         matches any writer."""
-        from rclpy.qos import ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
         if not self.rate_hz:
             matching.depth = EVERY_MESSAGE_DEPTH
             return matching
-        from rclpy.qos import DurabilityPolicy
         matching.depth = SHARED_DEPTH if topic in GLOBAL_TOPICS else 1
         if matching.durability != DurabilityPolicy.TRANSIENT_LOCAL:
             # a latched topic stays reliable: Fast DDS hands a late reader the writer's current
@@ -335,6 +334,8 @@ class LiveViewServer:
                 on_message(*msg_info)
 
     def _subscribe(self, topic: str, msgtype: str, qos) -> None:
+        """Advertise `topic`; every-message mode reads it from now on with `qos`, the sampled mode
+        once a client wants it (`_apply_demand`, QoS as the publishers offer it then)."""
         import foxglove
 
         from audit_recorder.bag_writer import TYPESTORE
@@ -345,7 +346,7 @@ class LiveViewServer:
             schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
         self._channels[topic] = channel
         if self.rate_hz:                  # sampled: a reader once a client wants the channel
-            self._specs[topic] = (msgtype, qos)
+            self._specs[topic] = msgtype
             self._apply_demand()
             return
         self._loop.add(self._reader(topic, msgtype, qos), self._handler(topic, channel, msgtype))
@@ -373,7 +374,7 @@ class LiveViewServer:
         ns = self.namespace.rstrip("/")
         derived = {f"{ns}/safety_filter/status": f"{DERIVED}/filter",
                    f"{ns}/margin_adaptor/status": f"{DERIVED}/adaptor", f"{ns}/q_glc": f"{DERIVED}/limits"}
-        for topic, (msgtype, qos) in self._specs.items():
+        for topic, msgtype in self._specs.items():
             wanted = self._demand.get(topic, 0) + self._demand.get(derived.get(topic, ""), 0)
             if wanted and topic not in self._readers:
                 now = self._qos_now(topic)
