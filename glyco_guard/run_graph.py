@@ -142,7 +142,8 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
 def _graph_subscribers(node, topic: str) -> int:
     """Subscribers of `topic` that are the graph's: an operator's live view (readers made while a
     Foxglove client watches) must not stand in for a node that has not subscribed yet."""
-    return sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name != LIVE_VIEW_NODE)
+    view = sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == LIVE_VIEW_NODE)
+    return node.count_subscribers(topic) - view
 
 
 def _trigger_type():

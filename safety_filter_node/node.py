@@ -253,7 +253,6 @@ class SafetyFilterNode(Node):
         u = rec.u_applied if math.isfinite(rec.u_applied) and 0.0 <= rec.u_applied <= 1.0 \
             else self.core.config.fallback_input       # belt and braces: never out of bounds
         plan = rec.planned[rec.fallback_step + 1:] if rec.fallback_step >= 0 else []
-        self.pub_u.publish(input_msg.to_joint_state(m["sample"], float(u), plan, msg_stamp(m)))
         self.last_sample, self.last_rec = m["sample"], rec
         self.counts["samples"] += 1
         self.counts["modified"] += int(rec.modified)
@@ -267,6 +266,9 @@ class SafetyFilterNode(Node):
             DiagnosticStatus.OK if rec.fallback == "none" else DiagnosticStatus.WARN,
             f"sample {m['sample']}: " + ("modified" if rec.modified else "unchanged") +
             ("" if rec.fallback == "none" else f", fallback {rec.fallback}: {rec.failure}"), values))
+        # the audit record first, then the input: a filter killed between the two leaves a record
+        # the plant never acted on (it falls back), never an applied input without its record
+        self.pub_u.publish(input_msg.to_joint_state(m["sample"], float(u), plan, msg_stamp(m)))
 
     def _diagnostics(self):
         c = self.counts
