@@ -56,6 +56,9 @@ from glyco_guard.graph_names import LIVE_VIEW_NODE
 DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
 DERIVED = "/glyco_guard/live"
+# the JSON channel made from each source topic (relative to the namespace): a client watching the
+# JSON channel needs the source's reader too
+DERIVED_FROM = {"safety_filter/status": "filter", "margin_adaptor/status": "adaptor", "q_glc": "limits"}
 DISCOVER_PERIOD_S = 5.0   # finds topics beyond CORE_TOPICS; each look costs ~1-4 ms on a loaded VM
 DEFAULT_RATE_HZ = 10.0      # ~1 ms of the view's CPU per poll on the 2-core VM (SDK log, take, status)
 NICE = 10                 # the view's CPU priority below the graph's (a viewer can wait, the loop not)
@@ -155,6 +158,7 @@ class LiveViewServer:
         self._specs: dict = {}            # topic -> msgtype: advertised, read on demand
         self._demand: dict = {}           # channel topic -> clients subscribed to it
         self._events: deque = deque()     # (topic, +1 | -1) from the SDK's thread to ours
+        self._unmet = False               # a wanted topic had no publisher yet: look again
         self.readers_made = 0
         self._fx_context = foxglove.Context()
         self._server = None
@@ -165,7 +169,7 @@ class LiveViewServer:
             f"{DERIVED}/{which}", message_encoding="json", context=self._fx_context,
             schema=foxglove.Schema(name=f"glyco_guard.live.{which}", encoding="jsonschema",
                                    data=json.dumps({"type": "object"}).encode()))
-            for which in ("filter", "adaptor", "limits")}
+            for which in DERIVED_FROM.values()}
         self.forwarded = 0                 # messages handed to the SDK
         self.wakes = 0                     # polls (sampled) or wake-ups with messages (every message)
         self.errors: list[str] = []
@@ -347,6 +351,7 @@ class LiveViewServer:
         self._channels[topic] = channel
         if self.rate_hz:                  # sampled: a reader once a client wants the channel
             self._specs[topic] = msgtype
+            self._unmet = True            # a client may want it already (a JSON channel made from it)
             self._apply_demand()
             return
         self._loop.add(self._reader(topic, msgtype, qos), self._handler(topic, channel, msgtype))
@@ -367,30 +372,36 @@ class LiveViewServer:
         return self._qos(topic, subscription_qos(offered)) if offered else None
 
     def _apply_demand(self) -> None:
-        """Make or drop readers as clients (un)subscribe; runs in the view's thread only."""
+        """Make or drop readers as clients (un)subscribe; runs in the view's thread only, and
+        does nothing while no client changed its subscriptions and no wanted topic is unmet."""
+        if not self._events and not self._unmet:
+            return
         while self._events:
             topic, change = self._events.popleft()
             self._demand[topic] = max(0, self._demand.get(topic, 0) + change)
-        ns = self.namespace.rstrip("/")
-        derived = {f"{ns}/safety_filter/status": f"{DERIVED}/filter",
-                   f"{ns}/margin_adaptor/status": f"{DERIVED}/adaptor", f"{ns}/q_glc": f"{DERIVED}/limits"}
+        self._unmet = False
         for topic, msgtype in self._specs.items():
-            wanted = self._demand.get(topic, 0) + self._demand.get(derived.get(topic, ""), 0)
+            wanted = self._demand.get(topic, 0) + self._demand.get(self._derived_of(topic), 0)
             if wanted and topic not in self._readers:
                 now = self._qos_now(topic)
-                if now is not None:       # no publisher yet: asked again at the next poll
-                    self._readers[topic] = (self._reader(topic, msgtype, now),
-                                            self._handler(topic, self._channels[topic], msgtype))
+                if now is None:           # no publisher yet: asked again at the next poll
+                    self._unmet = True
+                    continue
+                self._readers[topic] = (self._reader(topic, msgtype, now),
+                                        self._handler(topic, self._channels[topic], msgtype))
             elif not wanted and topic in self._readers:
                 self._node.destroy_subscription(self._readers.pop(topic)[0])
 
+    def _derived_of(self, topic: str) -> str:
+        """The JSON channel made from `topic`, or '' if none."""
+        prefix = self.namespace.rstrip("/") + "/"
+        which = DERIVED_FROM.get(topic[len(prefix):]) if topic.startswith(prefix) else None
+        return f"{DERIVED}/{which}" if which else ""
+
     def _handler(self, topic: str, channel, msgtype: str):
-        derived = None
-        if topic.endswith("/safety_filter/status"):
-            derived = "filter"
-        elif topic.endswith("/margin_adaptor/status"):
-            derived = "adaptor"
-        is_q = topic == self.namespace.rstrip("/") + "/q_glc"
+        which = self._derived_of(topic).rsplit("/", 1)[-1]
+        derived = which if which in ("filter", "adaptor") else None
+        is_q = which == "limits"
 
         def on_message(data: bytes, info: dict) -> None:
             t = info.get("received_timestamp") or time.time_ns()
