@@ -107,7 +107,7 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=()):
+                ready_services=(), view_topics=()):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
     (its volatile writers and readers matched by its own participant: glyco_ros.readiness)."""
@@ -132,6 +132,9 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
             elif future is None and answers[name] != "connected" and client.service_is_ready():
                 pending[name] = client.call_async(_trigger_type().Request())
         missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
+        # an every-message live view promises every message from the first: its readers first
+        missing += [f"{topic} (the live view's reader)" for topic in view_topics
+                    if _graph_subscribers(node, topic) == node.count_subscribers(topic)]
         if not missing and start_client.service_is_ready():
             for client in ready.values():
                 node.destroy_client(client)
@@ -306,7 +309,9 @@ def run(args) -> int:
                                        # its hop is known (docs/ros_graph.md)
                                        ready_services=["safety_filter"] + (
                                            [] if args.controller_cmd or "controller" in remote
-                                           else ["controller"]))
+                                           else ["controller"]),
+                                       view_topics=[t for t in (live.topics if live else [])
+                                                    if t in expect and not args.live_rate])
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 executor.add_node(counter.node)

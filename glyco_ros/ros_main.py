@@ -57,5 +57,9 @@ def spin_node(node_class, args=None) -> int:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except Exception:  # noqa: BLE001 - a signal's handler shut it down between check and call
+            if rclpy.ok():
+                raise
     return 0
