@@ -130,6 +130,18 @@ def window_mean_sd(baseline, n_window: int, batch_len: int) -> tuple[float, int]
     return math.sqrt(var_batch * batch_len / n_window), nb
 
 
+def welch_pvalue(a, b) -> float:
+    """Two-sided Welch t-test p-value, as scipy.stats.ttest_ind(equal_var=False) gives it, from
+    scipy.special.stdtr: the stats wrapper costs ~3 ms a call and ~1-3 s to import."""
+    from scipy.special import stdtr
+    va, vb = np.var(a, ddof=1) / len(a), np.var(b, ddof=1) / len(b)
+    se2 = va + vb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (np.mean(a) - np.mean(b)) / np.sqrt(se2)
+        df = se2 ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    return float(2.0 * stdtr(df, -abs(t)))
+
+
 def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDecision:
     """previous: the means of the windows checked since this baseline (cusum only)."""
     baseline = np.asarray(baseline, float)
@@ -140,8 +152,7 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
     if cfg.detector == "band":
         return MonitorDecision(j_mon, band, bool(abs(j_mon - j_star) > half), None)
     if cfg.detector == "welch":
-        from scipy import stats     # here: importing scipy.stats costs ~1-3 s of every start
-        p = float(stats.ttest_ind(window, baseline, equal_var=False).pvalue)
+        p = welch_pvalue(window, baseline)
         if not np.isfinite(p):  # both samples constant: any difference of the means is certain
             p = 0.0 if j_mon != j_star else 1.0
         return MonitorDecision(j_mon, band, bool(p < cfg.alpha), p)
@@ -163,8 +174,8 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
         if cfg.detector == "batch_t":
             t = z_of(j_mon)
             tail = abs(t) if cfg.sides == "both" else (t if up else -t)
-            from scipy import stats
-            p = float(stats.t.sf(tail, nb - 1)) * (2 if cfg.sides == "both" else 1)
+            from scipy.special import stdtr
+            p = float(stdtr(nb - 1, -tail)) * (2 if cfg.sides == "both" else 1)
             return MonitorDecision(j_mon, band, bool(p < cfg.alpha), p, t)
         h = cusum_threshold(cfg.alpha, cfg.cusum_k, nb, max(1, len(window) // cfg.batch_len),
                             cfg.cusum_horizon, sides=2 if cfg.sides == "both" else 1, clip=cfg.cusum_clip)

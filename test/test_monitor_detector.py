@@ -6,9 +6,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from margin_adaptor_node.adaptor import AdaptorConfig
-from margin_adaptor_node.monitor import MonitorConfig, check_window, cusum_threshold
+from margin_adaptor_node.monitor import MonitorConfig, check_window, cusum_threshold, welch_pvalue
 
 ROBUST = MonitorConfig(detector="cusum", baseline_windows=4, alpha=0.01, scale="log", cusum_clip=2.0)
 N = 48
@@ -87,3 +88,14 @@ def test_new_monitor_options_are_validated():
     for bad in ({"scale": "sqrt"}, {"sides": "left"}, {"cusum_clip": -1.0}):
         with pytest.raises(ValueError, match="monitor"):
             AdaptorConfig.from_dict({"monitor": {"detector": "cusum", "baseline_windows": 4, **bad}})
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 60), st.integers(2, 200), st.floats(-3, 3), st.floats(0.1, 10), st.integers(0, 2 ** 31))
+def test_welch_pvalue_equals_scipys_welch_t_test(n_a, n_b, shift, scale, seed):
+    """The monitor's Welch p-value (scipy.special.stdtr, no stats wrapper) is scipy.stats'."""
+    from scipy import stats
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(shift, scale, n_a), rng.normal(0.0, 1.0, n_b)
+    ref = stats.ttest_ind(a, b, equal_var=False).pvalue
+    assert welch_pvalue(a, b) == pytest.approx(ref, rel=1e-9, abs=1e-300)
