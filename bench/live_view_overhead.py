@@ -152,6 +152,83 @@ def measure(args) -> dict:
     return figures
 
 
+def phase_medians(times: list[float], toggles: list[tuple[float, bool]], settle_s: float) -> list:
+    """[(watching, median per-sample ms, n)] per complete phase between consecutive toggles; a
+    sample counts in a phase when its whole interval lies in it, `settle_s` after the toggle
+    (readers are made or dropped at the view's next poll)."""
+    out = []
+    for (t0, watching), (t1, _) in zip(toggles, toggles[1:]):
+        ms = [(b - a) * 1e3 for a, b in zip(times, times[1:]) if a >= t0 + settle_s and b <= t1]
+        if len(ms) >= 5:
+            out.append((watching, statistics.median(ms), len(ms)))
+        else:
+            out.append((watching, None, len(ms)))
+    return out
+
+
+def paired_differences(phases: list) -> list[float]:
+    """Each watched phase against the mean of its two unwatched neighbours (ABA: a linear drift
+    of the machine's speed cancels)."""
+    d = []
+    for (w0, m0, _), (w1, m1, _), (w2, m2, _) in zip(phases, phases[1:], phases[2:]):
+        if w1 and not w0 and not w2 and None not in (m0, m1, m2):
+            d.append(m1 - 0.5 * (m0 + m2))
+    return d
+
+
+def _mean_ci(d: list[float], n_boot: int = 10000, seed: int = 0) -> dict:
+    import numpy as np
+    a = np.asarray(d, float)
+    boot = np.random.default_rng(seed).choice(a, (n_boot, len(a))).mean(axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {"n_pairs": len(a), "mean_ms": round(float(a.mean()), 3),
+            "median_ms": round(float(np.median(a)), 3), "ci95_ms": [round(float(lo), 3), round(float(hi), 3)]}
+
+
+def toggled(args) -> dict:
+    """One long run with the sampled view and a client that watches every channel for
+    `--toggle-s` seconds, then nothing for as long, and so on: the watched view's added time per
+    sample from adjacent phases of the same run, so the machine's drift from run to run (±5-9 ms
+    per sample here, 10-20x the target) does not enter. Unwatched = the view enabled, no reader."""
+    import threading
+    common = () if args.domain is None else ("--domain", str(args.domain))
+    sampled = () if args.rate is None else ("--live-rate", str(args.rate))
+    with tempfile.TemporaryDirectory(dir=args.dir, prefix="live_view_toggle_") as tmp:
+        out, port = Path(tmp) / "run", _free_port()
+        # SCHED_IDLE: the operator's Foxglove runs on their desk, not on the graph's cores
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120, idle=True)
+        done = threading.Event()
+
+        def flip():
+            client.wait_connected(120)
+            while not done.wait(args.toggle_s):
+                client.watching = not client.watching
+        flipper = threading.Thread(target=flip, daemon=True)
+        flipper.start()
+        try:
+            summary = _glyco_guard_run(out, args.toggle_samples, *common, "--live", str(port), *sampled)
+        finally:
+            done.set()
+            flipper.join(5)
+            client.close()
+        times = json.loads((out / "sample_times.json").read_text())["t"]
+        stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
+        view = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else {}
+    phases = phase_medians(times, client.toggles, args.settle_s)
+    d = paired_differences(phases)
+    res = {"samples": args.toggle_samples, "toggle_s": args.toggle_s, "settle_s": args.settle_s,
+           "toggles": len(client.toggles), "status": summary["status"],
+           "per_sample_median_ms": round(statistics.median(
+               [(b - a) * 1e3 for a, b in zip(times, times[1:])]), 3),
+           "phases": [{"watching": w, "median_ms": None if m is None else round(m, 3), "n": n}
+                      for w, m, n in phases],
+           "view": view, "messages_received": len(client.messages)}
+    if len(d) >= 2:
+        res["watched_minus_unwatched"] = dict(_mean_ci(d), target_ms=0.5)
+        res["watched_minus_unwatched"]["met"] = res["watched_minus_unwatched"]["ci95_ms"][1] <= 0.5
+    return res
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=400)
@@ -161,17 +238,26 @@ def main() -> int:
     parser.add_argument("--domain", type=int, default=None,
                         help="ROS_DOMAIN_ID for every run (they run one at a time); default: a "
                              "free one per run")
+    parser.add_argument("--toggle-samples", type=int, default=0,
+                        help="also one run of this many samples whose client watches and stops "
+                             "watching in turn (see `toggled`); 0 = not")
+    parser.add_argument("--toggle-s", type=float, default=2.0, help="seconds of a watch phase")
+    parser.add_argument("--settle-s", type=float, default=0.3,
+                        help="seconds left out after a toggle")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
     args = parser.parse_args()
-    figures = measure(args)
+    figures = measure(args) if args.repeat else {}
+    if args.toggle_samples:
+        figures["toggled"] = toggled(args)
+        print("toggled: " + json.dumps({k: v for k, v in figures["toggled"].items() if k != "phases"}))
     if args.json:   # first: a printing problem must not lose a long measurement
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
     for name in ("per_sample", "added_per_sample", "added_run_cpu_per_sample",
                  "view_process_cpu_ms_per_sample",
                  "view_process_cpu_ms_per_loop_second"):
-        for k, f in figures[name].items():
+        for k, f in figures.get(name, {}).items():
             print(f"{name + ' ' + k:52s} " + ("  ".join(f"{a}={b}" for a, b in f.items())
                                                if isinstance(f, dict) else str(f)))
     return 0

@@ -10,11 +10,13 @@ differenced; overhead = that minus the in-process loop's time for the same sampl
 skew): u_applied and the two statuses cross the link in the two-host graph, measurement and
 u_desired never do (they stay on host a).
 
-Then the live view's added cost per sample on localhost (bench/live_view_overhead.py, the same
-interleaved runs: without `--live`, with it unwatched, with a client subscribed to everything),
-target <= 0.5 ms.
+Then the live view's added cost per sample on localhost (bench/live_view_overhead.py), target
+<= 0.5 ms: the interleaved runs (without `--live`, with it unwatched, with a client subscribed to
+everything; run to run, so the machine's drift enters) and one run whose client watches and stops
+watching in turn (adjacent phases of the same run, ABA-paired, with a bootstrap CI).
 
-    .venv/bin/python bench/multihost.py [--samples 300] [--repeat 1] [--live-repeat 4] [--json OUT]
+    .venv/bin/python bench/multihost.py [--samples 300] [--repeat 1] [--live-repeat 4]
+                                        [--live-toggle-samples 3000] [--json OUT]
 """
 from __future__ import annotations
 
@@ -111,6 +113,9 @@ def main() -> int:
     ap.add_argument("--discovery", default="subnet", choices=("subnet", "peers"))
     ap.add_argument("--live-repeat", type=int, default=4,
                     help="rounds of bench/live_view_overhead.py's runs (0 = leave the view out)")
+    ap.add_argument("--live-toggle-samples", type=int, default=3000,
+                    help="one run whose client watches every channel and stops, in turn "
+                         "(bench/live_view_overhead.py `toggled`); 0 = not")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     import domain_coordinator
@@ -142,16 +147,29 @@ def main() -> int:
                   f"{m['hop_latency'][hop]['median_ms']:18.3f}  ms median ({cross})")
     print(f"in-process per sample: {result['inprocess_ms_median']} ms; missed steps one/two: "
           f"{b['missed_steps']}/{m['missed_steps']}")
-    if args.live_repeat:
+    live_args = argparse.Namespace(samples=400, repeat=args.live_repeat, rate=None, domain=None,
+                                   dir=tempfile.gettempdir(), toggle_samples=args.live_toggle_samples,
+                                   toggle_s=1.2, settle_s=0.4)
+    if args.live_repeat or args.live_toggle_samples:
         sys.path.insert(0, str(REPO / "bench"))
         import live_view_overhead
-        live = live_view_overhead.measure(argparse.Namespace(
-            samples=400, repeat=args.live_repeat, rate=None, domain=None, dir=tempfile.gettempdir()))
+    if args.live_repeat:
+        live = live_view_overhead.measure(live_args)
         result["live_view_added_ms_per_sample"] = live["added_per_sample"]
         result["live_view_added_run_cpu_ms_per_sample"] = live["added_run_cpu_per_sample"]
+        result["live_view_process_cpu_ms_per_sample"] = live["view_process_cpu_ms_per_sample"]
         for kind, f in live["added_per_sample"].items():
             print(f"live view added per sample, {kind:13s} median {f['median_of_repeats_ms']:+.3f} ms "
-                  f"(repeats {f['repeats_ms']}; target <= 0.5: {'met' if f['met'] else 'NOT met'})")
+                  f"(repeats {f['repeats_ms']}; run to run)")
+    if args.live_toggle_samples:
+        tog = live_view_overhead.toggled(live_args)
+        result["live_view_watched_minus_unwatched_same_run"] = {
+            k: v for k, v in tog.items() if k != "phases"}
+        w = tog.get("watched_minus_unwatched")
+        if w:
+            print(f"live view watched - unwatched, same run ({w['n_pairs']} phase pairs): mean "
+                  f"{w['mean_ms']:+.3f} ms per sample, 95 % CI {w['ci95_ms']} (target <= 0.5: "
+                  f"{'met' if w['met'] else 'not shown'})")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

@@ -32,7 +32,8 @@ operator reads plots at human rates, and at the plant's 5-minute samples
 every message is forwarded anyway; the record is the audit bag, not the view. `/diagnostics` and
 `/parameter_events` keep a short queue and are forwarded whole: several writers share them, at ~1
 message per writer per second, and depth 1 would keep only the newest writer's. The process runs
-at a lower CPU priority (nice +10): the loop's nodes come first. `--live-rate 0` forwards every
+at a lower CPU priority (`lower_priority`: SCHED_IDLE when sampled, nice +10 when every message):
+the loop's nodes come first. `--live-rate 0` forwards every
 message as it arrives (one `TakeLoop`, audit_recorder/take_loop.py: a reused wait set, every ready
 reader drained per wake-up, deep KEEP_LAST readers), at the cost measured by
 bench/live_view_overhead.py.
@@ -500,10 +501,25 @@ class LiveView:
         return self._stats
 
 
+def lower_priority(sampled: bool) -> str:
+    """The view below the graph on the CPU; threads made afterwards inherit it. Sampled: SCHED_IDLE
+    (Linux; no privilege needed): the view runs only on CPU no node wants and never preempts one
+    on a wake-up, which nice +10 still does; a starved poll just forwards a newer message. Every
+    message: nice +10 only, since it promises every message and must keep up under load."""
+    import os
+    if sampled and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            return "SCHED_IDLE"
+        except OSError:
+            pass
+    os.nice(NICE)
+    return f"nice +{NICE}"
+
+
 def main(argv=None) -> int:
     """The live-view process: serve until SIGINT/SIGTERM, print READY/STATS/ERROR lines."""
     import argparse
-    import os
     import signal
 
     import rclpy
@@ -517,7 +533,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ)
     parser.add_argument("--limits", default="{}")
     args = parser.parse_args(argv)
-    os.nice(NICE)     # before any thread exists (DDS, the SDK's server): they all inherit it
+    priority = lower_priority(sampled=args.rate > 0)  # before any thread exists (DDS, the SDK)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -537,6 +553,7 @@ def main(argv=None) -> int:
     stats = server.close()
     # the whole process: Python, the SDK's server threads, DDS threads
     stats["process_serving_cpu_ms"] = round((time.process_time() - cpu_ready) * 1e3, 1)
+    stats["priority"] = priority
     stats["process_serving_cpu_ms_per_message"] = round(
         stats["process_serving_cpu_ms"] / max(stats["forwarded"], 1), 4)
     print("STATS " + json.dumps(stats), flush=True)

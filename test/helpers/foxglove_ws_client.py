@@ -20,7 +20,8 @@ class FoxgloveClient:
     """Connects in a background thread, subscribes to every advertised channel whose topic is in
     `topics` (None = all, including ones advertised later), and keeps every message received."""
 
-    def __init__(self, url: str, topics=None, subprotocols=SUBPROTOCOLS, connect_timeout=30.0):
+    def __init__(self, url: str, topics=None, subprotocols=SUBPROTOCOLS, connect_timeout=30.0,
+                 idle: bool = False):
         self.url, self.topics, self.subprotocols = url, topics, list(subprotocols)
         self.channels: dict[int, dict] = {}      # channel id -> advertised channel
         self.by_sub: dict[int, int] = {}         # subscription id -> channel id
@@ -30,10 +31,20 @@ class FoxgloveClient:
         self.error: BaseException | None = None
         self.closed_by_server = False
         self._connect_timeout = connect_timeout
+        self.watching = True                     # set False/True: unsubscribe/resubscribe everything
+        self.toggles: list[tuple[float, bool]] = []   # (time.monotonic() when sent, watching)
+        self._subscribed = True
         self._stop = threading.Event()
         self._connected = threading.Event()
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self._idle = idle
+        self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
+
+    def _run(self) -> None:
+        if self._idle:    # a bench's stand-in for a viewer on another machine: only spare CPU
+            import os
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))   # this thread only
+        asyncio.run(self._main())
 
     def wait_connected(self, timeout: float = 30.0) -> bool:
         return self._connected.wait(timeout)
@@ -64,8 +75,10 @@ class FoxgloveClient:
         next_sub = 1
         try:
             while not self._stop.is_set():
+                if self.watching != self._subscribed:
+                    next_sub = await self._resubscribe(ws, next_sub)
                 try:
-                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                    frame = await asyncio.wait_for(ws.recv(), 0.02)
                 except asyncio.TimeoutError:
                     continue
                 if isinstance(frame, bytes):
@@ -82,7 +95,7 @@ class FoxgloveClient:
                     subs = []
                     for ch in msg["channels"]:
                         self.channels[ch["id"]] = ch
-                        if self.topics is None or ch["topic"] in self.topics:
+                        if self._subscribed and (self.topics is None or ch["topic"] in self.topics):
                             self.by_sub[next_sub] = ch["id"]
                             subs.append({"id": next_sub, "channelId": ch["id"]})
                             next_sub += 1
@@ -94,3 +107,21 @@ class FoxgloveClient:
             self.error = exc
         finally:
             await ws.close()
+
+    async def _resubscribe(self, ws, next_sub: int) -> int:
+        """Drop every subscription, or subscribe again to every wanted channel (new ids)."""
+        if self._subscribed:
+            ids = list(self.by_sub)
+            self.by_sub.clear()
+            await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": ids}))
+        else:
+            subs = []
+            for cid, ch in self.channels.items():
+                if self.topics is None or ch["topic"] in self.topics:
+                    self.by_sub[next_sub] = cid
+                    subs.append({"id": next_sub, "channelId": cid})
+                    next_sub += 1
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        self._subscribed = not self._subscribed
+        self.toggles.append((time.monotonic(), self._subscribed))
+        return next_sub
