@@ -119,8 +119,8 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
-        missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in expect.items()
-                   if _graph_subscribers(node, topic) < n] + \
+        missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
+                   for topic, n in expect.items() if _graph_subscribers(node, topic) < n] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if node.count_publishers(topic) < n]
         for name, client in ready.items():
@@ -147,6 +147,13 @@ def _graph_subscribers(node, topic: str) -> int:
     Foxglove client watches) must not stand in for a node that has not subscribed yet."""
     view = sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == LIVE_VIEW_NODE)
     return node.count_subscribers(topic) - view
+
+
+def _subscriber_nodes(node, topic: str) -> str:
+    """Who the supervisor's graph shows reading `topic` (for a not-ready message that explains itself)."""
+    names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                   for i in node.get_subscriptions_info_by_topic(topic))
+    return ", ".join(names) or "none"
 
 
 def _trigger_type():
