@@ -36,7 +36,7 @@ from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
-from perfusion_sim.params import NODE_PARAMS, build_plant, core_defaults
+from perfusion_sim.params import COMPILE_STEP, NODE_PARAMS, build_plant, core_defaults
 from glyco_ros import input_msg
 from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
@@ -83,6 +83,8 @@ class PerfusionSimNode(Node):
                   "u_initial": gp("u_initial")}
         try:
             self.sim = build_plant(params, seed=gp("seed"))
+            # the RK4 step compiled to C: bit-identical to the CasADi VM's, or not swapped
+            self.step_compiled = COMPILE_STEP and self.sim.compile_step()
         except ValueError as exc:
             raise SystemExit(f"perfusion_sim: invalid configuration: {exc}") from None
         if gp("first_sample"):
@@ -254,7 +256,7 @@ class PerfusionSimNode(Node):
                       foreign_publishers=self.foreign.describe(),
                       done=self._done(), disturbance_scale=self.sim.disturbance_scale,
                       waiting_for_input_s=f"{age:.3f}", u_applied_age_s=diagnostics.age_s(self.last_u_time),
-                      step_ms=f"{self.step_ms:.3f}",
+                      step_ms=f"{self.step_ms:.3f}", step_compiled=self.step_compiled,
                       last_event=self.last_reason)
         msg = "stepping" if self.started and not self._done() else ("done" if self._done() else "waiting for start")
         self.pub_diag.publish(diagnostics.build(f"{self.get_name()}: plant", level, msg,

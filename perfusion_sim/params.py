@@ -2,10 +2,16 @@
 check) and the plant built from its parameter block: one path for the node and the in-process loop."""
 from __future__ import annotations
 
+import os
+
 from perfusion_model.operating_point import U_NOMINAL
 from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+
+# GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons); the
+# node and the in-process loops read it alike
+COMPILE_STEP = os.environ.get("GLYCO_GUARD_COMPILE_PLANT", "1") != "0"
 
 NODE_PARAMS = {
     "seed": Param("int", 0, 0, 2**31 - 1, description="seed of every plant uncertainty"),

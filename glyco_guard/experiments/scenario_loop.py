@@ -2,24 +2,18 @@
 from __future__ import annotations
 
 import json
-import os
-import warnings
 
-import numpy as np
 
 from glyco_guard.closed_loop import ClosedLoop, Event, build_controller
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
-from perfusion_sim.params import build_plant
-from safety_filter_node.filter_kernels import compile_functions
+from perfusion_sim.params import COMPILE_STEP, build_plant
 from safety_filter_node.params import filter_config_from_params
 from safety_filter_node.predictive_filter import PredictiveFilter
 
 from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
 
 ADAPTOR_NODE_ONLY = set(NODE_EXTRAS["margin_adaptor"])   # what the node declares beyond its core
-# GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons)
-COMPILE_PLANT = os.environ.get("GLYCO_GUARD_COMPILE_PLANT", "1") != "0"
 
 
 _MODELS: dict[str, ReactorModel] = {}
@@ -39,23 +33,6 @@ def adaptor_config(cfg: dict) -> AdaptorConfig:
     return AdaptorConfig.from_dict(block)
 
 
-def compile_plant_step(plant) -> bool:
-    """Swap the plant's RK4 step (CasADi VM, ~11 calls per sample) for the same Function compiled to
-    C (the filter's kernel cache, safety_filter_node.filter_kernels), ~2.5x faster per call. Kept
-    only if the compiled step returns bit-identical states at a test point (it does with cc -O1:
-    0 difference over 5000 chained steps); otherwise the VM stays. Returns whether it was swapped."""
-    fn = plant._rk4
-    m = 1.0 + 0.3 * np.sin(np.arange(plant.x.size))
-    args = [plant.x.copy(), 0.8, m, 0.5 / 1440.0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        (ext, ok), = compile_functions([(fn, args, False)])
-    if not ok or not np.array_equal(np.array(fn(*args)), np.array(ext(*args))):
-        return False
-    plant._rk4 = ext
-    return True
-
-
 def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adaptor: bool | None = None,
                theta: float | None = None, model: ReactorModel | None = None,
                uncertainty_overrides: dict | None = None, filter_overrides: dict | None = None,
@@ -64,16 +41,16 @@ def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adap
 
     filter_overrides: FilterConfig fields on top of the safety_filter block; oracle: the filter
     predicts with the plant's true current mismatch (disturbance_estimate "oracle", ceiling only);
-    compile_plant: the plant's RK4 step compiled (`compile_plant_step`, same numbers, faster;
-    default COMPILE_PLANT)."""
+    compile_plant: the plant's RK4 step compiled (`PerfusionSimulator.compile_step`, same numbers,
+    faster; default perfusion_sim.params.COMPILE_STEP)."""
     sc = cfg["scenario"]
     use_filter = sc.get("filter", True) if use_filter is None else use_filter
     use_adaptor = use_filter and (sc.get("adaptor", True) if use_adaptor is None else use_adaptor)
     plant_p = cfg["perfusion_sim"]
     model = model or reactor_model(plant_p.get("reactor"))
     plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=uncertainty_overrides)
-    if COMPILE_PLANT if compile_plant is None else compile_plant:
-        compile_plant_step(plant)
+    if COMPILE_STEP if compile_plant is None else compile_plant:
+        plant.compile_step()
     controller = build_controller(cfg["controller"], seed)
     fparams = dict(cfg["safety_filter"], **(filter_overrides or {}))
     if oracle:
