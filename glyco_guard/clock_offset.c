@@ -1,9 +1,20 @@
 /* LD_PRELOAD shim: this process's wall clock (CLOCK_REALTIME, gettimeofday, time) runs
  * GG_CLOCK_OFFSET_S seconds ahead (negative: behind); the steady clock is untouched.
  * Why: to test a second host whose clock is off without touching the machine's clock
- * (test_multihost, bench/multihost.py). Built by glyco_guard.netlab.clock_offset_library(). */
+ * (test_multihost, bench/multihost.py). Built by glyco_guard.netlab.clock_offset_library().
+ *
+ * A host whose clock is off has a kernel that agrees with it; this process's kernel does not.
+ * So every call that hands the kernel an absolute CLOCK_REALTIME deadline, computed from the
+ * shifted clock, gets it shifted back: pthread_cond_timedwait (condition variables on the
+ * default realtime clock; std::condition_variable's system_clock waits), sem_timedwait,
+ * pthread_mutex_timedlock and clock_nanosleep(CLOCK_REALTIME, TIMER_ABSTIME). Without that a
+ * wait meant to last 100 ms lasts the offset (measured: a Fast DDS participant under a +1 h
+ * clock delivered nothing and was dropped by its peers after its 20 s lease). */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <pthread.h>
+#include <semaphore.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <sys/time.h>
 #include <time.h>
@@ -11,22 +22,37 @@
 static long long offset_ns;
 static int (*real_clock_gettime)(clockid_t, struct timespec *);
 
+/* condition variables made with a monotonic clock attribute: their deadlines are not shifted */
+#define MONO_SLOTS 4096
+static void *mono_conds[MONO_SLOTS];
+static pthread_mutex_t mono_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static void *next(const char *name) { return dlsym(RTLD_NEXT, name); }
+
 __attribute__((constructor)) static void gg_init(void) {
     const char *s = getenv("GG_CLOCK_OFFSET_S");
     offset_ns = s ? (long long)(atof(s) * 1e9) : 0;
-    real_clock_gettime = dlsym(RTLD_NEXT, "clock_gettime");
+    real_clock_gettime = next("clock_gettime");
 }
 
-static void shift(struct timespec *ts) {
-    long long ns = (long long)ts->tv_sec * 1000000000LL + ts->tv_nsec + offset_ns;
+static void shift_by(struct timespec *ts, long long ns_offset) {
+    long long ns = (long long)ts->tv_sec * 1000000000LL + ts->tv_nsec + ns_offset;
     ts->tv_sec = ns / 1000000000LL;
     ts->tv_nsec = ns % 1000000000LL;
+    if (ts->tv_nsec < 0) { ts->tv_nsec += 1000000000LL; ts->tv_sec -= 1; }
+}
+
+static const struct timespec *unshift(const struct timespec *abstime, struct timespec *buf) {
+    if (!abstime) return abstime;
+    *buf = *abstime;
+    shift_by(buf, -offset_ns);
+    return buf;
 }
 
 int clock_gettime(clockid_t c, struct timespec *ts) {
-    if (!real_clock_gettime) real_clock_gettime = dlsym(RTLD_NEXT, "clock_gettime");
+    if (!real_clock_gettime) real_clock_gettime = next("clock_gettime");
     int r = real_clock_gettime(c, ts);
-    if (r == 0 && (c == CLOCK_REALTIME || c == CLOCK_REALTIME_COARSE)) shift(ts);
+    if (r == 0 && (c == CLOCK_REALTIME || c == CLOCK_REALTIME_COARSE)) shift_by(ts, offset_ns);
     return r;
 }
 
@@ -43,4 +69,61 @@ time_t time(time_t *t) {
     clock_gettime(CLOCK_REALTIME, &ts);
     if (t) *t = ts.tv_sec;
     return ts.tv_sec;
+}
+
+static size_t slot(const void *p) { return ((uintptr_t)p >> 3) % MONO_SLOTS; }
+
+static int is_mono(const void *cond) {
+    pthread_mutex_lock(&mono_lock);
+    size_t i = slot(cond), n;
+    int found = 0;
+    for (n = 0; n < MONO_SLOTS && mono_conds[i]; n++, i = (i + 1) % MONO_SLOTS)
+        if (mono_conds[i] == cond) { found = 1; break; }
+    pthread_mutex_unlock(&mono_lock);
+    return found;
+}
+
+int pthread_cond_init(pthread_cond_t *cond, const pthread_condattr_t *attr) {
+    static int (*real)(pthread_cond_t *, const pthread_condattr_t *);
+    if (!real) real = next("pthread_cond_init");
+    clockid_t clk = CLOCK_REALTIME;
+    if (attr) pthread_condattr_getclock(attr, &clk);
+    if (clk != CLOCK_REALTIME) {
+        pthread_mutex_lock(&mono_lock);
+        size_t i = slot(cond), n;
+        for (n = 0; n < MONO_SLOTS; n++, i = (i + 1) % MONO_SLOTS)
+            if (!mono_conds[i] || mono_conds[i] == cond) { mono_conds[i] = cond; break; }
+        pthread_mutex_unlock(&mono_lock);
+    }
+    return real(cond, attr);
+}
+
+int pthread_cond_timedwait(pthread_cond_t *cond, pthread_mutex_t *m, const struct timespec *abstime) {
+    static int (*real)(pthread_cond_t *, pthread_mutex_t *, const struct timespec *);
+    if (!real) real = next("pthread_cond_timedwait");
+    struct timespec buf;
+    return real(cond, m, is_mono(cond) ? abstime : unshift(abstime, &buf));
+}
+
+int sem_timedwait(sem_t *sem, const struct timespec *abstime) {
+    static int (*real)(sem_t *, const struct timespec *);
+    if (!real) real = next("sem_timedwait");
+    struct timespec buf;
+    return real(sem, unshift(abstime, &buf));
+}
+
+int pthread_mutex_timedlock(pthread_mutex_t *m, const struct timespec *abstime) {
+    static int (*real)(pthread_mutex_t *, const struct timespec *);
+    if (!real) real = next("pthread_mutex_timedlock");
+    struct timespec buf;
+    return real(m, unshift(abstime, &buf));
+}
+
+int clock_nanosleep(clockid_t c, int flags, const struct timespec *req, struct timespec *rem) {
+    static int (*real)(clockid_t, int, const struct timespec *, struct timespec *);
+    if (!real) real = next("clock_nanosleep");
+    struct timespec buf;
+    if ((flags & TIMER_ABSTIME) && (c == CLOCK_REALTIME || c == CLOCK_REALTIME_COARSE))
+        req = unshift(req, &buf);
+    return real(c, flags, req, rem);
 }
