@@ -49,6 +49,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _view_stats(out: Path) -> dict:
+    """The view's own figures, as the run printed them at its end ({} if it printed none)."""
+    stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
+    return json.loads(stats[-1].split("live view: ", 1)[1]) if stats else {}
+
+
 def live_run(out: Path, samples: int, *extra: str) -> dict:
     """One run with the view and a subscribed client; what the client got, the view's stats."""
     port = _free_port()
@@ -62,8 +68,7 @@ def live_run(out: Path, samples: int, *extra: str) -> dict:
         raise RuntimeError(f"live client failed: {client.error!r}")
     n_u, n_q = len(client.of(f"{NS}/u_applied")), len(client.of(f"{NS}/q_glc"))
     pub_u, pub_q = summary["filter_statuses_received"], summary["measurements_received"]
-    stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
-    view = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else {}
+    view = _view_stats(out)
     times = json.loads((out / "sample_times.json").read_text())["t"]
     loop_s = times[-1] - times[0]
     cpu = view.get("process_serving_cpu_ms", float("nan"))
@@ -212,14 +217,13 @@ def toggled(args) -> dict:
             flipper.join(5)
             client.close()
         times = json.loads((out / "sample_times.json").read_text())["t"]
-        stats = [ln for ln in (out / "run.log").read_text().splitlines() if "live view: {" in ln]
-        view = json.loads(stats[-1].split("live view: ", 1)[1]) if stats else {}
+        per_sample = _per_sample_ms(out)
+        view = _view_stats(out)
     phases = phase_medians(times, client.toggles, args.settle_s)
     d = paired_differences(phases)
     res = {"samples": args.toggle_samples, "toggle_s": args.toggle_s, "settle_s": args.settle_s,
            "toggles": len(client.toggles), "status": summary["status"],
-           "per_sample_median_ms": round(statistics.median(
-               [(b - a) * 1e3 for a, b in zip(times, times[1:])]), 3),
+           "per_sample_median_ms": round(statistics.median(per_sample), 3),
            "phases": [{"watching": w, "median_ms": None if m is None else round(m, 3), "n": n}
                       for w, m, n in phases],
            "view": view, "messages_received": len(client.messages)}

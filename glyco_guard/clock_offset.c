@@ -6,7 +6,7 @@
  * A host whose clock is off has a kernel that agrees with it; this process's kernel does not.
  * So every call that hands the kernel an absolute CLOCK_REALTIME deadline, computed from the
  * shifted clock, gets it shifted back: pthread_cond_timedwait (condition variables on the
- * default realtime clock; std::condition_variable's system_clock waits), sem_timedwait,
+ * realtime clock, the default; std::condition_variable's system_clock waits), sem_timedwait,
  * pthread_mutex_timedlock and clock_nanosleep(CLOCK_REALTIME, TIMER_ABSTIME). Without that a
  * wait meant to last 100 ms lasts the offset (measured: a Fast DDS participant under a +1 h
  * clock delivered nothing and was dropped by its peers after its 20 s lease). */
@@ -14,18 +14,12 @@
 #include <dlfcn.h>
 #include <pthread.h>
 #include <semaphore.h>
-#include <stdint.h>
 #include <stdlib.h>
 #include <sys/time.h>
 #include <time.h>
 
 static long long offset_ns;
 static int (*real_clock_gettime)(clockid_t, struct timespec *);
-
-/* condition variables made with a monotonic clock attribute: their deadlines are not shifted */
-#define MONO_SLOTS 4096
-static void *mono_conds[MONO_SLOTS];
-static pthread_mutex_t mono_lock = PTHREAD_MUTEX_INITIALIZER;
 
 static void *next(const char *name) { return dlsym(RTLD_NEXT, name); }
 
@@ -71,31 +65,13 @@ time_t time(time_t *t) {
     return ts.tv_sec;
 }
 
-static size_t slot(const void *p) { return ((uintptr_t)p >> 3) % MONO_SLOTS; }
+/* glibc keeps a condition variable's clock in its own flags (__wrefs bit 1, set by
+ * pthread_cond_init from a CLOCK_MONOTONIC attribute; what its pthread_cond_timedwait reads):
+ * only a realtime one gets its deadline shifted back. */
+#define GG_COND_CLOCK_MONOTONIC 2u
 
-static int is_mono(const void *cond) {
-    pthread_mutex_lock(&mono_lock);
-    size_t i = slot(cond), n;
-    int found = 0;
-    for (n = 0; n < MONO_SLOTS && mono_conds[i]; n++, i = (i + 1) % MONO_SLOTS)
-        if (mono_conds[i] == cond) { found = 1; break; }
-    pthread_mutex_unlock(&mono_lock);
-    return found;
-}
-
-int pthread_cond_init(pthread_cond_t *cond, const pthread_condattr_t *attr) {
-    static int (*real)(pthread_cond_t *, const pthread_condattr_t *);
-    if (!real) real = next("pthread_cond_init");
-    clockid_t clk = CLOCK_REALTIME;
-    if (attr) pthread_condattr_getclock(attr, &clk);
-    if (clk != CLOCK_REALTIME) {
-        pthread_mutex_lock(&mono_lock);
-        size_t i = slot(cond), n;
-        for (n = 0; n < MONO_SLOTS; n++, i = (i + 1) % MONO_SLOTS)
-            if (!mono_conds[i] || mono_conds[i] == cond) { mono_conds[i] = cond; break; }
-        pthread_mutex_unlock(&mono_lock);
-    }
-    return real(cond, attr);
+static int is_mono(const pthread_cond_t *cond) {
+    return (__atomic_load_n(&cond->__data.__wrefs, __ATOMIC_RELAXED) & GG_COND_CLOCK_MONOTONIC) != 0;
 }
 
 int pthread_cond_timedwait(pthread_cond_t *cond, pthread_mutex_t *m, const struct timespec *abstime) {

@@ -116,11 +116,12 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     pending: dict = {}
     answers = {name: "no ~/ready service yet" for name in ready_services}
     deadline = time.monotonic() + timeout
+    short, missing = [], []
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
-        missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
-                   for topic, n in expect.items() if _graph_subscribers(node, topic) < n] + \
+        short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic) < n]
+        missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if node.count_publishers(topic) < n]
         for name, client in ready.items():
@@ -139,6 +140,9 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
             for client in ready.values():
                 node.destroy_client(client)
             return start_client
+    # who the supervisor's graph does show on each short topic: a failure that explains itself
+    missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
+               for topic, n in short] + missing[len(short):]
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 

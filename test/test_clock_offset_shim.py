@@ -15,20 +15,24 @@ from ros_fixtures import HELPERS, domain, ros_context, start, wait_until
 OFFSET_S = 3600.0
 
 TIMED_WAIT = r"""
-import ctypes, sys, time
+import ctypes, os, tempfile, time
 libc = ctypes.CDLL(None, use_errno=True)
 class timespec(ctypes.Structure):
     _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-def deadline(s):
-    ts = timespec(); libc.clock_gettime(0, ctypes.byref(ts))     # CLOCK_REALTIME, shifted
+def deadline(s, clock=0):                                   # 0 CLOCK_REALTIME (shifted), 1 MONOTONIC
+    ts = timespec(); libc.clock_gettime(clock, ctypes.byref(ts))
     ns = ts.tv_sec * 10**9 + ts.tv_nsec + int(s * 1e9)
     return timespec(ns // 10**9, ns % 10**9)
-out = [round(time.time() - float(sys.argv[1]))]
+with tempfile.NamedTemporaryFile() as f:                  # the kernel stamps it with the real clock
+    out = [time.time() - os.fstat(f.fileno()).st_mtime]
 sem = ctypes.create_string_buffer(64); libc.sem_init(sem, 0, 0)
 t = time.monotonic(); libc.sem_timedwait(sem, ctypes.byref(deadline(0.2))); out.append(time.monotonic() - t)
-mutex, cond = ctypes.create_string_buffer(64), ctypes.create_string_buffer(64)
-libc.pthread_mutex_init(mutex, None); libc.pthread_cond_init(cond, None); libc.pthread_mutex_lock(mutex)
+mutex = ctypes.create_string_buffer(64); libc.pthread_mutex_init(mutex, None); libc.pthread_mutex_lock(mutex)
+cond = ctypes.create_string_buffer(64); libc.pthread_cond_init(cond, None)
 t = time.monotonic(); libc.pthread_cond_timedwait(cond, mutex, ctypes.byref(deadline(0.2))); out.append(time.monotonic() - t)
+attr = ctypes.create_string_buffer(16); libc.pthread_condattr_init(attr); libc.pthread_condattr_setclock(attr, 1)
+mono = ctypes.create_string_buffer(64); libc.pthread_cond_init(mono, attr)   # its deadline is left alone
+t = time.monotonic(); libc.pthread_cond_timedwait(mono, mutex, ctypes.byref(deadline(0.2, 1))); out.append(time.monotonic() - t)
 t = time.monotonic(); libc.clock_nanosleep(0, 1, ctypes.byref(deadline(0.2)), None); out.append(time.monotonic() - t)
 print(*out)
 """
@@ -41,12 +45,12 @@ def shim(tmp_path_factory):
 
 def test_shim_shifts_the_wall_clock_and_keeps_absolute_waits_as_long_as_asked(shim):
     env = {"LD_PRELOAD": str(shim), "GG_CLOCK_OFFSET_S": str(OFFSET_S)}
-    out = subprocess.run([sys.executable, "-c", TIMED_WAIT, str(time.time())], env=env,
+    out = subprocess.run([sys.executable, "-c", TIMED_WAIT], env=env,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     skew, *waits = (float(v) for v in out.stdout.split())
-    assert skew == OFFSET_S
-    assert all(0.15 < w < 5.0 for w in waits), waits      # not ~1 h, not 0
+    assert abs(skew - OFFSET_S) < 0.1, skew
+    assert len(waits) == 4 and all(0.15 < w < 5.0 for w in waits), waits      # not ~1 h, not 0
 
 
 @pytest.mark.ros

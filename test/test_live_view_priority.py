@@ -1,6 +1,5 @@
 """The live view yields the CPU to the graph: sampled it runs SCHED_IDLE (never preempts a node
 when a message wakes it), forwarding every message it runs at nice +10 (it must keep up)."""
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -8,13 +7,12 @@ from pathlib import Path
 import pytest
 
 CODE = ("import os, sys\n"
-        "from glyco_guard.live_view import lower_priority, NICE\n"
+        "from glyco_guard.live_view import lower_priority\n"
         "before = os.nice(0)\n"
         "got = lower_priority(sampled=sys.argv[1] == 'sampled')\n"
         "print(got, os.sched_getscheduler(0) == os.SCHED_IDLE, os.nice(0) - before)\n")
 
 
-@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")
 @pytest.mark.parametrize("mode, expect", [("sampled", ["SCHED_IDLE", "True", "0"]),
                                           ("every", ["nice", "+10", "False", "10"])])
 def test_live_view_process_lowers_its_own_priority(mode, expect):

@@ -52,3 +52,25 @@ def test_controller_is_ready_only_when_the_filters_reader_is_matched(tmp_path):
             assert _ask(asker, executor, client).message == "connected"
         finally:
             controller.stop()
+
+
+def test_graph_not_ready_names_who_is_seen_on_each_short_topic():
+    """The supervisor's time-out says, per missing topic, which subscribers its graph does show
+    (the multi-host flake left no trace of whose readers were missing)."""
+    from rclpy.node import Node
+
+    from glyco_guard.run_graph import _wait_ready
+    with domain() as did, ros_context(did) as (ctx, executor):
+        sup = Node("sup", namespace="/perfusion", context=ctx)
+        reader = Node("reader", namespace="/perfusion", context=ctx)
+        reader.create_subscription(Float64, "q_glc", lambda _: None, 1)
+        executor.add_node(sup)
+        executor.add_node(reader)
+        assert wait_until(lambda: sup.count_subscribers("/perfusion/q_glc") == 1, spin=executor)
+        with pytest.raises(RuntimeError) as exc:
+            _wait_ready(sup, executor, {}, {"/perfusion/q_glc": 2, "/perfusion/p_g0": 1}, timeout=1.0,
+                        expect_publishers={"/perfusion/u_desired": 1})
+    text = str(exc.value)
+    assert "/perfusion/q_glc (2 subscriber(s) wanted, seen: /perfusion/reader)" in text
+    assert "/perfusion/p_g0 (1 subscriber(s) wanted, seen: none)" in text
+    assert "/perfusion/u_desired (1 publisher(s) wanted)" in text

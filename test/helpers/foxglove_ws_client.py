@@ -92,21 +92,28 @@ class FoxgloveClient:
                 if msg.get("op") == "serverInfo":
                     self.server_info = msg
                 elif msg.get("op") == "advertise":
-                    subs = []
                     for ch in msg["channels"]:
                         self.channels[ch["id"]] = ch
-                        if self._subscribed and (self.topics is None or ch["topic"] in self.topics):
-                            self.by_sub[next_sub] = ch["id"]
-                            subs.append({"id": next_sub, "channelId": ch["id"]})
-                            next_sub += 1
-                    if subs:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    if self._subscribed:
+                        next_sub = await self._subscribe(ws, msg["channels"], next_sub)
         except websockets.ConnectionClosedOK:
             self.closed_by_server = True      # the run ended and stopped its server
         except Exception as exc:  # noqa: BLE001 - kept for the test to report
             self.error = exc
         finally:
             await ws.close()
+
+    async def _subscribe(self, ws, channels: list[dict], next_sub: int) -> int:
+        """Subscribe to each of `channels` whose topic is wanted; returns the next free id."""
+        subs = []
+        for ch in channels:
+            if self.topics is None or ch["topic"] in self.topics:
+                self.by_sub[next_sub] = ch["id"]
+                subs.append({"id": next_sub, "channelId": ch["id"]})
+                next_sub += 1
+        if subs:
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        return next_sub
 
     async def _resubscribe(self, ws, next_sub: int) -> int:
         """Drop every subscription, or subscribe again to every wanted channel (new ids)."""
@@ -115,13 +122,7 @@ class FoxgloveClient:
             self.by_sub.clear()
             await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": ids}))
         else:
-            subs = []
-            for cid, ch in self.channels.items():
-                if self.topics is None or ch["topic"] in self.topics:
-                    self.by_sub[next_sub] = cid
-                    subs.append({"id": next_sub, "channelId": cid})
-                    next_sub += 1
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            next_sub = await self._subscribe(ws, list(self.channels.values()), next_sub)
         self._subscribed = not self._subscribed
         self.toggles.append((time.monotonic(), self._subscribed))
         return next_sub
