@@ -145,11 +145,22 @@ class LiveViewServer:
 
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
-                 coalesce_s: float = 0.02, name: str = "glyco_guard"):
+                 coalesce_s: float = 0.02, name: str = "glyco_guard", bag_root=None):
         import foxglove
 
         if rate_hz < 0:
             raise ValueError(f"live view rate {rate_hz} Hz: must be >= 0 (0 = every message)")
+        if bag_root is not None and not rate_hz:
+            raise ValueError("live view: reading the bag needs a rate > 0 (sampled mode)")
+        self.bag_tail = None
+        if bag_root is not None:          # read what the recorder wrote: no DDS reader at all
+            from pathlib import Path
+
+            from audit_recorder.bag_tail import BagTail
+            self.bag_tail = BagTail(Path(bag_root))
+        self._newest: dict = {}           # bag: topic -> deque of (data, log_time), newest last
+        self._fresh: set = set()          # bag: topics with a message not yet forwarded
+        self._bag_handlers: dict = {}     # bag: topic -> on_message
         self.namespace = "/" + namespace.strip("/")
         self.limits = dict(limits or {})
         self._limits_json = json.dumps(self.limits).encode()
@@ -224,7 +235,9 @@ class LiveViewServer:
     def stats(self) -> dict:
         """Mode, messages forwarded, wake-ups, the view thread's CPU (ms, total and per message)."""
         cpu_ms = (self.cpu_s - self._cpu_ready) * 1e3 if self.cpu_s else 0.0
-        return {"rate_hz": self.rate_hz, "forwarded": self.forwarded, "wakes": self.wakes,
+        return {"rate_hz": self.rate_hz, "source": "bag" if self.bag_tail else "dds",
+                "bag_bytes_read": self.bag_tail.bytes_read if self.bag_tail else 0,
+                "forwarded": self.forwarded, "wakes": self.wakes,
                 "readers_made": self.readers_made, "readers_at_end": len(self._readers),
                 "serving_cpu_ms": round(cpu_ms, 1),
                 "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
@@ -232,6 +245,9 @@ class LiveViewServer:
 
     # -- thread --------------------------------------------------------------------------------
     def _run(self) -> None:
+        if self.bag_tail is not None:
+            self._run_bag()
+            return
         from rclpy.node import Node
 
         from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
@@ -288,6 +304,82 @@ class LiveViewServer:
                 self._node.destroy_node()
             except Exception:  # noqa: BLE001 - context already gone
                 pass
+
+    def _run_bag(self) -> None:
+        """Bag source: the newest recorded message per watched topic at each poll, no ROS node."""
+        try:
+            for rel, msgtype in CORE_TOPICS.items():
+                self._subscribe(self._absolute(rel), msgtype, None)
+        except Exception as exc:  # noqa: BLE001 - reported; the bag may still show them
+            self.errors.append(f"live view: {exc}")
+        self._cpu_ready = time.thread_time()
+        self._ready.set()
+        period, next_poll = 1.0 / self.rate_hz, time.monotonic()
+        try:
+            while not self._stop.wait(max(0.0, next_poll - time.monotonic())):
+                self._poll_bag()
+                next_poll = max(next_poll + period, time.monotonic())
+        except Exception as exc:  # noqa: BLE001 - a bug or an unreadable file: say so
+            self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
+        finally:
+            self.cpu_s = time.thread_time()
+
+    def _absolute(self, topic: str) -> str:
+        return topic if topic.startswith("/") else f"{self.namespace.rstrip('/')}/{topic}"
+
+    def _poll_bag(self) -> None:
+        """Read what the recorder appended (only while someone watches: unwatched, the view reads
+        nothing and the backlog is read at the first poll after a client subscribes), keep the
+        newest message per topic, forward the watched topics that have a new one, and a newly
+        watched topic's newest at once (as a latched topic would hand it over)."""
+        self.wakes += 1
+        newly = self._take_demand()
+        wanted = {t for t in self._channels if self._wanted(t)}
+        if not wanted:
+            return
+        prefix = self.namespace.rstrip("/") + "/"
+        for m in self.bag_tail.read_new():
+            if m.topic not in self._channels:
+                if not (m.topic.startswith(prefix) or m.topic in GLOBAL_TOPICS):
+                    continue
+                try:
+                    self._subscribe(m.topic, m.msgtype, None)
+                except Exception as exc:  # noqa: BLE001 - not a Jazzy type: not shown, say so once
+                    self.errors.append(f"live view: {m.topic}: {exc}")
+                    self._channels[m.topic] = None
+                    continue
+                if self._wanted(m.topic):
+                    wanted.add(m.topic)
+            if self._channels[m.topic] is None:
+                continue
+            depth = SHARED_DEPTH if m.topic in GLOBAL_TOPICS else 1
+            q = self._newest.get(m.topic)
+            if q is None:
+                q = self._newest[m.topic] = deque(maxlen=depth)
+            q.append((m.data, m.log_time))
+            self._fresh.add(m.topic)
+        for topic in sorted(wanted & (self._fresh | newly)):
+            on_message = self._bag_handlers.get(topic)
+            if on_message is None:
+                on_message = self._bag_handlers[topic] = self._handler(
+                    topic, self._channels[topic], self._specs.get(topic, ""))
+            for data, t in self._newest.get(topic, ()):
+                on_message(data, {"received_timestamp": t})
+            self._fresh.discard(topic)
+
+    def _take_demand(self) -> set:
+        """Apply the clients' (un)subscriptions; the topics a client has just subscribed to
+        (directly or through their JSON channel): they get the newest message at once."""
+        joined = set()
+        while self._events:
+            topic, change = self._events.popleft()
+            self._demand[topic] = max(0, self._demand.get(topic, 0) + change)
+            if change > 0:
+                joined.add(topic)
+        return {t for t in self._channels if t in joined or self._derived_of(t) in joined}
+
+    def _wanted(self, topic: str) -> bool:
+        return bool(self._demand.get(topic, 0) + self._demand.get(self._derived_of(topic), 0))
 
     def _discover(self) -> None:
         from audit_recorder.bag_writer import TYPESTORE
@@ -350,6 +442,9 @@ class LiveViewServer:
             topic, message_encoding="cdr", context=self._fx_context,
             schema=foxglove.Schema(name=msgtype, encoding="ros2msg", data=msgdef.encode()))
         self._channels[topic] = channel
+        if self.bag_tail is not None:     # read from the bag, never from DDS
+            self._specs[topic] = msgtype
+            return
         if self.rate_hz:                  # sampled: a reader once a client wants the channel
             self._specs[topic] = msgtype
             self._unmet = True            # a client may want it already (a JSON channel made from it)
@@ -444,9 +539,10 @@ class LiveView:
     (discovery settings!), default `ros_env(domain)`. `close()` stops it (SIGINT, then harder) and
     returns the child's stats (messages forwarded, its CPU)."""
 
-    def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-                 limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
-                 env: dict | None = None, log_path=None, start_timeout_s: float = 60.0):
+    def __init__(self, domain: int, namespace: str, port: int = DEFAULT_PORT,
+                 host: str = "127.0.0.1", limits: dict | None = None,
+                 rate_hz: float = DEFAULT_RATE_HZ, env: dict | None = None, log_path=None,
+                 start_timeout_s: float = 60.0, bag_root=None):
         import sys
         import tempfile
         from pathlib import Path
@@ -454,16 +550,18 @@ class LiveView:
         from glyco_guard.process_supervision import Child, ros_env
 
         self.namespace, self.host = "/" + namespace.strip("/"), host
-        domain = context.get_domain_id()
+        self.source = "dds" if bag_root is None else "bag"
         env = dict(ros_env(domain) if env is None else env, ROS_DOMAIN_ID=str(domain))
         if log_path is None:
             log_path = Path(tempfile.mkdtemp(prefix="glyco_guard_live_")) / "live_view.log"
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         self.log_path = Path(log_path)
-        self._child = Child([sys.executable, "-m", "glyco_guard.live_view", "--namespace",
-                             self.namespace, "--port", str(port), "--host", host,
-                             "--rate", str(rate_hz), "--limits", json.dumps(limits or {})],
-                            env=env, log_path=log_path)
+        argv = [sys.executable, "-m", "glyco_guard.live_view", "--namespace", self.namespace,
+                "--port", str(port), "--host", host, "--rate", str(rate_hz),
+                "--limits", json.dumps(limits or {})]
+        if bag_root is not None:
+            argv += ["--bag-root", str(bag_root)]
+        self._child = Child(argv, env=env, log_path=log_path)
         deadline = time.monotonic() + start_timeout_s
         ready = None
         while ready is None:
@@ -522,29 +620,39 @@ def main(argv=None) -> int:
     import argparse
     import signal
 
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-
     parser = argparse.ArgumentParser(prog="python -m glyco_guard.live_view")
     parser.add_argument("--namespace", default="/perfusion")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT)
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ)
     parser.add_argument("--limits", default="{}")
+    parser.add_argument("--bag-root", default=None,
+                        help="read the recorder's bags under this folder instead of DDS")
     args = parser.parse_args(argv)
     priority = lower_priority(sampled=args.rate > 0)  # before any thread exists (DDS, the SDK)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    ctx = None
+    if args.bag_root is None:             # the bag source needs no ROS participant at all
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        ctx = Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+
+    def shutdown() -> None:
+        if ctx is not None:
+            import rclpy
+            rclpy.try_shutdown(context=ctx)
+
     try:
         server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
-                                limits=json.loads(args.limits), rate_hz=args.rate)
+                                limits=json.loads(args.limits), rate_hz=args.rate,
+                                bag_root=args.bag_root)
     except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
         print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
-        rclpy.try_shutdown(context=ctx)
+        shutdown()
         return 2
     cpu_ready = time.process_time()
     print("READY " + json.dumps({"port": server.port, "topics": server.topics}), flush=True)
@@ -557,7 +665,7 @@ def main(argv=None) -> int:
     stats["process_serving_cpu_ms_per_message"] = round(
         stats["process_serving_cpu_ms"] / max(stats["forwarded"], 1), 4)
     print("STATS " + json.dumps(stats), flush=True)
-    rclpy.try_shutdown(context=ctx)
+    shutdown()
     return 0
 
 
@@ -574,6 +682,10 @@ def add_arguments(parser) -> None:
                         help=f"live view: forward the newest message of each topic HZ times a "
                              f"second (default {DEFAULT_RATE_HZ:g}); 0 = every message (costs the "
                              f"loop CPU per message; the audit bag has every message either way)")
+    parser.add_argument("--live-source", choices=("auto", "bag", "dds"), default="auto",
+                        help="live view, sampled: read what the audit recorder on this host "
+                             "writes (bag: no DDS reader, costs the loop nothing) or subscribe "
+                             "over DDS (dds); auto = bag when this host records, else dds")
 
 
 def _rate(text: str) -> float:
@@ -584,22 +696,40 @@ def _rate(text: str) -> float:
     return value
 
 
-def start_for_run(args, context, namespace: str, cfg: dict, env: dict | None = None):
+def source_for(args, records_here: bool) -> str:
+    """'bag' or 'dds' from `--live-source` (auto: the bag when this host records and the view is
+    sampled); a choice that cannot work is an error naming why."""
+    source = getattr(args, "live_source", "auto")
+    if source == "auto":
+        return "bag" if records_here and args.live_rate else "dds"
+    if source == "bag" and not records_here:
+        raise SystemExit("--live-source bag: the audit recorder does not run on this host "
+                         "(drop --no-record, add audit_recorder to --nodes, or use dds)")
+    if source == "bag" and not args.live_rate:
+        raise SystemExit("--live-source bag: --live-rate 0 (every message) reads over DDS")
+    return source
+
+
+def start_for_run(args, domain: int, namespace: str, cfg: dict, env: dict | None = None,
+                  records_here: bool = False, prog: str = "glyco-guard run"):
     """Start the view if `--live` was given; print where to connect. A view that cannot start
     (port taken) stops the run before any node starts: the operator asked for it."""
     if getattr(args, "live", None) is None:
         return None
     from pathlib import Path
+    source = source_for(args, records_here)
     try:
-        view = LiveView(context, namespace, port=args.live, host=args.live_host,
+        view = LiveView(domain, namespace, port=args.live, host=args.live_host,
                         limits=limits_from_config(cfg), rate_hz=args.live_rate, env=env,
-                        log_path=Path(args.out) / "logs" / "live_view.log")
+                        log_path=Path(args.out) / "logs" / "live_view.log",
+                        bag_root=Path(args.out) if source == "bag" else None)
     except RuntimeError as exc:
-        raise SystemExit(f"glyco-guard run: --live: {exc}") from exc
+        raise SystemExit(f"{prog}: --live: {exc}") from exc
     view.report = True
     rate = f"newest message per topic at {args.live_rate:g} Hz" if args.live_rate else \
         "every message"
-    print(f"glyco-guard run: live view on {view.url}, {rate} (Foxglove: Open connection -> "
+    what = "read from the audit bag" if source == "bag" else "over DDS"
+    print(f"{prog}: live view on {view.url}, {rate}, {what} (Foxglove: Open connection -> "
           f"Foxglove WebSocket; layout config/foxglove_layout.json)", flush=True)
     return view
 

@@ -266,7 +266,9 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = Supervisor(ctx, events, adaptor, record)
         executor.add_node(node)
-        live = live_view.start_for_run(args, ctx, NAMESPACE, cfg, env)   # --live: Foxglove
+        live = live_view.start_for_run(   # --live: Foxglove
+            args, domain, NAMESPACE, cfg, env,
+            records_here="audit_recorder" in names and "audit_recorder" not in remote)
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
             if name == "controller" and args.controller_cmd:

@@ -128,16 +128,29 @@ def _is_subsequence(part: list, whole: list) -> bool:
     return all(any(x == y for y in it) for x in part)
 
 
-def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path):
-    """Default mode: the newest message per topic at 10 Hz. Every forwarded message must be one the
-    bag has (same bytes), none twice or out of order, enough of them to plot, and the last one the
-    run's last (a viewer ends on the final state, not a poll before it)."""
+@pytest.mark.parametrize("source", ["bag", "dds"])
+def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path, source):
+    """Default mode: the newest message per topic at 10 Hz, read from the bag the recorder on this
+    host writes (the default when it records here: no DDS reader at all) or over DDS (a host
+    without the recorder). Every forwarded message must be one the bag has (same bytes), none twice
+    or out of order, enough of them to plot, and the last one the run's last (a viewer ends on the
+    final state, not a poll before it)."""
     samples = 100
-    s, client, port = _run_with_client(tmp_path / "run", samples)
+    s, client, port = _run_with_client(tmp_path / "run", samples, *(
+        ["--live-source", "dds"] if source == "dds" else []))
     assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
     assert s["foreign_publishers"] == {} and s["samples"] == samples, s
     run_log = (tmp_path / "run" / "run.log").read_text()
-    assert f"live view on ws://127.0.0.1:{port}, newest message per topic at 10 Hz" in run_log
+    what = "read from the audit bag" if source == "bag" else "over DDS"
+    assert f"live view on ws://127.0.0.1:{port}, newest message per topic at 10 Hz, {what}" \
+        in run_log
+    stats = json.loads(next(ln for ln in run_log.splitlines()
+                            if "live view: {" in ln).split("live view: ", 1)[1])
+    assert stats["source"] == source and stats["errors"] == [], stats
+    if source == "bag":     # it never joined the DDS network: no reader, so nothing sent to it
+        assert stats["readers_made"] == 0 and stats["bag_bytes_read"] > 0, stats
+    else:
+        assert stats["readers_made"] >= 2, stats
     advertised = {ch["topic"] for ch in client.channels.values()}
     assert set(REQUIRED) <= advertised, sorted(advertised)
     bag = _bag(tmp_path / "run" / "bag")
@@ -256,3 +269,47 @@ def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
             assert view.stats()["readers_made"] == 1 and view.stats()["readers_at_end"] == 0
         finally:
             view.close()
+
+
+def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_newest(tmp_path):
+    """The bag source, with a real BagWriter and server, no ROS: while nobody watches the view
+    reads no byte of the bag; a client subscribing to q_glc gets its newest recorded value at
+    once (as a latched topic would), then each newer one, and the derived limits line with it;
+    a topic that only appears in the bag later is advertised then."""
+    from audit_recorder.bag_writer import BagWriter
+    from glyco_guard.live_view import LiveViewServer
+    from ros_fixtures import wait_until
+
+    f64 = "std_msgs/msg/Float64"
+    cdr = lambda v: bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[f64](data=v), f64))  # noqa: E731
+    w = BagWriter(tmp_path / "bag", fsync=False)
+    w.add_topic(f"{NS}/q_glc", f64)
+    for i, v in enumerate((1.50, 1.55, 1.60)):
+        w.write(f"{NS}/q_glc", cdr(v), 10 + i, 10 + i)
+    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path,
+                          limits={"q_glc_max": 1.67})
+    try:
+        assert f"{NS}/q_glc" in view.topics
+        time.sleep(0.5)
+        assert view.stats()["bag_bytes_read"] == 0 and view.stats()["source"] == "bag"
+        client = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc",
+                                                                       "/glyco_guard/live/limits",
+                                                                       f"{NS}/later"])
+        try:
+            assert wait_until(lambda: client.of(f"{NS}/q_glc"), 20)
+            time.sleep(0.3)
+            got = [TYPESTORE.deserialize_cdr(p, f64).data for _, p in client.of(f"{NS}/q_glc")]
+            assert got == [1.60], got                      # the newest only, once
+            w.write(f"{NS}/q_glc", cdr(1.62), 20, 20)
+            assert wait_until(lambda: len(client.of(f"{NS}/q_glc")) == 2, 20)
+            assert client.of(f"{NS}/q_glc")[-1] == (20, cdr(1.62))   # log time = the bag's
+            assert json.loads(client.of("/glyco_guard/live/limits")[-1][1]) == {"q_glc_max": 1.67}
+            w.add_topic(f"{NS}/later", f64)
+            w.write(f"{NS}/later", cdr(7.0), 30, 30)
+            assert wait_until(lambda: client.of(f"{NS}/later"), 20)
+            assert view.stats()["readers_made"] == 0
+        finally:
+            client.close()
+    finally:
+        view.close()
+        w.close()
