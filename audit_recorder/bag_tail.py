@@ -13,19 +13,25 @@ are picked up. Plain Python (no rclpy).
 from __future__ import annotations
 
 import io
+import os
 import struct
+import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Schema
+from mcap.stream_reader import breakup_chunk
 
 from .segments import segment_paths
 
 MAGIC_LEN = 8
 RECORD_HEADER = struct.Struct("<BQ")   # MCAP record: opcode u8, content length u64
+CHUNK_HEAD = struct.Struct("<QQQII")   # start, end, uncompressed size, crc, compression length
+MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 
 @dataclass
@@ -37,71 +43,178 @@ class TailedMessage:
     publish_time: int
 
 
-@dataclass
+@dataclass(eq=False)        # hashed by identity: a key of read_newest's spans
 class _Segment:
     path: Path
+    fd: int = -1
     pos: int = 0                                   # first byte not yet read
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
+    msgtypes: dict[int, str] = field(default_factory=dict)   # channel id -> its schema's name
 
 
 class BagTail:
-    """New messages of the bags in `roots` (bag folders, or folders holding bag folders)."""
+    """New messages of the bags in `roots` (bag folders, or folders holding bag folders).
 
-    def __init__(self, *roots: Path, max_read_bytes: int = 64 * 2**20) -> None:
+    Segment files stay open between looks (a look is an fstat per segment, and a pread of what
+    grew); the folders are listed again every `relist_s` (a new segment or bag is seen then)."""
+
+    def __init__(self, *roots: Path, max_read_bytes: int = 64 * 2**20,
+                 relist_s: float = 1.0) -> None:
         self.roots = [Path(r) for r in roots]
         self.max_read_bytes = max_read_bytes      # per segment and look: a long backlog in steps
+        self.relist_s = relist_s
         self._segments: dict[Path, _Segment] = {}
+        self._listed_at = -float("inf")
         self.bytes_read = 0
         self.messages = 0
 
-    def _paths(self) -> list[Path]:
-        out = []
-        for root in self.roots:
-            if not root.is_dir():
-                continue
-            folders = [root] + sorted(p for p in root.iterdir() if p.is_dir())
-            out += [p for folder in folders for p in segment_paths(folder)]
-        return out
+    def close(self) -> None:
+        for seg in self._segments.values():
+            if seg.fd >= 0:
+                os.close(seg.fd)
+                seg.fd = -1
+
+    def _list(self) -> list[_Segment]:
+        now = time.monotonic()
+        if now - self._listed_at >= self.relist_s:
+            self._listed_at = now
+            for root in self.roots:
+                if not root.is_dir():
+                    continue
+                folders = [root] + sorted(p for p in root.iterdir() if p.is_dir())
+                for path in (p for folder in folders for p in segment_paths(folder)):
+                    if path not in self._segments:
+                        self._segments[path] = _Segment(path)
+        return list(self._segments.values())
 
     def read_new(self) -> Iterator[TailedMessage]:
         """The messages appended since the previous call, in file order per segment."""
-        for path in self._paths():
-            seg = self._segments.setdefault(path, _Segment(path))
-            yield from self._read(seg)
+        for seg in self._list():
+            data, start, end = self._grown(seg)
+            if end > start:
+                yield from self._records(seg, data, start, end)
 
-    def _read(self, seg: _Segment) -> Iterator[TailedMessage]:
+    def read_newest(self, depth: dict[str, int] | None = None) -> dict[str, list[TailedMessage]]:
+        """Only the newest messages per topic of what was appended since the previous call
+        (`depth[topic]`, default 1; oldest first): the rest is skipped without being decoded."""
+        depth = depth or {}
+        kept: dict[tuple[_Segment, int], deque] = {}
+        grown = []
+        out: dict[str, list[TailedMessage]] = {}
+        for seg in self._list():
+            data, start, end = self._grown(seg)
+            if end > start:
+                grown.append((seg, data))
+                for m in self._records(seg, data, start, end, kept, depth):  # compressed chunks
+                    out.setdefault(m.topic, []).append(m)
+        for (seg, channel_id), spans in kept.items():
+            channel = seg.channels[channel_id]
+            data = next(d for s, d in grown if s is seg)
+            for body, stop in spans:
+                _, _, log_time, publish_time = MESSAGE_HEAD.unpack_from(data, body)
+                out.setdefault(channel.topic, []).append(TailedMessage(
+                    channel.topic, seg.msgtypes.get(channel_id, ""),
+                    data[body + MESSAGE_HEAD.size:stop], log_time, publish_time))
+        for topic, messages in out.items():      # across segments and bags: by receive time
+            messages.sort(key=lambda m: m.log_time)
+            del messages[:-depth.get(topic, 1)]
+        return out
+
+    def _grown(self, seg: _Segment) -> tuple[bytes, int, int]:
+        """(bytes read, first record, end of the last complete record) of what `seg` grew by."""
         try:
-            with open(seg.path, "rb") as f:
-                f.seek(seg.pos)
-                data = f.read(self.max_read_bytes)
+            if seg.fd < 0:
+                seg.fd = os.open(seg.path, os.O_RDONLY)
+            if os.fstat(seg.fd).st_size <= seg.pos:
+                return b"", 0, 0
+            data = os.pread(seg.fd, self.max_read_bytes, seg.pos)
         except OSError:
-            return                        # vanished (moved by an operator): nothing to follow
+            return b"", 0, 0              # vanished (moved by an operator): nothing to follow
         start = MAGIC_LEN if seg.pos == 0 else 0
         if seg.pos == 0 and len(data) < MAGIC_LEN:
-            return
+            return b"", 0, 0
         end = _complete_records(data, start)
-        if end <= start:
-            return
-        seg.pos += end
-        self.bytes_read += end
-        reader = StreamReader(io.BytesIO(data[start:end]), skip_magic=True)
-        try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    seg.schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    seg.channels[record.id] = record
-                elif isinstance(record, Message):
-                    channel = seg.channels.get(record.channel_id)
-                    if channel is None:
-                        continue
-                    schema = seg.schemas.get(channel.schema_id)
+        if end > start:
+            seg.pos += end
+            self.bytes_read += end
+        return data, start, end
+
+    def _records(self, seg: _Segment, data: bytes, pos: int, end: int, kept: dict | None = None,
+                 depth: dict | None = None) -> list[TailedMessage]:
+        """The messages of the complete records in data[pos:end] (or, with `kept`, the spans of
+        the newest per channel put there). Message and chunk headers are unpacked here, in one
+        flat loop: 8 us per message against 45 us with mcap's StreamReader (a 20000-message bag,
+        measured), and the view reads every message of a watched run. Schemas, channels and
+        compressed chunks go through mcap's own record readers."""
+        out, stack = [], []                 # stack: where to go on after the current chunk
+        unpack_record, unpack_message = RECORD_HEADER.unpack_from, MESSAGE_HEAD.unpack_from
+        channels, msgtypes = seg.channels, seg.msgtypes
+        head, message_head, message = RECORD_HEADER.size, MESSAGE_HEAD.size, int(Opcode.MESSAGE)
+        while True:
+            if pos >= end:
+                if not stack:
+                    break
+                pos, end = stack.pop()
+                continue
+            opcode, length = unpack_record(data, pos)
+            body, pos = pos + head, pos + head + length
+            if opcode == message:
+                if kept is not None:        # only where it is; decoded if it stays the newest
+                    channel_id = data[body] | data[body + 1] << 8
+                    spans = kept.get((seg, channel_id))
+                    if spans is None:
+                        if channel_id not in channels:
+                            continue
+                        spans = kept[(seg, channel_id)] = deque(
+                            maxlen=depth.get(channels[channel_id].topic, 1))
+                    spans.append((body, pos))
                     self.messages += 1
-                    yield TailedMessage(channel.topic, schema.name if schema else "",
-                                        bytes(record.data), record.log_time, record.publish_time)
-        except EndOfFile:
-            pass                          # the footer's trailing magic, or the end of what was read
+                    continue
+                channel_id, _, log_time, publish_time = unpack_message(data, body)
+                channel = channels.get(channel_id)
+                if channel is not None:
+                    out.append(TailedMessage(channel.topic, msgtypes.get(channel_id, ""),
+                                             data[body + message_head:pos], log_time, publish_time))
+            elif opcode == Opcode.CHUNK:
+                *_, compression_len = CHUNK_HEAD.unpack_from(data, body)
+                if compression_len:         # not what our writer makes, but a valid bag
+                    out += self._objects(seg, breakup_chunk(_read(data, body, pos, "Chunk")))
+                else:                       # read its records, then go on after it
+                    stack.append((pos, end))
+                    pos, end = body + CHUNK_HEAD.size + 8, pos
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                self._learn(seg, _read(data, body, pos, "Schema" if opcode == Opcode.SCHEMA
+                                       else "Channel"))
+        self.messages += len(out)
+        return out
+
+    def _objects(self, seg: _Segment, records) -> list[TailedMessage]:
+        out = []
+        for record in records:
+            if isinstance(record, (Schema, Channel)):
+                self._learn(seg, record)
+            elif getattr(record, "channel_id", None) in seg.channels:
+                out.append(TailedMessage(seg.channels[record.channel_id].topic,
+                                         seg.msgtypes.get(record.channel_id, ""),
+                                         bytes(record.data), record.log_time, record.publish_time))
+        return out
+
+    @staticmethod
+    def _learn(seg: _Segment, record) -> None:
+        if isinstance(record, Schema):
+            seg.schemas[record.id] = record
+        else:
+            seg.channels[record.id] = record
+        for cid, ch in seg.channels.items():
+            schema = seg.schemas.get(ch.schema_id)
+            seg.msgtypes[cid] = schema.name if schema else ""
+
+
+def _read(data: bytes, body: int, end: int, kind: str):
+    """One record's content as mcap's record object."""
+    from mcap import records
+    return getattr(records, kind).read(ReadDataStream(io.BytesIO(data[body:end])))
 
 
 def _complete_records(data: bytes, start: int) -> int:

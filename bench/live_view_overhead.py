@@ -98,7 +98,8 @@ def _added(pairs: list[float], target: float | None = None) -> dict:
 def measure(args) -> dict:
     """The interleaved repeats of `args` (see main's options); the figures as a dict."""
     common = () if args.domain is None else ("--domain", str(args.domain))
-    sampled = () if args.rate is None else ("--live-rate", str(args.rate))
+    sampled = (() if args.rate is None else ("--live-rate", str(args.rate))) + \
+        (() if args.source is None else ("--live-source", args.source))
     extra = {"plain": (), "unwatched": sampled, "sampled": sampled,
              "every_message": ("--live-rate", "0")}
     per_sample = {k: [] for k in KINDS}
@@ -197,7 +198,8 @@ def toggled(args) -> dict:
     per sample here, 10-20x the target) does not enter. Unwatched = the view enabled, no reader."""
     import threading
     common = () if args.domain is None else ("--domain", str(args.domain))
-    sampled = () if args.rate is None else ("--live-rate", str(args.rate))
+    sampled = (() if args.rate is None else ("--live-rate", str(args.rate))) + \
+        (() if args.source is None else ("--live-source", args.source))
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="live_view_toggle_") as tmp:
         out, port = Path(tmp) / "run", _free_port()
         # SCHED_IDLE: the operator's Foxglove runs on their desk, not on the graph's cores
@@ -239,6 +241,8 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=6, help="rounds of the four kinds of run")
     parser.add_argument("--rate", type=float, default=None,
                         help="--live-rate of the sampled runs (default: the product's default)")
+    parser.add_argument("--source", choices=("auto", "bag", "dds"), default=None,
+                        help="--live-source of the sampled view (default: the run's, auto = bag)")
     parser.add_argument("--domain", type=int, default=None,
                         help="ROS_DOMAIN_ID for every run (they run one at a time); default: a "
                              "free one per run")

@@ -12,6 +12,15 @@ path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at 
 baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
 construction).
 
+Where it reads (`--live-source`, sampled mode). `bag` (the default wherever the audit recorder
+runs on the same host, `auto`): the view follows the bag the recorder is writing
+(audit_recorder/bag_tail.py: every message is its own flushed MCAP chunk, so it is in the page
+cache once the recorder's `write()` returns) and never joins the DDS network: no participant, no
+reader, so no writer of the loop sends it anything and no DDS thread of the view wakes per
+message. What the operator sees is then exactly what is on record, ~1/rate later. `dds` (a host
+without the recorder, or `--live-rate 0`): DDS readers as below. The view only reads the bag's
+files; it cannot slow, block or alter the recorder.
+
 On demand (sampled mode): a topic has a DDS reader only while a Foxglove client subscribes to its
 channel (or to a JSON channel derived from it); every channel is advertised from the start. An
 enabled view nobody watches therefore costs the loop nothing: no reader, so no DDS thread receives
@@ -48,6 +57,7 @@ change the graph.
 from __future__ import annotations
 
 import json
+import struct
 import threading
 import time
 from collections import deque
@@ -91,12 +101,21 @@ def limits_from_config(cfg: dict) -> dict:
     return out
 
 
+_U32 = struct.Struct("<I")
+_FLOAT_START = frozenset("0123456789+-.")
+_FLOAT_WORDS = frozenset(("nan", "inf", "infinity"))
+
+
 def _number(v: str):
-    """A status value as JSON: numbers, booleans, null and JSON lists/maps parsed, else the text."""
-    try:
-        return float(v)
-    except ValueError:
-        pass
+    """A status value as JSON: numbers, booleans, null and JSON lists/maps parsed, else the text.
+    float() is tried only on what can be a number (a failed float() costs an exception)."""
+    c = v[:1]
+    if c in _FLOAT_START or c.isspace() or not c.isascii() or \
+            v.lower().lstrip("+-") in _FLOAT_WORDS:
+        try:
+            return float(v)
+        except ValueError:
+            pass
     if v in ("True", "False", "None"):
         return {"True": True, "False": False, "None": None}[v]
     if v[:1] in ("[", "{"):
@@ -114,25 +133,24 @@ def status_from_cdr(data: bytes) -> tuple[str, list[tuple[str, str]]]:
     this loaded VM); this reads the strings straight from the buffer. Layout: 4-byte encapsulation
     header; byte level; strings name, message, hardware_id; sequence<KeyValue{string key, value}>;
     a string is a uint32 length (with the NUL) aligned to 4 from the body's start."""
-    import struct
     if data[1] != 1:
         raise ValueError("not little-endian CDR")
-    body, pos = memoryview(data)[4:], 1
+    data = bytes(data)
+    unpack = _U32.unpack_from
 
-    def string():
-        nonlocal pos
-        pos += -pos % 4
-        (n,) = struct.unpack_from("<I", body, pos)
-        text = bytes(body[pos + 4:pos + 3 + n]).decode()
-        pos += 4 + n
-        return text
-    string()                            # name
-    message = string()
-    string()                            # hardware_id
-    pos += -pos % 4
-    (count,) = struct.unpack_from("<I", body, pos)
-    pos += 4
-    return message, [(string(), string()) for _ in range(count)]
+    def strings(pos: int, count: int) -> tuple[list[str], int]:
+        out = []
+        for _ in range(count):
+            pos += -(pos - 4) % 4       # aligned from the body's start (after the 4-byte header)
+            (n,) = unpack(data, pos)
+            out.append(data[pos + 4:pos + 3 + n].decode())
+            pos += 4 + n
+        return out, pos
+    head, pos = strings(5, 3)           # name, message, hardware_id (after the level byte)
+    pos += -(pos - 4) % 4
+    (count,) = unpack(data, pos)
+    pairs, _ = strings(pos + 4, 2 * count)
+    return head[1], list(zip(pairs[::2], pairs[1::2]))
 
 
 class LiveViewServer:
@@ -161,6 +179,7 @@ class LiveViewServer:
         self._newest: dict = {}           # bag: topic -> deque of (data, log_time), newest last
         self._fresh: set = set()          # bag: topics with a message not yet forwarded
         self._bag_handlers: dict = {}     # bag: topic -> on_message
+        self._bag_depths = {t: SHARED_DEPTH for t in GLOBAL_TOPICS}   # several writers share them
         self.namespace = "/" + namespace.strip("/")
         self.limits = dict(limits or {})
         self._limits_json = json.dumps(self.limits).encode()
@@ -323,6 +342,7 @@ class LiveViewServer:
             self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
         finally:
             self.cpu_s = time.thread_time()
+            self.bag_tail.close()
 
     def _absolute(self, topic: str) -> str:
         return topic if topic.startswith("/") else f"{self.namespace.rstrip('/')}/{topic}"
@@ -338,26 +358,25 @@ class LiveViewServer:
         if not wanted:
             return
         prefix = self.namespace.rstrip("/") + "/"
-        for m in self.bag_tail.read_new():
-            if m.topic not in self._channels:
-                if not (m.topic.startswith(prefix) or m.topic in GLOBAL_TOPICS):
+        for topic, messages in self.bag_tail.read_newest(self._bag_depths).items():
+            if topic not in self._channels:
+                if not (topic.startswith(prefix) or topic in GLOBAL_TOPICS):
                     continue
                 try:
-                    self._subscribe(m.topic, m.msgtype, None)
+                    self._subscribe(topic, messages[-1].msgtype, None)
                 except Exception as exc:  # noqa: BLE001 - not a Jazzy type: not shown, say so once
-                    self.errors.append(f"live view: {m.topic}: {exc}")
-                    self._channels[m.topic] = None
+                    self.errors.append(f"live view: {topic}: {exc}")
+                    self._channels[topic] = None
                     continue
-                if self._wanted(m.topic):
-                    wanted.add(m.topic)
-            if self._channels[m.topic] is None:
+                if self._wanted(topic):
+                    wanted.add(topic)
+            if self._channels[topic] is None:
                 continue
-            depth = SHARED_DEPTH if m.topic in GLOBAL_TOPICS else 1
-            q = self._newest.get(m.topic)
+            q = self._newest.get(topic)
             if q is None:
-                q = self._newest[m.topic] = deque(maxlen=depth)
-            q.append((m.data, m.log_time))
-            self._fresh.add(m.topic)
+                q = self._newest[topic] = deque(maxlen=self._bag_depths.get(topic, 1))
+            q.extend((m.data, m.log_time) for m in messages)
+            self._fresh.add(topic)
         for topic in sorted(wanted & (self._fresh | newly)):
             on_message = self._bag_handlers.get(topic)
             if on_message is None:
@@ -575,7 +594,7 @@ class LiveView:
                                    f"{self.log_path}): {text[-500:]}")
             time.sleep(0.05)
         self.port, self._topics = int(ready["port"]), list(ready["topics"])
-        self.report = False
+        self.report, self.prog = False, "glyco-guard run"
         self._stats = None
 
     @property
@@ -595,7 +614,7 @@ class LiveView:
             self._stats["peak_rss_mb"] = None if result.peak_rss_kib is None else \
                 round(result.peak_rss_kib / 1024, 1)
             if self.report:
-                print("glyco-guard run: live view: " + json.dumps(self._stats), flush=True)
+                print(f"{self.prog}: live view: " + json.dumps(self._stats), flush=True)
         return self._stats
 
 
@@ -671,7 +690,7 @@ def main(argv=None) -> int:
 
 # ---------------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    """`--live [PORT]`, `--live-host` and `--live-rate` for `glyco-guard run`."""
+    """`--live [PORT]`, `--live-host`, `--live-rate`, `--live-source` for `run` and `serve`."""
     parser.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
                         metavar="PORT", help=f"serve a Foxglove live view on ws://HOST:PORT "
                                              f"(default port {DEFAULT_PORT}; 0 = any free port)")
@@ -710,7 +729,7 @@ def source_for(args, records_here: bool) -> str:
     return source
 
 
-def start_for_run(args, domain: int, namespace: str, cfg: dict, env: dict | None = None,
+def start_for_run(args, domain: int, namespace: str, cfg: dict, out, env: dict | None = None,
                   records_here: bool = False, prog: str = "glyco-guard run"):
     """Start the view if `--live` was given; print where to connect. A view that cannot start
     (port taken) stops the run before any node starts: the operator asked for it."""
@@ -721,11 +740,11 @@ def start_for_run(args, domain: int, namespace: str, cfg: dict, env: dict | None
     try:
         view = LiveView(domain, namespace, port=args.live, host=args.live_host,
                         limits=limits_from_config(cfg), rate_hz=args.live_rate, env=env,
-                        log_path=Path(args.out) / "logs" / "live_view.log",
-                        bag_root=Path(args.out) if source == "bag" else None)
+                        log_path=Path(out) / "logs" / "live_view.log",
+                        bag_root=Path(out) if source == "bag" else None)
     except RuntimeError as exc:
         raise SystemExit(f"{prog}: --live: {exc}") from exc
-    view.report = True
+    view.report, view.prog = True, prog
     rate = f"newest message per topic at {args.live_rate:g} Hz" if args.live_rate else \
         "every message"
     what = "read from the audit bag" if source == "bag" else "over DDS"

@@ -267,7 +267,7 @@ def run(args) -> int:
         node = Supervisor(ctx, events, adaptor, record)
         executor.add_node(node)
         live = live_view.start_for_run(   # --live: Foxglove
-            args, domain, NAMESPACE, cfg, env,
+            args, domain, NAMESPACE, cfg, out, env,
             records_here="audit_recorder" in names and "audit_recorder" not in remote)
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
@@ -391,7 +391,7 @@ def run(args) -> int:
                         executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
             if live is not None:
-                live.close()
+                record.live_view = live.close()
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)

@@ -24,6 +24,7 @@ class RunRecord:
     rejected: list[str] = field(default_factory=list)                # unusable status records
     restarts: dict[str, int] = field(default_factory=dict)           # node -> respawns
     bags: list[str] = field(default_factory=list)
+    live_view: dict | None = None                                    # its stats, if --live
 
 
 def error(node: str, sample, reason: str) -> dict:

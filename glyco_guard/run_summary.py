@@ -150,6 +150,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
                                       if values.get("theta_foreign_setters")},
             "supervisor_rejected": record.rejected[:20],
             "bags": record.bags,
+            "live_view": record.live_view,
             "rejected_inputs": rejected,
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,

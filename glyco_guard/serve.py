@@ -21,7 +21,7 @@ from types import SimpleNamespace
 
 import yaml
 
-from glyco_guard import multihost, run_output
+from glyco_guard import live_view, multihost, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="restarts allowed per node before serve fails; 0 = none")
     parser.add_argument("--quiet", action="store_true")
     multihost.add_arguments(parser, serve=True)
+    live_view.add_arguments(parser)
 
 
 class _Stop(Exception):
@@ -101,9 +102,12 @@ def run(args) -> int:
 
     print(f"glyco-guard serve: {','.join(nodes)} on ROS_DOMAIN_ID={domain} (from {source}), "
           f"discovery {disc}, {args.mode}; logs in {out / 'logs'}", flush=True)
-    t0, exit_code, stopped_by = time.monotonic(), 0, None
+    t0, exit_code, stopped_by, live, live_stats = time.monotonic(), 0, None, None, None
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
+        live = live_view.start_for_run(args, domain, NAMESPACE, cfg, out, env,   # --live
+                                       records_here="audit_recorder" in nodes,
+                                       prog="glyco-guard serve")
         for name in nodes:
             start(name)
         while True:
@@ -141,12 +145,15 @@ def run(args) -> int:
             ended[f"{name}#{restarts.get(name, 0)}"] = {
                 "exit_code": res.returncode, "stopped_by": res.signal,
                 "peak_rss_mb": None if res.peak_rss_kib is None else round(res.peak_rss_kib / 1024, 1)}
+        if live is not None:
+            live_stats = live.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     summary = {"command": "serve", "nodes": list(nodes), "scenario": args.scenario, "mode": args.mode,
                "seed": gen["seed"], "samples": gen["samples"], "ros_domain_id": domain,
                "discovery": str(disc), "stopped_by": stopped_by, "restarts": restarts,
-               "errors": errors, "processes": ended, "wall_s": round(time.monotonic() - t0, 2),
+               "errors": errors, "processes": ended, "live_view": live_stats,
+               "wall_s": round(time.monotonic() - t0, 2),
                "status": "failed" if exit_code else ("degraded" if errors else "ok")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"glyco-guard serve: {summary['status'].upper()}: stopped by {stopped_by or 'a failure'} "

@@ -24,6 +24,8 @@ from ros_fixtures import HELPERS, REPO, run_cli
 sys.path.insert(0, str(HELPERS))
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
@@ -231,8 +233,27 @@ def test_status_parser_reads_what_rclpy_serialises():
                              values=[KeyValue(key=f"k{i}", value="v" * i) for i in range(n)])
         assert status_from_cdr(serialize_message(m)) == (m.message, [(v.key, v.value)
                                                                     for v in m.values])
-    assert [_number(v) for v in ("0.25", "True", "None", "[1, 2]", "sqp")] == \
-        [0.25, True, None, [1, 2], "sqp"]
+    assert [_number(v) for v in ("0.25", "True", "None", "[1, 2]", "sqp", "-1e-3", ".5", "+3",
+                                 "-inf", "Infinity")] == \
+        [0.25, True, None, [1, 2], "sqp", -1e-3, 0.5, 3.0, -float("inf"), float("inf")]
+    assert _number("nan") != _number("nan") and _number("fallback") == "fallback"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.text(), st.floats().map(repr), st.from_regex(r"[+-]?(nan|inf|infinity|\d+)",
+                                                                 fullmatch=True)))
+def test_status_value_is_a_number_exactly_when_float_reads_it(v):
+    """The fast path (float() only on what can start a number) agrees with plain float()."""
+    from glyco_guard.live_view import _number
+    try:
+        expect = float(v)
+    except ValueError:
+        expect = None
+    got = _number(v)
+    if expect is not None:
+        assert isinstance(got, float) and (got == expect or (got != got and expect != expect))
+    else:
+        assert not isinstance(got, float)
 
 
 def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
