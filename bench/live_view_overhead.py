@@ -4,6 +4,11 @@ with it watched (sampled, the default) and with `--live-rate 0` (every message),
 invocation.
 
     .venv/bin/python bench/live_view_overhead.py --repeat 6 --json docs/live_view_bench.json
+    .venv/bin/python bench/live_view_overhead.py --repeat 0 --toggle-samples 16000 --json OUT
+
+The second form is the one that resolves the <= 0.5 ms target: one long run whose client watches
+and stops watching in turn (`toggled`), so the VM's run-to-run drift does not enter (below).
+`--source bag|dds` picks where the sampled view reads (default: the run's, bag when it records).
 
 A repeat is four `glyco-guard run --scenario smoke --samples 400 --quiet` runs (recorder on in
 all): plain, `--live PORT` without a client, `--live PORT` and `--live PORT --live-rate 0`, the last
@@ -249,9 +254,10 @@ def main() -> int:
     parser.add_argument("--toggle-samples", type=int, default=0,
                         help="also one run of this many samples whose client watches and stops "
                              "watching in turn (see `toggled`); 0 = not")
-    parser.add_argument("--toggle-s", type=float, default=2.0, help="seconds of a watch phase")
-    parser.add_argument("--settle-s", type=float, default=0.3,
-                        help="seconds left out after a toggle")
+    parser.add_argument("--toggle-s", type=float, default=0.6, help="seconds of a watch phase")
+    parser.add_argument("--settle-s", type=float, default=0.1,
+                        help="seconds left out after a toggle (one poll for the bag source; "
+                             "~0.4 over DDS, where a reader is made and matched)")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
     args = parser.parse_args()

@@ -148,8 +148,9 @@ def main() -> int:
     print(f"in-process per sample: {result['inprocess_ms_median']} ms; missed steps one/two: "
           f"{b['missed_steps']}/{m['missed_steps']}")
     live_args = argparse.Namespace(samples=400, repeat=args.live_repeat, rate=None, domain=None,
-                                   dir=tempfile.gettempdir(), toggle_samples=args.live_toggle_samples,
-                                   toggle_s=1.2, settle_s=0.4)
+                                   source=None, dir=tempfile.gettempdir(),
+                                   toggle_samples=args.live_toggle_samples,
+                                   toggle_s=0.6, settle_s=0.1)
     if args.live_repeat or args.live_toggle_samples:
         sys.path.insert(0, str(REPO / "bench"))
         import live_view_overhead

@@ -143,12 +143,12 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
                  host_b_nodes: str = "safety_filter,margin_adaptor", run_extra: Sequence[str] = (),
                  during: Callable[[Child], None] | None = None, timeout: float = 600.0,
                  python: str = sys.executable, serve_env: dict | None = None,
-                 serve_stop: int = signal.SIGINT) -> dict:
+                 serve_stop: int = signal.SIGINT, serve_extra: Sequence[str] = ()) -> dict:
     """`glyco-guard serve` in namespace b, `glyco-guard run` (the supervisor) in namespace a, with
     the same scenario arguments `common`; `discovery`: subnet, or peers (each names the other's
     address). `during(run)` runs while the run does (e.g. cuts the link). Both are always stopped
     (serve first with `serve_stop`, then SIGINT, SIGTERM, SIGKILL); `serve_env`: extra environment
-    of host b (e.g. a clock offset). Returns exit codes, both summaries and the log paths."""
+    of host b (e.g. a clock offset), `serve_extra` its extra arguments. Returns exit codes, both summaries and the log paths."""
     disc_a = discovery if discovery != "peers" else f"peers:{lab.b.addr}"
     disc_b = discovery if discovery != "peers" else f"peers:{lab.a.addr}"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
@@ -157,7 +157,8 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
     out.mkdir(parents=True, exist_ok=True)
     cli = [python, "-m", "glyco_guard.cli"]
     serve = Child(lab.b.argv(cli + ["serve", "--nodes", host_b_nodes, "--domain", str(domain),
-                                    "--discovery", disc_b, "--out", str(out / "host_b"), *common]),
+                                    "--discovery", disc_b, "--out", str(out / "host_b"), *common,
+                                    *serve_extra]),
                   env=dict(env, **(serve_env or {})), log_path=out / "serve.log", cwd=REPO)
     run = Child(lab.a.argv(cli + ["run", "--nodes", host_a_nodes, "--domain", str(domain),
                                   "--discovery", disc_a, "--out", str(out / "host_a"), *common,

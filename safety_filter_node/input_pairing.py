@@ -11,11 +11,16 @@ can drive the plant) and carries none. The rules, each with a unit test:
 - a u_desired received while measurement k waits is k's answer; a second one for the same k
   replaces it (the first was a late answer to k-1 that arrived after k's measurement).
 - a u_desired received while nothing waits is held as the early answer to the next measurement
-  (it overtook it on the wire, or the executor took it first), unless the last sample was decided
-  without one (then it is the late answer to that sample and is dropped). Within 2 samples of a
-  sample decided without an answer, an early answer is used only after `grace_s` unless a newer
-  one arrives (that newer one is the real answer, the early one was late): this brings a controller
-  that was late back in step. Otherwise it is used at once (no wait in normal operation).
+  (it overtook it on the wire, or the executor took it first). If the last sample was decided
+  without one, it may instead be the late answer to that sample: it is judged when the next
+  measurement comes, and dropped as late if it came more than `early_window_s` before it (an
+  answer to that measurement cannot precede it by more than delivery jitter). Dropping it at once
+  was wrong: a controller whose every answer is taken just before its measurement (a respawned
+  one, seen in the fault matrix) then lost every answer and the filter fell back for good. Within
+  2 samples of a sample decided without an answer, an early answer is used only after `grace_s`
+  unless a newer one arrives (that newer one is the real answer, the early one was late): this
+  brings a controller that was late back in step. Otherwise it is used at once (no wait in
+  normal operation).
 - lockstep: sample k is computed once it has its u_desired and (with `wait_for_adaptor`) the
   adaptor's status for k; if either is missing for `stale_timeout_s`, it is computed anyway —
   without a u_desired that is the filter's certified fallback, never a pass-through.
@@ -41,6 +46,7 @@ class PairingConfig:
     wait_for_adaptor: bool = False
     grace_s: float = 0.02
     max_ahead: int = 12
+    early_window_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -85,10 +91,12 @@ class InputPairing:
             if self.current is not None:
                 self.counts[SUPERSEDED] += 1
             self.current = _Pending(int(sample), now, payload)
-            if self.u_early is not None:
-                self.u_current, self.u_early = self.u_early, None
-            else:
-                self.u_current = None
+            early, self.u_early, self.u_current = self.u_early, None, None
+            if early is not None and self.last_was_stale and \
+                    now - early[1] > self.config.early_window_s:
+                self.u_counts[LATE] += 1           # the late answer to the sample that fell back
+            elif early is not None:
+                self.u_current = early
         return verdict
 
     def _judge_measurement(self, sample, now: float, trusted: bool) -> str:
@@ -111,9 +119,6 @@ class InputPairing:
                 self.u_counts[LATE] += 1           # the earlier one was a late answer
             self.u_current = (float(u), now)
             verdict = ACCEPTED
-        elif self.last_was_stale:
-            self.last_was_stale = False            # the late answer to the sample decided without it
-            verdict = LATE
         else:
             if self.u_early is not None:
                 self.u_counts[LATE] += 1

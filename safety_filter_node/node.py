@@ -125,7 +125,8 @@ class SafetyFilterNode(Node):
         self.lockstep = gp("mode") == "lockstep"
         self.pairing = InputPairing(PairingConfig(
             lockstep=self.lockstep, stale_timeout_s=gp("stale_timeout_s"),
-            wait_for_adaptor=gp("wait_for_adaptor"), grace_s=gp("grace_s"), max_ahead=gp("max_ahead")))
+            wait_for_adaptor=gp("wait_for_adaptor"), grace_s=gp("grace_s"), max_ahead=gp("max_ahead"),
+            early_window_s=gp("early_window_s")))
         self.last_measurement_time = None
         self.last_sample = -1
         self.last_rec = None

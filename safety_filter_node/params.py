@@ -31,6 +31,9 @@ NODE_PARAMS = {
                              description="steady-clock seconds before a missing input triggers the fallback"),
     "grace_s": Param("float", CORE, 0.0, 10.0,
                      description="an early u_desired is used after this long unless a newer one arrives"),
+    "early_window_s": Param("float", CORE, 0.0, 3600.0,
+                            description="after a fallback, a u_desired this much before the next "
+                                        "measurement is its early answer; earlier ones are late"),
     "max_ahead": Param("int", CORE, 0, 10**9,
                        description="a measurement index further ahead is believed only when the next confirms it"),
     "plant_node": Param("str", "perfusion_sim", description="node whose measurement is filtered"),

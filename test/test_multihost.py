@@ -86,12 +86,15 @@ def _assert_crossed_the_link(where: dict, s: dict, lab: netlab.Lab) -> None:
 
 @pytest.mark.usefixtures("_root")
 def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
-    """Multicast discovery (subnet) across the veth: bit-for-bit the in-process loop."""
+    """Multicast discovery (subnet) across the veth: bit-for-bit the in-process loop. Both hosts
+    serve a live view: host a's reads the bag its recorder writes, host b's (no recorder) DDS."""
     where = {}
     with domain() as did, netlab.veth_pair() as lab:
         res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="subnet",
                                   during=lambda run: where.update(_where(tmp_path, run)),
-                                  run_extra=["--compare-inprocess", "--wait-remote", "120"], timeout=400)
+                                  run_extra=["--compare-inprocess", "--wait-remote", "120",
+                                             "--live", "0"],
+                                  serve_extra=["--live", "0"], timeout=400)
         log = res["run_log"].read_text(errors="replace")[-3000:]
         assert res["run_code"] == 0, log
         s = res["run"]
@@ -111,6 +114,9 @@ def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
         assert max(stamps) >= 0.5 * SAMPLES * 300.0, stamps[-5:]
     assert res["serve_code"] == 0 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
     assert res["serve"]["stopped_by"] == "SIGINT"
+    for side, source in (("run", "bag"), ("serve", "dds")):
+        view = res[side]["live_view"]
+        assert view and view["source"] == source and view["errors"] == [], (side, view)
 
 
 OUTAGE_S = 30.0

@@ -174,15 +174,38 @@ def test_a_late_answer_is_replaced_by_the_real_one_within_the_grace():
 
 
 def test_stale_u_desired_gives_the_fallback_and_its_late_answer_is_dropped():
-    p = P(stale_timeout_s=2.0)
+    p = P(stale_timeout_s=2.0, early_window_s=0.25)
     p.on_measurement(3, 10.0)
     assert p.due(11.9) is None
     d = p.due(12.0)
     assert d.sample == 3 and d.stale and math.isnan(d.u_d)
-    assert p.on_u_desired(0.4, 12.5) == "late"   # the answer to 3, too late
-    p.on_measurement(4, 12.6)
-    p.on_u_desired(0.45, 12.61)
-    assert p.due(12.61).u_d == 0.45
+    p.on_u_desired(0.4, 12.5)                   # the answer to 3, too late: held, not yet judged
+    p.on_measurement(4, 12.8)                   # 0.3 s later: it was no early answer to 4
+    assert p.u_counts["late"] == 1 and p.due(12.8) is None
+    p.on_u_desired(0.45, 12.81)
+    assert p.due(12.81).u_d == 0.45
+
+
+def test_after_a_stale_sample_an_answer_that_overtakes_its_measurement_is_not_dropped():
+    """A respawned controller whose answer reaches the filter just before the measurement it
+    answers (the take order of two readers is not the wire's): each such answer is the early
+    answer to the next sample, not the late answer to the one that fell back. Dropping it as late
+    left every later sample on the fallback (seen once in the fault matrix's kill_controller)."""
+    p = P(stale_timeout_s=1.0, grace_s=0.02, early_window_s=0.25)
+    t = 0.0
+    p.on_measurement(0, t)
+    assert p.due(t + 1.0).stale                 # the controller was killed: 0 falls back
+    t += 1.0
+    used = []
+    for k in range(1, 6):
+        t += 0.005                              # the plant steps on the fallback
+        p.on_u_desired(0.5 + k / 100, t)        # its answer to k, taken just before ...
+        p.on_measurement(k, t + 0.002)          # ... measurement k
+        d = p.due(t + 0.002) or p.due(t + 0.002 + 0.02)
+        assert d is not None and d.sample == k, (k, d)
+        used.append(d.u_d)
+        t += 0.03
+    assert used == [0.5 + k / 100 for k in range(1, 6)] and p.u_counts["late"] == 0
 
 
 def test_a_controller_late_twice_is_back_in_step_within_two_samples():
