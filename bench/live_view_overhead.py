@@ -217,12 +217,17 @@ def toggled(args) -> dict:
                 client.watching = not client.watching
         flipper = threading.Thread(target=flip, daemon=True)
         flipper.start()
+        cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         try:
-            summary = _glyco_guard_run(out, args.toggle_samples, *common, "--live", str(port), *sampled)
+            summary = _glyco_guard_run(out, args.toggle_samples, *common, "--live", str(port),
+                                       *sampled, timeout=300 + 0.1 * args.toggle_samples)
         finally:
             done.set()
             flipper.join(5)
             client.close()
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        # this process is the viewer's stand-in: its CPU would be on the operator's desk
+        client_cpu_ms = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime) * 1e3
         times = json.loads((out / "sample_times.json").read_text())["t"]
         per_sample = _per_sample_ms(out)
         view = _view_stats(out)
@@ -233,7 +238,8 @@ def toggled(args) -> dict:
            "per_sample_median_ms": round(statistics.median(per_sample), 3),
            "phases": [{"watching": w, "median_ms": None if m is None else round(m, 3), "n": n}
                       for w, m, n in phases],
-           "view": view, "messages_received": len(client.messages)}
+           "view": view, "messages_received": len(client.messages),
+           "client_cpu_ms": round(client_cpu_ms, 1)}
     if len(d) >= 2:
         res["watched_minus_unwatched"] = dict(_mean_ci(d), target_ms=0.5)
         res["watched_minus_unwatched"]["met"] = res["watched_minus_unwatched"]["ci95_ms"][1] <= 0.5

@@ -58,14 +58,19 @@ def _set_parent_death_signal() -> None:
         pass
 
 
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
 @dataclass(frozen=True)
 class StopResult:
     """How a child ended: its exit code (negative = killed by that signal number), the last signal
-    `stop()` had to send (None if it had exited by itself), and its peak RSS in KiB if ever sampled."""
+    `stop()` had to send (None if it had exited by itself), its peak RSS in KiB and its CPU seconds
+    (user + system) as last sampled while it ran (None if never sampled)."""
 
     returncode: int
     signal: str | None
     peak_rss_kib: int | None
+    cpu_s: float | None = None
 
 
 class Child:
@@ -83,6 +88,7 @@ class Child:
                                       preexec_fn=_die_with_parent_sigint_deferred if defer_sigint
                                       else _die_with_parent)
         self._peak_rss_kib: int | None = None
+        self._cpu_s: float | None = None
         self.result: StopResult | None = None
 
     @property
@@ -110,7 +116,18 @@ class Child:
                         break
         except (OSError, ValueError):  # exited (or zombie without VmHWM): keep the last sample
             pass
+        try:                           # utime + stime, fields 14 and 15 (after the command's ')')
+            with open(f"/proc/{self._proc.pid}/stat", encoding="ascii", errors="replace") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            self._cpu_s = max((int(fields[11]) + int(fields[12])) / _CLOCK_TICKS, self._cpu_s or 0.0)
+        except (OSError, ValueError, IndexError):
+            pass
         return self._peak_rss_kib
+
+    @property
+    def cpu_s(self) -> float | None:
+        """CPU seconds (user + system) at the last sample (every `poll()` while it runs)."""
+        return self._cpu_s
 
     def send_signal(self, sig: int) -> None:
         if self._proc.poll() is None:
@@ -140,7 +157,8 @@ class Child:
                 continue
         self._proc.wait()
         self._log.close()
-        self.result = StopResult(self._proc.returncode, sent, self._peak_rss_kib)
+        self.result = StopResult(self._proc.returncode, sent, self._peak_rss_kib,
+                                 None if self._cpu_s is None else round(self._cpu_s, 2))
         return self.result
 
     def interrupt(self) -> None:

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,8 @@ def trajectory_arrays(record) -> dict:
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
-                    "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1)}
+                    "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
+                    "cpu_s": r.cpu_s}
                 for n, r in results.items()}
     rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in
                    ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
@@ -166,7 +168,12 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "filter_statuses_missing": max(record.filter, default=-1) + 1 - len(record.filter),
             "adaptor_statuses_received": len(record.adaptor),
             "nodes": per_node, "recorder": recorder,
-            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()}}
+            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()},
+            # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
+            "cpu_ms_per_sample": {n: round(v["cpu_s"] * 1e3 / len(tr["k"]), 2)
+                                  for n, v in dict(per_node, supervisor={
+                                      "cpu_s": time.process_time()}).items()
+                                  if v["cpu_s"] is not None and len(tr["k"])}}
 
 
 def _recorder_losses(bag: Path) -> dict:

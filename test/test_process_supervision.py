@@ -43,3 +43,18 @@ def test_peak_rss_and_env(tmp_path):
         result = c.stop(timeout=1)
     assert result.peak_rss_kib > 64 * 1024
     assert "0 LOCALHOST" in c.log_text()
+
+
+def test_cpu_seconds_of_a_busy_child_are_reported(tmp_path):
+    """The CPU a child burned (user + system, sampled at every poll) reaches its StopResult; an
+    idle child's stays near zero. summary.json's `nodes.<name>.cpu_s` is this figure."""
+    busy = child(tmp_path, "t = time.process_time(); exec('while time.process_time() - t < 0.6: pass')",
+                 name="busy")
+    idle = child(tmp_path, "pass", name="idle")
+    try:
+        assert wait_until(lambda: "ready" in busy.log_text() and "ready" in idle.log_text(), 60)
+        busy.poll(), idle.poll()
+    finally:
+        b, i = busy.stop(timeout=5), idle.stop(timeout=5)
+    assert 0.6 <= b.cpu_s < 5.0 and busy.cpu_s == b.cpu_s
+    assert i.cpu_s is not None and i.cpu_s < b.cpu_s - 0.4
