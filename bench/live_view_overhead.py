@@ -168,13 +168,25 @@ def phase_medians(times: list[float], toggles: list[tuple[float, bool]], settle_
     sample counts in a phase when its whole interval lies in it, `settle_s` after the toggle
     (readers are made or dropped at the view's next poll)."""
     out = []
-    for (t0, watching), (t1, _) in zip(toggles, toggles[1:]):
+    for (t0, watching, *_), (t1, *_) in zip(toggles, toggles[1:]):
         ms = [(b - a) * 1e3 for a, b in zip(times, times[1:]) if a >= t0 + settle_s and b <= t1]
         if len(ms) >= 5:
             out.append((watching, statistics.median(ms), len(ms)))
         else:
             out.append((watching, None, len(ms)))
     return out
+
+
+def _client_cpu_per_sample(times: list[float], toggles: list) -> dict:
+    """The viewer stand-in's own CPU (its thread) per sample, in watched and unwatched phases:
+    on a real plant network that CPU is on the operator's desk, here it shares the 2 cores."""
+    cpu = {True: 0.0, False: 0.0}
+    samples = {True: 0, False: 0}
+    for (t0, watching, c0), (t1, _, c1) in zip(toggles, toggles[1:]):
+        cpu[watching] += c1 - c0
+        samples[watching] += sum(1 for t in times if t0 <= t < t1)
+    return {("watched" if w else "unwatched"): round(cpu[w] * 1e3 / samples[w], 3)
+            for w in (True, False) if samples[w]}
 
 
 def paired_differences(phases: list) -> list[float]:
@@ -239,7 +251,8 @@ def toggled(args) -> dict:
            "phases": [{"watching": w, "median_ms": None if m is None else round(m, 3), "n": n}
                       for w, m, n in phases],
            "view": view, "messages_received": len(client.messages),
-           "client_cpu_ms": round(client_cpu_ms, 1)}
+           "client_cpu_ms": round(client_cpu_ms, 1),
+           "client_thread_cpu_ms_per_sample": _client_cpu_per_sample(times, client.toggles)}
     if len(d) >= 2:
         res["watched_minus_unwatched"] = dict(_mean_ci(d), target_ms=0.5)
         res["watched_minus_unwatched"]["met"] = res["watched_minus_unwatched"]["ci95_ms"][1] <= 0.5
