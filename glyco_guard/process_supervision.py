@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -59,6 +60,7 @@ def _set_parent_death_signal() -> None:
 
 
 _CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+SAMPLE_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class Child:
                                       else _die_with_parent)
         self._peak_rss_kib: int | None = None
         self._cpu_s: float | None = None
+        self._sampled_at = -float("inf")
         self.result: StopResult | None = None
 
     @property
@@ -96,9 +99,14 @@ class Child:
         return self._proc.pid
 
     def poll(self) -> int | None:
-        """Exit code, or None while running (sampling peak RSS on the way)."""
+        """Exit code, or None while running (sampling peak RSS and CPU on the way, at most every
+        `SAMPLE_PERIOD_S`: the supervisor polls every child at every executor wake-up, and reading
+        /proc each time was 17 % of its CPU in a lockstep run, measured with py-spy)."""
         if self._proc.poll() is None:
-            self.peak_rss_kib()
+            now = time.monotonic()
+            if now - self._sampled_at >= SAMPLE_PERIOD_S:
+                self._sampled_at = now
+                self.peak_rss_kib()
         return self._proc.poll()
 
     def wait(self, timeout: float | None = None) -> int:
@@ -138,6 +146,8 @@ class Child:
         SIGINT was already sent (`stop_all`): wait for it, do not send it twice."""
         if self.result is not None:
             return self.result
+        if self._proc.poll() is None:
+            self.peak_rss_kib()           # the last look at its RSS and CPU while it runs
         sent = "SIGINT" if interrupted else None
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             if interrupted and sig == signal.SIGINT:

@@ -9,8 +9,9 @@ drained off the executor's hot path) and, once the publishers are stopped, asks 
 Counting is by topic name, so a topic's message type may change.
 
 Use from `run_graph.run()`:
-    counter = PublishedCounter(ctx, NAMESPACE, per_sample_topics(adaptor)); executor.add_node(counter.node)
+    counter = PublishedCounter(ctx, NAMESPACE, per_sample_topics(adaptor))   # not in the executor
     counter.wait_subscribed(executor)            # after _wait_ready, before the plant's ~/start
+    ... the supervisor's loop calls counter.drain_if_due() ...
     ... stop every publisher ...
     report = wait_until_recorded(executor, counter, alive=recorder_is_running)  # then stop it
     summary.update(chain_summary(out / "bag"))        # after the recorder stopped
@@ -24,7 +25,7 @@ from pathlib import Path
 
 PER_SAMPLE_TOPICS = ("measurement", "u_desired", "u_applied", "q_glc", "p_g0", "safety_filter/status",
                      "margin_adaptor/status")
-DRAIN_PERIOD_S = 0.2   # the counter's take loop is drained this often (a timer, not per message)
+DRAIN_PERIOD_S = 0.2   # the counter's take loop is drained this often (by the loop, not per message)
 
 
 def per_sample_topics(adaptor: bool = True) -> tuple[str, ...]:
@@ -34,11 +35,13 @@ def per_sample_topics(adaptor: bool = True) -> tuple[str, ...]:
 
 class PublishedCounter:
     """Counts the messages of `topics` (relative to `namespace`) as a reliable subscriber that joined
-    before the plant started; raw subscriptions drained by a take loop every DRAIN_PERIOD_S, so the
-    supervisor's executor (on the lockstep tick path) runs no callback per message."""
+    before the plant started; raw subscriptions drained by a take loop (`drain_if_due`, called by
+    the supervisor's loop). Its node stays out of the supervisor's executor until the end (added
+    by `wait_until_recorded` for the flush client): the executor rebuilds its wait set from every
+    entity of its nodes at each wake-up, and the counter's subscriptions with their QoS event
+    handlers made that build, on the lockstep tick path, markedly longer (py-spy)."""
 
     def __init__(self, context, namespace: str, topics) -> None:
-        from rclpy.clock import Clock, ClockType
         from rclpy.node import Node
 
         from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
@@ -49,7 +52,7 @@ class PublishedCounter:
         self._subs: dict[str, object] = {}
         self._group = TakeLoopGroup()
         self._loop = TakeLoop(context)
-        self.node.create_timer(DRAIN_PERIOD_S, self.drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._drained_at = time.monotonic()
 
     def _subscribe_new(self) -> None:
         from audit_recorder.qos_map import message_class, subscription_qos
@@ -81,6 +84,14 @@ class PublishedCounter:
                 return missing
             executor.spin_once(timeout_sec=0.05)
 
+    def drain_if_due(self) -> int:
+        """Drain when DRAIN_PERIOD_S has passed since the last drain (cheap to call often)."""
+        now = time.monotonic()
+        if now - self._drained_at < DRAIN_PERIOD_S:
+            return 0
+        self._drained_at = now
+        return self.drain()
+
     def drain(self) -> int:
         taken = 0
         while got := self._loop.spin_once(0.0):
@@ -110,6 +121,8 @@ def wait_until_recorded(executor, counter: PublishedCounter, recorder: str = "au
     from std_srvs.srv import Trigger
     t0 = time.monotonic()
     counter.drain()
+    if counter.node not in executor.get_nodes():
+        executor.add_node(counter.node)           # the flush client's answer comes through it
     client = counter.node.create_client(Trigger, f"{recorder}/flush")
     recorded: dict = {}
     missing: dict = dict(counter.counts)

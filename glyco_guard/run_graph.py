@@ -292,7 +292,7 @@ def run(args) -> int:
         pids: dict[str, int] = {}
 
         def sample_now() -> int:
-            return max(record.measurement, default=-1)
+            return record.latest_sample      # called at every wake-up: a max over all samples was O(n)
 
         try:
             for name in names:
@@ -327,12 +327,13 @@ def run(args) -> int:
                                                     if t in expect and not args.live_rate])
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
-                executor.add_node(counter.node)
                 counter.wait_subscribed(executor)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
             while True:
                 executor.spin_once(timeout_sec=0.05)
+                if counter is not None:
+                    counter.drain_if_due()
                 if args.mode == "lockstep" and adaptor:
                     node.tick_overdue(args.tick_timeout)
                 for name, child in list(children.items()):

@@ -11,6 +11,7 @@ from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 @dataclass
 class RunRecord:
     measurement: dict[int, dict] = field(default_factory=dict)       # sample -> decoded measurement
+    latest_sample: int = -1                                          # max(measurement): kept, not searched
     filter: dict[int, FilterStatus] = field(default_factory=dict)    # sample -> the filter's answer
     filter_wall: dict[int, float] = field(default_factory=dict)      # sample -> steady arrival time
     adaptor: dict[int, AdaptorStatus] = field(default_factory=dict)  # sample -> the adaptor's state

@@ -61,9 +61,10 @@ class Supervisor(Node):
             return
         k = m["sample"]
         if k in self.record.measurement or \
-                (self.record.measurement and k > max(self.record.measurement) + 100):
+                (self.record.measurement and k > self.record.latest_sample + 100):
             return               # latched repeat, or an index the plant cannot have reached
         self.record.measurement[k] = m
+        self.record.latest_sample = max(self.record.latest_sample, k)
         if k > self.next_tick and not self.busy:
             # the plant stepped without some ticks (its deadline): the tick that counts is k's
             self.next_tick = k
