@@ -243,6 +243,14 @@ def test_destroy_and_shutdown_leave_no_thread():
         node.destroy_node()
 
 
+def _without_rclpy_future_del(log: str) -> str:
+    """`log` without Python's unraisable-exception report of rclpy's Future.__del__ on a Task
+    whose __init__ a KeyboardInterrupt cut short (AttributeError: no attribute '_exception')."""
+    return re.sub(r"Exception ignored in: <function Future.__del__ at 0x[0-9a-f]+>\n"
+                  r"Traceback \(most recent call last\):\n(?:  .*\n)+?"
+                  r"AttributeError: 'Task' object has no attribute '_exception'\n", "", log)
+
+
 @pytest.mark.parametrize("mode,take_in", [("destroy", "thread"), ("no-destroy", "thread"),
                                           ("no-destroy", "executor")])
 def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
@@ -261,7 +269,11 @@ def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
             talker.stop()
         log = listener.log_text()
         assert (result.returncode, result.signal) == (0, "SIGINT"), log
-        assert "Traceback" not in log and "terminate called" not in log, log
+        # rclpy's SIGINT handler raises KeyboardInterrupt wherever the interpreter is; landing in
+        # rclpy's own Future.__init__ it leaves a half-built Task whose __del__ then prints an
+        # "Exception ignored" traceback at exit (seen once in a fresh-clone CI run, exit code 0,
+        # counts right). That rclpy race is not this test's subject; any other traceback is.
+        assert "Traceback" not in _without_rclpy_future_del(log) and "terminate called" not in log, log
         counts = re.search(r"^accepted (\d+) foreign (\d+) threads (.*)$", log, re.M)
         assert counts and int(counts[1]) > 10 and counts[2] == "0", log
         if mode == "destroy":
