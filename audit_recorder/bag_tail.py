@@ -100,17 +100,17 @@ class BagTail:
         (`depth[topic]`, default 1; oldest first): the rest is skipped without being decoded."""
         depth = depth or {}
         kept: dict[tuple[_Segment, int], deque] = {}
-        grown = []
+        grown: dict[_Segment, bytes] = {}
         out: dict[str, list[TailedMessage]] = {}
         for seg in self._list():
             data, start, end = self._grown(seg)
             if end > start:
-                grown.append((seg, data))
+                grown[seg] = data
                 for m in self._records(seg, data, start, end, kept, depth):  # compressed chunks
                     out.setdefault(m.topic, []).append(m)
         for (seg, channel_id), spans in kept.items():
             channel = seg.channels[channel_id]
-            data = next(d for s, d in grown if s is seg)
+            data = grown[seg]
             for body, stop in spans:
                 _, _, log_time, publish_time = MESSAGE_HEAD.unpack_from(data, body)
                 out.setdefault(channel.topic, []).append(TailedMessage(

@@ -491,12 +491,10 @@ class LiveViewServer:
         does nothing while no client changed its subscriptions and no wanted topic is unmet."""
         if not self._events and not self._unmet:
             return
-        while self._events:
-            topic, change = self._events.popleft()
-            self._demand[topic] = max(0, self._demand.get(topic, 0) + change)
+        self._take_demand()
         self._unmet = False
         for topic, msgtype in self._specs.items():
-            wanted = self._demand.get(topic, 0) + self._demand.get(self._derived_of(topic), 0)
+            wanted = self._wanted(topic)
             if wanted and topic not in self._readers:
                 now = self._qos_now(topic)
                 if now is None:           # no publisher yet: asked again at the next poll

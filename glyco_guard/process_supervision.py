@@ -106,7 +106,7 @@ class Child:
             now = time.monotonic()
             if now - self._sampled_at >= SAMPLE_PERIOD_S:
                 self._sampled_at = now
-                self.peak_rss_kib()
+                self.sample()
         return self._proc.poll()
 
     def wait(self, timeout: float | None = None) -> int:
@@ -115,6 +115,11 @@ class Child:
 
     def peak_rss_kib(self) -> int | None:
         """Peak resident set size (VmHWM) in KiB: live from /proc while running, else the last sample."""
+        self.sample()
+        return self._peak_rss_kib
+
+    def sample(self) -> None:
+        """Read peak RSS and CPU from /proc (kept when the child has exited)."""
         try:
             with open(f"/proc/{self._proc.pid}/status", encoding="ascii") as f:
                 for line in f:
@@ -130,7 +135,6 @@ class Child:
             self._cpu_s = max((int(fields[11]) + int(fields[12])) / _CLOCK_TICKS, self._cpu_s or 0.0)
         except (OSError, ValueError, IndexError):
             pass
-        return self._peak_rss_kib
 
     @property
     def cpu_s(self) -> float | None:
@@ -147,7 +151,7 @@ class Child:
         if self.result is not None:
             return self.result
         if self._proc.poll() is None:
-            self.peak_rss_kib()           # the last look at its RSS and CPU while it runs
+            self.sample()                 # the last look at its RSS and CPU while it runs
         sent = "SIGINT" if interrupted else None
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             if interrupted and sig == signal.SIGINT:
@@ -173,12 +177,12 @@ class Child:
 
     def interrupt(self) -> None:
         """Send SIGINT now (the first step of `stop`), without waiting."""
-        self.peak_rss_kib()
+        self.sample()
         self.send_signal(signal.SIGINT)
 
     def kill(self) -> StopResult:
         """SIGKILL now (crash simulation); no cleanup runs in the child."""
-        self.peak_rss_kib()
+        self.sample()
         self.send_signal(signal.SIGKILL)
         self._proc.wait()
         self._log.close()
