@@ -32,6 +32,7 @@ MAGIC_LEN = 8
 RECORD_HEADER = struct.Struct("<BQ")   # MCAP record: opcode u8, content length u64
 CHUNK_HEAD = struct.Struct("<QQQII")   # start, end, uncompressed size, crc, compression length
 MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_U32 = struct.Struct("<I")
 
 
 @dataclass
@@ -91,9 +92,9 @@ class BagTail:
     def read_new(self) -> Iterator[TailedMessage]:
         """The messages appended since the previous call, in file order per segment."""
         for seg in self._list():
-            data, start, end = self._grown(seg)
-            if end > start:
-                yield from self._records(seg, data, start, end)
+            data, start = self._grown(seg)
+            if data:
+                yield from self._records(seg, data, start)
 
     def read_newest(self, depth: dict[str, int] | None = None) -> dict[str, list[TailedMessage]]:
         """Only the newest messages per topic of what was appended since the previous call
@@ -103,11 +104,12 @@ class BagTail:
         grown: dict[_Segment, bytes] = {}
         out: dict[str, list[TailedMessage]] = {}
         for seg in self._list():
-            data, start, end = self._grown(seg)
-            if end > start:
+            data, start = self._grown(seg)
+            if data:
                 grown[seg] = data
-                for m in self._records(seg, data, start, end, kept, depth):  # compressed chunks
+                for m in self._records(seg, data, start, kept, depth):  # compressed chunks
                     out.setdefault(m.topic, []).append(m)
+        several = len(grown) > 1
         for (seg, channel_id), spans in kept.items():
             channel = seg.channels[channel_id]
             data = grown[seg]
@@ -117,77 +119,97 @@ class BagTail:
                     channel.topic, seg.msgtypes.get(channel_id, ""),
                     data[body + MESSAGE_HEAD.size:stop], log_time, publish_time))
         for topic, messages in out.items():      # across segments and bags: by receive time
-            messages.sort(key=lambda m: m.log_time)
-            del messages[:-depth.get(topic, 1)]
+            if several or len(messages) > depth.get(topic, 1):
+                messages.sort(key=lambda m: m.log_time)
+                del messages[:-depth.get(topic, 1)]
         return out
 
-    def _grown(self, seg: _Segment) -> tuple[bytes, int, int]:
-        """(bytes read, first record, end of the last complete record) of what `seg` grew by."""
+    def _grown(self, seg: _Segment) -> tuple[bytes, int]:
+        """(bytes `seg` grew by, offset of its first record); b"" when nothing grew. `_records`
+        moves `seg.pos` on by the complete records it walked."""
         try:
             if seg.fd < 0:
                 seg.fd = os.open(seg.path, os.O_RDONLY)
             if os.fstat(seg.fd).st_size <= seg.pos:
-                return b"", 0, 0
+                return b"", 0
             data = os.pread(seg.fd, self.max_read_bytes, seg.pos)
         except OSError:
-            return b"", 0, 0              # vanished (moved by an operator): nothing to follow
-        start = MAGIC_LEN if seg.pos == 0 else 0
-        if seg.pos == 0 and len(data) < MAGIC_LEN:
-            return b"", 0, 0
-        end = _complete_records(data, start)
-        if end > start:
-            seg.pos += end
-            self.bytes_read += end
-        return data, start, end
+            return b"", 0                 # vanished (moved by an operator): nothing to follow
+        if seg.pos == 0:
+            return (data, MAGIC_LEN) if len(data) >= MAGIC_LEN else (b"", 0)
+        return data, 0
 
-    def _records(self, seg: _Segment, data: bytes, pos: int, end: int, kept: dict | None = None,
+    def _records(self, seg: _Segment, data: bytes, pos: int, kept: dict | None = None,
                  depth: dict | None = None) -> list[TailedMessage]:
-        """The messages of the complete records in data[pos:end] (or, with `kept`, the spans of
-        the newest per channel put there). Message and chunk headers are unpacked here, in one
-        flat loop: 8 us per message against 45 us with mcap's StreamReader (a 20000-message bag,
-        measured), and the view reads every message of a watched run. Schemas, channels and
+        """The messages of the complete records of `data` from `pos` (or, with `kept`, the spans
+        of the newest per channel put there); `seg.pos` moves past the last complete record (one
+        still being appended is read at the next look).
+
+        The view walks every record of a watched run, so this is one flat loop over the record
+        headers, with a chunk's records walked in place (our writer puts one message in each):
+        ≈ 7 us per message here, against 45 us with mcap's StreamReader. Schemas, channels and
         compressed chunks go through mcap's own record readers."""
-        out, stack = [], []                 # stack: where to go on after the current chunk
-        unpack_record, unpack_message = RECORD_HEADER.unpack_from, MESSAGE_HEAD.unpack_from
-        channels, msgtypes = seg.channels, seg.msgtypes
-        head, message_head, message = RECORD_HEADER.size, MESSAGE_HEAD.size, int(Opcode.MESSAGE)
-        while True:
-            if pos >= end:
-                if not stack:
-                    break
-                pos, end = stack.pop()
-                continue
+        out: list[TailedMessage] = []
+        unpack_record, u32 = RECORD_HEADER.unpack_from, _U32.unpack_from
+        head, chunk_head, comp_at = RECORD_HEADER.size, CHUNK_HEAD.size + 8, CHUNK_HEAD.size - 4
+        message, chunk, learnt = int(Opcode.MESSAGE), int(Opcode.CHUNK), (Opcode.SCHEMA,
+                                                                         Opcode.CHANNEL)
+        n = len(data)
+        take = self._keep if kept is not None else self._decode
+        while pos + head <= n:
             opcode, length = unpack_record(data, pos)
-            body, pos = pos + head, pos + head + length
-            if opcode == message:
-                if kept is not None:        # only where it is; decoded if it stays the newest
-                    channel_id = data[body] | data[body + 1] << 8
-                    spans = kept.get((seg, channel_id))
-                    if spans is None:
-                        if channel_id not in channels:
-                            continue
-                        spans = kept[(seg, channel_id)] = deque(
-                            maxlen=depth.get(channels[channel_id].topic, 1))
-                    spans.append((body, pos))
-                    self.messages += 1
-                    continue
-                channel_id, _, log_time, publish_time = unpack_message(data, body)
-                channel = channels.get(channel_id)
-                if channel is not None:
-                    out.append(TailedMessage(channel.topic, msgtypes.get(channel_id, ""),
-                                             data[body + message_head:pos], log_time, publish_time))
-            elif opcode == Opcode.CHUNK:
-                *_, compression_len = CHUNK_HEAD.unpack_from(data, body)
-                if compression_len:         # not what our writer makes, but a valid bag
-                    out += self._objects(seg, breakup_chunk(_read(data, body, pos, "Chunk")))
-                else:                       # read its records, then go on after it
-                    stack.append((pos, end))
-                    pos, end = body + CHUNK_HEAD.size + 8, pos
-            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                self._learn(seg, _read(data, body, pos, "Schema" if opcode == Opcode.SCHEMA
-                                       else "Channel"))
-        self.messages += len(out)
+            body = pos + head
+            nxt = body + length
+            if nxt > n:                     # still being appended: read at the next look
+                break
+            if opcode == chunk:
+                if u32(data, body + comp_at)[0]:     # compressed: not what our writer makes
+                    got = self._objects(seg, breakup_chunk(_read(data, body, nxt, "Chunk")))
+                    self.messages += len(got)
+                    out += got
+                else:
+                    inner = body + chunk_head
+                    while inner + head <= nxt:
+                        opcode, length = unpack_record(data, inner)
+                        stop = inner + head + length
+                        if stop > nxt:      # overruns its chunk: the chunk's rest is skipped
+                            break
+                        if opcode == message:
+                            take(seg, data, inner + head, stop, out, kept, depth)
+                        elif opcode in learnt:
+                            self._learn_record(seg, opcode, data, inner + head, stop)
+                        inner = stop
+            elif opcode == message:
+                take(seg, data, body, nxt, out, kept, depth)
+            elif opcode in learnt:
+                self._learn_record(seg, opcode, data, body, nxt)
+            pos = nxt
+        seg.pos += pos
+        self.bytes_read += pos
         return out
+
+    def _keep(self, seg, data, body, stop, out, kept, depth) -> None:  # noqa: ARG002
+        """read_newest: only where the message is; decoded if it stays among the newest."""
+        channel_id = data[body] | data[body + 1] << 8
+        spans = kept.get((seg, channel_id))
+        if spans is None:
+            channel = seg.channels.get(channel_id)
+            if channel is None:
+                return
+            spans = kept[(seg, channel_id)] = deque(maxlen=depth.get(channel.topic, 1))
+        spans.append((body, stop))
+        self.messages += 1
+
+    def _decode(self, seg, data, body, stop, out, kept, depth) -> None:  # noqa: ARG002
+        channel_id, _, log_time, publish_time = MESSAGE_HEAD.unpack_from(data, body)
+        channel = seg.channels.get(channel_id)
+        if channel is not None:
+            out.append(TailedMessage(channel.topic, seg.msgtypes.get(channel_id, ""),
+                                     data[body + MESSAGE_HEAD.size:stop], log_time, publish_time))
+            self.messages += 1
+
+    def _learn_record(self, seg: _Segment, opcode: int, data: bytes, body: int, stop: int) -> None:
+        self._learn(seg, _read(data, body, stop, "Schema" if opcode == Opcode.SCHEMA else "Channel"))
 
     def _objects(self, seg: _Segment, records) -> list[TailedMessage]:
         out = []
@@ -215,15 +237,3 @@ def _read(data: bytes, body: int, end: int, kind: str):
     """One record's content as mcap's record object."""
     from mcap import records
     return getattr(records, kind).read(ReadDataStream(io.BytesIO(data[body:end])))
-
-
-def _complete_records(data: bytes, start: int) -> int:
-    """The offset just past the last complete record in `data` from `start`."""
-    pos, n = start, len(data)
-    while pos + RECORD_HEADER.size <= n:
-        _, length = RECORD_HEADER.unpack_from(data, pos)
-        nxt = pos + RECORD_HEADER.size + length
-        if nxt > n:
-            break
-        pos = nxt
-    return pos

@@ -208,6 +208,26 @@ def _mean_ci(d: list[float], n_boot: int = 10000, seed: int = 0) -> dict:
             "median_ms": round(float(np.median(a)), 3), "ci95_ms": [round(float(lo), 3), round(float(hi), 3)]}
 
 
+def pooled(runs: list[dict]) -> dict:
+    """One mean and 95 % CI over the phase pairs of several toggled runs (each run's pairs from
+    its own phases: a pair never spans two runs); also a block bootstrap over 10 consecutive
+    pairs, since neighbouring pairs share an unwatched phase and the machine's slow drift."""
+    import numpy as np
+    d, per_run = [], []
+    for r in runs:
+        x = paired_differences([(p["watching"], p["median_ms"], p["n"]) for p in r["phases"]])
+        per_run.append({"samples": r["samples"], **_mean_ci(x)})
+        d += x
+    out = dict(_mean_ci(d), target_ms=0.5, runs=per_run)
+    a, rng, size = np.asarray(d, float), np.random.default_rng(0), 10
+    blocks = [a[i:i + size] for i in range(0, len(a) - size + 1, size)]
+    means = [np.concatenate([blocks[j] for j in rng.integers(0, len(blocks), len(blocks))]).mean()
+             for _ in range(5000)]
+    out["block_bootstrap_ci95_ms"] = [round(float(v), 3) for v in np.percentile(means, [2.5, 97.5])]
+    out["met"] = out["ci95_ms"][1] <= 0.5 and out["block_bootstrap_ci95_ms"][1] <= 0.5
+    return out
+
+
 def toggled(args) -> dict:
     """One long run with the sampled view and a client that watches every channel for
     `--toggle-s` seconds, then nothing for as long, and so on: the watched view's added time per
@@ -277,6 +297,9 @@ def main() -> int:
     parser.add_argument("--settle-s", type=float, default=0.1,
                         help="seconds left out after a toggle (one poll for the bag source; "
                              "~0.4 over DDS, where a reader is made and matched)")
+    parser.add_argument("--pool", nargs="+", metavar="JSON", default=[],
+                        help="pool the phase pairs of these earlier toggled runs (their --json "
+                             "files) with this one's, if any, into one mean and CI")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("--dir", default=tempfile.gettempdir(), help="where the runs go")
     args = parser.parse_args()
@@ -284,6 +307,10 @@ def main() -> int:
     if args.toggle_samples:
         figures["toggled"] = toggled(args)
         print("toggled: " + json.dumps({k: v for k, v in figures["toggled"].items() if k != "phases"}))
+    if args.pool:
+        figures["pooled"] = pooled([json.loads(Path(f).read_text())["toggled"] for f in args.pool]
+                                   + ([figures["toggled"]] if "toggled" in figures else []))
+        print("pooled: " + json.dumps(figures["pooled"]))
     if args.json:   # first: a printing problem must not lose a long measurement
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")

@@ -27,7 +27,13 @@ enabled view nobody watches therefore costs the loop nothing: no reader, so no D
 the loop's messages and no writer of the loop sends to it. A client's subscription makes the reader
 within one poll (1/rate); a latched topic then delivers its current value at once.
 
-Sampled by default (`--live-rate HZ`, 10): best-effort readers (reliable on latched topics, see
+Paced by a CPU budget (sampled mode, `--live-cpu-budget PCT`, 1 % of one core; `PollPacer`): a
+poll's cost grows with what it finds, so each gap is the CPU the view process spent over the
+previous cycle divided by the budget, between 1/rate and 1 s. A real-time plant (a sample per 5
+minutes) is polled at the full rate; a fast lockstep run at what fits (≈ 3-4 Hz at 30 samples/s
+on the 2-core VM, where any CPU the view takes slows the CPU-bound loop about one for one).
+
+Sampled by default (`--live-rate HZ`, at most 10): best-effort readers (reliable on latched topics, see
 `_qos`) keep only the newest message
 (KEEP_LAST(1), durability copied from the publishers; never KEEP_ALL, so a stalled viewer can
 never block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
@@ -57,6 +63,8 @@ change the graph.
 from __future__ import annotations
 
 import json
+import math
+import re
 import struct
 import threading
 import time
@@ -72,6 +80,8 @@ DERIVED = "/glyco_guard/live"
 DERIVED_FROM = {"safety_filter/status": "filter", "margin_adaptor/status": "adaptor", "q_glc": "limits"}
 DISCOVER_PERIOD_S = 5.0   # finds topics beyond CORE_TOPICS; each look costs ~1-4 ms on a loaded VM
 DEFAULT_RATE_HZ = 10.0      # ~1 ms of the view's CPU per poll on the 2-core VM (SDK log, take, status)
+DEFAULT_CPU_BUDGET_PCT = 1.0   # of one core, the view process's CPU in sampled mode (PollPacer)
+MIN_RATE_HZ = 1.0         # the budget never slows the view below this (it does not go dark)
 NICE = 10                 # the view's CPU priority below the graph's (a viewer can wait, the loop not)
 EVERY_MESSAGE_DEPTH = 1000
 SHARED_DEPTH = 10         # /diagnostics, /parameter_events in sampled mode: several writers, low rate
@@ -126,6 +136,67 @@ def _number(v: str):
     return v
 
 
+_JSON_NUMBER = re.compile(r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?")
+_JSON_LITERALS = {"True": "true", "False": "false", "None": "null"}
+_JSON_KEYS: dict[str, str] = {}     # key -> its JSON text (status keys repeat every sample)
+
+
+def _no_constants(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+_STRICT_JSON = json.JSONDecoder(parse_constant=_no_constants)   # made once: json.loads(**kw) makes one per call
+
+
+def _json_value(v: str) -> str:
+    """A status value as strict JSON text (what a browser's JSON.parse reads): the text itself
+    where it already is a finite JSON number, list or map; true/false/null for Python's words;
+    other numbers float() reads ('.5', '+3') as their repr; anything else, non-finite numbers
+    included, as a JSON string (the text is kept, a plot skips it)."""
+    if _JSON_NUMBER.fullmatch(v):
+        if len(v) < 20 and "e" not in v and "E" not in v or math.isfinite(float(v)):
+            return v
+        return json.dumps(v)
+    literal = _JSON_LITERALS.get(v)
+    if literal is not None:
+        return literal
+    if v[:1] in ("[", "{"):
+        try:
+            _STRICT_JSON.decode(v)
+            return v
+        except ValueError:
+            return json.dumps(v)
+    x = _number(v)
+    if isinstance(x, float) and math.isfinite(x):
+        return repr(x)
+    return json.dumps(v)
+
+
+def status_json(message: str, pairs: list[tuple[str, str]]) -> bytes:
+    """The JSON channel's message for one status record: every value as `_json_value` makes it,
+    then "message"; always strict JSON (json.dumps of the parsed values let NaN through, which a
+    browser's JSON.parse rejects). The common case, a short plain number, is inlined: this runs
+    for two records every poll."""
+    keys, number, literals = _JSON_KEYS, _JSON_NUMBER.fullmatch, _JSON_LITERALS
+    if len(keys) > 4096:              # a foreign publisher's ever-new keys: never unbounded
+        keys.clear()
+    texts = {}
+    for k, v in pairs:
+        if len(v) < 20 and number(v) and "e" not in v and "E" not in v:
+            texts[k] = v
+        else:
+            texts[k] = literals.get(v) or _json_value(v)
+    texts.pop("message", None)        # the record's own message, last, wins over a value so named
+    texts["message"] = json.dumps(message)
+    parts = []
+    for k, t in texts.items():
+        kt = keys.get(k)
+        if kt is None:
+            kt = keys[k] = json.dumps(k)
+        parts.append(kt + ":" + t)
+    return ("{" + ",".join(parts) + "}").encode()
+
+
 def status_from_cdr(data: bytes) -> tuple[str, list[tuple[str, str]]]:
     """(message, [(key, value)]) of a CDR diagnostic_msgs/DiagnosticStatus (little endian).
 
@@ -153,6 +224,56 @@ def status_from_cdr(data: bytes) -> tuple[str, list[tuple[str, str]]]:
     return head[1], list(zip(pairs[::2], pairs[1::2]))
 
 
+class PollPacer:
+    """When the sampled view polls next: at most `rate_hz`, and spaced so that the view's CPU
+    (`cpu()`, the view process's: the poll itself and the SDK's sends it causes) stays within
+    `budget_pct` of one core, but never slower than `min_rate_hz`.
+
+    Why a CPU budget, not only a rate: a poll's cost grows with what it finds (the bag bytes
+    since the last poll, the messages and clients it forwards to), so a fixed rate costs a fast
+    lockstep loop more than a real-time plant, where a poll finds one sample per 5 minutes. On
+    the 2-core VM any CPU the view takes slows a CPU-bound loop about one for one (measured), so
+    the budget is what bounds the view's cost per sample. Each gap is the CPU spent over the
+    previous cycle divided by the budget; `over_budget` counts the polls whose cost the floor
+    rate could not fit (reported: the view then costs more than its budget)."""
+
+    def __init__(self, rate_hz: float, budget_pct: float | None = DEFAULT_CPU_BUDGET_PCT,
+                 min_rate_hz: float = MIN_RATE_HZ, clock=time.monotonic, cpu=time.process_time):
+        self.period = 1.0 / rate_hz
+        self.max_period = max(self.period, 1.0 / min_rate_hz)
+        self.budget = (budget_pct or 0.0) / 100.0
+        self._clock, self._cpu = clock, cpu
+        self.restart()
+
+    def restart(self) -> None:
+        """Count from now (the view's start-up, imports and channels, is not its polling)."""
+        self._start = self._next = self._clock()
+        self._cpu_start = self._cpu_last = self._cpu()
+        self.polls = self.over_budget = 0
+
+    def wait_s(self) -> float:
+        return max(0.0, self._next - self._clock())
+
+    def polled(self, began: float) -> None:
+        """After a poll that began at `began` (clock()): when the next one is due."""
+        now, cpu = self._clock(), self._cpu()
+        spent, self._cpu_last = cpu - self._cpu_last, cpu
+        self.polls += 1
+        gap = self.period
+        if self.budget:
+            need = spent / self.budget
+            if need > self.max_period:
+                self.over_budget += 1
+            gap = min(max(gap, need), self.max_period)
+        self._next = max(began + gap, now)   # never a burst of polls to catch up after a stall
+
+    def stats(self) -> dict:
+        wall = max(self._clock() - self._start, 1e-9)
+        return {"cpu_budget_pct": self.budget * 100.0, "polls": self.polls,
+                "mean_poll_hz": round(self.polls / wall, 2), "over_budget_polls": self.over_budget,
+                "cpu_pct": round(100.0 * (self._cpu() - self._cpu_start) / wall, 2)}
+
+
 class LiveViewServer:
     """Foxglove WebSocket server fed from raw subscriptions of `context`, in a daemon thread
     (run inside the live-view process; usable in any process that can spare the GIL).
@@ -163,7 +284,8 @@ class LiveViewServer:
 
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
-                 coalesce_s: float = 0.02, name: str = "glyco_guard", bag_root=None):
+                 coalesce_s: float = 0.02, name: str = "glyco_guard", bag_root=None,
+                 cpu_budget_pct: float | None = DEFAULT_CPU_BUDGET_PCT, cpu_clock=None):
         import foxglove
 
         if rate_hz < 0:
@@ -184,6 +306,13 @@ class LiveViewServer:
         self.limits = dict(limits or {})
         self._limits_json = json.dumps(self.limits).encode()
         self.rate_hz = rate_hz
+        # sampled mode: polls paced by the CPU they cost. Reading the bag, that is the whole
+        # view process's (the poll and the SDK's sends; pass time.thread_time when this server
+        # runs inside another process). Over DDS, the view thread's only: the DDS threads receive
+        # every message of a watched topic whatever the pacing, and must not slow the polls.
+        if cpu_clock is None:
+            cpu_clock = time.process_time if bag_root is not None else time.thread_time
+        self.pacer = PollPacer(rate_hz, cpu_budget_pct, cpu=cpu_clock) if rate_hz else None
         self.coalesce_s = coalesce_s   # every-message mode: 20 ms batching is invisible, saves wake-ups
         self._readers: dict = {}          # topic -> (subscription, on_message), for the sampled poll
         self._specs: dict = {}            # topic -> msgtype: advertised, read on demand
@@ -260,7 +389,7 @@ class LiveViewServer:
                 "readers_made": self.readers_made, "readers_at_end": len(self._readers),
                 "serving_cpu_ms": round(cpu_ms, 1),
                 "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
-                "errors": self.errors}
+                **(self.pacer.stats() if self.pacer else {}), "errors": self.errors}
 
     # -- thread --------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -293,21 +422,22 @@ class LiveViewServer:
         self._cpu_ready = time.thread_time()    # start-up (imports, schemas) is not the loop's cost
         self._ready.set()
         next_discover = 0.0
-        period = 1.0 / self.rate_hz if self.rate_hz else 0.0
-        next_poll = time.monotonic()
+        pacer = self.pacer
+        if pacer is not None:
+            pacer.restart()
         try:
             while not self._stop.is_set() and self._context.ok():
                 now = time.monotonic()
                 if now >= next_discover:
                     self._discover()
                     next_discover = now + DISCOVER_PERIOD_S
-                if period:
-                    self._stop.wait(max(0.0, min(next_poll, next_discover) - time.monotonic()))
-                    if time.monotonic() >= next_poll:
+                if pacer is not None:
+                    self._stop.wait(min(pacer.wait_s(), max(0.0, next_discover - now)))
+                    if not pacer.wait_s():
+                        began = time.monotonic()
                         self._apply_demand()
                         self._poll()
-                        # on schedule, but never a burst of polls to catch up after a stall
-                        next_poll = max(next_poll + period, time.monotonic())
+                        pacer.polled(began)
                     continue
                 n = self._loop.spin_once(min(0.2, max(0.0, next_discover - time.monotonic())))
                 if n:
@@ -333,11 +463,13 @@ class LiveViewServer:
             self.errors.append(f"live view: {exc}")
         self._cpu_ready = time.thread_time()
         self._ready.set()
-        period, next_poll = 1.0 / self.rate_hz, time.monotonic()
+        pacer = self.pacer
+        pacer.restart()
         try:
-            while not self._stop.wait(max(0.0, next_poll - time.monotonic())):
+            while not self._stop.wait(pacer.wait_s()):
+                began = time.monotonic()
                 self._poll_bag()
-                next_poll = max(next_poll + period, time.monotonic())
+                pacer.polled(began)
         except Exception as exc:  # noqa: BLE001 - a bug or an unreadable file: say so
             self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
         finally:
@@ -527,10 +659,7 @@ class LiveViewServer:
         return on_message
 
     def _log_status(self, which: str, data: bytes, t: int) -> None:
-        message, pairs = status_from_cdr(data)
-        values = {k: _number(v) for k, v in pairs}
-        values["message"] = message
-        self._derived[which].log(json.dumps(values).encode(), log_time=t)
+        self._derived[which].log(status_json(*status_from_cdr(data)), log_time=t)
 
 
 class _Demand:
@@ -559,7 +688,8 @@ class LiveView:
     def __init__(self, domain: int, namespace: str, port: int = DEFAULT_PORT,
                  host: str = "127.0.0.1", limits: dict | None = None,
                  rate_hz: float = DEFAULT_RATE_HZ, env: dict | None = None, log_path=None,
-                 start_timeout_s: float = 60.0, bag_root=None):
+                 start_timeout_s: float = 60.0, bag_root=None,
+                 cpu_budget_pct: float = DEFAULT_CPU_BUDGET_PCT):
         import sys
         import tempfile
         from pathlib import Path
@@ -575,7 +705,7 @@ class LiveView:
         self.log_path = Path(log_path)
         argv = [sys.executable, "-m", "glyco_guard.live_view", "--namespace", self.namespace,
                 "--port", str(port), "--host", host, "--rate", str(rate_hz),
-                "--limits", json.dumps(limits or {})]
+                "--limits", json.dumps(limits or {}), "--cpu-budget", str(cpu_budget_pct)]
         if bag_root is not None:
             argv += ["--bag-root", str(bag_root)]
         self._child = Child(argv, env=env, log_path=log_path)
@@ -643,6 +773,8 @@ def main(argv=None) -> int:
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ)
     parser.add_argument("--limits", default="{}")
+    parser.add_argument("--cpu-budget", type=float, default=DEFAULT_CPU_BUDGET_PCT,
+                        help="sampled mode: the view's CPU, %% of one core (0 = none)")
     parser.add_argument("--bag-root", default=None,
                         help="read the recorder's bags under this folder instead of DDS")
     args = parser.parse_args(argv)
@@ -666,7 +798,7 @@ def main(argv=None) -> int:
     try:
         server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
                                 limits=json.loads(args.limits), rate_hz=args.rate,
-                                bag_root=args.bag_root)
+                                bag_root=args.bag_root, cpu_budget_pct=args.cpu_budget)
     except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
         print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
         shutdown()
@@ -699,6 +831,10 @@ def add_arguments(parser) -> None:
                         help=f"live view: forward the newest message of each topic HZ times a "
                              f"second (default {DEFAULT_RATE_HZ:g}); 0 = every message (costs the "
                              f"loop CPU per message; the audit bag has every message either way)")
+    parser.add_argument("--live-cpu-budget", type=_budget, default=DEFAULT_CPU_BUDGET_PCT,
+                        metavar="PCT", help=f"live view, sampled: the view process's CPU, %% of "
+                        f"one core (default {DEFAULT_CPU_BUDGET_PCT:g}): polls are spaced to fit "
+                        f"it, never below {MIN_RATE_HZ:g} Hz; 0 = no budget")
     parser.add_argument("--live-source", choices=("auto", "bag", "dds"), default="auto",
                         help="live view, sampled: read what the audit recorder on this host "
                              "writes (bag: no DDS reader, costs the loop nothing) or subscribe "
@@ -710,6 +846,14 @@ def _rate(text: str) -> float:
     if not value >= 0:
         import argparse
         raise argparse.ArgumentTypeError(f"{text}: must be >= 0 (0 = every message)")
+    return value
+
+
+def _budget(text: str) -> float:
+    value = float(text)
+    if not 0 <= value <= 100:
+        import argparse
+        raise argparse.ArgumentTypeError(f"{text}: a share of one core in %, 0..100 (0 = no budget)")
     return value
 
 
@@ -739,11 +883,14 @@ def start_for_run(args, domain: int, namespace: str, cfg: dict, out, env: dict |
         view = LiveView(domain, namespace, port=args.live, host=args.live_host,
                         limits=limits_from_config(cfg), rate_hz=args.live_rate, env=env,
                         log_path=Path(out) / "logs" / "live_view.log",
-                        bag_root=Path(out) if source == "bag" else None)
+                        bag_root=Path(out) if source == "bag" else None,
+                        cpu_budget_pct=getattr(args, "live_cpu_budget", DEFAULT_CPU_BUDGET_PCT))
     except RuntimeError as exc:
         raise SystemExit(f"{prog}: --live: {exc}") from exc
     view.report, view.prog = True, prog
-    rate = f"newest message per topic at {args.live_rate:g} Hz" if args.live_rate else \
+    budget = getattr(args, "live_cpu_budget", DEFAULT_CPU_BUDGET_PCT)
+    rate = (f"newest message per topic at <= {args.live_rate:g} Hz"
+            + (f" within {budget:g} % of a core" if budget else "")) if args.live_rate else \
         "every message"
     what = "read from the audit bag" if source == "bag" else "over DDS"
     print(f"{prog}: live view on {view.url}, {rate}, {what} (Foxglove: Open connection -> "

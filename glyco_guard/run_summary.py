@@ -78,7 +78,7 @@ def _case_study_report(out: Path, cfg: dict, gen: dict, record: RunRecord, wall_
     from glyco_guard.experiments.paper import analyse
     state = json.loads((out / "margin_adaptor_state.json").read_text())
     return analyse(out, cfg, gen["seed"], trajectory_arrays(record), state["state"]["history"],
-                   wall_s, source="ROS 2 lockstep (separate processes)")
+                   wall_s, source="ROS 2 lockstep (separate processes)", jobs=2)
 
 
 def json_default(v):

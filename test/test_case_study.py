@@ -77,3 +77,19 @@ def test_theta_sweep_quick(tmp_path):
     from glyco_guard.experiments.theta_sweep import sweep, sweep_config
     r = sweep(sweep_config("paper"), np.array([0.0, 0.1]), [1], warmup=4, windows=2, n_win=8, jobs=1)
     assert len(r["cost_mean"]) == 2 and r["theta_argmin"] in (0.0, 0.1)
+
+
+def test_comparison_runs_side_by_side_equal_the_sequential_ones():
+    """The analysis's feedback-only, oracle and Fig. 1 runs, made two at a time (the main job),
+    are the very runs made one after another: same arrays, same order."""
+    from glyco_guard.scenario_events import Event
+    cfg = scenario_config("paper-robust")
+    events = [Event(parameter="disturbance_scale", value=0.7, at_sample=20)]
+    one = paper._comparison_runs(cfg, 2, 40, events, (0.01, 0.02), 12, jobs=1)
+    two = paper._comparison_runs(cfg, 2, 40, events, (0.01, 0.02), 12, jobs=2)
+    assert [len(one[1]), len(one[2])] == [2, 3]
+    for a, b in zip([one[0], *one[1], *one[2]], [two[0], *two[1], *two[2]]):
+        for k in ("q_glc", "p_g0", "cost"):
+            assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k
+    # the runs are not all one run (the comparison above could not tell)
+    assert not np.array_equal(one[0]["q_glc"], one[1][0]["q_glc"])

@@ -9,6 +9,7 @@ operator layout must only name channels the view advertised, so a renamed topic 
 here, not as a blank panel in the control room.
 """
 import json
+import math
 import os
 import socket
 import sys
@@ -144,11 +145,12 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     assert s["foreign_publishers"] == {} and s["samples"] == samples, s
     run_log = (tmp_path / "run" / "run.log").read_text()
     what = "read from the audit bag" if source == "bag" else "over DDS"
-    assert f"live view on ws://127.0.0.1:{port}, newest message per topic at 10 Hz, {what}" \
-        in run_log
+    assert f"live view on ws://127.0.0.1:{port}, newest message per topic at <= 10 Hz within " \
+        f"1 % of a core, {what}" in run_log
     stats = json.loads(next(ln for ln in run_log.splitlines()
                             if "live view: {" in ln).split("live view: ", 1)[1])
     assert stats["source"] == source and stats["errors"] == [], stats
+    assert stats["cpu_budget_pct"] == 1.0 and 1.0 <= stats["mean_poll_hz"] <= 10.5, stats
     if source == "bag":     # it never joined the DDS network: no reader, so nothing sent to it
         assert stats["readers_made"] == 0 and stats["bag_bytes_read"] > 0, stats
     else:
@@ -186,6 +188,42 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     assert names == bag_names, (names, bag_names)
 
 
+class _FakeTime:
+    def __init__(self):
+        self.t = self.cpu = 0.0
+
+
+@pytest.mark.parametrize("poll_cpu_ms, hz, over", [(0.05, 10.0, 0), (3.0, 10 / 3, 0),
+                                                   (25.0, 1.0, 1)])
+def test_poll_pacer_keeps_the_view_within_its_cpu_budget(poll_cpu_ms, hz, over):
+    """The sampled view's polls: at the rate while they are cheap (a real-time plant), spaced to
+    the CPU budget when each costs more (a fast lockstep loop: 3 ms a poll at 1 % of a core = a
+    poll every 0.3 s), and never below 1 Hz, which is then counted as over budget."""
+    from glyco_guard.live_view import PollPacer
+    ft = _FakeTime()
+    pacer = PollPacer(10.0, 1.0, clock=lambda: ft.t, cpu=lambda: ft.cpu)
+    for _ in range(200):
+        ft.t += pacer.wait_s()
+        began = ft.t
+        ft.cpu += poll_cpu_ms / 1e3
+        ft.t += poll_cpu_ms / 1e3          # a poll takes its CPU time
+        pacer.polled(began)
+    stats = pacer.stats()
+    assert stats["mean_poll_hz"] == pytest.approx(hz, rel=0.02), stats
+    assert (stats["over_budget_polls"] > 0) == bool(over), stats
+    if not over:
+        assert stats["cpu_pct"] <= 1.01, stats     # 1 %: the budget (+ the last, unfinished gap)
+    # no budget: the rate alone
+    ft2 = _FakeTime()
+    free = PollPacer(10.0, 0, clock=lambda: ft2.t, cpu=lambda: ft2.cpu)
+    for _ in range(50):
+        ft2.t += free.wait_s()
+        began = ft2.t
+        ft2.cpu += poll_cpu_ms / 1e3
+        free.polled(began)
+    assert free.stats()["mean_poll_hz"] == pytest.approx(10.0, rel=0.05)
+
+
 def test_live_rate_must_not_be_negative():
     import argparse
 
@@ -198,6 +236,11 @@ def test_live_rate_must_not_be_negative():
     assert parser.parse_args(["--live-rate", "0"]).live_rate == 0.0
     with pytest.raises(SystemExit):
         parser.parse_args(["--live-rate", "-1"])
+    assert parser.parse_args(["--live"]).live_cpu_budget == live_view.DEFAULT_CPU_BUDGET_PCT == 1.0
+    assert parser.parse_args(["--live-cpu-budget", "0"]).live_cpu_budget == 0.0
+    for bad in ("-1", "101", "nan"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--live-cpu-budget", bad])
 
 
 def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
@@ -256,6 +299,49 @@ def test_status_value_is_a_number_exactly_when_float_reads_it(v):
         assert not isinstance(got, float)
 
 
+def _strict(text):
+    def no_constant(name):
+        raise ValueError(name)
+    return json.loads(text, parse_constant=no_constant)
+
+
+_TEXT = st.text(st.characters(blacklist_categories=("Cs",)), max_size=12)  # UTF-8, as CDR holds
+_VALUE = st.one_of(_TEXT, st.floats().map(repr), st.integers().map(str),
+                   st.sampled_from(["True", "False", "None", "nan", "-inf", ".5", "+3", "1e999",
+                                    "[1, 2]", '{"a": [0.5]}', "[NaN]", "[1,", "{}", "[]"]),
+                   st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=3).map(
+                       json.dumps))
+
+
+@settings(max_examples=300, deadline=None)
+@given(_TEXT, st.lists(st.tuples(_TEXT, _VALUE), max_size=8))
+def test_status_json_is_strict_json_that_keeps_each_value(message, pairs):
+    """The JSON channels must parse in a browser (no NaN/Infinity tokens, which json.dumps of
+    the parsed values used to let through) and keep what each value says: a finite number as
+    that number, Python's words as JSON's, a JSON list or map as itself, anything else (a
+    non-finite number included) as its text; "message" last, a repeated key's last value wins."""
+    from glyco_guard.live_view import status_json
+    got = _strict(status_json(message, pairs))
+    last = dict(pairs)
+    last.pop("message", None)
+    assert list(got) == [k for k in dict(pairs) if k != "message"] + ["message"]
+    assert got.pop("message") == message
+    for k, v in last.items():
+        out = got[k]
+        if isinstance(out, bool) or out is None:
+            assert v == {True: "True", False: "False", None: "None"}[out]
+        elif isinstance(out, (int, float)):
+            assert math.isfinite(float(v)) and float(out) == float(v)
+        elif isinstance(out, (list, dict)):
+            assert out == _strict(v)
+        else:
+            assert out == v
+            try:
+                assert not math.isfinite(float(v))   # a number kept as text only if not finite
+            except ValueError:
+                pass
+
+
 def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
     """Nobody watching: the view holds no reader, so the loop's writers have no one to send to.
     A client subscribing to q_glc makes the reader (its messages arrive); closing it drops it."""
@@ -273,7 +359,7 @@ def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
         executor.add_node(plant)
         pub = plant.create_publisher(Float64, "q_glc", latched)
         pub.publish(Float64(data=1.5))
-        view = LiveViewServer(ctx, NS, port=0, rate_hz=20.0)
+        view = LiveViewServer(ctx, NS, port=0, rate_hz=20.0, cpu_clock=time.thread_time)
         try:
             assert f"{NS}/q_glc" in view.topics            # advertised from the start ...
             wait_until(lambda: False, timeout=1.0, spin=executor)
@@ -308,7 +394,7 @@ def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_new
     for i, v in enumerate((1.50, 1.55, 1.60)):
         w.write(f"{NS}/q_glc", cdr(v), 10 + i, 10 + i)
     view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path,
-                          limits={"q_glc_max": 1.67})
+                          limits={"q_glc_max": 1.67}, cpu_clock=time.thread_time)  # in-process
     try:
         assert f"{NS}/q_glc" in view.topics
         time.sleep(0.5)

@@ -74,10 +74,12 @@ def _map(work, jobs):
 
 
 def ceiling_on(cfg: dict, seed: int, samples: int, cost_fb, fb: dict, events=None,
-               thetas=ORACLE_THETAS, jobs: int = 1) -> dict:
-    """Oracle filter at the best θ of `thetas`, and the after-the-fact clip, paired with cost_fb."""
-    t0 = time.perf_counter()
-    runs = _map([(cfg, seed, samples, True, float(th), True, events) for th in thetas], jobs)
+               thetas=ORACLE_THETAS, jobs: int = 1, runs: list | None = None) -> dict:
+    """Oracle filter at the best θ of `thetas`, and the after-the-fact clip, paired with cost_fb
+    (`runs`: the oracle runs at `thetas` if the caller made them already)."""
+    t0, given = time.perf_counter(), runs is not None
+    if not given:
+        runs = _map([(cfg, seed, samples, True, float(th), True, events) for th in thetas], jobs)
     costs = [np.asarray(r["cost"], float) for r in runs]
     means = [float(np.mean(c)) for c in costs]
     best = int(np.argmin(means))
@@ -88,7 +90,9 @@ def ceiling_on(cfg: dict, seed: int, samples: int, cost_fb, fb: dict, events=Non
             "ceiling_reduction_pct": oracle["reduction_pct"],
             "ceiling_reduction_pct_ci95": oracle["reduction_pct_ci95"],
             "clip_reduction_pct": clip["reduction_pct"], "clip_reduction_pct_ci95": clip["reduction_pct_ci95"],
-            "wall_s": round(time.perf_counter() - t0, 1), "_oracle_cost_best": costs[best]}
+            # the oracle runs' own time (made by the caller, side by side with others, or here)
+            "wall_s": round(sum(r["wall_s"] for r in runs) if given else time.perf_counter() - t0,
+                            1), "_oracle_cost_best": costs[best]}
 
 
 def _fmt_ci(r, key="reduction_pct"):

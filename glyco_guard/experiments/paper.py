@@ -82,12 +82,47 @@ def _paired_or_none(f, b):
         return None
 
 
+def _run_job(job):
+    kind, cfg, seed, samples, arg = job
+    if kind == "feedback":
+        return run_fixed(cfg, seed, samples, use_filter=False, events=arg)
+    if kind == "oracle":
+        from glyco_guard.experiments.ceiling import _run
+        return _run(arg)
+    from glyco_guard.experiments.intro import _one
+    return _one(arg)
+
+
+def _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs):
+    """(feedback only, the ceiling's oracle runs at `thetas`, Fig. 1's runs over `n_intro`
+    samples): independent of each other given the seed and the event samples, so with `jobs` > 1
+    they run side by side (the main job's analysis: ≈ 40 % of its wall time sequentially)."""
+    from glyco_guard.experiments.intro import CASES
+    work = [("feedback", cfg, seed, n, events)]
+    work += [("oracle", cfg, seed, n, (cfg, seed, n, True, float(th), True, events)) for th in thetas]
+    if n_intro:
+        work += [("intro", cfg, seed, n_intro, (cfg, seed, n_intro, f, th)) for _, f, th in CASES]
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            # the longest first (the oracle runs filter every sample), so no worker idles at the end
+            order = sorted(range(len(work)), key=lambda i: (work[i][0] != "oracle", -work[i][3]))
+            done = dict(zip(order, ex.map(_run_job, [work[i] for i in order])))
+        runs = [done[i] for i in range(len(work))]
+    else:
+        runs = [_run_job(w) for w in work]
+    k = 1 + len(thetas)
+    return runs[0], runs[1:k], runs[k:]
+
+
 # ---------------------------------------------------------------------------------------- analysis
 def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: dict, wall_s: float,
             source: str, scenario: str | None = None, sweep: dict | None = None,
             figures: bool = True, intro: bool = True, ceiling: bool | None = None,
-            _keep: dict | None = None) -> dict:
-    """Summary, figures and report of a case-study run (see the module docstring)."""
+            _keep: dict | None = None, jobs: int = 1) -> dict:
+    """Summary, figures and report of a case-study run (see the module docstring). `jobs` > 1 runs
+    the comparison runs (`_comparison_runs`) that many at a time (a campaign keeps 1: its
+    workers already run tasks side by side)."""
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -117,8 +152,16 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     events = events_from_scale(ds, scale0)
     change_idx = events[0].at_sample if events else None
 
+    if ceiling is None:
+        ceiling = bool(cfg["scenario"].get("ceiling", False))
+    from glyco_guard.experiments.ceiling import ORACLE_THETAS
+    thetas = tuple(cfg["scenario"].get("ceiling_thetas", ORACLE_THETAS)) if ceiling else ()
+    n_intro = 0
+    if intro:
+        from glyco_guard.config import load_params_file, scenario_file
+        n_intro = int(load_params_file(scenario_file("intro"))["scenario"].get("samples", 1152))
     # the feedback controller alone on the same realisation (same seed, same event samples)
-    fb = run_fixed(cfg, seed, n, use_filter=False, events=events)
+    fb, oracle_runs, intro_runs = _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs)
     cost_fb = np.asarray(fb["cost"], float)
 
     seg = _segments(adaptor_history, n_eval, n_mon, change_idx, n_base)
@@ -189,12 +232,9 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     summary["reduction_whole_run_pct_ci95"] = whole["reduction_pct_ci95"]
     summary["cost_reduction_pct_ci95"] = window["reduction_pct_ci95"] if window else None
     # issue #14: this plant's ceiling on the same seed and samples (scenario.ceiling or ceiling=True)
-    if ceiling is None:
-        ceiling = bool(cfg["scenario"].get("ceiling", False))
     if ceiling:
-        from glyco_guard.experiments.ceiling import ORACLE_THETAS, ceiling_on
-        thetas = tuple(cfg["scenario"].get("ceiling_thetas", ORACLE_THETAS))
-        ce = ceiling_on(cfg, seed, n, cost_fb, fb, events, thetas=thetas)
+        from glyco_guard.experiments.ceiling import ceiling_on
+        ce = ceiling_on(cfg, seed, n, cost_fb, fb, events, thetas=thetas, runs=oracle_runs)
         oracle_cost = ce.pop("_oracle_cost_best")
         if _keep is not None:
             _keep["cost_oracle"] = oracle_cost
@@ -212,10 +252,8 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
                 summary["sweep_cost_at_theta_star"] <= 1.1 * sweep["cost_min"])
     if intro:
         # Fig. 1 on the same seed and uncertainty (config/intro.yaml's length), for the report table
-        from glyco_guard.config import load_params_file, scenario_file
-        from glyco_guard.experiments.intro import costs_of, simulate
-        n_intro = int(load_params_file(scenario_file("intro"))["scenario"].get("samples", 1152))
-        ic = costs_of(simulate(cfg, seed, n_intro, jobs=2))
+        from glyco_guard.experiments.intro import costs_of
+        ic = costs_of(intro_runs)
         summary["intro"] = {"samples": n_intro, **ic,
                             "ranking_feedback_gt_theta01_gt_theta0":
                                 ic["cost_feedback_only"] > ic["cost_theta_0p1"] > ic["cost_theta_0"]}
@@ -238,7 +276,7 @@ def run_scenario(args, scenario: str) -> int:
         sweep = json.loads(Path(args.sweep).read_text())
     t0 = time.perf_counter()
     s = analyse(out, cfg, args.seed, tr, loop.adaptor.history, wall, "in-process", scenario=scenario,
-                sweep=sweep, figures=not getattr(args, "no_figures", False))
+                sweep=sweep, figures=not getattr(args, "no_figures", False), jobs=2)
     total = wall + (time.perf_counter() - t0)
     s["wall_s"] = round(total, 2)
     write_summary(out, s)
