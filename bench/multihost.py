@@ -166,6 +166,7 @@ def main() -> int:
         tog = live_view_overhead.toggled(live_args)
         result["live_view_watched_minus_unwatched_same_run"] = {
             k: v for k, v in tog.items() if k != "phases"}
+        result["toggled"] = tog       # with its phases: `live_view_overhead.py --pool` reads it
         w = tog.get("watched_minus_unwatched")
         if w:
             print(f"live view watched - unwatched, same run ({w['n_pairs']} phase pairs): mean "
