@@ -94,6 +94,9 @@ class FoxgloveClient:
             sock, proto, events = self._connect()
             if sock is not None:
                 self._serve(sock, proto, events)
+        except (ConnectionResetError, BrokenPipeError):
+            if not self._stop.is_set():   # the server's process ended without a close frame
+                self.closed_by_server = True
         except Exception as exc:  # noqa: BLE001 - kept for the test to report
             self.error = exc
         finally:
