@@ -147,8 +147,8 @@ class BagTail:
 
         The view walks every record of a watched run, so this is one flat loop over the record
         headers, with a chunk's records walked in place (our writer puts one message in each):
-        ≈ 7 us per message here, against 45 us with mcap's StreamReader. Schemas, channels and
-        compressed chunks go through mcap's own record readers."""
+        ≈ 6 us per message here (a 55000-message bag), against 45 us with mcap's StreamReader.
+        Schemas, channels and compressed chunks go through mcap's own record readers."""
         out: list[TailedMessage] = []
         unpack_record, u32 = RECORD_HEADER.unpack_from, _U32.unpack_from
         head, chunk_head, comp_at = RECORD_HEADER.size, CHUNK_HEAD.size + 8, CHUNK_HEAD.size - 4

@@ -30,8 +30,9 @@ within one poll (1/rate); a latched topic then delivers its current value at onc
 Paced by a CPU budget (sampled mode, `--live-cpu-budget PCT`, 1 % of one core; `PollPacer`): a
 poll's cost grows with what it finds, so each gap is the CPU the view process spent over the
 previous cycle divided by the budget, between 1/rate and 1 s. A real-time plant (a sample per 5
-minutes) is polled at the full rate; a fast lockstep run at what fits (≈ 3-4 Hz at 30 samples/s
-on the 2-core VM, where any CPU the view takes slows the CPU-bound loop about one for one).
+minutes) is polled at the full rate; a fast lockstep run at what fits (≈ 5-6 polls/s at 23-30 ms
+per sample on the 2-core VM, where any CPU the view takes slows the CPU-bound loop about one for
+one).
 
 Sampled by default (`--live-rate HZ`, at most 10): best-effort readers (reliable on latched topics, see
 `_qos`) keep only the newest message
@@ -154,7 +155,7 @@ def _json_value(v: str) -> str:
     other numbers float() reads ('.5', '+3') as their repr; anything else, non-finite numbers
     included, as a JSON string (the text is kept, a plot skips it)."""
     if _JSON_NUMBER.fullmatch(v):
-        if len(v) < 20 and "e" not in v and "E" not in v or math.isfinite(float(v)):
+        if (len(v) < 20 and "e" not in v and "E" not in v) or math.isfinite(float(v)):
             return v
         return json.dumps(v)
     literal = _JSON_LITERALS.get(v)
