@@ -188,9 +188,18 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     assert names == bag_names, (names, bag_names)
 
 
-class _FakeTime:
-    def __init__(self):
-        self.t = self.cpu = 0.0
+def _paced(budget_pct: float, poll_cpu_ms: float, polls: int) -> dict:
+    """A PollPacer on a fake clock whose every poll costs `poll_cpu_ms` of CPU and of time."""
+    from glyco_guard.live_view import PollPacer
+    now = {"t": 0.0, "cpu": 0.0}
+    pacer = PollPacer(10.0, budget_pct, clock=lambda: now["t"], cpu=lambda: now["cpu"])
+    for _ in range(polls):
+        now["t"] += pacer.wait_s()
+        began = now["t"]
+        now["cpu"] += poll_cpu_ms / 1e3
+        now["t"] += poll_cpu_ms / 1e3
+        pacer.polled(began)
+    return pacer.stats()
 
 
 @pytest.mark.parametrize("poll_cpu_ms, hz, over", [(0.05, 10.0, 0), (3.0, 10 / 3, 0),
@@ -199,29 +208,13 @@ def test_poll_pacer_keeps_the_view_within_its_cpu_budget(poll_cpu_ms, hz, over):
     """The sampled view's polls: at the rate while they are cheap (a real-time plant), spaced to
     the CPU budget when each costs more (a fast lockstep loop: 3 ms a poll at 1 % of a core = a
     poll every 0.3 s), and never below 1 Hz, which is then counted as over budget."""
-    from glyco_guard.live_view import PollPacer
-    ft = _FakeTime()
-    pacer = PollPacer(10.0, 1.0, clock=lambda: ft.t, cpu=lambda: ft.cpu)
-    for _ in range(200):
-        ft.t += pacer.wait_s()
-        began = ft.t
-        ft.cpu += poll_cpu_ms / 1e3
-        ft.t += poll_cpu_ms / 1e3          # a poll takes its CPU time
-        pacer.polled(began)
-    stats = pacer.stats()
+    stats = _paced(1.0, poll_cpu_ms, 200)
     assert stats["mean_poll_hz"] == pytest.approx(hz, rel=0.02), stats
     assert (stats["over_budget_polls"] > 0) == bool(over), stats
     if not over:
         assert stats["cpu_pct"] <= 1.01, stats     # 1 %: the budget (+ the last, unfinished gap)
-    # no budget: the rate alone
-    ft2 = _FakeTime()
-    free = PollPacer(10.0, 0, clock=lambda: ft2.t, cpu=lambda: ft2.cpu)
-    for _ in range(50):
-        ft2.t += free.wait_s()
-        began = ft2.t
-        ft2.cpu += poll_cpu_ms / 1e3
-        free.polled(began)
-    assert free.stats()["mean_poll_hz"] == pytest.approx(10.0, rel=0.05)
+    # no budget: the rate alone, whatever a poll costs (each is shorter than the period)
+    assert _paced(0, poll_cpu_ms, 50)["mean_poll_hz"] == pytest.approx(10.0, rel=0.05)
 
 
 def test_live_rate_must_not_be_negative():
