@@ -176,17 +176,11 @@ def _json_value(v: str) -> str:
 def status_json(message: str, pairs: list[tuple[str, str]]) -> bytes:
     """The JSON channel's message for one status record: every value as `_json_value` makes it,
     then "message"; always strict JSON (json.dumps of the parsed values let NaN through, which a
-    browser's JSON.parse rejects). The common case, a short plain number, is inlined: this runs
-    for two records every poll."""
-    keys, number, literals = _JSON_KEYS, _JSON_NUMBER.fullmatch, _JSON_LITERALS
+    browser's JSON.parse rejects)."""
+    keys = _JSON_KEYS
     if len(keys) > 4096:              # a foreign publisher's ever-new keys: never unbounded
         keys.clear()
-    texts = {}
-    for k, v in pairs:
-        if len(v) < 20 and number(v) and "e" not in v and "E" not in v:
-            texts[k] = v
-        else:
-            texts[k] = literals.get(v) or _json_value(v)
+    texts = {k: _json_value(v) for k, v in pairs}
     texts.pop("message", None)        # the record's own message, last, wins over a value so named
     texts["message"] = json.dumps(message)
     parts = []

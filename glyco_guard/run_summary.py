@@ -170,10 +170,13 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "nodes": per_node, "recorder": recorder,
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()},
             # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
-            "cpu_ms_per_sample": {n: round(v["cpu_s"] * 1e3 / len(tr["k"]), 2)
-                                  for n, v in dict(per_node, supervisor={
-                                      "cpu_s": time.process_time()}).items()
-                                  if v["cpu_s"] is not None and len(tr["k"])}}
+            "cpu_ms_per_sample": _cpu_ms_per_sample(per_node, len(tr["k"]))}
+
+
+def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:
+    cpu = {n: v["cpu_s"] for n, v in per_node.items()}
+    cpu["supervisor"] = time.process_time()
+    return {n: round(c * 1e3 / samples, 2) for n, c in cpu.items() if c is not None and samples}
 
 
 def _recorder_losses(bag: Path) -> dict:

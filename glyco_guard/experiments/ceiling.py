@@ -73,13 +73,9 @@ def _map(work, jobs):
         return list(ex.map(_run, work))
 
 
-def ceiling_on(cfg: dict, seed: int, samples: int, cost_fb, fb: dict, events=None,
-               thetas=ORACLE_THETAS, jobs: int = 1, runs: list | None = None) -> dict:
-    """Oracle filter at the best θ of `thetas`, and the after-the-fact clip, paired with cost_fb
-    (`runs`: the oracle runs at `thetas` if the caller made them already)."""
-    t0, given = time.perf_counter(), runs is not None
-    if not given:
-        runs = _map([(cfg, seed, samples, True, float(th), True, events) for th in thetas], jobs)
+def ceiling_on(cfg: dict, cost_fb, fb: dict, thetas, runs: list) -> dict:
+    """Oracle filter at the best θ of `thetas` (`runs`: the oracle runs at them, made by the
+    caller beside its other comparison runs), and the after-the-fact clip, paired with cost_fb."""
     costs = [np.asarray(r["cost"], float) for r in runs]
     means = [float(np.mean(c)) for c in costs]
     best = int(np.argmin(means))
@@ -90,9 +86,8 @@ def ceiling_on(cfg: dict, seed: int, samples: int, cost_fb, fb: dict, events=Non
             "ceiling_reduction_pct": oracle["reduction_pct"],
             "ceiling_reduction_pct_ci95": oracle["reduction_pct_ci95"],
             "clip_reduction_pct": clip["reduction_pct"], "clip_reduction_pct_ci95": clip["reduction_pct_ci95"],
-            # the oracle runs' own time (made by the caller, side by side with others, or here)
-            "wall_s": round(sum(r["wall_s"] for r in runs) if given else time.perf_counter() - t0,
-                            1), "_oracle_cost_best": costs[best]}
+            "wall_s": round(sum(r["wall_s"] for r in runs), 1),   # the oracle runs' own time
+            "_oracle_cost_best": costs[best]}
 
 
 def _fmt_ci(r, key="reduction_pct"):

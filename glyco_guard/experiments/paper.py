@@ -234,7 +234,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     # issue #14: this plant's ceiling on the same seed and samples (scenario.ceiling or ceiling=True)
     if ceiling:
         from glyco_guard.experiments.ceiling import ceiling_on
-        ce = ceiling_on(cfg, seed, n, cost_fb, fb, events, thetas=thetas, runs=oracle_runs)
+        ce = ceiling_on(cfg, cost_fb, fb, thetas, oracle_runs)
         oracle_cost = ce.pop("_oracle_cost_best")
         if _keep is not None:
             _keep["cost_oracle"] = oracle_cost

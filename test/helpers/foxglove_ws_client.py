@@ -37,7 +37,6 @@ class FoxgloveClient:
                  idle: bool = False):
         self.url, self.topics, self.subprotocols = url, topics, list(subprotocols)
         self.channels: dict[int, dict] = {}      # channel id -> advertised channel
-        self.by_sub: dict[int, int] = {}         # subscription id -> channel id
         self.messages: list[tuple[str, int, bytes]] = []   # (topic, log_time ns, payload)
         self.server_info: dict | None = None
         self.subprotocol: str | None = None
@@ -50,7 +49,7 @@ class FoxgloveClient:
         self.cpu_s = 0.0
         self._subscribed = True
         self._next_sub = 1
-        self._topic_of_sub: dict[int, str] = {}
+        self._topic_of_sub: dict[int, str] = {}   # subscription id -> its channel's topic
         self._wake_r, self._wake_w = os.pipe()
         self._stop = threading.Event()
         self._connected = threading.Event()
@@ -202,7 +201,6 @@ class FoxgloveClient:
         subs = []
         for ch in channels:
             if self.topics is None or ch["topic"] in self.topics:
-                self.by_sub[self._next_sub] = ch["id"]
                 self._topic_of_sub[self._next_sub] = ch["topic"]
                 subs.append({"id": self._next_sub, "channelId": ch["id"]})
                 self._next_sub += 1
@@ -213,8 +211,7 @@ class FoxgloveClient:
     def _resubscribe(self, sock, proto) -> None:
         """Drop every subscription, or subscribe again to every wanted channel (new ids)."""
         if self._subscribed:
-            ids = list(self.by_sub)
-            self.by_sub.clear()
+            ids = list(self._topic_of_sub)
             self._topic_of_sub.clear()
             proto.send_text(json.dumps({"op": "unsubscribe", "subscriptionIds": ids}).encode())
             _flush(sock, proto)
