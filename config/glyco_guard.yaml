@@ -70,7 +70,7 @@ safety_filter:
     theta_max: 0.2
     deadline_ms: 50.0             # wall clock per sample; later answers -> certified fallback
     fallback_input: 1.0           # after the last certified plan runs out: all low-glucose medium
-    solver: sqp_qpoases
+    solver: sqp_qrqp               # CasADi's active-set QP: no state between solves (docs/filter_solver_choice.md)
     proximal: 1.0e-4              # SQP step damping on u_1.. and slacks (same optimum; 1e-8 stalled)
     stale_timeout_s: 2.0          # steady clock: missing u_desired -> fallback (< the plant's step_timeout_s)
     constraints: [q_glc_max]

@@ -365,8 +365,7 @@ def run(args) -> int:
                 if not args.quiet and (k >= last_print + args.progress_every or k >= samples):
                     last_print = k if k < samples else math.inf
                     _print_progress(min(k, samples), samples, record, time.monotonic() - t_wall)
-                done_windows = stop_windows is not None and any(
-                    v.windows >= stop_windows for v in record.adaptor.values())
+                done_windows = stop_windows is not None and record.max_windows >= stop_windows
                 if k >= samples or done_windows:
                     _settle(executor, record, k, samples)
                     break

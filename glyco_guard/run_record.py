@@ -15,6 +15,7 @@ class RunRecord:
     filter: dict[int, FilterStatus] = field(default_factory=dict)    # sample -> the filter's answer
     filter_wall: dict[int, float] = field(default_factory=dict)      # sample -> steady arrival time
     adaptor: dict[int, AdaptorStatus] = field(default_factory=dict)  # sample -> the adaptor's state
+    max_windows: int = 0                                             # max(adaptor windows): kept, not searched
     diagnostics: dict[str, dict] = field(default_factory=dict)       # status name -> last values
     diagnostics_at: dict[str, float] = field(default_factory=dict)   # node -> steady time last heard
     events: list[dict] = field(default_factory=list)                 # scenario events applied

@@ -97,6 +97,7 @@ class Supervisor(Node):
         if (st := self._decoded(msg, AdaptorStatus)) is None:
             return
         self.record.adaptor[st.sample] = st
+        self.record.max_windows = max(self.record.max_windows, st.windows)
         if st.sample >= self.next_tick:
             self.pending[st.sample] = st
         self._advance()

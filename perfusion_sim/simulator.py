@@ -103,6 +103,8 @@ class PerfusionSimulator:
             raise ConfigError(f"max_step_min: must be in (0, {SAMPLE_MINUTES}], got {max_step_min}")
         self.max_step_days = max_step_min / MINUTES_PER_DAY
         self._rk4 = self.model.rk4_function(1, "plant_rk4")
+        self._chains: dict[int, object] = {}      # steps per sample -> mapaccum of _rk4
+        self._rates = self.model.rates_fn         # the measurement's rates (compiled by compile_step)
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         self._check_u(u_initial, "u_initial")
@@ -127,23 +129,39 @@ class PerfusionSimulator:
             raise ValueError(f"{name}: must be in [0, 1], got {u!r}")
 
     def compile_step(self) -> bool:
-        """Swap the RK4 step (CasADi VM, ~11 calls per sample) for the same Function compiled to C
-        (perfusion_model.compiled, the filter's kernel cache), ~2.5x faster per call. Kept only if
-        the compiled step returns bit-identical states at a test point (it does with cc -O1: 0
-        difference over 5000 chained steps); otherwise the VM stays. Returns whether it swapped."""
+        """Swap the RK4 step (CasADi VM) for the same Function compiled to C (perfusion_model.compiled,
+        the filter's kernel cache), ~2.5x faster per step, and the measurement's rates likewise. Each
+        is kept only if it returns bit-identical values at a test point (they do with cc -O1: 0
+        difference over 5000 chained steps); otherwise the VM stays. Returns whether the step swapped."""
         import warnings
 
         from perfusion_model.compiled import compile_functions
-        fn = self._rk4
+        fn, rates = self._rk4, self._rates
         m = 1.0 + 0.3 * np.sin(np.arange(self.x.size))
-        args = [self.x.copy(), 0.8, m, 0.5 / 1440.0]
+        args, rate_args = [self.x.copy(), 0.8, m, 0.5 / 1440.0], [self.x.copy(), m]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            (ext, ok), = compile_functions([(fn, args, False)])
+            (ext, ok), (ext_rates, ok_rates) = compile_functions([(fn, args, False),
+                                                                  (rates, rate_args, False)])
         if not ok or not np.array_equal(np.array(fn(*args)), np.array(ext(*args))):
             return False
         self._rk4 = ext
+        self._chains = {}
+        if ok_rates and all(np.array_equal(np.array(a), np.array(b))
+                            for a, b in zip(rates(*rate_args), ext_rates(*rate_args))):
+            self._rates = ext_rates
         return True
+
+    def _chain(self, x, us, ms, dts) -> np.ndarray:
+        """x after the RK4 steps (us[i], ms[i], dts[i]) in order, in one call: the step's mapaccum
+        over that many steps (one per length, made on first use). The same step Function
+        (VM or compiled) runs in the same order, so the result is bit-identical to calling it step
+        by step; one call instead of ~11 saves the per-call overhead (~0.07 ms each)."""
+        n = len(dts)
+        if n not in self._chains:
+            self._chains[n] = self._rk4.mapaccum(f"{self._rk4.name()}_x{n}", n)
+        xs = self._chains[n](x, np.array(us)[None, :], np.array(ms).T, np.array(dts)[None, :])
+        return np.array(xs[:, -1]).ravel()
 
     def set_disturbance_scale(self, scale: float) -> None:
         """Scale every uncertainty magnitude from the next sample on (the paper's 30 % cut: 0.7)."""
@@ -191,7 +209,7 @@ class PerfusionSimulator:
         u_eff = min(1.0, max(0.0, float(u) * (1.0 + nu_in)))
         t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
         pts = self._breakpoints(t0, t1, delay)
-        x = self.x
+        us, ms, dts = [], [], []
         for a, b in zip(pts[:-1], pts[1:]):
             if b - a < 1e-12:
                 continue
@@ -199,9 +217,10 @@ class PerfusionSimulator:
             u_seg = self.u_prev if a < t0 + delay - 1e-12 else u_eff
             dt_days = (b - a) / MINUTES_PER_DAY
             n = max(1, math.ceil(dt_days / self.max_step_days - 1e-9))
-            for _ in range(n):
-                x = self._rk4(x, u_seg, m, dt_days / n)
-        self.x = np.array(x).ravel()
+            us += [u_seg] * n
+            ms += [m] * n
+            dts += [dt_days / n] * n
+        self.x = self._chain(self.x, us, ms, dts)
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError(f"plant state became non-finite at sample {self.k + 1}")
         self.k += 1
@@ -211,7 +230,7 @@ class PerfusionSimulator:
 
     def _measure(self, u_eff: float, delay: float, nu_pg0: float) -> Measurement:
         m = self._multiplier(self.t_min)
-        q_glc_real, mu, q = self.model.rates_fn(self.x, m)
+        q_glc_real, mu, q = self._rates(self.x, m)
         q_nom = -WMAX_SCALE * float(q[GLC])          # the same rates, without the perturbation
         q_meas = float(q_glc_real) if self.uncertainty.measured_rate_includes_noise else q_nom
         p_true = float(self.g0_map(q_meas))

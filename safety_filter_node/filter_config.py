@@ -11,6 +11,7 @@ from perfusion_model.operating_point import Q_GLC_REF
 from perfusion_model.reactor import STATE_NAMES
 
 SOLVERS = {
+    "sqp_qrqp": ("sqpmethod", "qrqp"),
     "sqp_qpoases": ("sqpmethod", "qpoases"),
     "sqp_osqp": ("sqpmethod", "osqp"),
     "sqp_daqp": ("sqpmethod", "daqp"),
@@ -59,7 +60,7 @@ class FilterConfig:
     theta_default: float = 0.0
     deadline_ms: float = 50.0
     fallback_input: float = 1.0
-    solver: str = "sqp_qpoases"
+    solver: str = "sqp_qrqp"
     shooting: str = "condensed"             # condensed | single | multiple (see _build_solver)
     max_iter: int = 30
     feas_tol: float = 1e-7                  # signal units: slack below this counts as zero

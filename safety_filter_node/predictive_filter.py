@@ -14,8 +14,11 @@ Choices (measured, see docs/filter_solver_choice.md):
   u_N only affects x_{N+1}, which carries no constraint, so it is not a decision variable: the
   plan is u_0..u_{N-1} and the constraints act on x_1..x_N.
 - Single shooting with the states eliminated (N inputs + N·n_c slacks), solved by CasADi's
-  sqpmethod with qpOASES and a constant Hessian (the objective's, plus a proximal term on the
-  rest). The exact Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are
+  sqpmethod with qrqp (CasADi's own active-set QP) and a constant Hessian (the objective's, plus a
+  proximal term on the rest). Not qpOASES, the earlier default (`solver: sqp_qpoases` keeps it):
+  CasADi hot-starts each of its QPs from the previous QP's working set, and after one failed
+  homotopy the following samples kept failing (bench/filter_qp_solver.py: 63 fallbacks in 1200
+  samples with the one-step estimate, 0 with qrqp or a fresh qpOASES instance). The exact Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are
   active); leaving it out keeps every QP convex and well scaled, while the SQP fixed point is still
   the KKT point of the true problem. Built once; each call is one nlpsol evaluation, warm-started
   from the shifted last certified plan with u_0 = u_d.
@@ -41,7 +44,8 @@ Failure policy (each line is tested in test/test_safety_filter_policy.py):
    plan (a plan is applied for N samples in total: u_0 when certified, u_1..u_{N-1} on the next
    failures); after that `fallback_input` (default 1.0, all low-glucose medium, which lowers
    q_glc). The record names the fallback and the reason.
-4. No sticky failure: the solver keeps no state between calls, and the next sample solves afresh.
+4. No sticky failure: the solver keeps no state between calls (qrqp starts every QP from the given
+   point only), and the next sample solves afresh.
 5. Invalid inputs (non-finite x_k or u_d, u_d outside [0, 1], θ non-finite or outside
    [theta_min, theta_max], wrong shapes) are flagged in `input_flags` and take the same fallback;
    `filter` never raises for them. `set_theta` and the config reject a bad θ with ValueError.
@@ -221,7 +225,9 @@ class PredictiveFilter:
                    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
                                      "max_iter": 20000, "polish": True}, "error_on_fail": False,
                             "warm_start_primal": True},
-                   "daqp": {"error_on_fail": False}}[qp]
+                   "daqp": {"error_on_fail": False},
+                   "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
+                            "error_on_fail": False}}[qp]
         opts = {"qpsol": qp, "qpsol_options": qp_opts, "hess_lag": hess, "max_iter": cfg.max_iter,
                 "print_header": False, "print_iteration": False, "print_status": False,
                 "print_time": False, "tol_pr": 1e-10, "tol_du": cfg.tol_du, "error_on_fail": False,

@@ -114,6 +114,24 @@ def test_same_seed_same_trajectory_bit_for_bit(model):
     assert not np.array_equal(a, c)
 
 
+def test_sample_step_in_one_call_equals_the_steps_one_by_one(model):
+    """The plant advances a sample with one mapaccum call over its RK4 steps (delay split, noise
+    holds): the same states bit for bit as calling the step once per piece."""
+    sim = PerfusionSimulator(uncertainty=UncertaintyConfig(slow_noise=0.7), seed=5, u_initial=0.857,
+                             model=model, max_step_min=0.25)
+    rng = np.random.default_rng(0)
+    x = sim.x.copy()
+    for _ in range(5):
+        us, dts = list(rng.uniform(0, 1, 11)), list(rng.uniform(0, 0.6, 11) / 1440.0)
+        ms = [1.0 + 0.3 * rng.uniform(-1, 1, N_STATES) for _ in range(11)]
+        one_by_one = x
+        for u, m, dt in zip(us, ms, dts):
+            one_by_one = sim._rk4(one_by_one, u, m, dt)
+        x_next = sim._chain(x, us, ms, dts)
+        assert np.array_equal(x_next, np.array(one_by_one).ravel())
+        x = x_next
+
+
 def test_noise_realisation_independent_of_input(model):
     """Feedback-only and filtered runs must see the same uncertainty: draws do not depend on u."""
     s1 = PerfusionSimulator(seed=3, u_initial=0.857, model=model)

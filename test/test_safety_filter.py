@@ -238,7 +238,7 @@ def test_building_a_filter_prints_no_solver_banner():
             "from safety_filter_node.filter_config import FilterConfig\n"
             "from safety_filter_node.predictive_filter import PredictiveFilter\n"
             "print('before', flush=True)\n"
-            "PredictiveFilter(ReactorModel(), FilterConfig())\n"
+            "PredictiveFilter(ReactorModel(), FilterConfig(solver='sqp_qpoases'))\n"
             "print('after', flush=True)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                          cwd=Path(__file__).resolve().parents[1])

@@ -1,5 +1,7 @@
 """Failure policy of the predictive filter, one test per line of the module docstring."""
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +129,40 @@ def test_no_solver_failures_in_the_case_study_loop():
     tr = loop.run(600).arrays()       # at the old ~1 % rate, 600 samples pass with p = e^-6 = 0.25 %
     assert int(np.sum(tr["modified"])) > 60            # the filter was really working
     assert [f for f in tr["fallback"] if f not in ("none", "")] == []
+
+
+def test_no_solver_failures_with_the_mismatch_estimate():
+    """Regression: CasADi's qpOASES interface hot-starts every QP from the previous one's working
+    set; after one failed homotopy the next hot starts kept failing, so `paper-robust` lost runs of
+    consecutive samples to fallbacks (20 in these 600; bench/filter_qp_solver.py). The default QP
+    solver keeps no state between solves."""
+    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.experiments.scenario_loop import build_loop
+    cfg = load_config(scenario_file("paper-robust"))
+    cfg["safety_filter"]["deadline_ms"] = 1e4          # count solver failures, not machine load
+    loop = build_loop(cfg, 1, use_adaptor=False, theta=0.01)
+    tr = loop.run(600).arrays()
+    assert int(np.sum(tr["modified"])) > 60
+    assert [f for f in tr["fallback"] if f not in ("none", "")] == []
+
+
+def test_a_solve_does_not_depend_on_the_solves_before(model):
+    """Failure policy line 4 (no sticky state): a problem that sqpmethod + qpOASES fails right after
+    its predecessor (test/data/qp_hot_start_pair.json, captured from the ceiling's oracle run) is
+    solved, and bit-identically to a new filter's answer, whatever was solved before."""
+    from glyco_guard.config import load_config, scenario_file
+    from safety_filter_node.params import filter_config_from_params
+    pair = json.loads((Path(__file__).parent / "data" / "qp_hot_start_pair.json").read_text())["problems"]
+    params = dict(load_config(scenario_file("paper-robust"))["safety_filter"], deadline_ms=1e6,
+                  disturbance_estimate="oracle")
+    used, fresh = (PredictiveFilter(model, filter_config_from_params(params)) for _ in range(2))
+    answers = []
+    for filt, problems in ((used, pair), (fresh, pair[1:])):
+        for p in problems:
+            filt.reset()
+            answers.append(filt.filter(p["x"], p["u_d"], p["theta"], mismatch=p["mismatch"]))
+    first, after, alone = answers
+    assert first.iterations > 0 and after.iterations > 0       # real solves, not witnesses
+    assert after.failure == "" and after.certified, after.failure
+    assert (after.u_applied, after.planned, after.iterations, after.solver_status) == \
+        (alone.u_applied, alone.planned, alone.iterations, alone.solver_status)

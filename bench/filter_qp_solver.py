@@ -1,0 +1,92 @@
+"""The filter's QP solver inside sqpmethod: qpOASES (hot-started by CasADi) vs qrqp, in closed loop.
+
+    PYTHONPATH=. .venv/bin/python bench/filter_qp_solver.py [--samples 1200] [--seed 1] [--json FILE]
+
+For each scenario mode (`paper`: nominal prediction; `paper-robust`: one-step mismatch estimate;
+`oracle`: the ceiling's filter, true held mismatch) and each solver, one in-process closed loop at a
+fixed θ (no adaptor, deadline lifted so that only the solver decides), then: samples that needed
+the NLP, solver failures (fallbacks), wall ms of the solve path (p50 / p95 / p99 / max), whole-loop
+seconds and the mean violation cost. A third row per mode, `qpoases_fresh`, rebuilds the solver
+after every failure and retries: it isolates the cause (CasADi's qpOASES interface hot-starts
+every QP from the previous one's working set, and after a failed homotopy the following hot
+starts keep failing; a fresh instance solves the same problems).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import Counter
+
+import numpy as np
+
+from glyco_guard.config import load_config
+from glyco_guard.experiments.scenario_loop import build_loop
+from safety_filter_node.predictive_filter import _c_stdout_silenced
+
+MODES = {"paper": ("config/paper.yaml", False), "paper-robust": ("config/paper_robust.yaml", False),
+         "oracle": ("config/paper_robust.yaml", True)}
+
+
+def run(mode: str, solver: str, samples: int, seed: int, theta: float) -> dict:
+    path, oracle = MODES[mode]
+    cfg = load_config(path)
+    cfg["safety_filter"].update(deadline_ms=60000.0,
+                                solver="sqp_qpoases" if solver == "qpoases_fresh" else solver)
+    loop = build_loop(cfg, seed, use_adaptor=False, theta=theta, oracle=oracle)
+    f = loop.filter
+    certify = f._certify
+    rows = []
+
+    def timed(*args):
+        t = time.perf_counter()
+        r = certify(*args)
+        if solver == "qpoases_fresh" and r[5].startswith("solver failed"):
+            f._build_solver()
+            r = certify(*args)
+        rows.append((r[4], r[5], (time.perf_counter() - t) * 1e3))
+        return r
+
+    f._certify = timed
+    t0 = time.perf_counter()
+    loop.run(samples)
+    wall = time.perf_counter() - t0
+    solved = np.array([ms for it, _, ms in rows if it > 0])
+    fails = Counter(fail.split(":")[0] for _, fail, _ in rows if fail)
+    cost = np.asarray(loop.trajectory.cost)
+    return {"mode": mode, "solver": solver, "samples": samples, "loop_s": round(wall, 2),
+            "solved_samples": int(solved.size), "failures": int(sum(fails.values())),
+            "failure_kinds": dict(fails),
+            "fallbacks": int(sum(1 for fb in loop.trajectory.fallback if fb not in ("", "none"))),
+            "solve_ms_p50_p95_p99_max": [round(float(v), 1) for v in
+                                         (*np.percentile(solved, [50, 95, 99]), solved.max())],
+            "mean_cost": round(float(cost.mean()), 5)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=1200)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--theta", type=float, default=0.01)
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    out = []
+    print(f"{'mode':13s} {'solver':14s} {'loop s':>7s} {'solved':>6s} {'fails':>5s} "
+          f"{'solve ms p50/p95/p99/max':>26s} {'mean cost':>9s}")
+    for mode in a.modes:
+        for solver in ("sqp_qpoases", "qpoases_fresh", "sqp_qrqp"):
+            with _c_stdout_silenced():       # qpOASES prints every failed homotopy from C
+                r = run(mode, solver, a.samples, a.seed, a.theta)
+            out.append(r)
+            print(f"{mode:13s} {solver:14s} {r['loop_s']:7.2f} {r['solved_samples']:6d} {r['failures']:5d} "
+                  f"{'/'.join(str(v) for v in r['solve_ms_p50_p95_p99_max']):>26s} {r['mean_cost']:9.5f}",
+                  flush=True)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"seed": a.seed, "theta": a.theta, "runs": out}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
