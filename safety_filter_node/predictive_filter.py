@@ -84,6 +84,17 @@ def _c_stdout_silenced():
         os.close(saved)
 
 
+ZERO_STEP = "Search_Direction_Becomes_Too_Small"
+
+
+def _converged(stats: dict) -> bool:
+    """The SQP's answer is a KKT point: converged, or stopped because the QP step became zero (the
+    iterate then solves its own linearisation; only the multipliers miss tol_du, their residual
+    growing with the 1e8 slack weight; qrqp, 2 of 6000 `paper` samples, both slack-active at u = 1).
+    Either way the plan is then checked by the independent forward simulation, like every answer."""
+    return bool(stats.get("success", False)) or stats.get("return_status") == ZERO_STEP
+
+
 class PredictiveFilter:
     """Build once per (model, config); then `filter(x, u_d, theta)` every sample."""
 
@@ -382,12 +393,12 @@ class PredictiveFilter:
             stats = self.solver.stats()
             status = str(stats.get("return_status", ""))
             iters += int(stats.get("iter_count", -1))
-            if stats.get("success", False) or np.array_equal(tail, cands[1][1:]):
+            if _converged(stats) or np.array_equal(tail, cands[1][1:]):
                 break
             status = f"cold retry after warm start: {status}"
         w = np.array(sol["x"]).ravel()
         plan = w[:self.N]
-        if not stats.get("success", False):
+        if not _converged(stats):
             return plan, None, None, status, iters, f"solver failed: {status}"
         if not np.all(np.isfinite(w)):
             return plan, None, None, status, iters, "non-finite solver result"

@@ -166,3 +166,17 @@ def test_a_solve_does_not_depend_on_the_solves_before(model):
     assert after.failure == "" and after.certified, after.failure
     assert (after.u_applied, after.planned, after.iterations, after.solver_status) == \
         (alone.u_applied, alone.planned, alone.iterations, alone.solver_status)
+
+
+def test_a_zero_sqp_step_is_an_answer_not_a_failure(model):
+    """sqpmethod + qrqp can stop with a zero step short of tol_du when the slack is active (the
+    multipliers are ~1e8): test/data/qp_zero_step.json, sample 1130 of `paper` seed 1. That iterate
+    solves its own QP, so it is the answer: certified, u = 1 (the least violation), no fallback."""
+    p = json.loads((Path(__file__).parent / "data" / "qp_zero_step.json").read_text())
+    filt = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    r = filt.filter(p["x"], p["u_d"], p["theta"])
+    assert r.solver_status == "Search_Direction_Becomes_Too_Small"
+    assert r.certified and r.fallback == "none" and r.u_applied == pytest.approx(1.0, abs=1e-9)
+    assert r.max_slack > 0                                   # uncurable: the slack is active
+    less = filt._eval(np.asarray(p["x"]), np.array([0.99, 1.0, 1.0]), np.array([p["theta"]]))[0]
+    assert np.maximum(0.0, less[:, 1:]).sum() > sum(sum(v) for v in r.slack.values())
