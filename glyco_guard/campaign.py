@@ -236,7 +236,17 @@ def figure(out: Path, groups: dict) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ run
+# A local cluster's housekeeping, off or slowed: its scheduler and nannies share the main process and
+# the workers' two cores (measured, 2 workers x 8 s of task: 0.50 -> 0.13 s of main-process CPU,
+# wall 8.5 -> 8.15 s). No dashboard, one thread per worker and queued tasks: nothing to profile,
+# steal or chart; the event-loop watchdog only warns.
+QUIET_CLUSTER = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                 "distributed.admin.system-monitor.interval": "5s",
+                 "distributed.scheduler.work-stealing": False}
+
+
 def run(args) -> int:
+    import dask
     from dask.distributed import Client, LocalCluster, as_completed
     seeds = parse_seeds(args.seeds)
     variants = [parse_variant(v) for v in args.variants] or [("base", {})]
@@ -267,8 +277,9 @@ def run(args) -> int:
         if args.scheduler:
             client = Client(args.scheduler)
         else:
-            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            with dask.config.set(QUIET_CLUSTER):
+                cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
             client = Client(cluster)
         try:
             futs = {client.submit(run_case, sc, vn, ov, s, d, tuple(args.config), basin, pure=False): key

@@ -30,7 +30,10 @@ class Supervisor(Node):
     they are due at, and records what every node reports (`RunRecord`)."""
 
     def __init__(self, ctx, events: list[Event], adaptor: bool, record: RunRecord):
-        super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx)
+        # no parameter services: nobody sets the supervisor's parameters, and every entity of this
+        # node is walked at each of the executor's wake-ups on the lockstep tick path
+        super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx,
+                         start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
         self.plant_params = AsyncParameterClient(self, "perfusion_sim")
         self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)

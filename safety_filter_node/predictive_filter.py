@@ -373,7 +373,7 @@ class PredictiveFilter:
         cands = [np.r_[ud, tail if tail is not None else np.full(self.N - 1, ud)],
                  np.full(self.N, ud), np.r_[ud, np.full(self.N - 1, cfg.fallback_input)]]
         mx = self._m_args(3)
-        g_c, s_c = self._predict_many(np.tile(x, (3, 1)).T, np.array(cands).T, *mx)
+        g_c, s_c = (np.array(v) for v in self._predict_many(np.tile(x, (3, 1)).T, np.array(cands).T, *mx))
         for n, cand in enumerate(cands):
             g, s = self._split(g_c, s_c, n, th)
             if np.all(np.isfinite(g)) and np.all(g[:, 1:] <= cfg.feas_tol):
@@ -408,8 +408,8 @@ class PredictiveFilter:
         snap = abs(plan[0] - ud) <= cfg.snap_tol    # solver tolerance: re-check u_d itself too
         trial = np.r_[ud, plan[1:]]
         if snap:                                    # both plans in one mapped simulation
-            g_c, s_c = self._predict_two(np.tile(x, (2, 1)).T, np.array([plan, trial]).T,
-                                         *self._m_args(2))
+            g_c, s_c = (np.array(v) for v in self._predict_two(np.tile(x, (2, 1)).T,
+                                                               np.array([plan, trial]).T, *self._m_args(2)))
             (g_all, s_all), (g_t, s_t) = self._split(g_c, s_c, 0, th), self._split(g_c, s_c, 1, th)
         else:
             g_all, s_all = self._eval(x, plan, th)
@@ -437,7 +437,7 @@ class PredictiveFilter:
 
     def _split(self, g_c, s_c, n, th):
         cols = slice(n * (self.N + 1), (n + 1) * (self.N + 1))
-        return np.array(g_c)[:, cols] + th[self._theta_map][:, None], np.array(s_c)[:, cols]
+        return g_c[:, cols] + th[self._theta_map][:, None], s_c[:, cols]
 
     def _eval(self, x, plan, th):
         """Independent forward simulation: g + θ over i = 0..N and the raw signals."""
