@@ -18,9 +18,10 @@ Choices (measured, see docs/filter_solver_choice.md):
   proximal term on the rest). Not qpOASES, the earlier default (`solver: sqp_qpoases` keeps it):
   CasADi hot-starts each of its QPs from the previous QP's working set, and after one failed
   homotopy the following samples kept failing (bench/filter_qp_solver.py: 63 fallbacks in 1200
-  samples with the one-step estimate, 0 with qrqp or a fresh qpOASES instance). The exact Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are
-  active); leaving it out keeps every QP convex and well scaled, while the SQP fixed point is still
-  the KKT point of the true problem. Built once; each call is one nlpsol evaluation, warm-started
+  samples with the one-step estimate, 0 with qrqp or a fresh qpOASES instance). The exact
+  Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are active); leaving it
+  out keeps every QP convex and well scaled, while the SQP fixed point is still the KKT point of
+  the true problem. Built once; each call is one nlpsol evaluation, warm-started
   from the shifted last certified plan with u_0 = u_d.
 - shooting = "condensed" (default): the same NLP and solver, but sqpmethod gets its constraint
   Jacobian from `filter_kernels.condensed_jacobian` (`jac_fg` option): per stage the RK4 step
