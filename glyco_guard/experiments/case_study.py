@@ -15,6 +15,7 @@ import numpy as np
 
 from glyco_guard.scenario_events import Event
 from glyco_guard.config import load_config, scenario_file
+from glyco_guard.experiments.common import map_jobs
 from glyco_guard.experiments.scenario_loop import build_loop
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost
 
@@ -132,13 +133,11 @@ def calibrate(base_cfg: dict, grid: dict, seed: int = 1, samples: int = 1152, jo
               targets=(1.43, 1.06)) -> list[dict]:
     """Fig. 1's feedback-only and filter-at-θ=0 costs on one seed for every point of a knob grid
     (dotted path -> values); rows sorted by the relative fit residual sqrt(mean(((J - J_paper)/J_paper)^2))."""
-    from concurrent.futures import ProcessPoolExecutor
     from itertools import product
     keys = list(grid)
     points = [dict(zip(keys, vals)) for vals in product(*(grid[k] for k in keys))]
     work = [(base_cfg, seed, samples, p) for p in points]
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
-        res = list(ex.map(_intro_costs, work))
+    res = map_jobs(_intro_costs, work, jobs)
     rows = []
     for p, (fb, f0) in zip(points, res):
         resid = float(np.sqrt(((fb - targets[0]) / targets[0]) ** 2 / 2 + ((f0 - targets[1]) / targets[1]) ** 2 / 2))

@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import copy
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from glyco_guard.experiments.case_study import calibration_of, cost_config, run_fixed, scenario_config
-from glyco_guard.experiments.common import (add_common_arguments, plt, prepare_out, save_figure,
+from glyco_guard.experiments.common import (add_common_arguments, map_jobs, plt, prepare_out, save_figure,
                                             write_report, write_summary)
 from glyco_guard.experiments.stats import paired_reduction
 from margin_adaptor_node.violation_cost import violation_cost
@@ -66,13 +65,6 @@ def _run(job):
     return out
 
 
-def _map(work, jobs):
-    if jobs <= 1:
-        return [_run(w) for w in work]
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
-        return list(ex.map(_run, work))
-
-
 def ceiling_on(cfg: dict, cost_fb, fb: dict, thetas, runs: list) -> dict:
     """Oracle filter at the best θ of `thetas` (`runs`: the oracle runs at them, made by the
     caller beside its other comparison runs), and the after-the-fact clip, paired with cost_fb."""
@@ -106,7 +98,7 @@ def run(args) -> int:
     work += [(cfg, args.seed, args.samples, True, th, False, None) for th in thetas]
     work += [(cfg, args.seed, args.samples, True, th, True, None) for th in thetas]
     work += [(cfg, args.seed, args.samples, True, th, "one_step", None) for th in thetas]
-    runs = _map(work, args.jobs)
+    runs = map_jobs(_run, work, args.jobs)
     nt = len(thetas)
     fb, nominal, oracle, est = runs[0], runs[1:1 + nt], runs[1 + nt:1 + 2 * nt], runs[1 + 2 * nt:]
     cfb = np.asarray(fb["cost"], float)

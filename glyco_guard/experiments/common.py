@@ -23,6 +23,16 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def map_jobs(fn, work: list, jobs: int) -> list:
+    """[fn(w) for w in work], `jobs` processes at a time (in this process when jobs <= 1); the
+    experiments' independent runs (each a whole closed loop, so a process per run pays off)."""
+    if jobs <= 1:
+        return [fn(w) for w in work]
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        return list(ex.map(fn, work))
+
+
 def add_common_arguments(parser, default_seed: int = 0) -> None:
     parser.add_argument("--out", required=True, help="output folder (created)")
     parser.add_argument("--seed", type=int, default=default_seed, help="random seed")

@@ -6,13 +6,12 @@ and exploration draws (the plant's draws do not depend on u). Paper: 1.43 / 1.06
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from glyco_guard.config import load_config, scenario_file
 from glyco_guard.experiments.case_study import PAPER, calibration_of, run_fixed
-from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, plt, prepare_out,
+from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, map_jobs, plt, prepare_out,
                                             save_figure, write_report, write_summary)
 
 CASES = (("feedback only", False, 0.0), ("filter, θ = 0", True, 0.0), ("filter, θ = 0.1", True, 0.1))
@@ -37,11 +36,7 @@ def _one(job):
 
 
 def simulate(cfg: dict, seed: int, samples: int, jobs: int = 2) -> list[dict]:
-    work = [(cfg, seed, samples, f, th) for _, f, th in CASES]
-    if jobs <= 1:
-        return [_one(w) for w in work]
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
-        return list(ex.map(_one, work))
+    return map_jobs(_one, [(cfg, seed, samples, f, th) for _, f, th in CASES], jobs)
 
 
 def costs_of(runs) -> dict:

@@ -25,7 +25,7 @@ from glyco_guard.experiments.case_study import (PAPER, calibration_of, cost_conf
                                                 recompute_cost, run_fixed, run_until_windows,
                                                 scenario_config)
 from glyco_guard.experiments.stats import paired_reduction
-from glyco_guard.experiments.common import add_common_arguments, prepare_out, write_summary
+from glyco_guard.experiments.common import add_common_arguments, map_jobs, prepare_out, write_summary
 from glyco_guard.experiments.paper_report import side_by_side, write_case_report  # noqa: F401  (side_by_side: CLI)
 
 SCENARIO = "paper"
@@ -102,15 +102,10 @@ def _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs):
     work += [("oracle", cfg, seed, n, (cfg, seed, n, True, float(th), True, events)) for th in thetas]
     if n_intro:
         work += [("intro", cfg, seed, n_intro, (cfg, seed, n_intro, f, th)) for _, f, th in CASES]
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            # the longest first (the oracle runs filter every sample), so no worker idles at the end
-            order = sorted(range(len(work)), key=lambda i: (work[i][0] != "oracle", -work[i][3]))
-            done = dict(zip(order, ex.map(_run_job, [work[i] for i in order])))
-        runs = [done[i] for i in range(len(work))]
-    else:
-        runs = [_run_job(w) for w in work]
+    # the longest first (the oracle runs filter every sample), so no worker idles at the end
+    order = sorted(range(len(work)), key=lambda i: (work[i][0] != "oracle", -work[i][3]))
+    done = dict(zip(order, map_jobs(_run_job, [work[i] for i in order], jobs)))
+    runs = [done[i] for i in range(len(work))]
     k = 1 + len(thetas)
     return runs[0], runs[1:k], runs[k:]
 

@@ -7,13 +7,12 @@ Runs are spread over the cores with a ProcessPoolExecutor. The uncertainty is th
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from glyco_guard.config import load_config, scenario_file
 from glyco_guard.experiments.case_study import calibration_of, run_fixed
-from glyco_guard.experiments.common import (add_common_arguments, plt, prepare_out, save_figure,
+from glyco_guard.experiments.common import (add_common_arguments, map_jobs, plt, prepare_out, save_figure,
                                             write_report, write_summary)
 
 
@@ -37,11 +36,7 @@ def _one(job):
 
 def sweep(cfg: dict, thetas, seeds, warmup: int, windows: int, n_win: int = 48, jobs: int = 2) -> dict:
     work = [(cfg, s, float(th), warmup, windows, n_win) for th in thetas for s in seeds]
-    if jobs <= 1:
-        res = [_one(w) for w in work]
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            res = list(ex.map(_one, work, chunksize=1))
+    res = map_jobs(_one, work, jobs)
     per = np.array(res).reshape(len(thetas), len(seeds) * windows)
     mean = per.mean(axis=1)
     sem = (per.std(axis=1, ddof=1) / np.sqrt(per.shape[1]) if per.shape[1] > 1
