@@ -1,7 +1,7 @@
 """Cost-monitor detectors: stationary false-alarm rate (ARL0) and detection delay of the 30 % cut.
 
     .venv/bin/python bench/monitor_detectors.py [--plant-seeds 10] [--windows 100] [--trials 1000]
-        [--scenario paper|paper-robust] [--theta 0.02] [--json FILE]
+        [--scenario paper|paper-robust] [--theta 0.02] [--signal cost|mismatch] [--json FILE]
 
 Two cost sources, the same detectors on both:
 - synthetic (iid gamma samples, 48-sample window-mean sd 0.02; `margin_adaptor_node.synthetic`):
@@ -12,6 +12,9 @@ Two cost sources, the same detectors on both:
   window B + 10 on (the paper's cut), then 20 windows. The plant's cost is autocorrelated over about an
   hour (the mismatch is held 60 min, the plant's slow modes are hours), which is what breaks the
   band's and Welch's stated rates.
+`--signal mismatch`: the plant streams are the filter's one-step mismatch estimate mean |m̂ − 1|
+per sample (the monitor's `signal: mismatch`; needs a scenario whose filter estimates it, e.g.
+paper-robust) instead of the violation cost; the same runs give both (cached together).
 ARL0 = monitored stationary windows / alarms (the detector restarts with a fresh baseline of B
 windows after each alarm); 95 % CI of the rate by the exact Poisson interval. Delay = windows after
 the cut to the first alarm (1 = the first window after it); "FA 1-10" = seeds with an alarm in the 10
@@ -62,19 +65,23 @@ def _plant_run(job):
     if deadline_ms:
         cfg["safety_filter"]["deadline_ms"] = float(deadline_ms)
     ev = [Event(parameter="disturbance_scale", value=0.7, at_sample=change_at)] if change_at else []
-    return np.asarray(run_fixed(cfg, seed, samples, use_filter=True, theta=theta, events=ev)["cost"], float)
+    tr = run_fixed(cfg, seed, samples, use_filter=True, theta=theta, events=ev)
+    return np.stack([np.asarray(tr["cost"], float), np.asarray(tr["mismatch_deviation"], float)])
 
 
 def plant_streams(seeds, windows: int, b_max: int, jobs: int = 2, cache: Path | None = None,
-                  scenario: str = "paper", theta: float = 0.02, deadline_ms: float = 0.0):
-    """Stationary and cut streams per seed (cached in `cache`, an .npz, keyed by the arguments)."""
-    key = f"{list(seeds)}-{windows}-{b_max}"
+                  scenario: str = "paper", theta: float = 0.02, deadline_ms: float = 0.0,
+                  signal: str = "cost"):
+    """Stationary and cut streams of `signal` per seed (cost and mismatch cached together in
+    `cache`, an .npz, keyed by the arguments)."""
+    row = {"cost": 0, "mismatch": 1}[signal]
+    key = f"v2-{list(seeds)}-{windows}-{b_max}"
     if (scenario, theta, deadline_ms) != ("paper", 0.02, 0.0):
         key += f"-{scenario}-{theta}-{deadline_ms}"
     if cache is not None and cache.exists():
         z = np.load(cache, allow_pickle=False)
         if str(z["key"]) == key:
-            return list(z["st"]), list(z["ch"])
+            return [s[row] for s in z["st"]], [s[row] for s in z["ch"]]
     extra = (scenario, theta, deadline_ms)
     stationary = [(s, (b_max + windows) * N, None, *extra) for s in seeds]
     # one stream per seed with the cut after b_max + 10 windows (every B ends its baseline there)
@@ -84,7 +91,7 @@ def plant_streams(seeds, windows: int, b_max: int, jobs: int = 2, cache: Path | 
     st, ch = st[:len(seeds)], st[len(seeds):]
     if cache is not None:
         np.savez(cache, key=key, st=np.array(st), ch=np.array(ch))
-    return st, ch
+    return [s[row] for s in st], [s[row] for s in ch]
 
 
 def stationary_alarms(stream, cfg: MonitorConfig) -> tuple[int, int]:
@@ -190,6 +197,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper", help="plant streams: scenario file")
     ap.add_argument("--theta", type=float, default=0.02, help="plant streams: the filter's fixed θ")
     ap.add_argument("--deadline-ms", type=float, default=0.0, help="plant streams: filter deadline (0: the scenario's)")
+    ap.add_argument("--signal", choices=("cost", "mismatch"), default="cost",
+                    help="plant streams: what the monitor watches")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/glyco_guard_monitor_streams.npz"),
                     help="plant streams cache (.npz); reused when seeds/windows/B match")
@@ -217,12 +226,14 @@ def main(argv=None) -> int:
         seeds = list(range(1, a.plant_seeds + 1))
         b_max = max(MonitorConfig(**ov).baseline_windows for ov in VARIANTS.values())
         t0 = time.perf_counter()
-        st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache, a.scenario, a.theta, a.deadline_ms)
+        st, ch = plant_streams(seeds, a.windows, b_max, a.jobs, a.cache, a.scenario, a.theta, a.deadline_ms,
+                               a.signal)
         wall = time.perf_counter() - t0
         out["plant_window_mean_sd"] = evaluate(
-            st, ch, b_max, f"plant `{a.scenario}`, filter θ = {a.theta}, seeds {seeds[0]}-{seeds[-1]} "
+            st, ch, b_max, f"plant `{a.scenario}` {a.signal}, filter θ = {a.theta}, seeds {seeds[0]}-{seeds[-1]} "
             f"(streams {wall:.0f} s)", out["plant"], unit="seeds", keep_delays=True)
-        out["plant_streams"] = {"scenario": a.scenario, "theta": a.theta, "deadline_ms": a.deadline_ms,
+        out["plant_streams"] = {"scenario": a.scenario, "signal": a.signal, "theta": a.theta,
+                                "deadline_ms": a.deadline_ms,
                                 "seeds": seeds, "windows": a.windows, "wall_s": wall}
     if a.json:
         a.json.write_text(json.dumps(out, indent=2, default=float))

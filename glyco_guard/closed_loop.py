@@ -3,7 +3,8 @@
 Order of one sample k (the ROS lockstep graph reproduces it exactly, see docs/ros_graph.md):
   1. the plant's measurement m_k is available (k = 0: the initial state);
   2. for k >= 1 the violation cost L_k = cost(m_k) is told to the adaptor, attributed to the θ the
-     filter used for u_{k-1} (the input that produced m_k); if the adaptor's standing request
+     filter used for u_{k-1} (the input that produced m_k), with that same filter answer's mismatch
+     estimate (mean |m̂ − 1|, the monitor's optional signal); if the adaptor's standing request
      differs from the θ in force, it is sent to the filter, which validates it; accepted, it is in
      force from sample k on;
   3. scenario events due at k are applied (e.g. disturbance_scale after monitor window 10);
@@ -19,6 +20,7 @@ import numpy as np
 
 from glyco_guard.scenario_events import Event, due_events
 from controller_node.p_controller import PController, PControllerConfig
+from margin_adaptor_node.monitor import mismatch_deviation
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost
 from perfusion_sim.simulator import PerfusionSimulator
 
@@ -42,6 +44,7 @@ class Trajectory:
     solve_ms: list = field(default_factory=list)
     phase: list = field(default_factory=list)
     disturbance_scale: list = field(default_factory=list)
+    mismatch_deviation: list = field(default_factory=list)   # mean |m − 1| the filter predicted with (NaN: none)
 
     def arrays(self) -> dict:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
@@ -63,6 +66,7 @@ class ClosedLoop:
         self.events = list(events or [])
         self.measurement = plant.measure()
         self.theta_last_used = self.theta
+        self.deviation_last = float("nan")   # mismatch_deviation of the filter's last answer
         self.trajectory = Trajectory()
         self.theta_rejections = 0
 
@@ -72,7 +76,7 @@ class ClosedLoop:
             return
         if self.plant.k >= 1:
             cost = violation_cost(self.measurement.q_glc, self.measurement.p_g0, self.cost_config)
-            self.adaptor.tell(cost, self.theta_last_used)
+            self.adaptor.tell(cost, self.theta_last_used, signal=self.deviation_last)
         request = float(np.ravel(self.adaptor.theta_request)[0])
         if request == self.theta:
             return
@@ -99,9 +103,11 @@ class ClosedLoop:
             else:
                 rec = self.filter.filter(m.x, u_d, self.theta)
             u, modified, fallback, solve_ms = rec.u_applied, rec.modified, rec.fallback, rec.solve_ms
+            deviation = mismatch_deviation(rec.mismatch)
         else:
-            u, modified, fallback, solve_ms = u_d, False, None, 0.0
+            u, modified, fallback, solve_ms, deviation = u_d, False, None, 0.0, float("nan")
         self.theta_last_used = self.theta
+        self.deviation_last = deviation
         self.measurement = nxt = self.plant.step(u)
         tr = self.trajectory
         tr.k.append(m.k)
@@ -119,6 +125,7 @@ class ClosedLoop:
         tr.solve_ms.append(solve_ms)
         tr.phase.append(self.adaptor.status().get("phase", "") if self.adaptor is not None else "")
         tr.disturbance_scale.append(self.plant.disturbance_scale)
+        tr.mismatch_deviation.append(deviation)
 
     def run(self, samples: int, progress=None) -> Trajectory:
         t0 = time.perf_counter()

@@ -48,6 +48,17 @@ def number(text: str | None, default: float = math.nan) -> float:
         return default
 
 
+def _numbers(text: str | None) -> tuple:
+    """A JSON list of numbers as a tuple of floats (non-finite kept); () if absent or unreadable."""
+    if not text:
+        return ()
+    try:
+        values = json.loads(text)
+        return tuple(float(v) for v in values) if isinstance(values, list) else ()
+    except (ValueError, TypeError):
+        return ()
+
+
 def _required(values: dict, key: str, cast, what: str):
     try:
         value = cast(values[key])
@@ -78,6 +89,7 @@ class FilterStatus:
     modified: bool
     certified: bool
     fallback: str
+    mismatch: tuple = ()        # the m the filter predicted with (() if none or unreadable)
     values: dict = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -88,7 +100,7 @@ class FilterStatus:
                    u_applied=number(v.get("u_applied")),
                    theta=_required(v, "theta", number, "filter"),
                    modified=v.get("modified") == "True", certified=v.get("certified") == "True",
-                   fallback=v.get("fallback", ""), values=v)
+                   fallback=v.get("fallback", ""), mismatch=_numbers(v.get("mismatch")), values=v)
 
 
 @dataclass(frozen=True)

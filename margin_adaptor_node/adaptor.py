@@ -11,6 +11,10 @@ the large early steps again, and continuing at j ≈ 10 would leave steps below 
 
 Samples under a θ other than the requested one (the filter may reject or delay a change), the optional
 settle samples after each change, and non-finite costs or θ never enter a mean; they are counted.
+With `monitor.signal: mismatch` each sample also carries the filter's mismatch estimate (mean |m̂ − 1|,
+`tell(..., signal=)`); baseline and monitor windows keep it beside the cost and the alarm tests it
+(J* and J_monitor stay cost means); a baseline or monitor sample without a finite one is counted and
+enters no window.
 
 With a state_path the complete state (learner, partial windows, baseline samples, counts, history) is
 written atomically whenever a window closes, and every other sample is appended (flushed) to a
@@ -40,7 +44,7 @@ PHASES = ("learning", "baseline", "monitoring")
 
 def _counts() -> dict:
     return {"samples": 0, "accepted": 0, "mismatched_theta": 0, "settle_discarded": 0,
-            "rejected_cost": 0, "rejected_theta": 0, "iterations": 0, "windows": 0, "alarms": 0,
+            "rejected_cost": 0, "rejected_theta": 0, "rejected_signal": 0, "iterations": 0, "windows": 0, "alarms": 0,
             "episodes": 0, "unconverged_episodes": 0}
 
 
@@ -53,7 +57,7 @@ class Adaptor:
         self._journal_file = None
         if self.state_path is not None and self.state_path.exists():
             payload = read_state_file(self.state_path)
-            if payload.get("config") != self.config.to_dict():
+            if not self._same_config(payload.get("config")):
                 raise StateFileError(f"margin adaptor state file {self.state_path} was written with a "
                                      "different configuration; it is left untouched - move it away to "
                                      "start fresh or use Adaptor.load() to resume with its own config")
@@ -66,6 +70,14 @@ class Adaptor:
                                      "away to start fresh")
             self._fresh()
             self._save()
+
+    def _same_config(self, stored) -> bool:
+        """The stored config equals ours once both have every key (a key added since, at its
+        default, is the same configuration)."""
+        try:
+            return AdaptorConfig.from_dict(stored).to_dict() == self.config.to_dict()
+        except ValueError:
+            return False
 
     @classmethod
     def load(cls, state_path: str | os.PathLike) -> "Adaptor":
@@ -87,8 +99,10 @@ class Adaptor:
         self._request = self.learner.current_point.copy()
         self.theta_star: np.ndarray | None = None
         self.window: list[float] = []
+        self.window_signal: list[float] = []   # monitor.signal "mismatch": the estimate beside each cost
         self.settle_left = self.config.settle_samples
         self.baseline: list[float] = []
+        self.baseline_signal: list[float] = []
         self.J_star: float | None = None
         self.J_monitor: float | None = None
         self.history: dict = {"iterations": [], "windows": [], "requests": [[0, self._request.tolist()]]}
@@ -100,6 +114,7 @@ class Adaptor:
                 "request": self._request.tolist(),
                 "theta_star": None if self.theta_star is None else self.theta_star.tolist(),
                 "window": self.window, "settle_left": self.settle_left, "baseline": self.baseline,
+                "window_signal": self.window_signal, "baseline_signal": self.baseline_signal,
                 "J_star": self.J_star, "J_monitor": self.J_monitor, "history": self.history,
                 "last_sample": self.last_sample}
 
@@ -121,6 +136,8 @@ class Adaptor:
             self.window = [float(v) for v in s["window"]]
             self.settle_left = int(s["settle_left"])
             self.baseline = [float(v) for v in s["baseline"]]
+            self.window_signal = [float(v) for v in s.get("window_signal", [])]
+            self.baseline_signal = [float(v) for v in s.get("baseline_signal", [])]
             self.J_star = None if s["J_star"] is None else float(s["J_star"])
             self.J_monitor = None if s["J_monitor"] is None else float(s["J_monitor"])
             self.history = {k: list(s["history"][k]) for k in ("iterations", "windows", "requests")}
@@ -148,20 +165,26 @@ class Adaptor:
     def ask(self):
         return self.theta_request
 
-    def tell(self, cost: float, theta_in_force, sample: int | None = None):
+    def tell(self, cost: float, theta_in_force, sample: int | None = None, signal: float | None = None):
         """Account one cost sample taken under theta_in_force; returns the new request if it changed.
-        `sample`: the plant sample it came from, persisted so a restarted node resumes after it."""
+        `sample`: the plant sample it came from, persisted so a restarted node resumes after it.
+        `signal`: the filter's mismatch estimate for the same sample (read with monitor.signal
+        "mismatch", ignored otherwise)."""
         if sample is not None:
             self.last_sample = int(sample)
-        request, closed = self._account(cost, theta_in_force)
+        request, closed = self._account(cost, theta_in_force, signal)
         if self.state_path is not None:
             if closed:
                 self._save()
             else:
-                self._journal(cost, theta_in_force)
+                self._journal(cost, theta_in_force, signal)
         return request
 
-    def _account(self, cost, theta_in_force):
+    @property
+    def _watches_signal(self) -> bool:
+        return self.config.monitor.signal == "mismatch" and self.phase != "learning"
+
+    def _account(self, cost, theta_in_force, signal=None):
         """The state machine proper: (new request or None, whether a window closed)."""
         self.counts["samples"] += 1
         try:
@@ -173,10 +196,16 @@ class Adaptor:
             ok_theta = bool(np.all(np.isfinite(theta)))
         except (TypeError, ValueError):
             ok_theta = False
+        try:
+            ok_signal = not self._watches_signal or math.isfinite(signal)
+        except TypeError:
+            ok_signal = False
         if not ok_cost:
             self.counts["rejected_cost"] += 1
         elif not ok_theta:
             self.counts["rejected_theta"] += 1
+        elif not ok_signal:
+            self.counts["rejected_signal"] += 1
         elif np.max(np.abs(theta - self._request)) > self.config.theta_tolerance:
             self.counts["mismatched_theta"] += 1
         elif self.settle_left > 0:
@@ -185,6 +214,8 @@ class Adaptor:
         else:
             self.counts["accepted"] += 1
             self.window.append(float(cost))
+            if self._watches_signal:
+                self.window_signal.append(float(signal))
             mon = self.config.monitor
             needed = (self.config.fdsa.n_eval if self.phase == "learning" else
                       mon.n_monitor * mon.baseline_windows if self.phase == "baseline" else mon.n_monitor)
@@ -198,7 +229,7 @@ class Adaptor:
     def journal_path(self) -> Path:
         return self.state_path.with_name(self.state_path.name + ".journal")
 
-    def _journal(self, cost, theta_in_force) -> None:
+    def _journal(self, cost, theta_in_force, signal=None) -> None:
         """Append this sample's inputs (flushed: a killed process loses at most the sample in
         flight). An atomic snapshot per sample would cost ~3-12 ms on ext4 (rename over an existing
         file forces a flush); the journal is replayed through the same state machine on resume."""
@@ -210,8 +241,13 @@ class Adaptor:
             c = float(cost)
         except (TypeError, ValueError):
             c = None
-        line = json.dumps({"n": self.counts["samples"], "cost": c, "theta": theta,
-                           "k": self.last_sample}, allow_nan=True)
+        entry = {"n": self.counts["samples"], "cost": c, "theta": theta, "k": self.last_sample}
+        if signal is not None:
+            try:
+                entry["s"] = float(signal)
+            except (TypeError, ValueError):
+                entry["s"] = None
+        line = json.dumps(entry, allow_nan=True)
         if self._journal_file is None:
             self._journal_file = open(self.journal_path, "a")
         self._journal_file.write(line + "\n")
@@ -240,13 +276,16 @@ class Adaptor:
                 raise StateFileError(f"margin adaptor journal {self.journal_path} line {i + 1}: sample "
                                      f"{n} follows {self.counts['samples']}; it is left untouched")
             self.last_sample = int(entry.get("k", self.last_sample))
+            signal = entry.get("s")
             _, closed = self._account(cost if cost is not None else float("nan"),
-                                      theta if theta is not None else float("nan"))
+                                      theta if theta is not None else float("nan"),
+                                      float("nan") if "s" in entry and signal is None else signal)
             if closed:
                 self._save()
 
     def _close_window(self) -> bool:
         window, self.window = self.window, []
+        signal, self.window_signal = self.window_signal, []
         previous = self._request
         if self.phase == "learning":
             record = self.learner.tell_mean(float(np.mean(window)))
@@ -263,18 +302,27 @@ class Adaptor:
             else:
                 self._request = self.learner.current_point.copy()
         elif self.phase == "baseline":
-            self.baseline = window
+            self.baseline, self.baseline_signal = window, signal
             self.J_star = float(np.mean(window))
             self.phase = "monitoring"
         else:
             episode = self.counts["episodes"] - 1
-            since = [w["J_monitor"] for w in self.history["windows"] if w["episode"] == episode]
-            decision = check_window(self.baseline, window, self.config.monitor, since)
-            self.J_monitor = decision.J_monitor
+            mon = self.config.monitor
+            entry = {"sample": self.counts["samples"], "episode": episode, "J_star": self.J_star,
+                     "detector": mon.detector}
+            if mon.signal == "mismatch":
+                since = [w["S_monitor"] for w in self.history["windows"] if w["episode"] == episode]
+                decision = check_window(self.baseline_signal, signal, mon, since)
+                entry.update(decision.to_dict(), S_star=float(np.mean(self.baseline_signal)),
+                             S_monitor=decision.J_monitor, J_monitor=float(np.mean(window)),
+                             band=[self.J_star * (1 - mon.rho_monitor), self.J_star * (1 + mon.rho_monitor)])
+            else:
+                since = [w["J_monitor"] for w in self.history["windows"] if w["episode"] == episode]
+                decision = check_window(self.baseline, window, mon, since)
+                entry.update(decision.to_dict())
+            self.J_monitor = entry["J_monitor"]
             self.counts["windows"] += 1
-            self.history["windows"].append({"sample": self.counts["samples"], "episode": self.counts["episodes"] - 1,
-                                            "J_star": self.J_star, "detector": self.config.monitor.detector,
-                                            **decision.to_dict()})
+            self.history["windows"].append(entry)
             if decision.triggered:
                 self.counts["alarms"] += 1
                 self.learner = FdsaLearner(self.config.fdsa, self.theta_star, self.counts["episodes"])

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fdsa import BOUNDARIES, GRADIENTS, FdsaConfig
-from .monitor import DETECTORS, SCALES, SIDES, MonitorConfig
+from .monitor import DETECTORS, SCALES, SIDES, SIGNALS, MonitorConfig
 from .violation_cost import PENALTIES, CostConfig
 
 
@@ -82,6 +82,7 @@ _MONITOR_CHECKS = {
     "scale": lambda p, v: _choice(p, v, SCALES),
     "sides": lambda p, v: _choice(p, v, SIDES),
     "cusum_clip": lambda p, v: _number(p, v, ge=0),
+    "signal": lambda p, v: _choice(p, v, SIGNALS),
 }
 _COST_CHECKS = {
     "lam": lambda p, v: _number(p, v, ge=0), "q_glc_ref": _number, "p_g0_opt": _number,

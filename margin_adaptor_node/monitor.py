@@ -28,6 +28,12 @@ cost are right-skewed; `sides: down | up` alarm on one direction only (default b
 lowers the cost, a stale margin under larger disturbances raises it); `cusum_clip` clips each
 window's z to ±clip (a winsorised CUSUM, simulated in the threshold too), so one bad window cannot
 alarm alone — a fresh statistic then needs ceil(h / (clip − k)) windows.
+`signal` (issue #14, fifth round): what the windows average. "cost" (the paper): the violation cost.
+"mismatch": the filter's one-step plant-model mismatch estimate as mean |m̂ − 1| over the states
+(`mismatch_deviation`; needs the filter's `disturbance_estimate: one_step`): it scales with the
+disturbance level itself, so the paper's 30 % cut moves its log window mean by ≈ 6 window sd where the
+cost moves ≈ 1 (bench/monitor_signal.py), and it does not carry the cost's day-long slow modes.
+FDSA and J* always use the cost; only the alarm decision reads the signal.
 Use `baseline_windows` > 1 with these two: the sd is estimated from n_batches = baseline_windows ·
 n_monitor / batch_len batch means, and one 48-sample baseline gives only 4 (3 degrees of freedom).
 """
@@ -42,6 +48,7 @@ import numpy as np
 DETECTORS = ("band", "welch", "batch_t", "cusum")
 SCALES = ("linear", "log")
 SIDES = ("both", "down", "up")
+SIGNALS = ("cost", "mismatch")
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,7 @@ class MonitorConfig:
     scale: str = "linear"      # batch_t / cusum: test J (linear) or log J (log: a relative change)
     sides: str = "both"        # batch_t / cusum: alarm on a change either way, or only down / up
     cusum_clip: float = 0.0    # cusum: each window's z clipped to ±clip (0: off), so one outlier window cannot alarm alone
+    signal: str = "cost"       # what the alarm tests: the violation cost or the filter's mismatch estimate
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,17 @@ class MonitorDecision:
     def to_dict(self) -> dict:
         return {"J_monitor": self.J_monitor, "band": list(self.band), "triggered": self.triggered,
                 "p_value": self.p_value, "statistic": self.statistic}
+
+
+def mismatch_deviation(m) -> float:
+    """mean |m − 1| over the states of a one-step mismatch estimate (NaN when there is none)."""
+    try:
+        a = np.asarray(m, float).ravel()
+    except (TypeError, ValueError):
+        return math.nan
+    if a.size == 0 or not np.all(np.isfinite(a)):
+        return math.nan
+    return float(np.mean(np.abs(a - 1.0)))
 
 
 def _siegmund_arl(k: float, h: float) -> float:

@@ -1,7 +1,8 @@
 """ROS 2 node `margin_adaptor`: FDSA margin learning + cost monitor (thin wrapper of `Adaptor`).
 
 Per sample k >= 1 it computes the violation cost from `measurement` k and attributes it to the θ the
-filter reports having used for sample k-1 (`safety_filter/status`), never to the θ it asked for. A new
+filter reports having used for sample k-1 (`safety_filter/status`), never to the θ it asked for (with
+`monitor.signal: mismatch`, that same status's `mismatch` gives the monitor its signal). A new
 θ goes to the filter only through the filter's own parameter service (asynchronous client; a
 rejection is logged, counted, reported and retried with exponential backoff in samples). After each
 sample it publishes its latched `~/status` (diagnostic_msgs/DiagnosticStatus, named key values:
@@ -35,6 +36,7 @@ from glyco_ros.status_msg import FilterStatus, StatusError
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from margin_adaptor_node.params import NODE_PARAMS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig, StateFileError
+from margin_adaptor_node.monitor import mismatch_deviation
 from margin_adaptor_node.sequencer import AdaptorSequencer
 from margin_adaptor_node.theta_request import ThetaRequest
 from margin_adaptor_node.violation_cost import violation_cost
@@ -113,10 +115,10 @@ class MarginAdaptorNode(Node):
     def _on_filter_status(self, msg: DiagnosticStatus, info=None):
         try:
             st = FilterStatus.from_msg(msg)
-            sample, theta, why = st.sample, st.theta, ""
+            sample, theta, why, signal = st.sample, st.theta, "", mismatch_deviation(st.mismatch)
         except StatusError as exc:
-            sample, theta, why = None, None, str(exc)
-        if not self.sequencer.on_filter_status(sample, theta):
+            sample, theta, why, signal = None, None, str(exc), None
+        if not self.sequencer.on_filter_status(sample, theta, signal=signal):
             self.bad_measurements += 1
             self.last_reason = f"unusable filter status ({why or f'sample {sample}, theta {theta}'})"
             return
@@ -169,7 +171,7 @@ class MarginAdaptorNode(Node):
                     cost = violation_cost(m["q_glc"], m["p_g0"], self.cost_config)
                 if due.theta_prev is not None:
                     self.request.in_force = due.theta_prev
-                    self._tell(cost, due.theta_prev, k)
+                    self._tell(cost, due.theta_prev, k, due.signal_prev)
             # the standing request goes to the filter whenever it is not in force (k = 0: always,
             # the filter's start value is not known yet); a rejected one is retried with backoff
             wanted = float(self.core.theta_request)
@@ -178,12 +180,12 @@ class MarginAdaptorNode(Node):
                 return
             self._finish(k)
 
-    def _tell(self, cost: float, theta, k: int) -> None:
+    def _tell(self, cost: float, theta, k: int, signal: float | None = None) -> None:
         """Tell the core; a state file that cannot be written (disk full, read-only) must not stop
         the learning: the state stays in memory, the error is counted and the node reports ERROR
         (a restart would then resume from the last state that did reach the disk)."""
         try:
-            self.core.tell(cost, theta, sample=k)
+            self.core.tell(cost, theta, sample=k, signal=signal)
         except OSError as exc:
             self.persistence_errors += 1
             self.last_reason = f"sample {k}: cannot persist the adaptor state: {exc}"

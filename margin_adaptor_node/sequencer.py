@@ -27,6 +27,7 @@ class Due:
     payload: object
     theta_prev: float | None     # θ the filter used for sample-1 (None: unknown, cost unattributed)
     reason: str
+    signal_prev: float | None = None   # the same filter answer's mismatch estimate (monitor signal)
 
 
 class AdaptorSequencer:
@@ -35,6 +36,7 @@ class AdaptorSequencer:
         self.done = int(resume_after)
         self.measurements: dict[int, tuple[object, float]] = {}   # sample -> (payload, arrival)
         self.theta_used: dict[int, float] = {}
+        self.signal_used: dict[int, float | None] = {}
         self._index = SampleIndexGuard(max_ahead)
         self.counts = {"accepted": 0, "foreign": 0, "invalid": 0, "repeat": 0, "ahead": 0,
                        "unattributed": 0, "status_foreign": 0, "status_invalid": 0}
@@ -50,7 +52,7 @@ class AdaptorSequencer:
             self.measurements[sample] = (payload, now)
         return verdict
 
-    def on_filter_status(self, sample, theta, trusted: bool = True) -> bool:
+    def on_filter_status(self, sample, theta, trusted: bool = True, signal: float | None = None) -> bool:
         if not trusted:
             self.counts["status_foreign"] += 1
             return False
@@ -60,6 +62,7 @@ class AdaptorSequencer:
             self.counts["status_invalid"] += 1
             return False
         self.theta_used[sample] = theta
+        self.signal_used[sample] = signal
         return True
 
     def next(self, now: float) -> Due | None:
@@ -68,10 +71,11 @@ class AdaptorSequencer:
             return None
         k = min(self.measurements)
         payload, since = self.measurements[k]
+        signal = None
         if k == 0:
             theta, reason = None, ""
         elif (k - 1) in self.theta_used:
-            theta, reason = self.theta_used[k - 1], ""
+            theta, reason, signal = self.theta_used[k - 1], "", self.signal_used.get(k - 1)
         elif len(self.measurements) > 1:
             theta, reason = None, f"no filter status for sample {k - 1}; the plant moved on"
         elif now - since >= self.status_timeout_s:
@@ -82,6 +86,7 @@ class AdaptorSequencer:
         self.done = k
         for j in [j for j in self.theta_used if j < k - 1]:
             del self.theta_used[j]
+            self.signal_used.pop(j, None)
         if k > 0 and theta is None:
             self.counts["unattributed"] += 1
-        return Due(k, payload, theta, reason)
+        return Due(k, payload, theta, reason, signal)

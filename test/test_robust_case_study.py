@@ -3,6 +3,7 @@ CIs, the filter's mismatch estimate / oracle, and the ceiling's after-the-fact c
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -251,3 +252,86 @@ def test_run_fixed_applies_the_same_events_to_every_run_that_shares_them():
     assert list(a["disturbance_scale"]) == list(b["disturbance_scale"])
     assert b["disturbance_scale"][-1] == 0.7 and b["disturbance_scale"][0] == 1.0
     assert np.array_equal(a["cost"], b["cost"])
+
+
+# ------------------------------------------------------------- monitor signal: the mismatch estimate
+
+_SIGNAL_CFG = {"fdsa": {"n_eval": 4, "max_iterations": 1},
+               "monitor": {"n_monitor": 24, "detector": "cusum", "baseline_windows": 4, "scale": "log",
+                           "cusum_clip": 2.0, "signal": "mismatch"}}
+
+
+def _feed(a, n, cost_of, signal_of, rng):
+    for _ in range(n):
+        a.tell(cost_of(rng), a.theta_request, signal=signal_of(rng))
+
+
+def test_mismatch_signal_alarms_on_a_disturbance_change_the_cost_does_not_show():
+    rng = np.random.default_rng(4)
+    a = Adaptor(AdaptorConfig.from_dict(_SIGNAL_CFG))
+    cost = lambda r: float(r.gamma(4.0, 0.25))              # noqa: E731  the same cost throughout
+    _feed(a, 8 + 96 + 10 * 24, cost, lambda r: float(r.gamma(50.0, 0.34 / 50)), rng)
+    assert a.phase == "monitoring" and a.counts["alarms"] == 0 and a.counts["windows"] == 10
+    assert len(a.baseline_signal) == len(a.baseline) == 96
+    # disturbances × 0.7; z clipped at ±2 (k = 0.5): a fresh statistic needs ceil(h / 1.5) = 4 windows
+    _feed(a, 4 * 24, cost, lambda r: float(r.gamma(50.0, 0.7 * 0.34 / 50)), rng)
+    assert a.counts["alarms"] == 1 and a.phase != "monitoring"
+    w = [w for w in a.history["windows"] if w["triggered"]][0]
+    assert w["triggered"] and w["S_monitor"] < 0.8 * w["S_star"]
+    assert abs(w["J_monitor"] - 1.0) < 0.3                      # J_monitor stays the cost's mean
+
+
+def test_mismatch_signal_ignores_a_cost_change_and_the_cost_monitor_does_not():
+    def run(signal):
+        cfg = {**_SIGNAL_CFG, "monitor": {**_SIGNAL_CFG["monitor"], "signal": signal}}
+        a = Adaptor(AdaptorConfig.from_dict(cfg))
+        rng = np.random.default_rng(5)
+        steady = lambda r: float(r.gamma(50.0, 0.34 / 50))  # noqa: E731
+        _feed(a, 8 + 96 + 2 * 24, lambda r: float(r.gamma(4.0, 0.25)), steady, rng)
+        _feed(a, 5 * 24, lambda r: float(r.gamma(4.0, 0.5)), steady, rng)          # cost doubles
+        return a.counts["alarms"]
+    assert run("mismatch") == 0 and run("cost") == 1
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), None, "0.3"])
+def test_a_monitor_sample_without_a_finite_signal_is_counted_and_enters_no_window(bad):
+    a = Adaptor(AdaptorConfig.from_dict(_SIGNAL_CFG))
+    rng = np.random.default_rng(6)
+    while a.phase == "learning":                       # learning does not need the signal
+        a.tell(float(rng.random()), a.theta_request, signal=None)
+    assert a.counts["rejected_signal"] == 0
+    a.tell(0.5, a.theta_request, signal=0.3)
+    assert a.tell(0.5, a.theta_request, signal=bad) is None
+    assert a.counts["rejected_signal"] == 1 and len(a.window) == len(a.window_signal) == 1
+
+
+def test_resume_with_the_mismatch_signal_makes_identical_decisions(tmp_path):
+    cfg = AdaptorConfig.from_dict(_SIGNAL_CFG)
+    rng = np.random.default_rng(7)
+    n = 8 + 96 + 12 * 24
+    cost = rng.gamma(4.0, 0.25, n)
+    signal = np.concatenate([rng.gamma(50.0, 0.34 / 50, n - 60), rng.gamma(50.0, 0.2 / 50, 60)])
+    signal[150] = np.nan                                # one sample without an estimate
+
+    def run(a, lo, hi):
+        return [a.tell(float(c), a.theta_request, signal=float(s)) for c, s in zip(cost[lo:hi], signal[lo:hi])]
+    straight = Adaptor(cfg)
+    reference = run(straight, 0, n)
+    path = tmp_path / "state.json"
+    first = Adaptor(cfg, path)
+    part1 = run(first, 0, 211)                          # 211: mid-window
+    del first
+    resumed = Adaptor(cfg, path)
+    assert resumed.window_signal and len(resumed.window_signal) == len(resumed.window)
+    assert part1 + run(resumed, 211, n) == reference
+    assert straight.counts["alarms"] == 1 and straight.counts["rejected_signal"] == 1
+    assert resumed.history == json.loads(json.dumps(straight.history))
+
+
+def test_a_state_file_without_the_new_signal_key_resumes():
+    """A state written before `monitor.signal` existed holds the same configuration."""
+    cfg = AdaptorConfig()
+    stored = cfg.to_dict()
+    del stored["monitor"]["signal"]
+    assert Adaptor(cfg)._same_config(stored)
+    assert not Adaptor(cfg)._same_config({**stored, "monitor": {**stored["monitor"], "alpha": 0.02}})

@@ -291,9 +291,12 @@ def test_adaptor_waits_for_the_theta_of_the_previous_sample():
     assert s.next(0.0).sample == 0
     s.on_measurement(1, "m1", 1.0)
     assert s.next(1.1) is None
-    s.on_filter_status(0, 0.05)
+    s.on_filter_status(0, 0.05, signal=0.34)
     d = s.next(1.2)
-    assert (d.sample, d.theta_prev, d.reason) == (1, 0.05, "")
+    assert (d.sample, d.theta_prev, d.reason, d.signal_prev) == (1, 0.05, "", 0.34)
+    s.on_measurement(2, "m2", 2.0)
+    s.on_filter_status(1, 0.05)                  # a filter without a mismatch estimate
+    assert s.next(2.0).signal_prev is None
 
 
 def test_adaptor_tells_unattributed_when_the_filter_status_never_comes():

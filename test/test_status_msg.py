@@ -68,3 +68,13 @@ def test_a_filter_status_without_u_applied_reads_as_nan():
     msg = DiagnosticStatus(values=[KeyValue(key="sample", value="2"), KeyValue(key="theta", value="0.016")])
     st = FilterStatus.from_msg(msg)
     assert st.sample == 2 and st.theta == 0.016 and math.isnan(st.u_applied) and math.isnan(st.u_d)
+
+
+def test_the_mismatch_the_filter_predicted_with_reads_as_numbers():
+    st = FilterStatus.from_msg(to_msg("f", DiagnosticStatus.OK, "m", filter_values(mismatch=[1.2, 0.9, 1.0])))
+    assert st.mismatch == (1.2, 0.9, 1.0)
+    assert FilterStatus.from_msg(to_msg("f", DiagnosticStatus.OK, "m", filter_values())).mismatch == ()
+    assert FilterStatus.from_msg(to_msg("f", DiagnosticStatus.OK, "m", filter_values(mismatch=[]))).mismatch == ()
+    garbled = to_msg("f", DiagnosticStatus.OK, "m", filter_values())
+    garbled.values.append(KeyValue(key="mismatch", value="[1.2, oops"))
+    assert FilterStatus.from_msg(garbled).mismatch == ()
