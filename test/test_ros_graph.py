@@ -27,6 +27,24 @@ def test_lockstep_run_equals_inprocess_loop(tmp_path):
         assert node["peak_rss_mb"] < 300, (name, node)
 
 
+def test_the_mismatch_monitor_alarms_on_the_cut_over_dds_as_in_process(tmp_path):
+    """monitor.signal mismatch: the adaptor node reads the estimate from the filter's status; the run
+    equals the in-process loop, whose alarm (and re-learning) comes after the cut at sample 200."""
+    helpers = REPO / "test" / "helpers"
+    s = run_cli(tmp_path, "--scenario", "smoke", "--compare-inprocess", "--no-record",
+                "--config", str(helpers / "repeatable.yaml"), "--config", str(helpers / "unhurried.yaml"),
+                "--config", str(helpers / "mismatch_monitor.yaml"), "--tick-timeout", "120")
+    assert s["samples"] == 260 and s["equivalence_samples"] == 260
+    assert s["equivalence_fallbacks"] == {"ros": 0, "inprocess": 0}
+    assert s["equivalence_max_abs_diff"] <= 1e-9, s["equivalence_by_signal"]
+    state = json.loads((tmp_path / "margin_adaptor_state.json").read_text())["state"]
+    windows = state["history"]["windows"]
+    assert windows and all(w["S_monitor"] > 0 for w in windows)
+    alarms = [w["sample"] for w in windows if w["triggered"]]
+    assert len(alarms) == 1 and 200 < alarms[0] <= 250, alarms
+    assert state["counts"]["rejected_signal"] == 0
+
+
 def test_swapped_controller_runs_and_every_input_is_certified(tmp_path):
     cmd = f"{sys.executable} {REPO / 'test' / 'helpers' / 'pi_controller.py'}"
     s = run_cli(tmp_path, "--scenario", "smoke", "--samples", "120", "--no-record",
