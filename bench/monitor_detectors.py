@@ -54,6 +54,8 @@ VARIANTS = {  # name -> MonitorConfig overrides
     "cusum log clip 2, k=1": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "cusum_clip": 2.0,
                               "cusum_k": 1.0},
     "cusum log down, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "sides": "down"},
+    "cusum log clip 3, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "cusum_clip": 3.0},
+    "cusum log k=1, B=4": {"detector": "cusum", "baseline_windows": 4, "scale": "log", "cusum_k": 1.0},
 }
 
 

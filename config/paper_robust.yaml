@@ -1,11 +1,12 @@
 # `paper-robust` (issue #14): the `paper` case study (same plant, uncertainty, calibration, events) plus
 # the method options measured best in docs/paper_deviations.md and docs/case_study_calibration.md §6:
 #  - FDSA leaves the boundary: start at θ_min + c_1 and mirror a step at the bound (bench/fdsa_boundary.py);
-#  - a monitor with a stated false-alarm rate on autocorrelated costs: two-sided CUSUM of log window
-#    means (a relative change: the disturbance scale multiplies the cost), each window's z clipped to
-#    ±2 (one bad hour cannot alarm alone), sd from hour-batch means of a 4-window baseline, alpha =
-#    per-window false-alarm probability over the 10 counts after a baseline (bench/monitor_detectors.py,
-#    bench/monitor_replay.py);
+#  - a monitor with a stated false-alarm rate: two-sided CUSUM of log window means (a relative
+#    change) of the filter's one-step mismatch estimate mean |m̂ − 1| (signal: mismatch; the cost moves
+#    ≈ 1 window sd at the 30 % cut and carries the plant's day-long slow modes, the estimate moves ≈ 6,
+#    bench/monitor_signal.py), each window's z clipped to ±2 (one bad hour cannot alarm alone), sd
+#    from hour-batch means of a 4-window baseline, alpha = per-window false-alarm probability over the
+#    10 counts after a baseline (bench/monitor_detectors.py --signal mismatch; case study §6.6);
 #  - the filter predicts with a per-state multiplicative mismatch estimated from the last one-step
 #    residual, clipped to [0.2, 2] (`glyco-guard experiment ceiling` measures it);
 #  - the analysis adds this plant's ceiling (oracle filter, best θ of ceiling_thetas) on the same samples.
@@ -37,6 +38,7 @@ margin_adaptor:
       cusum_horizon: 10
       scale: log
       cusum_clip: 2.0
+      signal: mismatch
 
 scenario:
   ros__parameters:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from glyco_guard import param_schema as ps
 from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, load_params_file
+from safety_filter_node.filter_config import FilterConfig
 
 __all__ = ["ConfigFileError", "validate"]
 
@@ -53,6 +54,7 @@ def validate(files: list[Path]) -> None:
                 raise ConfigFileError(f"{path}: {_node_message(name, exc)}") from None
     if files:
         _check_timeouts(merged, files[-1])
+        _check_monitor_signal(merged, files[-1])
 
 
 def _check_timeouts(merged: dict, path: Path) -> None:
@@ -63,6 +65,18 @@ def _check_timeouts(merged: dict, path: Path) -> None:
         raise ConfigFileError(f"{path}: safety_filter: stale_timeout_s ({stale}) must be below "
                               f"perfusion_sim: step_timeout_s ({step}), so the filter's certified "
                               "fallback reaches the plant before the plant's own deadline")
+
+
+def _check_monitor_signal(merged: dict, path: Path) -> None:
+    """A monitor that watches the filter's mismatch estimate needs a filter that makes one (else
+    every baseline sample is rejected and the adaptor never monitors)."""
+    monitor = merged["margin_adaptor"].get("monitor")
+    signal = monitor.get("signal", "cost") if isinstance(monitor, dict) else "cost"
+    estimate = merged["safety_filter"].get("disturbance_estimate", FilterConfig.disturbance_estimate)
+    if signal == "mismatch" and estimate == "none":
+        raise ConfigFileError(f"{path}: margin_adaptor: monitor.signal: 'mismatch' watches the filter's "
+                              "mismatch estimate, but safety_filter: disturbance_estimate is 'none' "
+                              "(use one_step)")
 
 
 # ------------------------------------------------------------------------------ key tree and leaves

@@ -95,6 +95,17 @@ def test_out_of_range_from_the_cores_validators(tmp_path):
           "safety_filter: theta_min: 0.3 exceeds theta_max 0.2")
 
 
+def test_a_mismatch_monitor_needs_a_filter_that_estimates_the_mismatch(tmp_path):
+    check(tmp_path, "margin_adaptor:\n  ros__parameters:\n    monitor:\n      signal: mismatch\n",
+          "margin_adaptor: monitor.signal: 'mismatch' watches the filter's mismatch estimate, but "
+          "safety_filter: disturbance_estimate is 'none' (use one_step)")
+    check(tmp_path, "margin_adaptor:\n  ros__parameters:\n    monitor:\n      signal: residual\n",
+          "margin_adaptor: monitor.signal: must be one of ['cost', 'mismatch'], got 'residual'")
+    validate([BASE_CONFIG, write(tmp_path, "safety_filter:\n  ros__parameters:\n    disturbance_estimate: "
+                                           "one_step\nmargin_adaptor:\n  ros__parameters:\n    monitor:\n"
+                                           "      signal: mismatch\n", "ok.yaml")])
+
+
 def test_constraint_blocks(tmp_path):
     ok = write(tmp_path, "safety_filter:\n  ros__parameters:\n    constraints: [q_hi]\n"
                          "    q_hi:\n      signal: p_g0\n      sense: lower\n      bound: 30.0\n", "ok.yaml")
