@@ -338,6 +338,7 @@ class Adaptor:
     def status(self) -> dict:
         """Compact summary for a status topic."""
         last = self.history["iterations"][-1] if self.history["iterations"] else None
+        last_window = self.history["windows"][-1] if self.history["windows"] else {}
         pair = (lambda v: v[0] if len(v) == 1 else v)
         return {"phase": self.phase,
                 "j": self.learner.j if self.learner is not None else None,
@@ -345,4 +346,7 @@ class Adaptor:
                 "J_plus": pair(last["J_plus"]) if last else None,
                 "J_minus": pair(last["J_minus"]) if last else None,
                 "J_star": self.J_star, "J_monitor": self.J_monitor,
+                # monitor.signal mismatch: the baseline and last window means the alarm tested
+                "S_star": float(np.mean(self.baseline_signal)) if self.baseline_signal else None,
+                "S_monitor": last_window.get("S_monitor"),
                 "window_fill": len(self.window), "counts": dict(self.counts)}

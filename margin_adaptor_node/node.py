@@ -6,7 +6,7 @@ filter reports having used for sample k-1 (`safety_filter/status`), never to the
 θ goes to the filter only through the filter's own parameter service (asynchronous client; a
 rejection is logged, counted, reported and retried with exponential backoff in samples). After each
 sample it publishes its latched `~/status` (diagnostic_msgs/DiagnosticStatus, named key values:
-sample, phase, j, theta, J_plus, J_minus, J_star, J_monitor, counts); in lockstep the filter waits
+sample, phase, j, theta, J_plus, J_minus, J_star, J_monitor, S_star, S_monitor, counts); in lockstep the filter waits
 for that sample's status, so θ is settled before the filter computes u_k (docs/ros_graph.md).
 
 Which sample is accounted next and with which θ is `sequencer.AdaptorSequencer`: measurements only
@@ -245,6 +245,7 @@ class MarginAdaptorNode(Node):
         values = {"sample": k, "phase": st["phase"], "j": st["j"], "theta": st["theta_requested"],
                   "theta_star": st["theta_star"], "J_plus": st["J_plus"], "J_minus": st["J_minus"],
                   "J_star": st["J_star"], "J_monitor": st["J_monitor"],
+                  "S_star": st["S_star"], "S_monitor": st["S_monitor"],
                   "windows": st["counts"]["windows"], "alarms": st["counts"]["alarms"],
                   "iterations": st["counts"]["iterations"], "theta_rejections": self.request.rejections,
                   "counts": json.dumps(st["counts"])}
@@ -256,7 +257,8 @@ class MarginAdaptorNode(Node):
         level = self.health.level(error=self.persistence_errors > 0)
         values = {"sample": self.done_sample, "persistence_errors": self.persistence_errors,
                   "measurement_age_s": diagnostics.age_s(self.last_measurement_time), "phase": st["phase"], "theta": st["theta_requested"],
-                  "J_star": st["J_star"], "J_monitor": st["J_monitor"],
+                  "J_star": st["J_star"], "J_monitor": st["J_monitor"], "S_monitor": st["S_monitor"],
+                  "rejected_signals": st["counts"]["rejected_signal"],
                   "theta_rejections": self.request.rejections, "rejected_inputs": self.bad_measurements,
                   "last_event": self.last_reason, "foreign_publishers": self.foreign.describe(),
                   "unattributed_costs": self.sequencer.counts["unattributed"], **st["counts"]}

@@ -279,6 +279,8 @@ def test_mismatch_signal_alarms_on_a_disturbance_change_the_cost_does_not_show()
     w = [w for w in a.history["windows"] if w["triggered"]][0]
     assert w["triggered"] and w["S_monitor"] < 0.8 * w["S_star"]
     assert abs(w["J_monitor"] - 1.0) < 0.3                      # J_monitor stays the cost's mean
+    st = a.status()
+    assert st["S_monitor"] == a.history["windows"][-1]["S_monitor"] and st["S_star"] > 0
 
 
 def test_mismatch_signal_ignores_a_cost_change_and_the_cost_monitor_does_not():

@@ -49,10 +49,13 @@ def figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc
     axes[1].set_xlabel("time (h)")
     axes[0].set_title("θ adaptation (blue: learning, green: baseline/monitoring; dashed: disturbances x 0.7)")
     save_figure(fig, out, "fig3_theta_adaptation")
-    # Fig 4: monitor windows with ±ρ·J*
+    # Fig 4: monitor windows with ±ρ·J* (and, for monitor.signal mismatch, the estimate it tests)
     wins = hist.get("windows", [])
     if wins:
-        fig, ax = plt.subplots(figsize=(9, 3.5))
+        on_signal = all("S_monitor" in w for w in wins)
+        fig, axes4 = plt.subplots(2 if on_signal else 1, 1, figsize=(9, 6 if on_signal else 3.5),
+                                  sharex=True, squeeze=False)
+        ax = axes4[0, 0]
         x = np.arange(1, len(wins) + 1)
         jm = [w["J_monitor"] for w in wins]
         lo = [w["band"][0] for w in wins]
@@ -65,9 +68,21 @@ def figures(out, tr, cost, fb, cost_fb, hist, seg, idx_star, change_idx, rho, cc
             ax.plot(*zip(*alarms), "o", color="tab:red", ms=9, mfc="none")
         nb = sum(1 for w in wins if change_idx is None or int(w["sample"]) <= change_idx)
         ax.axvline(nb + 0.5, color="tab:purple", ls="--", label="disturbances x 0.7")
-        ax.set_xlabel("monitoring count")
         ax.set_ylabel("cost")
         ax.legend(fontsize=8)
+        if on_signal:
+            ax.set_title("the alarm tests the filter's mismatch estimate (below), not the cost (above)",
+                         fontsize=9)
+            ax2 = axes4[1, 0]
+            ax2.step(x, [w["S_star"] for w in wins], where="mid", color="tab:green", label="baseline mean")
+            ax2.plot(x, [w["S_monitor"] for w in wins], "o-", color="k", label="window mean of |m̂ − 1|")
+            sig_alarms = [(i + 1, w["S_monitor"]) for i, w in enumerate(wins) if w["triggered"]]
+            if sig_alarms:
+                ax2.plot(*zip(*sig_alarms), "o", color="tab:red", ms=9, mfc="none", label="alarm")
+            ax2.axvline(nb + 0.5, color="tab:purple", ls="--")
+            ax2.set_ylabel("mismatch estimate")
+            ax2.legend(fontsize=8)
+        axes4[-1, 0].set_xlabel("monitoring count")
         save_figure(fig, out, "fig4_monitor")
     # Fig 5: cost against θ (adaptor evaluations, + sweep)
     fig, ax = plt.subplots(figsize=(6, 4))
