@@ -3,7 +3,8 @@
     .venv/bin/python bench/monitor_replay.py RUN_DIR [--scenario paper-robust] [--json FILE]
         [--reference key=value[,key=value]] [--variant NAME=key=value[,key=value] ...]
 
-RUN_DIR holds a campaign's seed<N>.npz (per-sample cost of the filtered run) and
+RUN_DIR holds a campaign's seed<N>.npz (per-sample cost of the filtered run and, from campaigns made
+since `monitor.signal` exists, the filter's mismatch estimate told beside it) and
 seed<N>_analysis/summary.json (change sample). The adaptor is a deterministic function of the costs
 it is told (θ is put in force the sample it is requested), so feeding a seed's costs to an Adaptor
 with the monitor the run used (the scenario's, changed by `--reference` if the campaign ran with
@@ -35,11 +36,12 @@ from glyco_guard.experiments.scenario_loop import adaptor_config  # noqa: E402
 from margin_adaptor_node.adaptor import Adaptor  # noqa: E402
 
 
-def replay(cost, acfg) -> list[dict]:
-    """The adaptor's window history when told `cost` with every request in force at once."""
+def replay(cost, acfg, signal=None) -> list[dict]:
+    """The adaptor's window history when told `cost` (and `signal`) with every request in force at once."""
     ad = Adaptor(acfg)
-    for c in cost:
-        ad.tell(float(c), ad.theta_request)
+    signal = [None] * len(cost) if signal is None else signal
+    for c, m in zip(cost, signal):
+        ad.tell(float(c), ad.theta_request, signal=None if m is None else float(m))
     return ad.history["windows"]
 
 
@@ -55,9 +57,9 @@ def outcome(windows, change: int, valid_until: int | None = None) -> dict:
             "detection": det, "after_windows_seen": len(after)}
 
 
-def candidate(cost, change, ref_windows, acfg) -> dict:
+def candidate(cost, change, ref_windows, acfg, signal=None) -> dict:
     """A candidate's outcome on one seed, censored where its path leaves the run's (docstring)."""
-    cw = replay(cost, acfg)
+    cw = replay(cost, acfg, signal)
     diverge = None
     for a, b in zip(ref_windows, cw):
         if a["sample"] != b["sample"] or a["triggered"] != b["triggered"]:
@@ -116,13 +118,19 @@ def main(argv=None) -> int:
     data = {}
     for s in seeds:
         summ = json.loads((a.run_dir / f"seed{s}_analysis" / "summary.json").read_text())
-        cost = np.load(a.run_dir / f"seed{s}.npz")["cost_filter"]
-        ref = replay(cost, run_cfg)
+        z = np.load(a.run_dir / f"seed{s}.npz")
+        cost = z["cost_filter"]
+        signal = z["mismatch_deviation_filter"] if "mismatch_deviation_filter" in z else None
+        if signal is None and run_cfg.monitor.signal == "mismatch":
+            raise SystemExit(f"seed {s}: the run's monitor watched the mismatch estimate, but "
+                             f"{a.run_dir / f'seed{s}.npz'} has none (a campaign from before it was kept); "
+                             "pass --reference signal=cost for a cost-monitor run")
+        ref = replay(cost, run_cfg, signal)
         o = outcome(ref, summ["change_at_sample"])
         if (o["alarms_before"], o["detection"]) != (summ["monitor_alarms_before_change"],
                                                     summ["detection_windows_after_change"]):
             raise SystemExit(f"seed {s}: replay does not reproduce the run ({o} vs summary) - wrong scenario?")
-        data[s] = (cost, summ["change_at_sample"], ref)
+        data[s] = (cost, summ["change_at_sample"], ref, signal)
     print(f"{len(seeds)} seeds replayed; the run's monitor reproduces every run exactly")
     out = {}
     variants = [("run", parse_variant("run=" + a.reference)[1]), ("scenario", {})] + [
@@ -130,7 +138,7 @@ def main(argv=None) -> int:
     for name, ov in variants:
         mon = dataclasses.replace(acfg.monitor, **ov)
         cfg = dataclasses.replace(acfg, monitor=mon)
-        rows = {s: candidate(c, ch, ref, cfg) for s, (c, ch, ref) in data.items()}
+        rows = {s: candidate(c, ch, ref, cfg, m) for s, (c, ch, ref, m) in data.items()}
         sm = summarise(list(rows.values()))
         out[name] = {"monitor": dataclasses.asdict(mon), "per_seed": rows, **sm}
         print(f"{name:28} no FA 1-10 {sm['no_false_alarm_1_10']}/{sm['seeds']}  delay median >= "

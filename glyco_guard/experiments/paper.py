@@ -219,6 +219,8 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     whole = paired_reduction(cost, cost_fb)
     if _keep is not None:                  # the campaign pools the per-sample pairs over seeds
         _keep["cost_filter"], _keep["cost_feedback_only"] = cost, cost_fb
+        if "mismatch_deviation" in tr:     # the monitor's other signal, for bench/monitor_replay.py
+            _keep["mismatch_deviation_filter"] = tr["mismatch_deviation"]
     window = _paired_or_none(cost[idx_star], cost_fb[idx_star]) if idx_star.size else None
     summary["whole_run"] = whole
     summary["paper_window"] = window
