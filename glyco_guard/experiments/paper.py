@@ -111,6 +111,14 @@ def _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs):
 
 
 # ---------------------------------------------------------------------------------------- analysis
+def _monitor_of(cfg: dict) -> dict:
+    """What the run's monitor tested, for the reports."""
+    from glyco_guard.experiments.scenario_loop import adaptor_config
+    m = adaptor_config(cfg).monitor
+    return {"detector": m.detector, "signal": m.signal, "alpha": m.alpha,
+            "baseline_windows": m.baseline_windows}
+
+
 def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: dict, wall_s: float,
             source: str, scenario: str | None = None, sweep: dict | None = None,
             figures: bool = True, intro: bool = True, ceiling: bool | None = None,
@@ -209,6 +217,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
         "change_at_sample": change_idx, "samples": n,
         "wall_s": round(float(wall_s), 2), "analysis_s": None,
         "calibration": calibration_of(scenario, cfg),
+        "monitor": _monitor_of(cfg),
         "adaptor_windows": len(wins_all), "episodes": len(eps),
         "modified_fraction": float(np.mean(tr["modified"])) if "modified" in tr and len(tr["modified"]) else None,
         "mean_cost_whole_run": {"filter": float(np.mean(cost)), "feedback_only": float(np.mean(cost_fb))},

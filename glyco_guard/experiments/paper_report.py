@@ -104,6 +104,15 @@ def write_case_report(out: Path, s: dict, cfg: dict, scenario: str) -> None:
     write_report(out, f"Case study ({scenario}) — paper vs this run", lines)
 
 
+def _monitor_text(s: dict) -> str:
+    m = s.get("monitor")
+    if not m:
+        return "–"
+    what = "mismatch estimate" if m["signal"] == "mismatch" else "cost"
+    how = "±10 % band" if m["detector"] == "band" else f"{m['detector']}, α = {m['alpha']}, B = {m['baseline_windows']}"
+    return f"{what}, {how}"
+
+
 def side_by_side(out, summaries: dict) -> Path:
     """report_side_by_side.md: the headline figures of several case-study summaries (e.g. `paper`
     and `paper-robust`, name -> summary dict) in one table, for the main job."""
@@ -118,6 +127,7 @@ def side_by_side(out, summaries: dict) -> Path:
         ("ceiling on this plant (oracle filter)", lambda s: _ci((s.get("ceiling") or {}).get("oracle"), "reduction_pct", pct), "–"),
         ("cost, filter, whole run", lambda s: _ci(s.get("whole_run"), "cost_filter"), "–"),
         ("cost, feedback only, whole run", lambda s: _ci(s.get("whole_run"), "cost_feedback_only"), "–"),
+        ("the monitor tests", _monitor_text, "cost, ±10 % band"),
         ("alarms in monitor counts 1–10", lambda s: str(s.get("monitor_alarms_before_change")), "0"),
         ("detection after the 30 % cut (windows)", lambda s: str(s.get("detection_windows_after_change")), "1"),
         ("re-learned θ", lambda s: _f(s.get("theta_star_relearned"), "{:.4f}"), "0.021"),
