@@ -21,6 +21,7 @@ from pathlib import Path
 
 from glyco_guard import param_schema as ps
 from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, load_params_file
+from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
 
 __all__ = ["ConfigFileError", "validate"]
@@ -71,7 +72,7 @@ def _check_monitor_signal(merged: dict, path: Path) -> None:
     """A monitor that watches the filter's mismatch estimate needs a filter that makes one (else
     every baseline sample is rejected and the adaptor never monitors)."""
     monitor = merged["margin_adaptor"].get("monitor")
-    signal = monitor.get("signal", "cost") if isinstance(monitor, dict) else "cost"
+    signal = monitor.get("signal", MonitorConfig.signal) if isinstance(monitor, dict) else MonitorConfig.signal
     estimate = merged["safety_filter"].get("disturbance_estimate", FilterConfig.disturbance_estimate)
     if signal == "mismatch" and estimate == "none":
         raise ConfigFileError(f"{path}: margin_adaptor: monitor.signal: 'mismatch' watches the filter's "

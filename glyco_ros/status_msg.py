@@ -89,8 +89,12 @@ class FilterStatus:
     modified: bool
     certified: bool
     fallback: str
-    mismatch: tuple = ()        # the m the filter predicted with (() if none or unreadable)
     values: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def mismatch(self) -> tuple:
+        """The m the filter predicted with (() if none or unreadable); parsed when read."""
+        return _numbers(self.values.get("mismatch"))
 
     @classmethod
     def from_msg(cls, msg: DiagnosticStatus) -> FilterStatus:
@@ -100,7 +104,7 @@ class FilterStatus:
                    u_applied=number(v.get("u_applied")),
                    theta=_required(v, "theta", number, "filter"),
                    modified=v.get("modified") == "True", certified=v.get("certified") == "True",
-                   fallback=v.get("fallback", ""), mismatch=_numbers(v.get("mismatch")), values=v)
+                   fallback=v.get("fallback", ""), values=v)
 
 
 @dataclass(frozen=True)

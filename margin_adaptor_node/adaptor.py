@@ -35,7 +35,7 @@ import numpy as np
 from .adaptor_config import AdaptorConfig
 from .adaptor_state import STATE_FORMAT, STATE_VERSION, StateFileError, read_state_file, write_atomic
 from .fdsa import FdsaLearner
-from .monitor import check_window
+from .monitor import band_of, check_window
 
 PHASES = ("learning", "baseline", "monitoring")
 
@@ -315,7 +315,7 @@ class Adaptor:
                 decision = check_window(self.baseline_signal, signal, mon, since)
                 entry.update(decision.to_dict(), S_star=float(np.mean(self.baseline_signal)),
                              S_monitor=decision.J_monitor, J_monitor=float(np.mean(window)),
-                             band=[self.J_star * (1 - mon.rho_monitor), self.J_star * (1 + mon.rho_monitor)])
+                             band=list(band_of(self.J_star, mon.rho_monitor)))
             else:
                 since = [w["J_monitor"] for w in self.history["windows"] if w["episode"] == episode]
                 decision = check_window(self.baseline, window, mon, since)

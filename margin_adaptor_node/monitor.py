@@ -91,6 +91,12 @@ def mismatch_deviation(m) -> float:
     return float(np.mean(np.abs(a - 1.0)))
 
 
+def band_of(j_star: float, rho: float) -> tuple[float, float]:
+    """(1 ∓ ρ)·J*: the paper's band, reported for plots whichever detector decides."""
+    half = rho * abs(j_star)
+    return (j_star - half, j_star + half)
+
+
 def _siegmund_arl(k: float, h: float) -> float:
     """One-sided CUSUM ARL for N(0, 1) increments with reference k (Siegmund's approximation)."""
     b = h + 1.166
@@ -166,10 +172,9 @@ def check_window(baseline, window, cfg: MonitorConfig, previous=()) -> MonitorDe
     baseline = np.asarray(baseline, float)
     window = np.asarray(window, float)
     j_star, j_mon = float(np.mean(baseline)), float(np.mean(window))
-    half = cfg.rho_monitor * abs(j_star)
-    band = (j_star - half, j_star + half)
+    band = band_of(j_star, cfg.rho_monitor)
     if cfg.detector == "band":
-        return MonitorDecision(j_mon, band, bool(abs(j_mon - j_star) > half), None)
+        return MonitorDecision(j_mon, band, bool(abs(j_mon - j_star) > cfg.rho_monitor * abs(j_star)), None)
     if cfg.detector == "welch":
         p = welch_pvalue(window, baseline)
         if not np.isfinite(p):  # both samples constant: any difference of the means is certain

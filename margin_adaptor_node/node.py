@@ -78,6 +78,7 @@ class MarginAdaptorNode(Node):
         except (ValueError, StateFileError) as exc:
             raise SystemExit(f"margin_adaptor: {exc}") from None
         self.cost_config = cfg.cost
+        self.watches_mismatch = cfg.monitor.signal == "mismatch"
         self.client = AsyncParameterClient(self, self.get_parameter("filter_node").value)
         self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
@@ -115,7 +116,8 @@ class MarginAdaptorNode(Node):
     def _on_filter_status(self, msg: DiagnosticStatus, info=None):
         try:
             st = FilterStatus.from_msg(msg)
-            sample, theta, why, signal = st.sample, st.theta, "", mismatch_deviation(st.mismatch)
+            sample, theta, why = st.sample, st.theta, ""
+            signal = mismatch_deviation(st.mismatch) if self.watches_mismatch else None
         except StatusError as exc:
             sample, theta, why, signal = None, None, str(exc), None
         if not self.sequencer.on_filter_status(sample, theta, signal=signal):

@@ -35,8 +35,7 @@ class AdaptorSequencer:
         self.status_timeout_s = float(status_timeout_s)
         self.done = int(resume_after)
         self.measurements: dict[int, tuple[object, float]] = {}   # sample -> (payload, arrival)
-        self.theta_used: dict[int, float] = {}
-        self.signal_used: dict[int, float | None] = {}
+        self.used: dict[int, tuple[float, float | None]] = {}   # sample -> (θ, mismatch signal)
         self._index = SampleIndexGuard(max_ahead)
         self.counts = {"accepted": 0, "foreign": 0, "invalid": 0, "repeat": 0, "ahead": 0,
                        "unattributed": 0, "status_foreign": 0, "status_invalid": 0}
@@ -61,8 +60,7 @@ class AdaptorSequencer:
         if not ok:
             self.counts["status_invalid"] += 1
             return False
-        self.theta_used[sample] = theta
-        self.signal_used[sample] = signal
+        self.used[sample] = (theta, signal)
         return True
 
     def next(self, now: float) -> Due | None:
@@ -74,8 +72,8 @@ class AdaptorSequencer:
         signal = None
         if k == 0:
             theta, reason = None, ""
-        elif (k - 1) in self.theta_used:
-            theta, reason, signal = self.theta_used[k - 1], "", self.signal_used.get(k - 1)
+        elif (k - 1) in self.used:
+            (theta, signal), reason = self.used[k - 1], ""
         elif len(self.measurements) > 1:
             theta, reason = None, f"no filter status for sample {k - 1}; the plant moved on"
         elif now - since >= self.status_timeout_s:
@@ -84,9 +82,8 @@ class AdaptorSequencer:
             return None
         del self.measurements[k]
         self.done = k
-        for j in [j for j in self.theta_used if j < k - 1]:
-            del self.theta_used[j]
-            self.signal_used.pop(j, None)
+        for j in [j for j in self.used if j < k - 1]:
+            del self.used[j]
         if k > 0 and theta is None:
             self.counts["unattributed"] += 1
         return Due(k, payload, theta, reason, signal)

@@ -330,10 +330,19 @@ def test_resume_with_the_mismatch_signal_makes_identical_decisions(tmp_path):
     assert resumed.history == json.loads(json.dumps(straight.history))
 
 
-def test_a_state_file_without_the_new_signal_key_resumes():
-    """A state written before `monitor.signal` existed holds the same configuration."""
+def test_a_state_file_without_the_new_signal_key_resumes(tmp_path):
+    """A state written before `monitor.signal` existed holds the same configuration; another
+    setting is still refused."""
+    from margin_adaptor_node.adaptor import StateFileError
     cfg = AdaptorConfig()
-    stored = cfg.to_dict()
-    del stored["monitor"]["signal"]
-    assert Adaptor(cfg)._same_config(stored)
-    assert not Adaptor(cfg)._same_config({**stored, "monitor": {**stored["monitor"], "alpha": 0.02}})
+    path = tmp_path / "state.json"
+    a = Adaptor(cfg, path)
+    a.tell(0.5, a.theta_request)
+    payload = json.loads(path.read_text())
+    del payload["config"]["monitor"]["signal"]
+    path.write_text(json.dumps(payload))
+    assert Adaptor(cfg, path).window == [0.5]
+    payload["config"]["monitor"]["alpha"] = 0.02
+    path.write_text(json.dumps(payload))
+    with pytest.raises(StateFileError, match="different configuration"):
+        Adaptor(cfg, path)

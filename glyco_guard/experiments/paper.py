@@ -24,6 +24,7 @@ import numpy as np
 from glyco_guard.experiments.case_study import (PAPER, calibration_of, cost_config, events_from_scale,
                                                 recompute_cost, run_fixed, run_until_windows,
                                                 scenario_config)
+from glyco_guard.experiments.scenario_loop import adaptor_config
 from glyco_guard.experiments.stats import paired_reduction
 from glyco_guard.experiments.common import add_common_arguments, map_jobs, prepare_out, write_summary
 from glyco_guard.experiments.paper_report import side_by_side, write_case_report  # noqa: F401  (side_by_side: CLI)
@@ -113,7 +114,6 @@ def _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs):
 # ---------------------------------------------------------------------------------------- analysis
 def _monitor_of(cfg: dict) -> dict:
     """What the run's monitor tested, for the reports."""
-    from glyco_guard.experiments.scenario_loop import adaptor_config
     m = adaptor_config(cfg).monitor
     return {"detector": m.detector, "signal": m.signal, "alpha": m.alpha,
             "baseline_windows": m.baseline_windows}
