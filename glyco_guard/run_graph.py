@@ -170,8 +170,25 @@ class StopRequested(Exception):
     """SIGTERM (systemd, docker, CI time-outs) or SIGINT: stop the graph, still write the summary."""
 
 
-def _raise_stop(signum, _frame):
-    raise StopRequested(signal.Signals(signum).name)
+class _StopSignal:
+    """The SIGTERM/SIGINT handler. While the main loop runs it only notes the signal, and the loop
+    raises StopRequested at the top of its next turn: raised from the handler itself, the exception
+    can land inside rclpy's C++ -> Python conversion of a message, where pybind11 turns it into a
+    TypeError that no `except StopRequested` catches (seen: 1 in ~16 SIGTERMs, no summary written).
+    Before the loop (start-up waits) it raises at once, as there is no loop turn to wait for."""
+
+    def __init__(self):
+        self.name: str | None = None
+        self.deferred = False
+
+    def __call__(self, signum, _frame):
+        self.name = signal.Signals(signum).name
+        if not self.deferred:
+            raise StopRequested(self.name)
+
+    def check(self) -> None:
+        if self.name is not None:
+            raise StopRequested(self.name)
 
 
 RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -253,7 +270,8 @@ def run(args) -> int:
     record = RunRecord()
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
-    previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stop = _StopSignal()
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     with run_output.ros_domain(requested) as domain:
         print(f"glyco-guard run: ROS_DOMAIN_ID={domain} (from {domain_source})", flush=True)
         env = multihost.discovery_env(ros_env(domain, log_dir=out / "logs" / "ros"), disc)
@@ -330,7 +348,9 @@ def run(args) -> int:
                 counter.wait_subscribed(executor)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1
+            stop.deferred = True
             while True:
+                stop.check()
                 executor.spin_once(timeout_sec=0.05)
                 if counter is not None:
                     counter.drain_if_due()
@@ -381,6 +401,7 @@ def run(args) -> int:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
+            node.halt()      # the spins below collect diagnostics; they must not step the plant
             _last_diagnostics(executor, record, [n for n in children if n != "audit_recorder"
                                                   and children[n].poll() is None])
             results.update(stop_all({n: c for n, c in children.items() if n != "audit_recorder"},

@@ -52,6 +52,7 @@ class Supervisor(Node):
         self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
         self.next_tick = 0
         self.busy = False
+        self.halted = False        # the run is stopping: no more ticks, the plant stays where it is
 
     def _on_foreign(self, msg, info, node_name):
         self.record.foreign[info.publisher_gid.hex()] = node_name
@@ -154,7 +155,14 @@ class Supervisor(Node):
         self._tick(k)
         self._advance()
 
+    def halt(self) -> None:
+        """Stop ticking (SIGTERM, a dead node, the end): the supervisor still spins to collect the
+        nodes' last diagnostics and the bag's drain, and must not step the plant meanwhile."""
+        self.halted = True
+
     def _tick(self, k):
+        if self.halted:
+            return
         self.pub_tick.publish(Int64(data=k))
         self.record.ticks += 1
         self.next_tick = k + 1

@@ -137,6 +137,9 @@ def test_sigterm_to_the_run_writes_a_failed_summary(matrix):
     assert s["status"] == "failed" and r["exit_code"] == 143, r
     assert "SIGTERM" in s["errors"][0]["reason"]
     assert 0 < s["samples"] < r["samples_requested"]      # stopped mid-run (400 samples to go)
+    # and the plant stopped there: at most the tick in flight after the stop, no more (the spins
+    # that collect the last diagnostics used to keep the lockstep ticking: 24-54 samples more)
+    assert s["samples"] <= s["errors"][0]["sample"] + 2, (s["samples"], s["errors"][0])
     assert all(n["exit_code"] == 0 for n in s["nodes"].values()), s["nodes"]
 
 
