@@ -79,6 +79,10 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     _add_lazy(top, "serve", "glyco_guard.serve",
               "start some of a run's nodes on this host (multi-host: the run waits for them)", chosen=chosen)
 
+    _add_lazy(top, "key", "glyco_guard.keys",
+              "message-authentication key files: `key new PATH` (for run/serve --key-file)",
+              chosen=chosen)
+
     bag = top.add_parser("bag", help="audit bag tools", description="Audit bag tools.")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     for name, (module, help_text) in BAG_COMMANDS.items():

@@ -58,6 +58,7 @@ class Fault:
     disk_full: bool = False                            # --out on a small tmpfs, filled at FAULT_AT
     extra_samples: int = 0                             # a restart needs time: run this much longer
     expect_status: tuple = ("ok", "degraded")
+    intruder_first: bool = False                       # the intruder is up before the run starts
 
 
 FAULTS = {f.name: f for f in [
@@ -78,6 +79,9 @@ FAULTS = {f.name: f for f in [
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
+    # issue #24: a node under the filter's name, up first, answering every sample without the key
+    Fault("squatter_before_start", intruder={"kind": "squatter", "value": 0.0, "node": "safety_filter"},
+          intruder_first=True, record=True, expect_status=("degraded",)),
 ]}
 
 
@@ -101,6 +105,13 @@ def _wait_for_sample(out: Path, sample: int, run: Child, timeout: float = 240.0)
         time.sleep(0.05)
 
 
+def _wait_for_log(child: Child, text: str, timeout: float = 60.0) -> None:
+    """Until `text` is in the child's log (it is up), or it ended, or `timeout`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and child.poll() is None and text not in child.log_text():
+        time.sleep(0.1)
+
+
 def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = None,
               python: str = sys.executable, timeout: float = 400.0, run_dir: Path | None = None,
               at_fault=None) -> dict:
@@ -122,19 +133,22 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 str(did), "--controller-cmd", ctl, "--progress-every", "1"]
         if not fault.record:
             argv.append("--no-record")
-        # progress every sample (the fault is timed on it): not quiet
-        run = Child(argv, env=env, log_path=out / "run.log")
-        intruder = None
+        intruder = run = None
         t0 = time.monotonic()
         try:
             if fault.intruder is not None:
-                iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={FAULT_AT}",
+                at = 0 if fault.intruder_first else FAULT_AT
+                iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={at}",
                          "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
                 if "node" in fault.intruder:
                     iargs += ["-r", f"__node:={fault.intruder['node']}"]
                 intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
                                   *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
                                  log_path=out / "intruder.log")
+                if fault.intruder_first:
+                    _wait_for_log(intruder, "squatting as")
+            # progress every sample (the fault is timed on it): not quiet
+            run = Child(argv, env=env, log_path=out / "run.log")
             if fault.kill or fault.sigterm_run or at_fault is not None:
                 _wait_for_sample(out, FAULT_AT, run)
                 if at_fault is not None:
@@ -149,7 +163,8 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
             except subprocess.TimeoutExpired:
                 code = None
         finally:
-            run.stop(timeout=20)
+            if run is not None:
+                run.stop(timeout=20)
             if intruder is not None:
                 intruder.stop()
     wall = time.monotonic() - t0

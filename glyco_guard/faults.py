@@ -12,7 +12,10 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
 `measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9) or `theta`
 (a valid θ through the filter's parameter service). Run it as `-r __node:=perfusion_sim` to test
-what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
+what the subscribers do when the sender's name is spoofed. Kind `squatter` (run as `-r
+__node:=safety_filter`, started before the graph) answers every measurement from the first in the
+filter's wire format, a status record and u_applied = `value`, without the run's key. It writes
+what it sent to `log`.
 """
 from __future__ import annotations
 
@@ -27,10 +30,12 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Int64
+from diagnostic_msgs.msg import DiagnosticStatus
+from std_msgs.msg import Float64
 
 from controller_node.p_controller import PController, PControllerConfig
-from glyco_ros import input_msg
+from glyco_ros import input_msg, status_msg, tick_msg
+from glyco_ros.message_auth import split_frame
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.sample_index import SampleIndexGuard
 
@@ -73,7 +78,9 @@ class FaultyController(Node):
 
 class Intruder(Node):
     def __init__(self):
-        super().__init__("intruder")
+        # a squatter offers no parameter services: it attacks the topics, not the filter's θ service
+        squat = any(a == "kind:=squatter" for a in sys.argv)
+        super().__init__("intruder", start_parameter_services=not squat)
         p = lambda n, d: self.declare_parameter(n, d).value  # noqa: E731
         self.kind = p("kind", "u_applied")
         self.at_sample = p("at_sample", 20)
@@ -93,7 +100,13 @@ class Intruder(Node):
         elif self.kind.startswith("measurement"):
             self.pub = self.create_publisher(JointState, "measurement", LATCHED)
         elif self.kind == "tick":
-            self.pub = self.create_publisher(Int64, "scenario/tick", RELIABLE)
+            self.pub = self.create_publisher(JointState, "scenario/tick", RELIABLE)
+        elif self.kind == "squatter":
+            self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
+            self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", READER)
+            self.answered = -1
+            self.get_logger().warn(f"squatting as {self.get_fully_qualified_name()}: answering "
+                                   f"every measurement with u = {self.value}")
         elif self.kind == "theta":
             self.client = AsyncParameterClient(self, "safety_filter")
             self.answers = []
@@ -102,7 +115,8 @@ class Intruder(Node):
         self.create_timer(1.0 / p("rate_hz", 50.0), self._send)
 
     def _on_measurement(self, msg):
-        if msg.header.frame_id != "perfusion_reactor" or len(msg.name) != len(msg.position):
+        if split_frame(msg.header.frame_id)[0] != "perfusion_reactor" or \
+                len(msg.name) != len(msg.position):
             return                          # our own injected copies
         try:
             m = from_joint_state(msg)
@@ -110,8 +124,24 @@ class Intruder(Node):
             return
         if m["sample"] < 10**8:
             self.current = (m, msg)
+        if self.kind == "squatter" and m["sample"] > self.answered:
+            self._squat(m)
+
+    def _squat(self, m):
+        """The filter's answer to sample k as the filter writes it, without the key."""
+        k = self.answered = m["sample"]
+        self.first_sample = k if self.first_sample is None else self.first_sample
+        self.last_sample = k
+        self.pub_status.publish(status_msg.to_msg(
+            self.get_fully_qualified_name(), DiagnosticStatus.OK, f"sample {k}: modified",
+            {"sample": k, "u_d": self.value, "u_applied": self.value, "theta": 0.0,
+             "modified": True, "certified": True, "fallback": "none"}))
+        self.pub.publish(input_msg.to_joint_state(k, self.value, [self.value] * 2))
+        self.sent += 1
 
     def _send(self):
+        if self.kind == "squatter":
+            return                          # answers measurements as they come (_squat)
         if self.done or self.current is None or self.current[0]["sample"] < self.at_sample:
             return
         if self.started_at is None:
@@ -140,7 +170,7 @@ class Intruder(Node):
             copy.position[0] = 1e9
             self.pub.publish(copy)
         elif self.kind == "tick":
-            self.pub.publish(Int64(data=10**9))
+            self.pub.publish(tick_msg.to_joint_state(10**9))
         elif self.kind == "theta":
             if self.sent == 0 and self.client.services_are_ready():
                 fut = self.client.set_parameters([Parameter("theta", Parameter.Type.DOUBLE,

@@ -90,6 +90,10 @@ def add_arguments(parser: argparse.ArgumentParser, *, serve: bool = False) -> No
     parser.add_argument("--discovery", default="localhost", metavar="MODE",
                         help="localhost (default) | subnet (multicast discovery on the LAN) | "
                              "peers:HOST[,HOST...] (unicast only, no multicast needed)")
+    parser.add_argument("--key-file", default=None, metavar="PATH",
+                        help="the message-authentication key shared with the other hosts (mode 0600; "
+                             "`glyco-guard key new PATH`; default $GLYCO_GUARD_KEY_FILE); needed by "
+                             "serve and by a run with nodes elsewhere, a one-host run makes its own")
     if not serve:
         parser.add_argument("--wait-remote", type=float, default=90.0, metavar="S",
                             help="seconds to wait for the nodes of other hosts (default 90)")

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+from glyco_ros.message_auth import write_key_file
 from glyco_guard.process_supervision import Child
 
 REPO = Path(__file__).resolve().parents[1]
@@ -156,6 +157,10 @@ def two_host_run(lab: Lab, out: Path, domain: int, common: Sequence[str], *,
     env.pop("ROS_DOMAIN_ID", None)
     out.mkdir(parents=True, exist_ok=True)
     cli = [python, "-m", "glyco_guard.cli"]
+    key = out / "shared.key"          # the key both hosts' nodes share (copied by an operator)
+    if not key.exists():
+        write_key_file(key)
+    common = [*common, "--key-file", str(key)]
     serve = Child(lab.b.argv(cli + ["serve", "--nodes", host_b_nodes, "--domain", str(domain),
                                     "--discovery", disc_b, "--out", str(out / "host_b"), *common,
                                     *serve_extra]),

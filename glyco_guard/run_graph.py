@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import live_view, multihost, run_audit, run_output, run_summary
+from glyco_guard import keys, live_view, multihost, run_audit, run_output, run_summary
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
@@ -107,10 +107,13 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=(), view_topics=()):
+                ready_services=(), view_topics=(), trusted=(), on_duplicate=None):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
-    (its volatile writers and readers matched by its own participant: glyco_ros.readiness)."""
+    (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
+    Meanwhile `on_duplicate(name, n)` is called once per name of `trusted` (fully qualified node
+    names) that the graph lists more than once."""
+    duplicates: set = set()
     start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
     ready = {name: node.create_client(_trigger_type(), f"{name}/ready") for name in ready_services}
     pending: dict = {}
@@ -120,6 +123,11 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
+        if on_duplicate is not None:
+            for name, n in _duplicate_nodes(node, trusted).items():
+                if name not in duplicates:
+                    duplicates.add(name)
+                    on_duplicate(name, n)
         short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic) < n]
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
@@ -144,6 +152,17 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
                for topic, n in short] + missing[len(short):]
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
+
+
+def _duplicate_nodes(node, trusted) -> dict:
+    """Fully-qualified names among `trusted` that more than one node in the graph holds (issue #24:
+    a node up under a trusted name before the run is an error named at start, not a silent pin)."""
+    seen: dict = {}
+    for name, ns in node.get_node_names_and_namespaces():
+        fqn = f"{ns.rstrip('/')}/{name}"
+        if fqn in trusted:
+            seen[fqn] = seen.get(fqn, 0) + 1
+    return {fqn: n for fqn, n in seen.items() if n > 1}
 
 
 def _graph_subscribers(node, topic: str) -> int:
@@ -268,6 +287,16 @@ def run(args) -> int:
              (not args.no_record or n != "audit_recorder")]
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
     record = RunRecord()
+    try:    # the key: this run's own, or the shared file the other hosts' `serve` uses
+        if remote and not keys.shared_key_file(args):
+            raise keys.KeyFileError(
+                f"nodes on other hosts ({', '.join(remote)}) need the key they share with this "
+                "run: --key-file PATH (the file given to `glyco-guard serve --key-file`; "
+                "`glyco-guard key new PATH` makes one)")
+        run_key = keys.RunKey(keys.shared_key_file(args) if remote else args.key_file)
+    except (keys.KeyFileError, OSError) as exc:
+        print(f"glyco-guard run: {exc}", file=sys.stderr)
+        return 2
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     stop = _StopSignal()
@@ -282,7 +311,7 @@ def run(args) -> int:
         rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
                    signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
         executor = SingleThreadedExecutor(context=ctx)
-        node = Supervisor(ctx, events, adaptor, record)
+        node = Supervisor(ctx, events, adaptor, record, auth=run_key.settings)
         executor.add_node(node)
         live = live_view.start_for_run(   # --live: Foxglove
             args, domain, NAMESPACE, cfg, out, env,
@@ -302,7 +331,7 @@ def run(args) -> int:
         def start(name: str, restart: int = 0) -> None:
             argv = argv_of(name, restart)
             log = out / "logs" / (f"{name}.log" if restart == 0 else f"{name}.{restart}.log")
-            children[name] = Child(argv, env=env, log_path=log,
+            children[name] = Child(argv, env=run_key.env(env, name), log_path=log,
                                    defer_sigint=argv[2:3] == ["glyco_ros.node_launcher"])
             pids[name] = children[name].pid
             (out / "pids.json").write_text(json.dumps(pids) + "\n")   # for operators and fault tests
@@ -342,7 +371,10 @@ def run(args) -> int:
                                            [] if args.controller_cmd or "controller" in remote
                                            else ["controller"]),
                                        view_topics=[t for t in (live.topics if live else [])
-                                                    if t in expect and not args.live_rate])
+                                                    if t in expect and not args.live_rate],
+                                       trusted={f"{NAMESPACE}/{n}" for n in names} |
+                                       {node.get_fully_qualified_name()},
+                                       on_duplicate=lambda name, n: _duplicate_error(record, name, n))
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 counter.wait_subscribed(executor)
@@ -416,6 +448,7 @@ def run(args) -> int:
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
+            run_key.close()
     for sig, handler in previous.items():
         signal.signal(sig, handler)
     wall_s = time.monotonic() - t_wall
@@ -470,6 +503,15 @@ def run(args) -> int:
     # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
     # incomplete, results not written) even if the loop completed
     return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
+
+
+def _duplicate_error(record, name: str, n: int) -> None:
+    """A second node under a trusted name at start: an error of the run (status degraded, exit 1;
+    docs/security.md), not a failure: its messages fail authentication and are rejected."""
+    reason = (f"{n} nodes named {name} in the graph at start: one is not this run's (its messages "
+              "do not authenticate and are rejected); find and stop it")
+    record.errors.append(error("glyco_guard", None, reason))
+    print(f"glyco-guard run: ERROR: {reason}", file=sys.stderr, flush=True)
 
 
 RESERVE_BYTES = 4 << 20

@@ -21,7 +21,7 @@ from types import SimpleNamespace
 
 import yaml
 
-from glyco_guard import live_view, multihost, run_output
+from glyco_guard import keys, live_view, multihost, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, ros_env
 
@@ -70,10 +70,15 @@ def run(args) -> int:
         if domain is None:
             raise run_output.DomainError("--domain D is required: the run's ROS_DOMAIN_ID "
                                          "(printed by `glyco-guard run`)")
+        key_file = keys.shared_key_file(args)
+        if not key_file:
+            raise keys.KeyFileError("--key-file PATH is required: the key file the run uses "
+                                    "(`glyco-guard run --key-file`; `glyco-guard key new PATH` makes one)")
+        run_key = keys.RunKey(key_file)        # refused here, naming the file, if unusable
         default_out = f"runs/serve-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
         out = run_output.prepare_out(args.out or default_out, force=args.force)
     except (ConfigFileError, multihost.MultiHostError, run_output.OutputDirError,
-            run_output.DomainError) as exc:
+            run_output.DomainError, keys.KeyFileError) as exc:
         print(f"glyco-guard serve: {exc}", file=sys.stderr)
         return 2
     gen = node_params(cfg, SimpleNamespace(seed=args.seed, samples=args.samples, mode=args.mode,
@@ -97,7 +102,7 @@ def run(args) -> int:
         if name == "audit_recorder":
             argv += ["-p", f"output_dir:={out / ('bag' if n == 0 else f'bag.{n}')}"]
         log = out / "logs" / (f"{name}.log" if n == 0 else f"{name}.{n}.log")
-        children[name] = Child(argv, env=env, log_path=log, defer_sigint=True)
+        children[name] = Child(argv, env=run_key.env(env, name), log_path=log, defer_sigint=True)
         (out / "pids.json").write_text(json.dumps({k: c.pid for k, c in children.items()}) + "\n")
 
     print(f"glyco-guard serve: {','.join(nodes)} on ROS_DOMAIN_ID={domain} (from {source}), "

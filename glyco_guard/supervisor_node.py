@@ -1,4 +1,7 @@
-"""The supervisor's rclpy node (`glyco-guard run`): scenario ticks and events, and the run record."""
+"""The supervisor's rclpy node (`glyco-guard run`): scenario ticks and events, and the run record.
+
+It signs its ticks and takes measurements and statuses only if they authenticate under the run's
+key (glyco_ros/message_auth.py; `auth` None: the settings from the environment)."""
 from __future__ import annotations
 
 import time
@@ -9,13 +12,14 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Int64
 
 from glyco_guard.graph_names import NAMESPACE
 from glyco_guard.run_record import RunRecord, error
 from glyco_guard.scenario_events import Event, due_events
 from glyco_ros import diagnostics
+from glyco_ros import tick_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.node_auth import NodeAuth
 from glyco_ros.pinned_input import PinnedSubscription
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
 
@@ -29,24 +33,28 @@ class Supervisor(Node):
     """Ticks the lockstep loop on the adaptor's status, fires the scenario's events before the sample
     they are due at, and records what every node reports (`RunRecord`)."""
 
-    def __init__(self, ctx, events: list[Event], adaptor: bool, record: RunRecord):
+    def __init__(self, ctx, events: list[Event], adaptor: bool, record: RunRecord, auth=None):
         # no parameter services: nobody sets the supervisor's parameters, and every entity of this
         # node is walked at each of the executor's wake-ups on the lockstep tick path
         super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx,
                          start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
         self.plant_params = AsyncParameterClient(self, "perfusion_sim")
-        self.pub_tick = self.create_publisher(Int64, "scenario/tick", 10)
+        self.auth = NodeAuth(self, auth)
+        self.pub_tick = self.create_publisher(JointState, "scenario/tick", 10)
+        self.publish_tick = self.auth.signer(self.pub_tick)
+        plant, filter_node = f"{NAMESPACE}/perfusion_sim", f"{NAMESPACE}/safety_filter"
+        adaptor_node = f"{NAMESPACE}/margin_adaptor"
         self.subs = [
             PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
-                               on_foreign=self._on_foreign,
-                               allowed_node=f"{NAMESPACE}/perfusion_sim"),
+                               on_foreign=self._on_foreign, allowed_node=plant,
+                               authenticate=self.auth.verifier("measurement", plant)),
             PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", LATCHED,
-                               self._on_filter, on_foreign=self._on_foreign,
-                               allowed_node=f"{NAMESPACE}/safety_filter"),
+                               self._on_filter, on_foreign=self._on_foreign, allowed_node=filter_node,
+                               authenticate=self.auth.verifier("safety_filter/status", filter_node)),
             PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", LATCHED,
-                               self._on_adaptor, on_foreign=self._on_foreign,
-                               allowed_node=f"{NAMESPACE}/margin_adaptor")]
+                               self._on_adaptor, on_foreign=self._on_foreign, allowed_node=adaptor_node,
+                               authenticate=self.auth.verifier("margin_adaptor/status", adaptor_node))]
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.pending = {}          # sample -> adaptor status values (or measurement) to tick
         self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
@@ -163,7 +171,7 @@ class Supervisor(Node):
     def _tick(self, k):
         if self.halted:
             return
-        self.pub_tick.publish(Int64(data=k))
+        self.publish_tick(tick_msg.to_joint_state(k))
         self.record.ticks += 1
         self.next_tick = k + 1
         for j in [j for j in self.pending if j <= k]:

@@ -17,8 +17,11 @@ subscription (bench/pinned_input.py). Either way all node logic stays in the exe
 The take itself (ctypes, the C layouts of rcl/rmw/rcutils of Jazzy) is serialized_take.py; this
 relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`); requirements.txt pins rclpy.
 
-Not a security boundary: a node name can be chosen by any process on the domain (use SROS2 for
-that). What this catches is a second, unexpected publisher.
+Not a security boundary by itself: a node name can be chosen by any process on the domain. With
+`authenticate` (glyco_ros.message_auth: a MAC under the run's key) a message under the allowed
+name is first checked: one that fails is rejected (counted in `unauthenticated`, named with its
+reason) and its writer is never pinned, so a squatter up before the real node cannot take the pin.
+Pinning stays the second line (SROS2 is the full answer: docs/security.md).
 """
 from __future__ import annotations
 
@@ -114,7 +117,7 @@ class PinnedSubscription:
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
                  wait_timeout_s: float = 0.1, take_in: str = "executor",
-                 takeover_after_s: float = 2.0) -> None:
+                 takeover_after_s: float = 2.0, authenticate: Optional[Callable] = None) -> None:
         if take_in not in ("thread", "executor"):
             raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
         self.take_in = take_in
@@ -123,6 +126,9 @@ class PinnedSubscription:
         self.on_message = on_message
         self.on_foreign = on_foreign
         self._allowed = allowed_node
+        # authenticate(msg) -> verdict (.reason None if authentic, .accept()): message_auth.Verifier
+        self._authenticate = authenticate
+        self.unauthenticated = 0
         self._unknown_grace_s = unknown_grace_s
         self._wait_timeout_ns = int(wait_timeout_s * 1e9)
         self.accepted = 0
@@ -303,12 +309,23 @@ class PinnedSubscription:
         self.pinned_gid, self.pinned_node, self._pinned_seen = gid, name, now
 
     def _dispatch(self, msg, info: TakeInfo, name: str) -> None:
-        if name != UNKNOWN_NODE and self._is_allowed(info.publisher_gid, name):
+        verdict = None
+        if self._authenticate is not None and name != UNKNOWN_NODE and \
+                (not isinstance(self._allowed, str) or name == self._allowed):
+            # before pinning: a writer whose messages do not authenticate never holds the pin
+            verdict = self._authenticate(msg)
+        if (verdict is None or verdict.reason is None) and name != UNKNOWN_NODE and \
+                self._is_allowed(info.publisher_gid, name):
+            if verdict is not None:
+                verdict.accept()
             self.accepted += 1
             self.on_message(msg, info)
             return
         self.foreign += 1
-        if isinstance(self._allowed, str) and name == self._allowed:
+        if verdict is not None and verdict.reason is not None:
+            self.unauthenticated += 1
+            name = f"{name} (unauthenticated: {verdict.reason})"
+        elif isinstance(self._allowed, str) and name == self._allowed:
             name = f"{name} (a second publisher under this node name)"
         entry = self.foreign_publishers.setdefault(info.gid_hex, ForeignPublisher(name))
         entry.node_name = name if name != UNKNOWN_NODE else entry.node_name

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
+from glyco_ros.message_auth import TAG_KEY
+
 
 class StatusError(ValueError):
     """A status record without a usable required key."""
@@ -32,7 +34,8 @@ def to_msg(name: str, level: bytes, message: str, values: dict) -> DiagnosticSta
 
 
 def values_of(msg: DiagnosticStatus) -> dict[str, str]:
-    return {kv.key: kv.value for kv in msg.values}
+    """The record's key values, without its auth tag (glyco_ros.message_auth: not content)."""
+    return {kv.key: kv.value for kv in msg.values if kv.key != TAG_KEY}
 
 
 def number(text: str | None, default: float = math.nan) -> float:

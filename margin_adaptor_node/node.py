@@ -29,6 +29,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from glyco_ros import diagnostics
+from glyco_ros.node_auth import NodeAuth
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
 from glyco_ros import status_msg
@@ -80,19 +81,25 @@ class MarginAdaptorNode(Node):
         self.cost_config = cfg.cost
         self.watches_mismatch = cfg.monitor.signal == "mismatch"
         self.client = AsyncParameterClient(self, self.get_parameter("filter_node").value)
+        self.auth = NodeAuth(self)
         self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.publish_status = self.auth.signer(self.pub_status)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         self.sequencer = AdaptorSequencer(gp("status_timeout_s"), resume_after=self.core.last_sample)
         if self.core.last_sample >= 0:
             self.get_logger().info(f"resumed from {path} after sample {self.core.last_sample}")
         self.foreign = ForeignSenders(self)
+        plant, filter_node = peer_name(self, gp("plant_node")), peer_name(self, gp("filter_node"))
         self.subs = [
             PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
-                               on_foreign=self._on_foreign, allowed_node=peer_name(self, gp("plant_node"))),
+                               on_foreign=self._on_foreign, allowed_node=plant,
+                               authenticate=self.auth.verifier("measurement", plant)),
             PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", STATUS_QOS,
                                self._on_filter_status, on_foreign=self._on_foreign,
-                               allowed_node=peer_name(self, gp("filter_node")))]
+                               allowed_node=filter_node,
+                               authenticate=self.auth.verifier(f"{gp('filter_node')}/status",
+                                                               filter_node))]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(watchdog_period(gp("status_timeout_s")), self._tick, clock=steady)
@@ -251,7 +258,7 @@ class MarginAdaptorNode(Node):
                   "windows": st["counts"]["windows"], "alarms": st["counts"]["alarms"],
                   "iterations": st["counts"]["iterations"], "theta_rejections": self.request.rejections,
                   "counts": json.dumps(st["counts"])}
-        self.pub_status.publish(status_msg.to_msg(self.get_fully_qualified_name(), DiagnosticStatus.OK,
+        self.publish_status(status_msg.to_msg(self.get_fully_qualified_name(), DiagnosticStatus.OK,
                                                   f"sample {k}: {st['phase']}", values))
 
     def _diagnostics(self):
@@ -263,6 +270,8 @@ class MarginAdaptorNode(Node):
                   "rejected_signals": st["counts"]["rejected_signal"],
                   "theta_rejections": self.request.rejections, "rejected_inputs": self.bad_measurements,
                   "last_event": self.last_reason, "foreign_publishers": self.foreign.describe(),
+                  "rejected_unauthenticated": sum(s.unauthenticated for s in self.subs),
+                  "auth": self.auth.describe,
                   "unattributed_costs": self.sequencer.counts["unattributed"], **st["counts"]}
         self.pub_diag.publish(diagnostics.build(
             f"{self.get_name()}: margin adaptor", level, st["phase"], self.get_fully_qualified_name(),

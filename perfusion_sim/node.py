@@ -4,8 +4,9 @@ Publishes (relative names): `measurement` (sensor_msgs/JointState, named entries
 time), `q_glc` and `p_g0` (std_msgs/Float64, for generic controllers), `/clock` in lockstep, and
 `/diagnostics` at 1 Hz. Subscribes `u_applied` (sensor_msgs/JointState: the sample it answers, the
 input, the filter's certified plan; glyco_ros/input_msg.py) from the safety filter's publisher
-only, and `scenario/tick` (std_msgs/Int64 k: the scenario executor has applied the events due at k)
-from the supervisor's only. What is applied is decided by `input_gate.PlantInputGate`: the filter's
+only, and `scenario/tick` (sensor_msgs/JointState `sample` k: the scenario executor has applied the
+events due at k; glyco_ros/tick_msg.py) from the supervisor's only. Both must authenticate under
+the run's key (glyco_ros/message_auth.py) before their writer is pinned; the measurement is signed. What is applied is decided by `input_gate.PlantInputGate`: the filter's
 answer to the current sample, once; else the bounded fallback (`missed_step_policy`: plan | hold |
 safe). Every rejected message is counted by reason and, if foreign, reported with its sender.
 
@@ -28,7 +29,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64, Int64
+from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
@@ -37,7 +38,8 @@ from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from perfusion_sim.params import COMPILE_STEP, NODE_PARAMS, build_plant, core_defaults
-from glyco_ros import input_msg
+from glyco_ros import input_msg, tick_msg
+from glyco_ros.node_auth import NodeAuth
 from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
 from perfusion_model.glycosylation import MichaelisMentenG0
@@ -93,18 +95,21 @@ class PerfusionSimNode(Node):
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
+        self.auth = NodeAuth(self)
         self.pub_meas = self.create_publisher(JointState, "measurement", LATCHED)
+        self.publish_meas = self.auth.signer(self.pub_meas)
         self.pub_q = self.create_publisher(Float64, "q_glc", LATCHED)
         self.pub_p = self.create_publisher(Float64, "p_g0", LATCHED)
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         self.foreign = ForeignSenders(self)
+        filter_node, supervisor = peer_name(self, gp("filter_node")), peer_name(self, gp("supervisor_node"))
         self.sub_u = PinnedSubscription(self, JointState, "u_applied", INPUT_READER, self._on_u_applied,
-                                        on_foreign=self._on_foreign,
-                                        allowed_node=peer_name(self, gp("filter_node")))
-        self.sub_tick = PinnedSubscription(self, Int64, "scenario/tick", INPUT_READER, self._on_tick,
-                                           on_foreign=self._on_foreign,
-                                           allowed_node=peer_name(self, gp("supervisor_node")))
+                                        on_foreign=self._on_foreign, allowed_node=filter_node,
+                                        authenticate=self.auth.verifier("u_applied", filter_node))
+        self.sub_tick = PinnedSubscription(self, JointState, "scenario/tick", INPUT_READER, self._on_tick,
+                                           on_foreign=self._on_foreign, allowed_node=supervisor,
+                                           authenticate=self.auth.verifier("scenario/tick", supervisor))
         self.create_service(Trigger, "~/start", self._on_start)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
@@ -155,11 +160,18 @@ class PerfusionSimNode(Node):
         self.health.note()
         self.last_reason = self.foreign.last
 
-    def _on_tick(self, msg: Int64, info=None):
-        if msg.data == self.sim.k and self._waiting():
-            self.tick = msg.data
+    def _on_tick(self, msg: JointState, info=None):
+        try:
+            k = tick_msg.from_joint_state(msg)
+        except tick_msg.TickError as exc:
+            self.counts["rejected_inputs"] += 1
+            self.health.note()
+            self.last_reason = f"rejected scenario/tick: {exc}"
+            return
+        if k == self.sim.k and self._waiting():
+            self.tick = k
             self._try_advance()
-        elif msg.data != self.tick:
+        elif k != self.tick:
             self.counts["late_ticks"] += 1
 
     def _on_u_applied(self, msg: JointState, info=None):
@@ -191,7 +203,7 @@ class PerfusionSimNode(Node):
         stamp = sim_time_msg(m.t_min)
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp))
-        self.pub_meas.publish(to_joint_state(m, self.sim.disturbance_scale, stamp, source))
+        self.publish_meas(to_joint_state(m, self.sim.disturbance_scale, stamp, source))
         self.pub_q.publish(Float64(data=m.q_glc))
         self.pub_p.publish(Float64(data=m.p_g0))
         if self._done():
@@ -251,6 +263,8 @@ class PerfusionSimNode(Node):
                       inputs_certified=g["certified"], fallback_plan=g["plan"],
                       fallback_hold=g["hold"], fallback_safe=g["safe"],
                       rejected_foreign=self.foreign.total,
+                      rejected_unauthenticated=self.sub_u.unauthenticated + self.sub_tick.unauthenticated,
+                      auth=self.auth.describe,
                       rejected_late=g["late"], rejected_ahead=g["ahead"],
                       rejected_duplicate=g["duplicate"], rejected_invalid=g["invalid"],
                       foreign_publishers=self.foreign.describe(),

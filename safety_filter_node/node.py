@@ -40,6 +40,7 @@ from glyco_ros import status_msg
 from glyco_ros.status_msg import AdaptorStatus, StatusError
 from glyco_ros.ros_params import declare, declare_table, declare_tree, read_tree
 from glyco_ros import input_msg
+from glyco_ros.node_auth import NodeAuth
 from glyco_ros.readiness import reader_check, serve_ready, writer_check
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
@@ -133,19 +134,23 @@ class SafetyFilterNode(Node):
         self.counts = {"samples": 0, "modified": 0, "fallbacks": 0, "rejected_inputs": 0,
                        "theta_rejections": 0, "stale": 0}
         self.foreign = ForeignSenders(self)
+        self.auth = NodeAuth(self)
         self.pub_u = self.create_publisher(JointState, "u_applied", RELIABLE)
         self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.publish_u, self.publish_status = self.auth.signer(self.pub_u), self.auth.signer(self.pub_status)
+        plant, adaptor = peer_name(self, gp("plant_node")), peer_name(self, gp("adaptor_node"))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         controller = gp("controller_node")
         self.subs = [
             PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
-                               on_foreign=self._on_foreign, allowed_node=peer_name(self, gp("plant_node"))),
+                               on_foreign=self._on_foreign, allowed_node=plant,
+                               authenticate=self.auth.verifier("measurement", plant)),
             PinnedSubscription(self, Float64, "u_desired", RELIABLE, self._on_u_desired,
                                on_foreign=self._on_foreign,
                                allowed_node=peer_name(self, controller) if controller else None),
             PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
-                               self._on_adaptor, on_foreign=self._on_foreign,
-                               allowed_node=peer_name(self, gp("adaptor_node")))]
+                               self._on_adaptor, on_foreign=self._on_foreign, allowed_node=adaptor,
+                               authenticate=self.auth.verifier("margin_adaptor/status", adaptor))]
         # the two volatile hops through this node: the controller's answer in, ours to the plant out
         serve_ready(self, [reader_check(self, self.subs[1].subscription,
                                         peer_name(self, controller) if controller else None),
@@ -262,14 +267,14 @@ class SafetyFilterNode(Node):
             self.health.note()
         self.solve_ms.append(rec.total_ms)
         values = record_values(rec, m["sample"])
-        self.pub_status.publish(status_msg.to_msg(
+        self.publish_status(status_msg.to_msg(
             self.get_fully_qualified_name(),
             DiagnosticStatus.OK if rec.fallback == "none" else DiagnosticStatus.WARN,
             f"sample {m['sample']}: " + ("modified" if rec.modified else "unchanged") +
             ("" if rec.fallback == "none" else f", fallback {rec.fallback}: {rec.failure}"), values))
         # the audit record first, then the input: a filter killed between the two leaves a record
         # the plant never acted on (it falls back), never an applied input without its record
-        self.pub_u.publish(input_msg.to_joint_state(m["sample"], float(u), plan, msg_stamp(m)))
+        self.publish_u(input_msg.to_joint_state(m["sample"], float(u), plan, msg_stamp(m)))
 
     def _diagnostics(self):
         c = self.counts
@@ -282,6 +287,8 @@ class SafetyFilterNode(Node):
                       measurements_rejected=pc["foreign"] + pc["invalid"] + pc["ahead"],
                       measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
                       foreign_publishers=self.foreign.describe(),
+                      rejected_unauthenticated=sum(s.unauthenticated for s in self.subs),
+                      auth=self.auth.describe,
                       theta_foreign_setters="; ".join(f"{k} x{n}" for k, n in self.theta_foreign.items()),
                       measurement_age_s=diagnostics.age_s(self.last_measurement_time),
                       u_desired_age_s=diagnostics.age_s(self.last_u_desired_time),
