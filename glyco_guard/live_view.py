@@ -92,7 +92,7 @@ CORE_TOPICS = {"measurement": "sensor_msgs/msg/JointState", "u_desired": "std_ms
                "u_applied": "sensor_msgs/msg/JointState", "q_glc": "std_msgs/msg/Float64",
                "p_g0": "std_msgs/msg/Float64", "safety_filter/status": "diagnostic_msgs/msg/DiagnosticStatus",
                "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
-               "scenario/tick": "std_msgs/msg/Int64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+               "scenario/tick": "sensor_msgs/msg/JointState", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
                "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
 
 

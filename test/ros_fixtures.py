@@ -34,7 +34,7 @@ def child_env(domain_id: int, log_dir: Path, **extra: str) -> dict[str, str]:
     """A node started bare by a test talks to the test's own unsigned messages: message
     authentication explicitly off (GLYCO_GUARD_AUTH=off, logged by the node) unless the test gives
     a key file (GLYCO_GUARD_KEY_FILE=...). `glyco-guard run` children always get the run's key."""
-    if "GLYCO_GUARD_KEY_FILE" not in extra:
+    if "GLYCO_GUARD_KEY_FILE" not in extra and "GLYCO_GUARD_AUTH" not in extra:
         extra = dict(extra, GLYCO_GUARD_AUTH="off")
     env = ros_env(domain_id, log_dir=log_dir, extra=extra)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))

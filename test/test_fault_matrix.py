@@ -173,3 +173,32 @@ def test_a_run_stopped_by_sigterm_resumes_and_says_so(matrix):
     assert part["status"] in ("ok", "degraded"), part["errors"]
     log = (run / "resume.1" / "logs" / "margin_adaptor.log").read_text()
     assert "resumed from" in log, log[-1500:]
+
+
+def test_a_squatter_up_before_the_run_moves_nothing_and_is_named(matrix):
+    """Issue #24: a node under the filter's name, in the graph before the run and answering every
+    measurement in the wire format without the key (u = 0), takes no pin: the plant applied the real
+    filter's certified answers only (its own signed measurements in the bag say so), the squatter
+    is an error named at start, and its rejected messages are named with the reason."""
+    r, run = matrix("squatter_before_start")
+    s = summary_of(run)
+    assert r["uncertified_applied"] == 0 and r["completed"] and s["status"] == "degraded", r
+    assert s["plant_inputs"]["certified"] == s["samples"] == SAMPLES, s["plant_inputs"]
+    sent = json.loads((run.parent / "intruder.json").read_text())
+    assert sent["first_sample"] == 0 and sent["sent"] >= SAMPLES, sent   # it answered every sample
+    assert any("2 nodes named /perfusion/safety_filter" in e["reason"] for e in s["errors"]), s["errors"]
+    who = s["foreign_publishers"]
+    for node in ("perfusion_sim", "margin_adaptor"):
+        assert "/perfusion/safety_filter (unauthenticated: no auth tag)" in who.get(node, ""), who
+    # checked against the bag: what the plant reports it applied is the real filter's answer
+    certified = {int(row["k"]): float(row["u_applied"]) for row in _trajectory(run)}
+    store = get_typestore(Stores.ROS2_JAZZY)
+    applied = {}
+    with AnyReader([run / "bag"], default_typestore=store) as reader:
+        conns = [c for c in reader.connections if c.topic == "/perfusion/measurement"]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            v = dict(zip(m.name, m.position))
+            if v["sample"] >= 1:
+                applied[int(v["sample"]) - 1] = v["u_applied"]
+    assert applied == certified, (applied, certified)
