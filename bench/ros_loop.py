@@ -7,6 +7,11 @@ status at the supervisor, differenced) minus the in-process time of sample k. Ta
 overhead <= 10 ms, >= 30 samples/s, every node <= 300 MB.
 
     .venv/bin/python bench/ros_loop.py [--samples 500] [--json FILE]
+    .venv/bin/python bench/ros_loop.py --auth-ab 3 --samples 300   # message authentication's cost
+
+`--auth-ab N`: N rounds of two runs back to back, with message authentication (the default) and
+without (GLYCO_GUARD_AUTH=off), alternating which goes first; prints CPU ms per sample of each
+node and samples/s, median over the rounds, and the difference.
 """
 from __future__ import annotations
 
@@ -28,11 +33,15 @@ from glyco_guard.config import load_config, scenario_file  # noqa: E402
 from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
 
 
-def ros_run(samples: int, out: Path, record: bool) -> tuple[dict, np.ndarray]:
+def ros_run(samples: int, out: Path, record: bool, auth: bool = True) -> tuple[dict, np.ndarray]:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop("GLYCO_GUARD_AUTH", None)
+    if not auth:
+        env["GLYCO_GUARD_AUTH"] = "off"
     cmd = [sys.executable, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
            str(samples), "--out", str(out), "--quiet"] + ([] if record else ["--no-record"])
-    subprocess.run(cmd, check=True, cwd=REPO, env=env, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, check=True, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
     summary = json.loads((out / "summary.json").read_text())
     t = np.array(json.loads((out / "sample_times.json").read_text())["t"])
     return summary, np.diff(t) * 1e3
@@ -49,11 +58,37 @@ def inprocess_times(samples: int) -> np.ndarray:
     return np.array(times)
 
 
+def auth_ab(rounds: int, samples: int) -> dict:
+    """CPU ms per sample per node and samples/s, with and without authentication, interleaved."""
+    runs = {"on": [], "off": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            for label in (("on", "off") if r % 2 == 0 else ("off", "on")):
+                summary, _ = ros_run(samples, Path(tmp) / f"{label}{r}", record=False, auth=label == "on")
+                assert summary["message_auth"].startswith("on" if label == "on" else "OFF")
+                runs[label].append(dict(summary["cpu_ms_per_sample"], samples_per_s=summary["samples_per_s"]))
+    keys = sorted(set(runs["on"][0]) & set(runs["off"][0]))
+    med = {label: {k: round(float(np.median([x[k] for x in rs])), 3) for k in keys}
+           for label, rs in runs.items()}
+    return {"rounds": rounds, "samples": samples, "median_on": med["on"], "median_off": med["off"],
+            "on_minus_off": {k: round(med["on"][k] - med["off"][k], 3) for k in keys},
+            "runs": runs}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=500)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--auth-ab", type=int, default=0, metavar="N",
+                    help="N rounds of with/without message authentication (see the docstring)")
     args = ap.parse_args()
+    if args.auth_ab:
+        result = auth_ab(args.auth_ab, args.samples)
+        for key in ("median_on", "median_off", "on_minus_off"):
+            print(f"{key:14s} {result[key]}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         summary, ros_ms = ros_run(args.samples, Path(tmp) / "ros", record=False)
     inproc_ms = inprocess_times(args.samples)

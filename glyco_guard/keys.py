@@ -28,9 +28,15 @@ KEYED_NODES = ("perfusion_sim", "safety_filter", "margin_adaptor")
 class RunKey:
     """The key of one run: its own (per-run, in a private temporary directory) or a shared file."""
 
-    def __init__(self, shared_file: str | None = None) -> None:
+    def __init__(self, shared_file: str | None = None, environ=None) -> None:
         self._dir = None
-        if shared_file:
+        environ = os.environ if environ is None else environ
+        if not shared_file and environ.get(ENV_AUTH, "").lower() == "off":
+            # explicit only (benchmarks, debugging): said on the console and in summary.json
+            self.path, self.settings = None, AuthSettings(None, f"${ENV_AUTH}=off")
+            print(f"glyco-guard: WARNING: MESSAGE AUTHENTICATION OFF (${ENV_AUTH}=off): any process "
+                  "on the domain can pose as the run's nodes", file=sys.stderr, flush=True)
+        elif shared_file:
             self.path = Path(shared_file)
             self.settings = settings_from_env({ENV_KEY_FILE: str(self.path),
                                                ENV_MAX_AGE: os.environ.get(ENV_MAX_AGE, "600")})
@@ -45,10 +51,18 @@ class RunKey:
         """`base` for node `name`: the key file's path for the nodes that sign or verify, for the
         others none (and never GLYCO_GUARD_AUTH=off from the caller's shell)."""
         env = {k: v for k, v in base.items() if k not in (ENV_KEY_FILE, ENV_AUTH, ENV_MAX_AGE)}
-        if name in KEYED_NODES:
+        if name in KEYED_NODES and self.path is None:
+            env[ENV_AUTH] = "off"
+        elif name in KEYED_NODES:
             env[ENV_KEY_FILE] = str(self.path)
             env[ENV_MAX_AGE] = str(self.settings.max_age_s)
         return env
+
+    @property
+    def describe(self) -> str:
+        """For summary.json: how the run authenticated (never the key or its path)."""
+        return f"on ({self.settings.source})" if self.settings.enabled else \
+            f"OFF ({self.settings.source})"
 
     def close(self) -> None:
         if self._dir is not None:

@@ -461,6 +461,7 @@ def run(args) -> int:
     if args.resume:
         summary["resumed_from"] = str(args.resume)
     summary["ros_domain_id"] = domain
+    summary["message_auth"] = run_key.describe
     summary.update(multihost.summary_part(record, names, remote, disc, out))
     if drained is not None:
         summary["recorder_drain"] = drained

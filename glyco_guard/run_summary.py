@@ -36,6 +36,8 @@ def warnings(summary: dict) -> list[str]:
     for node, n in summary.get("restarts", {}).items():
         out.append(f"{node} restarted {n} time(s)")
     out += multihost.outage_warnings(summary)
+    if str(summary.get("message_auth", "")).startswith("OFF"):
+        out.append(f"message authentication was off: {summary['message_auth']}")
     return out
 
 

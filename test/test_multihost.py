@@ -182,9 +182,12 @@ OFFSET_S = 3600.0
 
 
 @pytest.mark.usefixtures("_root")
-def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path):
+def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path, monkeypatch):
     """Real time, host b's wall clock +1 h (LD_PRELOAD shim; the machine's clock untouched): the
-    sequencing (sample indices, steady-clock watchdogs) does not care, and the skew is measured."""
+    sequencing (sample indices, steady-clock watchdogs) does not care, and the skew is measured.
+    The shared key's freshness window (glyco_ros/message_auth.py, default 600 s) is on the sender's
+    wall clock, so an hour of skew needs a wider one: set for both hosts, as docs/deployment.md says."""
+    monkeypatch.setenv("GLYCO_GUARD_AUTH_MAX_AGE_S", "7200")
     lib = netlab.clock_offset_library(tmp_path)
     common = ["--scenario", "smoke", "--samples", str(RT_SAMPLES), "--mode", "realtime",
               "--time-scale", "0.002", "--quiet"]           # 0.6 s per sample
