@@ -24,6 +24,7 @@ class RunRecord:
     ticks_without_adaptor: int = 0
     foreign: dict[str, str] = field(default_factory=dict)            # publisher GID -> node name
     rejected: list[str] = field(default_factory=list)                # unusable status records
+    unauthenticated: int = 0                                         # messages that failed the MAC check
     restarts: dict[str, int] = field(default_factory=dict)           # node -> respawns
     bags: list[str] = field(default_factory=list)
     live_view: dict | None = None                                    # its stats, if --live

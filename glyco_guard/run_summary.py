@@ -156,6 +156,11 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "bags": record.bags,
             "live_view": record.live_view,
             "rejected_inputs": rejected,
+            # messages under a trusted node's name that failed message authentication, per receiver
+            "rejected_unauthenticated": {n: c for n, c in [
+                (n, _diag_value(record, f"{n}:", "rejected_unauthenticated"))
+                for n in ("perfusion_sim", "safety_filter", "margin_adaptor")] +
+                [("glyco_guard_supervisor", record.unauthenticated)] if c},
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
             "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |

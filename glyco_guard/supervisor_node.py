@@ -64,6 +64,7 @@ class Supervisor(Node):
 
     def _on_foreign(self, msg, info, node_name):
         self.record.foreign[info.publisher_gid.hex()] = node_name
+        self.record.unauthenticated = sum(s.unauthenticated for s in self.subs)
 
     def _on_measurement(self, msg, info=None):
         try:

@@ -3,12 +3,16 @@
 Reads the same config as `glyco-guard run` (config/glyco_guard.yaml + config/<scenario>.yaml, merged
 the same way) and gives every node the merged parameters. Arguments: scenario (default paper),
 namespace (default perfusion), mode (lockstep | realtime), out (run folder for the bag and the
-adaptor state). The scenario executor and the start trigger are glyco-guard's: in lockstep, start
+adaptor state), key_file (the message-authentication key, `glyco-guard key new PATH`; default: a
+new key for this launch in a private temporary directory, removed at exit; docs/security.md). The
+key reaches the plant, filter and adaptor as a path in $GLYCO_GUARD_KEY_FILE. The scenario executor and the start trigger are glyco-guard's: in lockstep, start
 the plant with `ros2 service call /perfusion/perfusion_sim/start std_srvs/srv/Trigger` and, for the
 scenario events, run `glyco-guard run` instead (it also shows progress and writes the report).
 """
 import argparse
+import atexit
 import json
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -19,7 +23,9 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from glyco_guard.config import load_config, scenario_file
+from glyco_guard.keys import KEYED_NODES
 from glyco_guard.run_graph import node_params
+from glyco_ros.message_auth import ENV_KEY_FILE, read_key_file, write_key_file
 
 EXECUTABLES = {"perfusion_sim": "perfusion_sim", "controller": "controller",
                "safety_filter": "safety_filter", "margin_adaptor": "margin_adaptor",
@@ -36,8 +42,15 @@ def _nodes(context):
     params = Path(tempfile.mkdtemp()) / "params.yaml"
     params.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
     ns = LaunchConfiguration("namespace").perform(context)
+    key = LaunchConfiguration("key_file").perform(context)
+    if not key:                      # a key of this launch alone, as `glyco-guard run` makes one
+        key_dir = tempfile.mkdtemp(prefix="glyco-guard-key-")
+        atexit.register(shutil.rmtree, key_dir, True)
+        key = str(write_key_file(Path(key_dir) / "launch.key"))
+    read_key_file(key)               # refused here (mode, content), naming the file
     return [Node(package="glyco_guard", executable=exe, name=name, namespace=ns,
-                 parameters=[str(params)], output="screen")
+                 parameters=[str(params)], output="screen",
+                 additional_env={ENV_KEY_FILE: key} if name in KEYED_NODES else {})
             for name, exe in EXECUTABLES.items()
             if gen["adaptor"] or name != "margin_adaptor"]
 
@@ -48,5 +61,6 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="perfusion"),
         DeclareLaunchArgument("mode", default_value="lockstep"),
         DeclareLaunchArgument("out", default_value="runs/launch"),
+        DeclareLaunchArgument("key_file", default_value=""),
         OpaqueFunction(function=_nodes),
     ])

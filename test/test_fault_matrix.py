@@ -187,6 +187,8 @@ def test_a_squatter_up_before_the_run_moves_nothing_and_is_named(matrix):
     sent = json.loads((run.parent / "intruder.json").read_text())
     assert sent["first_sample"] == 0 and sent["sent"] >= SAMPLES, sent   # it answered every sample
     assert any("2 nodes named /perfusion/safety_filter" in e["reason"] for e in s["errors"]), s["errors"]
+    counted = s["rejected_unauthenticated"]
+    assert counted.get("perfusion_sim", 0) > 0 and counted.get("glyco_guard_supervisor", 0) > 0, counted
     who = s["foreign_publishers"]
     for node in ("perfusion_sim", "margin_adaptor"):
         assert "/perfusion/safety_filter (unauthenticated: no auth tag)" in who.get(node, ""), who
