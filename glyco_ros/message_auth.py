@@ -23,6 +23,7 @@ This module is plain Python (no rclpy, no message imports): messages are read by
 """
 from __future__ import annotations
 
+import array
 import hashlib
 import hmac
 import math
@@ -30,6 +31,7 @@ import os
 import secrets
 import stat
 import struct
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +45,7 @@ ENV_KEY_FILE = "GLYCO_GUARD_KEY_FILE"   # path of the key file (never the key it
 ENV_AUTH = "GLYCO_GUARD_AUTH"           # 'off': run unauthenticated (explicit, logged)
 ENV_MAX_AGE = "GLYCO_GUARD_AUTH_MAX_AGE_S"
 DEFAULT_MAX_AGE_S = 600.0
+_LITTLE = sys.byteorder == "little"
 _LABEL = b"glyco_guard message auth " + VERSION.encode() + b"\0"
 
 
@@ -126,7 +129,22 @@ def _text(s: str) -> bytes:
     return struct.pack("<I", len(b)) + b
 
 
+def _texts(items) -> bytes:
+    """A list of strings in one piece: ROS strings hold no NUL (CDR ends them with one), so NUL
+    separates them unambiguously; one with a NUL is not encoded (its message fails the check)."""
+    joined = "\0".join(items)
+    if joined.count("\0") != max(0, len(items) - 1):
+        raise ValueError("a string with a NUL character")
+    b = joined.encode("utf-8")
+    return struct.pack("<II", len(items), len(b)) + b
+
+
 def _floats(values) -> bytes:
+    if isinstance(values, array.array) and values.typecode == "d":   # rclpy's float64[]
+        data = values if _LITTLE else array.array("d", values)
+        if not _LITTLE:
+            data.byteswap()
+        return struct.pack("<I", len(values)) + data.tobytes()
     n = len(values)
     return struct.pack(f"<I{n}d", n, *values)
 
@@ -141,15 +159,15 @@ def joint_state_content(msg) -> bytes:
     frame, _ = split_frame(msg.header.frame_id)
     stamp = msg.header.stamp
     return b"".join([b"JointState", struct.pack("<iI", stamp.sec, stamp.nanosec), _text(frame),
-                     struct.pack("<I", len(msg.name)), *(_text(n) for n in msg.name),
-                     _floats(msg.position), _floats(msg.velocity), _floats(msg.effort)])
+                     _texts(msg.name), _floats(msg.position), _floats(msg.velocity),
+                     _floats(msg.effort)])
 
 
 def status_content(msg) -> bytes:
-    kvs = [kv for kv in msg.values if kv.key != TAG_KEY]
-    return b"".join([b"DiagnosticStatus", bytes(msg.level), _text(msg.name), _text(msg.message),
-                     _text(msg.hardware_id), struct.pack("<I", len(kvs)),
-                     *(_text(kv.key) + _text(kv.value) for kv in kvs)])
+    kvs = [(kv.key, kv.value) for kv in msg.values]
+    flat = [x for key, value in kvs if key != TAG_KEY for x in (key, value)]
+    return b"".join([b"DiagnosticStatus", bytes(msg.level),
+                     _texts([msg.name, msg.message, msg.hardware_id]), _texts(flat)])
 
 
 def _content(msg) -> bytes:
@@ -242,7 +260,11 @@ class Verifier:
                 raise ValueError
         except ValueError:
             return Verdict(f"malformed auth tag {tag[:24]!r}")
-        want = _mac(self._key, _mac_input(self.sender, self.topic, session, counter, t_ns, _content(msg)))
+        try:
+            content = _content(msg)
+        except ValueError as exc:
+            return Verdict(f"unencodable content ({exc})")
+        want = _mac(self._key, _mac_input(self.sender, self.topic, session, counter, t_ns, content))
         if not hmac.compare_digest(want, parts[4]):
             return Verdict(f"bad MAC (not {self.sender} on {self.topic} under this run's key, "
                            "or altered)")
