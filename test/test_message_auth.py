@@ -199,3 +199,17 @@ def test_key_new_writes_a_private_key_and_keeps_an_existing_one(tmp_path):
     assert stat.S_IMODE(os.stat(path).st_mode) == 0o600 and len(read_key_file(path)) == 32
     before = path.read_text()
     assert main(["key", "new", str(path)]) == 2 and path.read_text() == before
+
+
+def test_serve_needs_a_private_key_file(tmp_path, capsys, monkeypatch):
+    """`serve` (nodes for another host's run) starts nothing without the shared key, or with a key
+    file others may read, and names the remedy or the file."""
+    from glyco_guard.cli import main
+    monkeypatch.delenv("GLYCO_GUARD_KEY_FILE", raising=False)
+    base = ["serve", "--nodes", "safety_filter", "--domain", "7", "--out", str(tmp_path / "o")]
+    assert main(base) == 2 and "--key-file PATH is required" in capsys.readouterr().err
+    key = write_key_file(tmp_path / "k")
+    key.chmod(0o640)
+    assert main(base + ["--key-file", str(key)]) == 2
+    assert f"key file {key}: mode 0640" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -250,12 +250,22 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
 
 @pytest.mark.usefixtures("_root")
 def test_run_names_the_missing_remote_nodes(tmp_path):
-    """No host b at all: the run fails after --wait-remote with one line naming what is missing."""
+    """No host b at all: the run fails after --wait-remote with one line naming what is missing.
+    Without the key file it shares with host b it does not start at all, and says so."""
+    import subprocess
+    import sys
+    from glyco_ros.message_auth import write_key_file
     from ros_fixtures import run_cli
+    args = ["--scenario", "smoke", "--samples", "5", "--nodes", "perfusion_sim,controller",
+            "--no-record", "--wait-remote", "8"]
+    no_key = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "run", "--out",
+                             str(tmp_path / "nokey"), *args], capture_output=True, text=True,
+                            env={k: v for k, v in os.environ.items() if k != "GLYCO_GUARD_KEY_FILE"})
+    assert no_key.returncode == 2 and "--key-file PATH" in no_key.stderr, no_key.stderr
+    key = write_key_file(tmp_path / "shared.key")
     with domain() as did:
         out = tmp_path / "run"
-        run_cli(out, "--scenario", "smoke", "--samples", "5", "--domain", str(did), "--nodes",
-                "perfusion_sim,controller", "--no-record", "--wait-remote", "8", expect_code=1,
+        run_cli(out, *args, "--domain", str(did), "--key-file", str(key), expect_code=1,
                 extra_env={"ROS_DOMAIN_ID": str(did)})
         text = (out / "run.log").read_text()
     assert "remote node(s) not found after 8 s: safety_filter, margin_adaptor" in text, text[-1500:]
