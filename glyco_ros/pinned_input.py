@@ -107,6 +107,11 @@ class PinnedSubscription:
     then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
     callbacks of one PinnedSubscription must not run concurrently.
 
+    `authenticate(msg)` (optional; glyco_ros.message_auth.Verifier.check): a verdict with `.reason`
+    (None: authentic) and `.accept()`; a message under the allowed name that fails it is foreign
+    (counted in `unauthenticated`, named with the reason) and never pins its writer; `.accept()`
+    is called only for a message that is delivered.
+
     `take_in`: 'thread' (a take thread hands messages over through a guard condition) or
     'executor' (the executor takes them through a Waitable; cheaper, see the module docstring).
     Call `destroy()` before destroying the node; a node destroyed without it only makes the
