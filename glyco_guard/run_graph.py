@@ -374,7 +374,8 @@ def run(args) -> int:
                                                     if t in expect and not args.live_rate],
                                        trusted={f"{NAMESPACE}/{n}" for n in names} |
                                        {node.get_fully_qualified_name()},
-                                       on_duplicate=lambda name, n: _duplicate_error(record, name, n))
+                                       on_duplicate=lambda name, n: _duplicate_error(
+                                           record, name, n, run_key.settings.enabled))
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 counter.wait_subscribed(executor)
@@ -506,11 +507,13 @@ def run(args) -> int:
     return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
 
 
-def _duplicate_error(record, name: str, n: int) -> None:
+def _duplicate_error(record, name: str, n: int, authenticated: bool = True) -> None:
     """A second node under a trusted name at start: an error of the run (status degraded, exit 1;
     docs/security.md), not a failure: its messages fail authentication and are rejected."""
-    reason = (f"{n} nodes named {name} in the graph at start: one is not this run's (its messages "
-              "do not authenticate and are rejected); find and stop it")
+    why = "its messages do not authenticate and are rejected" if authenticated else \
+        "message authentication is OFF: its messages may be taken as the real node's"
+    reason = f"{n} nodes named {name} in the graph at start: one is not this run's ({why}); " \
+        "find and stop it"
     record.errors.append(error("glyco_guard", None, reason))
     print(f"glyco-guard run: ERROR: {reason}", file=sys.stderr, flush=True)
 
