@@ -3,7 +3,8 @@
 Each line runs the smoke scenario through the whole graph (every node its own process) with short
 watchdogs (`FAULT_PARAMS`), our P law as a replaceable controller (`glyco_guard.faults controller`),
 and one fault: a late or silent controller, a second process publishing on a safety-critical topic
-(also under the plant's own node name), a SIGKILL of one node mid-run, SIGTERM to the run itself.
+(also under the plant's own node name, or under the filter's and up before the run, without the
+run's key: `squatter_before_start`), a SIGKILL of one node mid-run, SIGTERM to the run itself.
 `measure()` reads what the run wrote (summary.json, trajectory.csv) and gives the figures
 `bench/fault_recovery.py` prints and test/test_fault_matrix.py asserts.
 
