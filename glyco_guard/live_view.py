@@ -74,6 +74,9 @@ from collections import deque
 from glyco_guard.graph_names import LIVE_VIEW_NODE
 
 DEFAULT_PORT = 8765
+END_STATUS_ID = "glyco_guard.live.end"    # the status message a client gets when the view closes
+END_NOTICE = "glyco-guard: the live view is closing (the audit bag is the complete record)"
+END_FLUSH_S = 0.3         # between that status and the server's stop (which drops unsent messages)
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
 DERIVED = "/glyco_guard/live"
 # the JSON channel made from each source topic (relative to the namespace): a client watching the
@@ -293,9 +296,11 @@ class LiveViewServer:
 
             from audit_recorder.bag_tail import BagTail
             self.bag_tail = BagTail(Path(bag_root))
-        self._newest: dict = {}           # bag: topic -> deque of (data, log_time), newest last
-        self._fresh: set = set()          # bag: topics with a message not yet forwarded
+        self._pending: dict = {}          # bag: topic -> deque of (data, log_time) never forwarded
+        self._recent: dict = {}           # bag: topic -> deque of its newest (data, log_time)
         self._bag_handlers: dict = {}     # bag: topic -> on_message
+        self._last_log: dict = {}         # channel topic -> the log time last sent on it
+        self.log_time_raised = 0          # messages whose log time was raised to the channel's last
         self._bag_depths = {t: SHARED_DEPTH for t in GLOBAL_TOPICS}   # several writers share them
         self.namespace = "/" + namespace.strip("/")
         self.limits = dict(limits or {})
@@ -359,16 +364,25 @@ class LiveViewServer:
     def topics(self) -> list[str]:
         return sorted(self._channels)
 
-    def close(self) -> dict:
-        """Stop the thread, the server and the node (idempotent); returns `stats()`, printed
-        when `report` is set (the run's log then says what the view cost)."""
+    def close(self, notice: str | None = None) -> dict:
+        """Stop the thread (after one last poll, so a viewer ends on the run's last state), tell
+        the clients why (`notice`, a Foxglove status message, level info: it travels behind the
+        messages already queued), then stop the server and the node (idempotent); returns
+        `stats()`, printed when `report` is set (the run's log then says what the view cost).
+
+        The close itself is foxglove-sdk's: a clean closing handshake whose close frame carries
+        no status code (the SDK sends `Close(None)`, 0.30.3), which a client reports as 1005."""
         self._stop.set()
         self._thread.join(5.0)
-        try:
-            if self._server is not None:
-                self._server.stop()
-        except Exception:  # noqa: BLE001 - already stopped
-            pass
+        server, self._server = self._server, None
+        if server is not None:
+            try:
+                from foxglove.websocket import StatusLevel
+                server.publish_status(notice or END_NOTICE, StatusLevel.Info, id=END_STATUS_ID)
+                time.sleep(END_FLUSH_S)   # stop() drops what the SDK has not sent yet
+                server.stop()
+            except Exception:  # noqa: BLE001 - already stopped
+                pass
         stats = self.stats()
         if self.report and not self._reported:
             self._reported = True
@@ -382,6 +396,7 @@ class LiveViewServer:
                 "bag_bytes_read": self.bag_tail.bytes_read if self.bag_tail else 0,
                 "forwarded": self.forwarded, "wakes": self.wakes,
                 "readers_made": self.readers_made, "readers_at_end": len(self._readers),
+                "log_time_raised": self.log_time_raised,
                 "serving_cpu_ms": round(cpu_ms, 1),
                 "serving_cpu_ms_per_message": round(cpu_ms / max(self.forwarded, 1), 4),
                 **(self.pacer.stats() if self.pacer else {}), "errors": self.errors}
@@ -439,6 +454,12 @@ class LiveViewServer:
                     self.wakes += 1
                     if self.coalesce_s:
                         time.sleep(self.coalesce_s)   # let the rest of the sample's burst arrive
+            if self._context.ok():          # stopping: what arrived since the last poll, once
+                if pacer is not None:
+                    self._apply_demand()
+                    self._poll()
+                else:
+                    self._loop.spin_once(0.0)
         except Exception as exc:  # noqa: BLE001 - context shut down under us, or a bug: say so
             if self._context.ok():
                 self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
@@ -465,6 +486,7 @@ class LiveViewServer:
                 began = time.monotonic()
                 self._poll_bag()
                 pacer.polled(began)
+            self._poll_bag()              # stopping: what the recorder wrote since the last poll
         except Exception as exc:  # noqa: BLE001 - a bug or an unreadable file: say so
             self.errors.append(f"live view stopped: {type(exc).__name__}: {exc}")
         finally:
@@ -476,11 +498,15 @@ class LiveViewServer:
 
     def _poll_bag(self) -> None:
         """Read what the recorder appended (only while someone watches: unwatched, the view reads
-        nothing and the backlog is read at the first poll after a client subscribes), keep the
-        newest message per topic, forward the watched topics that have a new one, and a newly
-        watched topic's newest at once (as a latched topic would hand it over)."""
+        nothing and the backlog is read at the first poll after a client subscribes), forward
+        each watched topic's messages not forwarded before (its newest `_bag_depths`), and hand a
+        channel nobody watched until now the topic's newest at once (as a latched topic would).
+
+        Each message goes out at most once per channel: a channel is only ever logged while our
+        book (`_demand`) says a client watches it, so a channel newly watched has sent nothing
+        since nobody watched it, and the replay goes to that channel only."""
         self.wakes += 1
-        newly = self._take_demand()
+        joined = self._take_demand()
         wanted = {t for t in self._channels if self._wanted(t)}
         if not wanted:
             return
@@ -499,30 +525,40 @@ class LiveViewServer:
                     wanted.add(topic)
             if self._channels[topic] is None:
                 continue
-            q = self._newest.get(topic)
-            if q is None:
-                q = self._newest[topic] = deque(maxlen=self._bag_depths.get(topic, 1))
-            q.extend((m.data, m.log_time) for m in messages)
-            self._fresh.add(topic)
-        for topic in sorted(wanted & (self._fresh | newly)):
+            depth = self._bag_depths.get(topic, 1)
+            pending = self._pending.get(topic)
+            if pending is None:
+                pending = self._pending[topic] = deque(maxlen=depth)
+                self._recent[topic] = deque(maxlen=depth)
+            got = [(m.data, m.log_time) for m in messages]
+            pending.extend(got)
+            self._recent[topic].extend(got)
+        for topic in sorted(wanted):
             on_message = self._bag_handlers.get(topic)
             if on_message is None:
                 on_message = self._bag_handlers[topic] = self._handler(
                     topic, self._channels[topic], self._specs.get(topic, ""))
-            for data, t in self._newest.get(topic, ()):
-                on_message(data, {"received_timestamp": t})
-            self._fresh.discard(topic)
+            pending = self._pending.get(topic)
+            if pending:
+                for data, t in pending:
+                    on_message(data, {"received_timestamp": t})
+                pending.clear()
+                continue
+            only = joined & {topic, self._derived_of(topic)}
+            if only:
+                for data, t in self._recent.get(topic, ()):
+                    on_message(data, {"received_timestamp": t}, only)
 
     def _take_demand(self) -> set:
-        """Apply the clients' (un)subscriptions; the topics a client has just subscribed to
-        (directly or through their JSON channel): they get the newest message at once."""
-        joined = set()
+        """Apply the clients' (un)subscriptions; the channel topics that nobody watched before
+        this call and somebody watches now (they get the newest message at once)."""
+        if not self._events:
+            return set()
+        before = {t for t, n in self._demand.items() if n}
         while self._events:
             topic, change = self._events.popleft()
             self._demand[topic] = max(0, self._demand.get(topic, 0) + change)
-            if change > 0:
-                joined.add(topic)
-        return {t for t in self._channels if t in joined or self._derived_of(t) in joined}
+        return {t for t, n in self._demand.items() if n and t not in before}
 
     def _wanted(self, topic: str) -> bool:
         return bool(self._demand.get(topic, 0) + self._demand.get(self._derived_of(topic), 0))
@@ -639,23 +675,39 @@ class LiveViewServer:
         return f"{DERIVED}/{which}" if which else ""
 
     def _handler(self, topic: str, channel, msgtype: str):
-        which = self._derived_of(topic).rsplit("/", 1)[-1]
-        derived = which if which in ("filter", "adaptor") else None
-        is_q = which == "limits"
+        """on_message(data, info, only=None) for `topic`: log it on its channel and on the JSON
+        channel made from it, each with a log time never below the last one sent on that channel
+        (several writers share /diagnostics; a raise is counted in `log_time_raised`). Sampled,
+        only on channels a client watches by our book (the bag's replays rely on it: see
+        `_poll_bag`); `only` (a replay) limits it to those channels."""
+        derived_topic = self._derived_of(topic)
+        which = derived_topic.rsplit("/", 1)[-1]
+        derived = self._derived.get(which)
+        status = which in ("filter", "adaptor")
+        gated = bool(self.rate_hz)
+        demand, last = self._demand, self._last_log
 
-        def on_message(data: bytes, info: dict) -> None:
+        def stamp(ch_topic: str, t: int) -> int:
+            prev = last.get(ch_topic, 0)
+            if t < prev:
+                self.log_time_raised += 1
+                t = prev
+            last[ch_topic] = t
+            return t
+
+        def on_message(data: bytes, info: dict, only=None) -> None:
             t = info.get("received_timestamp") or time.time_ns()
-            channel.log(data, log_time=t)
-            self.forwarded += 1
-            if derived:
-                self._log_status(derived, data, t)
-            elif is_q and self.limits:      # re-logged with q_glc, so a plot draws the line
-                self._derived["limits"].log(self._limits_json, log_time=t)
+            if (not gated or demand.get(topic)) and (only is None or topic in only):
+                channel.log(data, log_time=stamp(topic, t))
+                self.forwarded += 1
+            if derived is None or (gated and not demand.get(derived_topic)) or \
+                    (only is not None and derived_topic not in only):
+                return
+            if status:
+                derived.log(status_json(*status_from_cdr(data)), log_time=stamp(derived_topic, t))
+            elif self.limits:               # re-logged with q_glc, so a plot draws the line
+                derived.log(self._limits_json, log_time=stamp(derived_topic, t))
         return on_message
-
-    def _log_status(self, which: str, data: bytes, t: int) -> None:
-        self._derived[which].log(status_json(*status_from_cdr(data)), log_time=t)
-
 
 class _Demand:
     """foxglove ServerListener: clients' (un)subscriptions, queued for the view's thread (the SDK
@@ -703,6 +755,9 @@ class LiveView:
                 "--limits", json.dumps(limits or {}), "--cpu-budget", str(cpu_budget_pct)]
         if bag_root is not None:
             argv += ["--bag-root", str(bag_root)]
+        self._notice_path = self.log_path.with_name(self.log_path.stem + ".end")
+        self._notice_path.unlink(missing_ok=True)
+        argv += ["--end-notice", str(self._notice_path)]
         self._child = Child(argv, env=env, log_path=log_path)
         deadline = time.monotonic() + start_timeout_s
         ready = None
@@ -728,8 +783,12 @@ class LiveView:
     def topics(self) -> list[str]:
         return sorted(self._topics)
 
-    def close(self) -> dict:
+    def close(self, notice: str | None = None) -> dict:
+        """Stop the view; its clients get `notice` (default: that the run has ended) as a
+        status message, then the server's close."""
         if self._stats is None:
+            self._notice_path.write_text(notice or f"{self.prog}: the run has ended; the live "
+                                         f"view is closing (the audit bag is the complete record)")
             result = self._child.stop(timeout=5.0)
             lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines()
                      if ln.startswith("STATS ")]
@@ -772,6 +831,8 @@ def main(argv=None) -> int:
                         help="sampled mode: the view's CPU, %% of one core (0 = none)")
     parser.add_argument("--bag-root", default=None,
                         help="read the recorder's bags under this folder instead of DDS")
+    parser.add_argument("--end-notice", default=None, metavar="FILE",
+                        help="at SIGINT/SIGTERM: the status text for the clients, read from FILE")
     args = parser.parse_args(argv)
     priority = lower_priority(sampled=args.rate > 0)  # before any thread exists (DDS, the SDK)
     stop = threading.Event()
@@ -802,7 +863,14 @@ def main(argv=None) -> int:
     print("READY " + json.dumps({"port": server.port, "topics": server.topics}), flush=True)
     while not stop.wait(0.5):
         pass
-    stats = server.close()
+    notice = None
+    if args.end_notice:
+        try:
+            from pathlib import Path
+            notice = Path(args.end_notice).read_text().strip() or None
+        except OSError:               # stopped by someone else than LiveView.close: the default
+            pass
+    stats = server.close(notice)
     # the whole process: Python, the SDK's server threads, DDS threads
     stats["process_serving_cpu_ms"] = round((time.process_time() - cpu_ready) * 1e3, 1)
     stats["priority"] = priority

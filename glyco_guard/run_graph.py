@@ -411,8 +411,11 @@ def run(args) -> int:
                     drained = run_audit.wait_until_recorded(
                         executor, counter, alive=lambda: children["audit_recorder"].poll() is None)
                 results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
-            if live is not None:
-                record.live_view = live.close()
+            if live is not None:          # the viewers are told the run ended, and why
+                record.live_view = live.close(
+                    f"glyco-guard run: the run ended at sample {sample_now()} of {samples}"
+                    + ("" if failed is None else f": {failed['reason']}")
+                    + "; the live view is closing (the audit bag is the complete record)")
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)

@@ -35,6 +35,7 @@ SAMPLES = 40
 REQUIRED = [f"{NS}/measurement", f"{NS}/u_desired", f"{NS}/u_applied", f"{NS}/q_glc", f"{NS}/p_g0",
             f"{NS}/safety_filter/status", f"{NS}/margin_adaptor/status", "/diagnostics",
             "/parameter_events"]
+GLOBAL = ("/diagnostics", "/parameter_events")
 
 
 def _free_port() -> int:
@@ -413,3 +414,151 @@ def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_new
     finally:
         view.close()
         w.close()
+
+
+# ------------------------------------------------------------------ the official Foxglove client
+JS = REPO / "test" / "js"
+
+
+@pytest.fixture(scope="module")
+def foxglove_js():
+    """`node` and test/js/node_modules with the pinned @foxglove/ws-protocol (package-lock.json):
+    `npm ci --offline` from npm's cache, else `npm ci` from the registry. Without Node the test
+    is skipped on a developer's machine and fails in CI (CI set)."""
+    import shutil
+    import subprocess
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if not (node and npm):
+        if os.environ.get("CI"):
+            pytest.fail("node and npm are needed for the Foxglove client test (test/js)")
+        pytest.skip("node/npm not installed: the official Foxglove client test needs them")
+    for offline in (["--offline"], []):
+        done = subprocess.run([npm, "ci", "--no-audit", "--no-fund", *offline], cwd=JS,
+                              capture_output=True, text=True, timeout=300)
+        if done.returncode == 0:
+            return node
+    pytest.fail(f"npm ci in {JS} failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+
+
+def _js_client(node: str, url: str, out, *extra: str):
+    """test/js/live_client.js in the background: it writes `out` when the server closes."""
+    import subprocess
+    return subprocess.Popen([node, str(JS / "live_client.js"), url, str(out),
+                             "--connect-timeout", "120", *extra], cwd=JS,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _js_result(proc, out) -> dict:
+    import subprocess
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.terminate()                  # it writes what it has and says so in `errors`
+        proc.wait(10)
+    assert out.exists(), proc.stdout.read()
+    return json.loads(out.read_text())
+
+
+def _check_stream(who: str, received: list, channels: dict, bag: dict, every: bool) -> dict:
+    """What one client received, (topic, log time ns, payload) in arrival order, against the bag:
+    each payload decodes with its channel's schema and is one of the bag's messages of that
+    topic, no message arrives twice (the payloads per topic are a sub-multiset of the bag's: the
+    bag's /diagnostics and /parameter_events messages all differ, by stamp at least), the log
+    time on each channel never decreases; every message mode: exactly the bag's messages of each
+    topic of the namespace, and at least the bag's /parameter_events. Returns topic -> count."""
+    from collections import Counter
+    by_topic: dict = {}
+    for topic, t, payload in received:
+        by_topic.setdefault(topic, []).append((t, payload))
+    for topic, got in by_topic.items():
+        times = [t for t, _ in got]
+        back = [(a, b) for a, b in zip(times, times[1:]) if b < a]
+        assert not back, f"{who}: {topic}: log time went back {len(back)} times, e.g. {back[:3]}"
+        if topic.startswith("/glyco_guard/live/"):
+            continue                       # made by the view: checked by the tests above
+        ch = channels[topic]
+        for _, payload in got:             # decodes with the schema the channel advertised
+            TYPESTORE.deserialize_cdr(payload, ch["schemaName"])
+        want = Counter(raw for _, raw in bag[topic])
+        have = Counter(p for _, p in got)
+        if every and topic in GLOBAL:
+            # over DDS from before the first node starts, the view also gets what the recorder
+            # missed (each node's parameter declarations at its start; diagnostics before its
+            # reader matched), and identical payloads are real there (a node's diagnostics
+            # stamped 0 before /clock): each take is forwarded once, by construction. (Not
+            # checked: that it gets all the bag's /diagnostics; it gets none of the recorder's own)
+            if topic == "/parameter_events":
+                assert not want - have, f"{who}: {topic}: recorded messages that never arrived"
+            continue
+        extra = have - want
+        assert not extra, (f"{who}: {topic}: {sum(extra.values())} of {len(got)} messages are "
+                           f"not the bag's or arrived more often than recorded ({len(bag[topic])})")
+        if every:                          # the loop's own topics: all of them
+            assert have == want, f"{who}: {topic}: {len(got)} received, {len(bag[topic])} recorded"
+    return {t: len(v) for t, v in by_topic.items()}
+
+
+@pytest.mark.parametrize("rate", ["10", "0"])
+def test_the_official_foxglove_client_gets_each_message_once_in_time_order_then_the_end(
+        tmp_path, foxglove_js, rate):
+    """The live view as real Foxglove clients see it: the official @foxglove/ws-protocol client
+    (FoxgloveClient over `ws`, offering foxglove.sdk.v1) and our websockets client watch the same
+    run. Sampled from the bag (the default) and every message: each message decodes and is the
+    bag's, none arrives twice (the first version re-sent /diagnostics and /parameter_events 1-8
+    times per poll: 237 received for the bag's 40), each channel's log time never decreases, and
+    at the end a status message says the run ended, after every message, then the server closes
+    cleanly (foxglove-sdk's close frame has no code: 1005). The same client offering only its
+    default foxglove.websocket.v1 is refused with the SDK's 400."""
+    port = _free_port()
+    url = f"ws://127.0.0.1:{port}"
+    js = _js_client(foxglove_js, url, tmp_path / "js.json")
+    legacy = _js_client(foxglove_js, url, tmp_path / "legacy.json",
+                        "--subprotocols", "foxglove.websocket.v1")
+    py = FoxgloveClient(url, connect_timeout=120)
+    try:
+        s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", str(SAMPLES),
+                    "--live", str(port), "--live-rate", rate)
+        got, old = _js_result(js, tmp_path / "js.json"), _js_result(legacy, tmp_path / "legacy.json")
+        time.sleep(0.5)
+    finally:
+        for proc in (js, legacy):
+            if proc.poll() is None:
+                proc.kill()
+        py.close()
+    assert s["samples"] == SAMPLES and not s["errors"], s["errors"]
+    assert old["rejected"] == {"status": 400, "body": "Missing expected sec-websocket-protocol "
+                                                      "header"}, old
+    assert old["defaultSubprotocol"] == "foxglove.websocket.v1"
+    assert got["subprotocol"] == "foxglove.sdk.v1" and got["errors"] == [], got["errors"]
+    assert py.error is None and py.subprotocol == "foxglove.sdk.v1", repr(py.error)
+    bag = _bag(tmp_path / "run" / "bag")
+
+    import base64
+    js_channels = {ch["topic"]: ch for ch in got["channels"].values()}
+    js_msgs = [(tp, int(t), base64.b64decode(p)) for tp, t, p in got["messages"]]
+    counts = {}
+    for who, received, channels in (("@foxglove/ws-protocol", js_msgs, js_channels),
+                                    ("websockets client", list(py.messages),
+                                     {ch["topic"]: ch for ch in py.channels.values()})):
+        counts[who] = _check_stream(who, received, channels, bag, every=rate == "0")
+        assert set(REQUIRED) <= set(counts[who]), sorted(counts[who])
+        if rate != "0":                    # read from the bag: never more than it holds
+            for topic in GLOBAL:
+                assert counts[who][topic] <= len(bag[topic]), (who, topic, counts[who][topic])
+    # the end: one status naming the run's end, after the last message, then a clean close
+    end = [st for st in got["statuses"] if st.get("id") == "glyco_guard.live.end"]
+    assert len(end) == 1 and end[0]["level"] == 0, got["statuses"]
+    assert f"the run ended at sample {SAMPLES} of {SAMPLES}" in end[0]["message"], end
+    assert end[0]["afterMessages"] == len(js_msgs), (end, len(js_msgs))
+    assert got["close"]["wasClean"] and got["close"]["code"] in (1000, 1005), got["close"]
+    py_end = [st for st in py.statuses if st.get("id") == "glyco_guard.live.end"]
+    assert len(py_end) == 1 and py_end[0]["after_messages"] == len(py.messages), py.statuses
+    assert py.closed_by_server and py.close_code in (1000, 1005), py.close_code
+    # sampled, the viewer still ends on the run's last state
+    last_u = TYPESTORE.deserialize_cdr([p for tp, _, p in js_msgs if tp == f"{NS}/u_applied"][-1],
+                                       "sensor_msgs/msg/JointState")
+    assert int(last_u.position[0]) == max(int(m.position[0]) for m, _ in bag[f"{NS}/u_applied"])
+    stats = json.loads(next(ln for ln in (tmp_path / "run" / "run.log").read_text().splitlines()
+                            if "live view: {" in ln).split("live view: ", 1)[1])
+    print(f"rate {rate}: received {counts}; bag {({t: len(v) for t, v in bag.items()})}; "
+          f"log times raised {stats['log_time_raised']}")

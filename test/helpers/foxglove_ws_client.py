@@ -42,6 +42,9 @@ class FoxgloveClient:
         self.subprotocol: str | None = None
         self.error: BaseException | None = None
         self.closed_by_server = False
+        self.close_code: int | None = None        # the server's close frame (1005: it had no code)
+        self.statuses: list[dict] = []            # status messages, each with how many messages
+                                                  # had arrived before it ("after_messages")
         self._connect_timeout = connect_timeout
         self._watching = True
         # (time.monotonic() when sent, watching, this thread's CPU seconds then)
@@ -164,6 +167,7 @@ class FoxgloveClient:
                 elif ev.opcode is close:
                     if not self._stop.is_set():
                         self.closed_by_server = True
+                        self.close_code = proto.close_rcvd.code if proto.close_rcvd else None
             _flush(sock, proto)               # pongs, the close handshake
             if proto.state.name == "CLOSED":
                 return
@@ -190,6 +194,8 @@ class FoxgloveClient:
     def _on_text(self, sock, proto, msg: dict) -> None:
         if msg.get("op") == "serverInfo":
             self.server_info = msg
+        elif msg.get("op") == "status":
+            self.statuses.append(dict(msg, after_messages=len(self.messages)))
         elif msg.get("op") == "advertise":
             for ch in msg["channels"]:
                 self.channels[ch["id"]] = ch
