@@ -25,6 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                             help="chain head anchored elsewhere (diagnostics log, batch record)")
     if name == "export":
         parser.add_argument("--csv", required=True, metavar="OUT", help="CSV file to write")
+        parser.add_argument("--format", choices=("long", "wide"), default="long",
+                            help="long: one row per field of every message (default); wide: one "
+                                 "row per sample, typed columns (below)")
+        parser.formatter_class = argparse.RawDescriptionHelpFormatter
+        parser.epilog = bag_tools.EXPORT_HELP
 
 
 def run(args: argparse.Namespace, name: str) -> int:
@@ -39,8 +44,12 @@ def run(args: argparse.Namespace, name: str) -> int:
             print(result.message)
             return 0 if result.ok else 1
         elif name == "export":
-            n = bag_tools.export_csv(args.bag, args.csv)
-            print(f"exported {n} messages to {args.csv}")
+            if args.format == "wide":
+                n = bag_tools.export_wide(args.bag, args.csv)
+                print(f"exported {n} samples (one row each) to {args.csv}")
+            else:
+                n = bag_tools.export_csv(args.bag, args.csv)
+                print(f"exported {n} messages to {args.csv}")
         else:
             raise ValueError(f"unknown bag command {name!r}")
     except (OSError, ValueError, KeyError) as exc:

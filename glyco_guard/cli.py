@@ -33,7 +33,8 @@ BAG_COMMANDS = {
     "info": ("audit_recorder.cli", "topics, types, counts and time span of a bag"),
     "recover": ("audit_recorder.cli", "finalise a bag left by a killed recorder"),
     "verify": ("audit_recorder.cli", "check the tamper-evident hash chain of a bag"),
-    "export": ("audit_recorder.cli", "export a bag's messages to CSV"),
+    "export": ("audit_recorder.cli", "export a bag to CSV: every field of every message (long) "
+                                     "or one row per sample (wide)"),
 }
 
 
