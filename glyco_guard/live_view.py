@@ -60,6 +60,14 @@ value of safety_filter/status and margin_adaptor/status, numbers parsed), `.../l
 bound and the P_G0 target from the run's configuration, re-logged with every q_glc so a plot draws
 the line). The server has no client-publish, parameter or service capability: a viewer cannot
 change the graph.
+
+What a client gets (checked with the official @foxglove/ws-protocol client, test/js): each message
+at most once per channel (sampled, a channel is logged only while a client watches it, so only a
+channel nobody watched is handed the newest on subscription), a log time per channel that never
+goes back (several writers share /diagnostics), and at the end a status message
+(END_STATUS_ID) before foxglove-sdk's close, whose frame has no code (clients report 1005). The
+subprotocol is foxglove-sdk's `foxglove.sdk.v1`: a client offering only `foxglove.websocket.v1`
+gets HTTP 400 (README).
 """
 from __future__ import annotations
 
