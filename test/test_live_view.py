@@ -562,3 +562,56 @@ def test_the_official_foxglove_client_gets_each_message_once_in_time_order_then_
                             if "live view: {" in ln).split("live view: ", 1)[1])
     print(f"rate {rate}: received {counts}; bag {({t: len(v) for t, v in bag.items()})}; "
           f"log times raised {stats['log_time_raised']}")
+
+
+def test_bag_sourced_view_never_sends_a_client_a_message_twice_when_others_join(tmp_path):
+    """The replay that hands a newly watched channel its newest message goes to that channel
+    only: a second client joining q_glc (already watched) waits for the next value instead of
+    re-sending the newest to both, and a client joining only the limits line (made from q_glc)
+    gets that line at once without a repeat of q_glc for the first. Messages recorded with a log
+    time below the channel's last (two writers on /diagnostics) go out at the channel's last."""
+    from audit_recorder.bag_writer import BagWriter
+    from glyco_guard.live_view import LiveViewServer
+    from ros_fixtures import wait_until
+
+    f64, diag = "std_msgs/msg/Float64", "diagnostic_msgs/msg/DiagnosticArray"
+    cdr = lambda v: bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[f64](data=v), f64))  # noqa: E731
+    w = BagWriter(tmp_path / "bag", fsync=False)
+    w.add_topic(f"{NS}/q_glc", f64)
+    w.add_topic("/diagnostics", diag)
+    empty = bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[diag](
+        header=TYPESTORE.types["std_msgs/msg/Header"](
+            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
+        status=[]), diag))
+    w.write(f"{NS}/q_glc", cdr(1.50), 10, 10)
+    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path,
+                          limits={"q_glc_max": 1.67}, cpu_clock=time.thread_time)
+    clients = []
+    try:
+        a = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc", "/diagnostics"])
+        clients.append(a)
+        assert wait_until(lambda: len(a.of(f"{NS}/q_glc")) == 1, 20)       # the newest, at once
+        b = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc"])
+        c = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=["/glyco_guard/live/limits"])
+        clients += [b, c]
+        assert wait_until(lambda: len(c.of("/glyco_guard/live/limits")) == 1, 20)
+        time.sleep(0.5)                                # several polls
+        assert len(a.of(f"{NS}/q_glc")) == 1 and b.of(f"{NS}/q_glc") == [], \
+            (a.of(f"{NS}/q_glc"), b.of(f"{NS}/q_glc"))
+        w.write(f"{NS}/q_glc", cdr(1.55), 20, 20)
+        assert wait_until(lambda: len(b.of(f"{NS}/q_glc")) == 1, 20)
+        assert wait_until(lambda: len(c.of("/glyco_guard/live/limits")) == 2, 20)
+        time.sleep(0.3)
+        assert [t for t, _ in a.of(f"{NS}/q_glc")] == [10, 20] and b.of(f"{NS}/q_glc") == [
+            (20, cdr(1.55))]
+        # two writers' diagnostics, the second recorded with an earlier log time
+        w.write("/diagnostics", empty, 50, 50)
+        w.write("/diagnostics", empty, 40, 40)
+        assert wait_until(lambda: len(a.of("/diagnostics")) == 2, 20)
+        assert [t for t, _ in a.of("/diagnostics")] == [50, 50]
+        assert view.stats()["log_time_raised"] == 1
+    finally:
+        for cl in clients:
+            cl.close()
+        view.close()
+        w.close()
