@@ -35,6 +35,7 @@ from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
+from glyco_ros.exit_codes import EXIT_REFUSED
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -362,6 +363,10 @@ def run(args) -> int:
                         continue
                     results.setdefault(f"{name}#{record.restarts.get(name, 0)}", child.stop())
                     n = record.restarts.get(name, 0)
+                    if code == EXIT_REFUSED:     # it refused its state file: a restart reads it again
+                        raise RuntimeError(f"node {name} refused to start (exit code {code}) at sample "
+                                           f"{sample_now()}: {_fatal_line(child.log_path)}; not "
+                                           "restarted (the same file would be read again)")
                     if name not in RESPAWNABLE:
                         raise RuntimeError(f"node {name} died with exit code {code} at sample "
                                            f"{sample_now()} (log: {child.log_path}); the plant is not "
@@ -470,6 +475,15 @@ def run(args) -> int:
     # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
     # incomplete, results not written) even if the loop completed
     return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
+
+
+def _fatal_line(log_path: Path) -> str:
+    """The node's own `FATAL: ...` line from its log (why it refused to start)."""
+    try:
+        lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.startswith("FATAL: ")]
+    except OSError:
+        lines = []
+    return lines[-1].removeprefix("FATAL: ") if lines else f"see {log_path}"
 
 
 RESERVE_BYTES = 4 << 20

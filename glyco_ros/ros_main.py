@@ -2,7 +2,10 @@
 
 rclpy.init / spin / (KeyboardInterrupt | ExternalShutdownException) / destroy_node / try_shutdown,
 as in ros2/demos demo_nodes_py. A node that cannot start raises SystemExit with the parameter or
-file named; that message and a non-zero exit code are what `glyco-guard run` reports. The node is
+file named; that message and a non-zero exit code are what `glyco-guard run` reports. A node that
+refuses what it was given to resume from (`StartRefused`: a state file it will not load) exits with
+EXIT_REFUSED (78, sysexits' EX_CONFIG): a restart would read the same file, so the supervisor fails
+the run at once instead of respawning it. The node is
 spun by a CallerAwareExecutor so its service callbacks (its parameter services included) can ask
 `caller_identity.current_caller()` who sent the request.
 """
@@ -14,6 +17,11 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from glyco_ros.caller_identity import CallerAwareExecutor
+from glyco_ros.exit_codes import EXIT_REFUSED
+
+
+class StartRefused(SystemExit):
+    """The node will not start on the data it was given (a corrupt state file): a restart cannot help."""
 
 
 def watchdog_period(timeout_s: float, resolution: float = 0.05, shortest_s: float = 0.01,
@@ -38,7 +46,7 @@ def spin_node(node_class, args=None) -> int:
         pass
     except SystemExit as exc:
         print(f"FATAL: {exc}", file=sys.stderr, flush=True)
-        return 1
+        return EXIT_REFUSED if isinstance(exc, StartRefused) else 1
     except Exception as exc:  # noqa: BLE001
         if not rclpy.ok() or "KeyboardInterrupt" in str(exc):
             # SIGINT/SIGTERM landed inside a C call: rclpy's handler shut the context down under

@@ -119,32 +119,66 @@ class Adaptor:
                 "last_sample": self.last_sample}
 
     def _restore(self, payload: dict) -> None:
+        """The persisted state, every value checked (type, shape, finite, θ within the learner's
+        bounds); a bad one is refused naming the file and the field (`state.request`)."""
         dim = self.config.fdsa.dim
+        lo, hi = self.config.fdsa.bounds()
+        field = "state"
+
+        def theta(value, name: str) -> np.ndarray:
+            nonlocal field
+            field = f"state.{name}"
+            t = np.asarray(value, float).reshape(dim)
+            if not np.all(np.isfinite(t)) or np.any(t < lo - 1e-12) or np.any(t > hi + 1e-12):
+                raise ValueError(f"θ {t.tolist()} outside [{lo.tolist()}, {hi.tolist()}]")
+            return t
+
+        def count(value, name: str, least: int = 0) -> int:
+            nonlocal field
+            field = f"state.{name}"
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"must be an integer >= {least}, got {value!r}")
+            return value
+
+        def floats(value, name: str) -> list[float]:
+            nonlocal field
+            field = f"state.{name}"
+            return [float(v) for v in value]
+
         try:
             s = payload["state"]
+            field = "state.phase"
             if s["phase"] not in PHASES:
                 raise ValueError(f"unknown phase {s['phase']!r}")
             self.phase = s["phase"]
-            self.counts = {**_counts(), **{k: int(v) for k, v in s["counts"].items()}}
+            self.counts = {**_counts(), **{k: count(v, f"counts.{k}") for k, v in s["counts"].items()}}
+            field = "state.learner"
             self.learner = (FdsaLearner.from_dict(self.config.fdsa, s["learner"])
                             if s["learner"] is not None else None)
             if (self.learner is None) != (self.phase != "learning"):
                 raise ValueError("learner state does not match the phase")
-            self._request = np.asarray(s["request"], float).reshape(dim)
-            self.theta_star = (None if s["theta_star"] is None
-                               else np.asarray(s["theta_star"], float).reshape(dim))
-            self.window = [float(v) for v in s["window"]]
-            self.settle_left = int(s["settle_left"])
-            self.baseline = [float(v) for v in s["baseline"]]
-            self.window_signal = [float(v) for v in s.get("window_signal", [])]
-            self.baseline_signal = [float(v) for v in s.get("baseline_signal", [])]
+            if self.learner is not None:
+                self.learner.theta = theta(self.learner.theta, "learner.theta")
+                self.learner.points = [theta(p, f"learner.points[{i}]")
+                                       for i, p in enumerate(self.learner.points)]
+            self._request = theta(s["request"], "request")
+            self.theta_star = (None if s["theta_star"] is None else theta(s["theta_star"], "theta_star"))
+            self.window = floats(s["window"], "window")
+            self.settle_left = count(s["settle_left"], "settle_left")
+            self.baseline = floats(s["baseline"], "baseline")
+            self.window_signal = floats(s.get("window_signal", []), "window_signal")
+            self.baseline_signal = floats(s.get("baseline_signal", []), "baseline_signal")
+            field = "state.J_star"
             self.J_star = None if s["J_star"] is None else float(s["J_star"])
+            field = "state.J_monitor"
             self.J_monitor = None if s["J_monitor"] is None else float(s["J_monitor"])
+            field = "state.history"
             self.history = {k: list(s["history"][k]) for k in ("iterations", "windows", "requests")}
-            self.last_sample = int(s.get("last_sample", -1))
+            self.last_sample = count(s.get("last_sample", -1), "last_sample", least=-1)
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise StateFileError(f"margin adaptor state file {self.state_path} has an invalid state "
-                                 f"({type(exc).__name__}: {exc}); it is left untouched") from exc
+            raise StateFileError(f"margin adaptor state file {self.state_path} has an invalid state in "
+                                 f"field {field} ({type(exc).__name__}: {exc}); it is left "
+                                 "untouched") from exc
 
     def _save(self) -> None:
         if self.state_path is not None:

@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 
 from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_ros.ros_main import spin_node, watchdog_period
+from glyco_ros.ros_main import StartRefused, spin_node, watchdog_period
 from glyco_ros import status_msg
 from glyco_ros.status_msg import FilterStatus, StatusError
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
@@ -75,7 +75,11 @@ class MarginAdaptorNode(Node):
             cfg = AdaptorConfig.from_dict(tree)
             path = self.get_parameter("state_path").value or None
             self.core = Adaptor(cfg, path)
-        except (ValueError, StateFileError) as exc:
+        except StateFileError as exc:      # the same file again after a restart: do not respawn
+            raise StartRefused(f"margin_adaptor: {exc}") from None
+        except OSError as exc:             # a fresh state file cannot be created (read-only folder)
+            raise StartRefused(f"margin_adaptor: cannot write its state file: {exc}") from None
+        except ValueError as exc:
             raise SystemExit(f"margin_adaptor: {exc}") from None
         self.cost_config = cfg.cost
         self.watches_mismatch = cfg.monitor.signal == "mismatch"
@@ -105,6 +109,10 @@ class MarginAdaptorNode(Node):
         self.last_reason = ""
         self.health = diagnostics.RecentWarnings()
         self.last_measurement_time = None
+        if self.core.last_sample >= 0:
+            # resumed: the status of the last sample it accounted, again (latched) - it may have died
+            # before publishing it, and the filter and the supervisor wait for it in lockstep
+            self._finish(self.core.last_sample)
 
     # ------------------------------------------------------------------ inputs
     def _on_foreign(self, msg, info, node_name: str):

@@ -360,3 +360,55 @@ def test_status_is_compact_and_json_serialisable():
                       "J_monitor", "counts"}
     assert s["phase"] == "baseline" and s["j"] is None and s["J_plus"] is not None
     json.dumps(s)
+
+
+# ------------------------------------------------------------------- persisted values validated
+
+def _state_with(tmp_path, edit):
+    """A real state file (a few samples told), edited as `edit(payload['state'])` says."""
+    path = tmp_path / "state.json"
+    a = Adaptor(AdaptorConfig.from_dict({"fdsa": {"n_eval": 2}}), path)
+    for cost in (1.0, 2.0, 3.0):
+        a.tell(cost, a.theta_request)
+    payload = json.loads(path.read_text())
+    edit(payload["state"])
+    path.write_text(json.dumps(payload))           # json writes NaN as the bare token NaN
+    a.journal_path.unlink()
+    return path, AdaptorConfig.from_dict({"fdsa": {"n_eval": 2}})
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda s: s["request"].__setitem__(0, float("nan")), "state.request[0] = nan"),
+    (lambda s: s["learner"].__setitem__("theta", [float("nan")]), "state.learner.theta[0] = nan"),
+    (lambda s: s["window"].append(float("inf")), "state.window[0] = inf"),
+    (lambda s: s["request"].__setitem__(0, 0.9), "field state.request"),          # beyond theta_max
+    (lambda s: s["learner"].__setitem__("theta", [-0.1]), "field state.learner.theta"),
+    (lambda s: s.__setitem__("settle_left", -3), "field state.settle_left"),
+    (lambda s: s["counts"].__setitem__("samples", "many"), "field state.counts.samples"),
+    (lambda s: s.__setitem__("last_sample", 1.5), "field state.last_sample"),
+])
+def test_a_bad_persisted_value_is_refused_naming_file_and_field(tmp_path, edit, field):
+    path, cfg = _state_with(tmp_path, edit)
+    before = path.read_text()
+    with pytest.raises(StateFileError) as err:
+        Adaptor(cfg, path)
+    assert str(path) in str(err.value) and field in str(err.value), str(err.value)
+    assert path.read_text() == before                                  # left untouched
+
+
+def test_a_state_that_cannot_be_serialised_is_an_oserror_and_leaves_the_file(tmp_path):
+    """The write path: a non-finite value in memory (however it got there) is a StateWriteError
+    (an OSError: the node counts and reports it as it does a full disk), not a ValueError that
+    would crash the node and, respawned from the same file, crash it again."""
+    from margin_adaptor_node.adaptor_state import StateWriteError
+    path = tmp_path / "state.json"
+    cfg = AdaptorConfig.from_dict({"fdsa": {"n_eval": 2}})
+    a = Adaptor(cfg, path)
+    before = path.read_text()
+    a.J_monitor = float("nan")
+    a.tell(1.0, a.theta_request)
+    with pytest.raises(OSError) as err:
+        a.tell(2.0, a.theta_request)        # closes the window: the snapshot is written
+    assert isinstance(err.value, StateWriteError) and "state.J_monitor" in str(err.value)
+    assert path.read_text() == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
