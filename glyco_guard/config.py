@@ -3,14 +3,27 @@
 The nodes get the very same files through `--ros-args --params-file`, so an in-process experiment and
 a ROS 2 run of a scenario are configured by one source. Later files override earlier ones key by key,
 as repeated `--params-file` arguments do in ROS 2.
+
+Node keys follow rclpy (Node.get_parameters: a key gets a leading '/', then '/*' -> '(/\\w+)', so
+'/**' -> '(/\\w+)*', and must match the node's fully qualified name exactly): `/perfusion/safety_filter`,
+`/**`, `/**/safety_filter`, `/perfusion/*`, `/*/safety_filter`, and the nested namespace form
+(`/perfusion: {safety_filter: {ros__parameters: ...}}`) as the rcl YAML parser reads it. The run's
+nodes are `/perfusion/<name>` (`scenario` counts as `/perfusion/scenario`). One glyco_guard
+convention on top: a plain single name (`safety_filter:`) means that node wherever the run puts it
+(rclpy would read it as `/safety_filter`); glyco-guard writes the nodes' own file with `/**/<name>`
+keys. Within a file the entries apply in file order (a later entry wins, as in rclpy); a key that
+matches none of the run's nodes, and a file without entries, are errors naming the file.
 """
 from __future__ import annotations
 
 import copy
+import re
 import sys
 from pathlib import Path
 
 import yaml
+
+from glyco_guard.graph_names import NAMESPACE
 
 
 def _config_dir() -> Path:
@@ -41,30 +54,69 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_params_file(path: Path | str) -> dict:
-    """{node_name: params} from one file; `/**` entries are merged into every node's block."""
+def node_key_matches(key: str, names=NODE_NAMES, namespace: str = NAMESPACE) -> tuple[str, ...]:
+    """The nodes of `names` a params-file node key applies to (rclpy's rule, see the module doc)."""
+    key = str(key)
+    if "/" not in key and key != "**" and "*" not in key:
+        return (key,) if key in names else ()       # our convention: the node, wherever it runs
+    fq = key if key.startswith("/") else "/" + key
+    try:
+        rule = re.compile(fq.replace("/*", r"(/\w+)"))
+    except re.error:
+        return ()
+    return tuple(n for n in names if rule.fullmatch(f"{namespace}/{n}"))
+
+
+def params_entries(path: Path | str) -> list[tuple[str, tuple[str, ...], dict]]:
+    """[(node key as written, the nodes it applies to, its ros__parameters)] in file order."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ConfigFileError(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        doc = yaml.safe_load(text) or {}
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigFileError(f"{path}: not valid YAML: {exc}") from None
+    if doc is None or doc == {}:
+        raise ConfigFileError(f"{path}: empty parameter file (no node entries): give at least one "
+                              "'<node>: ros__parameters: ...' entry, or leave the file out")
     if not isinstance(doc, dict):
         raise ConfigFileError(f"{path}: top level must be a mapping of node names")
-    out = {}
-    for node, block in doc.items():
-        if not isinstance(block, dict) or "ros__parameters" not in block:
-            raise ConfigFileError(f"{path}: {node}: expected a 'ros__parameters' mapping")
-        params = block["ros__parameters"] or {}
-        if not isinstance(params, dict):
-            raise ConfigFileError(f"{path}: {node}.ros__parameters: must be a mapping")
-        name = str(node).removeprefix("/**/").lstrip("/")
-        if name not in NODE_NAMES and name != "**":
-            raise ConfigFileError(f"{path}: unknown node {node!r}; known: {', '.join(NODE_NAMES)}")
-        out[name] = params
+    out: list = []
+
+    def walk(mapping: dict, prefix: str) -> None:
+        for node, block in mapping.items():
+            key = f"{prefix}/{node}" if prefix else str(node)
+            if isinstance(block, dict) and "ros__parameters" not in block and block and \
+                    all(isinstance(v, dict) for v in block.values()):
+                walk(block, key.rstrip("/"))           # a namespace level (the nested form)
+                continue
+            if not isinstance(block, dict) or "ros__parameters" not in block:
+                raise ConfigFileError(f"{path}: {key}: expected a 'ros__parameters' mapping")
+            params = block["ros__parameters"] or {}
+            if not isinstance(params, dict):
+                raise ConfigFileError(f"{path}: {key}.ros__parameters: must be a mapping")
+            matched = node_key_matches(key)
+            if not matched:
+                raise ConfigFileError(
+                    f"{path}: unknown node {key!r}: it matches none of the run's nodes "
+                    f"({', '.join(f'{NAMESPACE}/{n}' for n in NODE_NAMES)}); write '<name>:', "
+                    f"'{NAMESPACE}/<name>:', '/**/<name>:' or '/**:'")
+            out.append((key, matched, params))
+    walk(doc, "")
+    return out
+
+
+def load_params_file(path: Path | str) -> dict:
+    """{node_name: params} from one file, every entry applied to the nodes it matches, in file
+    order; an entry that matches every node is also kept under '**'."""
+    out: dict = {}
+    for _key, nodes, params in params_entries(path):
+        if len(nodes) == len(NODE_NAMES):
+            out["**"] = _merge(out.get("**", {}), params)
+        for name in nodes:
+            out[name] = _merge(out.get(name, {}), params)
     return out
 
 
@@ -79,12 +131,9 @@ def load_config(*paths: Path | str, include_base: bool = True, validate: bool = 
         check(files)
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:
-        doc = load_params_file(path)
-        wildcard = doc.pop("**", {})
-        for name in NODE_NAMES:
-            merged[name] = _merge(merged[name], wildcard)
-        for name, params in doc.items():
-            merged[name] = _merge(merged[name], params)
+        for _key, nodes, params in params_entries(path):
+            for name in nodes:
+                merged[name] = _merge(merged[name], params)
     return merged
 
 

@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 
 from glyco_guard import param_schema as ps
-from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, load_params_file
+from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, params_entries
 from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
 
@@ -33,21 +33,20 @@ def validate(files: list[Path]) -> None:
     schemas = _schemas()
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:
-        doc = load_params_file(path)
-        for node, block in doc.items():
-            if node == "**":
-                _walk(block, ps.WILDCARD, f"{path}: /**")
-                continue
-            schema = dict(schemas[node])
-            if node == "safety_filter":   # one block per named constraint
-                names = block.get("constraints", merged["safety_filter"].get("constraints"))
-                for name in names if isinstance(names, list) else []:
-                    if isinstance(name, str) and name not in schema:
-                        schema[name] = ps.CONSTRAINT_BLOCK
-            _walk(block, schema, f"{path}: {node}")
-        wildcard = doc.pop("**", {})
-        for name in NODE_NAMES:
-            merged[name] = _merge(_merge(merged[name], wildcard), doc.get(name, {}))
+        for key, nodes, block in params_entries(path):
+            if len(nodes) > 1:           # a wildcard over several nodes: keys every node takes
+                _walk(block, ps.WILDCARD, f"{path}: {key}")
+            else:
+                node = nodes[0]
+                schema = dict(schemas[node])
+                if node == "safety_filter":   # one block per named constraint
+                    names = block.get("constraints", merged["safety_filter"].get("constraints"))
+                    for name in names if isinstance(names, list) else []:
+                        if isinstance(name, str) and name not in schema:
+                            schema[name] = ps.CONSTRAINT_BLOCK
+                _walk(block, schema, f"{path}: {key}")
+            for name in nodes:
+                merged[name] = _merge(merged[name], block)
         for name in NODE_NAMES:
             try:
                 _CORE_CHECKS[name](merged[name])

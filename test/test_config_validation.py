@@ -1,11 +1,13 @@
 """Parameter files are checked before anything starts: one line naming file, node and key."""
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from glyco_guard.config import BASE_CONFIG, CONFIG_DIR, ConfigFileError, load_config, scenario_file
+from glyco_guard.config import (BASE_CONFIG, CONFIG_DIR, NODE_NAMES, ConfigFileError, load_config,
+                                node_key_matches, scenario_file)
 from glyco_guard.config_validation import validate
 from ros_fixtures import REPO
 
@@ -197,3 +199,60 @@ def test_schema_matches_what_the_node_declares(node):
     known = set(_schemas()[node])
     assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
     assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"
+
+
+# ------------------------------------------------------------- node keys as ROS 2 (rclpy) reads them
+
+@pytest.mark.parametrize("key, nodes", [
+    ("safety_filter", ("safety_filter",)),                       # glyco_guard's plain name
+    ("/perfusion/safety_filter", ("safety_filter",)),            # fully qualified
+    ("perfusion/safety_filter", ("safety_filter",)),             # rclpy adds the leading '/'
+    ("/**/safety_filter", ("safety_filter",)),
+    ("/*/safety_filter", ("safety_filter",)),                    # exactly one namespace level
+    ("/**", NODE_NAMES), ("**", NODE_NAMES), ("/perfusion/*", NODE_NAMES), ("/**/*", NODE_NAMES),
+    ("/safety_filter", ()),                                      # the root namespace: not ours
+    ("/other/safety_filter", ()), ("/perfusion/sub/safety_filter", ()),
+    ("/*", ()), ("/perfusion/safety_filt", ()), ("plant", ()),
+    ("/perfusion/safety_*", ()),   # '*' only as a whole token ('/*'): as rclpy, no partial names
+])
+def test_node_keys_match_as_rclpy_matches_them(key, nodes):
+    assert node_key_matches(key) == nodes
+
+
+def test_fully_qualified_and_wildcard_keys_configure_the_node(tmp_path):
+    path = write(tmp_path, "/perfusion/safety_filter:\n  ros__parameters:\n    horizon: 5\n"
+                           "/**/controller:\n  ros__parameters:\n    gain_per_point: 0.1\n"
+                           "/perfusion:\n  margin_adaptor:\n    ros__parameters:\n      settle_samples: 2\n"
+                           "/perfusion/*:\n  ros__parameters:\n    seed: 7\n")
+    cfg = load_config(path)
+    assert cfg["safety_filter"]["horizon"] == 5 and cfg["controller"]["gain_per_point"] == 0.1
+    assert cfg["margin_adaptor"]["settle_samples"] == 2
+    assert all(cfg[n]["seed"] == 7 for n in NODE_NAMES)
+
+
+def test_entries_apply_in_file_order_as_in_rclpy(tmp_path):
+    later = write(tmp_path, "safety_filter:\n  ros__parameters:\n    horizon: 5\n"
+                            "/**/safety_filter:\n  ros__parameters:\n    horizon: 4\n")
+    assert load_config(later)["safety_filter"]["horizon"] == 4
+
+
+def test_a_fully_qualified_key_is_checked_like_the_plain_name(tmp_path):
+    check(tmp_path, "/perfusion/safety_filter:\n  ros__parameters:\n    horizn: 5\n",
+          "/perfusion/safety_filter: unknown parameter 'horizn' (did you mean 'horizon'?)")
+    check(tmp_path, "/perfusion/*:\n  ros__parameters:\n    horizon: 5\n",
+          "/perfusion/*: unknown parameter 'horizon'")     # a wildcard block: keys every node takes
+
+
+@pytest.mark.parametrize("key", ["/safety_filter", "/other_ns/safety_filter", "/perfusion/safety_filtr",
+                                 "/*"])
+def test_a_key_that_matches_none_of_the_runs_nodes_is_named(tmp_path, key):
+    path = write(tmp_path, f"{key}:\n  ros__parameters:\n    horizon: 5\n")
+    with pytest.raises(ConfigFileError, match=rf"{path}: unknown node '{re.escape(key)}'"):
+        validate([BASE_CONFIG, path])
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n", "{}\n"])
+def test_an_empty_params_file_is_refused_by_name(tmp_path, text):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigFileError, match=rf"{path}: empty parameter file"):
+        load_config(path)
