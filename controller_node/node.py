@@ -35,6 +35,7 @@ class ControllerNode(Node):
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))
+        self.core.skip(gp("first_sample"))
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         self.create_subscription(Float64, "p_g0", self._on_p_g0, LATCHED)

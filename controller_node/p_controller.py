@@ -69,6 +69,12 @@ class PController:
         self._count += 1
         return self._nu
 
+    def skip(self, samples: int) -> None:
+        """Advance the exploration sequence as `samples` computes would (a resumed run: the
+        controller restarted at that sample draws what the uninterrupted one drew there)."""
+        for _ in range(int(samples)):
+            self._exploration()
+
     def compute(self, p_g0: float) -> float:
         """u_desired for the measured P_G0 (%); a non-finite measurement holds u0 (no error term)."""
         cfg = self.config

@@ -17,6 +17,9 @@ NODE_PARAMS = {
     "gain_per_point": Param("float", CORE, -10.0, 10.0, description="du per percentage point of P_G0 error"),
     "exploration": Param("float", CORE, 0.0, 0.99, description="relative explorative noise on u0"),
     "exploration_hold_samples": Param("int", CORE, 1, 100000, description="samples each exploration draw is held"),
+    "first_sample": Param("int", 0, 0, 10**9,
+                          description="a resumed run: its first p_g0 is this sample's (the exploration "
+                                      "sequence continues from there)"),
 }
 
 

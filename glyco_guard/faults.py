@@ -62,6 +62,8 @@ class FaultyController(Node):
             return
         if self.index.judge(m["sample"], self.last) != "accepted":
             return                 # a repeat, or an index nobody can believe (sample_index.py)
+        if self.last < 0:
+            self.core.skip(m["sample"])     # a resumed run starts past sample 0
         self.last = m["sample"]
         u = self.core.compute(m["p_g0"])
         if m["sample"] in self.silent:

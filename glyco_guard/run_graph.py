@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import live_view, multihost, run_audit, run_output, run_summary
+from glyco_guard import live_view, multihost, run_audit, run_output, run_resume, run_summary
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
@@ -100,6 +100,12 @@ def node_params(cfg: dict, args, out: Path) -> dict:
                                               / "margin_adaptor_state.json"))
     if getattr(args, "first_sample", 0):
         p["perfusion_sim"]["first_sample"] = args.first_sample
+        p["controller"]["first_sample"] = args.first_sample
+    plan = getattr(args, "resume_plan", None)
+    if plan is not None and plan.point is not None:     # the plant from its recorded state
+        p["perfusion_sim"]["resume_file"] = str(out / run_resume.PLANT_RESUME_FILE)
+    if plan is not None and plan.theta is not None:     # the θ the adaptor has in force
+        p["safety_filter"]["theta"] = plan.theta
     p["audit_recorder"].update(output_dir=str(out / "bag"))
     return {"seed": seed, "samples": samples, "adaptor": adaptor,
             # '/**/name': matches the node in any namespace (plain 'name' would not match /perfusion/name)
@@ -200,27 +206,19 @@ RESUMED_ARGS = ("scenario", "config", "samples", "seed", "mode", "time_scale", "
 
 
 def _resume_args(args) -> str | None:
-    """Fill `args` from the stopped run in args.resume; returns an error line or None."""
-    prev_dir = Path(args.resume)
+    """Fill `args` from the stopped (or killed) run in args.resume (run_resume.py); returns an
+    error line or None."""
     try:
-        prev = json.loads((prev_dir / "summary.json").read_text())
-        command = prev["command"]
-    except (OSError, ValueError, KeyError) as exc:
-        return f"--resume {prev_dir}: not a run folder with a summary.json from this version ({exc})"
-    if not (prev_dir / "margin_adaptor_state.json").exists() and prev.get("adaptor", True):
-        return f"--resume {prev_dir}: no margin_adaptor_state.json to resume from"
-    parts = sorted(prev_dir.glob("resume.*/summary.json"))
-    last = json.loads(parts[-1].read_text()) if parts else prev
+        plan = run_resume.plan(args, RESUMED_ARGS, NAMESPACE)
+    except run_resume.ResumeError as exc:
+        return str(exc)
     for key in RESUMED_ARGS:
-        setattr(args, key, command[key])
-    args.first_sample = int(last.get("first_sample", 0)) + int(last["samples"])
-    if args.first_sample >= int(command["total_samples"]):
-        return f"--resume {prev_dir}: the run already has all {command['total_samples']} samples"
-    args.state_dir = str(prev_dir)
-    args.out = str(prev_dir / f"resume.{len(parts) + 1}")
-    print(f"glyco-guard run: resuming {prev_dir} ({prev['status']}) from sample {args.first_sample}: "
-          f"the adaptor from its state file, the plant restarted at its initial state with the "
-          f"disturbances of sample {args.first_sample}; results in {args.out}", flush=True)
+        setattr(args, key, plan.command[key])
+    args.first_sample = plan.first_sample
+    args.state_dir = str(plan.prev_dir)
+    args.out = str(plan.out)
+    args.resume_plan = plan
+    print(plan.message, flush=True)
     return None
 
 
@@ -255,6 +253,12 @@ def run(args) -> int:
         return 2
     reserve = _reserve_space(out)
     gen = node_params(cfg, args, out)
+    command = dict({k: getattr(args, k) for k in RESUMED_ARGS}, total_samples=gen["samples"])
+    run_resume.write_run_file(out, command, gen["adaptor"])     # for --resume if we are killed
+    plan = getattr(args, "resume_plan", None)
+    if plan is not None and plan.point is not None:
+        from perfusion_sim.resume_point import write_resume_point
+        write_resume_point(out / run_resume.PLANT_RESUME_FILE, plan.point)
     params_path = out / "params.yaml"
     params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
     try:
@@ -427,11 +431,12 @@ def run(args) -> int:
     if failed is not None:
         record.errors.insert(0, failed)
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
-    summary["command"] = dict({k: getattr(args, k) for k in RESUMED_ARGS},
-                              total_samples=gen["samples"])
+    summary["command"] = command
+    summary["adaptor"] = gen["adaptor"]
     summary["first_sample"] = getattr(args, "first_sample", 0)
     if args.resume:
         summary["resumed_from"] = str(args.resume)
+        summary["resume_sources"] = plan.sources
     summary["ros_domain_id"] = domain
     summary.update(multihost.summary_part(record, names, remote, disc, out))
     if drained is not None:
@@ -451,6 +456,12 @@ def run(args) -> int:
             exit_code = exit_code or 1
     summary["errors"] = record.errors
     summary["warnings"] = run_summary.warnings(summary)
+    if args.resume and plan.sources.get("command", "").endswith(run_resume.RUN_FILE):
+        summary["warnings"].append(
+            f"glyco_guard: resumed at sample {plan.first_sample} a run whose supervisor was killed "
+            f"(no summary.json in {plan.prev_dir}): the plant restarted from its recorded state"
+            + (f"; samples {plan.sources['superseded_samples']} of the killed part superseded"
+               if plan.sources.get("superseded_samples") else ""))
     summary["status"] = "failed" if failed is not None or exit_code else \
         ("degraded" if record.errors or summary["warnings"] else "ok")
     text = json.dumps(summary, indent=2, default=run_summary.json_default) + "\n"

@@ -34,7 +34,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from glyco_ros import diagnostics
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
-from glyco_ros.ros_main import spin_node
+from glyco_ros.ros_main import StartRefused, spin_node
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from perfusion_sim.params import COMPILE_STEP, NODE_PARAMS, build_plant, core_defaults
 from glyco_ros import input_msg
@@ -42,6 +42,7 @@ from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
 from perfusion_model.glycosylation import MichaelisMentenG0
 from perfusion_model.reactor import ReactorConfig
+from perfusion_sim.resume_point import ResumePointError, read_resume_point
 from perfusion_sim.simulator import SAMPLE_MINUTES, UncertaintyConfig
 from sensor_msgs.msg import JointState
 
@@ -87,9 +88,7 @@ class PerfusionSimNode(Node):
             self.step_compiled = COMPILE_STEP and self.sim.compile_step()
         except ValueError as exc:
             raise SystemExit(f"perfusion_sim: invalid configuration: {exc}") from None
-        if gp("first_sample"):
-            self.sim.k = gp("first_sample")
-            self.sim.t_min = gp("first_sample") * SAMPLE_MINUTES
+        self.resumed_from = self._resume(gp("resume_file"), gp("first_sample"))
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
@@ -126,6 +125,30 @@ class PerfusionSimNode(Node):
             self.create_timer(period, self._realtime_step, clock=steady)
         if gp("autostart"):
             self._begin()
+
+    def _resume(self, resume_file: str, first_sample: int) -> str:
+        """A resumed run: restart at the recorded sample (state, input, generator replayed), and
+        refuse a record this plant would not have made (another seed or configuration)."""
+        if not resume_file:
+            if first_sample:       # no recorded state: the initial state, the disturbances replayed
+                self.sim.restore(first_sample, self.sim.x, self.sim.u_prev)
+                return f"sample {first_sample} (initial state, no recorded state)"
+            return ""
+        try:
+            point = read_resume_point(resume_file)
+            if first_sample not in (0, point.sample):
+                raise ResumePointError(f"plant resume file {resume_file}: field sample: "
+                                       f"{point.sample}, but first_sample is {first_sample}")
+            m = self.sim.restore(point.sample, point.x, point.u_applied, point.scale_of)
+        except (ResumePointError, ValueError) as exc:
+            raise StartRefused(f"perfusion_sim: {exc}") from None
+        for name, mine, recorded in (("p_g0", m.p_g0, point.p_g0), ("q_glc", m.q_glc, point.q_glc)):
+            if mine != recorded:
+                raise StartRefused(f"perfusion_sim: plant resume file {resume_file}: field {name}: "
+                                   f"recorded {recorded!r}, this plant makes {mine!r} at sample "
+                                   f"{point.sample} (another seed or configuration?)")
+        self.get_logger().info(f"resumed at sample {point.sample} from {point.source or resume_file}")
+        return f"sample {point.sample} of {point.source or resume_file}"
 
     # ------------------------------------------------------------------ parameters
     def _validate_params(self, params):

@@ -40,8 +40,12 @@ NODE_PARAMS = {
     "wait_for_tick": Param("bool", False, description="lockstep: also wait for scenario/tick k before stepping"),
     "autostart": Param("bool", False, description="start stepping without a ~/start call"),
     "first_sample": Param("int", 0, 0, 10**9,
-                          description="start at this sample index (a resumed run: the plant restarts at "
-                                      "its initial state, its disturbances at the draws of this sample)"),
+                          description="start at this sample index (a resumed run without a recorded "
+                                      "state: the plant restarts at its initial state, its disturbances "
+                                      "replayed to this sample)"),
+    "resume_file": Param("str", "",
+                         description="a resumed run: restart from this recorded sample "
+                                     "(perfusion_sim/resume_point.py; '' = from first_sample)"),
 }
 
 

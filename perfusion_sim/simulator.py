@@ -9,7 +9,10 @@ bit for bit, and all scaled by `disturbance_scale` (the paper later cuts them by
 - an input delay delta ~ U(0, input_delay_max_min) per sample: the previous input acts until delta;
 - additive P_G0 measurement noise U(-b, b) percentage points per sample (paper: b = 0.5);
 - optional relative input uncertainty U(-r, r) per sample (open-loop vs feedback study: r = 0.1).
-The draws per sample are fixed in number and order, so the realisation does not depend on u.
+The draws per sample are fixed in number and order, so the realisation does not depend on u, nor on
+the state: `restore()` replays the draws of samples 0..k-1 without integrating (~0.1 ms per
+sample) and continues a stopped run from a recorded state with exactly the disturbances the
+uninterrupted run would have had (given the disturbance_scale each sample was stepped with).
 """
 from __future__ import annotations
 
@@ -119,6 +122,7 @@ class PerfusionSimulator:
         self._slow = np.zeros(N_STATES)
         self._next_fast = 0.0
         self._next_slow = 0.0
+        self._last_draws = (0.0, 0.0)      # (delay, ν_PG0) of the last sample: measure() repeats it
         self.disturbance_scale = self.uncertainty.disturbance_scale
 
     @staticmethod
@@ -199,21 +203,26 @@ class PerfusionSimulator:
                 t += hold
         return sorted(p for p in pts if t0 - 1e-12 <= p <= t1 + 1e-12)
 
-    def step(self, u: float) -> Measurement:
-        """Apply u over the next sample (after the input delay) and measure at its end."""
-        self._check_u(u)
+    def _draws(self):
+        """Everything a sample takes from the generator, in step()'s order: (delay, ν_in, ν_PG0,
+        the segments [(a, b, multiplier)] of the sample). Restore replays exactly this."""
         unc, s = self.uncertainty, self.disturbance_scale
         delay = self.rng.uniform(0.0, unc.input_delay_max_min * s) if unc.input_delay_max_min else 0.0
         nu_in = self.rng.uniform(-unc.input_uncertainty, unc.input_uncertainty) * s
         nu_pg0 = self.rng.uniform(-unc.pg0_noise, unc.pg0_noise) * s
-        u_eff = min(1.0, max(0.0, float(u) * (1.0 + nu_in)))
         t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
         pts = self._breakpoints(t0, t1, delay)
+        segments = [(a, b, self._multiplier(a)) for a, b in zip(pts[:-1], pts[1:]) if b - a >= 1e-12]
+        return delay, nu_in, nu_pg0, segments
+
+    def step(self, u: float) -> Measurement:
+        """Apply u over the next sample (after the input delay) and measure at its end."""
+        self._check_u(u)
+        delay, nu_in, nu_pg0, segments = self._draws()
+        u_eff = min(1.0, max(0.0, float(u) * (1.0 + nu_in)))
+        t0, t1 = self.t_min, self.t_min + SAMPLE_MINUTES
         us, ms, dts = [], [], []
-        for a, b in zip(pts[:-1], pts[1:]):
-            if b - a < 1e-12:
-                continue
-            m = self._multiplier(a)
+        for a, b, m in segments:
             u_seg = self.u_prev if a < t0 + delay - 1e-12 else u_eff
             dt_days = (b - a) / MINUTES_PER_DAY
             n = max(1, math.ceil(dt_days / self.max_step_days - 1e-9))
@@ -226,7 +235,35 @@ class PerfusionSimulator:
         self.k += 1
         self.t_min = t1
         self.u_prev = u_eff
+        self._last_draws = (delay, nu_pg0)
         return self._measure(u_eff, delay, nu_pg0)
+
+    def restore(self, sample: int, x, u_prev: float, scale_of=None) -> Measurement:
+        """Continue from a recorded sample: replay the generator through samples 0..sample-1
+        (`scale_of(j)`: the disturbance_scale step j -> j+1 was taken with; default: the current
+        one), then take the recorded state x and input. Returns the measurement of `sample` as the
+        uninterrupted plant made it (its P_G0 noise included): the caller compares it with the
+        recorded one. Only from a fresh plant (sample 0, nothing stepped)."""
+        if self.k != 0 or self.t_min != 0.0:
+            raise ValueError("restore: only a fresh plant (at sample 0) can be restored")
+        if isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
+            raise ValueError(f"restore: sample must be an integer >= 0, got {sample!r}")
+        self._check_u(u_prev, "u_prev")
+        x = np.array(x, dtype=float)
+        if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"restore: x must be {N_STATES} finite concentrations")
+        final_scale = self.disturbance_scale
+        for j in range(sample):
+            self.disturbance_scale = final_scale if scale_of is None else float(scale_of(j))
+            delay, _, nu_pg0, _ = self._draws()
+            self.t_min += SAMPLE_MINUTES
+            self._multiplier(self.t_min)          # _measure's draw at the sample's end
+            self._last_draws = (delay, nu_pg0)
+            self.k += 1
+        self.disturbance_scale = final_scale if scale_of is None or sample == 0 \
+            else float(scale_of(sample - 1))
+        self.x, self.u_prev = x, float(u_prev)
+        return self.measure()
 
     def _measure(self, u_eff: float, delay: float, nu_pg0: float) -> Measurement:
         m = self._multiplier(self.t_min)
@@ -239,8 +276,10 @@ class PerfusionSimulator:
                            mu=float(mu), u_applied=u_eff, delay_min=delay)
 
     def measure(self) -> Measurement:
-        """The measurement at the current time without advancing (sample 0 before any step)."""
-        return self._measure(self.u_prev, 0.0, 0.0)
+        """The measurement at the current time without advancing (sample 0 before any step; after
+        a step or a restore, that sample's measurement again, its draws included)."""
+        delay, nu_pg0 = self._last_draws
+        return self._measure(self.u_prev, delay, nu_pg0)
 
 
 STATE_INDEX = {name: i for i, name in enumerate(STATE_NAMES)}

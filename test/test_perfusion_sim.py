@@ -222,3 +222,44 @@ def test_base_config_builds_the_plant():
     rc = ReactorConfig.from_dict(cfg["reactor"])
     uc = UncertaintyConfig.from_dict(cfg["uncertainty"])
     assert rc == ReactorConfig() and uc == UncertaintyConfig()
+
+
+@pytest.mark.parametrize("uncertainty", [
+    UncertaintyConfig(),                                                   # the paper's
+    UncertaintyConfig(slow_noise=0.4, slow_noise_hold_min=7.3, input_uncertainty=0.1),  # off-grid slow
+])
+def test_a_restored_plant_continues_exactly_as_the_uninterrupted_one(model, uncertainty):
+    """Resume (glyco-guard run --resume): the plant restarted from a recorded sample, its generator
+    replayed, gives bit for bit the uninterrupted trajectory, with a disturbance_scale change
+    before and one after the resume point."""
+    def scale(j):                 # the scale step j -> j+1 is taken with
+        return 1.0 if j < 7 else (0.7 if j < 19 else 0.4)
+    inputs = [0.857 + 0.1 * math.sin(0.7 * k) for k in range(30)]
+    straight = PerfusionSimulator(uncertainty=uncertainty, seed=3, u_initial=0.857, model=model)
+    ms = [straight.measure()]
+    for k, u in enumerate(inputs):
+        straight.set_disturbance_scale(scale(k))
+        ms.append(straight.step(u))
+    resume_at = 12
+    rec = ms[resume_at]
+    plant = PerfusionSimulator(uncertainty=uncertainty, seed=3, u_initial=0.857, model=model)
+    again = plant.restore(resume_at, rec.x, rec.u_applied, scale)
+    assert (again.k, again.t_min, again.p_g0, again.q_glc) == (rec.k, rec.t_min, rec.p_g0, rec.q_glc)
+    assert plant.disturbance_scale == scale(resume_at - 1)
+    for k in range(resume_at, len(inputs)):
+        plant.set_disturbance_scale(scale(k))
+        m = plant.step(inputs[k])
+        assert np.array_equal(m.x, ms[k + 1].x) and m.p_g0 == ms[k + 1].p_g0, k
+
+
+def test_restore_refuses_a_bad_record(model):
+    plant = PerfusionSimulator(seed=3, model=model)
+    with pytest.raises(ValueError, match="x must be 22 finite"):
+        plant.restore(5, [float("nan")] * 22, 0.8)
+    with pytest.raises(ValueError, match="u_prev"):
+        plant.restore(5, plant.x, 1.5)
+    with pytest.raises(ValueError, match="sample must be an integer"):
+        plant.restore(-1, plant.x, 0.8)
+    plant.step(0.8)
+    with pytest.raises(ValueError, match="only a fresh plant"):
+        plant.restore(5, plant.x, 0.8)
