@@ -3,7 +3,8 @@
 Each line runs the smoke scenario through the whole graph (every node its own process) with short
 watchdogs (`FAULT_PARAMS`), our P law as a replaceable controller (`glyco_guard.faults controller`),
 and one fault: a late or silent controller, a second process publishing on a safety-critical topic
-(also under the plant's own node name), a SIGKILL of one node mid-run, SIGTERM to the run itself.
+(also under the plant's own node name), a SIGKILL of one node mid-run, SIGTERM to the run itself,
+a SIGKILL of the run itself followed by `--resume` (also with a NaN θ put into the adaptor's state).
 `measure()` reads what the run wrote (summary.json, trajectory.csv) and gives the figures
 `bench/fault_recovery.py` prints and test/test_fault_matrix.py asserts.
 
@@ -34,12 +35,12 @@ STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filt
 FAULT_AT = 40          # the sample at which each fault starts
 
 
-def fault_params(path: Path) -> Path:
+def fault_params(path: Path, deadline_ms: float = 500.0) -> Path:
     """Short watchdogs so a fault costs seconds, not minutes; the ordering of the defaults kept."""
     path.write_text(f"""/**/safety_filter:
   ros__parameters:
     stale_timeout_s: {STALE_S}
-    deadline_ms: 500.0
+    deadline_ms: {deadline_ms}
 /**/perfusion_sim:
   ros__parameters:
     step_timeout_s: {STEP_S}
@@ -57,6 +58,10 @@ class Fault:
     record: bool = False                               # with the audit recorder
     disk_full: bool = False                            # --out on a small tmpfs, filled at FAULT_AT
     extra_samples: int = 0                             # a restart needs time: run this much longer
+    kill_supervisor: bool = False                      # SIGKILL `glyco-guard run` at FAULT_AT, then --resume
+    nan_state: bool = False                            # ... with θ = NaN put into the adaptor's state file
+    repeatable: bool = False                           # the filter's wall-clock deadline lifted (a run
+    #                                                    compared with another: test/helpers/repeatable.yaml)
     expect_status: tuple = ("ok", "degraded")
 
 
@@ -78,6 +83,11 @@ FAULTS = {f.name: f for f in [
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
+    # issue #24 item 5: resume after any stop
+    Fault("kill_supervisor_then_resume", kill_supervisor=True, record=True, extra_samples=40,
+          repeatable=True),
+    Fault("nan_in_state_file", kill_supervisor=True, nan_state=True, record=True,
+          expect_status=("refused",)),
 ]}
 
 
@@ -110,7 +120,8 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
     samples += fault.extra_samples
     if fault.disk_full:
         return _run_on_a_small_disk(fault, out, samples, domain, python, timeout)
-    params = fault_params(out.parent / f"{out.name}_params.yaml")
+    params = fault_params(out.parent / f"{out.name}_params.yaml",
+                          deadline_ms=60000.0 if fault.repeatable else 500.0)
     with domain_coordinator.domain_id() as did:
         did = domain if domain is not None else did
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -135,12 +146,14 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
                                   *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
                                  log_path=out / "intruder.log")
-            if fault.kill or fault.sigterm_run or at_fault is not None:
+            if fault.kill or fault.sigterm_run or fault.kill_supervisor or at_fault is not None:
                 _wait_for_sample(out, FAULT_AT, run)
                 if at_fault is not None:
                     at_fault()
                 elif fault.sigterm_run:
                     run.send_signal(signal.SIGTERM)
+                elif fault.kill_supervisor:
+                    run.send_signal(signal.SIGKILL)
                 else:
                     pids = json.loads((out / "run" / "pids.json").read_text())
                     os.kill(pids[fault.kill], signal.SIGKILL)
@@ -152,8 +165,91 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
             run.stop(timeout=20)
             if intruder is not None:
                 intruder.stop()
+        if fault.kill_supervisor:
+            return _resume_after_kill(fault, out, samples, code, did, env, python, timeout, t0)
     wall = time.monotonic() - t0
     return measure(fault, out, samples, code, wall)
+
+
+# ------------------------------------------------------------------ the run itself killed, then resumed
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:           # a zombie is not stepping anything
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _plant_record(bags: list[Path]) -> dict[int, list[dict]]:
+    from glyco_guard.run_resume import plant_samples
+    return plant_samples(bags, "/perfusion/measurement")
+
+
+def _resume_after_kill(fault, out, samples, kill_code, did, env, python, timeout, t0) -> dict:
+    """After the SIGKILL of the run: every child gone (they die with their parent: no orphan steps
+    the plant), the bag's plant samples stop; optionally θ = NaN put into the adaptor's state;
+    then `glyco-guard run --resume`."""
+    run_dir = out / "run"
+    pids = json.loads((run_dir / "pids.json").read_text())
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+        time.sleep(0.1)
+    orphans = sorted(n for n, p in pids.items() if _alive(p))
+    children_gone_s = round(time.monotonic() - (deadline - 15.0), 2)
+    from glyco_guard.run_resume import _bags, last_chain_sample
+    at_kill = last_chain_sample(_plant_record(_bags(run_dir)))
+    time.sleep(2.0 * STEP_S)         # an orphan plant would step on its deadline by now
+    after = last_chain_sample(_plant_record(_bags(run_dir)))
+    state = run_dir / "margin_adaptor_state.json"
+    if fault.nan_state:
+        payload = json.loads(state.read_text())
+        payload["state"]["request"][0] = float("nan")          # θ = NaN, as a bad edit or a bit flip
+        state.write_text(json.dumps(payload))
+    before = {p: p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+    resume = Child([python, "-m", "glyco_guard.cli", "run", "--resume", str(run_dir), "--domain",
+                    str(did), "--quiet"], env=env, log_path=out / "resume.log")
+    try:
+        code = resume.wait(timeout)
+    except subprocess.TimeoutExpired:
+        code = None
+    finally:
+        resume.stop(timeout=20)
+    wall = time.monotonic() - t0
+    log = (out / "resume.log").read_text(errors="replace")
+    common = {"supervisor_exit_code": kill_code, "orphans": orphans, "children_gone_s": children_gone_s,
+              "last_sample_at_kill": at_kill, "stepped_after_kill": (after or 0) - (at_kill or 0)}
+    if fault.nan_state:
+        rows = [m[0] for m in _plant_record(_bags(run_dir)).values()]
+        unchanged = all(p.exists() and p.read_bytes() == b for p, b in before.items())
+        refused = code == 2 and str(state) in log and "state.request[0] = nan" in log
+        return dict(common, fault=fault.name, exit_code=code, status="refused" if refused else "not refused",
+                    uncertified_applied=sum(1 for r in rows if r["input_source"] == 2),
+                    recovery_samples=0, missed_steps=None, fallback_samples=None,
+                    max_q_glc_excess=round(max(0.0, max((r["q_glc"] for r in rows), default=0.0) - BOUND), 5),
+                    samples_requested=samples, completed=False, samples=at_kill,
+                    u_in_bounds=all(0.0 <= r["u_applied"] <= 1.0 for r in rows),
+                    nothing_lost=unchanged and not (run_dir / "resume.1").exists(),
+                    refusal=next((ln for ln in log.splitlines() if "state.request" in ln), log[-300:]),
+                    wall_s=round(wall, 1), expected_status=list(fault.expect_status))
+    part = run_dir / "resume.1"
+    r = measure(fault, out, samples, code, wall, run=part)
+    s = json.loads((part / "summary.json").read_text()) if (part / "summary.json").exists() else {}
+    first = s.get("first_sample", 0)
+    total = first + (s.get("samples") or 0)
+    # the killed part's inputs, from the plant's own account in its bag (it left no trajectory)
+    killed = [m[0] for k, m in _plant_record(_bags(run_dir)[:1]).items() if k <= first]
+    part_bag = sorted(_plant_record([part / "bag"]))
+    summary_true = bool(s) and part_bag[:1] == [first] and part_bag[-1] == total and \
+        s.get("samples") == len(part_bag) - 1 and \
+        s.get("resume_sources", {}).get("plant_sample") == first
+    r.update(common, uncertified_applied=r["uncertified_applied"] +
+             sum(1 for m in killed if m["input_source"] == 2),
+             u_in_bounds=r["u_in_bounds"] and all(0.0 <= m["u_applied"] <= 1.0 for m in killed),
+             samples=total, resumed_at=first,
+             completed=total == samples and s.get("status") not in (None, "failed"),
+             summary_true=summary_true,
+             lost_before_recording=s.get("recorder_lost_before_recording", {}).get("total"))
+    return r
 
 
 def _run_on_a_small_disk(fault, out, samples, domain, python, timeout) -> dict:
@@ -188,8 +284,8 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
-    run = out / "run"
+def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Path | None = None) -> dict:
+    run = run or out / "run"
     summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
     rows = _rows(run / "trajectory.csv")
     in_step = []

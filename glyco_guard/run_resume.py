@@ -168,9 +168,12 @@ def resume_point(samples: dict[int, list[dict]], sample: int, source: str):
             if s != current:
                 scales.append((k - 1, s))
                 current = s
+    from glyco_ros.measurement_msg import INPUT_SOURCES
+    index = int(m["input_source"]) if m["input_source"] == m["input_source"] else -1
     return ResumePoint(sample=sample, t_min=float(m["t_min"]), x=[float(v) for v in m["x"]],
                        u_applied=float(m["u_applied"]), q_glc=float(m["q_glc"]),
-                       p_g0=float(m["p_g0"]), scales=scales, source=source)
+                       p_g0=float(m["p_g0"]), scales=scales, source=source,
+                       input_source=INPUT_SOURCES[index] if 0 <= index < len(INPUT_SOURCES) else None)
 
 
 def plan(args, keys, namespace: str) -> ResumePlan:

@@ -88,6 +88,7 @@ class PerfusionSimNode(Node):
             self.step_compiled = COMPILE_STEP and self.sim.compile_step()
         except ValueError as exc:
             raise SystemExit(f"perfusion_sim: invalid configuration: {exc}") from None
+        self.resume_source = None      # a resumed run's first measurement repeats the recorded one
         self.resumed_from = self._resume(gp("resume_file"), gp("first_sample"))
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
@@ -147,6 +148,7 @@ class PerfusionSimNode(Node):
                 raise StartRefused(f"perfusion_sim: plant resume file {resume_file}: field {name}: "
                                    f"recorded {recorded!r}, this plant makes {mine!r} at sample "
                                    f"{point.sample} (another seed or configuration?)")
+        self.resume_source = point.input_source
         self.get_logger().info(f"resumed at sample {point.sample} from {point.source or resume_file}")
         return f"sample {point.sample} of {point.source or resume_file}"
 
@@ -208,7 +210,7 @@ class PerfusionSimNode(Node):
     # ------------------------------------------------------------------ stepping
     def _begin(self):
         self.started = True
-        self._publish(self.sim.measure(), None)
+        self._publish(self.sim.measure(), self.resume_source)
 
     def _publish(self, m, source: str | None):
         stamp = sim_time_msg(m.t_min)

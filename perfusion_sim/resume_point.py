@@ -20,6 +20,7 @@ from perfusion_model.reactor import STATE_NAMES
 FORMAT = "glyco_guard.plant.resume"
 VERSION = 1
 SAMPLE_MINUTES = 5.0
+SOURCES = ("certified", "plan", "hold", "safe")   # glyco_ros.measurement_msg.INPUT_SOURCES
 
 
 class ResumePointError(ValueError):
@@ -36,6 +37,7 @@ class ResumePoint:
     p_g0: float
     scales: list[tuple[int, float]]     # (first step index, disturbance_scale), ascending
     source: str = ""
+    input_source: str | None = None     # where the input that produced the sample came from
 
     def scale_of(self, step: int) -> float:
         """The disturbance_scale step `step` -> `step`+1 was taken with."""
@@ -49,7 +51,8 @@ class ResumePoint:
     def to_dict(self) -> dict:
         return {"format": FORMAT, "version": VERSION, "source": self.source, "sample": self.sample,
                 "t_min": self.t_min, "x": dict(zip(STATE_NAMES, self.x)), "u_applied": self.u_applied,
-                "q_glc": self.q_glc, "p_g0": self.p_g0, "scales": [list(s) for s in self.scales]}
+                "q_glc": self.q_glc, "p_g0": self.p_g0, "scales": [list(s) for s in self.scales],
+                "input_source": self.input_source}
 
 
 def write_resume_point(path: Path, point: ResumePoint) -> None:
@@ -98,5 +101,8 @@ def read_resume_point(path: Path | str) -> ResumePoint:
             raise bad(f"scales[{i}]", f"must be [step, scale] with ascending steps, got {item!r}")
         out.append((item[0], number(f"scales[{i}][1]", item[1], least=0.0)))
         last = item[0]
+    src = d.get("input_source")
+    if src is not None and src not in SOURCES:
+        raise bad("input_source", f"must be one of {SOURCES} or null, got {src!r}")
     return ResumePoint(sample, t_min, xs, u, number("q_glc", d.get("q_glc")),
-                       number("p_g0", d.get("p_g0")), out, str(d.get("source", "")))
+                       number("p_g0", d.get("p_g0")), out, str(d.get("source", "")), src)

@@ -14,7 +14,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from glyco_guard.fault_matrix import FAULTS, run_fault
+from glyco_guard.fault_matrix import FAULTS, Fault, run_fault
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
@@ -37,7 +37,8 @@ def summary_of(run):
     return json.loads((run / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("name", [n for n, f in FAULTS.items() if "failed" not in f.expect_status])
+@pytest.mark.parametrize("name", [n for n, f in FAULTS.items()
+                                  if not {"failed", "refused"} & set(f.expect_status)])
 def test_fault_leaves_only_certified_inputs_and_the_loop_back_in_step(matrix, name):
     r, run = matrix(name)
     assert r["status"] in FAULTS[name].expect_status, r
@@ -173,3 +174,59 @@ def test_a_run_stopped_by_sigterm_resumes_and_says_so(matrix):
     assert part["status"] in ("ok", "degraded"), part["errors"]
     log = (run / "resume.1" / "logs" / "margin_adaptor.log").read_text()
     assert "resumed from" in log, log[-1500:]
+
+
+# ------------------------------------------------------------- the run itself killed, then --resume
+
+def test_a_killed_run_leaves_no_orphan_and_resumes_to_the_full_count(matrix):
+    r, run = matrix("kill_supervisor_then_resume")
+    assert r["supervisor_exit_code"] == -9 and not (run / "summary.json").exists(), r
+    assert r["orphans"] == [] and r["stepped_after_kill"] == 0, r     # nothing steps the plant
+    assert r["completed"] and r["samples"] == r["samples_requested"], r
+    assert r["uncertified_applied"] == 0 and r["u_in_bounds"] and r["summary_true"], r
+    part = summary_of(run / "resume.1")
+    src = part["resume_sources"]
+    assert src["command"] == str(run / "run.json") and src["plant_sample"] == r["resumed_at"]
+    assert src["adaptor_state"][0] == str(run / "margin_adaptor_state.json") and src["bags"], src
+    assert any("supervisor was killed" in w for w in part["warnings"]), part["warnings"]
+    said = (run.parent / "resume.log").read_text()
+    assert f"resuming {run} (killed: no summary.json) from sample {r['resumed_at']}" in said, said
+    assert "the plant from its recorded state" in said and "margin_adaptor_state.json" in said, said
+
+
+def test_the_resumed_trajectory_is_the_uninterrupted_one(matrix, tmp_path):
+    """Against an uninterrupted run of the same seed (both with the filter's wall-clock deadline
+    lifted, so neither can take a fallback the other does not): up to the resume sample the
+    record is the same run, bit for bit; after it the plant's disturbances are the same draws
+    (the generator replayed: delay_min, a draw independent of u, equal bit for bit) and the
+    state follows within 1e-7 relative — not exactly, because the filter restarts cold: its SQP
+    starts from its initial guess instead of the previous sample's plan and stops at the same
+    optimum within the solver's tolerance (seen: |Δx| ≈ 1e-11..1e-10 mM, |Δu| ≤ 1e-9)."""
+    import numpy as np
+    from glyco_guard.run_resume import _bags, plant_samples
+    r, run = matrix("kill_supervisor_then_resume")
+    ref = run_fault(Fault("uninterrupted", record=True, repeatable=True), tmp_path / "ref",
+                    samples=r["samples_requested"])
+    assert ref["completed"] and ref["status"] == "ok", ref
+    straight = plant_samples([tmp_path / "ref" / "run" / "bag"], "/perfusion/measurement")
+    resumed = plant_samples(_bags(run), "/perfusion/measurement")
+    assert sorted(straight) == sorted(resumed) == list(range(r["samples_requested"] + 1))
+    assert all(len(resumed[k]) == 1 for k in resumed), "the restart sample recorded twice, differently"
+    R = r["resumed_at"]
+    for k in sorted(straight):
+        a, b = straight[k][0], resumed[k][0]
+        assert a["delay_min"] == b["delay_min"] and a["disturbance_scale"] == b["disturbance_scale"], k
+        if k <= R:
+            assert np.array_equal(a["x"], b["x"]) and a["p_g0"] == b["p_g0"] and \
+                a["u_applied"] == b["u_applied"], k
+        else:
+            assert np.allclose(a["x"], b["x"], rtol=1e-7, atol=1e-9), (k, np.max(np.abs(a["x"] - b["x"])))
+            assert abs(a["u_applied"] - b["u_applied"]) <= 1e-6, k
+
+
+def test_a_nan_theta_in_the_state_file_is_refused_naming_file_and_field(matrix):
+    r, run = matrix("nan_in_state_file")
+    assert r["status"] == "refused" and r["exit_code"] == 2, r
+    assert str(run / "margin_adaptor_state.json") in r["refusal"] and "state.request[0]" in r["refusal"], r
+    assert r["nothing_lost"], r              # no file of the run changed, no part started
+    assert r["uncertified_applied"] == 0 and r["u_in_bounds"] and r["orphans"] == [], r

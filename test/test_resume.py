@@ -1,0 +1,101 @@
+"""`run --resume` without processes: what the resume reads, and that every persisted value is checked
+on load (the ROS side is in test/test_fault_matrix.py: kill_supervisor_then_resume, nan_in_state_file)."""
+import argparse
+import json
+
+import pytest
+
+from glyco_guard import run_resume
+from glyco_guard.run_graph import RESUMED_ARGS
+from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
+from perfusion_model.reactor import STATE_NAMES
+from perfusion_sim.resume_point import ResumePoint, ResumePointError, read_resume_point, write_resume_point
+
+
+def _point(**over):
+    d = dict(sample=3, t_min=15.0, x=[1.0] * len(STATE_NAMES), u_applied=0.8, q_glc=1.5, p_g0=35.0,
+             scales=[(0, 1.0), (2, 0.7)], source="bag", input_source="certified")
+    d.update(over)
+    return ResumePoint(**d)
+
+
+def test_the_resume_point_round_trips_and_gives_each_steps_scale(tmp_path):
+    write_resume_point(tmp_path / "p.json", _point())
+    p = read_resume_point(tmp_path / "p.json")
+    assert p == _point() and [p.scale_of(j) for j in range(4)] == [1.0, 1.0, 0.7, 0.7]
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda d: d["x"].__setitem__("Glc", float("nan")), "field x.Glc"),
+    (lambda d: d["x"].__setitem__("Glc", -1.0), "field x.Glc"),
+    (lambda d: d["x"].pop("Glc"), "field x"),
+    (lambda d: d.__setitem__("t_min", 16.0), "field t_min"),
+    (lambda d: d.__setitem__("sample", -1), "field sample"),
+    (lambda d: d.__setitem__("u_applied", 1.5), "field u_applied"),
+    (lambda d: d.__setitem__("p_g0", float("inf")), "field p_g0"),
+    (lambda d: d.__setitem__("scales", [[2, 1.0], [1, 0.7]]), "field scales[1]"),
+    (lambda d: d.__setitem__("input_source", "guess"), "field input_source"),
+])
+def test_a_bad_resume_point_is_refused_naming_file_and_field(tmp_path, edit, field):
+    path = tmp_path / "p.json"
+    d = _point().to_dict()
+    edit(d)
+    path.write_text(json.dumps(d))
+    with pytest.raises(ResumePointError) as err:
+        read_resume_point(path)
+    assert str(path) in str(err.value) and field in str(err.value), str(err.value)
+
+
+def _killed_run(tmp_path, theta=None):
+    """A run folder as a SIGKILL of the supervisor leaves it: run.json, the adaptor's state, no
+    summary.json (no bag: nothing recorded yet)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    command = {k: None for k in RESUMED_ARGS} | {"config": [], "total_samples": 80}
+    run_resume.write_run_file(run, command, adaptor=True)
+    state = run / run_resume.STATE_FILE
+    a = Adaptor(AdaptorConfig(), state)
+    a.tell(0.5, a.theta_request, sample=1)
+    if theta is not None:
+        payload = json.loads(state.read_text())
+        payload["state"]["request"][0] = theta
+        state.write_text(json.dumps(payload))
+    return run
+
+
+def test_a_killed_run_without_any_record_of_its_plant_is_not_resumed(tmp_path):
+    run = _killed_run(tmp_path)
+    with pytest.raises(run_resume.ResumeError, match="no summary.json and no bag"):
+        run_resume.plan(argparse.Namespace(resume=str(run)), RESUMED_ARGS, "/perfusion")
+
+
+def test_a_nan_theta_is_refused_before_anything_and_nothing_changes(tmp_path):
+    run = _killed_run(tmp_path, theta=float("nan"))
+    before = {p: p.read_bytes() for p in run.iterdir()}
+    with pytest.raises(run_resume.ResumeError) as err:
+        run_resume.plan(argparse.Namespace(resume=str(run)), RESUMED_ARGS, "/perfusion")
+    assert str(run / "margin_adaptor_state.json") in str(err.value)
+    assert "state.request[0] = nan" in str(err.value)
+    assert {p: p.read_bytes() for p in run.iterdir()} == before
+
+
+@pytest.mark.parametrize("text, match", [
+    (None, "no summary.json and no run.json"),
+    ("{", "cannot be read as JSON"),
+    (json.dumps({"format": "other"}), "not a glyco_guard.run file"),
+    (json.dumps({"format": "glyco_guard.run", "command": {"scenario": "smoke"}}), "field command.config"),
+    (json.dumps({"format": "glyco_guard.run", "command": {k: None for k in RESUMED_ARGS}
+                 | {"config": [], "total_samples": 0}}), "field command.total_samples"),
+])
+def test_the_command_file_is_checked(tmp_path, text, match):
+    run = tmp_path / "run"
+    run.mkdir()
+    if text is not None:
+        (run / "run.json").write_text(text)
+    with pytest.raises(run_resume.ResumeError, match=match):
+        run_resume.plan(argparse.Namespace(resume=str(run)), RESUMED_ARGS, "/perfusion")
+
+
+def test_the_plants_chain_ends_at_a_far_ahead_foreign_index():
+    assert run_resume.last_chain_sample({0: [], 1: [], 3: [], 10**9: []}) == 3
+    assert run_resume.last_chain_sample({}) is None
