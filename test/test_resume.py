@@ -99,3 +99,24 @@ def test_the_command_file_is_checked(tmp_path, text, match):
 def test_the_plants_chain_ends_at_a_far_ahead_foreign_index():
     assert run_resume.last_chain_sample({0: [], 1: [], 3: [], 10**9: []}) == 3
     assert run_resume.last_chain_sample({}) is None
+
+
+@pytest.mark.ros
+def test_a_node_handed_a_nan_state_file_exits_78_once_naming_file_and_field(tmp_path):
+    """Not the crash-respawn loop of before (loaded silently, crashed at its next write, respawned
+    3x from the same file): the adaptor refuses to start with EXIT_REFUSED, which glyco-guard run
+    does not respawn."""
+    from glyco_ros.exit_codes import EXIT_REFUSED
+    from ros_fixtures import domain, start
+    run = _killed_run(tmp_path, theta=float("nan"))
+    state = run / run_resume.STATE_FILE
+    before = state.read_bytes()
+    with domain() as did:
+        node = start(["-m", "margin_adaptor_node.node", "--ros-args", "-p", f"state_path:={state}"],
+                     did, tmp_path, "adaptor")
+        code = node.wait(60)
+    log = (tmp_path / "adaptor.log").read_text()
+    assert code == EXIT_REFUSED, log[-2000:]
+    assert f"FATAL: margin_adaptor: margin adaptor state file {state}" in log and \
+        "state.request[0] = nan" in log, log[-2000:]
+    assert state.read_bytes() == before
