@@ -40,6 +40,22 @@ from .monitor import band_of, check_window
 PHASES = ("learning", "baseline", "monitoring")
 
 
+def _journal_entry_ok(entry: dict) -> None:
+    """A journal line's fields have their written types (NaN is allowed: a rejected cost or an
+    unknown θ is journalled as such, counted and never averaged on replay)."""
+    def num(v):
+        return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+    if not isinstance(entry.get("k", -1), int) or entry.get("k", -1) < -1:
+        raise ValueError(f"field k: must be an integer >= -1, got {entry.get('k')!r}")
+    if not num(entry["cost"]):
+        raise ValueError(f"field cost: must be a number or null, got {entry['cost']!r}")
+    theta = entry["theta"]
+    if theta is not None and not (isinstance(theta, list) and all(num(t) for t in theta)):
+        raise ValueError(f"field theta: must be a list of numbers or null, got {theta!r}")
+    if not num(entry.get("s")):
+        raise ValueError(f"field s: must be a number or null, got {entry.get('s')!r}")
+
+
 # -------------------------------------------------------------------------------------------- adaptor
 
 def _counts() -> dict:
@@ -299,6 +315,7 @@ class Adaptor:
             try:
                 entry = json.loads(line)
                 n, cost, theta = int(entry["n"]), entry["cost"], entry["theta"]
+                _journal_entry_ok(entry)
             except (ValueError, KeyError, TypeError) as exc:
                 if i == len(lines) - 1:
                     break                          # torn final line: the in-flight sample

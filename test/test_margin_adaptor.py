@@ -412,3 +412,18 @@ def test_a_state_that_cannot_be_serialised_is_an_oserror_and_leaves_the_file(tmp
     assert isinstance(err.value, StateWriteError) and "state.J_monitor" in str(err.value)
     assert path.read_text() == before
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+@pytest.mark.parametrize("line, field", [('{"n": 4, "cost": 1.0, "theta": [0.016], "k": "x"}', "field k"),
+                                         ('{"n": 4, "cost": "1", "theta": [0.016], "k": 3}', "field cost"),
+                                         ('{"n": 4, "cost": 1.0, "theta": "0.016", "k": 3}', "field theta")])
+def test_a_bad_journal_line_is_refused_naming_line_and_field(tmp_path, line, field):
+    path = tmp_path / "state.json"
+    cfg = AdaptorConfig.from_dict({"fdsa": {"n_eval": 2}})
+    a = Adaptor(cfg, path)
+    for cost in (1.0, 2.0, 3.0):
+        a.tell(cost, a.theta_request, sample=cost)
+    with open(a.journal_path, "a") as fh:
+        fh.write(line + "\n")
+    with pytest.raises(StateFileError, match=rf"journal {a.journal_path} line 3 is corrupt.*{field}"):
+        Adaptor(cfg, path)
