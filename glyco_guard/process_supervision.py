@@ -213,4 +213,14 @@ def raise_if_one_exited(children: Mapping[str, Child]) -> None:
     for name, child in children.items():
         if child.poll() is not None:
             raise RuntimeError(f"node {name} exited during start-up with code {child.poll()} "
-                               f"(log: {child.log_path})")
+                               f"(log: {child.log_path}): {fatal_line(child.log_path)}")
+
+
+def fatal_line(log_path: Path) -> str:
+    """A node's own `FATAL: ...` line from its log (why it refused to start; glyco_ros.ros_main)."""
+    try:
+        lines = [ln for ln in Path(log_path).read_text(errors="replace").splitlines()
+                 if ln.startswith("FATAL: ")]
+    except OSError:
+        lines = []
+    return lines[-1].removeprefix("FATAL: ") if lines else f"see {log_path}"

@@ -33,7 +33,7 @@ import yaml
 from glyco_guard import live_view, multihost, run_audit, run_output, run_resume, run_summary
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
-from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
+from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
 from glyco_ros.exit_codes import EXIT_REFUSED
 from glyco_ros.status_msg import AdaptorStatus
@@ -369,7 +369,7 @@ def run(args) -> int:
                     n = record.restarts.get(name, 0)
                     if code == EXIT_REFUSED:     # it refused its state file: a restart reads it again
                         raise RuntimeError(f"node {name} refused to start (exit code {code}) at sample "
-                                           f"{sample_now()}: {_fatal_line(child.log_path)}; not "
+                                           f"{sample_now()}: {fatal_line(child.log_path)}; not "
                                            "restarted (the same file would be read again)")
                     if name not in RESPAWNABLE:
                         raise RuntimeError(f"node {name} died with exit code {code} at sample "
@@ -486,15 +486,6 @@ def run(args) -> int:
     # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
     # incomplete, results not written) even if the loop completed
     return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
-
-
-def _fatal_line(log_path: Path) -> str:
-    """The node's own `FATAL: ...` line from its log (why it refused to start)."""
-    try:
-        lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.startswith("FATAL: ")]
-    except OSError:
-        lines = []
-    return lines[-1].removeprefix("FATAL: ") if lines else f"see {log_path}"
 
 
 RESERVE_BYTES = 4 << 20

@@ -23,7 +23,8 @@ import yaml
 
 from glyco_guard import live_view, multihost, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.process_supervision import Child, ros_env
+from glyco_guard.process_supervision import Child, fatal_line, ros_env
+from glyco_ros.exit_codes import EXIT_REFUSED
 
 SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
 
@@ -119,6 +120,10 @@ def run(args) -> int:
                 res = child.stop()
                 n = restarts.get(name, 0)
                 ended[f"{name}#{n}"] = {"exit_code": res.returncode, "stopped_by": res.signal}
+                if code == EXIT_REFUSED:      # it refused its state file: a restart reads it again
+                    del children[name]
+                    raise RuntimeError(f"node {name} refused to start (exit code {code}): "
+                                       f"{fatal_line(child.log_path)}; not restarted")
                 if n >= args.respawn_limit:
                     del children[name]
                     raise RuntimeError(f"node {name} died with exit code {code} after {n} restart(s) "

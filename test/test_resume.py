@@ -120,3 +120,32 @@ def test_a_node_handed_a_nan_state_file_exits_78_once_naming_file_and_field(tmp_
     assert f"FATAL: margin_adaptor: margin adaptor state file {state}" in log and \
         "state.request[0] = nan" in log, log[-2000:]
     assert state.read_bytes() == before
+
+
+@pytest.mark.ros
+def test_a_restarted_adaptor_that_refuses_its_state_fails_the_run_at_once(tmp_path):
+    """The issue's loop: θ = NaN in the state file, the adaptor killed mid-run: its restart refuses
+    the file (exit 78) and the run fails at once naming the field — not three respawns from the same
+    file and a failure samples later."""
+    import os
+    import signal
+
+    from glyco_guard.fault_matrix import FAULT_AT, Fault, run_fault
+    out = tmp_path / "line"
+    run = out / "run"
+
+    def corrupt_and_kill():
+        state = run / run_resume.STATE_FILE
+        payload = json.loads(state.read_text())
+        payload["state"]["request"][0] = float("nan")
+        state.write_text(json.dumps(payload))
+        os.kill(json.loads((run / "pids.json").read_text())["margin_adaptor"], signal.SIGKILL)
+    r = run_fault(Fault("nan_then_restart", expect_status=("failed",)), out, samples=60,
+                  at_fault=corrupt_and_kill)
+    s = json.loads((run / "summary.json").read_text())
+    assert r["status"] == "failed" and r["exit_code"] == 1, r
+    first = s["errors"][0]["reason"]
+    assert "margin_adaptor refused to start (exit code 78)" in first and "state.request[0] = nan" in first, \
+        s["errors"]
+    assert s.get("restarts", {}).get("margin_adaptor", 0) <= 1, s["restarts"]
+    assert s["errors"][0]["sample"] <= FAULT_AT + 5 and r["uncertified_applied"] == 0, (s["errors"], r)
