@@ -456,10 +456,11 @@ def run(args) -> int:
             exit_code = exit_code or 1
     summary["errors"] = record.errors
     summary["warnings"] = run_summary.warnings(summary)
-    if args.resume and plan.sources.get("command", "").endswith(run_resume.RUN_FILE):
+    if args.resume and plan.sources.get("killed_part"):
         summary["warnings"].append(
             f"glyco_guard: resumed at sample {plan.first_sample} a run whose supervisor was killed "
-            f"(no summary.json in {plan.prev_dir}): the plant restarted from its recorded state"
+            f"(no summary.json in {plan.sources['killed_part']}): the plant restarted from its "
+            "recorded state"
             + (f"; samples {plan.sources['superseded_samples']} of the killed part superseded"
                if plan.sources.get("superseded_samples") else ""))
     summary["status"] = "failed" if failed is not None or exit_code else \

@@ -252,10 +252,15 @@ def plan(args, keys, namespace: str) -> ResumePlan:
     if first >= total:
         raise ResumeError(f"--resume {prev_dir}: the run already has all {total} samples")
     out = prev_dir / f"resume.{n_part}"
-    what = "stopped" if summary is not None else "killed: no summary.json"
+    latest = parts[-1] if parts else prev_dir        # the part that stopped last
+    killed = not (latest / "summary.json").exists()
+    if killed:
+        sources["killed_part"] = str(latest)
+    what = (f"{latest.name if parts else 'its supervisor'} killed: no summary.json" if killed
+            else (last_summary or {}).get("status", "stopped"))
     adaptor_text = (f"; the adaptor from {state_path} after sample {last_adapted}"
                     if "adaptor_state" in sources else "")
-    message = (f"glyco-guard run: resuming {prev_dir} ({summary.get('status') if summary else what}) "
+    message = (f"glyco-guard run: resuming {prev_dir} ({what}) "
                f"from sample {first}: {how}{adaptor_text}"
                f"{f'; samples {superseded[0]}-{superseded[-1]} recorded after the adaptor stopped are superseded' if superseded else ''}"
                f"; results in {out}")

@@ -190,7 +190,7 @@ def test_a_killed_run_leaves_no_orphan_and_resumes_to_the_full_count(matrix):
     assert src["adaptor_state"][0] == str(run / "margin_adaptor_state.json") and src["bags"], src
     assert any("supervisor was killed" in w for w in part["warnings"]), part["warnings"]
     said = (run.parent / "resume.log").read_text()
-    assert f"resuming {run} (killed: no summary.json) from sample {r['resumed_at']}" in said, said
+    assert f"resuming {run} (its supervisor killed: no summary.json) from sample {r['resumed_at']}" in said, said
     assert "the plant from its recorded state" in said and "margin_adaptor_state.json" in said, said
 
 
