@@ -422,6 +422,10 @@ def run(args) -> int:
     if failed is not None:
         record.errors.insert(0, failed)
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
+    mismatch = run_summary.input_check_error(summary)
+    if mismatch is not None:     # the plant's record disagrees with the filter's: the run fails
+        record.errors.insert(int(failed is not None), mismatch)
+        failed = failed or mismatch
     summary["command"] = dict({k: getattr(args, k) for k in RESUMED_ARGS},
                               total_samples=gen["samples"])
     summary["first_sample"] = getattr(args, "first_sample", 0)

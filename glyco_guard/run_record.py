@@ -14,6 +14,9 @@ class RunRecord:
     latest_sample: int = -1                                          # max(measurement): kept, not searched
     filter: dict[int, FilterStatus] = field(default_factory=dict)    # sample -> the filter's answer
     filter_wall: dict[int, float] = field(default_factory=dict)      # sample -> steady arrival time
+    # earlier, different answers to a sample (a restarted filter answering it again): the input
+    # check (record_check) accepts any answer the filter gave for the sample, not only the last
+    filter_earlier: dict[int, list[FilterStatus]] = field(default_factory=dict)
     adaptor: dict[int, AdaptorStatus] = field(default_factory=dict)  # sample -> the adaptor's state
     max_windows: int = 0                                             # max(adaptor windows): kept, not searched
     diagnostics: dict[str, dict] = field(default_factory=dict)       # status name -> last values
@@ -23,10 +26,15 @@ class RunRecord:
     ticks: int = 0
     ticks_without_adaptor: int = 0
     foreign: dict[str, str] = field(default_factory=dict)            # publisher GID -> node name
+    type_conflicts: list[str] = field(default_factory=list)          # foreign-typed endpoints, named
     rejected: list[str] = field(default_factory=list)                # unusable status records
     restarts: dict[str, int] = field(default_factory=dict)           # node -> respawns
     bags: list[str] = field(default_factory=list)
     live_view: dict | None = None                                    # its stats, if --live
+
+    def filter_answers(self) -> dict[int, list[FilterStatus]]:
+        """sample -> every answer the filter recorded for it (the last one last)."""
+        return {k: self.filter_earlier.get(k, []) + [st] for k, st in self.filter.items()}
 
 
 def error(node: str, sample, reason: str) -> dict:

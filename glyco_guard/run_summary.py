@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from glyco_guard import multihost, run_audit
+from glyco_guard import multihost, record_check, run_audit
 from glyco_guard.run_record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
@@ -25,8 +25,10 @@ def warnings(summary: dict) -> list[str]:
         out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
                    f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
                    f"safe input {pi.get('safe', 0)})")
-    if summary.get("fallbacks"):
-        out.append(f"safety_filter: {summary['fallbacks']} sample(s) answered with its fallback")
+    if summary.get("filter_fallbacks"):
+        out.append(f"safety_filter: {summary['filter_fallbacks']} sample(s) answered with its fallback")
+    for conflict in summary.get("type_conflicts", []):
+        out.append(f"type conflict: {conflict}")
     if summary.get("rejected_inputs"):
         out.append(f"{summary['rejected_inputs']} message(s) rejected by the nodes (see diagnostics)")
     for node, who in summary.get("foreign_publishers", {}).items():
@@ -122,8 +124,27 @@ def trajectory_arrays(record) -> dict:
             "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
 
 
+def safe_input_of(gen: dict) -> float:
+    """The plant's safe_input in this run (its params file, else the gate's default)."""
+    from perfusion_sim.input_gate import FallbackPolicy
+    block = gen.get("file", {}).get("/**/perfusion_sim", {}).get("ros__parameters", {})
+    return float(block.get("safe_input", FallbackPolicy().safe_input))
+
+
+def input_check_error(summary: dict) -> dict | None:
+    """The error that fails a run whose plant record disagrees with the filter's (None if none)."""
+    chk = summary.get("input_check") or {}
+    if chk.get("ok", True):
+        return None
+    bad = chk["mismatched_samples"] or chk["missing_plant_record"]
+    return error("perfusion_sim", bad[0] if bad else None,
+                 "the plant's record of its inputs disagrees with the filter's answers at sample(s) "
+                 f"{bad[:20]}: " + "; ".join(chk["errors"][:3]))
+
+
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
+    check = record_check.check_inputs(record.measurement, record.filter_answers(), safe_input_of(gen))
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "cpu_s": r.cpu_s}
@@ -133,14 +154,19 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
     recorder = {k: v for k, v in record.diagnostics.items() if k.startswith("audit_recorder")}
     return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
             "samples": int(len(tr["k"])),
-            "missed_steps": _diag_value(record, "perfusion_sim:", "missed_steps"),
-            "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
-            # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe);
-            # `hold` is the only input no one certified (bounded by hold_max_samples)
-            "plant_inputs": {src: int(sum(1 for v in tr["input_source"] if v == src))
-                             for src in ("certified", "plan", "hold", "safe")},
-            "uncertified_applied": int(sum(1 for v in tr["input_source"] if v not in
-                                           ("certified", "plan", "safe"))),
+            # checked, not believed (record_check): the plant's per-sample account of what it
+            # applied against the filter's answers; a sample that fails is in input_check (and an
+            # error that fails the run: input_check_error)
+            "missed_steps": check.fallbacks,
+            "plant_reported_missed_steps": _diag_value(record, "perfusion_sim:", "missed_steps", None),
+            "fallbacks": check.fallbacks,          # samples the plant stepped without the filter's answer
+            "filter_fallbacks": int(sum(1 for fb in tr["fallback"] if fb not in ("none", "no answer"))),
+            # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe),
+            # each verified; `unverified`: the plant's claim failed the check
+            "plant_inputs": check.plant_inputs,
+            "uncertified_applied": check.uncertified_applied,
+            "input_check": check.as_summary(),
+            "type_conflicts": list(record.type_conflicts),
             "restarts": dict(record.restarts),
             "ticks_without_adaptor": record.ticks_without_adaptor,
             "foreign_publishers": dict(record.foreign, **{

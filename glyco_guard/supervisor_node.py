@@ -94,6 +94,9 @@ class Supervisor(Node):
         if not {"u_applied", "u_d"} <= st.values.keys():     # the trajectory needs both
             self.record.rejected.append(f"filter status without u_applied/u_d: {st.values}")
             return
+        old = self.record.filter.get(st.sample)
+        if old is not None and old.values != st.values:       # not a latched repeat: keep both
+            self.record.filter_earlier.setdefault(st.sample, []).append(old)
         self.record.filter[st.sample] = st
         self.record.filter_wall[st.sample] = time.monotonic()
 

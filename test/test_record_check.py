@@ -1,0 +1,137 @@
+"""The plant's inputs checked against the filter's answers, per sample (glyco_guard/record_check.py).
+
+The plant's side is produced by its real input gate (perfusion_sim/input_gate.py) from the filter's
+answers, so a record that passes is one the real plant writes; then single entries are falsified."""
+import json
+import math
+
+from glyco_guard import run_summary
+from glyco_guard.record_check import check_inputs, sent_plan
+from glyco_ros.measurement_msg import INPUT_SOURCES
+from glyco_ros.status_msg import FilterStatus
+from perfusion_sim.input_gate import FallbackPolicy, PlantInputGate
+
+
+def answer(k, u, planned=(), step=0, fallback="none"):
+    """The filter's status for sample k as its node writes it: the plan in force and the index."""
+    values = {"sample": str(k), "u_applied": repr(u), "planned": json.dumps(list(planned)),
+              "fallback_step": str(step), "fallback": fallback}
+    return FilterStatus(sample=k, u_d=0.5, u_applied=u, theta=0.1, modified=False, certified=True,
+                        fallback=fallback, values=values)
+
+
+def plant_run(answers, n=12, policy="plan", u0=0.3):
+    """What the plant's measurements say after n samples, the gate offered each answer the filter
+    sent (with the plan its node sends: planned[fallback_step + 1:])."""
+    gate = PlantInputGate(FallbackPolicy(policy, hold_max_samples=2, safe_input=1.0), u_initial=u0)
+    meas = {0: {"sample": 0, "u_applied": u0, "input_source": -1.0}}
+    for k in range(n):
+        gate.open(k)
+        if k in answers:
+            gate.offer(k, answers[k].u_applied, sent_plan(answers[k]))
+        a = gate.decide()
+        meas[k + 1] = {"sample": k + 1, "u_applied": a.u,
+                       "input_source": float(INPUT_SOURCES.index(a.source))}
+    return meas
+
+
+def answers_with_gaps():
+    # certified at 0..3, the answers to 4..6 lost (the plant takes the plan of 3), back at 7..
+    out = {k: answer(k, 0.40 + k / 100, planned=[0.40 + k / 100, 0.61, 0.62, 0.63, 0.64])
+           for k in range(12) if k not in (4, 5, 6)}
+    return out
+
+
+def test_a_record_the_real_gate_writes_passes_and_is_counted():
+    ans = answers_with_gaps()
+    chk = check_inputs(plant_run(ans), ans, safe_input=1.0)
+    assert chk.ok, chk.errors()
+    assert chk.plant_inputs == {"certified": 9, "plan": 3, "hold": 0, "safe": 0, "unverified": 0}
+    assert chk.fallbacks == 3 and chk.uncertified_applied == 0
+
+
+def test_a_value_the_filter_never_certified_fails_naming_the_sample():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    meas[9]["u_applied"] = 0.0                       # the plant says "certified" for sample 8
+    chk = check_inputs(meas, ans)
+    assert not chk.ok and list(chk.mismatches) == [8], chk.errors()
+    assert "sample 8" in chk.errors()[0] and "0.48" in chk.errors()[0], chk.errors()
+    assert chk.plant_inputs["certified"] == 8 and chk.plant_inputs["unverified"] == 1
+    assert chk.uncertified_applied == 1
+
+
+def test_certified_without_any_answer_for_the_sample_fails():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    meas[6]["input_source"] = 0.0                    # sample 5: no answer, yet "certified"
+    chk = check_inputs(meas, ans)
+    assert "no answer" in chk.mismatches[5], chk.errors()
+    # and the plant's next plan element, which it says comes from that answer's plan, with it
+    assert list(chk.mismatches) == [5, 6] and "plan of sample 5" in chk.mismatches[6]
+
+
+def test_a_plan_element_is_checked_against_the_plan_the_filter_sent():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    assert [meas[k + 1]["u_applied"] for k in (4, 5, 6)] == [0.61, 0.62, 0.63]
+    meas[6]["u_applied"] = 0.7                       # sample 5 is element 2 of sample 3's plan
+    chk = check_inputs(meas, ans)
+    assert list(chk.mismatches) == [5] and "element 2" in chk.mismatches[5], chk.errors()
+    assert "sample 3" in chk.mismatches[5] and "0.62" in chk.mismatches[5]
+
+
+def test_a_plan_past_its_end_or_before_any_answer_fails():
+    ans = {k: answer(k, 0.5, planned=[0.5, 0.6]) for k in (0,)}
+    meas = plant_run(ans, n=4, policy="plan")        # 1: plan element 1, then safe
+    assert [meas[k]["input_source"] for k in (1, 2, 3)] == [0.0, 1.0, 3.0]
+    assert check_inputs(meas, ans, safe_input=1.0).ok
+    meas[3]["input_source"] = 1.0                    # "plan" where the plan had no element 2
+    assert list(check_inputs(meas, ans).mismatches) == [2]
+    meas = plant_run({}, n=2)
+    meas[1]["input_source"] = 1.0                    # a plan although nothing was accepted
+    assert 0 in check_inputs(meas, {}).mismatches
+
+
+def test_hold_and_safe_are_checked_and_hold_counts_as_uncertified():
+    ans = {0: answer(0, 0.45)}
+    meas = plant_run(ans, n=5, policy="hold")        # 1, 2: hold (max 2), then safe
+    chk = check_inputs(meas, ans, safe_input=1.0)
+    assert chk.ok, chk.errors()
+    assert chk.plant_inputs["hold"] == 2 and chk.plant_inputs["safe"] == 2
+    assert chk.uncertified_applied == 2 and chk.fallbacks == 4
+    meas[4]["u_applied"] = 0.9                       # sample 3 "safe", but not the safe input
+    assert list(check_inputs(meas, ans, safe_input=1.0).mismatches) == [3]
+
+
+def test_a_restarted_filter_answering_twice_is_either_answer():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    twice = {**ans, 8: [answer(8, 0.99), ans[8]]}
+    assert check_inputs(meas, twice).ok
+    assert not check_inputs(meas, {**ans, 8: answer(8, 0.99)}).ok
+
+
+def test_a_hole_in_the_plant_record_and_an_unknown_source_are_named():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    del meas[5]
+    meas[8]["input_source"] = 7.0
+    chk = check_inputs(meas, ans)
+    assert chk.missing == [4] and 7 in chk.mismatches, chk.errors()
+    assert any("no plant record" in e and "[4]" in e for e in chk.errors()), chk.errors()
+    meas[8]["input_source"] = math.nan
+    assert 7 in check_inputs(meas, ans).mismatches
+
+
+def test_the_summary_error_fails_the_run_and_names_the_samples():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    meas[3]["u_applied"] = 0.0
+    meas[11]["u_applied"] = 0.0
+    summary = {"input_check": check_inputs(meas, ans).as_summary()}
+    err = run_summary.input_check_error(summary)
+    assert err["node"] == "perfusion_sim" and err["sample"] == 2
+    assert "[2, 10]" in err["reason"] and "sample 2:" in err["reason"], err
+    assert run_summary.input_check_error({"input_check": check_inputs(plant_run(ans), ans)
+                                          .as_summary()}) is None
