@@ -2,6 +2,10 @@
 
 Thin by design: it discovers topics, subscribes with the publishers' QoS, and hands bytes and DDS
 timestamps to `BagWriter`; all file, chain and recovery logic lives in the plain-Python modules.
+The graph's own topics are subscribed with their declared type (glyco_ros/graph_topics.py), never
+the first one discovered; a publisher of another type on one of them is named (log, diagnostics
+"foreign-typed publishers", metadata.yaml custom_data `audit_foreign_typed_publishers`), not recorded
+(one participant can read a topic in one type only).
 
 Parameters:
   output_dir (string, read-only)   bag directory to create; must not already hold a bag.
@@ -69,6 +73,7 @@ from rclpy.signals import SignalHandlerOptions
 from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
 from glyco_ros import diagnostics
+from glyco_ros.graph_topics import conflicts, declared_type, own
 
 from glyco_ros.ros_params import declare_table
 
@@ -80,6 +85,7 @@ from .run_loop import StopRequest, drain, serve
 from .take_loop import TakeLoop, TakeLoopGroup
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
+FOREIGN_TYPED_KEY = "audit_foreign_typed_publishers"   # metadata.yaml custom_data: JSON list of lines
 GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
 
 
@@ -112,6 +118,7 @@ class AuditRecorder(Node):
         self._take_group = TakeLoopGroup()
         self.take_loop = TakeLoop(self.context)
         self._unrecordable: set[str] = set()
+        self._foreign_typed: list[str] = []   # publishers of another type on the graph's topics
         self._error = ""
         self._dropped = 0
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -136,16 +143,23 @@ class AuditRecorder(Node):
                 if not namespace_only or ns == "/" or t.startswith(ns) or t in GLOBAL_TOPICS]
 
     def _discover(self) -> None:
+        ns = self.get_namespace()
         for topic in self._subscriptions_by_topic:
-            self._publisher_counts[topic] = self.count_publishers(topic)
+            self._publisher_counts[topic] = len(own(self.get_publishers_info_by_topic(topic),
+                                                    declared_type(topic, ns)))
         for topic, types in self._wanted():
             if topic in self._subscriptions_by_topic or topic in self._unrecordable:
                 continue
-            publishers = self.get_publishers_info_by_topic(topic)
+            # the graph's own topics by their declared type (glyco_ros.graph_topics): a stray
+            # publisher of another type, up first, must not decide what this reader is
+            declared = declared_type(topic, ns)
+            infos = self.get_publishers_info_by_topic(topic)
+            self._note_foreign_types(topic, declared, infos)
+            publishers = own(infos, declared)
             if not publishers:
                 continue  # only subscribers so far: wait to see what QoS is offered
-            msgtype = types[0]
-            if msgtype not in TYPESTORE.fielddefs or len(types) > 1:
+            msgtype = declared or types[0]
+            if msgtype not in TYPESTORE.fielddefs or (declared is None and len(types) > 1):
                 self._unrecordable.add(topic)
                 self.get_logger().error(f"not recording {topic}: type(s) {types} not a single "
                                         "standard Jazzy message type")
@@ -160,6 +174,18 @@ class AuditRecorder(Node):
             self._subscriptions_by_topic[topic] = sub
             self._publisher_counts[topic] = len(publishers)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
+        for topic in self._subscriptions_by_topic:     # an intruder may come later
+            self._note_foreign_types(topic, declared_type(topic, ns),
+                                     self.get_publishers_info_by_topic(topic))
+
+    def _note_foreign_types(self, topic: str, declared: str | None, infos) -> None:
+        """Name each publisher of another type on one of the graph's topics (once, kept for the
+        diagnostics and the bag's metadata): one participant can read a topic in one type only,
+        so their messages are not recorded; who sent them, and as what, is."""
+        for line in conflicts(topic, declared, infos):
+            if line not in self._foreign_typed:
+                self._foreign_typed.append(line)
+                self.get_logger().warn(f"type conflict, not recorded: {line}")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         if self._error:
@@ -219,6 +245,7 @@ class AuditRecorder(Node):
             "topics": "; ".join(f"{t}={n}" for t, n in sorted(counts.items())),
             "chain head": w.chain.head,
             "last error": self._error or "-",
+            "foreign-typed publishers": "; ".join(self._foreign_typed) or "-",
             "bag": str(w.bag_dir.resolve()),
         }
         if self._error:
@@ -226,6 +253,9 @@ class AuditRecorder(Node):
         elif self.gaps.total:
             level, text = "WARN", (f"recording {len(counts)} topics; {self.gaps.total} message(s) "
                                    "lost before recording (publisher sequence gaps)")
+        elif self._foreign_typed:
+            level, text = "WARN", (f"recording {len(counts)} topics; {len(self._foreign_typed)} "
+                                   "publisher(s) of another type on the graph's topics, not recorded")
         else:
             level, text = "OK", f"recording {len(counts)} topics"
         self._diag_pub.publish(diagnostics.build(
@@ -235,7 +265,8 @@ class AuditRecorder(Node):
     def close(self) -> None:
         """Finalise the bag (metadata.yaml) and print the chain head so it is anchored in the logs."""
         try:
-            head = self.writer.close(self.gaps.custom_data())
+            head = self.writer.close({**self.gaps.custom_data(),
+                                      FOREIGN_TYPED_KEY: json.dumps(self._foreign_typed)})
         except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
             print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
                   "run `glyco-guard bag recover`", file=sys.stderr, flush=True)

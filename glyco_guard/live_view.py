@@ -72,6 +72,7 @@ import time
 from collections import deque
 
 from glyco_guard.graph_names import LIVE_VIEW_NODE
+from glyco_ros import graph_topics
 
 DEFAULT_PORT = 8765
 GLOBAL_TOPICS = ("/diagnostics", "/parameter_events")
@@ -88,12 +89,8 @@ EVERY_MESSAGE_DEPTH = 1000
 SHARED_DEPTH = 10         # /diagnostics, /parameter_events in sampled mode: several writers, low rate
 # subscribed before the graph starts (a lockstep run can be over in less than one discovery
 # period); anything else in the namespace is picked up by discovery
-CORE_TOPICS = {"measurement": "sensor_msgs/msg/JointState", "u_desired": "std_msgs/msg/Float64",
-               "u_applied": "sensor_msgs/msg/JointState", "q_glc": "std_msgs/msg/Float64",
-               "p_g0": "std_msgs/msg/Float64", "safety_filter/status": "diagnostic_msgs/msg/DiagnosticStatus",
-               "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
-               "scenario/tick": "std_msgs/msg/Int64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-               "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
+CORE_TOPICS = {**graph_topics.NAMESPACED,      # the graph's one table (types declared, not discovered)
+               **{t: ty for t, ty in graph_topics.GLOBAL.items() if t != "/clock"}}
 
 
 def limits_from_config(cfg: dict) -> dict:

@@ -6,7 +6,8 @@ never happens and a settle-based wait always ran into its timeout (~15 s per run
 supervisor counts what the graph published on each per-sample topic (its own raw subscriptions,
 drained off the executor's hot path) and, once the publishers are stopped, asks the recorder's
 `~/flush` service (std_srvs/Trigger, answers with per-topic counts as JSON) until every count is in.
-Counting is by topic name, so a topic's message type may change.
+Counting is by topic name, each topic subscribed with the graph's declared type
+(glyco_ros/graph_topics.py): a publisher of another type on it is not counted (nor recorded).
 
 Use from `run_graph.run()`:
     counter = PublishedCounter(ctx, NAMESPACE, per_sample_topics(adaptor))   # not in the executor
@@ -22,6 +23,8 @@ import json
 import time
 from functools import partial
 from pathlib import Path
+
+from glyco_ros.graph_topics import declared_type, own
 
 PER_SAMPLE_TOPICS = ("measurement", "u_desired", "u_applied", "q_glc", "p_g0", "safety_filter/status",
                      "margin_adaptor/status")
@@ -59,13 +62,15 @@ class PublishedCounter:
         for topic in self.topics:
             if topic in self._subs:
                 continue
-            pubs = self.node.get_publishers_info_by_topic(topic)
+            # the graph's declared type: a stray publisher of another type is not counted
+            declared = declared_type(topic, self.node.get_namespace())
+            pubs = own(self.node.get_publishers_info_by_topic(topic), declared)
             if not pubs:
                 continue
             qos = subscription_qos([p.qos_profile for p in pubs])
             on_message = partial(self._count, topic)
-            sub = self.node.create_subscription(message_class(pubs[0].topic_type), topic, on_message,
-                                                qos, callback_group=self._group, raw=True)
+            sub = self.node.create_subscription(message_class(declared or pubs[0].topic_type), topic,
+                                                on_message, qos, callback_group=self._group, raw=True)
             self._loop.add(sub, on_message)
             self._subs[topic] = sub
 

@@ -35,6 +35,8 @@ from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
+from glyco_guard.type_conflicts import TypeConflictWatch
+from glyco_ros.graph_topics import declared_type, own
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -107,10 +109,11 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=(), view_topics=()):
+                ready_services=(), view_topics=(), watch=None):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
-    (its volatile writers and readers matched by its own participant: glyco_ros.readiness)."""
+    (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
+    Only endpoints of the graph's declared type count; `watch` names the others as it goes."""
     start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
     ready = {name: node.create_client(_trigger_type(), f"{name}/ready") for name in ready_services}
     pending: dict = {}
@@ -120,10 +123,12 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
+        if watch is not None:
+            watch.poll()
         short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic) < n]
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
-             if node.count_publishers(topic) < n]
+             if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE))) < n]
         for name, client in ready.items():
             future = pending.get(name)
             if future is not None and future.done():
@@ -135,7 +140,8 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
         # an every-message live view promises every message from the first: its readers first
         missing += [f"{topic} (the live view's reader)" for topic in view_topics
-                    if _graph_subscribers(node, topic) == node.count_subscribers(topic)]
+                    if _graph_subscribers(node, topic) == len(own(
+                        node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE)))]
         if not missing and start_client.service_is_ready():
             for client in ready.values():
                 node.destroy_client(client)
@@ -148,9 +154,10 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
 
 def _graph_subscribers(node, topic: str) -> int:
     """Subscribers of `topic` that are the graph's: an operator's live view (readers made while a
-    Foxglove client watches) must not stand in for a node that has not subscribed yet."""
-    view = sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == LIVE_VIEW_NODE)
-    return node.count_subscribers(topic) - view
+    Foxglove client watches) must not stand in for a node that has not subscribed yet.
+    Only readers of the graph's type count (a stray reader of another type never matches)."""
+    infos = own(node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE))
+    return sum(1 for i in infos if i.node_name != LIVE_VIEW_NODE)
 
 
 def _subscriber_nodes(node, topic: str) -> str:
@@ -284,6 +291,7 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = Supervisor(ctx, events, adaptor, record)
         executor.add_node(node)
+        watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0)
         live = live_view.start_for_run(   # --live: Foxglove
             args, domain, NAMESPACE, cfg, out, env,
             records_here="audit_recorder" in names and "audit_recorder" not in remote)
@@ -342,7 +350,8 @@ def run(args) -> int:
                                            [] if args.controller_cmd or "controller" in remote
                                            else ["controller"]),
                                        view_topics=[t for t in (live.topics if live else [])
-                                                    if t in expect and not args.live_rate])
+                                                    if t in expect and not args.live_rate],
+                                       watch=watch)
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 counter.wait_subscribed(executor)
@@ -356,6 +365,7 @@ def run(args) -> int:
                     counter.drain_if_due()
                 if args.mode == "lockstep" and adaptor:
                     node.tick_overdue(args.tick_timeout)
+                watch.poll()
                 for name, child in list(children.items()):
                     code = child.poll()
                     if code is None:

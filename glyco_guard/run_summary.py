@@ -166,7 +166,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "plant_inputs": check.plant_inputs,
             "uncertified_applied": check.uncertified_applied,
             "input_check": check.as_summary(),
-            "type_conflicts": list(record.type_conflicts),
+            "type_conflicts": _type_conflicts(record),
             "restarts": dict(record.restarts),
             "ticks_without_adaptor": record.ticks_without_adaptor,
             "foreign_publishers": dict(record.foreign, **{
@@ -197,6 +197,17 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()},
             # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
             "cpu_ms_per_sample": _cpu_ms_per_sample(per_node, len(tr["k"]))}
+
+
+def _type_conflicts(record) -> list[str]:
+    """Foreign-typed endpoints on the graph's topics: the supervisor's own look (TypeConflictWatch)
+    and what the recorder named in its diagnostics."""
+    out = list(record.type_conflicts)
+    for name, values in record.diagnostics.items():
+        if name.startswith("audit_recorder"):
+            out += [x for x in values.get("foreign-typed publishers", "-").split("; ")
+                    if x not in ("-", "") and x not in out]
+    return out
 
 
 def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:

@@ -10,13 +10,17 @@ the endpoint answers `~/ready` (std_srvs/Trigger) from its own endpoint's matche
 The matched count is per endpoint, the graph listing per node: an endpoint is connected when it has
 matched at least as many peers as its own participant lists as QoS-compatible, and the named peer
 is among them. A listed peer with incompatible QoS (an operator's transient-local echo) never
-matches and is left out, so it cannot hold the start forever.
+matches and is left out, so it cannot hold the start forever; so is a peer of another type on the
+topic (a stray node publishing `u_applied` as std_msgs/Float64: DDS never matches it either), which
+the answer names instead (`graph_topics.conflicts`), also once connected.
 """
 from __future__ import annotations
 
 from typing import Callable, Optional, Sequence
 
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+from glyco_ros.graph_topics import conflicts, type_name
 
 Check = Callable[[], Optional[str]]   # None: connected; else what is missing, in words
 
@@ -45,12 +49,17 @@ def _missing(topic: str, matched: int, peers: list, want: Optional[str], role: s
 
 def _check(endpoint, listed, matched, writes: bool, peer: Optional[str], role: str) -> Check:
     topic = endpoint.topic_name
+    own_type = type_name(endpoint.msg_type)
 
     def check() -> Optional[str]:
-        peers = [i for i in listed(topic)
-                 if (_compatible(endpoint.qos_profile, i.qos_profile) if writes
-                     else _compatible(i.qos_profile, endpoint.qos_profile))]
+        infos = listed(topic)
+        peers = [i for i in infos if i.topic_type == own_type and
+                 (_compatible(endpoint.qos_profile, i.qos_profile) if writes
+                  else _compatible(i.qos_profile, endpoint.qos_profile))]
+        sides = ((), infos) if writes else (infos, ())       # (publishers, subscriptions)
+        check.conflicts = conflicts(topic, own_type, *sides)
         return _missing(topic, matched(), peers, peer, role)
+    check.conflicts = []
     return check
 
 
@@ -69,12 +78,16 @@ def reader_check(node, subscription, writer_node: Optional[str] = None) -> Check
 
 
 def serve_ready(node, checks: Sequence[Check]) -> None:
-    """Offer `~/ready`: success when every check passes; the message says what is still missing."""
+    """Offer `~/ready`: success when every check passes; the message says what is still missing,
+    or "connected", followed by any foreign-typed peer on the checked topics ("type conflict: ...")."""
     from std_srvs.srv import Trigger
 
     def on_ready(_request, response):
         missing = [m for m in (c() for c in checks) if m]
+        found = [x for c in checks for x in getattr(c, "conflicts", [])]
         response.success = not missing
         response.message = "; ".join(missing) or "connected"
+        if found:
+            response.message += "; type conflict: " + "; ".join(found)
         return response
     node.create_service(Trigger, "~/ready", on_ready)

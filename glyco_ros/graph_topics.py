@@ -1,0 +1,64 @@
+"""The graph's own topics and their declared types: one table for every node that subscribes by
+name (the recorder, the run's counter and readiness, the live view).
+
+Why declared, not discovered: DDS matches endpoints by topic *and* type, and one participant can
+hold only one type per topic. A reader created with the first type discovered takes an intruder's
+type if the intruder was first (an old node publishing `u_applied` as std_msgs/Float64), and then
+never matches the graph's own writer. With the table, a foreign-typed endpoint is named as such
+(`conflicts`) and left out of every readiness count, instead of blocking or blinding the graph.
+"""
+from __future__ import annotations
+
+NAMESPACED = {
+    "measurement": "sensor_msgs/msg/JointState",
+    "u_desired": "std_msgs/msg/Float64",
+    "u_applied": "sensor_msgs/msg/JointState",
+    "q_glc": "std_msgs/msg/Float64",
+    "p_g0": "std_msgs/msg/Float64",
+    "safety_filter/status": "diagnostic_msgs/msg/DiagnosticStatus",
+    "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
+    "scenario/tick": "std_msgs/msg/Int64",
+}
+GLOBAL = {
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
+    "/clock": "rosgraph_msgs/msg/Clock",
+}
+
+
+def topic_types(namespace: str) -> dict[str, str]:
+    """Fully qualified topic -> declared type, for the graph in `namespace` ('/perfusion')."""
+    ns = namespace.rstrip("/")
+    return {**{f"{ns}/{t}": ty for t, ty in NAMESPACED.items()}, **GLOBAL}
+
+
+def declared_type(topic: str, namespace: str) -> str | None:
+    """The graph's type of fully qualified `topic`, or None for a topic that is not the graph's."""
+    return topic_types(namespace).get(topic)
+
+
+def type_name(msg_class) -> str:
+    """'pkg/msg/Name' of a generated message class (sensor_msgs.msg._joint_state.JointState)."""
+    pkg, kind = msg_class.__module__.split(".")[:2]
+    return f"{pkg}/{kind}/{msg_class.__name__}"
+
+
+def node_of(info) -> str:
+    """Fully qualified node name of an endpoint info (rclpy TopicEndpointInfo or alike)."""
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def own(infos, declared: str | None) -> list:
+    """The endpoints of the graph's type (all of them for a topic the table does not declare)."""
+    return [i for i in infos if declared is None or i.topic_type == declared]
+
+
+def conflicts(topic: str, declared: str | None, publishers=(), subscriptions=()) -> list[str]:
+    """One line per foreign-typed endpoint on `topic`, naming its node and both types."""
+    if declared is None:
+        return []
+    out = []
+    for role, infos in (("publishes", publishers), ("subscribes", subscriptions)):
+        for who in sorted({(node_of(i), i.topic_type) for i in infos if i.topic_type != declared}):
+            out.append(f"node {who[0]} {role} {topic} as {who[1]}, the graph expects {declared}")
+    return out
