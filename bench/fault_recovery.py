@@ -4,7 +4,8 @@
 
 Runs the no-fault baseline and every fault of glyco_guard/fault_matrix.py in the same session
 (each a full `glyco-guard run` over ROS 2) and prints, per fault: fault, uncertified_applied,
-recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, status, wall_s.
+recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, status, wall_s, and
+for the recorded lines summary_true (summary.json checked against the bag read back by rosbags).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
 
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",
-           "max_q_glc_excess", "completed", "status", "wall_s")
+           "max_q_glc_excess", "completed", "status", "summary_true", "wall_s")
 
 
 def main() -> int:
@@ -36,7 +37,8 @@ def main() -> int:
             rows.append(r)
             print(" | ".join(str(r[c]) for c in COLUMNS), flush=True)
     Path(args.json).write_text(json.dumps({"samples": args.samples, "faults": rows}, indent=2) + "\n")
-    ok = all(r["uncertified_applied"] == 0 and r["status"] in r["expected_status"] for r in rows)
+    ok = all(r["uncertified_applied"] == 0 and r["status"] in r["expected_status"]
+             and r["summary_true"] is not False for r in rows)
     print(f"{'all faults handled' if ok else 'SOME FAULTS NOT HANDLED'}; wrote {args.json}")
     return 0 if ok else 1
 

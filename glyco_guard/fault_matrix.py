@@ -52,6 +52,7 @@ class Fault:
     name: str
     controller: dict = field(default_factory=dict)     # FaultyController parameters
     intruder: dict | None = None                       # Intruder parameters (+ 'node' to spoof)
+    intruder_first: bool = False                       # the intruder is up (and sending) before the run
     kill: str | None = None                            # node to SIGKILL at FAULT_AT
     sigterm_run: bool = False
     record: bool = False                               # with the audit recorder
@@ -78,6 +79,10 @@ FAULTS = {f.name: f for f in [
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
+    # issue #24: an old/stray node publishing u_applied as std_msgs/Float64 from before the start
+    Fault("foreign_type_u_applied", intruder={"kind": "u_applied_float64", "value": 0.0,
+                                              "from_start": True, "duration_s": 1e9, "rate_hz": 20.0},
+          intruder_first=True, record=True),
 ]}
 
 
@@ -97,6 +102,15 @@ def _wait_for_sample(out: Path, sample: int, run: Child, timeout: float = 240.0)
         ks = [int(line.split()[2].split("/")[0]) for line in text.splitlines()
               if line.startswith("[run] sample ")]
         if ks and ks[-1] >= sample:
+            return
+        time.sleep(0.05)
+
+
+def _wait_for_log(path: Path, text: str, child: Child, timeout: float = 60.0) -> None:
+    """Until `text` is in the child's log (it is up and doing its thing), or it ended."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and child.poll() is None:
+        if path.exists() and text in path.read_text(errors="replace"):
             return
         time.sleep(0.05)
 
@@ -123,18 +137,23 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
         if not fault.record:
             argv.append("--no-record")
         # progress every sample (the fault is timed on it): not quiet
-        run = Child(argv, env=env, log_path=out / "run.log")
-        intruder = None
+        intruder = run = None
+
+        def start_intruder():
+            iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={FAULT_AT}",
+                     "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
+            if "node" in fault.intruder:
+                iargs += ["-r", f"__node:={fault.intruder['node']}"]
+            return Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args", *iargs],
+                         env=dict(env, ROS_DOMAIN_ID=str(did)), log_path=out / "intruder.log")
         t0 = time.monotonic()
         try:
-            if fault.intruder is not None:
-                iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={FAULT_AT}",
-                         "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
-                if "node" in fault.intruder:
-                    iargs += ["-r", f"__node:={fault.intruder['node']}"]
-                intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
-                                  *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
-                                 log_path=out / "intruder.log")
+            if fault.intruder is not None and fault.intruder_first:
+                intruder = start_intruder()
+                _wait_for_log(out / "intruder.log", "injecting", intruder)
+            run = Child(argv, env=env, log_path=out / "run.log")
+            if fault.intruder is not None and intruder is None:
+                intruder = start_intruder()
             if fault.kill or fault.sigterm_run or at_fault is not None:
                 _wait_for_sample(out, FAULT_AT, run)
                 if at_fault is not None:
@@ -149,7 +168,8 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
             except subprocess.TimeoutExpired:
                 code = None
         finally:
-            run.stop(timeout=20)
+            if run is not None:
+                run.stop(timeout=20)
             if intruder is not None:
                 intruder.stop()
     wall = time.monotonic() - t0
@@ -203,6 +223,9 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
     # filter's answer to k although the filter never answered k)
     uncertified = sum(1 for r in rows if r["input_source"] == "hold" or
                       (r["input_source"] == "certified" and r["fallback"] == "no answer"))
+    # ... and the run's own per-sample check (record_check: the plant's value against the filter's
+    # answer or plan for that sample), whichever finds more
+    uncertified = max(uncertified, summary.get("uncertified_applied") or 0)
     # the fault's last sample: the last one not in step, at or after the fault's start
     bad = [k for k, ok in in_step if not ok and k >= FAULT_AT - 1]
     end = FAULT_AT
@@ -226,7 +249,21 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
             "samples": summary.get("samples"), "restarts": summary.get("restarts"),
             "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
             "foreign_publishers": summary.get("foreign_publishers"),
-            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status)}
+            "type_conflicts": summary.get("type_conflicts"),
+            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status),
+            **_bag_truth(fault, run, summary)}
+
+
+def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
+    """For a recorded line: summary.json checked against the bag (run_audit), and whether the
+    recorder holds every message the graph published on the per-sample topics."""
+    if not fault.record or not summary:
+        return {"summary_true": None, "all_messages_in_bag": None}
+    from glyco_guard.run_audit import check_summary_against_bag
+    check = check_summary_against_bag(run)
+    drain = summary.get("recorder_drain") or {}
+    return {"summary_true": check["ok"], "summary_vs_bag": check["disagreements"][:5],
+            "all_messages_in_bag": drain.get("ok"), "missing_in_bag": drain.get("missing")}
 
 
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:

@@ -10,8 +10,10 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
 `intruder`: a second process on the domain that, once the plant reaches `at_sample`, sends for
 `duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
-`measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9) or `theta`
-(a valid θ through the filter's parameter service). Run it as `-r __node:=perfusion_sim` to test
+`measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9), `theta`
+(a valid θ through the filter's parameter service) or `u_applied_float64` (`value` as
+std_msgs/Float64 on `u_applied`: an old or stray node of another type). With `from_start:=true` it
+sends from its own start, before any measurement (a node that was up before the run). Run it as `-r __node:=perfusion_sim` to test
 what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
 """
 from __future__ import annotations
@@ -80,6 +82,7 @@ class Intruder(Node):
         self.duration_s = p("duration_s", 1.0)
         self.value = p("value", 0.0)
         self.log_path = p("log", "")
+        self.from_start = p("from_start", False)
         self.sent = 0
         self.first_sample = self.last_sample = None     # the plant's samples during the injection
         self.current = None
@@ -90,6 +93,8 @@ class Intruder(Node):
             self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
         elif self.kind == "u_desired":
             self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+        elif self.kind == "u_applied_float64":
+            self.pub = self.create_publisher(Float64, "u_applied", RELIABLE)
         elif self.kind.startswith("measurement"):
             self.pub = self.create_publisher(JointState, "measurement", LATCHED)
         elif self.kind == "tick":
@@ -112,15 +117,25 @@ class Intruder(Node):
             self.current = (m, msg)
 
     def _send(self):
-        if self.done or self.current is None or self.current[0]["sample"] < self.at_sample:
+        if self.done or (not self.from_start and (self.current is None or
+                                                  self.current[0]["sample"] < self.at_sample)):
             return
         if self.started_at is None:
             self.started_at = time.monotonic()
-            self.get_logger().warn(f"injecting {self.kind} from sample {self.current[0]['sample']}")
+            self.get_logger().warn(f"injecting {self.kind} from sample "
+                                   f"{self.current[0]['sample'] if self.current else '- (before the run)'}")
         if time.monotonic() - self.started_at > self.duration_s and \
                 (self.kind != "theta" or self.sent):      # theta: once its set went out
             self.done = True
             self._write_log()
+            return
+        if self.kind == "u_applied_float64":        # needs no measurement: up before the run
+            self.pub.publish(Float64(data=self.value))
+            if self.current is not None:
+                self.first_sample = self.current[0]["sample"] if self.first_sample is None \
+                    else self.first_sample
+                self.last_sample = self.current[0]["sample"]
+            self.sent += 1
             return
         m, raw = self.current
         if self.first_sample is None:

@@ -173,3 +173,64 @@ def test_a_run_stopped_by_sigterm_resumes_and_says_so(matrix):
     assert part["status"] in ("ok", "degraded"), part["errors"]
     log = (run / "resume.1" / "logs" / "margin_adaptor.log").read_text()
     assert "resumed from" in log, log[-1500:]
+
+
+CONFLICT = ("node /perfusion/intruder publishes /perfusion/u_applied as std_msgs/msg/Float64, "
+            "the graph expects sensor_msgs/msg/JointState")
+
+
+def test_a_foreign_typed_u_applied_up_first_neither_blocks_nor_blinds_the_graph(matrix):
+    """Issue #24: a stray node publishing u_applied as std_msgs/Float64 from before the start held
+    the filter's readiness for 90 s and no run started; the cause was never named."""
+    r, run = matrix("foreign_type_u_applied")
+    s = summary_of(run)
+    assert r["completed"] and r["uncertified_applied"] == 0 and r["status"] == "degraded", r
+    assert s["plant_inputs"]["certified"] == SAMPLES, s["plant_inputs"]
+    # the conflict named: console, summary.json (and its warnings), the recorder's diagnostics
+    assert CONFLICT in s["type_conflicts"], s["type_conflicts"]
+    assert any(CONFLICT in w for w in s["warnings"]), s["warnings"]
+    assert f"type conflict: {CONFLICT}" in (run.parent / "run.log").read_text()
+    recorder = next(v for k, v in s["recorder"].items() if k.startswith("audit_recorder"))
+    assert CONFLICT in recorder["foreign-typed publishers"], recorder
+    # every real message in the bag, and summary.json true against the bag (rosbags)
+    assert r["all_messages_in_bag"], r["missing_in_bag"]
+    assert r["summary_true"], r["summary_vs_bag"]
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([run / "bag"], default_typestore=store) as reader:
+        u = [c for c in reader.connections if c.topic == "/perfusion/u_applied"]
+        assert [c.msgtype for c in u] == ["sensor_msgs/msg/JointState"], u
+        samples = {int(reader.deserialize(raw, c.msgtype).position[0])
+                   for c, _, raw in reader.messages(connections=u)}
+    assert set(range(SAMPLES)) <= samples, sorted(set(range(SAMPLES)) - samples)[:10]
+    from audit_recorder.bag_writer import read_metadata
+    named = json.loads(read_metadata(run / "bag")["custom_data"]["audit_foreign_typed_publishers"])
+    assert CONFLICT in named, named
+
+
+def test_the_bag_check_catches_a_summary_that_is_not_true(matrix, tmp_path):
+    """check_summary_against_bag is no rubber stamp: one figure or one trajectory row changed in
+    the copy of a recorded run, and it names what disagrees with the bag."""
+    import csv
+    import shutil
+
+    from glyco_guard.run_audit import check_summary_against_bag
+    r, run = matrix("foreign_type_u_applied")
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    assert check_summary_against_bag(copy)["ok"]
+    s = summary_of(copy)
+    s["plant_inputs"]["certified"] -= 1
+    s["plant_inputs"]["plan"] += 1
+    (copy / "summary.json").write_text(json.dumps(s))
+    bad = check_summary_against_bag(copy)
+    assert not bad["ok"] and any(d.startswith("plant_inputs:") for d in bad["disagreements"]), bad
+    shutil.copy(run / "summary.json", copy / "summary.json")
+    rows = _trajectory(copy)
+    rows[7]["input_source"] = "plan"
+    with (copy / "trajectory.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    bad = check_summary_against_bag(copy)
+    assert any("trajectory.csv disagrees with the bag at sample(s) [7]" in d
+               for d in bad["disagreements"]), bad
