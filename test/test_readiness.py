@@ -74,3 +74,36 @@ def test_graph_not_ready_names_who_is_seen_on_each_short_topic():
     assert "/perfusion/q_glc (2 subscriber(s) wanted, seen: /perfusion/reader)" in text
     assert "/perfusion/p_g0 (1 subscriber(s) wanted, seen: none)" in text
     assert "/perfusion/u_desired (1 publisher(s) wanted)" in text
+
+
+def test_a_reader_of_another_type_neither_counts_nor_blocks_and_is_named():
+    """Issue #24: a stray std_msgs/Float64 reader on u_applied (another participant: DDS never
+    matches it with the JointState writer) held `~/ready` at "1 of 2 reader(s) matched" forever."""
+    from sensor_msgs.msg import JointState
+
+    from glyco_ros.readiness import serve_ready, writer_check
+    with domain() as did, ros_context(did) as (ctx, executor), ros_context(did) as (ctx2, ex2):
+        filt = rclpy.create_node("safety_filter", namespace="/perfusion", context=ctx)
+        pub = filt.create_publisher(JointState, "u_applied", RELIABLE)
+        serve_ready(filt, [writer_check(filt, pub, "/perfusion/perfusion_sim")])
+        stray = rclpy.create_node("stray", namespace="/perfusion", context=ctx2)
+        stray.create_subscription(Float64, "u_applied", lambda _m: None, RELIABLE)
+        ex2.add_node(stray)
+        plant = rclpy.create_node("perfusion_sim", namespace="/perfusion", context=ctx)
+        plant.create_subscription(JointState, "u_applied", lambda _m: None, RELIABLE)
+        asker = rclpy.create_node("asker", namespace="/perfusion", context=ctx)
+        for n in (filt, plant, asker):
+            executor.add_node(n)
+        client = asker.create_client(Trigger, "safety_filter/ready")
+        assert wait_until(lambda: len(filt.get_subscriptions_info_by_topic("/perfusion/u_applied")) == 2,
+                          timeout=30, spin=executor)
+        answer = None
+
+        def ready():
+            nonlocal answer
+            answer = _ask(asker, executor, client)
+            return answer.success
+        assert wait_until(ready, timeout=30, spin=executor), answer.message
+        assert answer.message.startswith("connected; type conflict: node /perfusion/stray subscribes "
+                                         "/perfusion/u_applied as std_msgs/msg/Float64, the graph "
+                                         "expects sensor_msgs/msg/JointState"), answer.message

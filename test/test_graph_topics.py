@@ -1,0 +1,40 @@
+"""The graph's one table of topics and types (glyco_ros/graph_topics.py) and how a foreign-typed
+endpoint is named."""
+from types import SimpleNamespace
+
+from glyco_ros import graph_topics
+from glyco_ros.graph_topics import conflicts, declared_type, own, type_name
+
+
+def info(node, topic_type, ns="/perfusion"):
+    return SimpleNamespace(node_name=node, node_namespace=ns, topic_type=topic_type)
+
+
+def test_the_table_is_fully_qualified_in_the_namespace():
+    assert declared_type("/perfusion/u_applied", "/perfusion") == "sensor_msgs/msg/JointState"
+    assert declared_type("/diagnostics", "/perfusion/") == "diagnostic_msgs/msg/DiagnosticArray"
+    assert declared_type("/perfusion/elsewhere", "/perfusion") is None
+    assert declared_type("/other/u_applied", "/perfusion") is None
+
+
+def test_the_table_names_real_message_classes():
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    assert type_name(JointState) == graph_topics.NAMESPACED["u_applied"]
+    assert type_name(Float64) == graph_topics.NAMESPACED["u_desired"]
+    from audit_recorder.bag_writer import TYPESTORE
+    assert all(t in TYPESTORE.fielddefs for t in graph_topics.topic_types("/perfusion").values())
+
+
+def test_a_foreign_typed_endpoint_is_named_with_its_node_and_both_types():
+    pubs = [info("safety_filter", "sensor_msgs/msg/JointState"), info("old", "std_msgs/msg/Float64"),
+            info("old", "std_msgs/msg/Float64")]
+    subs = [info("perfusion_sim", "sensor_msgs/msg/JointState"), info("echo", "std_msgs/msg/String", "/")]
+    declared = "sensor_msgs/msg/JointState"
+    assert conflicts("/perfusion/u_applied", declared, pubs, subs) == [
+        "node /perfusion/old publishes /perfusion/u_applied as std_msgs/msg/Float64, the graph "
+        "expects sensor_msgs/msg/JointState",
+        "node /echo subscribes /perfusion/u_applied as std_msgs/msg/String, the graph expects "
+        "sensor_msgs/msg/JointState"]
+    assert [i.node_name for i in own(pubs, declared)] == ["safety_filter"]
+    assert own(pubs, None) == pubs and conflicts("/x", None, pubs) == []
