@@ -262,8 +262,12 @@ def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
     from glyco_guard.run_audit import check_summary_against_bag
     check = check_summary_against_bag(run)
     drain = summary.get("recorder_drain") or {}
+    # in the bag: what the run counted as published (recorder_drain), and every stepped sample's
+    # measurement, status and u_applied (the bag check)
     return {"summary_true": check["ok"], "summary_vs_bag": check["disagreements"][:5],
-            "all_messages_in_bag": drain.get("ok"), "missing_in_bag": drain.get("missing")}
+            "all_messages_in_bag": bool(drain.get("ok")) and check["complete"],
+            "missing_in_bag": {"published_not_recorded": drain.get("missing"),
+                               "per_sample": check["missing_lines"]}}
 
 
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:

@@ -20,6 +20,8 @@ Use from `run_graph.run()`:
 from __future__ import annotations
 
 import json
+import shutil
+import tempfile
 import time
 from functools import partial
 from pathlib import Path
@@ -187,7 +189,8 @@ def _bag_records(bags, namespace: str) -> dict:
     ns = namespace.rstrip("/")
     want = {f"{ns}/measurement": "m", f"{ns}/safety_filter/status": "f", f"{ns}/u_applied": "u"}
     out = {"measurement": {}, "answers": {}, "u_applied": set(), "ambiguous": set()}
-    with AnyReader([Path(b) for b in bags], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as rd:
+    with tempfile.TemporaryDirectory() as tmp, \
+            AnyReader(_readable(bags, Path(tmp)), default_typestore=get_typestore(Stores.ROS2_JAZZY)) as rd:
         conns = [c for c in rd.connections if c.topic in want]
         for conn, _, raw in rd.messages(connections=conns):
             msg = rd.deserialize(raw, conn.msgtype)
@@ -211,14 +214,34 @@ def _bag_records(bags, namespace: str) -> dict:
     return out
 
 
+def _readable(bags, tmp: Path) -> list[Path]:
+    """The bags as rosbags can read them: one a killed recorder left unfinalised is recovered in a
+    copy under `tmp` (the run's own files stay as they are, evidence)."""
+    from audit_recorder.recover import recover
+    from audit_recorder.segments import is_finalised, segment_paths
+    out = []
+    for i, bag in enumerate(Path(b) for b in bags):
+        if (bag / "metadata.yaml").exists() and all(is_finalised(p) for p in segment_paths(bag)):
+            out.append(bag)
+            continue
+        copy = tmp / f"{i}" / bag.name
+        shutil.copytree(bag, copy)
+        recover(copy)
+        out.append(copy)
+    return out
+
+
 def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> dict:
     """Is summary.json true? Recompute its per-sample figures from the bag (rosbags, the
     independent reader) with the same per-sample check the run used (record_check), and compare:
     samples, plant_inputs, uncertified_applied, fallbacks, the failed samples, and per sample of
     trajectory.csv the plant's input source, q_glc and the filter's input. Also: every stepped
     sample's measurement, and every answer the summary knows of, is in the bag.
-    Returns {"ok", "disagreements": [lines], "figures": {name: [summary, bag]}, "missing_in_bag"}.
-    Usable on any recorded run (fault-matrix lines, tests)."""
+    Returns {"ok": every figure the bag can check agrees, "complete": nothing missing from the
+    bag, "disagreements": [lines], "figures": {name: [summary, bag]}, "missing_in_bag": {topic:
+    samples}, "missing_lines"}; the totals are compared only when the bag is complete (a recorder
+    that died leaves a hole: then only the samples present are checked, and the hole is named).
+    A bag left unfinalised is recovered in a copy. Usable on any recorded run (fault lines, tests)."""
     import csv
 
     from glyco_guard.record_check import check_inputs
@@ -234,8 +257,8 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
     try:
         rec = _bag_records(bags, namespace)
     except Exception as exc:  # noqa: BLE001 - an unreadable bag is the finding, named
-        return {"ok": False, "disagreements": [f"cannot read the bag(s) {bags}: {exc}"],
-                "figures": {}, "missing_in_bag": {}}
+        return {"ok": False, "complete": False, "figures": {}, "missing_in_bag": {},
+                "disagreements": [f"cannot read the bag(s) {bags}: {exc}"], "missing_lines": []}
     chk = check_inputs(rec["measurement"], rec["answers"], safe_input_of(params))
     answered = {k for k in chk.samples if k in rec["answers"]}
     bag_fig = {"samples": len(chk.samples), "plant_inputs": chk.plant_inputs,
@@ -246,7 +269,15 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
     sum_fig = {key: summary.get(key) for key in bag_fig if key != "mismatched_samples"}
     sum_fig["mismatched_samples"] = (summary.get("input_check") or {}).get("mismatched_samples")
     figures = {key: [sum_fig[key], bag_fig[key]] for key in bag_fig}
-    bad = [f"{key}: summary.json {a!r}, the bag {b!r}" for key, (a, b) in figures.items() if a != b]
+    traj = {int(r["k"]) for r in rows}
+    answered_here = {int(r["k"]) for r in rows if r["fallback"] != "no answer"}   # by the summary
+    missing = {"measurement": [k for k in sorted(traj) if k + 1 not in rec["measurement"]][:50],
+               "safety_filter/status": sorted(k for k in answered_here if k not in rec["answers"])[:50],
+               "u_applied": sorted(answered - rec["u_applied"])[:50]}
+    complete = not any(missing.values())
+    # the run's totals can be recomputed only from a complete bag; per sample, every row can be
+    bad = [f"{key}: summary.json {a!r}, the bag {b!r}" for key, (a, b) in figures.items()
+           if a != b] if complete else []
     if rec["ambiguous"]:
         bad.append(f"the bag holds two different plant records for sample(s) "
                    f"{sorted(rec['ambiguous'])[:20]}")
@@ -255,26 +286,22 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
         k = int(r["k"])
         after = rec["measurement"].get(k + 1)
         if after is None:
-            continue                         # named below, as missing from the bag
+            continue                         # named in missing_in_bag
         source = chk.source_of.get(k)
         answers = rec["answers"].get(k, [])
         u_filter = float(answers[-1].u_applied) if answers else float("nan")
         same_u = (r["fallback"] == "no answer" and not answers) or \
             (answers and float(r["u_applied"]) == u_filter) or \
             (answers and r["u_applied"] == "nan" and u_filter != u_filter)
-        if r["input_source"] != source or float(r["q_glc"]) != float(after["q_glc"]) or not same_u:
+        if (source is not None and r["input_source"] != source) or \
+                float(r["q_glc"]) != float(after["q_glc"]) or not same_u:
             per_sample.append(k)
     if per_sample:
         bad.append(f"trajectory.csv disagrees with the bag at sample(s) {per_sample[:20]}")
-    traj = {int(r["k"]) for r in rows}
-    answered_here = {int(r["k"]) for r in rows if r["fallback"] != "no answer"}   # by the summary
-    missing = {"measurement": [k for k in sorted(traj) if k + 1 not in rec["measurement"]][:50],
-               "safety_filter/status": sorted(k for k in answered_here if k not in rec["answers"])[:50],
-               "u_applied": sorted(answered - rec["u_applied"])[:50]}
-    for topic, ks in missing.items():
-        if ks:
-            bad.append(f"{topic} of sample(s) {ks[:20]} not in the bag")
-    return {"ok": not bad, "disagreements": bad, "figures": figures, "missing_in_bag": missing}
+    return {"ok": not bad, "complete": complete, "disagreements": bad, "figures": figures,
+            "missing_in_bag": missing,
+            "missing_lines": [f"{topic} of sample(s) {ks[:20]} not in the bag"
+                              for topic, ks in missing.items() if ks]}
 
 
 def _plant_params(path: Path) -> dict:
