@@ -135,3 +135,25 @@ def test_the_summary_error_fails_the_run_and_names_the_samples():
     assert "[2, 10]" in err["reason"] and "sample 2:" in err["reason"], err
     assert run_summary.input_check_error({"input_check": check_inputs(plant_run(ans), ans)
                                           .as_summary()}) is None
+
+
+def test_summary_fallbacks_are_the_plants_samples_without_the_answer_not_the_filters_count():
+    """At a 10 kHz flood summary.json said 0 fallbacks for 7 fallback samples: the filter answered
+    every sample (its own count 0), the plant stepped 7 of them on the plan (answers lost or late).
+    Now `fallbacks` is the plant's per-sample record; the filter's count is `filter_fallbacks`."""
+    from types import SimpleNamespace
+
+    from glyco_guard.run_record import RunRecord
+    ans = {k: answer(k, 0.40 + k / 100, planned=[0.40 + k / 100] + [0.5] * 9) for k in range(20)}
+    delivered = {k: a for k, a in ans.items() if k not in range(5, 12)}   # what reached the plant
+    meas = plant_run(delivered, n=20)
+    for m in meas.values():
+        m.update(q_glc=1.0, p_g0=30.0, disturbance_scale=1.0)
+    rec = RunRecord(measurement=meas, filter=dict(ans))
+    args = SimpleNamespace(scenario="smoke", mode="lockstep")
+    s = run_summary.summarise(rec, {}, {"seed": 0, "file": {}}, args, 1.0, [])
+    assert s["samples"] == 20 and s["fallbacks"] == 7 and s["missed_steps"] == 7
+    assert s["filter_fallbacks"] == 0
+    assert s["plant_inputs"] == {"certified": 13, "plan": 7, "hold": 0, "safe": 0, "unverified": 0}
+    assert s["uncertified_applied"] == 0 and s["input_check"]["ok"]
+    assert any("7 sample(s) stepped without the filter's answer" in w for w in run_summary.warnings(s))
