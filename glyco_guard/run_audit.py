@@ -253,7 +253,10 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
         rows = list(csv.DictReader(fh))
     params = {"file": {"/**/perfusion_sim": {"ros__parameters":
                                              _plant_params(run_dir / "params.yaml")}}}
-    bags = summary.get("bags") or [str(run_dir / "bag")]
+    # the run folder's own bags (summary.json holds the paths at run time: a folder since moved or
+    # copied, or a run on another disk, still checks against the bags beside its summary)
+    bags = [run_dir / Path(b).name if (run_dir / Path(b).name).exists() else Path(b)
+            for b in summary.get("bags") or [run_dir / "bag"]]
     try:
         rec = _bag_records(bags, namespace)
     except Exception as exc:  # noqa: BLE001 - an unreadable bag is the finding, named
@@ -271,9 +274,9 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
     figures = {key: [sum_fig[key], bag_fig[key]] for key in bag_fig}
     traj = {int(r["k"]) for r in rows}
     answered_here = {int(r["k"]) for r in rows if r["fallback"] != "no answer"}   # by the summary
-    missing = {"measurement": [k for k in sorted(traj) if k + 1 not in rec["measurement"]][:50],
-               "safety_filter/status": sorted(k for k in answered_here if k not in rec["answers"])[:50],
-               "u_applied": sorted(answered - rec["u_applied"])[:50]}
+    missing = {"measurement": [k for k in sorted(traj) if k + 1 not in rec["measurement"]],
+               "safety_filter/status": sorted(k for k in answered_here if k not in rec["answers"]),
+               "u_applied": sorted(answered - rec["u_applied"])}
     complete = not any(missing.values())
     # the run's totals can be recomputed only from a complete bag; per sample, every row can be
     bad = [f"{key}: summary.json {a!r}, the bag {b!r}" for key, (a, b) in figures.items()
@@ -299,9 +302,9 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
     if per_sample:
         bad.append(f"trajectory.csv disagrees with the bag at sample(s) {per_sample[:20]}")
     return {"ok": not bad, "complete": complete, "disagreements": bad, "figures": figures,
-            "missing_in_bag": missing,
-            "missing_lines": [f"{topic} of sample(s) {ks[:20]} not in the bag"
-                              for topic, ks in missing.items() if ks]}
+            "missing_in_bag": {topic: ks[:100] for topic, ks in missing.items()},
+            "missing_lines": [f"{topic} of {len(ks)} sample(s) not in the bag: {ks[:20]}"
+                              f"{' ...' if len(ks) > 20 else ''}" for topic, ks in missing.items() if ks]}
 
 
 def _plant_params(path: Path) -> dict:
