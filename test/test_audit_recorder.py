@@ -15,7 +15,7 @@ from audit_recorder.bag_writer import TYPESTORE, read_metadata
 from audit_recorder.segments import segment_paths
 from ros_fixtures import REPO, domain, start, start_recorder, wait_until
 
-FLOAT_TOPICS = ("/plant1/y", "/plant1/u_desired", "/plant1/u_applied")
+FLOAT_TOPICS = ("/plant1/y", "/plant1/u_desired", "/plant1/u_plant")
 
 
 def published_by_topic(path):

@@ -108,7 +108,7 @@ def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
     counts = {t: (len(published[t]), len(got[t])) for t in published}
     lost = dict(kv.split("=") for kv in meta["custom_data"]["audit_lost_by_topic"].split("; ")
                 if kv != "-")
-    for topic in ("/plant1/y", "/plant1/u_desired", "/plant1/u_applied"):
+    for topic in ("/plant1/y", "/plant1/u_desired", "/plant1/u_plant"):
         assert counts[topic][1] < counts[topic][0], counts  # the stall did lose messages
         missing = counts[topic][0] - counts[topic][1]
         # a gap shows when the next message arrives: what was lost after the last recorded message

@@ -1,7 +1,7 @@
 """A stand-in for the bioreactor graph, for recorder tests: publishes known data and logs it.
 
 Exactly one publication per tick (one tick every `period` s, `count` ticks), so at any moment at most
-one message is in flight: std_msgs/Float64 on `y`, `u_desired`, `u_applied` in turn, every 10th tick a
+one message is in flight: std_msgs/Float64 on `y`, `u_desired`, `u_plant` in turn, every 10th tick a
 DiagnosticArray on /diagnostics, every 10th (offset) a set_parameters of its own `theta` (an event on
 /parameter_events). Plus a latched (transient_local) std_msgs/String `status`: "starting" before any
 recorder is there, "done" after the last tick. It starts publishing only
@@ -23,7 +23,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from glyco_ros import diagnostics
 
-SIGNALS = ("y", "u_desired", "u_applied")
+# not `u_applied`: the graph declares it sensor_msgs/JointState (glyco_ros/graph_topics.py), so a
+# Float64 there is a type conflict the recorder names and does not record
+SIGNALS = ("y", "u_desired", "u_plant")
 
 
 class FakeGraph(Node):
