@@ -34,6 +34,8 @@ BAG_COMMANDS = {
     "recover": ("audit_recorder.cli", "finalise a bag left by a killed recorder"),
     "verify": ("audit_recorder.cli", "check the tamper-evident hash chain of a bag"),
     "export": ("audit_recorder.cli", "export a bag's messages to CSV"),
+    "check-summary": ("glyco_guard.run_audit", "check a run's summary.json and trajectory.csv "
+                      "against its bag(s), per sample"),
 }
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 import tempfile
 import time
 from functools import partial
@@ -314,3 +315,25 @@ def _plant_params(path: Path) -> dict:
         return yaml.safe_load(path.read_text())["/**/perfusion_sim"]["ros__parameters"]
     except (OSError, KeyError, TypeError, yaml.YAMLError):
         return {}
+
+
+# ------------------------------------------------------------------ `glyco-guard bag check-summary`
+def add_arguments(parser, name: str) -> None:  # noqa: ARG001 - the bag-command signature
+    parser.add_argument("run_dir", help="a recorded run's folder (summary.json, trajectory.csv, bag/)")
+    parser.add_argument("--json", action="store_true", help="print the whole result as JSON")
+
+
+def run(args, name: str) -> int:  # noqa: ARG001 - the bag-command signature
+    """0: summary.json agrees with the bag and the bag is complete; 1: it does not (named); 2: no run."""
+    if not (Path(args.run_dir) / "summary.json").exists():
+        print(f"glyco-guard bag check-summary: {args.run_dir}: no summary.json", file=sys.stderr)
+        return 2
+    result = check_summary_against_bag(Path(args.run_dir))
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(("OK" if result["ok"] else "FAIL") + ": summary.json against the bag: " +
+              ("; ".join(result["disagreements"]) or "every figure the bag can check agrees"))
+        for line in result["missing_lines"]:
+            print(f"INCOMPLETE: {line}")
+    return 0 if result["ok"] and result["complete"] else 1

@@ -234,3 +234,8 @@ def test_the_bag_check_catches_a_summary_that_is_not_true(matrix, tmp_path):
     bad = check_summary_against_bag(copy)
     assert any("trajectory.csv disagrees with the bag at sample(s) [7]" in d
                for d in bad["disagreements"]), bad
+    cli = [sys.executable, "-m", "glyco_guard.cli", "bag", "check-summary"]
+    res = subprocess.run(cli + [str(copy)], capture_output=True, text=True)
+    assert res.returncode == 1 and res.stdout.startswith("FAIL") and "[7]" in res.stdout, res.stdout
+    res = subprocess.run(cli + [str(run)], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.startswith("OK"), res.stdout + res.stderr
