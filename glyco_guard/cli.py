@@ -35,6 +35,8 @@ BAG_COMMANDS = {
     "verify": ("audit_recorder.cli", "check the tamper-evident hash chain of a bag"),
     "export": ("audit_recorder.cli", "export a bag to CSV: every field of every message (long) "
                                      "or one row per sample (wide)"),
+    "check-summary": ("glyco_guard.run_audit", "check a run's summary.json and trajectory.csv "
+                      "against its bag(s), per sample"),
 }
 
 

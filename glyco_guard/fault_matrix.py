@@ -54,6 +54,7 @@ class Fault:
     name: str
     controller: dict = field(default_factory=dict)     # FaultyController parameters
     intruder: dict | None = None                       # Intruder parameters (+ 'node' to spoof)
+    intruder_first: bool = False                       # the intruder is up (and sending) before the run
     kill: str | None = None                            # node to SIGKILL at FAULT_AT
     sigterm_run: bool = False
     record: bool = False                               # with the audit recorder
@@ -93,6 +94,10 @@ FAULTS = {f.name: f for f in [
           repeatable=True),
     Fault("nan_in_state_file", kill_supervisor=True, nan_state=True, record=True,
           expect_status=("refused",)),
+    # issue #24: an old/stray node publishing u_applied as std_msgs/Float64 from before the start
+    Fault("foreign_type_u_applied", intruder={"kind": "u_applied_float64", "value": 0.0,
+                                              "from_start": True, "duration_s": 1e9, "rate_hz": 20.0},
+          intruder_first=True, record=True),
 ]}
 
 
@@ -145,22 +150,26 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 str(did), "--controller-cmd", ctl, "--progress-every", "1"]
         if not fault.record:
             argv.append("--no-record")
+        # progress every sample (the fault is timed on it): not quiet
         intruder = run = None
+
+        def start_intruder():
+            at = 0 if fault.intruder_first else FAULT_AT
+            iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={at}",
+                     "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
+            if "node" in fault.intruder:
+                iargs += ["-r", f"__node:={fault.intruder['node']}"]
+            return Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args", *iargs],
+                         env=dict(env, ROS_DOMAIN_ID=str(did)), log_path=out / "intruder.log")
         t0 = time.monotonic()
         try:
-            if fault.intruder is not None:
-                at = 0 if fault.intruder_first else FAULT_AT
-                iargs = ["-r", "__ns:=/perfusion", "-p", f"at_sample:={at}",
-                         "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
-                if "node" in fault.intruder:
-                    iargs += ["-r", f"__node:={fault.intruder['node']}"]
-                intruder = Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args",
-                                  *iargs], env=dict(env, ROS_DOMAIN_ID=str(did)),
-                                 log_path=out / "intruder.log")
-                if fault.intruder_first:
-                    _wait_for_log(intruder, "squatting as")
-            # progress every sample (the fault is timed on it): not quiet
+            if fault.intruder is not None and fault.intruder_first:
+                intruder = start_intruder()   # up and sending (or squatting) before the run
+                _wait_for_log(intruder, "squatting as" if fault.intruder["kind"] == "squatter"
+                              else "injecting")
             run = Child(argv, env=env, log_path=out / "run.log")
+            if fault.intruder is not None and intruder is None:
+                intruder = start_intruder()
             if fault.kill or fault.sigterm_run or fault.kill_supervisor or at_fault is not None:
                 _wait_for_sample(out, FAULT_AT, run)
                 if at_fault is not None:
@@ -263,7 +272,7 @@ def _resume_after_kill(fault, out, samples, kill_code, did, env, python, timeout
              u_in_bounds=r["u_in_bounds"] and all(0.0 <= m["u_applied"] <= 1.0 for m in killed),
              samples=total, resumed_at=first,
              completed=total == samples and s.get("status") not in (None, "failed"),
-             summary_true=summary_true,
+             summary_true=summary_true and r["summary_true"] is not False,   # + run_audit's bag check
              lost_before_recording=s.get("recorder_lost_before_recording", {}).get("total"))
     return r
 
@@ -315,6 +324,9 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
     # filter's answer to k although the filter never answered k)
     uncertified = sum(1 for r in rows if r["input_source"] == "hold" or
                       (r["input_source"] == "certified" and r["fallback"] == "no answer"))
+    # ... and the run's own per-sample check (record_check: the plant's value against the filter's
+    # answer or plan for that sample), whichever finds more
+    uncertified = max(uncertified, summary.get("uncertified_applied") or 0)
     # the fault's last sample: the last one not in step, at or after the fault's start
     bad = [k for k, ok in in_step if not ok and k >= FAULT_AT - 1]
     end = FAULT_AT
@@ -338,7 +350,25 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
             "samples": summary.get("samples"), "restarts": summary.get("restarts"),
             "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
             "foreign_publishers": summary.get("foreign_publishers"),
-            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status)}
+            "type_conflicts": summary.get("type_conflicts"),
+            "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status),
+            **_bag_truth(fault, run, summary)}
+
+
+def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
+    """For a recorded line: summary.json checked against the bag (run_audit), and whether the
+    recorder holds every message the graph published on the per-sample topics."""
+    if not fault.record or not summary:
+        return {"summary_true": None, "all_messages_in_bag": None}
+    from glyco_guard.run_audit import check_summary_against_bag
+    check = check_summary_against_bag(run)
+    drain = summary.get("recorder_drain") or {}
+    # in the bag: what the run counted as published (recorder_drain), and every stepped sample's
+    # measurement, status and u_applied (the bag check)
+    return {"summary_true": check["ok"], "summary_vs_bag": check["disagreements"][:5],
+            "all_messages_in_bag": bool(drain.get("ok")) and check["complete"],
+            "missing_in_bag": {"published_not_recorded": drain.get("missing"),
+                               "per_sample": check["missing_lines"]}}
 
 
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:

@@ -36,6 +36,8 @@ from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
 from glyco_ros.exit_codes import EXIT_REFUSED
+from glyco_guard.type_conflicts import TypeConflictWatch
+from glyco_ros.graph_topics import declared_type, own
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -114,10 +116,11 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=(), view_topics=(), trusted=(), on_duplicate=None):
+                ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
     (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
+    Only endpoints of the graph's declared type count; `watch` names the others as it goes.
     Meanwhile `on_duplicate(name, n)` is called once per name of `trusted` (fully qualified node
     names) that the graph lists more than once."""
     duplicates: set = set()
@@ -135,10 +138,12 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
                 if name not in duplicates:
                     duplicates.add(name)
                     on_duplicate(name, n)
+        if watch is not None:
+            watch.poll()
         short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic) < n]
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
-             if node.count_publishers(topic) < n]
+             if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE))) < n]
         for name, client in ready.items():
             future = pending.get(name)
             if future is not None and future.done():
@@ -150,7 +155,8 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
         # an every-message live view promises every message from the first: its readers first
         missing += [f"{topic} (the live view's reader)" for topic in view_topics
-                    if _graph_subscribers(node, topic) == node.count_subscribers(topic)]
+                    if _graph_subscribers(node, topic) == len(own(
+                        node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE)))]
         if not missing and start_client.service_is_ready():
             for client in ready.values():
                 node.destroy_client(client)
@@ -174,9 +180,10 @@ def _duplicate_nodes(node, trusted) -> dict:
 
 def _graph_subscribers(node, topic: str) -> int:
     """Subscribers of `topic` that are the graph's: an operator's live view (readers made while a
-    Foxglove client watches) must not stand in for a node that has not subscribed yet."""
-    view = sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == LIVE_VIEW_NODE)
-    return node.count_subscribers(topic) - view
+    Foxglove client watches) must not stand in for a node that has not subscribed yet.
+    Only readers of the graph's type count (a stray reader of another type never matches)."""
+    infos = own(node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE))
+    return sum(1 for i in infos if i.node_name != LIVE_VIEW_NODE)
 
 
 def _subscriber_nodes(node, topic: str) -> str:
@@ -318,6 +325,7 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = Supervisor(ctx, events, adaptor, record, auth=run_key.settings)
         executor.add_node(node)
+        watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0)
         live = live_view.start_for_run(   # --live: Foxglove
             args, domain, NAMESPACE, cfg, out, env,
             records_here="audit_recorder" in names and "audit_recorder" not in remote)
@@ -380,7 +388,8 @@ def run(args) -> int:
                                        trusted={f"{NAMESPACE}/{n}" for n in names} |
                                        {node.get_fully_qualified_name()},
                                        on_duplicate=lambda name, n: _duplicate_error(
-                                           record, name, n, run_key.settings.enabled))
+                                           record, name, n, run_key.settings.enabled),
+                                       watch=watch)
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 counter.wait_subscribed(executor)
@@ -394,6 +403,7 @@ def run(args) -> int:
                     counter.drain_if_due()
                 if args.mode == "lockstep" and adaptor:
                     node.tick_overdue(args.tick_timeout)
+                watch.poll()
                 for name, child in list(children.items()):
                     code = child.poll()
                     if code is None:
@@ -468,6 +478,10 @@ def run(args) -> int:
     if failed is not None:
         record.errors.insert(0, failed)
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
+    mismatch = run_summary.input_check_error(summary)
+    if mismatch is not None:     # the plant's record disagrees with the filter's: the run fails
+        record.errors.insert(int(failed is not None), mismatch)
+        failed = failed or mismatch
     summary["command"] = command
     summary["adaptor"] = gen["adaptor"]
     summary["first_sample"] = getattr(args, "first_sample", 0)
