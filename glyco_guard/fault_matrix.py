@@ -32,6 +32,7 @@ BOUND = Q_GLC_REF
 STALE_S = 1.0          # the filter's u_desired watchdog in the matrix
 STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filter answers first)
 FAULT_AT = 40          # the sample at which each fault starts
+FLOOD_SAMPLES = 160    # the flood line runs this much longer: its loop rate is measured over them
 
 
 def fault_params(path: Path) -> Path:
@@ -78,6 +79,10 @@ FAULTS = {f.name: f for f in [
     Fault("kill_perfusion_sim", kill="perfusion_sim", expect_status=("failed",)),
     Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
+    # a misconfigured node: measurement copies and u_desired at 1 kHz from FAULT_AT to the end
+    Fault("flood_1khz", intruder={"kind": "flood", "rate_hz": 1000.0, "duration_s": 3600.0},
+          record=True, extra_samples=FLOOD_SAMPLES),
+    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True),
 ]}
 
 
@@ -215,7 +220,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
         recovery = max(0, last_bad + 1 - _fault_end(fault, rows, end))
     q = [float(r["q_glc"]) for r in rows]
     fallbacks = sum(1 for r in rows if r["input_source"] != "certified" or r["fallback"] != "none")
-    return {"fault": fault.name, "exit_code": code, "status": summary.get("status"),
+    return {"loop_rate_sps": loop_rate(run), "fault": fault.name, "exit_code": code, "status": summary.get("status"),
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
             "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
@@ -227,6 +232,16 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
             "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
             "foreign_publishers": summary.get("foreign_publishers"),
             "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status)}
+
+
+def loop_rate(run: Path, first: int = FAULT_AT) -> float | None:
+    """Samples per second of wall time from sample `first` to the run's last (the fault's window;
+    the same window on the baseline line), from the supervisor's steady-clock arrival times."""
+    try:
+        t = json.loads((run / "sample_times.json").read_text())["t"][first:]
+    except (OSError, ValueError, KeyError):
+        return None
+    return round((len(t) - 1) / (t[-1] - t[0]), 1) if len(t) > 1 and t[-1] > t[0] else None
 
 
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:

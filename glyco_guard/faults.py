@@ -10,9 +10,12 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
 `intruder`: a second process on the domain that, once the plant reaches `at_sample`, sends for
 `duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
-`measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9) or `theta`
-(a valid θ through the filter's parameter service). Run it as `-r __node:=perfusion_sim` to test
-what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
+`measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9), `theta`
+(a valid θ through the filter's parameter service), `flood` (a misconfigured node: the current
+measurement's exact bytes on `measurement` and a u_desired `value`, each at `rate_hz`, e.g. 1000)
+or `oversized` (once: a JointState of OVERSIZED_ENTRIES entries on `measurement` and a DiagnosticStatus
+of ~OVERSIZED_STATUS_BYTES on the filter's status topic). Run it as `-r __node:=perfusion_sim` to
+test what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
 """
 from __future__ import annotations
 
@@ -26,12 +29,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Int64
 
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import input_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.pinned_input import PinnedSubscription, peer_name
 from glyco_ros.sample_index import SampleIndexGuard
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -39,6 +44,9 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+OVERSIZED_ENTRIES = 1_000_000          # names and positions of the oversized JointState
+OVERSIZED_STATUS_BYTES = 20_000_000    # about this much key-value text in the oversized status
+FLOOD_TIMER_HZ = 200                   # the flood's timer; each firing sends what the rate owes
 
 
 class FaultyController(Node):
@@ -50,12 +58,14 @@ class FaultyController(Node):
         self.silent = range(p("silent_from", -1), p("silent_to", -1))
         self.core = PController(PControllerConfig(), seed=p("seed", 0))
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
-        # a deep reader queue, as the filter's: a flood of copies must not displace the real sample
-        self.create_subscription(JointState, "measurement", self._on_measurement, READER)
+        # the plant's measurements only (as the real controller reads only the plant's p_g0): a
+        # flood of copies from another node is dropped at the take, uncopied (pinned_input.py)
+        self.sub = PinnedSubscription(self, JointState, "measurement", READER, self._on_measurement,
+                                      allowed_node=peer_name(self, "perfusion_sim"))
         self.last = -1
         self.index = SampleIndexGuard()
 
-    def _on_measurement(self, msg):
+    def _on_measurement(self, msg, info=None):
         try:
             m = from_joint_state(msg)
         except MeasurementError:
@@ -85,8 +95,18 @@ class Intruder(Node):
         self.current = None
         self.started_at = None
         self.done = False
+        self.rate_hz = p("rate_hz", 50.0)
+        self.current_raw = None          # flood: the latest real measurement, as its CDR bytes
         self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
-        if self.kind == "u_applied":
+        if self.kind == "flood":
+            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+            self.pub_u = self.create_publisher(Float64, "u_desired", RELIABLE)
+            self.create_subscription(JointState, "measurement", self._on_measurement_raw, LATCHED,
+                                     raw=True)
+        elif self.kind == "oversized":
+            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+            self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status", LATCHED)
+        elif self.kind == "u_applied":
             self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
         elif self.kind == "u_desired":
             self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
@@ -99,7 +119,12 @@ class Intruder(Node):
             self.answers = []
         else:
             raise SystemExit(f"intruder: unknown kind {self.kind!r}")
-        self.create_timer(1.0 / p("rate_hz", 50.0), self._send)
+        self.create_timer(1.0 / min(self.rate_hz, FLOOD_TIMER_HZ) if self.kind == "flood"
+                          else 1.0 / self.rate_hz, self._send)
+
+    def _on_measurement_raw(self, raw: bytes):
+        if self.current is not None and self.current[0]["sample"] >= self.at_sample - 1:
+            self.current_raw = raw      # a copy of ours is a copy of the latest real one
 
     def _on_measurement(self, msg):
         if msg.header.frame_id != "perfusion_reactor" or len(msg.name) != len(msg.position):
@@ -126,6 +151,12 @@ class Intruder(Node):
         if self.first_sample is None:
             self.first_sample = m["sample"]
         self.last_sample = m["sample"]
+        if self.kind == "flood":
+            self._flood()
+            return
+        if self.kind == "oversized":
+            self._oversized(raw)
+            return
         if self.kind == "u_applied":
             self.pub.publish(input_msg.to_joint_state(m["sample"], self.value, [self.value] * 2))
         elif self.kind == "u_desired":
@@ -151,11 +182,41 @@ class Intruder(Node):
                 return
         self.sent += 1
 
+    def _flood(self):
+        """Send what the rate owes since the start (a late timer catches up, in bursts of at most
+        a tenth of a second's worth), one measurement copy and one u_desired each."""
+        if self.current_raw is None:
+            return
+        owed = int((time.monotonic() - self.started_at) * self.rate_hz) - self.sent
+        for _ in range(max(0, min(owed, int(self.rate_hz / 10) + 1))):
+            self.pub.publish(self.current_raw)
+            self.pub_u.publish(Float64(data=self.value))
+            self.sent += 1
+
+    def _oversized(self, raw):
+        """Once: an oversized JointState on measurement, then an oversized filter status."""
+        if self.sent:
+            self.done = True
+            self._write_log()
+            return
+        names = [f"j{i}" for i in range(OVERSIZED_ENTRIES)]
+        big = JointState(header=raw.header, name=names, position=[0.5] * OVERSIZED_ENTRIES)
+        self.pub.publish(big)
+        del big, names
+        per = 100
+        self.pub_status.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="safety_filter: status", hardware_id="intruder",
+            message="oversized", values=[KeyValue(key=f"k{i}", value="v" * per)
+                                         for i in range(OVERSIZED_STATUS_BYTES // (per + 16))]))
+        self.sent = 2
+
     def _write_log(self):
         if self.log_path:
+            elapsed = None if self.started_at is None else time.monotonic() - self.started_at
             with open(self.log_path, "w") as fh:
                 json.dump({"kind": self.kind, "sent": self.sent,
                            "first_sample": self.first_sample, "last_sample": self.last_sample,
+                           "sent_per_s": round(self.sent / elapsed, 1) if elapsed else None,
                            "answers": getattr(self, "answers", None)}, fh)
 
 

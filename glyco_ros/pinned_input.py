@@ -17,6 +17,16 @@ subscription (bench/pinned_input.py). Either way all node logic stays in the exe
 The take itself (ctypes, the C layouts of rcl/rmw/rcutils of Jazzy) is serialized_take.py; this
 relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`); requirements.txt pins rclpy.
 
+Floods and oversized messages (issue #24): the publisher is judged from the GID and the size that
+the take gives before the message is copied, and only an accepted message is deserialised. A message
+above `max_bytes` is refused uncopied (counted in `oversized`, and reported through `on_foreign`
+naming its sender and size). A GID whose node is not the allowed one is foreign for good: the take
+then drops its messages at once (one rcl take, no copy, no wake-up of the executor in thread mode)
+and hands their count to the executor every FOLD_PERIOD_S, where `on_foreign(None, info, name)` runs
+once per message, so every count stays exact. Each wake-up takes at most MAX_TAKE_PER_WAKE messages:
+a flood costs the node a few µs per message instead of an executor wake-up each (measured: a 1 kHz
+flood took each subscriber's whole core share and the lockstep loop from 65 to 0.5 samples/s).
+
 Not a security boundary: a node name can be chosen by any process on the domain (use SROS2 for
 that). What this catches is a second, unexpected publisher.
 """
@@ -32,6 +42,7 @@ from typing import Any, Callable, Optional, Union
 
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import HistoryPolicy
@@ -42,19 +53,30 @@ from rclpy.waitable import NumberOfEntities, Waitable
 from glyco_ros.serialized_take import TakeInfo, SerializedTaker
 
 UNKNOWN_NODE = "<unknown>"
+DEFAULT_MAX_BYTES = 1 << 20   # per subscription: a measurement is ~1 kB, a filter status a few kB
+MAX_TAKE_PER_WAKE = 256       # bounded work per wake-up: the executor (and a real sample) gets a turn
+FOLD_PERIOD_S = 0.1           # dropped foreign messages reach `on_foreign` this often (steady clock)
 _UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
 _UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"  # whose node is not known (yet)
 
 
 class PinnedGroup(ReentrantCallbackGroup):
     """Callback group whose subscriptions the executor never takes (rclpy leaves them out of its
-    wait set); their QoS event handlers, which share the group, still run in the executor."""
+    wait set); their QoS event handlers, which share the group, still run in the executor unless
+    `events=False`: Fast DDS's rmw wakes a wait set that waits on a subscription's events at every
+    *message* of that subscription (one condition per reader for data and events), so an executor
+    holding them woke at each message of a flood it never takes (measured: ~14,600 empty wake-ups
+    in 9 s of a 1 kHz flood, ~40 % of a core) — thread mode leaves them out."""
+
+    def __init__(self, events: bool = True) -> None:
+        super().__init__()
+        self._skip = Subscription if events else (Subscription, EventHandler)
 
     def can_execute(self, entity) -> bool:
-        return not isinstance(entity, Subscription) and super().can_execute(entity)
+        return not isinstance(entity, self._skip) and super().can_execute(entity)
 
     def beginning_execution(self, entity) -> bool:
-        return not isinstance(entity, Subscription) and super().beginning_execution(entity)
+        return not isinstance(entity, self._skip) and super().beginning_execution(entity)
 
 
 @dataclass
@@ -66,7 +88,7 @@ class ForeignPublisher:
 
 
 OnMessage = Callable[[Any, TakeInfo], None]
-OnForeign = Callable[[Any, TakeInfo, str], None]
+OnForeign = Callable[[None, TakeInfo, str], None]   # msg is None: a rejected message is not deserialised
 AllowedNode = Union[str, Callable[[str], bool], None]
 
 _live: "weakref.WeakSet[PinnedSubscription]" = weakref.WeakSet()
@@ -98,14 +120,16 @@ class PinnedSubscription:
     if that publisher is then the only one on the topic; messages before that are foreign. Under
     TOFU a restarted publisher has a new GID and is foreign: call `unpin()` to trust again.
 
-    `on_message(msg, info)` and `on_foreign(msg, info, node_name)` run in the node's executor (via
+    `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
     then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
     callbacks of one PinnedSubscription must not run concurrently.
 
-    `take_in`: 'thread' (a take thread hands messages over through a guard condition) or
-    'executor' (the executor takes them through a Waitable; cheaper, see the module docstring).
+    `take_in`: 'thread' (default: a take thread hands accepted messages over through a guard
+    condition, so a foreign flood never wakes the executor) or 'executor' (the executor takes them
+    through a Waitable; a little cheaper per message without a flood). `max_bytes`: the largest
+    message accepted (CDR bytes); larger ones are refused before they are copied.
     Call `destroy()` before destroying the node; a node destroyed without it only makes the
     thread stop within `wait_timeout_s`.
     """
@@ -113,8 +137,8 @@ class PinnedSubscription:
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1, take_in: str = "executor",
-                 takeover_after_s: float = 2.0) -> None:
+                 wait_timeout_s: float = 0.1, take_in: str = "thread",
+                 takeover_after_s: float = 2.0, max_bytes: int = DEFAULT_MAX_BYTES) -> None:
         if take_in not in ("thread", "executor"):
             raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
         self.take_in = take_in
@@ -131,6 +155,11 @@ class PinnedSubscription:
         # dropped (below): thread mode, oldest messages lost while the executor lagged > depth
         self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
+        self.max_bytes = max_bytes
+        self.oversized = 0                        # refused by size, before a copy
+        self._drop: set[bytes] = set()            # GIDs foreign for good: dropped at the take
+        self._dropped_by_gid: dict[bytes, list] = {}   # take -> executor: gid -> [count, info]
+        self._drop_lock = threading.Lock()
         self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
         self._pinned_seen = 0.0
         self.takeover_after_s = takeover_after_s
@@ -144,11 +173,16 @@ class PinnedSubscription:
         self._queue_depth = _keep_last_depth(qos)
         self.dropped = 0
         self._context = node.context
-        self.subscription = node.create_subscription(msg_type, topic, lambda _m: None, qos,
-                                                     callback_group=PinnedGroup(), raw=True)
+        self.subscription = node.create_subscription(
+            msg_type, topic, lambda _m: None, qos, raw=True,
+            callback_group=PinnedGroup(events=take_in == "executor"))
         self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME),
                                               autostart=False)
+        self._fold_timer = node.create_timer(FOLD_PERIOD_S, self._fold_dropped,
+                                             callback_group=callback_group,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME),
+                                             autostart=False)
         self._stop = threading.Event()
         self._guard = self._waitable = None
         self._thread = threading.Thread(target=self._take_loop, daemon=True,
@@ -181,19 +215,22 @@ class PinnedSubscription:
                         continue
                     batch = 0
                     pointer = self.subscription.handle.pointer
-                    while not self._stop.is_set():
-                        taken = taker.take_locked(pointer, topic)
+                    for _ in range(MAX_TAKE_PER_WAKE):
+                        if self._stop.is_set():
+                            break
+                        taken = taker.take_locked(pointer, topic, self._accept)
                         if taken is None:
                             break
-                        data, info = taken
+                        if not self._sort(*taken):
+                            continue          # a foreign GID's message: counted, never queued
                         if self._queue_depth and len(self._queue) >= self._queue_depth:
                             self._queue.popleft()
                             self.dropped += 1
-                        self._queue.append((deserialize_message(data, self.msg_type), info))
+                        self._queue.append(taken)
                         batch += 1
                 if batch:
                     self._guard.trigger()
-                    self.take_thread_cpu_s = time.thread_time()
+                self.take_thread_cpu_s = time.thread_time()
         except InvalidHandle:      # the node (subscription, guard) was destroyed: nothing to do
             pass
         except Exception as exc:   # noqa: BLE001 — rcl refused, context gone: stop, say why
@@ -214,27 +251,54 @@ class PinnedSubscription:
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout)
 
+    def _accept(self, gid: bytes, size: int) -> bool:
+        """Copy this message? Not if oversized, nor from a GID that is foreign for good."""
+        return size <= self.max_bytes and gid not in self._drop
+
+    def _sort(self, data: Optional[bytes], info: TakeInfo) -> bool:
+        """After a take: True = hand it to the executor (a copied message, or an oversized one to
+        report); False = a foreign GID's message, counted for the next fold."""
+        if data is not None or info.size > self.max_bytes:
+            return True
+        with self._drop_lock:
+            entry = self._dropped_by_gid.get(info.publisher_gid)
+            if entry is None:
+                self._dropped_by_gid[info.publisher_gid] = [1, info]
+            else:
+                entry[0] += 1
+                entry[1] = info
+        return False
+
     # --- executor thread --------------------------------------------------------------------
 
     def _drain(self) -> None:
         while self._queue:
             self._receive(*self._queue.popleft())
 
-    def _receive(self, msg, info: TakeInfo) -> None:
+    def _fold_dropped(self) -> None:
+        """The foreign messages the take dropped since the last fold: one `on_foreign` each."""
+        with self._drop_lock:
+            dropped, self._dropped_by_gid = self._dropped_by_gid, {}
+        for gid, (count, info) in dropped.items():
+            name = self._names.get(gid, UNKNOWN_NODE)
+            for _ in range(count):
+                self._reject(info, name)
+
+    def _receive(self, data: Optional[bytes], info: TakeInfo) -> None:
         gid = info.publisher_gid
         if gid in self._held:             # keep this publisher's order behind its held ones
-            self._held[gid].append((msg, info))
+            self._held[gid].append((data, info))
             self.held += 1
             return
         name = self._resolve(gid)
         if name is None:
             self.held += 1
-            self._held[gid] = deque([(msg, info)])
+            self._held[gid] = deque([(data, info)])
             self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
             if self._retry_timer.is_canceled():
                 self._retry_timer.reset()
             return
-        self._dispatch(msg, info, name)
+        self._dispatch(data, info, name)
 
     def _retry_held(self) -> None:
         now = time.monotonic()
@@ -243,8 +307,8 @@ class PinnedSubscription:
             name = self._names.get(gid)
             if name is None and now < self._held_deadline[gid]:
                 continue
-            for msg, info in self._held.pop(gid):
-                self._dispatch(msg, info, name or UNKNOWN_NODE)
+            for data, info in self._held.pop(gid):
+                self._dispatch(data, info, name or UNKNOWN_NODE)
             del self._held_deadline[gid]
         if not self._held:
             self._retry_timer.cancel()
@@ -302,14 +366,33 @@ class PinnedSubscription:
     def _pin(self, gid: bytes, name: str, now: float) -> None:
         self.pinned_gid, self.pinned_node, self._pinned_seen = gid, name, now
 
-    def _dispatch(self, msg, info: TakeInfo, name: str) -> None:
+    def _dispatch(self, data: Optional[bytes], info: TakeInfo, name: str) -> None:
+        if data is None:                  # refused by size: named, never deserialised
+            self.oversized += 1
+            self._reject(info, f"{name} (oversized message: {info.size} bytes, "
+                               f"bound {self.max_bytes})")
+            return
         if name != UNKNOWN_NODE and self._is_allowed(info.publisher_gid, name):
             self.accepted += 1
-            self.on_message(msg, info)
+            self.on_message(deserialize_message(data, self.msg_type), info)
             return
-        self.foreign += 1
+        if name != UNKNOWN_NODE and self._foreign_for_good(name):
+            self._drop.add(info.publisher_gid)     # from now on dropped at the take
+            if self._fold_timer.is_canceled():
+                self._fold_timer.reset()
         if isinstance(self._allowed, str) and name == self._allowed:
             name = f"{name} (a second publisher under this node name)"
+        self._reject(info, name)
+
+    def _foreign_for_good(self, name: str) -> bool:
+        """A node that is not the allowed one never becomes it (a second writer under the allowed
+        name can take over, and under TOFU `unpin` trusts again: those stay on the full path)."""
+        if isinstance(self._allowed, str):
+            return name != self._allowed
+        return callable(self._allowed)
+
+    def _reject(self, info: TakeInfo, name: str) -> None:
+        self.foreign += 1
         entry = self.foreign_publishers.setdefault(info.gid_hex, ForeignPublisher(name))
         entry.node_name = name if name != UNKNOWN_NODE else entry.node_name
         if entry.count == 0:
@@ -318,7 +401,7 @@ class PinnedSubscription:
                 f"(GID {info.gid_hex}), not the pinned publisher")
         entry.count += 1
         if self.on_foreign is not None:
-            self.on_foreign(msg, info, name)
+            self.on_foreign(None, info, name)
 
     # --- lifecycle --------------------------------------------------------------------------
 
@@ -333,7 +416,8 @@ class PinnedSubscription:
         for destroy, entity in ((self.node.remove_waitable, self._waitable),
                                 (self.node.destroy_subscription, self.subscription),
                                 (self.node.destroy_guard_condition, self._guard),
-                                (self.node.destroy_timer, self._retry_timer)):
+                                (self.node.destroy_timer, self._retry_timer),
+                                (self.node.destroy_timer, self._fold_timer)):
             if entity is None:
                 continue
             try:
@@ -348,8 +432,8 @@ class PinnedSubscription:
 
 class _ExecutorTake(Waitable):
     """take_in='executor': the executor waits on the subscription itself (through this waitable,
-    while the subscription's own group keeps the executor from taking it) and takes one message
-    per execution with its GID. No second thread and no hand-over: one wake per message."""
+    while the subscription's own group keeps the executor from taking it) and takes what is ready
+    (at most MAX_TAKE_PER_WAKE) with their GIDs. No second thread and no hand-over."""
 
     def __init__(self, pinned: PinnedSubscription, callback_group) -> None:
         super().__init__(callback_group)
@@ -380,12 +464,21 @@ class _ExecutorTake(Waitable):
         return self._index is not None and wait_set.is_ready("subscription", self._index)
 
     def take_data(self):
-        return self._taker.take(self._sub)
+        pinned, out = self._pinned, []
+        with self._sub.handle:
+            pointer, topic = self._sub.handle.pointer, self._sub.topic_name
+            for _ in range(MAX_TAKE_PER_WAKE):
+                taken = self._taker.take_locked(pointer, topic, pinned._accept)
+                if taken is None:
+                    break
+                if pinned._sort(*taken):
+                    out.append(taken)
+        return out
 
     async def execute(self, taken) -> None:
-        if taken is not None:
-            data, info = taken
-            self._pinned._receive(deserialize_message(data, self._pinned.msg_type), info)
+        for data, info in taken or ():
+            self._pinned._receive(data, info)
+        self._pinned._fold_dropped()
 
 
 def peer_name(node, name: str) -> str:

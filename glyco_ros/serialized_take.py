@@ -5,7 +5,9 @@ has it. Layouts (Jazzy, verified against a live graph by test/test_pinned_subscr
 is RMW_GID_STORAGE_SIZE = 16 bytes (it was 24 before Iron), equal to the publisher's `endpoint_gid`
 in `get_publishers_info_by_topic`; the `implementation_identifier` at the head of `rmw_gid_t` is
 checked on every take as a guard against layout drift. The CDR bytes are deserialized with
-`rclpy.serialization` (one extra copy per message).
+`rclpy.serialization` (one extra copy per message). `take_locked(..., accept=f)` asks `f(gid, size)`
+before that copy: a foreign or oversized message costs one rcl take and is never copied into Python
+(nor deserialised); a buffer grown past SHRINK_ABOVE by an oversized take is given back at once.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import ctypes.util
 import os
 import threading
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
@@ -23,6 +25,7 @@ from rclpy.utilities import get_rmw_implementation_identifier
 RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE_SIZE 16u`
 RCL_RET_OK = 0
 RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
+SHRINK_ABOVE = 1 << 20             # a take buffer grown past this (an oversized message) is freed
 
 
 # --- C layouts (rcutils/allocator.h, rcutils/types/uint8_array.h, rmw/types.h; Jazzy) -----------
@@ -128,6 +131,7 @@ class TakeInfo:
     source_timestamp_ns: int
     received_timestamp_ns: int
     publication_sequence_number: int
+    size: int = 0                     # CDR bytes of the message (known before it is copied)
 
     @property
     def gid_hex(self) -> str:
@@ -139,6 +143,7 @@ class SerializedTaker:
     Not thread-safe: one taker per thread."""
 
     def __init__(self, capacity: int = 256) -> None:
+        self._capacity = capacity
         self._lib = _get_lib()
         self._rmw = get_rmw_implementation_identifier().encode()
         self._array = self._lib.zero_array()
@@ -155,8 +160,11 @@ class SerializedTaker:
         with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer
             return self.take_locked(subscription.handle.pointer, subscription.topic_name)
 
-    def take_locked(self, pointer: int, topic: str) -> Optional[tuple[bytes, TakeInfo]]:
-        """As `take`, on the rcl_subscription_t* `pointer`; the caller holds the handle."""
+    def take_locked(self, pointer: int, topic: str,
+                    accept: Optional[Callable[[bytes, int], bool]] = None
+                    ) -> Optional[tuple[Optional[bytes], TakeInfo]]:
+        """As `take`, on the rcl_subscription_t* `pointer`; the caller holds the handle. With
+        `accept(gid, size)` False the bytes are not copied: (None, info)."""
         ret = self._lib.take(pointer, self._array_ref, self._info_ref, None)
         if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:   # nothing to take (rcl sets no error)
             return None
@@ -167,9 +175,26 @@ class SerializedTaker:
         gid = info.publisher_gid
         if gid.implementation_identifier != self._checked_identifier:
             self._check_identifier(gid.implementation_identifier)
-        data = ctypes.string_at(self._array.buffer, self._array.buffer_length)
-        return data, TakeInfo(bytes(gid.data), info.source_timestamp, info.received_timestamp,
-                              info.publication_sequence_number)
+        size = self._array.buffer_length
+        taken = TakeInfo(bytes(gid.data), info.source_timestamp, info.received_timestamp,
+                         info.publication_sequence_number, size)
+        data = None
+        if accept is None or accept(taken.publisher_gid, size):
+            data = ctypes.string_at(self._array.buffer, size)
+        if self._array.buffer_capacity > SHRINK_ABOVE:
+            self._shrink()
+        return data, taken
+
+    def _shrink(self) -> None:
+        """Give an oversized buffer back (rmw grew it to the message's size) and start small."""
+        self._lib.array_fini(ctypes.byref(self._array))
+        self._array = self._lib.zero_array()
+        allocator = self._lib.default_allocator()
+        ret = self._lib.array_init(ctypes.byref(self._array), self._capacity, ctypes.byref(allocator))
+        if ret != RCL_RET_OK:
+            raise RuntimeError(f"rcutils_uint8_array_init failed ({ret}): {self._lib.last_error()}")
+        self._array_ref = ctypes.byref(self._array)
+        trim_heap()
 
     def _check_identifier(self, pointer: Optional[int]) -> None:
         """A wrong layout shows up first as a GID whose identifier is not the rmw's name."""
@@ -189,6 +214,22 @@ class SerializedTaker:
             self.close()
         except Exception:   # interpreter teardown: the library may be gone
             pass
+
+
+_libc = None
+
+
+def trim_heap() -> None:
+    """Return freed heap to the OS (glibc `malloc_trim`): after an oversized message the freed
+    pages would otherwise stay in the process's RSS (glibc raises its mmap threshold to the size of
+    a freed mmapped block, so the next big buffer comes from the heap and stays there)."""
+    global _libc
+    try:
+        if _libc is None:
+            _libc = ctypes.CDLL("libc.so.6")
+        _libc.malloc_trim(0)
+    except (OSError, AttributeError):   # not glibc: nothing to trim with
+        pass
 
 
 def take_with_gid(subscription: Subscription) -> Optional[tuple[Any, TakeInfo]]:

@@ -50,7 +50,9 @@ class _Record:
         self.accepted.append((msg.data[0], int(msg.data[1])))
 
     def on_foreign(self, msg, info, node_name) -> None:
-        self.foreign.append((msg.data[0], int(msg.data[1]), node_name, info.publisher_gid))
+        assert msg is None          # a rejected message is never deserialised
+        self.foreign.append((info.publication_sequence_number, info.size, node_name,
+                             info.publisher_gid))
 
 
 def _pinned_threads() -> list[threading.Thread]:
@@ -111,7 +113,8 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
             talker.stop()
             intruder.stop()
         assert rec.accepted == [(TALKER, i) for i in range(20)]
-        assert [(code, seq) for code, seq, _, _ in rec.foreign] == [(INTRUDER, i) for i in range(20)]
+        seqs = [seq for seq, _, _, _ in rec.foreign]      # the intruder's 20, in its order
+        assert len(seqs) == 20 and seqs == sorted(seqs) and seqs[-1] - seqs[0] == 19, seqs
         assert {(name, gid) for _, _, name, gid in rec.foreign} == {("/intruder", gids["/intruder"])}
         assert len(gids["/intruder"]) == 16 and gids["/intruder"] != gids["/talker"]
         assert (pinned.accepted, pinned.foreign) == (20, 20)
@@ -144,6 +147,30 @@ def test_stalled_executor_keeps_the_newest_depth_messages(tmp_path):
         assert rec.accepted == [(TALKER, i) for i in range(15, 20)]
         # 15 unless the DDS reader (depth 5 too) already overwrote some before the thread took them
         assert 10 <= pinned.dropped <= 15
+        pinned.destroy()
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("take_in", ["thread", "executor"])
+def test_a_message_above_max_bytes_is_refused_before_it_is_copied(tmp_path, take_in):
+    """Even the pinned publisher's message is refused past `max_bytes`: counted as oversized and
+    reported through on_foreign with its sender and size, never deserialised."""
+    with domain() as did, ros_context(did) as (ctx, executor):
+        node = Node("plant", context=ctx)
+        executor.add_node(node)
+        rec = _Record()
+        pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
+                                    rec.on_foreign, allowed_node="/talker", take_in=take_in,
+                                    max_bytes=16)
+        talker = _talker("talker", TALKER, 5, did, tmp_path)
+        try:
+            assert wait_until(lambda: len(rec.foreign) >= 5, timeout=30, spin=executor), \
+                talker.log_text()
+        finally:
+            talker.stop()
+        assert rec.accepted == [] and pinned.oversized == 5 and pinned.accepted == 0
+        assert all(size > 16 and name.startswith("/talker (oversized message: ")
+                   and name.endswith(f"{size} bytes, bound 16)") for _, size, name, _ in rec.foreign)
         pinned.destroy()
         node.destroy_node()
 
@@ -194,8 +221,7 @@ def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
         assert {code for code, _ in rec.accepted} == {TALKER}
         seqs = [seq for _, seq in rec.accepted]
         assert seqs == list(range(len(seqs)))   # from the talker's first message on, none lost
-        assert [(c, s, n, g) for c, s, n, g in rec.foreign] == [
-            (INTRUDER, i, "/intruder", gids["/intruder"]) for i in range(10)]
+        assert [(n, g) for _, _, n, g in rec.foreign] == [("/intruder", gids["/intruder"])] * 10
         pinned.destroy()
         node.destroy_node()
 
@@ -213,7 +239,7 @@ def test_tofu_pins_nobody_while_two_publishers_are_on_the_topic(tmp_path):
             rec = _Record()
             pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(),
                                         rec.on_message, rec.on_foreign, allowed_node=None)
-            assert wait_until(lambda: {c for c, *_ in rec.foreign} == {TALKER, INTRUDER}
+            assert wait_until(lambda: {n for _, _, n, _ in rec.foreign} == {"/talker", "/intruder"}
                               and len(rec.foreign) >= 20, timeout=30, spin=executor)
         finally:
             talker.stop()
