@@ -31,6 +31,14 @@ A supervisor that knows how many messages it published waits for those counts in
 period (the recorder records its own diagnostics, so it is never idle). Served by the executor tick,
 i.e. within about SERVICE_PERIOD_S; it costs the recording path nothing.
 
+  max_message_bytes (int, read-only) a message larger than this (CDR bytes; default 1 MiB) is not
+                                   copied nor recorded: the bag gets a note instead, on REFUSED_TOPIC
+                                   (~/refused, diagnostic_msgs/DiagnosticStatus: topic, bytes,
+                                   publisher node and GID, its timestamps and sequence number), and
+                                   it is counted ("messages refused (oversized)"; metadata.yaml
+                                   custom_data audit_refused_oversized). The graph's own messages are
+                                   a few kB: a 20 MB one is a fault to name, not a record to keep at
+                                   the price of the recorder's memory bound.
   queue_depth (int, read-only)     reader history depth of every subscription (at least this, and at
                                    least the publisher's; default 1000): a short stall of the recorder
                                    (disk, GC, rotation) queues messages instead of overwriting them.
@@ -64,9 +72,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_srvs.srv import Trigger
 from glyco_ros import diagnostics
 
@@ -74,13 +83,15 @@ from glyco_ros.ros_params import declare_table
 
 from .bag_writer import TYPESTORE, BagWriter
 from .params import NODE_PARAMS
-from .completeness import SequenceGaps
+from .completeness import REFUSED_KEY, SequenceGaps
 from .qos_map import message_class, subscription_qos, to_bag_qos
 from .run_loop import StopRequest, drain, serve
 from .take_loop import TakeLoop, TakeLoopGroup
 
 FAIL_AFTER_ENV = "GLYCO_GUARD_RECORDER_FAIL_AFTER"
 GLOBAL_TOPICS = ("/parameter_events", "/diagnostics", "/clock")
+REFUSED_TOPIC = "~/refused"      # the recorder's notes of messages it did not record (oversized)
+REFUSED_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 
 
 class RecorderStartError(RuntimeError):
@@ -107,10 +118,12 @@ class AuditRecorder(Node):
             raise RecorderStartError(f"cannot record to {os.path.abspath(out)}: {exc}") from exc
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._subscriptions_by_topic: dict[str, object] = {}
-        self._publisher_counts: dict[str, int] = {}
         self.gaps = SequenceGaps()
+        self.refused: dict[tuple[str, str], int] = {}     # (topic, publisher) -> oversized refused
+        self._refused_topic = self.resolve_topic_name(REFUSED_TOPIC)
+        self.writer.add_topic(self._refused_topic, REFUSED_TYPE)
         self._take_group = TakeLoopGroup()
-        self.take_loop = TakeLoop(self.context)
+        self.take_loop = TakeLoop(self.context, max_bytes=gp("max_message_bytes"))
         self._unrecordable: set[str] = set()
         self._error = ""
         self._dropped = 0
@@ -136,8 +149,6 @@ class AuditRecorder(Node):
                 if not namespace_only or ns == "/" or t.startswith(ns) or t in GLOBAL_TOPICS]
 
     def _discover(self) -> None:
-        for topic in self._subscriptions_by_topic:
-            self._publisher_counts[topic] = self.count_publishers(topic)
         for topic, types in self._wanted():
             if topic in self._subscriptions_by_topic or topic in self._unrecordable:
                 continue
@@ -158,15 +169,28 @@ class AuditRecorder(Node):
                                            callback_group=self._take_group, raw=True)
             self.take_loop.add(sub, on_message)
             self._subscriptions_by_topic[topic] = sub
-            self._publisher_counts[topic] = len(publishers)
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
-    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+    def _publisher_name(self, topic: str, gid: bytes) -> str:
+        """The node of a publisher GID, from the graph (looked up once per new GID)."""
+        name = self.gaps.names.get(gid)
+        if name is None:
+            for p in self.get_publishers_info_by_topic(topic):
+                if bytes(p.endpoint_gid) == gid and not p.node_name.startswith("_NODE_"):
+                    name = f"{p.node_namespace.rstrip('/')}/{p.node_name}"
+                    self.gaps.names[gid] = name
+        return name or "<unknown>"
+
+    def _on_message(self, topic: str, data: bytes | None, info: dict) -> None:
         if self._error:
             self._dropped += 1
             return
-        self.gaps.observe(topic, info.get("publication_sequence_number"),
-                          self._publisher_counts.get(topic) == 1)
+        gid = info.get("publisher_gid")
+        if gid is not None and gid not in self.gaps.names:
+            self._publisher_name(topic, gid)
+        self.gaps.observe(topic, info.get("publication_sequence_number"), gid)
+        if data is None:   # past max_message_bytes: a note of it, not its payload
+            topic, data = self._refused_topic, self._refusal_note(topic, info)
         try:
             self.writer.write(topic, data, info["received_timestamp"], info["source_timestamp"])
         except Exception as exc:  # noqa: BLE001 - any write failure must become a visible ERROR
@@ -174,13 +198,36 @@ class AuditRecorder(Node):
             self._dropped += 1
             self.get_logger().error(f"recording stopped, write failed: {self._error}")
 
+    def _refusal_note(self, topic: str, info: dict) -> bytes:
+        gid = info.get("publisher_gid") or b""
+        who = self.gaps.names.get(gid, "<unknown>")
+        key = (topic, f"{who} (gid {gid.hex()})")
+        self.refused[key] = self.refused.get(key, 0) + 1
+        if self.refused[key] == 1:
+            self.get_logger().warning(f"not recording a {info['size']}-byte message on {topic} from "
+                                      f"{key[1]}: over max_message_bytes; a note is recorded")
+        values = {"topic": topic, "bytes": info["size"], "max_message_bytes": self.take_loop.max_bytes,
+                  "publisher": who, "publisher_gid": gid.hex(),
+                  "source_timestamp": info["source_timestamp"],
+                  "publication_sequence_number": info.get("publication_sequence_number")}
+        return serialize_message(DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name=f"{self.get_name()}: refused", hardware_id=who,
+            message=f"oversized message on {topic} not recorded ({info['size']} bytes)",
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+
+    def describe_refused(self) -> str:
+        return "; ".join(f"{t} from {who}={n}" for (t, who), n in sorted(self.refused.items())) or "-"
+
     def _on_flush(self, request, response):  # noqa: ARG002 - Trigger has an empty request
         """Take what is queued (a few rounds at most), answer with the per-topic counts."""
         for _ in range(10):
             if not self.take_loop.spin_once(0.0):
                 break
         response.success = not self._error
-        response.message = json.dumps({"recorded": self.writer.topic_counts,
+        recorded = self.writer.topic_counts      # an oversized message counts: its note is in
+        for (topic, _), n in self.refused.items():
+            recorded[topic] = recorded.get(topic, 0) + n
+        response.message = json.dumps({"recorded": recorded, "refused": self.describe_refused(),
                                        "dropped": self._dropped, "error": self._error})
         return response
 
@@ -213,6 +260,9 @@ class AuditRecorder(Node):
             "messages dropped": self._dropped,
             "messages lost before recording": self.gaps.total,
             "lost by topic": self.gaps.describe(),
+            "lost by publisher": self.gaps.describe_publishers(),
+            "messages refused (oversized)": sum(self.refused.values()),
+            "refused by publisher": self.describe_refused(),
             "bytes recorded": w.bytes_written,
             "messages per wake-up": f"{self.take_loop.taken / max(self.take_loop.wakes, 1):.2f}",
             "segment": w.segment_path.name if not self._error else "-",
@@ -235,7 +285,8 @@ class AuditRecorder(Node):
     def close(self) -> None:
         """Finalise the bag (metadata.yaml) and print the chain head so it is anchored in the logs."""
         try:
-            head = self.writer.close(self.gaps.custom_data())
+            head = self.writer.close({**self.gaps.custom_data(),
+                                      REFUSED_KEY: self.describe_refused()})
         except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
             print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
                   "run `glyco-guard bag recover`", file=sys.stderr, flush=True)

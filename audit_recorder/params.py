@@ -17,6 +17,8 @@ NODE_PARAMS = {
     "hmac_key_file": Param("str", "", description="HMAC key for the hash chain (empty = plain SHA-256)"),
     "fsync_interval_s": Param("float", 0.5, 0.0, 3600.0,
                               description="fsync bag + chain at most this many seconds apart (0 = every message)"),
+    "max_message_bytes": Param("int", 1 << 20, 1024, 2**31 - 1,
+                               description="record a note instead of a message larger than this"),
     "queue_depth": Param("int", 1000, 1, 1_000_000,
                          description="reader history depth of every subscription (at least)"),
     "coalesce_s": Param("float", 0.005, 0.0, 0.1, read_only=False,

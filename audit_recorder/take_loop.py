@@ -9,8 +9,12 @@ the recorder's time in `wait_for_ready_callbacks`). Here one wait set is reused,
 subscription is drained (`take_message` until empty) before waiting again; the executor keeps the
 cold path (parameter services, timers, QoS events) and is ticked a few times a second.
 
-The pattern (`_rclpy.WaitSet` + `Subscription.handle.take_message`) is the one rclpy's own
-`wait_for_message` uses; it relies on rclpy internals, so requirements.txt pins rclpy.
+The wait set is the one rclpy's own `wait_for_message` uses; the take is rcl's serialized take
+through ctypes (glyco_ros/serialized_take.py) rather than `take_message`, because only it gives the
+publisher's GID with each message: sequence gaps are then counted per publisher (completeness.py),
+and a message's size is known before it is copied, so one past `max_bytes` is handed over as
+`on_message(None, info)` without its payload (the recorder notes it instead). Both rely on rclpy
+internals, so requirements.txt pins rclpy.
 """
 from __future__ import annotations
 
@@ -21,7 +25,9 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
 
-OnMessage = Callable[[bytes, dict], None]
+from glyco_ros.serialized_take import SerializedTaker
+
+OnMessage = Callable[[bytes | None, dict], None]   # info: timestamps, sequence, publisher_gid, size
 
 
 class TakeLoopGroup(ReentrantCallbackGroup):
@@ -40,8 +46,10 @@ class TakeLoop:
     """Waits on raw subscriptions of one context and hands each message to its handler, in order per
     subscription. Single-threaded: call `add` and `spin_once` from the same thread."""
 
-    def __init__(self, context, max_take_per_wake: int = 10_000) -> None:
+    def __init__(self, context, max_take_per_wake: int = 10_000, max_bytes: int | None = None) -> None:
         self._context = context
+        self._taker = SerializedTaker()
+        self.max_bytes = max_bytes   # larger messages come without their payload (None = no bound)
         self._entries: list[tuple[Subscription, OnMessage]] = []
         self._wait_set = None
         self.max_take_per_wake = max_take_per_wake  # per subscription: no topic starves the rest
@@ -75,15 +83,25 @@ class TakeLoop:
         if not ready:
             return 0
         taken = 0
+        accept = None if self.max_bytes is None else self._within_bound
         for sub, on_message in self._entries:
             if sub.handle.pointer not in ready:
                 continue
-            for _ in range(self.max_take_per_wake):
-                msg_info = sub.handle.take_message(sub.msg_type, True)
-                if msg_info is None:
-                    break
-                on_message(*msg_info)
-                taken += 1
+            with sub.handle:
+                pointer = sub.handle.pointer
+                for _ in range(self.max_take_per_wake):
+                    got = self._taker.take_locked(pointer, sub.topic_name, accept)
+                    if got is None:
+                        break
+                    data, info = got
+                    on_message(data, {"source_timestamp": info.source_timestamp_ns,
+                                      "received_timestamp": info.received_timestamp_ns,
+                                      "publication_sequence_number": info.publication_sequence_number,
+                                      "publisher_gid": info.publisher_gid, "size": info.size})
+                    taken += 1
         self.wakes += bool(taken)
         self.taken += taken
         return taken
+
+    def _within_bound(self, gid: bytes, size: int) -> bool:  # noqa: ARG002 - accept(gid, size)
+        return size <= self.max_bytes

@@ -67,12 +67,14 @@ SAMPLE_PERIOD_S = 0.5
 class StopResult:
     """How a child ended: its exit code (negative = killed by that signal number), the last signal
     `stop()` had to send (None if it had exited by itself), its peak RSS in KiB and its CPU seconds
-    (user + system) as last sampled while it ran (None if never sampled)."""
+    (user + system) as last sampled while it ran (None if never sampled), and its RSS at that last
+    sample (VmRSS: whether memory taken by a spike was given back)."""
 
     returncode: int
     signal: str | None
     peak_rss_kib: int | None
     cpu_s: float | None = None
+    rss_kib: int | None = None
 
 
 class Child:
@@ -90,6 +92,7 @@ class Child:
                                       preexec_fn=_die_with_parent_sigint_deferred if defer_sigint
                                       else _die_with_parent)
         self._peak_rss_kib: int | None = None
+        self._rss_kib: int | None = None
         self._cpu_s: float | None = None
         self._sampled_at = -float("inf")
         self.result: StopResult | None = None
@@ -126,7 +129,9 @@ class Child:
                     if line.startswith("VmHWM:"):
                         value = int(line.split()[1])
                         self._peak_rss_kib = max(value, self._peak_rss_kib or 0)
-                        break
+                    elif line.startswith("VmRSS:"):
+                        self._rss_kib = int(line.split()[1])
+                        break       # VmRSS follows VmHWM in /proc/PID/status
         except (OSError, ValueError):  # exited (or zombie without VmHWM): keep the last sample
             pass
         try:                           # utime + stime, fields 14 and 15 (after the command's ')')
@@ -172,7 +177,8 @@ class Child:
         self._proc.wait()
         self._log.close()
         self.result = StopResult(self._proc.returncode, sent, self._peak_rss_kib,
-                                 None if self._cpu_s is None else round(self._cpu_s, 2))
+                                 None if self._cpu_s is None else round(self._cpu_s, 2),
+                                 self._rss_kib)
         return self.result
 
     def interrupt(self) -> None:

@@ -51,7 +51,7 @@ class PublishedCounter:
         self.counts = {t: 0 for t in self.topics}
         self._subs: dict[str, object] = {}
         self._group = TakeLoopGroup()
-        self._loop = TakeLoop(context)
+        self._loop = TakeLoop(context, max_bytes=0)   # counts only: no payload is ever copied
         self._drained_at = time.monotonic()
 
     def _subscribe_new(self) -> None:

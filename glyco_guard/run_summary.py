@@ -35,6 +35,13 @@ def warnings(summary: dict) -> list[str]:
         out.append(f"theta set refused by {node}: {who}")
     for node, n in summary.get("restarts", {}).items():
         out.append(f"{node} restarted {n} time(s)")
+    lost = summary.get("recorder_lost_before_recording") or {}
+    if lost.get("total"):
+        out.append(f"audit_recorder: {lost['total']} message(s) lost before recording, by publisher: "
+                   f"{lost.get('by_publisher')}")
+    if lost.get("refused_oversized", "-") != "-":
+        out.append(f"audit_recorder: oversized message(s) recorded as a note, not in full: "
+                   f"{lost['refused_oversized']}")
     out += multihost.outage_warnings(summary)
     return out
 
@@ -47,7 +54,10 @@ def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, fail
         summary["recorder_lost_before_recording"] = lost = _recorder_losses(out / "bag")
         if lost["total"]:
             print(f"glyco-guard run: WARNING: the audit trail has holes: {lost['total']} message(s) "
-                  f"lost before recording ({lost['by_topic']})", file=sys.stderr)
+                  f"lost before recording ({lost['by_publisher']})", file=sys.stderr)
+        if lost.get("refused_oversized", "-") != "-":
+            print(f"glyco-guard run: WARNING: oversized message(s) recorded as a note only: "
+                  f"{lost['refused_oversized']}", file=sys.stderr)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, record, summary["samples"]))
     if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"] \
@@ -126,6 +136,8 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
+                    "rss_at_stop_mb": None if getattr(r, "rss_kib", None) is None
+                    else round(r.rss_kib / 1024, 1),
                     "cpu_s": r.cpu_s}
                 for n, r in results.items()}
     rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in
@@ -168,9 +180,23 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "filter_statuses_missing": max(record.filter, default=-1) + 1 - len(record.filter),
             "adaptor_statuses_received": len(record.adaptor),
             "nodes": per_node, "recorder": recorder,
-            "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()},
+            # every process of the run, this supervisor included (its peak, VmHWM)
+            "peak_rss_mb": dict({n: v["peak_rss_mb"] for n, v in per_node.items()},
+                                supervisor=_own_peak_rss_mb()),
             # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
             "cpu_ms_per_sample": _cpu_ms_per_sample(per_node, len(tr["k"]))}
+
+
+def _own_peak_rss_mb() -> float | None:
+    """This process's peak RSS (VmHWM), as Child.sample() reads a node's."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024, 1)
+    except (OSError, ValueError):
+        pass
+    return None
 
 
 def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:
@@ -182,10 +208,14 @@ def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:
 def _recorder_losses(bag: Path) -> dict:
     """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
     from audit_recorder.bag_writer import read_metadata
-    from audit_recorder.completeness import LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY
+    from audit_recorder.completeness import (LOST_BY_PUBLISHER_KEY, LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY,
+                                             REFUSED_KEY)
     try:
         custom = read_metadata(bag)["custom_data"]
-        return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY]}
+        # by publisher too: a foreign flood on a topic must not hide the real publisher's losses
+        return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY],
+                "by_publisher": custom.get(LOST_BY_PUBLISHER_KEY, "-"),
+                "refused_oversized": custom.get(REFUSED_KEY, "-")}
     except (OSError, KeyError, TypeError, ValueError):
         return {"total": None, "by_topic": "no finalised metadata.yaml"}
 

@@ -66,14 +66,23 @@ def test_write_error_turns_diagnostics_error_and_node_stays_up(tmp_path):
     assert hashchain.verify(bag).ok  # what was written before the error is intact and closed
 
 
-def test_sequence_gaps_count_lost_messages_per_single_publisher_topic():
+def test_sequence_gaps_count_lost_messages_per_publisher():
     gaps = SequenceGaps()
-    assert [gaps.observe("/y", s, True) for s in (1, 2, 5, 6)] == [0, 0, 2, 0]
-    assert gaps.observe("/y", 1, True) == 0          # a restarted publisher: a new count
-    assert gaps.observe("/y", 3, True) == 1
-    assert gaps.observe("/d", 1, False) == 0 and gaps.observe("/d", 9, False) == 0  # many publishers
-    assert gaps.observe("/u", SEQUENCE_UNSUPPORTED, True) == 0
-    assert gaps.total == 3 and gaps.describe() == "/y=3"
+    plant, flood = b"\x01" * 16, b"\x02" * 16
+    assert [gaps.observe("/y", s, plant) for s in (1, 2, 5, 6)] == [0, 0, 2, 0]
+    assert gaps.observe("/y", 1, plant) == 0          # a restarted publisher: a new count
+    assert gaps.observe("/y", 3, plant) == 1
+    # a second publisher on the topic (a flood) has its own numbers: it neither hides the first
+    # one's losses nor counts as a loss of its own
+    assert [gaps.observe("/y", s, flood) for s in range(100, 200)] == [0] * 100
+    assert gaps.observe("/y", 5, plant) == 1
+    assert gaps.observe("/y", 205, flood) == 5
+    assert gaps.observe("/d", 1, None) == 0 and gaps.observe("/d", 9, None) == 0  # sender unknown
+    assert gaps.observe("/u", SEQUENCE_UNSUPPORTED, plant) == 0
+    gaps.names[plant] = "/perfusion/perfusion_sim"
+    assert gaps.total == 9 and gaps.describe() == "/y=9"
+    assert gaps.describe_publishers() == (f"/y from /perfusion/perfusion_sim (gid {plant.hex()})=4; "
+                                          f"/y from <unknown> (gid {flood.hex()})=5")
 
 
 def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
