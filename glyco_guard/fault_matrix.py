@@ -33,6 +33,8 @@ STALE_S = 1.0          # the filter's u_desired watchdog in the matrix
 STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filter answers first)
 FAULT_AT = 40          # the sample at which each fault starts
 FLOOD_SAMPLES = 160    # the flood line runs this much longer: its loop rate is measured over them
+FLOOD_U = -1.0         # the flood's u_desired: no controller sends it, so the bag tells them apart
+MAX_RSS_MB = 300       # every process's memory bound
 
 
 def fault_params(path: Path) -> Path:
@@ -80,9 +82,12 @@ FAULTS = {f.name: f for f in [
     Fault("sigterm_run", sigterm_run=True, extra_samples=400, expect_status=("failed",)),
     Fault("disk_full", disk_full=True, record=True, expect_status=("degraded", "failed")),
     # a misconfigured node: measurement copies and u_desired at 1 kHz from FAULT_AT to the end
-    Fault("flood_1khz", intruder={"kind": "flood", "rate_hz": 1000.0, "duration_s": 3600.0},
+    Fault("flood_1khz", intruder={"kind": "flood", "rate_hz": 1000.0, "duration_s": 3600.0,
+                                  "value": FLOOD_U},
           record=True, extra_samples=FLOOD_SAMPLES),
-    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True),
+    # one ~20 MB JointState on measurement and one ~20 MB filter status (built before, sent at
+    # FAULT_AT); the run goes on long enough for DDS to deliver them mid-run
+    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=60),
 ]}
 
 
@@ -220,7 +225,12 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
         recovery = max(0, last_bad + 1 - _fault_end(fault, rows, end))
     q = [float(r["q_glc"]) for r in rows]
     fallbacks = sum(1 for r in rows if r["input_source"] != "certified" or r["fallback"] != "none")
-    return {"loop_rate_sps": loop_rate(run), "fault": fault.name, "exit_code": code, "status": summary.get("status"),
+    rss = summary.get("peak_rss_mb") or {}
+    return {"loop_rate_sps": loop_rate(run), "max_rss_mb": rss,
+            "rss_at_stop_mb": {n: v.get("rss_at_stop_mb") for n, v in summary.get("nodes", {}).items()},
+            "rss_within_bound": bool(rss) and all(v is not None and v <= MAX_RSS_MB
+                                                  for v in rss.values()),
+            "bag_check": bag_check(run, rows, summary) if fault.record else None, "fault": fault.name, "exit_code": code, "status": summary.get("status"),
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
             "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
@@ -232,6 +242,42 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
             "errors": [f"{e['node']}: {e['reason']}" for e in summary.get("errors", [])][:5],
             "foreign_publishers": summary.get("foreign_publishers"),
             "wall_s": round(wall_s, 1), "expected_status": list(fault.expect_status)}
+
+
+def bag_check(run: Path, rows: list[dict], summary: dict) -> dict:
+    """Every real message in the bag, or its loss named: the plant's measurements (by sample index:
+    those the supervisor saw), the filter's u_applied (each sample it answered) and the controller's
+    u_desired (one per sample the filter paired; a flood's are FLOOD_U). `missing` per topic; `named`:
+    the topics whose losses the recorder named (by publisher) or the end-of-run drain reported."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    want_k = {int(r["k"]) for r in rows} | {int(r["k"]) + 1 for r in rows}
+    want_u = {int(r["k"]) for r in rows if r["fallback"] != "no answer"}
+    want_ud = sum(1 for r in rows if math.isfinite(float(r["u_desired"])))
+    seen_k, seen_u, seen_ud = set(), set(), 0
+    bags = [Path(b) for b in summary.get("bags") or [run / "bag"] if (Path(b) / "metadata.yaml").exists()]
+    if not bags:
+        return {"ok": False, "error": "no finalised bag (metadata.yaml)"}
+    try:
+        with AnyReader(bags, default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            conns = [c for c in reader.connections
+                     if c.topic.rsplit("/", 1)[-1] in ("measurement", "u_applied", "u_desired")]
+            for conn, _, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                name = conn.topic.rsplit("/", 1)[-1]
+                if name == "u_desired":
+                    seen_ud += msg.data != FLOOD_U
+                elif list(msg.name[:1]) == ["sample"]:
+                    (seen_k if name == "measurement" else seen_u).add(int(msg.position[0]))
+    except Exception as exc:  # noqa: BLE001 - an unreadable bag is the finding
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    missing = {"measurement": len(want_k - seen_k), "u_applied": len(want_u - seen_u),
+               "u_desired": max(0, want_ud - seen_ud)}
+    lost = summary.get("recorder_lost_before_recording") or {}
+    text = f"{lost.get('by_publisher', '')} {(summary.get('recorder_drain') or {}).get('error', '')}"
+    named = sorted(t for t in missing if f"/{t} " in text or f"/{t}=" in text or f"/{t}:" in text)
+    return {"ok": all(n == 0 or t in named for t, n in missing.items()), "missing": missing,
+            "named": named}
 
 
 def loop_rate(run: Path, first: int = FAULT_AT) -> float | None:

@@ -106,6 +106,7 @@ class Intruder(Node):
         elif self.kind == "oversized":
             self.pub = self.create_publisher(JointState, "measurement", LATCHED)
             self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status", LATCHED)
+            self.oversized = _oversized_messages()     # ~7 s to build: before the fault's sample
         elif self.kind == "u_applied":
             self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
         elif self.kind == "u_desired":
@@ -193,22 +194,16 @@ class Intruder(Node):
             self.pub_u.publish(Float64(data=self.value))
             self.sent += 1
 
-    def _oversized(self, raw):
+    def _oversized(self, raw):  # noqa: ARG002 - the messages are built at start
         """Once: an oversized JointState on measurement, then an oversized filter status."""
         if self.sent:
             self.done = True
             self._write_log()
             return
-        names = [f"j{i}" for i in range(OVERSIZED_ENTRIES)]
-        big = JointState(header=raw.header, name=names, position=[0.5] * OVERSIZED_ENTRIES)
-        self.pub.publish(big)
-        del big, names
-        per = 100
-        self.pub_status.publish(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name="safety_filter: status", hardware_id="intruder",
-            message="oversized", values=[KeyValue(key=f"k{i}", value="v" * per)
-                                         for i in range(OVERSIZED_STATUS_BYTES // (per + 16))]))
-        self.sent = 2
+        joint_state, status = self.oversized
+        self.pub.publish(joint_state)
+        self.pub_status.publish(status)
+        self.sent, self.oversized = 2, None
 
     def _write_log(self):
         if self.log_path:
@@ -218,6 +213,23 @@ class Intruder(Node):
                            "first_sample": self.first_sample, "last_sample": self.last_sample,
                            "sent_per_s": round(self.sent / elapsed, 1) if elapsed else None,
                            "answers": getattr(self, "answers", None)}, fh)
+
+
+def _oversized_messages() -> tuple[bytes, bytes]:
+    """The CDR bytes of a JointState of OVERSIZED_ENTRIES names and positions (~20 MB) and of a
+    DiagnosticStatus of ~OVERSIZED_STATUS_BYTES in key values."""
+    from rclpy.serialization import serialize_message
+    big = JointState(name=[f"j{i}" for i in range(OVERSIZED_ENTRIES)],
+                     position=[0.5] * OVERSIZED_ENTRIES)
+    big.header.frame_id = "perfusion_reactor"
+    joint_state = serialize_message(big)
+    del big
+    per = 100
+    status = serialize_message(DiagnosticStatus(
+        level=DiagnosticStatus.OK, name="safety_filter: status", hardware_id="intruder",
+        message="oversized", values=[KeyValue(key=f"k{i}", value="v" * per)
+                                     for i in range(OVERSIZED_STATUS_BYTES // (per + 16))]))
+    return joint_state, status
 
 
 def main(argv=None) -> int:
