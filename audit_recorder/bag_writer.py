@@ -171,8 +171,10 @@ class BagWriter:
         """True when the next write (or `sync_if_due`) must fsync both files."""
         return self._fsync and time.monotonic() - self._last_fsync >= self.fsync_interval_s
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> str:
-        """Write one CDR-serialised message (flushed; fsynced when due); returns the new chain head."""
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int,
+              flush: bool = True) -> str:
+        """Write one CDR-serialised message (flushed, unless `flush=False`: then the caller calls
+        `flush()` after its batch; fsynced when due); returns the new chain head."""
         if self._fail_after is not None and self.message_count >= self._fail_after:
             raise OSError(errno.EIO, f"injected write failure after {self._fail_after} messages",
                           str(self.segment_path))
@@ -184,9 +186,11 @@ class BagWriter:
         seg.writer.add_message(channel_id, log_time=log_time_ns, data=data,
                                publish_time=publish_time_ns, sequence=index % 2**32)
         due = self.fsync_due
-        self._sync(seg, fsync=due)  # segment first: the chain is never ahead of the bag
+        if flush or due:
+            self._sync(seg, fsync=due)  # segment first: the chain is never ahead of the bag
         head = self.chain.append(topic=topic, data=data, log_time=log_time_ns,
-                                 publish_time=publish_time_ns, segment=seg.path.name, sync=due)
+                                 publish_time=publish_time_ns, segment=seg.path.name, sync=due,
+                                 flush=flush or due)
         if due:
             self._last_fsync, self._dirty = time.monotonic(), False
         else:
@@ -195,6 +199,12 @@ class BagWriter:
         self.message_count += 1
         self.bytes_written += len(data)
         return head
+
+    def flush(self) -> None:
+        """Hand what `write(..., flush=False)` buffered to the kernel: segment first, then chain."""
+        if self._segment is not None:
+            self._sync(self._segment, fsync=False)
+        self.chain.flush()
 
     def sync_if_due(self) -> bool:
         """fsync both files if `fsync_interval_s` has passed since the last fsync; True if it did.

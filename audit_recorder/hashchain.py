@@ -82,7 +82,7 @@ class ChainWriter:
         self.count = 0
 
     def append(self, *, topic: str, data: bytes, log_time: int, publish_time: int,
-               segment: str, sync: bool | None = None) -> str:
+               segment: str, sync: bool | None = None, flush: bool = True) -> str:
         """Chain one message; returns the new head.
 
         `sync`: None = fsync if the interval is due, True = fsync now, False = flush only (the
@@ -92,7 +92,7 @@ class ChainWriter:
                                self._key)
         self._append({"i": self.count, "segment": segment, "topic": topic, "log_time": log_time,
                       "publish_time": publish_time, "data_sha256": data_sha, "digest": digest},
-                     sync=sync)
+                     sync=sync, flush=flush)
         self.head = digest
         self.count += 1
         return digest
@@ -109,9 +109,14 @@ class ChainWriter:
             self.sync()
             self._file.close()
 
-    def _append(self, entry: dict, sync: bool | None) -> None:
+    def flush(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+
+    def _append(self, entry: dict, sync: bool | None, flush: bool = True) -> None:
         self._file.write(json.dumps(entry, separators=(",", ":")) + "\n")
-        self._file.flush()
+        if flush or sync:
+            self._file.flush()
         if sync is None:
             sync = time.monotonic() - self._last_fsync >= self.fsync_interval_s
         if sync:

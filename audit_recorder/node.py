@@ -13,9 +13,10 @@ Parameters:
                                    /parameter_events, /diagnostics and /clock.
   hmac_key_file (string, read-only) key for an HMAC-SHA256 chain (see hashchain.py); empty = SHA-256.
   fsync_interval_s (double, read-only) fsync bag and chain at most this long apart (default 0.5;
-                                   0 = after every message). Every message is flushed to the kernel
-                                   as it is written, so a killed recorder loses only what it had not
-                                   written yet (see coalesce_s); the interval bounds what an OS crash
+                                   0 = after every message). What one wake-up took is flushed to the
+                                   kernel together, once (per message it was ~40 % of the recorder's
+                                   CPU under a 1 kHz flood, py-spy), so a killed recorder loses only
+                                   what it had not written yet (see coalesce_s) and that batch; the interval bounds what an OS crash
                                    / power loss can take (see bag_writer.py).
   coalesce_s (double, 0..0.1)      after a wake-up that took messages, let the rest of the burst
                                    arrive for this long before taking again (default 0.005). Each
@@ -124,6 +125,7 @@ class AuditRecorder(Node):
         self.writer.add_topic(self._refused_topic, REFUSED_TYPE)
         self._take_group = TakeLoopGroup()
         self.take_loop = TakeLoop(self.context, max_bytes=gp("max_message_bytes"))
+        self.take_loop.after_batch = self._flush_batch   # one flush per wake-up, not per message
         self._unrecordable: set[str] = set()
         self._error = ""
         self._dropped = 0
@@ -192,11 +194,21 @@ class AuditRecorder(Node):
         if data is None:   # past max_message_bytes: a note of it, not its payload
             topic, data = self._refused_topic, self._refusal_note(topic, info)
         try:
-            self.writer.write(topic, data, info["received_timestamp"], info["source_timestamp"])
+            self.writer.write(topic, data, info["received_timestamp"], info["source_timestamp"],
+                              flush=False)
         except Exception as exc:  # noqa: BLE001 - any write failure must become a visible ERROR
             self._error = f"{type(exc).__name__}: {exc}"
             self._dropped += 1
             self.get_logger().error(f"recording stopped, write failed: {self._error}")
+
+    def _flush_batch(self) -> None:
+        if self._error:
+            return
+        try:
+            self.writer.flush()
+        except Exception as exc:  # noqa: BLE001 - as a failed write: stop, report ERROR
+            self._error = f"{type(exc).__name__}: flush failed: {exc}"
+            self.get_logger().error(f"recording stopped, {self._error}")
 
     def _refusal_note(self, topic: str, info: dict) -> bytes:
         gid = info.get("publisher_gid") or b""

@@ -46,13 +46,16 @@ class TakeLoop:
     """Waits on raw subscriptions of one context and hands each message to its handler, in order per
     subscription. Single-threaded: call `add` and `spin_once` from the same thread."""
 
-    def __init__(self, context, max_take_per_wake: int = 10_000, max_bytes: int | None = None) -> None:
+    def __init__(self, context, max_take_per_wake: int = 500, max_bytes: int | None = None) -> None:
         self._context = context
         self._taker = SerializedTaker()
         self.max_bytes = max_bytes   # larger messages come without their payload (None = no bound)
+        self.after_batch: Callable[[], None] | None = None   # once per wake-up that took messages
         self._entries: list[tuple[Subscription, OnMessage]] = []
         self._wait_set = None
-        self.max_take_per_wake = max_take_per_wake  # per subscription: no topic starves the rest
+        # per subscription: no topic starves the rest, and a flood's backlog leaves the executor
+        # (the ~/flush service, timers) a turn between wake-ups
+        self.max_take_per_wake = max_take_per_wake
         self.wakes = 0   # waits that found messages (the cost driver: ~50 µs of CPU each on a VM)
         self.taken = 0
 
@@ -101,6 +104,8 @@ class TakeLoop:
                     taken += 1
         self.wakes += bool(taken)
         self.taken += taken
+        if taken and self.after_batch is not None:
+            self.after_batch()
         return taken
 
     def _within_bound(self, gid: bytes, size: int) -> bool:  # noqa: ARG002 - accept(gid, size)
