@@ -26,6 +26,7 @@ What `verify()` proves, and what it does not (the attack model):
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import json
@@ -52,6 +53,11 @@ def record_digest(prev_hex: str, index: int, topic: str, log_time: int, publish_
     if key is not None:
         return hmac.new(key, payload, hashlib.sha256).hexdigest()
     return hashlib.sha256(payload).hexdigest()
+
+
+@functools.lru_cache(maxsize=1024)
+def _json_str(text: str) -> str:
+    return json.dumps(text)
 
 
 class ChainWriter:
@@ -90,9 +96,12 @@ class ChainWriter:
         data_sha = hashlib.sha256(data).hexdigest()
         digest = record_digest(self.head, self.count, topic, log_time, publish_time, data_sha,
                                self._key)
-        self._append({"i": self.count, "segment": segment, "topic": topic, "log_time": log_time,
-                      "publish_time": publish_time, "data_sha256": data_sha, "digest": digest},
-                     sync=sync, flush=flush)
+        # the line json.dumps(entry, separators=(",", ":")) gives, without its per-call cost (the
+        # recorder's hot path: a flood is thousands of records per second)
+        self._write_line(f'{{"i":{self.count},"segment":{_json_str(segment)},"topic":'
+                         f'{_json_str(topic)},"log_time":{int(log_time)},"publish_time":'
+                         f'{int(publish_time)},"data_sha256":"{data_sha}","digest":"{digest}"}}\n',
+                         sync=sync, flush=flush)
         self.head = digest
         self.count += 1
         return digest
@@ -114,7 +123,10 @@ class ChainWriter:
             self._file.flush()
 
     def _append(self, entry: dict, sync: bool | None, flush: bool = True) -> None:
-        self._file.write(json.dumps(entry, separators=(",", ":")) + "\n")
+        self._write_line(json.dumps(entry, separators=(",", ":")) + "\n", sync, flush)
+
+    def _write_line(self, line: str, sync: bool | None, flush: bool = True) -> None:
+        self._file.write(line)
         if flush or sync:
             self._file.flush()
         if sync is None:

@@ -56,6 +56,8 @@ UNKNOWN_NODE = "<unknown>"
 DEFAULT_MAX_BYTES = 1 << 20   # per subscription: a measurement is ~1 kB, a filter status a few kB
 MAX_TAKE_PER_WAKE = 256       # bounded work per wake-up: the executor (and a real sample) gets a turn
 FOLD_PERIOD_S = 0.1           # dropped foreign messages reach `on_foreign` this often (steady clock)
+FLOOD_BACKOFF_S = 0.002       # thread mode: after a wake-up that took only dropped messages, let the
+                              # flood queue up this long (a real message waits at most this much more)
 _UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
 _UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"  # whose node is not known (yet)
 
@@ -213,7 +215,7 @@ class PinnedSubscription:
                     wait_set.wait(self._wait_timeout_ns)
                     if not wait_set.get_ready_entities("subscription"):
                         continue
-                    batch = 0
+                    batch = dropped = 0
                     pointer = self.subscription.handle.pointer
                     for _ in range(MAX_TAKE_PER_WAKE):
                         if self._stop.is_set():
@@ -222,7 +224,8 @@ class PinnedSubscription:
                         if taken is None:
                             break
                         if not self._sort(*taken):
-                            continue          # a foreign GID's message: counted, never queued
+                            dropped += 1      # a foreign GID's message: counted, never queued
+                            continue
                         if self._queue_depth and len(self._queue) >= self._queue_depth:
                             self._queue.popleft()
                             self.dropped += 1
@@ -230,6 +233,8 @@ class PinnedSubscription:
                         batch += 1
                 if batch:
                     self._guard.trigger()
+                elif dropped:           # a flood: one wake-up per few messages, not per message
+                    self._stop.wait(FLOOD_BACKOFF_S)
                 self.take_thread_cpu_s = time.thread_time()
         except InvalidHandle:      # the node (subscription, guard) was destroyed: nothing to do
             pass
