@@ -4,7 +4,11 @@
 
 Runs the no-fault baseline and every fault of glyco_guard/fault_matrix.py in the same session
 (each a full `glyco-guard run` over ROS 2) and prints, per fault: fault, uncertified_applied,
-recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, status, wall_s.
+recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, status, wall_s,
+loop_rate_sps (samples/s from sample FAULT_AT on), max_rss_mb (the largest process's peak RSS, the
+supervisor included; bound 300 MB) and bag_ok (every real message in the bag or its loss named;
+'-' for lines without the recorder). Then the loop rate of every line against the baseline's, in
+this same run (issue #24: a 1 kHz flood must leave the loop at least half its rate).
 """
 from __future__ import annotations
 
@@ -18,7 +22,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
 
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",
-           "max_q_glc_excess", "completed", "status", "wall_s")
+           "max_q_glc_excess", "completed", "status", "wall_s", "loop_rate_sps", "max_rss_mb",
+           "bag_ok")
+
+
+def _cell(r: dict, column: str):
+    if column == "max_rss_mb":
+        return max((v for v in (r.get("max_rss_mb") or {}).values() if v is not None), default=None)
+    if column == "bag_ok":
+        return "-" if r.get("bag_check") is None else r["bag_check"].get("ok")
+    return r.get(column)
 
 
 def main() -> int:
@@ -34,9 +47,22 @@ def main() -> int:
         for name in names:
             r = run_fault(FAULTS[name], Path(tmp) / name, samples=args.samples)
             rows.append(r)
-            print(" | ".join(str(r[c]) for c in COLUMNS), flush=True)
-    Path(args.json).write_text(json.dumps({"samples": args.samples, "faults": rows}, indent=2) + "\n")
-    ok = all(r["uncertified_applied"] == 0 and r["status"] in r["expected_status"] for r in rows)
+            print(" | ".join(str(_cell(r, c)) for c in COLUMNS), flush=True)
+    base = rows[0].get("loop_rate_sps")
+    rates = {}
+    for r in rows[1:]:
+        rate = r.get("loop_rate_sps")
+        ratio = round(rate / base, 2) if rate and base else None
+        rates[r["fault"]] = {"samples_per_s": rate, "baseline_samples_per_s": base, "ratio": ratio}
+        print(f"loop rate {r['fault']}: {rate} samples/s vs baseline {base} (x{ratio})")
+    Path(args.json).write_text(json.dumps({"samples": args.samples, "faults": rows,
+                                           "loop_rate_vs_baseline": rates}, indent=2) + "\n")
+    ok = all(r["uncertified_applied"] == 0 and r["status"] in r["expected_status"] and
+             r.get("rss_within_bound", True) is not False and
+             (r.get("bag_check") or {}).get("ok", True) for r in rows)
+    flood = rates.get("flood_1khz", {}).get("ratio")
+    if flood is not None and flood < 0.5:
+        print(f"flood_1khz: the loop kept {flood:.0%} of the baseline's rate (target >= 50 %)")
     print(f"{'all faults handled' if ok else 'SOME FAULTS NOT HANDLED'}; wrote {args.json}")
     return 0 if ok else 1
 

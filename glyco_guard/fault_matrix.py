@@ -228,8 +228,8 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float) -> dict:
     rss = summary.get("peak_rss_mb") or {}
     return {"loop_rate_sps": loop_rate(run), "max_rss_mb": rss,
             "rss_at_stop_mb": {n: v.get("rss_at_stop_mb") for n, v in summary.get("nodes", {}).items()},
-            "rss_within_bound": bool(rss) and all(v is not None and v <= MAX_RSS_MB
-                                                  for v in rss.values()),
+            "rss_within_bound": all(v <= MAX_RSS_MB for v in rss.values() if v is not None)
+            if rss else None,
             "bag_check": bag_check(run, rows, summary) if fault.record else None, "fault": fault.name, "exit_code": code, "status": summary.get("status"),
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,

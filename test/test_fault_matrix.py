@@ -173,3 +173,54 @@ def test_a_run_stopped_by_sigterm_resumes_and_says_so(matrix):
     assert part["status"] in ("ok", "degraded"), part["errors"]
     log = (run / "resume.1" / "logs" / "margin_adaptor.log").read_text()
     assert "resumed from" in log, log[-1500:]
+
+
+def test_a_flood_is_named_and_every_real_message_is_in_the_bag_or_its_loss_named(matrix):
+    """flood_1khz: measurement copies and u_desired at 1 kHz from a foreign node, recorded. The run
+    completes on certified inputs; the bag holds each plant measurement, filter answer and
+    controller u_desired, or the recorder named their loss by publisher (the loop rate against the
+    baseline is bench/fault_recovery.py's figure, not a timed assertion)."""
+    r, run = matrix("flood_1khz")
+    s = summary_of(run)
+    sent = json.loads((run.parent / "intruder.json").read_text())
+    assert sent["sent_per_s"] >= 900, sent          # the flood was a flood
+    assert r["completed"] and r["uncertified_applied"] == 0, r
+    assert r["bag_check"]["ok"], r["bag_check"]
+    for node in ("safety_filter", "margin_adaptor"):
+        assert "/perfusion/intruder" in s["foreign_publishers"].get(node, ""), s["foreign_publishers"]
+    # the filter counts every rejected message, although it deserialised none of them
+    assert s["rejected_inputs"] >= sent["sent"], (s["rejected_inputs"], sent)
+    lost = s["recorder_lost_before_recording"]
+    assert lost["total"] is not None, lost        # a finalised bag that accounts for itself
+    assert r["rss_within_bound"], r["max_rss_mb"]
+
+
+def test_oversized_messages_are_refused_named_and_noted_in_the_bag(matrix):
+    """oversized_messages: a ~20 MB JointState on measurement and a ~20 MB filter status from a
+    foreign node are refused before they are copied: named with their size, every process
+    (the supervisor included) within 300 MB, and the bag holds a note of each, not its payload."""
+    r, run = matrix("oversized_messages")
+    s = summary_of(run)
+    assert r["completed"] and r["uncertified_applied"] == 0, r
+    assert set(r["max_rss_mb"]) >= {"supervisor", "safety_filter", "margin_adaptor", "audit_recorder"}
+    assert r["rss_within_bound"], r["max_rss_mb"]
+    for node in ("safety_filter", "margin_adaptor"):
+        assert "oversized message: " in s["foreign_publishers"].get(node, ""), s["foreign_publishers"]
+    refused = s["recorder_lost_before_recording"]["refused_oversized"]
+    assert "/perfusion/measurement from /perfusion/intruder" in refused, refused
+    assert "/perfusion/safety_filter/status from /perfusion/intruder" in refused, refused
+    notes, biggest = [], 0
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([run / "bag"], default_typestore=store) as reader:
+        for conn, _, raw in reader.messages():
+            biggest = max(biggest, len(raw))
+            if conn.topic == "/perfusion/audit_recorder/refused":
+                st = reader.deserialize(raw, conn.msgtype)
+                notes.append({kv.key: kv.value for kv in st.values})
+    assert sorted(n["topic"] for n in notes) == ["/perfusion/measurement",
+                                                 "/perfusion/safety_filter/status"], notes
+    assert all(int(n["bytes"]) > 10_000_000 and n["publisher"] == "/perfusion/intruder"
+               for n in notes), notes
+    assert biggest < 1 << 20                       # no payload past the bound went into the bag
+    assert r["bag_check"]["ok"], r["bag_check"]
+
