@@ -97,12 +97,16 @@ class Intruder(Node):
         self.done = False
         self.rate_hz = p("rate_hz", 50.0)
         self.current_raw = None          # flood: the latest real measurement, as its CDR bytes
-        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        if self.kind != "flood":
+            self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
         if self.kind == "flood":
+            # the plant's measurements only: a plain subscription here would wake this process at
+            # each of its own copies (2 kHz of executor wake-ups: load no real flooder carries)
+            self.sub = PinnedSubscription(self, JointState, "measurement", LATCHED,
+                                          self._on_plant_measurement,
+                                          allowed_node=peer_name(self, "perfusion_sim"))
             self.pub = self.create_publisher(JointState, "measurement", LATCHED)
             self.pub_u = self.create_publisher(Float64, "u_desired", RELIABLE)
-            self.create_subscription(JointState, "measurement", self._on_measurement_raw, LATCHED,
-                                     raw=True)
         elif self.kind == "oversized":
             self.pub = self.create_publisher(JointState, "measurement", LATCHED)
             self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status", LATCHED)
@@ -123,9 +127,11 @@ class Intruder(Node):
         self.create_timer(1.0 / min(self.rate_hz, FLOOD_TIMER_HZ) if self.kind == "flood"
                           else 1.0 / self.rate_hz, self._send)
 
-    def _on_measurement_raw(self, raw: bytes):
+    def _on_plant_measurement(self, msg, info=None):
+        from rclpy.serialization import serialize_message
+        self._on_measurement(msg)
         if self.current is not None and self.current[0]["sample"] >= self.at_sample - 1:
-            self.current_raw = raw      # a copy of ours is a copy of the latest real one
+            self.current_raw = serialize_message(msg)   # what the flood sends, byte for byte
 
     def _on_measurement(self, msg):
         if msg.header.frame_id != "perfusion_reactor" or len(msg.name) != len(msg.position):
