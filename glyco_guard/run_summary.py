@@ -25,6 +25,9 @@ def warnings(summary: dict) -> list[str]:
         out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
                    f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
                    f"safe input {pi.get('safe', 0)})")
+    if summary.get("samples_unobserved"):
+        out.append(f"glyco_guard: {summary['samples_unobserved']} sample(s) the plant stepped are "
+                   "not in trajectory.csv (their measurement did not reach the supervisor)")
     if summary.get("fallbacks"):
         out.append(f"safety_filter: {summary['fallbacks']} sample(s) answered with its fallback")
     if summary.get("rejected_inputs"):
@@ -146,7 +149,12 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
     return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
             "samples": int(len(tr["k"])),
             "missed_steps": _diag_value(record, "perfusion_sim:", "missed_steps"),
-            "fallbacks": int(sum(1 for fb in tr["fallback"] if fb != "none")),
+            # the filter's own count too: under a flood the supervisor can miss a sample's status
+            # (the trajectory then lacks it), the filter's counter does not
+            "fallbacks": max(int(sum(1 for fb in tr["fallback"] if fb != "none")),
+                             _diag_value(record, "safety_filter:", "fallbacks")),
+            "samples_unobserved": max(0, _diag_value(record, "perfusion_sim:", "samples")
+                                      - int(len(tr["k"]))),
             # what the plant applied: the filter's answer, or its own fallback (plan | hold | safe);
             # `hold` is the only input no one certified (bounded by hold_max_samples)
             "plant_inputs": {src: int(sum(1 for v in tr["input_source"] if v == src))
