@@ -11,8 +11,8 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
 `duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
 `measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9), `theta`
-(a valid θ through the filter's parameter service), `flood` (a misconfigured node: the current
-measurement's exact bytes on `measurement` and a u_desired `value`, each at `rate_hz`, e.g. 1000)
+(a valid θ through the filter's parameter service), `flood` (a misconfigured node: a copy of the current
+measurement on `measurement` and a u_desired `value`, each at `rate_hz`, e.g. 1000)
 or `oversized` (once: a JointState of OVERSIZED_ENTRIES entries on `measurement` and a DiagnosticStatus
 of ~OVERSIZED_STATUS_BYTES on the filter's status topic). Run it as `-r __node:=perfusion_sim` to
 test what the subscribers do when the sender's name is spoofed. It writes what it sent to `log`.
@@ -96,7 +96,7 @@ class Intruder(Node):
         self.started_at = None
         self.done = False
         self.rate_hz = p("rate_hz", 50.0)
-        self.current_raw = None          # flood: the latest real measurement, as its CDR bytes
+        self.current_copy = None          # flood: the latest real measurement
         if self.kind != "flood":
             self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
         if self.kind == "flood":
@@ -128,10 +128,9 @@ class Intruder(Node):
                           else 1.0 / self.rate_hz, self._send)
 
     def _on_plant_measurement(self, msg, info=None):
-        from rclpy.serialization import serialize_message
         self._on_measurement(msg)
         if self.current is not None and self.current[0]["sample"] >= self.at_sample - 1:
-            self.current_raw = serialize_message(msg)   # what the flood sends, byte for byte
+            self.current_copy = msg      # what the flood sends: a well-formed copy
 
     def _on_measurement(self, msg):
         if msg.header.frame_id != "perfusion_reactor" or len(msg.name) != len(msg.position):
@@ -192,11 +191,11 @@ class Intruder(Node):
     def _flood(self):
         """Send what the rate owes since the start (a late timer catches up, in bursts of at most
         a tenth of a second's worth), one measurement copy and one u_desired each."""
-        if self.current_raw is None:
+        if self.current_copy is None:
             return
         owed = int((time.monotonic() - self.started_at) * self.rate_hz) - self.sent
         for _ in range(max(0, min(owed, int(self.rate_hz / 10) + 1))):
-            self.pub.publish(self.current_raw)
+            self.pub.publish(self.current_copy)
             self.pub_u.publish(Float64(data=self.value))
             self.sent += 1
 
