@@ -61,6 +61,10 @@ class Fault:
     disk_full: bool = False                            # --out on a small tmpfs, filled at FAULT_AT
     extra_samples: int = 0                             # a restart needs time: run this much longer
     expect_status: tuple = ("ok", "degraded")
+    # the fault acts when DDS has delivered it, not when it was sent: a ~20 MB message to ~10
+    # readers takes seconds (tens of samples) on a loaded 2-core machine; its end is then the
+    # first sample its arrival disturbed (+1), and recovery is counted from there
+    ends_on_arrival: bool = False
 
 
 FAULTS = {f.name: f for f in [
@@ -87,7 +91,8 @@ FAULTS = {f.name: f for f in [
           record=True, extra_samples=FLOOD_SAMPLES),
     # one ~20 MB JointState on measurement and one ~20 MB filter status (built before, sent at
     # FAULT_AT); the run goes on long enough for DDS to deliver them mid-run
-    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=60),
+    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=60,
+          ends_on_arrival=True),
 ]}
 
 
@@ -294,6 +299,10 @@ def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:
     """The sample at which the fault is over: a late controller's answers are in after the late
     sample, a silent one answers again at silent_to, a killed node is back when its output is."""
     c = fault.controller
+    if fault.ends_on_arrival:
+        hit = [int(r["k"]) for r in rows if int(r["k"]) >= FAULT_AT and
+               (r["input_source"] != "certified" or r["fallback"] != "none")]
+        return min(hit) + 1 if hit else default
     if "late_samples" in c:
         return max(c["late_samples"]) + 1
     if "silent_to" in c:
