@@ -26,6 +26,7 @@ What `verify()` proves, and what it does not (the attack model):
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import json
@@ -52,6 +53,11 @@ def record_digest(prev_hex: str, index: int, topic: str, log_time: int, publish_
     if key is not None:
         return hmac.new(key, payload, hashlib.sha256).hexdigest()
     return hashlib.sha256(payload).hexdigest()
+
+
+@functools.lru_cache(maxsize=1024)
+def _json_str(text: str) -> str:
+    return json.dumps(text)
 
 
 class ChainWriter:
@@ -82,7 +88,7 @@ class ChainWriter:
         self.count = 0
 
     def append(self, *, topic: str, data: bytes, log_time: int, publish_time: int,
-               segment: str, sync: bool | None = None) -> str:
+               segment: str, sync: bool | None = None, flush: bool = True) -> str:
         """Chain one message; returns the new head.
 
         `sync`: None = fsync if the interval is due, True = fsync now, False = flush only (the
@@ -90,9 +96,12 @@ class ChainWriter:
         data_sha = hashlib.sha256(data).hexdigest()
         digest = record_digest(self.head, self.count, topic, log_time, publish_time, data_sha,
                                self._key)
-        self._append({"i": self.count, "segment": segment, "topic": topic, "log_time": log_time,
-                      "publish_time": publish_time, "data_sha256": data_sha, "digest": digest},
-                     sync=sync)
+        # the line json.dumps(entry, separators=(",", ":")) gives, without its per-call cost (the
+        # recorder's hot path: a flood is thousands of records per second)
+        self._write_line(f'{{"i":{self.count},"segment":{_json_str(segment)},"topic":'
+                         f'{_json_str(topic)},"log_time":{int(log_time)},"publish_time":'
+                         f'{int(publish_time)},"data_sha256":"{data_sha}","digest":"{digest}"}}\n',
+                         sync=sync, flush=flush)
         self.head = digest
         self.count += 1
         return digest
@@ -109,9 +118,17 @@ class ChainWriter:
             self.sync()
             self._file.close()
 
-    def _append(self, entry: dict, sync: bool | None) -> None:
-        self._file.write(json.dumps(entry, separators=(",", ":")) + "\n")
-        self._file.flush()
+    def flush(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+
+    def _append(self, entry: dict, sync: bool | None, flush: bool = True) -> None:
+        self._write_line(json.dumps(entry, separators=(",", ":")) + "\n", sync, flush)
+
+    def _write_line(self, line: str, sync: bool | None, flush: bool = True) -> None:
+        self._file.write(line)
+        if flush or sync:
+            self._file.flush()
         if sync is None:
             sync = time.monotonic() - self._last_fsync >= self.fsync_interval_s
         if sync:

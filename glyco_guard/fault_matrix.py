@@ -34,6 +34,9 @@ BOUND = Q_GLC_REF
 STALE_S = 1.0          # the filter's u_desired watchdog in the matrix
 STEP_S = 2.0           # the plant's deadline in the matrix (> STALE_S: the filter answers first)
 FAULT_AT = 40          # the sample at which each fault starts
+FLOOD_SAMPLES = 160    # the flood line runs this much longer: its loop rate is measured over them
+FLOOD_U = -1.0         # the flood's u_desired: no controller sends it, so the bag tells them apart
+MAX_RSS_MB = 300       # every process's memory bound
 
 
 def fault_params(path: Path, deadline_ms: float = 500.0) -> Path:
@@ -66,6 +69,10 @@ class Fault:
     #                                                    compared with another: test/helpers/repeatable.yaml)
     expect_status: tuple = ("ok", "degraded")
     intruder_first: bool = False                       # the intruder is up before the run starts
+    # the fault acts when DDS has delivered it, not when it was sent: a ~20 MB message to ~10
+    # readers takes seconds (tens of samples) on a loaded 2-core machine; its end is then the
+    # first sample its arrival disturbed (+1), and recovery is counted from there
+    ends_on_arrival: bool = False
 
 
 FAULTS = {f.name: f for f in [
@@ -98,6 +105,14 @@ FAULTS = {f.name: f for f in [
     Fault("foreign_type_u_applied", intruder={"kind": "u_applied_float64", "value": 0.0,
                                               "from_start": True, "duration_s": 1e9, "rate_hz": 20.0},
           intruder_first=True, record=True),
+    # a misconfigured node: measurement copies and u_desired at 1 kHz from FAULT_AT to the end
+    Fault("flood_1khz", intruder={"kind": "flood", "rate_hz": 1000.0, "duration_s": 3600.0,
+                                  "value": FLOOD_U},
+          record=True, extra_samples=FLOOD_SAMPLES),
+    # one ~20 MB JointState on measurement and one ~20 MB filter status (built before, sent at
+    # FAULT_AT); the run goes on long enough for DDS to deliver them mid-run
+    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=60,
+          ends_on_arrival=True),
 ]}
 
 
@@ -339,7 +354,13 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
         recovery = max(0, last_bad + 1 - _fault_end(fault, rows, end))
     q = [float(r["q_glc"]) for r in rows]
     fallbacks = sum(1 for r in rows if r["input_source"] != "certified" or r["fallback"] != "none")
-    return {"fault": fault.name, "exit_code": code, "status": summary.get("status"),
+    rss = summary.get("peak_rss_mb") or {}
+    return {"loop_rate_sps": loop_rate(run), "max_rss_mb": rss,
+            "rss_at_stop_mb": {n: v.get("rss_at_stop_mb") for n, v in summary.get("nodes", {}).items()},
+            "rss_within_bound": all(v <= MAX_RSS_MB for v in rss.values() if v is not None)
+            if rss else None,
+            "bag_check": bag_check(run, rows, summary) if fault.record else None,
+            "fault": fault.name, "exit_code": code, "status": summary.get("status"),
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
             "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
@@ -371,10 +392,60 @@ def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
                                "per_sample": check["missing_lines"]}}
 
 
+def bag_check(run: Path, rows: list[dict], summary: dict) -> dict:
+    """Every real message in the bag, or its loss named: the plant's measurements (by sample index:
+    those the supervisor saw), the filter's u_applied (each sample it answered) and the controller's
+    u_desired (one per sample the filter paired; a flood's are FLOOD_U). `missing` per topic; `named`:
+    the topics whose losses the recorder named (by publisher) or the end-of-run drain reported."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    want_k = {int(r["k"]) for r in rows} | {int(r["k"]) + 1 for r in rows}
+    want_u = {int(r["k"]) for r in rows if r["fallback"] != "no answer"}
+    want_ud = sum(1 for r in rows if math.isfinite(float(r["u_desired"])))
+    seen_k, seen_u, seen_ud = set(), set(), 0
+    bags = [Path(b) for b in summary.get("bags") or [run / "bag"] if (Path(b) / "metadata.yaml").exists()]
+    if not bags:
+        return {"ok": False, "error": "no finalised bag (metadata.yaml)"}
+    try:
+        with AnyReader(bags, default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            conns = [c for c in reader.connections
+                     if c.topic.rsplit("/", 1)[-1] in ("measurement", "u_applied", "u_desired")]
+            for conn, _, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                name = conn.topic.rsplit("/", 1)[-1]
+                if name == "u_desired":
+                    seen_ud += msg.data != FLOOD_U
+                elif list(msg.name[:1]) == ["sample"]:
+                    (seen_k if name == "measurement" else seen_u).add(int(msg.position[0]))
+    except Exception as exc:  # noqa: BLE001 - an unreadable bag is the finding
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    missing = {"measurement": len(want_k - seen_k), "u_applied": len(want_u - seen_u),
+               "u_desired": max(0, want_ud - seen_ud)}
+    lost = summary.get("recorder_lost_before_recording") or {}
+    text = f"{lost.get('by_publisher', '')} {(summary.get('recorder_drain') or {}).get('error', '')}"
+    named = sorted(t for t in missing if f"/{t} " in text or f"/{t}=" in text or f"/{t}:" in text)
+    return {"ok": all(n == 0 or t in named for t, n in missing.items()), "missing": missing,
+            "named": named}
+
+
+def loop_rate(run: Path, first: int = FAULT_AT) -> float | None:
+    """Samples per second of wall time from sample `first` to the run's last (the fault's window;
+    the same window on the baseline line), from the supervisor's steady-clock arrival times."""
+    try:
+        t = json.loads((run / "sample_times.json").read_text())["t"][first:]
+    except (OSError, ValueError, KeyError):
+        return None
+    return round((len(t) - 1) / (t[-1] - t[0]), 1) if len(t) > 1 and t[-1] > t[0] else None
+
+
 def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:
     """The sample at which the fault is over: a late controller's answers are in after the late
     sample, a silent one answers again at silent_to, a killed node is back when its output is."""
     c = fault.controller
+    if fault.ends_on_arrival:
+        hit = [int(r["k"]) for r in rows if int(r["k"]) >= FAULT_AT and
+               (r["input_source"] != "certified" or r["fallback"] != "none")]
+        return min(hit) + 1 if hit else default
     if "late_samples" in c:
         return max(c["late_samples"]) + 1
     if "silent_to" in c:

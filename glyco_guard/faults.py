@@ -11,7 +11,10 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
 `duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
 `measurement_ahead` (a well-formed copy with sample 1e9), `tick` (scenario/tick 1e9), `theta`
-(a valid θ through the filter's parameter service) or `u_applied_float64` (`value` as
+(a valid θ through the filter's parameter service), `flood` (a misconfigured node: a copy of the
+current measurement on `measurement` and a u_desired `value`, each at `rate_hz`, e.g. 1000),
+`oversized` (once: a JointState of OVERSIZED_ENTRIES entries on `measurement` and a
+DiagnosticStatus of ~OVERSIZED_STATUS_BYTES on the filter's status topic) or `u_applied_float64` (`value` as
 std_msgs/Float64 on `u_applied`: an old or stray node of another type). With `from_start:=true` it
 sends from its own start, before any measurement (a node that was up before the run). Run it as
 `-r __node:=perfusion_sim` to test what the subscribers do when the sender's name is spoofed.
@@ -31,14 +34,15 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
-from diagnostic_msgs.msg import DiagnosticStatus
 from std_msgs.msg import Float64
 
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import input_msg, status_msg, tick_msg
 from glyco_ros.message_auth import split_frame
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
+from glyco_ros.pinned_input import PinnedSubscription, peer_name
 from glyco_ros.sample_index import SampleIndexGuard
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -46,6 +50,9 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+OVERSIZED_ENTRIES = 1_000_000          # names and positions of the oversized JointState
+OVERSIZED_STATUS_BYTES = 20_000_000    # about this much key-value text in the oversized status
+FLOOD_TIMER_HZ = 200                   # the flood's timer; each firing sends what the rate owes
 
 
 class FaultyController(Node):
@@ -57,12 +64,14 @@ class FaultyController(Node):
         self.silent = range(p("silent_from", -1), p("silent_to", -1))
         self.core = PController(PControllerConfig(), seed=p("seed", 0))
         self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
-        # a deep reader queue, as the filter's: a flood of copies must not displace the real sample
-        self.create_subscription(JointState, "measurement", self._on_measurement, READER)
+        # the plant's measurements only (as the real controller reads only the plant's p_g0): a
+        # flood of copies from another node is dropped at the take, uncopied (pinned_input.py)
+        self.sub = PinnedSubscription(self, JointState, "measurement", READER, self._on_measurement,
+                                      allowed_node=peer_name(self, "perfusion_sim"))
         self.last = -1
         self.index = SampleIndexGuard()
 
-    def _on_measurement(self, msg):
+    def _on_measurement(self, msg, info=None):
         try:
             m = from_joint_state(msg)
         except MeasurementError:
@@ -97,8 +106,23 @@ class Intruder(Node):
         self.current = None
         self.started_at = None
         self.done = False
-        self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
-        if self.kind == "u_applied":
+        self.rate_hz = p("rate_hz", 50.0)
+        self.current_copy = None          # flood: the latest real measurement
+        if self.kind != "flood":
+            self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+        if self.kind == "flood":
+            # the plant's measurements only: a plain subscription here would wake this process at
+            # each of its own copies (2 kHz of executor wake-ups: load no real flooder carries)
+            self.sub = PinnedSubscription(self, JointState, "measurement", LATCHED,
+                                          self._on_plant_measurement,
+                                          allowed_node=peer_name(self, "perfusion_sim"))
+            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+            self.pub_u = self.create_publisher(Float64, "u_desired", RELIABLE)
+        elif self.kind == "oversized":
+            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+            self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status", LATCHED)
+            self.oversized = _oversized_messages()     # ~7 s to build: before the fault's sample
+        elif self.kind == "u_applied":
             self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
         elif self.kind == "u_desired":
             self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
@@ -119,7 +143,13 @@ class Intruder(Node):
             self.answers = []
         else:
             raise SystemExit(f"intruder: unknown kind {self.kind!r}")
-        self.create_timer(1.0 / p("rate_hz", 50.0), self._send)
+        self.create_timer(1.0 / min(self.rate_hz, FLOOD_TIMER_HZ) if self.kind == "flood"
+                          else 1.0 / self.rate_hz, self._send)
+
+    def _on_plant_measurement(self, msg, info=None):
+        self._on_measurement(msg)
+        if self.current is not None and self.current[0]["sample"] >= self.at_sample - 1:
+            self.current_copy = msg      # what the flood sends: a well-formed copy
 
     def _on_measurement(self, msg):
         if split_frame(msg.header.frame_id)[0] != "perfusion_reactor" or \
@@ -173,6 +203,12 @@ class Intruder(Node):
         if self.first_sample is None:
             self.first_sample = m["sample"]
         self.last_sample = m["sample"]
+        if self.kind == "flood":
+            self._flood()
+            return
+        if self.kind == "oversized":
+            self._oversized(raw)
+            return
         if self.kind == "u_applied":
             self.pub.publish(input_msg.to_joint_state(m["sample"], self.value, [self.value] * 2))
         elif self.kind == "u_desired":
@@ -198,12 +234,53 @@ class Intruder(Node):
                 return
         self.sent += 1
 
+    def _flood(self):
+        """Send what the rate owes since the start (a late timer catches up, in bursts of at most
+        a tenth of a second's worth), one measurement copy and one u_desired each."""
+        if self.current_copy is None:
+            return
+        owed = int((time.monotonic() - self.started_at) * self.rate_hz) - self.sent
+        for _ in range(max(0, min(owed, int(self.rate_hz / 10) + 1))):
+            self.pub.publish(self.current_copy)
+            self.pub_u.publish(Float64(data=self.value))
+            self.sent += 1
+
+    def _oversized(self, raw):  # noqa: ARG002 - the messages are built at start
+        """Once: an oversized JointState on measurement, then an oversized filter status."""
+        if self.sent:
+            self.done = True
+            self._write_log()
+            return
+        joint_state, status = self.oversized
+        self.pub.publish(joint_state)
+        self.pub_status.publish(status)
+        self.sent, self.oversized = 2, None
+
     def _write_log(self):
         if self.log_path:
+            elapsed = None if self.started_at is None else time.monotonic() - self.started_at
             with open(self.log_path, "w") as fh:
                 json.dump({"kind": self.kind, "sent": self.sent,
                            "first_sample": self.first_sample, "last_sample": self.last_sample,
+                           "sent_per_s": round(self.sent / elapsed, 1) if elapsed else None,
                            "answers": getattr(self, "answers", None)}, fh)
+
+
+def _oversized_messages() -> tuple[bytes, bytes]:
+    """The CDR bytes of a JointState of OVERSIZED_ENTRIES names and positions (~20 MB) and of a
+    DiagnosticStatus of ~OVERSIZED_STATUS_BYTES in key values."""
+    from rclpy.serialization import serialize_message
+    big = JointState(name=[f"j{i}" for i in range(OVERSIZED_ENTRIES)],
+                     position=[0.5] * OVERSIZED_ENTRIES)
+    big.header.frame_id = "perfusion_reactor"
+    joint_state = serialize_message(big)
+    del big
+    per = 100
+    status = serialize_message(DiagnosticStatus(
+        level=DiagnosticStatus.OK, name="safety_filter: status", hardware_id="intruder",
+        message="oversized", values=[KeyValue(key=f"k{i}", value="v" * per)
+                                     for i in range(OVERSIZED_STATUS_BYTES // (per + 16))]))
+    return joint_state, status
 
 
 def main(argv=None) -> int:
