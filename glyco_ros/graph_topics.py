@@ -44,7 +44,11 @@ def type_name(msg_class) -> str:
 
 
 def node_of(info) -> str:
-    """Fully qualified node name of an endpoint info (rclpy TopicEndpointInfo or alike)."""
+    """Fully qualified node name of an endpoint info (rclpy TopicEndpointInfo or alike); an
+    endpoint seen before its node's name (discovery sends them apart) is named by its GID."""
+    if info.node_name.startswith("_NODE_NAME_UNKNOWN_"):
+        gid = bytes(getattr(info, "endpoint_gid", b"") or b"")[:16].hex()
+        return f"<a node not yet discovered, endpoint GID {gid}>"
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
