@@ -47,12 +47,16 @@ from __future__ import annotations
 import errno
 import io
 import os
+import struct
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.reader import SeekingReader
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
@@ -67,11 +71,48 @@ CHAIN_METADATA_NAME = "audit_chain"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
-def new_writer(f) -> Writer:
-    """An MCAP writer whose every `flush()` closes an uncompressed, indexed chunk of messages."""
+def new_writer(f, index_dir: Path | None = None) -> Writer:
+    """An MCAP writer whose every `flush()` closes an uncompressed, indexed chunk of messages.
+
+    `index_dir`: keep the chunk indexes in a temporary file there, not in memory (`_SpilledIndexes`)."""
     writer = Writer(f, use_chunking=True, chunk_size=2**62, compression=CompressionType.NONE)
+    if index_dir is not None:
+        writer._Writer__chunk_indices = _SpilledIndexes(index_dir)   # mcap 1.6.0 (requirements.txt)
     writer.start(profile="ros2", library=LIBRARY)
     return writer
+
+
+class _SpilledIndexes:
+    """The MCAP writer's list of chunk indexes, kept in an unlinked temporary file instead of memory.
+
+    Why: one chunk per message (`new_writer`) makes mcap's Writer hold one ChunkIndex object per
+    message until `finish()` writes them into the summary: ~530 B of RSS per message, +4.8 MB per
+    1000 lockstep samples in the recorder (bench/soak.py). Here each is serialised (~90 B) to a
+    temporary file (unlinked at once, so a crash leaves nothing: `bag recover` rebuilds the
+    indexes from the data) and read back when `finish()` iterates over them."""
+
+    def __init__(self, directory: Path) -> None:
+        self._file = tempfile.TemporaryFile(dir=directory)
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._file.write(builder.end())
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self):
+        self._file.seek(0)
+        for _ in range(self._count):
+            _opcode, length = struct.unpack("<BQ", self._file.read(9))
+            yield ChunkIndex.read(ReadDataStream(io.BytesIO(self._file.read(length))))
+        self._file.seek(0, io.SEEK_END)
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def qos_yaml(profiles: Sequence[Qos]) -> str:
@@ -238,7 +279,7 @@ class BagWriter:
         self._segment_index += 1
         path = self.bag_dir / f"{self.bag_dir.name}_{self._segment_index}.mcap"
         f = open(path, "xb")
-        writer = new_writer(f)
+        writer = new_writer(f, index_dir=self.bag_dir)
         self._segment = _Segment(path, f, writer, time.time_ns(), self.chain.count)
         self._sync(self._segment)
         _fsync_dir(self.bag_dir)
@@ -253,6 +294,7 @@ class BagWriter:
         seg.writer.finish()
         self._sync(seg)
         seg.file.close()
+        seg.writer._Writer__chunk_indices.close()
         self._segment = None
         self.chain.sync()
         self._last_fsync, self._dirty = time.monotonic(), False

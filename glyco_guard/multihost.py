@@ -153,31 +153,27 @@ def wait_for_remote(node, executor, children, remote: list[str], namespace: str,
 def outages(record) -> list[dict]:
     """Spans of samples without the remote filter's answer (plant fallback) or without its status
     at the supervisor, merged; seconds from the last answered sample before to the first after."""
-    from glyco_ros.measurement_msg import INPUT_SOURCES
-    m, f, walls = record.measurement, record.filter, record.filter_wall
-    bad = []
-    for k in sorted(m):
-        if k + 1 not in m:
-            continue
-        src = int(m[k + 1]["input_source"])
-        certified = 0 <= src < len(INPUT_SOURCES) and INPUT_SOURCES[src] == "certified"
-        if not certified or k not in f:
-            bad.append(k)
+    import numpy as np
+    s = record.read_samples()
+    ks = s.trajectory_ks()
+    src = s.m["input_source"]
+    # INPUT_SOURCES[0] is "certified": the filter's answer for that sample
+    bad = [int(k) for k in ks if src[k + 1] != 0 or not s.answered[k]]
     spans, out = [], []
     for k in bad:
         if spans and k == spans[-1][1] + 1:
             spans[-1][1] = k
         else:
             spans.append([k, k])
+    fks, walls = s.filter_ks, s.filter_walls
     for start, end in spans:
-        before = max((j for j in walls if j < start), default=None)
-        after = min((j for j in walls if j > end), default=None)
-        seconds = round(walls[after] - walls[before], 2) if before is not None and after is not None \
-            else None
+        i = int(np.searchsorted(fks, start))               # statuses before: fks[:i]
+        j = int(np.searchsorted(fks, end, side="right"))   # statuses after: fks[j:]
+        seconds = round(float(walls[j] - walls[i - 1]), 2) if i > 0 and j < len(fks) else None
+        span = range(start, end + 1)
         out.append({"start_sample": start, "end_sample": end, "samples": end - start + 1,
-                    "filter_statuses_missing": sum(1 for j in range(start, end + 1) if j not in f),
-                    "plant_fallbacks": sum(1 for j in range(start, end + 1)
-                                           if j + 1 in m and int(m[j + 1]["input_source"]) != 0),
+                    "filter_statuses_missing": sum(1 for j in span if not s.answered[j]),
+                    "plant_fallbacks": sum(1 for j in span if s.measured[j + 1] and int(src[j + 1]) != 0),
                     "seconds": seconds})
     return out
 

@@ -30,11 +30,12 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import live_view, multihost, run_audit, run_output, run_summary
+from glyco_guard import live_view, multihost, run_audit, run_output, run_summary, sample_log
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
+from glyco_guard.sample_log import SampleLog
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -267,7 +268,7 @@ def run(args) -> int:
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
-    record = RunRecord()
+    record = RunRecord(samples=SampleLog(out / sample_log.FILE))   # per-sample data: streamed
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     stop = _StopSignal()
@@ -444,6 +445,10 @@ def run(args) -> int:
         except OSError as exc2:
             record.errors.append(error("glyco_guard", None, f"cannot write results: {exc2}"))
             exit_code = exit_code or 1
+    if not record.samples.flush_held():      # a full disk even after the reserve was freed
+        record.errors.append(error("glyco_guard", None, f"{record.samples.error}: the lines from "
+                                   "then on are in this summary, not in samples.jsonl"))
+    record.samples.close()
     summary["errors"] = record.errors
     summary["warnings"] = run_summary.warnings(summary)
     summary["status"] = "failed" if failed is not None or exit_code else \
@@ -508,14 +513,15 @@ def _settle(executor, record, k, samples, timeout_s: float = 2.0):
     """The plant has stepped every sample: wait briefly for the last filter/adaptor statuses."""
     deadline = time.monotonic() + timeout_s
     last = min(k, samples) - 1
-    while time.monotonic() < deadline and last not in record.filter:
+    while time.monotonic() < deadline and last not in record.recent_filter:
         executor.spin_once(timeout_sec=0.02)
 
 
 def _print_progress(k, samples, record, elapsed):
     """One line: sample k of K, adaptor phase, θ in force, the monitored cost, the sample's cost."""
-    a = record.adaptor.get(max((j for j in record.adaptor if j <= k), default=-1)) or AdaptorStatus(k)
-    f = record.filter.get(k) or record.filter.get(k - 1)
+    a = record.recent_adaptor.get(max((j for j in record.recent_adaptor if j <= k), default=-1)) \
+        or AdaptorStatus(k)
+    f = record.recent_filter.get(k) or record.recent_filter.get(k - 1)
 
     def num(value, fmt="{:.4f}"):
         return "-" if value is None or not math.isfinite(value) else fmt.format(value)

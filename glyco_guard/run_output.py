@@ -21,6 +21,7 @@ from pathlib import Path
 CALLER_FILES = {"run.log"}
 # what a previous `glyco-guard run` leaves (run_graph.run, the case-study analysis, the adaptor)
 RUN_ARTEFACTS = {"summary.json", "report.md", "params.yaml", "trajectory.csv", "sample_times.json",
+                 "samples.jsonl",
                  "bag", "logs", "margin_adaptor_state.json", "margin_adaptor_state.json.journal",
                  "pids.json", ".space_reserve"}
 DOMAIN_MAX = 232   # the largest ROS_DOMAIN_ID the default DDS port mapping allows

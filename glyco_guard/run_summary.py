@@ -56,7 +56,7 @@ def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, fail
         summary.update({k: v for k, v in _case_study_report(out, cfg, gen, record, wall_s).items()
                         if k not in summary})
     write_trajectory(out / "trajectory.csv", record)
-    walls = [record.filter_wall[k] for k in sorted(record.filter_wall)]
+    walls = record.read_samples().filter_walls.tolist()
     (out / "sample_times.json").write_text(json.dumps(
         {"note": "steady-clock arrival (s) of each sample's filter status at the supervisor",
          "t": walls}) + "\n")
@@ -99,31 +99,33 @@ def _diag_value(record, prefix, key, default=0):
 
 def trajectory_arrays(record) -> dict:
     """Per sample k the plant stepped: the filter's record (NaN where the filter did not answer k),
-    q_glc measured after k, and where the plant's input for k came from (input_source)."""
+    q_glc measured after k, and where the plant's input for k came from (input_source); from the
+    run's streamed per-sample record (sample_log.py)."""
     from glyco_ros.measurement_msg import INPUT_SOURCES
-    f, m = record.filter, record.measurement
-    ks = sorted(k for k in m if k + 1 in m)
-    nan = float("nan")
-
-    def fv(k, key, cast=float, default=nan):
-        return cast(getattr(f[k], key)) if k in f else default
+    s = record.read_samples()
+    ks = s.trajectory_ks()
+    after = ks + 1
+    src = s.m["input_source"][after]
     return {"k": np.array(ks, dtype=int),
-            "u_applied": np.array([fv(k, "u_applied") for k in ks]),
-            "u_plant": np.array([m[k + 1]["u_applied"] for k in ks]),
-            "u_desired": np.array([fv(k, "u_d") for k in ks]),
-            "theta": np.array([fv(k, "theta") for k in ks]),
-            "q_glc": np.array([m[k + 1]["q_glc"] for k in ks]),
-            "p_g0": np.array([m[k + 1]["p_g0"] for k in ks]),
-            "modified": np.array([fv(k, "modified", bool, False) for k in ks]),
-            "fallback": [fv(k, "fallback", str, "no answer") for k in ks],
-            "input_source": [INPUT_SOURCES[int(m[k + 1]["input_source"])]
-                             if 0 <= m[k + 1]["input_source"] < len(INPUT_SOURCES) else "?" for k in ks],
-            "phase": np.array([record.adaptor[k].phase if k in record.adaptor else "" for k in ks]),
-            "disturbance_scale": np.array([m[k + 1]["disturbance_scale"] for k in ks])}
+            "u_applied": s.f["u_applied"][ks],
+            "u_plant": s.m["u_applied"][after],
+            "u_desired": s.f["u_d"][ks],
+            "theta": s.f["theta"][ks],
+            "q_glc": s.m["q_glc"][after],
+            "p_g0": s.m["p_g0"][after],
+            "modified": s.f["modified"][ks],
+            # the filter's own word per sample: the comparison with what the plant applied
+            "certified": s.f["certified"][ks],
+            "fallback": s.f["fallback"][ks].tolist(),
+            "input_source": [INPUT_SOURCES[int(v)] if 0 <= v < len(INPUT_SOURCES) else "?"
+                             for v in src.tolist()],
+            "phase": np.array(s.a["phase"][ks].tolist()),
+            "disturbance_scale": s.m["disturbance_scale"][after]}
 
 
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
+    samples = record.read_samples()
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "cpu_s": r.cpu_s}
@@ -163,14 +165,28 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "events": [{"parameter": e.parameter, "value": e.value, "fired_at_sample": e.fired_at}
                        for e in events],
             "ticks_published": record.ticks,
-            "measurements_received": len(record.measurement),
-            "filter_statuses_received": len(record.filter),
-            "filter_statuses_missing": max(record.filter, default=-1) + 1 - len(record.filter),
-            "adaptor_statuses_received": len(record.adaptor),
+            "measurements_received": samples.measurement_count,
+            "filter_statuses_received": len(samples.filter_ks),
+            "filter_statuses_missing": (int(samples.filter_ks[-1]) + 1 if len(samples.filter_ks) else 0)
+            - len(samples.filter_ks),
+            "adaptor_statuses_received": samples.adaptor_count,
             "nodes": per_node, "recorder": recorder,
             "peak_rss_mb": {n: v["peak_rss_mb"] for n, v in per_node.items()},
+            "max_rss_mb": max_rss_mb(per_node, record.live_view),
             # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
             "cpu_ms_per_sample": _cpu_ms_per_sample(per_node, len(tr["k"]))}
+
+
+def max_rss_mb(per_node: dict, live: dict | None = None) -> dict:
+    """Peak resident set (MB) per process of the run: each node's (VmHWM, sampled while it ran;
+    a restarted node's earlier processes as name#n) and this supervisor's own (ru_maxrss, read
+    now: its peak includes reading the per-sample record back at the end)."""
+    import resource
+    out = {n: v["peak_rss_mb"] for n, v in per_node.items()}
+    if live and live.get("peak_rss_mb") is not None:
+        out["live_view"] = live["peak_rss_mb"]
+    out["supervisor"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    return out
 
 
 def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:

@@ -61,14 +61,11 @@ class Supervisor(Node):
         try:
             m = from_joint_state(msg)
         except MeasurementError as exc:
-            self.record.rejected.append(f"measurement: {exc}")
+            self.record.reject(f"measurement: {exc}")
             return
         k = m["sample"]
-        if k in self.record.measurement or \
-                (self.record.measurement and k > self.record.latest_sample + 100):
+        if not self.record.add_measurement(m):
             return               # latched repeat, or an index the plant cannot have reached
-        self.record.measurement[k] = m
-        self.record.latest_sample = max(self.record.latest_sample, k)
         if k > self.next_tick and not self.busy:
             # the plant stepped without some ticks (its deadline): the tick that counts is k's
             self.next_tick = k
@@ -85,23 +82,21 @@ class Supervisor(Node):
         try:
             return codec.from_msg(msg)
         except StatusError as exc:
-            self.record.rejected.append(f"{exc}: {values_of(msg)}")
+            self.record.reject(f"{exc}: {values_of(msg)}")
             return None
 
     def _on_filter(self, msg, info=None):
         if (st := self._decoded(msg, FilterStatus)) is None:
             return
         if not {"u_applied", "u_d"} <= st.values.keys():     # the trajectory needs both
-            self.record.rejected.append(f"filter status without u_applied/u_d: {st.values}")
+            self.record.reject(f"filter status without u_applied/u_d: {st.values}")
             return
-        self.record.filter[st.sample] = st
-        self.record.filter_wall[st.sample] = time.monotonic()
+        self.record.add_filter(st, time.monotonic())
 
     def _on_adaptor(self, msg, info=None):
         if (st := self._decoded(msg, AdaptorStatus)) is None:
             return
-        self.record.adaptor[st.sample] = st
-        self.record.max_windows = max(self.record.max_windows, st.windows)
+        self.record.add_adaptor(st)
         if st.sample >= self.next_tick:
             self.pending[st.sample] = st
         self._advance()
@@ -112,7 +107,7 @@ class Supervisor(Node):
         since = self.measured_at.get(self.next_tick)
         if since is not None and not self.busy and self.next_tick not in self.pending and \
                 time.monotonic() - since > timeout_s:
-            last = self.record.adaptor.get(max(self.record.adaptor, default=-1))
+            last = self.record.last_adaptor
             self.pending[self.next_tick] = AdaptorStatus(self.next_tick,
                                                          windows=last.windows if last else 0)
             self.record.ticks_without_adaptor += 1
@@ -166,5 +161,6 @@ class Supervisor(Node):
         self.pub_tick.publish(Int64(data=k))
         self.record.ticks += 1
         self.next_tick = k + 1
-        for j in [j for j in self.pending if j <= k]:
-            del self.pending[j]
+        for stale in (self.pending, self.measured_at):   # what a skipped tick left behind, too
+            for j in [j for j in stale if j <= k]:
+                del stale[j]

@@ -17,7 +17,8 @@ import re
 import sys
 from pathlib import Path
 
-VOLATILE = re.compile(r"(^|\.)(wall_s|analysis_s|samples_per_s|link_delay_ms|peak_rss_mb|nodes|pids?|bags?|"
+VOLATILE = re.compile(r"(^|\.)(wall_s|analysis_s|samples_per_s|link_delay_ms|peak_rss_mb|max_rss_mb|nodes|"
+                      r"pids?|bags?|"
                       r"ros_domain_id|command|python|recorder|recorder_drain|audit_chain_head|"
                       r"audit_chain_records|out|output_dir|log_dir|started_at|finished_at|sample_times|"
                       r"\w*_ms\w*|\w*_time\w*|elapsed\w*)(\.|\[|$)")

@@ -20,6 +20,7 @@ import yaml
 
 from glyco_guard import multihost, netlab
 from glyco_guard.run_record import RunRecord
+from glyco_guard.sample_log import SampleLog
 from ros_fixtures import HELPERS, domain
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
@@ -279,12 +280,15 @@ def test_discovery_environment():
     assert multihost.parse_nodes("margin_adaptor,perfusion_sim") == ("perfusion_sim", "margin_adaptor")
 
 
-def test_outages_from_what_the_supervisor_collected():
+def test_outages_from_what_the_supervisor_collected(tmp_path):
     """Consecutive samples without the filter's answer merge into one outage, timed from the last
     answered sample before to the first after."""
-    meas = {k: {"input_source": 0 if k < 5 or k > 8 else 3} for k in range(12)}
-    filt = {k: {} for k in range(12) if not 4 < k < 8}
-    walls = {k: float(k) for k in filt}
-    got = multihost.outages(RunRecord(measurement=meas, filter=filt, filter_wall=walls))
+    rows = [{"measurement": k, "input_source": 0 if k < 5 or k > 8 else 3} for k in range(12)] + \
+        [{"filter": k, "wall": float(k)} for k in range(12) if not 4 < k < 8]
+    record = RunRecord(samples=SampleLog(tmp_path / "samples.jsonl"))
+    for row in rows:
+        kind = next(iter(row))
+        record.samples.write(kind, row[kind], {k: v for k, v in row.items() if k != kind})
+    got = multihost.outages(record)
     assert got == [{"start_sample": 4, "end_sample": 7, "samples": 4, "filter_statuses_missing": 3,
                     "plant_fallbacks": 4, "seconds": 5.0}]
