@@ -91,7 +91,7 @@ def decile_rates(out: Path) -> list[float | None]:
         return []
     rates = []
     for part in np.array_split(np.asarray(t, dtype=float), 10):
-        rates.append(round((len(part) - 1) / (part[-1] - part[0]), 2)
+        rates.append(round(float((len(part) - 1) / (part[-1] - part[0])), 2)
                      if len(part) > 1 and part[-1] > part[0] else None)
     return rates
 

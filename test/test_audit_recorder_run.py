@@ -38,6 +38,15 @@ def test_run_records_every_published_message(tmp_path):
     recorder_log = (out / "logs" / "audit_recorder.log").read_text()
     assert "chain head" in recorder_log, recorder_log[-3000:]
     assert s["recorder_lost_before_recording"] == {"total": 0, "by_topic": "-"}, s
+    # every process's peak memory, the supervisor's too (issue #24: flat memory)
+    assert set(s["max_rss_mb"]) == set(s["nodes"]) | {"supervisor"}, s["max_rss_mb"]
+    assert all(0 < mb < 300 for mb in s["max_rss_mb"].values()), s["max_rss_mb"]
+    # the supervisor streamed its per-sample record (samples.jsonl) as it heard it
+    streamed = Counter(next(iter(json.loads(line)))
+                       for line in (out / "samples.jsonl").read_text().splitlines())
+    assert streamed == {"measurement": s["measurements_received"],
+                        "filter": s["filter_statuses_received"],
+                        "adaptor": s["adaptor_statuses_received"]}, streamed
 
     counts = Counter()
     u_applied, u_desired = [], []

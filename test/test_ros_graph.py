@@ -25,6 +25,8 @@ def test_lockstep_run_equals_inprocess_loop(tmp_path):
     for name, node in s["nodes"].items():
         assert node["exit_code"] == 0, (name, node)
         assert node["peak_rss_mb"] < 300, (name, node)
+    assert set(s["max_rss_mb"]) == set(s["nodes"]) | {"supervisor"}, s["max_rss_mb"]
+    assert 0 < s["max_rss_mb"]["supervisor"] < 300, s["max_rss_mb"]
 
 
 def test_the_mismatch_monitor_alarms_on_the_cut_over_dds_as_in_process(tmp_path):
