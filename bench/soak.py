@@ -72,15 +72,20 @@ def fit(points: list[tuple[int, float]], warmup: float, samples: int) -> dict:
     """MB per 1000 samples: least squares over the points past the warm-up, with a 95 % CI."""
     x = np.array([k for k, _ in points if k >= warmup * samples], dtype=float)
     y = np.array([mb for k, mb in points if k >= warmup * samples], dtype=float)
+    # the shape (a ramp that levels off, a sawtooth, a line): the median RSS in each tenth
+    by_decile = [round(float(np.median([mb for k, mb in points if i * samples / 10 <= k <
+                                        (i + 1) * samples / 10] or [math.nan])), 1) for i in range(10)]
     if len(x) < 3 or np.ptp(x) == 0:
-        return {"mb_per_1000_samples": None, "ci95": None, "points": int(len(x))}
+        return {"mb_per_1000_samples": None, "ci95": None, "points": int(len(x)),
+                "rss_mb_by_decile": by_decile}
     slope, icept = np.polyfit(x, y, 1)
     res = y - (slope * x + icept)
     se = math.sqrt(float(res @ res) / (len(x) - 2) / float(((x - x.mean()) ** 2).sum()))
     return {"mb_per_1000_samples": round(slope * 1e3, 4),
             "ci95": [round((slope - 1.96 * se) * 1e3, 4), round((slope + 1.96 * se) * 1e3, 4)],
             "points": int(len(x)), "rss_mb_first": round(float(y[0]), 1),
-            "rss_mb_last": round(float(y[-1]), 1), "rss_mb_max": round(float(y.max()), 1)}
+            "rss_mb_last": round(float(y[-1]), 1), "rss_mb_max": round(float(y.max()), 1),
+            "rss_mb_by_decile": by_decile}
 
 
 def decile_rates(out: Path) -> list[float | None]:

@@ -2,19 +2,21 @@
 (summarised into summary.json by run_summary).
 
 Bounded: per-sample data goes to the streamed `samples` file (sample_log.py) as it arrives; in
-memory stay only the newest samples' statuses the live loop looks up (`recent_*`), running maxima,
+memory stay only the newest samples' typed statuses the live loop looks up (`recent_*`, without
+the record's raw `values`), the newest sample indices (to tell a latched repeat), running maxima,
 and per-node state (diagnostics by status name, errors, restarts).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from glyco_guard import sample_log
 from glyco_guard.sample_log import MEASUREMENT_KEYS, SampleLog, Samples
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 
-RECENT = 1000        # samples kept for look-ups: the supervisor's reader depth (a latched replay)
+RECENT = 1000        # samples told from a repeat: the supervisor's reader depth (a latched replay)
+RECENT_STATUSES = 32  # statuses kept for the live loop (progress line, the last sample's settle)
 AHEAD = 100          # a measurement this far past the newest is one the plant cannot have reached
 REJECTED_KEPT = 20   # unusable records kept verbatim for summary.json (the rest only counted)
 
@@ -43,8 +45,8 @@ class RunRecord:
     latest_sample: int = -1                                          # max accepted measurement
     measured: Recent = field(default_factory=Recent)                 # newest samples measured (repeats)
     measurements: int = 0                                            # accepted measurements
-    recent_filter: Recent = field(default_factory=Recent)            # sample -> the filter's answer
-    recent_adaptor: Recent = field(default_factory=Recent)           # sample -> the adaptor's state
+    recent_filter: Recent = field(default_factory=lambda: Recent(RECENT_STATUSES))   # sample -> answer
+    recent_adaptor: Recent = field(default_factory=lambda: Recent(RECENT_STATUSES))  # sample -> state
     last_adaptor: AdaptorStatus | None = None                        # the newest sample's
     max_windows: int = 0                                             # max(adaptor windows)
     diagnostics: dict[str, dict] = field(default_factory=dict)       # status name -> last values
@@ -79,12 +81,13 @@ class RunRecord:
         return True
 
     def add_filter(self, st: FilterStatus, wall: float) -> None:
-        self.recent_filter.put(st.sample, st)
+        self.recent_filter.put(st.sample, replace(st, values={}))     # the typed fields only
         self._write("filter", st.sample, {
             "u_d": st.u_d, "u_applied": st.u_applied, "theta": st.theta, "modified": st.modified,
             "certified": st.certified, "fallback": st.fallback, "wall": wall})
 
     def add_adaptor(self, st: AdaptorStatus) -> None:
+        st = replace(st, values={})
         self.recent_adaptor.put(st.sample, st)
         if self.last_adaptor is None or st.sample >= self.last_adaptor.sample:
             self.last_adaptor = st

@@ -15,7 +15,7 @@ import tracemalloc
 import numpy as np
 
 from glyco_guard import run_summary, sample_log
-from glyco_guard.run_record import AHEAD, RECENT, REJECTED_KEPT, RunRecord
+from glyco_guard.run_record import AHEAD, RECENT, RECENT_STATUSES, REJECTED_KEPT, RunRecord
 from glyco_guard.sample_log import SampleLog
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 
@@ -50,8 +50,10 @@ def test_the_supervisors_record_stays_bounded_and_reads_back_whole(tmp_path):
     for _ in range(3 * REJECTED_KEPT):
         record.reject("filter status without u_applied/u_d: {}")
     # in memory: the newest samples only (bounded, whatever n is) ...
-    for recent in (record.measured, record.recent_filter, record.recent_adaptor):
-        assert len(recent) <= 2 * RECENT and max(recent) >= n - 1, len(recent)
+    assert len(record.measured) <= 2 * RECENT and max(record.measured) == n
+    for recent in (record.recent_filter, record.recent_adaptor):     # and without raw values
+        assert len(recent) <= 2 * RECENT_STATUSES and max(recent) == n - 1, len(recent)
+        assert all(not st.values for st in recent.values())
     assert len(record.rejected) == REJECTED_KEPT and record.rejected_count == 3 * REJECTED_KEPT
     assert record.latest_sample == n and record.max_windows == (n - 1) // 100
     assert record.last_adaptor.sample == n - 1
