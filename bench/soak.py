@@ -7,9 +7,9 @@ Runs `glyco-guard run --scenario smoke --samples N` (lockstep, every node its ow
 audit recorder on; the smoke scenario lengthened, or another via --scenario/--config) and samples
 every process's resident set (VmRSS from /proc: the supervisor and each node in DIR/pids.json,
 re-read so a restarted node is followed) every --interval seconds, against the sample the run's
-progress line last reported. Per process: `mb_per_1000_samples` = the slope of a least-squares line
-of RSS over samples on the steady part (after the first --warmup fraction: imports, DDS discovery
-and the first solves are start-up, not growth), with its 95 % CI (RSS moves in allocator steps, so
+progress line last reported, until the last sample. Per process: `mb_per_1000_samples` = the slope
+of a least-squares line of RSS over samples on the steady part (after the first --warmup fraction:
+imports, DDS discovery and the first solves are start-up, not growth), with its 95 % CI (RSS moves in allocator steps, so
 the residuals are correlated and the CI is optimistic; the slope over the steady part is the
 figure). Also the loop rate (samples/s) per decile of the run, from DIR/sample_times.json (the
 filter's status arrivals at the supervisor), and summary.json's `max_rss_mb`.
@@ -129,7 +129,9 @@ def soak(tree: Path, out: Path, args) -> dict:
                 pids = {}
             for name, pid in {"supervisor": proc.pid, **pids}.items():
                 mb = _rss_mb(pid)
-                if mb is not None and k > 0:
+                # from the first progress line to the last sample: not the end-of-run work
+                # (the summary, the bag's close), which is a peak (max_rss_mb), not growth
+                if mb is not None and 0 < k < args.samples:
                     series.setdefault(name, []).append((k, mb))
             time.sleep(args.interval)
     finally:
