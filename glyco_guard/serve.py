@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import signal
 import sys
 import time
@@ -153,6 +154,10 @@ def run(args) -> int:
                "seed": gen["seed"], "samples": gen["samples"], "ros_domain_id": domain,
                "discovery": str(disc), "stopped_by": stopped_by, "restarts": restarts,
                "errors": errors, "processes": ended, "live_view": live_stats,
+               # peak RSS per process, this supervisor's too (as `glyco-guard run` reports it)
+               "max_rss_mb": dict({n: p["peak_rss_mb"] for n, p in ended.items()},
+                                  supervisor=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                                                   / 1024, 1)),
                "wall_s": round(time.monotonic() - t0, 2),
                "status": "failed" if exit_code else ("degraded" if errors else "ok")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -236,6 +236,7 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
     assert sv["restarts"] == {"safety_filter": 1}, sv
     assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
     assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
+    assert set(sv["max_rss_mb"]) == set(sv["processes"]) | {"supervisor"}, sv["max_rss_mb"]
     assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0, s
     # the samples the dead filter missed: the plant's fallback (an outage) if the new filter came
     # up after the plant's step_timeout_s, else the new filter's own (its u_desired was lost)
