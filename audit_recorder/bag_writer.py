@@ -55,8 +55,12 @@ from pathlib import Path
 from typing import Sequence
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.reader import SeekingReader
-from mcap.records import ChunkIndex
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE
+from mcap.records import Channel, ChunkIndex, Footer, Schema, Statistics, SummaryOffset
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
@@ -334,6 +338,43 @@ def read_metadata(bag_dir: str | os.PathLike) -> dict:
     return YAML(typ="safe").load(text)["rosbag2_bagfile_information"]
 
 
+def segment_summary(f) -> Summary:
+    """A finalised segment's statistics, channels and schemas, without its chunk indexes.
+
+    Why not `SeekingReader.get_summary()`: it parses every chunk index into an object, one per
+    message here (`new_writer`): a 50,000-sample bag's ~450,000 took the recorder from 88 to 344 MB
+    at close (bench/soak.py). The summary offsets lead to the three groups needed; without them
+    the summary is streamed and the chunk indexes skipped."""
+    f.seek(-(FOOTER_SIZE + MAGIC_SIZE), io.SEEK_END)
+    footer = next(StreamReader(f, skip_magic=True).records)
+    summary = Summary()
+    if not isinstance(footer, Footer) or footer.summary_start == 0:
+        raise McapError(f"{getattr(f, 'name', 'segment')}: no MCAP summary (not finalised)")
+    if footer.summary_offset_start:
+        f.seek(footer.summary_offset_start)
+        wanted = [r for r in StreamReader(f, skip_magic=True).records if isinstance(r, SummaryOffset)
+                  and r.group_opcode in (Opcode.STATISTICS, Opcode.CHANNEL, Opcode.SCHEMA)]
+        groups = []
+        for group in wanted:
+            f.seek(group.group_start)
+            groups.append(io.BytesIO(f.read(group.group_length)))
+    else:
+        f.seek(footer.summary_start)
+        groups = [f]
+    for stream in groups:
+        try:
+            for record in StreamReader(stream, skip_magic=True).records:
+                if isinstance(record, Statistics):
+                    summary.statistics = record
+                elif isinstance(record, Schema):
+                    summary.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    summary.channels[record.id] = record
+        except EndOfFile:           # the end of a group
+            pass
+    return summary
+
+
 def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> dict:
     """(Re)build `metadata.yaml` from the finalised segments' MCAP summaries; returns its content."""
     bag_dir = Path(bag_dir)
@@ -342,7 +383,7 @@ def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> 
     start_all, end_all, total = None, None, 0
     for path in segment_paths(bag_dir):
         with open(path, "rb") as f:
-            summary = SeekingReader(f).get_summary()
+            summary = segment_summary(f)
         stats = summary.statistics
         count = stats.message_count if stats else 0
         start, end = (stats.message_start_time, stats.message_end_time) if count else (0, 0)

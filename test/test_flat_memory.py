@@ -123,7 +123,7 @@ def test_the_bag_writer_keeps_no_object_per_message(tmp_path):
     ~530 B per message, +4.8 MB per 1000 samples in the recorder; now they are in a temporary file."""
     from rosbags.highlevel import AnyReader
 
-    from audit_recorder.bag_writer import BagWriter
+    from audit_recorder.bag_writer import BagWriter, write_metadata
     writer = BagWriter(tmp_path / "bag", fsync=False)
     writer.add_topic("/x", "std_msgs/msg/String")
     data = bytes([0, 1, 0, 0, 4, 0, 0, 0]) + b"abc\0"        # CDR of String(data="abc")
@@ -138,5 +138,14 @@ def test_the_bag_writer_keeps_no_object_per_message(tmp_path):
     assert grown < 20 * 1024, f"{grown} B for {n} messages"    # was ~2.6 MB
     writer.close()
     assert not [p for p in (tmp_path / "bag").iterdir() if p.suffix not in (".mcap", ".jsonl", ".yaml")]
+    # metadata.yaml from the segment's statistics, channels and schemas, not its chunk indexes
+    # (SeekingReader.get_summary() made one object per message: 88 -> 344 MB at a 50,000-sample close)
+    tracemalloc.start()
+    info = write_metadata(tmp_path / "bag")
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert info["message_count"] == n + 1 and info["topics_with_message_count"][0]["message_count"] == n + 1
+    assert info["topics_with_message_count"][0]["topic_metadata"]["type"] == "std_msgs/msg/String"
+    assert peak < 300 * 1024, f"{peak} B to summarise {n} messages"
     with AnyReader([tmp_path / "bag"]) as reader:                 # the index is whole: every message
         assert sum(1 for _ in reader.messages()) == n + 1
