@@ -119,7 +119,8 @@ def run(args) -> int:
                     continue
                 res = child.stop()
                 n = restarts.get(name, 0)
-                ended[f"{name}#{n}"] = {"exit_code": res.returncode, "stopped_by": res.signal}
+                ended[f"{name}#{n}"] = {"exit_code": res.returncode, "stopped_by": res.signal,
+                                        "peak_rss_mb": _mb(res.peak_rss_kib)}
                 if n >= args.respawn_limit:
                     del children[name]
                     raise RuntimeError(f"node {name} died with exit code {code} after {n} restart(s) "
@@ -144,8 +145,7 @@ def run(args) -> int:
         for name, child in children.items():
             res = child.stop(timeout=10.0)
             ended[f"{name}#{restarts.get(name, 0)}"] = {
-                "exit_code": res.returncode, "stopped_by": res.signal,
-                "peak_rss_mb": None if res.peak_rss_kib is None else round(res.peak_rss_kib / 1024, 1)}
+                "exit_code": res.returncode, "stopped_by": res.signal, "peak_rss_mb": _mb(res.peak_rss_kib)}
         if live is not None:
             live_stats = live.close()
         for sig, handler in previous.items():
@@ -156,11 +156,14 @@ def run(args) -> int:
                "errors": errors, "processes": ended, "live_view": live_stats,
                # peak RSS per process, this supervisor's too (as `glyco-guard run` reports it)
                "max_rss_mb": dict({n: p["peak_rss_mb"] for n, p in ended.items()},
-                                  supervisor=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                                                   / 1024, 1)),
+                                  supervisor=_mb(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)),
                "wall_s": round(time.monotonic() - t0, 2),
                "status": "failed" if exit_code else ("degraded" if errors else "ok")}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"glyco-guard serve: {summary['status'].upper()}: stopped by {stopped_by or 'a failure'} "
           f"after {summary['wall_s']} s, restarts {restarts or 0}; wrote {out}", flush=True)
     return exit_code
+
+
+def _mb(kib: int | None) -> float | None:
+    return None if kib is None else round(kib / 1024, 1)
