@@ -47,12 +47,20 @@ from __future__ import annotations
 import errno
 import io
 import os
+import struct
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from mcap.reader import SeekingReader
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE
+from mcap.records import Channel, ChunkIndex, Footer, Schema, Statistics, SummaryOffset
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
@@ -67,11 +75,48 @@ CHAIN_METADATA_NAME = "audit_chain"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
-def new_writer(f) -> Writer:
-    """An MCAP writer whose every `flush()` closes an uncompressed, indexed chunk of messages."""
+def new_writer(f, index_dir: Path | None = None) -> Writer:
+    """An MCAP writer whose every `flush()` closes an uncompressed, indexed chunk of messages.
+
+    `index_dir`: keep the chunk indexes in a temporary file there, not in memory (`_SpilledIndexes`)."""
     writer = Writer(f, use_chunking=True, chunk_size=2**62, compression=CompressionType.NONE)
+    if index_dir is not None:
+        writer._Writer__chunk_indices = _SpilledIndexes(index_dir)   # mcap 1.6.0 (requirements.txt)
     writer.start(profile="ros2", library=LIBRARY)
     return writer
+
+
+class _SpilledIndexes:
+    """The MCAP writer's list of chunk indexes, kept in an unlinked temporary file instead of memory.
+
+    Why: one chunk per message (`new_writer`) makes mcap's Writer hold one ChunkIndex object per
+    message until `finish()` writes them into the summary: ~530 B of RSS per message, +4.8 MB per
+    1000 lockstep samples in the recorder (bench/soak.py). Here each is serialised (~90 B) to a
+    temporary file (unlinked at once, so a crash leaves nothing: `bag recover` rebuilds the
+    indexes from the data) and read back when `finish()` iterates over them."""
+
+    def __init__(self, directory: Path) -> None:
+        self._file = tempfile.TemporaryFile(dir=directory)
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._file.write(builder.end())
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self):
+        self._file.seek(0)
+        for _ in range(self._count):
+            _opcode, length = struct.unpack("<BQ", self._file.read(9))
+            yield ChunkIndex.read(ReadDataStream(io.BytesIO(self._file.read(length))))
+        self._file.seek(0, io.SEEK_END)
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def qos_yaml(profiles: Sequence[Qos]) -> str:
@@ -248,7 +293,7 @@ class BagWriter:
         self._segment_index += 1
         path = self.bag_dir / f"{self.bag_dir.name}_{self._segment_index}.mcap"
         f = open(path, "xb")
-        writer = new_writer(f)
+        writer = new_writer(f, index_dir=self.bag_dir)
         self._segment = _Segment(path, f, writer, time.time_ns(), self.chain.count)
         self._sync(self._segment)
         _fsync_dir(self.bag_dir)
@@ -263,6 +308,7 @@ class BagWriter:
         seg.writer.finish()
         self._sync(seg)
         seg.file.close()
+        seg.writer._Writer__chunk_indices.close()
         self._segment = None
         self.chain.sync()
         self._last_fsync, self._dirty = time.monotonic(), False
@@ -302,6 +348,43 @@ def read_metadata(bag_dir: str | os.PathLike) -> dict:
     return YAML(typ="safe").load(text)["rosbag2_bagfile_information"]
 
 
+def segment_summary(f) -> Summary:
+    """A finalised segment's statistics, channels and schemas, without its chunk indexes.
+
+    Why not `SeekingReader.get_summary()`: it parses every chunk index into an object, one per
+    message here (`new_writer`): a 50,000-sample bag's ~450,000 took the recorder from 88 to 344 MB
+    at close (bench/soak.py). The summary offsets lead to the three groups needed; without them
+    the summary is streamed and the chunk indexes skipped."""
+    f.seek(-(FOOTER_SIZE + MAGIC_SIZE), io.SEEK_END)
+    footer = next(StreamReader(f, skip_magic=True).records)
+    summary = Summary()
+    if not isinstance(footer, Footer) or footer.summary_start == 0:
+        raise McapError(f"{getattr(f, 'name', 'segment')}: no MCAP summary (not finalised)")
+    if footer.summary_offset_start:
+        f.seek(footer.summary_offset_start)
+        wanted = [r for r in StreamReader(f, skip_magic=True).records if isinstance(r, SummaryOffset)
+                  and r.group_opcode in (Opcode.STATISTICS, Opcode.CHANNEL, Opcode.SCHEMA)]
+        groups = []
+        for group in wanted:
+            f.seek(group.group_start)
+            groups.append(io.BytesIO(f.read(group.group_length)))
+    else:
+        f.seek(footer.summary_start)
+        groups = [f]
+    for stream in groups:
+        try:
+            for record in StreamReader(stream, skip_magic=True).records:
+                if isinstance(record, Statistics):
+                    summary.statistics = record
+                elif isinstance(record, Schema):
+                    summary.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    summary.channels[record.id] = record
+        except EndOfFile:           # the end of a group
+            pass
+    return summary
+
+
 def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> dict:
     """(Re)build `metadata.yaml` from the finalised segments' MCAP summaries; returns its content."""
     bag_dir = Path(bag_dir)
@@ -310,7 +393,7 @@ def write_metadata(bag_dir: Path, custom_data: dict[str, str] | None = None) -> 
     start_all, end_all, total = None, None, 0
     for path in segment_paths(bag_dir):
         with open(path, "rb") as f:
-            summary = SeekingReader(f).get_summary()
+            summary = segment_summary(f)
         stats = summary.statistics
         count = stats.message_count if stats else 0
         start, end = (stats.message_start_time, stats.message_end_time) if count else (0, 0)

@@ -354,7 +354,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
         recovery = max(0, last_bad + 1 - _fault_end(fault, rows, end))
     q = [float(r["q_glc"]) for r in rows]
     fallbacks = sum(1 for r in rows if r["input_source"] != "certified" or r["fallback"] != "none")
-    rss = summary.get("peak_rss_mb") or {}
+    rss = summary.get("max_rss_mb") or {}
     return {"loop_rate_sps": loop_rate(run), "max_rss_mb": rss,
             "rss_at_stop_mb": {n: v.get("rss_at_stop_mb") for n, v in summary.get("nodes", {}).items()},
             "rss_within_bound": all(v <= MAX_RSS_MB for v in rss.values() if v is not None)

@@ -29,7 +29,10 @@ TOLERANCE = 1e-12       # both sides carry the same float64 (JointState position
 
 
 def sent_plan(status) -> list[float]:
-    """The plan the filter sent with its answer (what the plant's gate keeps): [] if none/unreadable."""
+    """The plan the filter sent with its answer (what the plant's gate keeps): [] if none/unreadable.
+    `status`: a FilterStatus (its record's `planned`, `fallback_step`) or a sample_log.Answer."""
+    if hasattr(status, "plan"):
+        return list(status.plan)
     values = getattr(status, "values", {}) or {}
     try:
         planned = json.loads(values.get("planned", "[]"))
