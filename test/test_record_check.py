@@ -137,19 +137,22 @@ def test_the_summary_error_fails_the_run_and_names_the_samples():
                                           .as_summary()}) is None
 
 
-def test_summary_fallbacks_are_the_plants_samples_without_the_answer_not_the_filters_count():
+def test_summary_fallbacks_are_the_plants_samples_without_the_answer_not_the_filters_count(tmp_path):
     """At a 10 kHz flood summary.json said 0 fallbacks for 7 fallback samples: the filter answered
     every sample (its own count 0), the plant stepped 7 of them on the plan (answers lost or late).
     Now `fallbacks` is the plant's per-sample record; the filter's count is `filter_fallbacks`."""
     from types import SimpleNamespace
 
     from glyco_guard.run_record import RunRecord
+    from glyco_guard.sample_log import MEASUREMENT_KEYS, SampleLog
     ans = {k: answer(k, 0.40 + k / 100, planned=[0.40 + k / 100] + [0.5] * 9) for k in range(20)}
     delivered = {k: a for k, a in ans.items() if k not in range(5, 12)}   # what reached the plant
     meas = plant_run(delivered, n=20)
-    for m in meas.values():
-        m.update(q_glc=1.0, p_g0=30.0, disturbance_scale=1.0)
-    rec = RunRecord(measurement=meas, filter=dict(ans))
+    rec = RunRecord(samples=SampleLog(tmp_path / "samples.jsonl"))   # streamed, as a run writes it
+    for k, m in sorted(meas.items()):
+        rec.add_measurement(dict({key: 1.0 for key in MEASUREMENT_KEYS}, **m, q_glc=1.0, p_g0=30.0))
+    for st in ans.values():
+        rec.add_filter(st, wall=0.0)
     args = SimpleNamespace(scenario="smoke", mode="lockstep")
     s = run_summary.summarise(rec, {}, {"seed": 0, "file": {}}, args, 1.0, [])
     assert s["samples"] == 20 and s["fallbacks"] == 7 and s["missed_steps"] == 7
