@@ -37,7 +37,8 @@ def test_run_records_every_published_message(tmp_path):
     assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
     recorder_log = (out / "logs" / "audit_recorder.log").read_text()
     assert "chain head" in recorder_log, recorder_log[-3000:]
-    assert s["recorder_lost_before_recording"] == {"total": 0, "by_topic": "-"}, s
+    lost = s["recorder_lost_before_recording"]
+    assert lost["total"] == 0 and lost["by_topic"] == lost["by_publisher"] == "-", lost
     # every process's peak memory, the supervisor's too (issue #24: flat memory)
     assert set(s["max_rss_mb"]) == set(s["nodes"]) | {"supervisor"}, s["max_rss_mb"]
     assert all(0 < mb < 300 for mb in s["max_rss_mb"].values()), s["max_rss_mb"]

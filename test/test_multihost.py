@@ -242,8 +242,9 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
     assert set(sv["max_rss_mb"]) == set(sv["processes"]) | {"supervisor"}, sv["max_rss_mb"]
     assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0, s
     # the samples the dead filter missed: the plant's fallback (an outage) if the new filter came
-    # up after the plant's step_timeout_s, else the new filter's own (its u_desired was lost)
-    assert s["outages"] or s["fallbacks"] >= 1, s
+    # up after the plant's step_timeout_s, else the new filter's own (its u_desired was lost:
+    # `filter_fallbacks`; `fallbacks` counts only samples the plant stepped without an answer)
+    assert s["outages"] or s["fallbacks"] >= 1 or s["filter_fallbacks"] >= 1, s
     rows = _rows(tmp_path / "host_a" / "trajectory.csv")
     last = max((o["end_sample"] for o in s["outages"]), default=-1)
     assert all(r["input_source"] == "certified" for r in rows if int(r["k"]) > last)
