@@ -23,6 +23,7 @@ LOST_TOTAL_KEY = "audit_messages_lost_before_recording"   # metadata.yaml custom
 LOST_BY_TOPIC_KEY = "audit_lost_by_topic"
 LOST_BY_PUBLISHER_KEY = "audit_lost_by_publisher"
 REFUSED_KEY = "audit_refused_oversized"                   # recorded as a note, not the payload
+BUDGET_KEY = "audit_foreign_not_recorded_rate_budget"      # a foreign writer past its rate budget
 
 
 class SequenceGaps:
@@ -64,3 +65,57 @@ class SequenceGaps:
         """The counts as the bag's metadata.yaml custom_data stores them."""
         return {LOST_TOTAL_KEY: str(self.total), LOST_BY_TOPIC_KEY: self.describe(),
                 LOST_BY_PUBLISHER_KEY: self.describe_publishers()}
+
+
+class ForeignRateBudget:
+    """A foreign writer's messages are recorded up to `per_second` per (topic, publisher GID) and
+    second; the rest are counted and named ("foreign, not recorded: rate budget"), never copied.
+
+    Why: a foreign node flooding the graph's topics at 1 kHz made the recorder copy, hash and write
+    every copy (~11 % of a core) and shared its reader queue with the real writers, whose messages
+    it then lost (3-51 per run). Which writers are the graph's own is `is_own(topic, gid)` (the
+    topic's declared writer node, graph_topics.WRITERS); an own writer is never budgeted, so the
+    record of what the graph did stays complete; a foreign one's messages are all accounted: the
+    first ones per second in the bag, the others by count in metadata.yaml and diagnostics."""
+
+    def __init__(self, per_second: int, is_own) -> None:
+        self.per_second = per_second
+        self._is_own = is_own                  # (topic, gid) -> True / False / None (not known yet)
+        self._own: dict[tuple[str, bytes], bool] = {}
+        self._window: dict[tuple[str, bytes], list] = {}   # key -> [window start, recorded in it]
+        self.not_recorded: Counter[tuple[str, bytes]] = Counter()
+
+    def admit(self, topic: str, gid: bytes, now: float) -> bool:
+        """Record this message? False: counted here as not recorded (the caller drops it)."""
+        key = (topic, gid)
+        own = self._own.get(key)
+        if own is None:
+            own = self._is_own(topic, gid)
+            if own is None:              # its node not known yet: record it (judged later)
+                return True
+            self._own[key] = own
+        if own or self.per_second <= 0:
+            return True
+        window = self._window.get(key)
+        if window is None or now - window[0] >= 1.0:
+            self._window[key] = window = [now, 0]
+        if window[1] < self.per_second:
+            window[1] += 1
+            return True
+        self.not_recorded[key] += 1
+        return False
+
+    @property
+    def total(self) -> int:
+        return sum(self.not_recorded.values())
+
+    def by_topic(self) -> dict[str, int]:
+        out: Counter[str] = Counter()
+        for (topic, _), n in self.not_recorded.items():
+            out[topic] += n
+        return dict(out)
+
+    def describe(self, names: dict[bytes, str]) -> str:
+        """'topic from node (gid …)=n; …': whose messages the budget left out of the bag."""
+        return "; ".join(f"{t} from {names.get(g, '<unknown>')} (gid {g.hex()})={n}"
+                         for (t, g), n in sorted(self.not_recorded.items())) or "-"

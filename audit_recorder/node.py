@@ -44,6 +44,15 @@ i.e. within about SERVICE_PERIOD_S; it costs the recording path nothing.
                                    custom_data audit_refused_oversized). The graph's own messages are
                                    a few kB: a 20 MB one is a fault to name, not a record to keep at
                                    the price of the recorder's memory bound.
+  foreign_rate_budget (int)        a writer on one of the graph's per-sample topics that is not the
+                                   topic's declared node (graph_topics.WRITERS: a foreign node) is
+                                   recorded up to this many messages per second (default 50; 0 =
+                                   every message); the rest are not copied, counted and named by
+                                   publisher ("foreign, not recorded: rate budget" in diagnostics,
+                                   metadata.yaml custom_data audit_foreign_not_recorded_rate_budget,
+                                   the ~/flush answer, summary.json). A 1 kHz flood made the recorder
+                                   copy, hash and write every copy and lose real messages under it.
+                                   The graph's own writers are never budgeted.
   queue_depth (int, read-only)     reader history depth of every subscription (at least this, and at
                                    least the publisher's; default 1000): a short stall of the recorder
                                    (disk, GC, rotation) queues messages instead of overwriting them.
@@ -69,6 +78,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from datetime import datetime, timezone
 from functools import partial
 
@@ -83,13 +93,13 @@ from rclpy.signals import SignalHandlerOptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_srvs.srv import Trigger
 from glyco_ros import diagnostics
-from glyco_ros.graph_topics import conflicts, declared_type, own
+from glyco_ros.graph_topics import conflicts, declared_type, declared_writer, own
 
 from glyco_ros.ros_params import declare_table
 
 from .bag_writer import TYPESTORE, BagWriter
 from .params import NODE_PARAMS
-from .completeness import REFUSED_KEY, SequenceGaps
+from .completeness import BUDGET_KEY, REFUSED_KEY, ForeignRateBudget, SequenceGaps
 from .qos_map import message_class, subscription_qos, to_bag_qos
 from .run_loop import StopRequest, drain, serve
 from .take_loop import TakeLoop, TakeLoopGroup
@@ -126,6 +136,7 @@ class AuditRecorder(Node):
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._subscriptions_by_topic: dict[str, object] = {}
         self.gaps = SequenceGaps()
+        self.budget = ForeignRateBudget(gp("foreign_rate_budget"), self._is_own_writer)
         self.refused: dict[tuple[str, str], int] = {}     # (topic, publisher) -> oversized refused
         self._refused_topic = self.resolve_topic_name(REFUSED_TOPIC)
         self.writer.add_topic(self._refused_topic, REFUSED_TYPE)
@@ -182,7 +193,10 @@ class AuditRecorder(Node):
             on_message = partial(self._on_message, topic)
             sub = self.create_subscription(message_class(msgtype), topic, on_message, qos,
                                            callback_group=self._take_group, raw=True)
-            self.take_loop.add(sub, on_message)
+            admit = None
+            if declared_writer(topic, ns) is not None and self.budget.per_second > 0:
+                admit = partial(self._admit, topic)
+            self.take_loop.add(sub, on_message, admit)
             self._subscriptions_by_topic[topic] = sub
             self.get_logger().info(f"recording {topic} [{msgtype}]")
         for topic in self._subscriptions_by_topic:     # an intruder may come later
@@ -207,6 +221,21 @@ class AuditRecorder(Node):
                     name = f"{p.node_namespace.rstrip('/')}/{p.node_name}"
                     self.gaps.names[gid] = name
         return name or "<unknown>"
+
+    def _is_own_writer(self, topic: str, gid: bytes) -> bool | None:
+        """Is `gid` the topic's declared writer node? None while the graph has not named it."""
+        name = self._publisher_name(topic, gid)
+        if name == "<unknown>":
+            return None
+        return name == declared_writer(topic, self.get_namespace())
+
+    def _admit(self, topic: str, gid: bytes, sequence: int) -> bool:
+        """Before the copy: a foreign writer past its rate budget is counted, not recorded (its
+        sequence is still observed, so what the budget left out is not counted as lost)."""
+        if self.budget.admit(topic, gid, time.monotonic()):
+            return True
+        self.gaps.observe(topic, sequence, gid)
+        return False
 
     def _on_message(self, topic: str, data: bytes | None, info: dict) -> None:
         if self._error:
@@ -252,6 +281,9 @@ class AuditRecorder(Node):
             message=f"oversized message on {topic} not recorded ({info['size']} bytes)",
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
 
+    def describe_budget(self) -> str:
+        return self.budget.describe(self.gaps.names)
+
     def describe_refused(self) -> str:
         return "; ".join(f"{t} from {who}={n}" for (t, who), n in sorted(self.refused.items())) or "-"
 
@@ -264,7 +296,10 @@ class AuditRecorder(Node):
         recorded = self.writer.topic_counts      # an oversized message counts: its note is in
         for (topic, _), n in self.refused.items():
             recorded[topic] = recorded.get(topic, 0) + n
+        for topic, n in self.budget.by_topic().items():   # accounted for: counted and named
+            recorded[topic] = recorded.get(topic, 0) + n
         response.message = json.dumps({"recorded": recorded, "refused": self.describe_refused(),
+                                       "not_recorded_rate_budget": self.describe_budget(),
                                        "dropped": self._dropped, "error": self._error})
         return response
 
@@ -300,6 +335,8 @@ class AuditRecorder(Node):
             "lost by publisher": self.gaps.describe_publishers(),
             "messages refused (oversized)": sum(self.refused.values()),
             "refused by publisher": self.describe_refused(),
+            "foreign, not recorded: rate budget": self.budget.total,
+            "not recorded (rate budget) by publisher": self.describe_budget(),
             "bytes recorded": w.bytes_written,
             "messages per wake-up": f"{self.take_loop.taken / max(self.take_loop.wakes, 1):.2f}",
             "segment": w.segment_path.name if not self._error else "-",
@@ -328,7 +365,8 @@ class AuditRecorder(Node):
         try:
             head = self.writer.close({**self.gaps.custom_data(),
                                       FOREIGN_TYPED_KEY: json.dumps(self._foreign_typed),
-                                      REFUSED_KEY: self.describe_refused()})
+                                      REFUSED_KEY: self.describe_refused(),
+                                      BUDGET_KEY: self.describe_budget()})
         except Exception as exc:  # noqa: BLE001 - report, then let `bag recover` finish the job
             print(f"audit_recorder: closing {self.writer.bag_dir} failed: {exc}; "
                   "run `glyco-guard bag recover`", file=sys.stderr, flush=True)

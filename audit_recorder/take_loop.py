@@ -28,6 +28,7 @@ from rclpy.subscription import Subscription
 from glyco_ros.serialized_take import SerializedTaker
 
 OnMessage = Callable[[bytes | None, dict], None]   # info: timestamps, sequence, publisher_gid, size
+Admit = Callable[[bytes, int], bool]               # (publisher GID, sequence number) -> copy it?
 
 
 class TakeLoopGroup(ReentrantCallbackGroup):
@@ -58,14 +59,19 @@ class TakeLoop:
         self.max_take_per_wake = max_take_per_wake
         self.wakes = 0   # waits that found messages (the cost driver: ~50 µs of CPU each on a VM)
         self.taken = 0
+        self.skipped = 0   # taken, not copied: left out by an `admit` (counted there)
 
-    def add(self, subscription: Subscription, on_message: OnMessage) -> None:
+    def add(self, subscription: Subscription, on_message: OnMessage,
+            admit: Admit | None = None) -> None:
+        """`admit(gid)` (optional): judged before the copy; False = the message is not copied and
+        `on_message` is not called, `admit` has accounted for it (the recorder's foreign rate
+        budget: a flood costs one rcl take per message, not a copy and a write)."""
         if not subscription.raw:
             raise ValueError(f"{subscription.topic}: TakeLoop takes raw (serialised) messages only")
         if not isinstance(subscription.callback_group, TakeLoopGroup):
             raise ValueError(f"{subscription.topic}: not in a TakeLoopGroup, the executor would "
                              "take its messages too")
-        self._entries.append((subscription, on_message))
+        self._entries.append((subscription, on_message, admit))
         self._wait_set = None  # sized for the subscriptions: rebuilt at the next wait
 
     def spin_once(self, timeout_s: float) -> int:
@@ -79,17 +85,22 @@ class TakeLoop:
                                             self._context.handle)
         wait_set = self._wait_set
         wait_set.clear_entities()
-        for sub, _ in self._entries:
+        for sub, _, _ in self._entries:
             wait_set.add_subscription(sub.handle)
         wait_set.wait(max(0, int(timeout_s * 1e9)))
         ready = wait_set.get_ready_entities("subscription")
         if not ready:
             return 0
         taken = 0
-        accept = None if self.max_bytes is None else self._within_bound
-        for sub, on_message in self._entries:
+        bound = self.max_bytes
+        for sub, on_message, admit in self._entries:
             if sub.handle.pointer not in ready:
                 continue
+            accept = None if bound is None else self._within_bound
+            if admit is not None:
+                # judged by GID before the copy; the sequence number comes with the take, so the
+                # judgement sees it through `take_locked`'s info (set before `accept` is asked)
+                accept = self._budget_accept(admit, bound)
             with sub.handle:
                 pointer = sub.handle.pointer
                 for _ in range(self.max_take_per_wake):
@@ -97,6 +108,10 @@ class TakeLoop:
                     if got is None:
                         break
                     data, info = got
+                    if data is None and (bound is None or info.size <= bound):
+                        taken += 1          # left out by `admit`, which accounted for it
+                        self.skipped += 1
+                        continue
                     on_message(data, {"source_timestamp": info.source_timestamp_ns,
                                       "received_timestamp": info.received_timestamp_ns,
                                       "publication_sequence_number": info.publication_sequence_number,
@@ -107,6 +122,15 @@ class TakeLoop:
         if taken and self.after_batch is not None:
             self.after_batch()
         return taken
+
+    def _budget_accept(self, admit: Admit, bound: int | None):
+        info = self._taker.last_info
+
+        def accept(gid: bytes, size: int) -> bool:
+            if bound is not None and size > bound:
+                return False          # oversized: handed over without its payload (a note)
+            return admit(gid, info.publication_sequence_number)
+        return accept
 
     def _within_bound(self, gid: bytes, size: int) -> bool:  # noqa: ARG002 - accept(gid, size)
         return size <= self.max_bytes

@@ -47,6 +47,9 @@ def warnings(summary: dict) -> list[str]:
     if lost.get("refused_oversized", "-") != "-":
         out.append(f"audit_recorder: oversized message(s) recorded as a note, not in full: "
                    f"{lost['refused_oversized']}")
+    if lost.get("foreign_not_recorded_rate_budget", "-") != "-":
+        out.append(f"audit_recorder: foreign, not recorded (rate budget): "
+                   f"{lost['foreign_not_recorded_rate_budget']}")
     out += multihost.outage_warnings(summary)
     if str(summary.get("message_auth", "")).startswith("OFF"):
         out.append(f"message authentication was off: {summary['message_auth']}")
@@ -65,6 +68,9 @@ def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, fail
         if lost.get("refused_oversized", "-") != "-":
             print(f"glyco-guard run: WARNING: oversized message(s) recorded as a note only: "
                   f"{lost['refused_oversized']}", file=sys.stderr)
+        if lost.get("foreign_not_recorded_rate_budget", "-") != "-":
+            print(f"glyco-guard run: WARNING: foreign, not recorded (rate budget): "
+                  f"{lost['foreign_not_recorded_rate_budget']}", file=sys.stderr)
     if args.compare_inprocess and exit_code == 0:
         summary.update(compare_inprocess(cfg, gen, record, summary["samples"]))
     if exit_code == 0 and failed is None and args.scenario in CASE_STUDIES and summary["samples"] \
@@ -257,14 +263,16 @@ def _cpu_ms_per_sample(per_node: dict, samples: int) -> dict:
 def _recorder_losses(bag: Path) -> dict:
     """What the recorder counted as lost before recording (metadata.yaml; None if it has none)."""
     from audit_recorder.bag_writer import read_metadata
-    from audit_recorder.completeness import (LOST_BY_PUBLISHER_KEY, LOST_BY_TOPIC_KEY, LOST_TOTAL_KEY,
-                                             REFUSED_KEY)
+    from audit_recorder.completeness import (BUDGET_KEY, LOST_BY_PUBLISHER_KEY, LOST_BY_TOPIC_KEY,
+                                             LOST_TOTAL_KEY, REFUSED_KEY)
     try:
         custom = read_metadata(bag)["custom_data"]
         # by publisher too: a foreign flood on a topic must not hide the real publisher's losses
         return {"total": int(custom[LOST_TOTAL_KEY]), "by_topic": custom[LOST_BY_TOPIC_KEY],
                 "by_publisher": custom.get(LOST_BY_PUBLISHER_KEY, "-"),
-                "refused_oversized": custom.get(REFUSED_KEY, "-")}
+                "refused_oversized": custom.get(REFUSED_KEY, "-"),
+                # a foreign writer past the recorder's rate budget: counted and named, not recorded
+                "foreign_not_recorded_rate_budget": custom.get(BUDGET_KEY, "-")}
     except (OSError, KeyError, TypeError, ValueError):
         return {"total": None, "by_topic": "no finalised metadata.yaml"}
 

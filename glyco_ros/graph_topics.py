@@ -19,6 +19,18 @@ NAMESPACED = {
     "margin_adaptor/status": "diagnostic_msgs/msg/DiagnosticStatus",
     "scenario/tick": "sensor_msgs/msg/JointState",
 }
+# the node that writes each of the graph's per-sample topics (relative to the graph's namespace): a
+# writer of another node there is foreign (the recorder records it only up to a rate budget)
+WRITERS = {
+    "measurement": "perfusion_sim",
+    "q_glc": "perfusion_sim",
+    "p_g0": "perfusion_sim",
+    "u_desired": "controller",
+    "u_applied": "safety_filter",
+    "safety_filter/status": "safety_filter",
+    "margin_adaptor/status": "margin_adaptor",
+    "scenario/tick": "glyco_guard_supervisor",
+}
 GLOBAL = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
@@ -35,6 +47,15 @@ def topic_types(namespace: str) -> dict[str, str]:
 def declared_type(topic: str, namespace: str) -> str | None:
     """The graph's type of fully qualified `topic`, or None for a topic that is not the graph's."""
     return topic_types(namespace).get(topic)
+
+
+def declared_writer(topic: str, namespace: str) -> str | None:
+    """Fully qualified node that writes `topic` in the graph, or None (any node may: /diagnostics)."""
+    ns = namespace.rstrip("/")
+    for rel, node in WRITERS.items():
+        if topic == f"{ns}/{rel}":
+            return f"{ns}/{node}"
+    return None
 
 
 def type_name(msg_class) -> str:

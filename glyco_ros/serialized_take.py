@@ -155,6 +155,12 @@ class SerializedTaker:
         self._array_ref, self._info_ref = ctypes.byref(self._array), ctypes.byref(self._info)
         self._checked_identifier: Optional[int] = None   # GID identifier pointer, once verified
 
+    @property
+    def last_info(self) -> _MessageInfo:
+        """The C message info that each take fills in place (read it inside `accept`: the
+        publication sequence number of the message being judged)."""
+        return self._info
+
     def take(self, subscription: Subscription) -> Optional[tuple[bytes, TakeInfo]]:
         """(CDR bytes, info) of the next message, or None if there is none."""
         with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer

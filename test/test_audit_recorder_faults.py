@@ -8,7 +8,7 @@ from rclpy.node import Node
 
 from audit_recorder import hashchain
 from audit_recorder.bag_writer import read_metadata
-from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, SequenceGaps
+from audit_recorder.completeness import SEQUENCE_UNSUPPORTED, ForeignRateBudget, SequenceGaps
 from audit_recorder.node import FAIL_AFTER_ENV
 from ros_fixtures import domain, ros_context, start, start_recorder, wait_until
 from test_audit_recorder import chain_counts, cli, published_by_topic, talker_messages
@@ -83,6 +83,27 @@ def test_sequence_gaps_count_lost_messages_per_publisher():
     assert gaps.total == 9 and gaps.describe() == "/y=9"
     assert gaps.describe_publishers() == (f"/y from /perfusion/perfusion_sim (gid {plant.hex()})=4; "
                                           f"/y from <unknown> (gid {flood.hex()})=5")
+
+
+def test_a_foreign_writer_is_recorded_up_to_its_rate_budget_and_the_rest_counted():
+    """The recorder's rate budget: a foreign writer's first `per_second` messages per second and
+    topic are recorded, the rest counted by (topic, publisher); the graph's own writer never is
+    budgeted, and a writer the graph has not named yet is recorded until it is."""
+    plant, flood, late = b"\x01" * 16, b"\x02" * 16, b"\x03" * 16
+    known = {plant: True, flood: False}
+    budget = ForeignRateBudget(3, lambda topic, gid: known.get(gid))
+    assert all(budget.admit("/m", plant, 0.001 * i) for i in range(1000))   # own: every message
+    assert [budget.admit("/m", flood, 0.001 * i) for i in range(6)] == [True] * 3 + [False] * 3
+    assert [budget.admit("/u", flood, 0.5) for _ in range(4)] == [True] * 3 + [False]  # per topic
+    assert budget.admit("/m", flood, 1.01) and budget.admit("/m", flood, 1.02)   # a new second
+    assert all(budget.admit("/m", late, 0.1) for _ in range(10))    # not named yet: recorded
+    known[late] = False
+    assert [budget.admit("/m", late, 0.2) for _ in range(4)] == [True] * 3 + [False]
+    assert budget.total == 5 and budget.by_topic() == {"/m": 4, "/u": 1}
+    assert budget.describe({flood: "/perfusion/intruder"}) == (
+        f"/m from /perfusion/intruder (gid {flood.hex()})=3; "
+        f"/m from <unknown> (gid {late.hex()})=1; /u from /perfusion/intruder (gid {flood.hex()})=1")
+    assert ForeignRateBudget(0, lambda t, g: False).admit("/m", flood, 0.0)   # 0 = no budget
 
 
 def test_messages_lost_while_the_recorder_stalls_are_counted(tmp_path):
