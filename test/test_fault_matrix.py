@@ -346,6 +346,11 @@ def test_a_flood_is_named_and_every_real_message_is_in_the_bag_or_its_loss_named
     assert s["rejected_inputs"] >= sent["sent"], (s["rejected_inputs"], sent)
     lost = s["recorder_lost_before_recording"]
     assert lost["total"] is not None, lost        # a finalised bag that accounts for itself
+    # the recorder records the foreign writer only up to its rate budget, and names the rest
+    budget = lost["foreign_not_recorded_rate_budget"]
+    for topic in ("measurement", "u_desired"):
+        assert f"/perfusion/{topic} from /perfusion/intruder (gid " in budget, budget
+    assert "perfusion_sim" not in budget and "/controller" not in budget, budget   # never own writers
     assert r["rss_within_bound"], r["max_rss_mb"]
 
 
