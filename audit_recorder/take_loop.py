@@ -63,7 +63,7 @@ class TakeLoop:
 
     def add(self, subscription: Subscription, on_message: OnMessage,
             admit: Admit | None = None) -> None:
-        """`admit(gid)` (optional): judged before the copy; False = the message is not copied and
+        """`admit(gid, sequence)` (optional): judged before the copy; False = not copied and
         `on_message` is not called, `admit` has accounted for it (the recorder's foreign rate
         budget: a flood costs one rcl take per message, not a copy and a write)."""
         if not subscription.raw:
