@@ -10,10 +10,16 @@ supervisor included; bound 300 MB) and bag_ok (every real message in the bag or 
 '-' for lines without the recorder) and summary_true (summary.json checked against the bag read back
 by rosbags). Then the loop rate of every line against the baseline's, in
 this same run (issue #24: a 1 kHz flood must leave the loop at least half its rate).
+
+The baseline line runs without the recorder and its rate is measured over its last 40 samples;
+the flood line records and is measured over 180. Its target is therefore judged against the same
+line without the intruder (`flood_1khz_no_flood`: recorder, samples and window as the flood's), run
+just before it: the recorder's own cost and a short window are not the flood's.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -22,6 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
 
+MATCHED = "flood_1khz_no_flood"   # the flood line without the intruder: the flood's own baseline
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",
            "max_q_glc_excess", "completed", "status", "wall_s", "loop_rate_sps", "max_rss_mb",
            "bag_ok", "summary_true")
@@ -42,11 +49,16 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", default=None)
     args = ap.parse_args()
     names = ["baseline"] + [n for n in FAULTS if n != "baseline" and (not args.only or n in args.only)]
+    lines = {n: FAULTS[n] for n in names}
+    if "flood_1khz" in lines:       # its matched baseline, just before it
+        matched = dataclasses.replace(FAULTS["flood_1khz"], name=MATCHED, intruder=None)
+        names.insert(names.index("flood_1khz"), MATCHED)
+        lines[MATCHED] = matched
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         print(" | ".join(COLUMNS))
         for name in names:
-            r = run_fault(FAULTS[name], Path(tmp) / name, samples=args.samples)
+            r = run_fault(lines[name], Path(tmp) / name, samples=args.samples)
             rows.append(r)
             print(" | ".join(str(_cell(r, c)) for c in COLUMNS), flush=True)
     base = rows[0].get("loop_rate_sps")
@@ -62,9 +74,16 @@ def main() -> int:
              r.get("rss_within_bound", True) is not False and
              (r.get("bag_check") or {}).get("ok", True) and
              r.get("summary_true") is not False for r in rows)
-    flood = rates.get("flood_1khz", {}).get("ratio")
-    if flood is not None and flood < 0.5:
-        print(f"flood_1khz: the loop kept {flood:.0%} of the baseline's rate (target >= 50 %)")
+    by_name = {r["fault"]: r for r in rows}
+    flood = None
+    if "flood_1khz" in by_name:
+        rate, base = by_name["flood_1khz"].get("loop_rate_sps"), by_name[MATCHED].get("loop_rate_sps")
+        flood = round(rate / base, 2) if rate and base else None
+        rates["flood_1khz"]["matched_baseline_samples_per_s"] = base
+        rates["flood_1khz"]["ratio_vs_matched"] = flood
+        print(f"loop rate flood_1khz: {rate} samples/s vs {MATCHED} {base} (x{flood})")
+    if flood is not None:
+        print(f"flood_1khz: the loop kept {flood:.0%} of its rate without the flood (target >= 50 %)")
     print(f"{'all faults handled' if ok else 'SOME FAULTS NOT HANDLED'}; wrote {args.json}")
     return 0 if ok else 1
 
