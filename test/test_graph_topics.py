@@ -3,7 +3,7 @@ endpoint is named."""
 from types import SimpleNamespace
 
 from glyco_ros import graph_topics
-from glyco_ros.graph_topics import conflicts, declared_type, own, type_name
+from glyco_ros.graph_topics import conflicts, declared_type, declared_writer, own, type_name
 
 
 def info(node, topic_type, ns="/perfusion"):
@@ -15,6 +15,15 @@ def test_the_table_is_fully_qualified_in_the_namespace():
     assert declared_type("/diagnostics", "/perfusion/") == "diagnostic_msgs/msg/DiagnosticArray"
     assert declared_type("/perfusion/elsewhere", "/perfusion") is None
     assert declared_type("/other/u_applied", "/perfusion") is None
+
+
+def test_each_per_sample_topic_has_its_writer_node_and_the_global_ones_none():
+    assert declared_writer("/perfusion/measurement", "/perfusion/") == "/perfusion/perfusion_sim"
+    assert declared_writer("/perfusion/u_desired", "/perfusion") == "/perfusion/controller"
+    assert declared_writer("/perfusion/safety_filter/status", "/perfusion") == "/perfusion/safety_filter"
+    assert declared_writer("/diagnostics", "/perfusion") is None      # every node writes it
+    assert declared_writer("/other/measurement", "/perfusion") is None
+    assert set(graph_topics.WRITERS) <= set(graph_topics.NAMESPACED)
 
 
 def test_the_table_names_real_message_classes():
