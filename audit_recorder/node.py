@@ -46,8 +46,10 @@ i.e. within about SERVICE_PERIOD_S; it costs the recording path nothing.
                                    the price of the recorder's memory bound.
   foreign_rate_budget (int)        a writer on one of the graph's per-sample topics that is not the
                                    topic's declared node (graph_topics.WRITERS: a foreign node) is
-                                   recorded up to this many messages per second (default 50; 0 =
-                                   every message); the rest are not copied, counted and named by
+                                   recorded up to this many messages per second (default 0 = every
+                                   message; `glyco-guard run`: 50, config/glyco_guard.yaml: a
+                                   standalone recorder does not know the graph's node names); the
+                                   rest are not copied, counted and named by
                                    publisher ("foreign, not recorded: rate budget" in diagnostics,
                                    metadata.yaml custom_data audit_foreign_not_recorded_rate_budget,
                                    the ~/flush answer, summary.json). A 1 kHz flood made the recorder

@@ -21,9 +21,9 @@ NODE_PARAMS = {
                                description="record a note instead of a message larger than this"),
     "queue_depth": Param("int", 1000, 1, 1_000_000,
                          description="reader history depth of every subscription (at least)"),
-    "foreign_rate_budget": Param("int", 50, 0, 1_000_000,
+    "foreign_rate_budget": Param("int", 0, 0, 1_000_000,
                                  description="record at most this many messages per second of a "
-                                             "foreign writer on a graph topic (0 = all)"),
+                                             "foreign writer on a graph topic (0 = all; the run: 50)"),
     "coalesce_s": Param("float", 0.005, 0.0, 0.1, read_only=False,
                         description="after taking messages, wait this long before the next take (0 = never)"),
 }

@@ -111,6 +111,8 @@ audit_recorder:                    # every parameter: audit_recorder/node.py
     segment_max_seconds: 86400.0
     fsync_interval_s: 0.5           # bounds what an OS crash / power loss can take
     coalesce_s: 0.005               # one wake-up per lockstep burst; a SIGKILL may lose this much
+    foreign_rate_budget: 50         # a foreign writer on the graph's topics: this many per s recorded,
+                                    # the rest counted and named (0 = record all)
 
 scenario:                         # read by glyco-guard (not a node): what the run does
   ros__parameters:

@@ -37,7 +37,11 @@ def test_run_records_every_published_message(tmp_path):
     assert s["nodes"]["audit_recorder"]["exit_code"] == 0, s["nodes"]
     recorder_log = (out / "logs" / "audit_recorder.log").read_text()
     assert "chain head" in recorder_log, recorder_log[-3000:]
-    assert s["recorder_lost_before_recording"] == {"total": 0, "by_topic": "-"}, s
+    # nothing lost, refused or left out by the foreign rate budget (every key of the losses says so)
+    lost = s["recorder_lost_before_recording"]
+    assert lost["total"] == 0 and set(lost.values()) == {0, "-"}, lost
+    assert {"by_topic", "by_publisher", "refused_oversized", "foreign_not_recorded_rate_budget"} <= \
+        set(lost), lost
 
     counts = Counter()
     u_applied, u_desired = [], []
