@@ -11,7 +11,8 @@ supervisor included; bound 300 MB) and bag_ok (every real message in the bag or 
 by rosbags). Then the loop rate of every line against the baseline's, in
 this same run (issue #24: a 1 kHz flood must leave the loop at least half its rate).
 
-The baseline line runs without the recorder and its rate is measured over its last 40 samples;
+The baseline line runs without the recorder and its rate is measured from sample 40 to its end (20
+samples with --samples 60);
 the flood line records and is measured over 180. Its target is therefore judged against the same
 line without the intruder (`flood_1khz_no_flood`: recorder, samples and window as the flood's), run
 just before it: the recorder's own cost and a short window are not the flood's.
