@@ -147,14 +147,14 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
               python: str = sys.executable, timeout: float = 400.0, run_dir: Path | None = None,
               at_fault=None) -> dict:
     """Run one line of the matrix into `out` (fresh folder); returns `measure(...)`."""
-    import domain_coordinator
+    from glyco_guard.run_output import free_domain
     out.mkdir(parents=True, exist_ok=True)
     samples += fault.extra_samples
     if fault.disk_full:
         return _run_on_a_small_disk(fault, out, samples, domain, python, timeout)
     params = fault_params(out.parent / f"{out.name}_params.yaml",
                           deadline_ms=60000.0 if fault.repeatable else 500.0)
-    with domain_coordinator.domain_id() as did:
+    with free_domain() as did:
         did = domain if domain is not None else did
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"))

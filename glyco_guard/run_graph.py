@@ -479,7 +479,11 @@ def run(args) -> int:
     wall_s = time.monotonic() - t_wall
     if failed is not None:
         record.errors.insert(0, failed)
+    from_bag = run_summary.fill_missed_measurements(record, record.bags) \
+        if "audit_recorder" in names and "audit_recorder" not in remote else []
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
+    if from_bag:
+        summary["measurements_from_bag"] = from_bag
     mismatch = run_summary.input_check_error(summary)
     if mismatch is not None:     # the plant's record disagrees with the filter's: the run fails
         record.errors.insert(int(failed is not None), mismatch)

@@ -96,6 +96,32 @@ def ros_domain(requested: int | None):
     if requested is not None:
         yield requested
         return
-    import domain_coordinator
-    with domain_coordinator.domain_id() as domain:
+    with free_domain() as domain:
         yield domain
+
+
+@contextlib.contextmanager
+def free_domain():
+    """A ROS_DOMAIN_ID in 1..100 no other process holds, reserved as domain_coordinator reserves it
+    (a bound TCP port 32768 + id, so the two interoperate), but tried from a random start: the
+    library always starts at 1, so the next test took the domain a SIGKILLed node had just left,
+    and the graph still listed that node until its DDS lease ran out ("2 nodes named
+    /perfusion/safety_filter"); and its generator took an OSError raised in the caller's block
+    for a busy port and tried the next id ("generator didn't stop after throw()")."""
+    import random
+    import socket
+    first = random.randrange(100)
+    for i in range(100):
+        domain = (first + i) % 100 + 1
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            sock.bind(("", 32768 + domain))
+        except OSError:
+            sock.close()
+            continue
+        try:
+            yield domain
+        finally:
+            sock.close()
+        return
+    raise RuntimeError("no free ROS domain id in 1..100")

@@ -25,6 +25,9 @@ def warnings(summary: dict) -> list[str]:
         out.append(f"perfusion_sim: {summary['missed_steps']} sample(s) stepped without the filter's "
                    f"answer (certified plan {pi.get('plan', 0)}, hold {pi.get('hold', 0)}, "
                    f"safe input {pi.get('safe', 0)})")
+    if summary.get("measurements_from_bag"):
+        out.append(f"glyco_guard: the supervisor missed the measurement(s) of sample(s) "
+                   f"{summary['measurements_from_bag'][:20]}; checked from the audit bag")
     if summary.get("samples_unobserved"):
         out.append(f"glyco_guard: {summary['samples_unobserved']} sample(s) the plant stepped are "
                    "not in trajectory.csv (their measurement did not reach the supervisor)")
@@ -162,6 +165,34 @@ def input_check_error(summary: dict) -> dict | None:
     return error("perfusion_sim", bad[0] if bad else None,
                  "the plant's record of its inputs disagrees with the filter's answers at sample(s) "
                  f"{bad[:20]}: " + "; ".join(chk["errors"][:3]))
+
+
+def fill_missed_measurements(record, bags) -> list[int]:
+    """Stepped samples whose measurement the supervisor did not hear (seen once as a 20 MB intruder's
+    message reached its reader), taken from the run's audit bag where the bag holds exactly one plant
+    measurement of that sample: the record then checks what the plant did, not what the supervisor
+    happened to hear. Returns the samples filled (summary.json `measurements_from_bag`)."""
+    from glyco_guard.graph_names import NAMESPACE
+    from glyco_guard.run_resume import plant_samples
+    from glyco_guard.sample_log import MEASUREMENT_KEYS
+    if record.samples is None:
+        return []
+    measured = record.read_samples().measured
+    missing = [k for k in range(len(measured) - 1) if not measured[k]]
+    bags = [Path(b) for b in bags if Path(b).is_dir()]
+    if not missing or not bags:
+        return []
+    try:
+        found = plant_samples(bags, f"{NAMESPACE}/measurement")
+    except Exception as exc:  # noqa: BLE001 - an unreadable bag leaves the gap named, not filled
+        print(f"glyco-guard run: the bag could not fill the missed measurements: {exc}", file=sys.stderr)
+        return []
+    filled = [k for k in missing if len(found.get(k, ())) == 1]
+    for k in filled:
+        record.samples.write("measurement", k, {key: found[k][0][key] for key in MEASUREMENT_KEYS})
+    if filled:
+        record._read = None                 # read the streamed record again, with them
+    return filled
 
 
 def summarise(record, results, gen, args, wall_s, events) -> dict:

@@ -12,7 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-import domain_coordinator
+from glyco_guard.run_output import free_domain
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -26,7 +26,7 @@ HELPERS = REPO / "test" / "helpers"
 @contextmanager
 def domain() -> Iterator[int]:
     """A ROS_DOMAIN_ID no concurrent test holds."""
-    with domain_coordinator.domain_id() as did:
+    with free_domain() as did:
         yield did
 
 

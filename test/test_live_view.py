@@ -494,7 +494,13 @@ def _check_stream(who: str, received: list, channels: dict, bag: dict, every: bo
         extra = have - want
         assert not extra, (f"{who}: {topic}: {sum(extra.values())} of {len(got)} messages are "
                            f"not the bag's or arrived more often than recorded ({len(bag[topic])})")
-        if every:                          # the loop's own topics: all of them
+        if every:                          # the loop's own topics: all of them from the first
+            raws = [raw for _, raw in bag[topic]]
+            start = raws.index(got[0][1]) if got[0][1] in raws else 0
+            # a channel advertised when its first message came can lose that one message to the
+            # client's subscribe (every-message mode keeps no backlog); never more, nothing later
+            assert start <= 1, f"{who}: {topic}: the first {start} recorded messages never arrived"
+            want = Counter(raws[start:])
             assert have == want, f"{who}: {topic}: {len(got)} received, {len(bag[topic])} recorded"
     return {t: len(v) for t, v in by_topic.items()}
 
