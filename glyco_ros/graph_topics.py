@@ -65,11 +65,7 @@ def type_name(msg_class) -> str:
 
 
 def node_of(info) -> str:
-    """Fully qualified node name of an endpoint info (rclpy TopicEndpointInfo or alike); an
-    endpoint seen before its node's name (discovery sends them apart) is named by its GID."""
-    if info.node_name.startswith("_NODE_NAME_UNKNOWN_"):
-        gid = bytes(getattr(info, "endpoint_gid", b"") or b"")[:16].hex()
-        return f"<a node not yet discovered, endpoint GID {gid}>"
+    """Fully qualified node name of an endpoint info (rclpy TopicEndpointInfo or alike)."""
     return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
@@ -84,6 +80,9 @@ def conflicts(topic: str, declared: str | None, publishers=(), subscriptions=())
         return []
     out = []
     for role, infos in (("publishes", publishers), ("subscribes", subscriptions)):
-        for who in sorted({(node_of(i), i.topic_type) for i in infos if i.topic_type != declared}):
+        # an endpoint seen before its node's name (discovery sends them apart) is named on a
+        # later look, once its node is known: never as _NODE_NAME_UNKNOWN_
+        for who in sorted({(node_of(i), i.topic_type) for i in infos if i.topic_type != declared
+                           and not i.node_name.startswith("_NODE_NAME_UNKNOWN_")}):
             out.append(f"node {who[0]} {role} {topic} as {who[1]}, the graph expects {declared}")
     return out

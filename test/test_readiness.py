@@ -102,7 +102,7 @@ def test_a_reader_of_another_type_neither_counts_nor_blocks_and_is_named():
         def ready():
             nonlocal answer
             answer = _ask(asker, executor, client)   # (named once discovery has its node)
-            return answer.success and "not yet discovered" not in answer.message
+            return answer.success and "type conflict" in answer.message
         assert wait_until(ready, timeout=30, spin=executor), answer.message
         assert answer.message.startswith("connected; type conflict: node /perfusion/stray subscribes "
                                          "/perfusion/u_applied as std_msgs/msg/Float64, the graph "
