@@ -111,7 +111,7 @@ FAULTS = {f.name: f for f in [
           record=True, extra_samples=FLOOD_SAMPLES),
     # one ~20 MB JointState on measurement and one ~20 MB filter status (built before, sent at
     # FAULT_AT); the run goes on long enough for DDS to deliver them mid-run
-    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=60,
+    Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=200,
           ends_on_arrival=True),
 ]}
 
