@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -234,8 +235,14 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
                                   run_extra=["--wait-remote", "120"], timeout=400,
                                   serve_stop=signal.SIGTERM)
     log = res["run_log"].read_text(errors="replace")[-3000:]
-    assert res["run_code"] == 0, log
     s, sv = res["run"], res["serve"]
+    # the killed filter's last message can be counted by the run (its reader got it) and lost to
+    # the recorder (a writer SIGKILLed mid-delivery resends nothing): the run names it and exits 1;
+    # that one message of the killed writer's topics is accepted, nothing else
+    lost = [re.findall(r"(/perfusion/[\w/]+): (\d+) of (\d+)", e["reason"]) for e in s["errors"]]
+    assert res["run_code"] == 0 or (res["run_code"] == 1 and all(lost) and all(
+        t in ("/perfusion/u_applied", "/perfusion/safety_filter/status") and int(b) - int(a) <= 1
+        for found in lost for t, a, b in found)), log
     assert sv["restarts"] == {"safety_filter": 1}, sv
     assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
     assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
