@@ -428,10 +428,8 @@ def foxglove_js():
     import shutil
     import subprocess
     node, npm = shutil.which("node"), shutil.which("npm")
-    if not (node and npm):
-        if os.environ.get("CI"):
-            pytest.fail("node and npm are needed for the Foxglove client test (test/js)")
-        pytest.skip("node/npm not installed: the official Foxglove client test needs them")
+    if not (node and npm):      # a failure, never a skip: the test is the client users run
+        pytest.fail("node and npm are needed for the Foxglove client test (test/js)")
     for offline in (["--offline"], []):
         done = subprocess.run([npm, "ci", "--no-audit", "--no-fund", *offline], cwd=JS,
                               capture_output=True, text=True, timeout=300)
