@@ -456,6 +456,7 @@ def run(args) -> int:
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
             node.halt()      # the spins below collect diagnostics; they must not step the plant
+            watch.poll(force=True)     # a last look: an intruder seen late is still named
             _last_diagnostics(executor, record, [n for n in children if n != "audit_recorder"
                                                   and children[n].poll() is None])
             results.update(stop_all({n: c for n, c in children.items() if n != "audit_recorder"},
@@ -482,6 +483,7 @@ def run(args) -> int:
     from_bag = run_summary.fill_missed_measurements(record, record.bags) \
         if "audit_recorder" in names and "audit_recorder" not in remote else []
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
+    watch.announce(summary["type_conflicts"])     # those only the recorder saw, on the console too
     if from_bag:
         summary["measurements_from_bag"] = from_bag
     mismatch = run_summary.input_check_error(summary)

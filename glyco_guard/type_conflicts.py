@@ -20,6 +20,7 @@ class TypeConflictWatch:
         self.node, self.found, self.period_s = node, found, period_s
         self.types = topic_types(namespace)
         self._at = 0.0
+        self._printed: set[str] = set()
 
     def poll(self, force: bool = False) -> list[str]:
         """Look now if `period_s` has passed (or `force`); returns the conflicts new this time."""
@@ -34,7 +35,15 @@ class TypeConflictWatch:
                 if line not in self.found:
                     self.found.append(line)
                     new.append(line)
-                    print(f"glyco-guard run: WARNING: type conflict: {line}; not the graph's "
-                          "endpoint: left out of readiness, not read or recorded as the graph's",
-                          file=sys.stderr, flush=True)
+        self.announce(new)
         return new
+
+    def announce(self, lines: list[str]) -> None:
+        """Print each conflict once, whoever saw it: the recorder may discover an intruder the
+        supervisor's own look missed (a loaded host, a short run), and the console must name it too."""
+        for line in lines:
+            if line not in self._printed:
+                self._printed.add(line)
+                print(f"glyco-guard run: WARNING: type conflict: {line}; not the graph's "
+                      "endpoint: left out of readiness, not read or recorded as the graph's",
+                      file=sys.stderr, flush=True)

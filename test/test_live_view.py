@@ -138,8 +138,9 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     host writes (the default when it records here: no DDS reader at all) or over DDS (a host
     without the recorder). Every forwarded message must be one the bag has (same bytes), none twice
     or out of order, enough of them to plot, and the last one the run's last (a viewer ends on the
-    final state, not a poll before it)."""
-    samples = 100
+    final state, not a poll before it). Over DDS, on a loaded host, the view's readers match late
+    and its 1 %-of-a-core budget slows its polls: 200 samples leave enough polls to plot."""
+    samples = 100 if source == "bag" else 200
     s, client, port = _run_with_client(tmp_path / "run", samples, *(
         ["--live-source", "dds"] if source == "dds" else []))
     assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
