@@ -38,15 +38,35 @@ GLOBAL = {
 }
 
 
-def topic_types(namespace: str) -> dict[str, str]:
+# the controller's answer comes as the controller sends it: the run's configuration names the type
+# (safety_filter `u_desired_type`, `glyco-guard run --controller-type`); the filter decodes each
+U_DESIRED_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float64MultiArray", "sensor_msgs/msg/JointState")
+
+
+def u_desired_type_of(name: str | None) -> str:
+    """'JointState' or 'sensor_msgs/msg/JointState' (None: the default) -> the full type name."""
+    if not name:
+        return NAMESPACED["u_desired"]
+    full = next((t for t in U_DESIRED_TYPES if name in (t, t.rsplit("/", 1)[-1])), None)
+    if full is None:
+        raise ValueError(f"u_desired_type: must be one of {', '.join(U_DESIRED_TYPES)}, got {name!r}")
+    return full
+
+
+def namespaced(u_desired_type: str | None = None) -> dict[str, str]:
+    """The graph's relative topics and types, with u_desired of the configured type."""
+    return dict(NAMESPACED, u_desired=u_desired_type_of(u_desired_type))
+
+
+def topic_types(namespace: str, u_desired_type: str | None = None) -> dict[str, str]:
     """Fully qualified topic -> declared type, for the graph in `namespace` ('/perfusion')."""
     ns = namespace.rstrip("/")
-    return {**{f"{ns}/{t}": ty for t, ty in NAMESPACED.items()}, **GLOBAL}
+    return {**{f"{ns}/{t}": ty for t, ty in namespaced(u_desired_type).items()}, **GLOBAL}
 
 
-def declared_type(topic: str, namespace: str) -> str | None:
+def declared_type(topic: str, namespace: str, u_desired_type: str | None = None) -> str | None:
     """The graph's type of fully qualified `topic`, or None for a topic that is not the graph's."""
-    return topic_types(namespace).get(topic)
+    return topic_types(namespace, u_desired_type).get(topic)
 
 
 def declared_writer(topic: str, namespace: str) -> str | None:

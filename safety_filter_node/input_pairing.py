@@ -1,17 +1,21 @@
 """The filter's input pairing: which measurement it answers, with which u_desired, and when (plain Python).
 
-Measurements carry their sample index k; `u_desired` is a plain std_msgs/Float64 (so any controller
-can drive the plant) and carries none. The rules, each with a unit test:
+Measurements carry their sample index k. `u_desired` comes as the controller sends it
+(`u_desired_type`, decoded by answer_msg.py): unstamped (std_msgs/Float64, Float64MultiArray) it
+carries no sample and is paired by arrival; stamped (sensor_msgs/JointState with the measurement's
+header.stamp or a `sample` entry) it names the sample it answers and pairs exactly. Arrival times
+are the DDS receive times, so the executor's take order of two readers cannot reorder them. The
+rules, each with a unit test:
 
 - a measurement is taken only from the plant's publisher (`trusted`), with a finite index above the
   last one answered; an index far ahead of it (> `max_ahead`) is taken only when the next
   measurement confirms it (k, k+1 from the trusted plant: the plant really moved on, e.g. after an
   outage) — a single stray index cannot switch the filter off. A newer measurement supersedes one
   still waiting (the plant has already stepped past it).
-- a u_desired received while measurement k waits is k's answer; a second one for the same k
-  replaces it (the first was a late answer to k-1 that arrived after k's measurement).
-- a u_desired received while nothing waits is held as the early answer to the next measurement
-  (it overtook it on the wire, or the executor took it first). If the last sample was decided
+- unstamped, lockstep: a u_desired received while measurement k waits is k's answer; a second one
+  for the same k replaces it (the first was a late answer to k-1 that arrived after k's measurement).
+- unstamped, lockstep: a u_desired received while nothing waits is held as the early answer to the
+  next measurement (it overtook it on the wire). If the last sample was decided
   without one, it may instead be the late answer to that sample: it is judged when the next
   measurement comes, and dropped as late if it came more than `early_window_s` before it (an
   answer to that measurement cannot precede it by more than delivery jitter). Dropping it at once
@@ -21,10 +25,21 @@ can drive the plant) and carries none. The rules, each with a unit test:
   unless a newer one arrives (that newer one is the real answer, the early one was late): this
   brings a controller that was late back in step. Otherwise it is used at once (no wait in
   normal operation).
+- unstamped, `answer_settle_s` > 0 (a periodic controller: it publishes its latest command on a
+  timer): after measurement k the filter waits that long and uses the newest answer received.
+- stamped: an answer for the waiting sample is its answer (a repeat replaces it); one for an older
+  sample is dropped and counted stale; one for a sample not measured yet is held for it.
 - lockstep: sample k is computed once it has its u_desired and (with `wait_for_adaptor`) the
   adaptor's status for k; if either is missing for `stale_timeout_s`, it is computed anyway —
   without a u_desired that is the filter's certified fallback, never a pass-through.
-- real time: computed on arrival with the latest u_desired if it is younger than `stale_timeout_s`.
+- real time: the plant steps on its own clock, so the filter waits for an answer received after
+  measurement k (stamped: the answer to k) up to `answer_deadline_s` (well inside the plant's
+  period), for the very first answer up to `stale_timeout_s`; then it uses the newest answer if it
+  is younger than `stale_timeout_s` (stamped: none), else the fallback.
+
+Staleness is counted, never silent: `stale_answers` are samples decided on an answer received
+before their measurement (unstamped: what the filter can observe of a controller one sample behind)
+and, stamped, answers for an older sample; each Decision says `early` for its own sample.
 """
 from __future__ import annotations
 
@@ -35,8 +50,10 @@ from glyco_ros.sample_index import ACCEPTED, AHEAD, INVALID, REPEAT, SampleIndex
 
 FOREIGN = "foreign"
 LATE = "late"
+STALE = "stale"              # stamped: an answer for a sample already decided (or passed)
 SUPERSEDED = "superseded"    # a measurement that waited, replaced by a newer one before it was answered
 REJECTIONS = (FOREIGN, INVALID, AHEAD, LATE)
+MAX_HELD = 64                # stamped answers held for samples not measured yet (the oldest go first)
 
 
 @dataclass(frozen=True)
@@ -47,6 +64,9 @@ class PairingConfig:
     grace_s: float = 0.02
     max_ahead: int = 12
     early_window_s: float = 0.25
+    stamped: bool = False           # answers name their sample (JointState): exact pairing
+    answer_settle_s: float = 0.0    # unstamped: wait this long after the measurement, use the newest
+    answer_deadline_s: float = 1.0  # real time: wait at most this long for an answer to k
 
 
 @dataclass(frozen=True)
@@ -57,6 +77,7 @@ class Decision:
     u_d: float
     stale: bool          # no u_desired in time
     reason: str          # "" | why it was computed without waiting for everything
+    early: bool = False  # the answer used was received before this sample's measurement
 
 
 @dataclass
@@ -64,6 +85,7 @@ class _Pending:
     sample: int
     since: float
     payload: object
+    stamp: int | None = None
 
 
 @dataclass
@@ -72,27 +94,38 @@ class InputPairing:
 
     def __post_init__(self):
         self.last_answered = -1
+        self.last_stamp: int | None = None    # the stamp of the newest measurement taken
         self.current: _Pending | None = None
         self.u_current: tuple[float, float] | None = None     # (u_d, arrival) for current sample
         self.u_early: tuple[float, float] | None = None       # (u_d, arrival) before its measurement
+        self.u_latest: tuple[float, float] | None = None      # the newest u_desired accepted
+        self.held: dict[tuple, tuple[float, float]] = {}      # stamped, for a future sample
         self.last_was_stale = False
         self.since_stale = 10**9       # decisions since the last one made without a u_desired
         self.adaptor_sample = -1
         self._index = SampleIndexGuard(self.config.max_ahead)
-        self.u_latest: tuple[float, float] | None = None      # real time: the freshest u_desired
         self.counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, REPEAT, AHEAD, LATE, SUPERSEDED)}
-        self.u_counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, LATE)}
+        self.u_counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, LATE, STALE)}
+        # what the run reports of the controller (summary.json `controller`)
+        self.decisions = 0
+        self.stale_answers = 0          # decided on an early answer (unstamped) + STALE (stamped)
+        self.samples_without_answer = 0
 
     # ------------------------------------------------------------------ messages
-    def on_measurement(self, sample, now: float, payload=None, trusted: bool = True) -> str:
+    def on_measurement(self, sample, now: float, payload=None, trusted: bool = True,
+                       stamp: int | None = None) -> str:
+        """`stamp`: the measurement's header stamp (ns) a stamped answer may name instead of k."""
         verdict = self._judge_measurement(sample, now, trusted)
         self.counts[verdict] += 1
         if verdict == ACCEPTED:
             if self.current is not None:
                 self.counts[SUPERSEDED] += 1
-            self.current = _Pending(int(sample), now, payload)
+            self.current = _Pending(int(sample), now, payload, stamp)
+            self.last_stamp = stamp
             early, self.u_early, self.u_current = self.u_early, None, None
-            if early is not None and self.last_was_stale and \
+            if self.config.stamped:
+                self.u_current = self._take_held(int(sample), stamp)
+            elif early is not None and self.last_was_stale and \
                     now - early[1] > self.config.early_window_s:
                 self.u_counts[LATE] += 1           # the late answer to the sample that fell back
             elif early is not None:
@@ -102,35 +135,75 @@ class InputPairing:
     def _judge_measurement(self, sample, now: float, trusted: bool) -> str:
         if not trusted:
             return FOREIGN
-        floor = max(self.last_answered, self.current.sample if self.current else -1)
-        return self._index.judge(sample, floor)
+        return self._index.judge(sample, self._floor())
 
-    def on_u_desired(self, u, now: float, trusted: bool = True) -> str:
+    def _floor(self) -> int:
+        return max(self.last_answered, self.current.sample if self.current else -1)
+
+    def on_u_desired(self, u, now: float, trusted: bool = True, sample=None, stamp=None) -> str:
+        """One answer of the controller, received at `now`. Stamped answers name the sample they
+        answer by `sample` (k) or `stamp` (the measurement's header stamp, ns)."""
         if not trusted:
             verdict = FOREIGN
         elif isinstance(u, bool) or not isinstance(u, (int, float)):
             verdict = INVALID      # NaN, ±Inf, out of range: the controller's answer all the same;
                                    # the filter core flags it and answers with its fallback at once
+        elif self.config.stamped:
+            verdict = self._on_stamped(float(u), now, sample, stamp)
         elif not self.config.lockstep:
-            self.u_latest = (float(u), now)
-            verdict = ACCEPTED
-        elif self.current is not None:
-            if self.u_current is not None:
-                self.u_counts[LATE] += 1           # the earlier one was a late answer
-            self.u_current = (float(u), now)
-            verdict = ACCEPTED
+            verdict = ACCEPTED                     # real time: the newest one (u_latest) decides
         else:
-            if self.u_early is not None:
+            # a replaced answer was a late one, unless a periodic controller repeats itself (settle)
+            replaced = self.u_current if self.current is not None else self.u_early
+            if replaced is not None and self.config.answer_settle_s <= 0:
                 self.u_counts[LATE] += 1
-            self.u_early = (float(u), now)
+            if self.current is not None:
+                self.u_current = (float(u), now)
+            else:
+                self.u_early = (float(u), now)
             verdict = ACCEPTED
+        if verdict == ACCEPTED:
+            self.u_latest = (float(u), now)
         self.u_counts[verdict] += 1
         return verdict
 
+    def _on_stamped(self, u: float, now: float, sample, stamp) -> str:
+        if sample is not None:
+            if isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
+                return INVALID
+            key, k = ("k", sample), sample
+        elif isinstance(stamp, int) and not isinstance(stamp, bool) and stamp >= 0:
+            key, k = ("t", stamp), None
+        else:
+            return INVALID
+        c = self.current
+        if c is not None and (k == c.sample if k is not None else stamp == c.stamp):
+            self.u_current = (u, now)               # a repeat of the same answer replaces it
+            return ACCEPTED
+        older = k <= self._floor() if k is not None else \
+            self.last_stamp is not None and stamp <= self.last_stamp
+        if older:
+            self.stale_answers += 1                 # answers a sample already decided: never used
+            return STALE
+        self.held[key] = (u, now)
+        while len(self.held) > MAX_HELD:
+            self.held.pop(next(iter(self.held)))
+        return ACCEPTED
+
+    def _take_held(self, sample: int, stamp: int | None):
+        """The held answer for the sample just measured; answers held for older ones are stale."""
+        mine = self.held.pop(("k", sample), None) or \
+            (self.held.pop(("t", stamp), None) if stamp is not None else None)
+        for key in [key for key in self.held
+                    if (key[0] == "k" and key[1] < sample) or
+                    (key[0] == "t" and stamp is not None and key[1] < stamp)]:
+            del self.held[key]
+            self.stale_answers += 1                 # counted once, as an answer when it came
+        return mine
+
     def on_adaptor_status(self, sample) -> None:
         if isinstance(sample, int) and not isinstance(sample, bool) and sample >= 0:
-            floor = max(self.last_answered, self.current.sample if self.current else -1)
-            if sample <= floor + 1:                 # a status far ahead would skip the wait forever
+            if sample <= self._floor() + 1:        # a status far ahead would skip the wait forever
                 self.adaptor_sample = max(self.adaptor_sample, sample)
 
     # ------------------------------------------------------------------ deciding
@@ -139,44 +212,85 @@ class InputPairing:
         c, cfg = self.current, self.config
         if c is None:
             return None
-        if not cfg.lockstep:
-            fresh = self.u_latest is not None and now - self.u_latest[1] <= cfg.stale_timeout_s
-            return self._decide(self.u_latest[0] if fresh else math.nan, not fresh,
-                                "" if fresh else "u_desired stale")
-        adaptor_ok = not cfg.wait_for_adaptor or self.adaptor_sample >= c.sample
         waited = now - c.since
+        if not cfg.lockstep:
+            return self._due_realtime(c, now, waited)
+        adaptor_ok = not cfg.wait_for_adaptor or self.adaptor_sample >= c.sample
+        settle = cfg.answer_settle_s if not cfg.stamped else 0.0
         if self.u_current is not None and adaptor_ok:
             # an early answer is ambiguous only shortly after a sample went without one (then it may
             # be a late answer to the previous sample): only then wait the grace for a newer one
-            early = self.u_current[1] < c.since and self.since_stale <= 2
+            early = self.u_current[1] < c.since and self.since_stale <= 2 and settle <= 0
+            if settle > 0 and waited < settle:
+                return None                         # a periodic controller: the newest after the settle
             if not early or waited >= cfg.grace_s:
-                return self._decide(self.u_current[0], False, "")
+                return self._decide(self.u_current, "")
             return None
         if waited >= cfg.stale_timeout_s:
             if self.u_current is None:
-                return self._decide(math.nan, True, f"no u_desired for {cfg.stale_timeout_s} s")
-            return self._decide(self.u_current[0], False,
-                                f"no margin_adaptor status for {cfg.stale_timeout_s} s")
+                return self._decide(None, f"no u_desired for {cfg.stale_timeout_s} s")
+            return self._decide(self.u_current, f"no margin_adaptor status for {cfg.stale_timeout_s} s")
         return None
 
-    def _decide(self, u_d: float, stale: bool, reason: str) -> Decision:
+    def _due_realtime(self, c: _Pending, now: float, waited: float) -> Decision | None:
+        cfg = self.config
+        if cfg.stamped:
+            if self.u_current is not None:
+                return self._decide(self.u_current, "")
+        else:
+            fresh = self.u_latest is not None and self.u_latest[1] >= c.since
+            if fresh and waited >= cfg.answer_settle_s:
+                return self._decide(self.u_latest, "")
+        limit = self._realtime_limit()
+        if waited < limit:
+            return None
+        if not cfg.stamped and self.u_latest is not None and \
+                now - self.u_latest[1] <= cfg.stale_timeout_s:
+            return self._decide(self.u_latest, "")   # no newer answer in time: the latest one
+        what = f"no answer to sample {c.sample}" if cfg.stamped else "no fresh u_desired"
+        return self._decide(None, f"{what} within {limit} s")
+
+    def _realtime_limit(self) -> float:
+        """Real time: how long a measurement waits for its answer (the very first: the stale timeout)."""
+        cfg = self.config
+        first = self.u_latest is None and self.decisions == 0 and self.counts[SUPERSEDED] == 0
+        return max(cfg.stale_timeout_s if first else cfg.answer_deadline_s, cfg.answer_settle_s)
+
+    def _decide(self, answer: tuple[float, float] | None, reason: str) -> Decision:
         c = self.current
         self.current, self.u_current = None, None
         self.last_answered = c.sample
+        stale = answer is None
+        early = answer is not None and answer[1] < c.since
         self.last_was_stale = stale
         self.since_stale = 0 if stale else self.since_stale + 1
-        return Decision(c.sample, u_d, stale, reason)
+        self.decisions += 1
+        self.samples_without_answer += int(stale)
+        self.stale_answers += int(early and not self.config.stamped)
+        return Decision(c.sample, math.nan if stale else answer[0], stale, reason, early)
 
     @property
     def waiting_payload(self):
         return None if self.current is None else self.current.payload
 
+    @property
+    def answers(self) -> int:
+        """Answers of the controller taken (NaN ones included, stale stamped ones too)."""
+        return self.u_counts[ACCEPTED] + self.u_counts[STALE]
+
     def next_deadline(self, now: float) -> float | None:
         """Seconds until `due` may change its answer without a message (for a one-shot timer)."""
-        c = self.current
+        c, cfg = self.current, self.config
         if c is None:
             return None
-        t = c.since + self.config.stale_timeout_s
-        if self.u_current is not None and self.u_current[1] < c.since and self.since_stale <= 2:
-            t = min(t, c.since + self.config.grace_s)
+        if not cfg.lockstep:
+            t = c.since + self._realtime_limit()
+            if not cfg.stamped and cfg.answer_settle_s > 0:
+                t = min(t, c.since + cfg.answer_settle_s)
+            return max(0.0, t - now)
+        t = c.since + cfg.stale_timeout_s
+        if self.u_current is not None and cfg.answer_settle_s > 0 and not cfg.stamped:
+            t = min(t, c.since + cfg.answer_settle_s)
+        elif self.u_current is not None and self.u_current[1] < c.since and self.since_stale <= 2:
+            t = min(t, c.since + cfg.grace_s)
         return max(0.0, t - now)

@@ -1,8 +1,9 @@
 """ROS 2 node `safety_filter`: the predictive filter between any controller and the plant.
 
 Subscribes `measurement` (sensor_msgs/JointState, from the plant's publisher only), `u_desired`
-(std_msgs/Float64, from the controller's publisher only: `controller_node`, or '' = the only
-publisher present when the first one arrives) and `margin_adaptor/status` (from the adaptor only);
+(`u_desired_type`: std_msgs/Float64, Float64MultiArray or stamped sensor_msgs/JointState, as the
+controller publishes it: answer_msg.py; from the controller's publisher only: `controller_node`,
+or '' = the only publisher present when the first one arrives) and `margin_adaptor/status` (from the adaptor only);
 publishes `u_applied` (sensor_msgs/JointState: sample k, the input, the rest of the certified plan;
 glyco_ros/input_msg.py), a latched `~/status` (diagnostic_msgs/DiagnosticStatus: the audit
 record of every sample as named key values) and `/diagnostics` at 1 Hz. The margin is the parameter
@@ -30,7 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from glyco_ros import diagnostics
 from glyco_ros.caller_identity import CallerResolver, setter_rejection
@@ -43,7 +44,8 @@ from glyco_ros import input_msg
 from glyco_ros.node_auth import NodeAuth
 from glyco_ros.readiness import reader_check, serve_ready, writer_check
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
-from safety_filter_node.input_pairing import ACCEPTED, REPEAT, InputPairing, PairingConfig
+from safety_filter_node import answer_msg
+from safety_filter_node.input_pairing import ACCEPTED, LATE, REPEAT, STALE, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params
 from safety_filter_node.filter_config import FilterConfig
@@ -58,6 +60,8 @@ MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+ANSWER_CLASSES = {answer_msg.FLOAT64: Float64, answer_msg.MULTIARRAY: Float64MultiArray,
+                  answer_msg.JOINT_STATE: JointState}
 
 _SCALARS = {k: v for k, v in FilterConfig().__dict__.items()
             if k not in ("constraints", "glycosylation", "theta_default")}
@@ -83,6 +87,16 @@ def record_values(rec, sample: int) -> dict:
         else:
             out[key] = value
     return out
+
+
+def received(info) -> float:
+    """The DDS receive time of a message on the steady clock (now if unknown): the order in which
+    measurement and answer reached this node, whatever order the executor takes them in."""
+    now = time.monotonic()
+    ns = getattr(info, "received_timestamp_ns", 0) if info is not None else 0
+    if not ns:
+        return now
+    return now - min(max(0.0, (time.time_ns() - ns) * 1e-9), 60.0)
 
 
 class SafetyFilterNode(Node):
@@ -124,10 +138,12 @@ class SafetyFilterNode(Node):
         self.add_post_set_parameters_callback(self._apply_params)
 
         self.lockstep = gp("mode") == "lockstep"
+        self.u_type = answer_msg.full_type(gp("u_desired_type"))
         self.pairing = InputPairing(PairingConfig(
             lockstep=self.lockstep, stale_timeout_s=gp("stale_timeout_s"),
             wait_for_adaptor=gp("wait_for_adaptor"), grace_s=gp("grace_s"), max_ahead=gp("max_ahead"),
-            early_window_s=gp("early_window_s")))
+            early_window_s=gp("early_window_s"), stamped=answer_msg.is_stamped(self.u_type),
+            answer_settle_s=gp("answer_settle_s"), answer_deadline_s=gp("answer_deadline_s")))
         self.last_measurement_time = None
         self.last_sample = -1
         self.last_rec = None
@@ -145,7 +161,7 @@ class SafetyFilterNode(Node):
             PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=plant,
                                authenticate=self.auth.verifier("measurement", plant)),
-            PinnedSubscription(self, Float64, "u_desired", RELIABLE, self._on_u_desired,
+            PinnedSubscription(self, ANSWER_CLASSES[self.u_type], "u_desired", RELIABLE, self._on_u_desired,
                                on_foreign=self._on_foreign,
                                allowed_node=peer_name(self, controller) if controller else None),
             PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
@@ -157,7 +173,11 @@ class SafetyFilterNode(Node):
                            writer_check(self, self.pub_u, peer_name(self, gp("plant_node")))])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._diagnostics, clock=steady)
-        self.create_timer(watchdog_period(gp("stale_timeout_s")), self._check_due, clock=steady)
+        self.poll_s = watchdog_period(gp("stale_timeout_s"))
+        self.create_timer(self.poll_s, self._check_due, clock=steady)
+        # a settle window or a real-time deadline shorter than the poll: a one-shot timer, armed
+        # for the next moment the pairing may decide without a message
+        self.wake = self.create_timer(self.poll_s, self._on_wake, clock=steady, autostart=False)
         self.solve_ms = deque(maxlen=600)
         self.last_event = ""
         self.health = diagnostics.RecentWarnings()
@@ -209,11 +229,20 @@ class SafetyFilterNode(Node):
             self._reject(str(exc))
         self._check_due()
 
-    def _on_u_desired(self, msg: Float64, info=None):
+    def _on_u_desired(self, msg, info=None):
         self.last_u_desired_time = time.monotonic()
-        verdict = self.pairing.on_u_desired(msg.data, self.last_u_desired_time)
-        if verdict != ACCEPTED and verdict != "late":
-            self._reject(f"u_desired {msg.data!r} rejected ({verdict})")
+        try:
+            a = answer_msg.decode(msg, self.u_type)
+        except (answer_msg.AnswerError, TypeError, ValueError, OverflowError) as exc:
+            self.pairing.on_u_desired(None, time.monotonic())     # counted as invalid, not paired
+            self._reject(f"u_desired rejected: {exc}")
+            return
+        verdict = self.pairing.on_u_desired(a.u, received(info), sample=a.sample, stamp=a.stamp_ns)
+        if verdict == STALE:             # counted in stale_answers; the sample had its decision
+            who = f"sample {a.sample}" if a.sample is not None else f"stamp {a.stamp_ns} ns"
+            self.last_event = f"stale u_desired dropped: it answers {who}, already decided"
+        elif verdict not in (ACCEPTED, LATE):
+            self._reject(f"u_desired {a.u!r} rejected ({verdict})")
         self._check_due()
 
     def _on_measurement(self, msg: JointState, info=None):
@@ -222,8 +251,9 @@ class SafetyFilterNode(Node):
         except MeasurementError as exc:
             self._reject(f"unusable measurement: {exc}")
             return
-        now = time.monotonic()
-        verdict = self.pairing.on_measurement(m["sample"], now, payload=m)
+        now = received(info)
+        verdict = self.pairing.on_measurement(m["sample"], now, payload=m,
+                                              stamp=answer_msg.stamp_ns(msg.header.stamp))
         if verdict == REPEAT:
             return                                # a latched re-delivery of a sample already done
         if verdict != ACCEPTED:
@@ -240,16 +270,31 @@ class SafetyFilterNode(Node):
         m = self.pairing.waiting_payload
         d = self.pairing.due(time.monotonic())
         if d is None:
+            self._arm()
             return
         if d.reason:
             self.counts["stale"] += 1
             self.health.note()
             self.last_event = f"sample {d.sample}: {d.reason}" + (" -> fallback" if d.stale else "")
             self.get_logger().warn(self.last_event)
-        self._compute(m, d.u_d, stale=d.stale)
+        self._compute(m, d.u_d, stale=d.stale, early=d.early)
+        self._arm()
 
-    def _compute(self, m: dict, u_d: float, stale: bool = False):
-        """Filter sample m; `stale`: u_d is missing (NaN stands in), not a rejected input."""
+    def _arm(self):
+        wait = self.pairing.next_deadline(time.monotonic())
+        if wait is None or wait >= self.poll_s:
+            self.wake.cancel()
+            return
+        self.wake.timer_period_ns = max(1_000_000, int(wait * 1e9))
+        self.wake.reset()
+
+    def _on_wake(self):
+        self.wake.cancel()
+        self._check_due()
+
+    def _compute(self, m: dict, u_d: float, stale: bool = False, early: bool = False):
+        """Filter sample m; `stale`: u_d is missing (NaN stands in), not a rejected input; `early`:
+        the answer was received before m (unstamped: maybe the controller's answer to the sample before)."""
         if not stale and not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
             self.counts["rejected_inputs"] += 1
             self.health.note()
@@ -267,6 +312,7 @@ class SafetyFilterNode(Node):
             self.health.note()
         self.solve_ms.append(rec.total_ms)
         values = record_values(rec, m["sample"])
+        values["answer_arrived_before_measurement"] = early
         self.publish_status(status_msg.to_msg(
             self.get_fully_qualified_name(),
             DiagnosticStatus.OK if rec.fallback == "none" else DiagnosticStatus.WARN,
@@ -286,6 +332,10 @@ class SafetyFilterNode(Node):
         values = dict(c, sample=self.last_sample, theta=json.dumps(self.core.theta.tolist()),
                       measurements_rejected=pc["foreign"] + pc["invalid"] + pc["ahead"],
                       measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
+                      u_desired_type=self.u_type, answers=self.pairing.answers,
+                      answers_per_sample=f"{self.pairing.answers / max(1, self.pairing.decisions):.3f}",
+                      stale_answers=self.pairing.stale_answers,
+                      samples_without_answer=self.pairing.samples_without_answer,
                       foreign_publishers=self.foreign.describe(),
                       rejected_unauthenticated=sum(s.unauthenticated for s in self.subs),
                       auth=self.auth.describe,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 from perfusion_model.operating_point import Q_GLC_REF
+from safety_filter_node.answer_msg import SHORT, TYPES
 from safety_filter_node.filter_config import FilterConfig
 
 from glyco_ros.param_table import CORE, MODE, SEED, USE_SIM_TIME, Param
@@ -36,6 +37,17 @@ NODE_PARAMS = {
                                         "measurement is its early answer; earlier ones are late"),
     "max_ahead": Param("int", CORE, 0, 10**9,
                        description="a measurement index further ahead is believed only when the next confirms it"),
+    "u_desired_type": Param("str", "std_msgs/msg/Float64", choices=TYPES + tuple(SHORT),
+                            description="the controller's answer: Float64 (data) or Float64MultiArray "
+                                        "(data[0]), unstamped, paired by arrival; JointState, stamped "
+                                        "(header.stamp of the measurement or a 'sample' entry), exact"),
+    "answer_settle_s": Param("float", CORE, 0.0, 60.0,
+                             description="unstamped: after a measurement wait this long and use the "
+                                         "newest answer (a periodic controller: >= 2 of its periods)"),
+    "answer_deadline_s": Param("float", CORE, 0.0, 3600.0,
+                               description="real time: wait at most this long after a measurement for "
+                                           "an answer received after it (well inside the plant's "
+                                           "period), then use the latest one"),
     "plant_node": Param("str", "perfusion_sim", description="node whose measurement is filtered"),
     "controller_node": Param("str", "controller",
                              description="node whose u_desired is filtered ('' = the only publisher at the "

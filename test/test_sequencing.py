@@ -275,13 +275,18 @@ def test_a_newer_measurement_supersedes_one_still_waiting():
 
 
 def test_realtime_uses_the_freshest_u_desired_or_falls_back():
-    p = P(lockstep=False, stale_timeout_s=1.0)
+    """Real time waits up to answer_deadline_s for an answer received after the measurement (issue
+    #25: the real-time answer to k is the controller's answer to k), then uses the latest one while
+    it is younger than the stale timeout (counted as stale), else the fallback."""
+    p = P(lockstep=False, stale_timeout_s=1.0, answer_deadline_s=0.1)
     p.on_u_desired(0.6, 0.0)
     p.on_measurement(0, 0.5)
-    assert p.due(0.5).u_d == 0.6
+    assert p.due(0.5) is None                   # the answer to 0 may still come
+    d = p.due(0.601)
+    assert (d.u_d, d.early, d.stale) == (0.6, True, False) and p.stale_answers == 1
     p.on_measurement(1, 2.0)
-    d = p.due(2.0)
-    assert d.stale and math.isnan(d.u_d)
+    d = p.due(2.101)
+    assert d.stale and math.isnan(d.u_d) and p.samples_without_answer == 1
 
 
 # ---------------------------------------------------------------------------------- adaptor
