@@ -127,6 +127,7 @@ class AuditRecorder(Node):
         max_bytes, max_seconds = gp("segment_max_bytes"), gp("segment_max_seconds")
         key_file, fsync_interval = gp("hmac_key_file"), gp("fsync_interval_s")
         self.queue_depth, self.coalesce_s = gp("queue_depth"), gp("coalesce_s")
+        self.u_desired_type = gp("u_desired_type")
         fail_after = os.environ.get(FAIL_AFTER_ENV)
         try:
             key = open(key_file, "rb").read().strip() if key_file else None
@@ -177,7 +178,7 @@ class AuditRecorder(Node):
                 continue
             # the graph's own topics by their declared type (glyco_ros.graph_topics): a stray
             # publisher of another type, up first, must not decide what this reader is
-            declared = declared_type(topic, ns)
+            declared = declared_type(topic, ns, self.u_desired_type)
             infos = self.get_publishers_info_by_topic(topic)
             self._note_foreign_types(topic, declared, infos)
             publishers = own(infos, declared)
@@ -202,7 +203,7 @@ class AuditRecorder(Node):
             self._subscriptions_by_topic[topic] = sub
             self.get_logger().info(f"recording {topic} [{msgtype}]")
         for topic in self._subscriptions_by_topic:     # an intruder may come later
-            self._note_foreign_types(topic, declared_type(topic, ns),
+            self._note_foreign_types(topic, declared_type(topic, ns, self.u_desired_type),
                                      self.get_publishers_info_by_topic(topic))
 
     def _note_foreign_types(self, topic: str, declared: str | None, infos) -> None:

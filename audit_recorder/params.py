@@ -1,6 +1,7 @@
 """The recorder node's parameters: one table (read by the node and the config check)."""
 from __future__ import annotations
 
+from glyco_ros.graph_topics import U_DESIRED_TYPES
 from glyco_ros.param_table import SEED, USE_SIM_TIME, Param
 
 NODE_PARAMS = {
@@ -24,6 +25,9 @@ NODE_PARAMS = {
     "foreign_rate_budget": Param("int", 0, 0, 1_000_000,
                                  description="record at most this many messages per second of a "
                                              "foreign writer on a graph topic (0 = all; the run: 50)"),
+    "u_desired_type": Param("str", U_DESIRED_TYPES[0], choices=U_DESIRED_TYPES,
+                            description="the graph's type of u_desired (the run's --controller-type): "
+                                        "recorded as that type, other types named as conflicts"),
     "coalesce_s": Param("float", 0.005, 0.0, 0.1, read_only=False,
                         description="after taking messages, wait this long before the next take (0 = never)"),
 }

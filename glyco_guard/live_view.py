@@ -288,7 +288,8 @@ class LiveViewServer:
     def __init__(self, context, namespace: str, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  limits: dict | None = None, rate_hz: float = DEFAULT_RATE_HZ,
                  coalesce_s: float = 0.02, name: str = "glyco_guard", bag_root=None,
-                 cpu_budget_pct: float | None = DEFAULT_CPU_BUDGET_PCT, cpu_clock=None):
+                 cpu_budget_pct: float | None = DEFAULT_CPU_BUDGET_PCT, cpu_clock=None,
+                 u_desired_type: str | None = None):
         import foxglove
 
         if rate_hz < 0:
@@ -308,6 +309,8 @@ class LiveViewServer:
         self.log_time_raised = 0          # messages whose log time was raised to the channel's last
         self._bag_depths = {t: SHARED_DEPTH for t in GLOBAL_TOPICS}   # several writers share them
         self.namespace = "/" + namespace.strip("/")
+        # u_desired of the run's configured type (a reader of another type is a type conflict)
+        self.core_topics = dict(CORE_TOPICS, **{"u_desired": graph_topics.u_desired_type_of(u_desired_type)})
         self.limits = dict(limits or {})
         self._limits_json = json.dumps(self.limits).encode()
         self.rate_hz = rate_hz
@@ -428,7 +431,7 @@ class LiveViewServer:
             from rclpy.qos import QoSProfile, ReliabilityPolicy
             # reliable + volatile matches every reliable publisher, latched or not; we are there
             # before the first message, so nothing latched is missed
-            for rel, msgtype in CORE_TOPICS.items():
+            for rel, msgtype in self.core_topics.items():
                 topic = rel if rel.startswith("/") else f"{self.namespace.rstrip('/')}/{rel}"
                 self._subscribe(topic, msgtype, self._qos(
                     topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)))
@@ -478,7 +481,7 @@ class LiveViewServer:
     def _run_bag(self) -> None:
         """Bag source: the newest recorded message per watched topic at each poll, no ROS node."""
         try:
-            for rel, msgtype in CORE_TOPICS.items():
+            for rel, msgtype in self.core_topics.items():
                 self._subscribe(self._absolute(rel), msgtype, None)
         except Exception as exc:  # noqa: BLE001 - reported; the bag may still show them
             self.errors.append(f"live view: {exc}")
@@ -741,7 +744,7 @@ class LiveView:
                  host: str = "127.0.0.1", limits: dict | None = None,
                  rate_hz: float = DEFAULT_RATE_HZ, env: dict | None = None, log_path=None,
                  start_timeout_s: float = 60.0, bag_root=None,
-                 cpu_budget_pct: float = DEFAULT_CPU_BUDGET_PCT):
+                 cpu_budget_pct: float = DEFAULT_CPU_BUDGET_PCT, u_desired_type: str | None = None):
         import sys
         import tempfile
         from pathlib import Path
@@ -760,6 +763,8 @@ class LiveView:
                 "--limits", json.dumps(limits or {}), "--cpu-budget", str(cpu_budget_pct)]
         if bag_root is not None:
             argv += ["--bag-root", str(bag_root)]
+        if u_desired_type:
+            argv += ["--u-desired-type", u_desired_type]
         self._notice_path = self.log_path.with_name(self.log_path.stem + ".end")
         self._notice_path.unlink(missing_ok=True)
         argv += ["--end-notice", str(self._notice_path)]
@@ -836,6 +841,7 @@ def main(argv=None) -> int:
                         help="sampled mode: the view's CPU, %% of one core (0 = none)")
     parser.add_argument("--bag-root", default=None,
                         help="read the recorder's bags under this folder instead of DDS")
+    parser.add_argument("--u-desired-type", default=None, help="the run's u_desired type")
     parser.add_argument("--end-notice", default=None, metavar="FILE",
                         help="at SIGINT/SIGTERM: the status text for the clients, read from FILE")
     args = parser.parse_args(argv)
@@ -859,7 +865,8 @@ def main(argv=None) -> int:
     try:
         server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,
                                 limits=json.loads(args.limits), rate_hz=args.rate,
-                                bag_root=args.bag_root, cpu_budget_pct=args.cpu_budget)
+                                bag_root=args.bag_root, cpu_budget_pct=args.cpu_budget,
+                                u_desired_type=args.u_desired_type)
     except Exception as exc:  # noqa: BLE001 - foxglove raises its own error types
         print(f"ERROR cannot serve on {args.host}:{args.port}: {exc}", flush=True)
         shutdown()
@@ -952,7 +959,9 @@ def start_for_run(args, domain: int, namespace: str, cfg: dict, out, env: dict |
                         limits=limits_from_config(cfg), rate_hz=args.live_rate, env=env,
                         log_path=Path(out) / "logs" / "live_view.log",
                         bag_root=Path(out) if source == "bag" else None,
-                        cpu_budget_pct=getattr(args, "live_cpu_budget", DEFAULT_CPU_BUDGET_PCT))
+                        cpu_budget_pct=getattr(args, "live_cpu_budget", DEFAULT_CPU_BUDGET_PCT),
+                        u_desired_type=getattr(args, "controller_type", None)
+                        or cfg.get("safety_filter", {}).get("u_desired_type"))
     except RuntimeError as exc:
         raise SystemExit(f"{prog}: --live: {exc}") from exc
     view.report, view.prog = True, prog

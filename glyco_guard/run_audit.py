@@ -47,13 +47,14 @@ class PublishedCounter:
     entity of its nodes at each wake-up, and the counter's subscriptions with their QoS event
     handlers made that build, on the lockstep tick path, markedly longer (py-spy)."""
 
-    def __init__(self, context, namespace: str, topics) -> None:
+    def __init__(self, context, namespace: str, topics, u_desired_type: str | None = None) -> None:
         from rclpy.node import Node
 
         from audit_recorder.take_loop import TakeLoop, TakeLoopGroup
 
         self.node = Node("glyco_guard_published_counter", namespace=namespace, context=context)
         self.topics = [self.node.resolve_topic_name(t) for t in topics]
+        self.u_desired_type = u_desired_type      # the run's configured type (graph_topics)
         self.counts = {t: 0 for t in self.topics}
         self._subs: dict[str, object] = {}
         self._group = TakeLoopGroup()
@@ -66,7 +67,7 @@ class PublishedCounter:
             if topic in self._subs:
                 continue
             # the graph's declared type: a stray publisher of another type is not counted
-            declared = declared_type(topic, self.node.get_namespace())
+            declared = declared_type(topic, self.node.get_namespace(), self.u_desired_type)
             pubs = own(self.node.get_publishers_info_by_topic(topic), declared)
             if not pubs:
                 continue

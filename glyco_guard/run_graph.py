@@ -37,7 +37,7 @@ from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
 from glyco_guard.type_conflicts import TypeConflictWatch
-from glyco_ros.graph_topics import declared_type, own
+from glyco_ros.graph_topics import U_DESIRED_TYPES, declared_type, own, u_desired_type_of
 from glyco_guard.sample_log import SampleLog
 from glyco_ros.exit_codes import EXIT_REFUSED
 from glyco_ros.status_msg import AdaptorStatus
@@ -67,6 +67,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "--ros-args: namespace and params file)")
     parser.add_argument("--controller-remap", action="append", default=[],
                         help="topic remap for the replacement controller, e.g. my_command:=u_desired")
+    parser.add_argument("--controller-type", choices=tuple(t.rsplit("/", 1)[-1] for t in U_DESIRED_TYPES),
+                        default=None,
+                        help="the type of the controller's u_desired: Float64 (data; the default) or "
+                             "Float64MultiArray (data[0]), unstamped, paired by arrival; JointState, "
+                             "stamped (the measurement's header.stamp, or a 'sample' entry; u_desired "
+                             "by name), paired exactly (the filter's u_desired_type; the recorder and "
+                             "readiness use it)")
+    parser.add_argument("--answer-settle", type=float, default=None, metavar="S",
+                        help="unstamped answers: after each measurement wait S seconds and use the "
+                             "newest answer (a controller on a timer: >= 2 of its periods; the "
+                             "filter's answer_settle_s)")
     parser.add_argument("--compare-inprocess", action="store_true",
                         help="also run the in-process loop and report equivalence_max_abs_diff")
     parser.add_argument("--respawn-limit", type=int, default=3,
@@ -98,6 +109,7 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p["controller"].update(seed=seed)
     p["safety_filter"].update(mode=args.mode, wait_for_adaptor=lock and adaptor,
                               reactor=cfg["perfusion_sim"].get("reactor", {}))
+    _controller_params(p, cfg, args)
     if "theta" in sc:
         p["safety_filter"]["theta"] = float(sc["theta"])
     p["margin_adaptor"].update(state_path=str(Path(getattr(args, "state_dir", None) or out)
@@ -116,13 +128,37 @@ def node_params(cfg: dict, args, out: Path) -> dict:
             "file": {f"/**/{name}": {"ros__parameters": params} for name, params in p.items()}}
 
 
+def _controller_params(p: dict, cfg: dict, args) -> None:
+    """How the filter takes the controller's answer (--controller-type, --answer-settle, or the
+    config's safety_filter block); the recorder reads u_desired as the same type. In real time the
+    filter waits for the answer to k at most a quarter of the plant's period (it steps then)."""
+    from perfusion_sim.resume_point import SAMPLE_MINUTES
+    from safety_filter_node.input_pairing import PairingConfig
+    sf = p["safety_filter"]
+    if getattr(args, "controller_type", None):
+        sf["u_desired_type"] = u_desired_type_of(args.controller_type)
+    if getattr(args, "answer_settle", None) is not None:
+        sf["answer_settle_s"] = float(args.answer_settle)
+    p["audit_recorder"]["u_desired_type"] = u_desired_type_of(sf.get("u_desired_type"))
+    if args.mode == "realtime" and "answer_deadline_s" not in cfg["safety_filter"]:
+        period_s = SAMPLE_MINUTES * 60.0 * args.time_scale
+        sf["answer_deadline_s"] = round(min(PairingConfig().answer_deadline_s, 0.25 * period_s), 6)
+
+
+def u_desired_type(gen: dict) -> str:
+    """The run's u_desired type (full name), from its params file."""
+    return gen["file"]["/**/audit_recorder"]["ros__parameters"]["u_desired_type"]
+
+
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None):
+                ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None,
+                u_type=None):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
     (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
-    Only endpoints of the graph's declared type count; `watch` names the others as it goes.
+    Only endpoints of the graph's declared type count (u_desired: `u_type`, the configured one);
+    `watch` names the others as it goes.
     Meanwhile `on_duplicate(name, n)` is called once per name of `trusted` (fully qualified node
     names) that the graph lists more than once."""
     duplicates: set = set()
@@ -142,10 +178,10 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
                     on_duplicate(name, n)
         if watch is not None:
             watch.poll()
-        short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic) < n]
+        short = [(topic, n) for topic, n in expect.items() if _graph_subscribers(node, topic, u_type) < n]
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
-             if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE))) < n]
+             if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE, u_type))) < n]
         for name, client in ready.items():
             future = pending.get(name)
             if future is not None and future.done():
@@ -157,8 +193,8 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
         # an every-message live view promises every message from the first: its readers first
         missing += [f"{topic} (the live view's reader)" for topic in view_topics
-                    if _graph_subscribers(node, topic) == len(own(
-                        node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE)))]
+                    if _graph_subscribers(node, topic, u_type) == len(own(
+                        node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE, u_type)))]
         if not missing and start_client.service_is_ready():
             for client in ready.values():
                 node.destroy_client(client)
@@ -180,11 +216,11 @@ def _duplicate_nodes(node, trusted) -> dict:
     return {fqn: n for fqn, n in seen.items() if n > 1}
 
 
-def _graph_subscribers(node, topic: str) -> int:
+def _graph_subscribers(node, topic: str, u_type: str | None = None) -> int:
     """Subscribers of `topic` that are the graph's: an operator's live view (readers made while a
     Foxglove client watches) must not stand in for a node that has not subscribed yet.
     Only readers of the graph's type count (a stray reader of another type never matches)."""
-    infos = own(node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE))
+    infos = own(node.get_subscriptions_info_by_topic(topic), declared_type(topic, NAMESPACE, u_type))
     return sum(1 for i in infos if i.node_name != LIVE_VIEW_NODE)
 
 
@@ -230,7 +266,8 @@ RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder"
 
 
 RESUMED_ARGS = ("scenario", "config", "samples", "seed", "mode", "time_scale", "no_record",
-                "controller_cmd", "controller_remap", "respawn_limit", "tick_timeout")
+                "controller_cmd", "controller_remap", "respawn_limit", "tick_timeout",
+                "controller_type", "answer_settle")
 
 
 def _resume_args(args) -> str | None:
@@ -300,6 +337,11 @@ def run(args) -> int:
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
+    if u_desired_type(gen) != U_DESIRED_TYPES[0] and not args.controller_cmd and "controller" not in remote:
+        print(f"glyco-guard run: u_desired is {u_desired_type(gen)}, but our controller publishes "
+              f"{U_DESIRED_TYPES[0]}: give your controller (--controller-cmd), or start it yourself "
+              "(--nodes without controller)", file=sys.stderr)
+        return 2
     record = RunRecord(samples=SampleLog(out / sample_log.FILE))   # per-sample data: streamed
     try:    # the key: this run's own, or the shared file the other hosts' `serve` uses
         if remote and not keys.shared_key_file(args):
@@ -327,7 +369,8 @@ def run(args) -> int:
         executor = SingleThreadedExecutor(context=ctx)
         node = Supervisor(ctx, events, adaptor, record, auth=run_key.settings)
         executor.add_node(node)
-        watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0)
+        watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0,
+                                  u_desired_type=u_desired_type(gen))
         live = live_view.start_for_run(   # --live: Foxglove
             args, domain, NAMESPACE, cfg, out, env,
             records_here="audit_recorder" in names and "audit_recorder" not in remote)
@@ -391,9 +434,10 @@ def run(args) -> int:
                                        {node.get_fully_qualified_name()},
                                        on_duplicate=lambda name, n: _duplicate_error(
                                            record, name, n, run_key.settings.enabled),
-                                       watch=watch)
+                                       watch=watch, u_type=u_desired_type(gen))
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
-                counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
+                counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor),
+                                                     u_desired_type=u_desired_type(gen))
                 counter.wait_subscribed(executor)
             start_client.call_async(_trigger_type().Request())
             last_print, stalled_since, last_k = 0, time.monotonic(), -1

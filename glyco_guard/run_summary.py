@@ -31,6 +31,7 @@ def warnings(summary: dict) -> list[str]:
     if summary.get("samples_unobserved"):
         out.append(f"glyco_guard: {summary['samples_unobserved']} sample(s) the plant stepped are "
                    "not in trajectory.csv (their measurement did not reach the supervisor)")
+    out += controller_warnings(summary.get("controller") or {})
     if summary.get("filter_fallbacks"):
         out.append(f"safety_filter: {summary['filter_fallbacks']} sample(s) answered with its fallback")
     for conflict in summary.get("type_conflicts", []):
@@ -57,6 +58,43 @@ def warnings(summary: dict) -> list[str]:
     if str(summary.get("message_auth", "")).startswith("OFF"):
         out.append(f"message authentication was off: {summary['message_auth']}")
     return out
+
+
+def controller_block(record, gen: dict) -> dict:
+    """What the filter saw of the controller's answers (its last diagnostics): who it trusted, the
+    type, how many answers per sample, and how many samples were decided on a stale one."""
+    from glyco_guard.graph_names import NAMESPACE
+    from glyco_ros.graph_topics import u_desired_type_of
+    sf = gen.get("file", {}).get("/**/safety_filter", {}).get("ros__parameters", {})
+    name = sf.get("controller_node", "controller")
+    values = next((v for k, v in record.diagnostics.items() if k.startswith("safety_filter:")), {})
+
+    def num(key, cast=int):
+        try:
+            return cast(float(values[key]))
+        except (KeyError, TypeError, ValueError):
+            return None
+    return {"node": name if name.startswith("/") or not name else f"{NAMESPACE}/{name}",
+            "type": u_desired_type_of(sf.get("u_desired_type")),
+            "answer_settle_s": float(sf.get("answer_settle_s", 0.0)),
+            "answers": num("answers"), "answers_per_sample": num("answers_per_sample", float),
+            "stale_answers": num("stale_answers"),
+            "samples_without_answer": num("samples_without_answer")}
+
+
+def controller_warnings(c: dict) -> list[str]:
+    """A stale input is never silent: the count, and what the controller's author can do."""
+    if not c.get("stale_answers"):
+        return []
+    if c.get("type", "").endswith("/JointState"):
+        return [f"controller {c['node']}: {c['stale_answers']} stamped answer(s) came after the "
+                "filter had decided their sample (dropped, the sample fell back): answer each "
+                "measurement within the filter's stale_timeout_s"]
+    return [f"controller {c['node']}: {c['stale_answers']} sample(s) decided on an answer received "
+            f"before the measurement it was used for ({c.get('answers_per_sample')} answers per "
+            "sample): maybe its answer to the sample before; stamp your answers (--controller-type "
+            "JointState) or answer each measurement once (a controller on a timer: --answer-settle "
+            "S, at least 2 of its periods)"]
 
 
 def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, failed):
@@ -244,6 +282,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
                 for n in ("perfusion_sim", "safety_filter", "margin_adaptor")] +
                 [("glyco_guard_supervisor", record.unauthenticated)] if c},
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
+            "controller": controller_block(record, gen),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
             "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |
                                            ~np.isfinite(tr["u_plant"]))),

@@ -16,9 +16,10 @@ from glyco_ros.graph_topics import conflicts, topic_types
 
 
 class TypeConflictWatch:
-    def __init__(self, node, namespace: str, found: list[str], period_s: float = 2.0) -> None:
+    def __init__(self, node, namespace: str, found: list[str], period_s: float = 2.0,
+                 u_desired_type: str | None = None) -> None:
         self.node, self.found, self.period_s = node, found, period_s
-        self.types = topic_types(namespace)
+        self.types = topic_types(namespace, u_desired_type)
         self._at = 0.0
         self._printed: set[str] = set()
 

@@ -124,11 +124,12 @@ class PerfusionSimNode(Node):
         self.step_ms = 0.0
         self.health = diagnostics.RecentWarnings()
         self.last_u_time = None
+        self.step_timer = None
         if self.mode == "lockstep":
             self.create_timer(0.05, self._deadline_check, clock=steady)
         else:
             period = SAMPLE_MINUTES * 60.0 * gp("time_scale")
-            self.create_timer(period, self._realtime_step, clock=steady)
+            self.step_timer = self.create_timer(period, self._realtime_step, clock=steady)
         if gp("autostart"):
             self._begin()
 
@@ -222,6 +223,8 @@ class PerfusionSimNode(Node):
     # ------------------------------------------------------------------ stepping
     def _begin(self):
         self.started = True
+        if self.step_timer is not None:      # real time: the first step a full period after sample 0
+            self.step_timer.reset()
         self._publish(self.sim.measure(), self.resume_source)
 
     def _publish(self, m, source: str | None):

@@ -28,7 +28,9 @@ rules, each with a unit test:
 - unstamped, `answer_settle_s` > 0 (a periodic controller: it publishes its latest command on a
   timer): after measurement k the filter waits that long and uses the newest answer received.
 - stamped: an answer for the waiting sample is its answer (a repeat replaces it); one for an older
-  sample is dropped and counted stale; one for a sample not measured yet is held for it.
+  sample is dropped: a repeat of the answer that sample was decided on (a controller on a timer)
+  is only counted, any other is stale (it came too late); one for a sample not measured yet is
+  held for it.
 - lockstep: sample k is computed once it has its u_desired and (with `wait_for_adaptor`) the
   adaptor's status for k; if either is missing for `stale_timeout_s`, it is computed anyway —
   without a u_desired that is the filter's certified fallback, never a pass-through.
@@ -44,6 +46,7 @@ and, stamped, answers for an older sample; each Decision says `early` for its ow
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from glyco_ros.sample_index import ACCEPTED, AHEAD, INVALID, REPEAT, SampleIndexGuard
@@ -100,12 +103,13 @@ class InputPairing:
         self.u_early: tuple[float, float] | None = None       # (u_d, arrival) before its measurement
         self.u_latest: tuple[float, float] | None = None      # the newest u_desired accepted
         self.held: dict[tuple, tuple[float, float]] = {}      # stamped, for a future sample
+        self.answered: deque = deque(maxlen=2 * MAX_HELD)     # stamped: keys decided on their answer
         self.last_was_stale = False
         self.since_stale = 10**9       # decisions since the last one made without a u_desired
         self.adaptor_sample = -1
         self._index = SampleIndexGuard(self.config.max_ahead)
         self.counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, REPEAT, AHEAD, LATE, SUPERSEDED)}
-        self.u_counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, LATE, STALE)}
+        self.u_counts = {k: 0 for k in (ACCEPTED, FOREIGN, INVALID, LATE, STALE, REPEAT)}
         # what the run reports of the controller (summary.json `controller`)
         self.decisions = 0
         self.stale_answers = 0          # decided on an early answer (unstamped) + STALE (stamped)
@@ -182,8 +186,10 @@ class InputPairing:
             return ACCEPTED
         older = k <= self._floor() if k is not None else \
             self.last_stamp is not None and stamp <= self.last_stamp
+        if older and key in self.answered:
+            return REPEAT             # a periodic controller repeating an answer already used
         if older:
-            self.stale_answers += 1                 # answers a sample already decided: never used
+            self.stale_answers += 1                 # too late for its sample: never used
             return STALE
         self.held[key] = (u, now)
         while len(self.held) > MAX_HELD:
@@ -262,6 +268,8 @@ class InputPairing:
         self.last_answered = c.sample
         stale = answer is None
         early = answer is not None and answer[1] < c.since
+        if self.config.stamped and not stale:
+            self.answered.extend([("k", c.sample)] + ([("t", c.stamp)] if c.stamp is not None else []))
         self.last_was_stale = stale
         self.since_stale = 0 if stale else self.since_stale + 1
         self.decisions += 1
@@ -275,8 +283,8 @@ class InputPairing:
 
     @property
     def answers(self) -> int:
-        """Answers of the controller taken (NaN ones included, stale stamped ones too)."""
-        return self.u_counts[ACCEPTED] + self.u_counts[STALE]
+        """Answers of the controller taken (NaN ones included; stamped: stale ones and repeats too)."""
+        return self.u_counts[ACCEPTED] + self.u_counts[STALE] + self.u_counts[REPEAT]
 
     def next_deadline(self, now: float) -> float | None:
         """Seconds until `due` may change its answer without a message (for a one-shot timer)."""

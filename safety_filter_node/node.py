@@ -241,7 +241,7 @@ class SafetyFilterNode(Node):
         if verdict == STALE:             # counted in stale_answers; the sample had its decision
             who = f"sample {a.sample}" if a.sample is not None else f"stamp {a.stamp_ns} ns"
             self.last_event = f"stale u_desired dropped: it answers {who}, already decided"
-        elif verdict not in (ACCEPTED, LATE):
+        elif verdict not in (ACCEPTED, LATE, REPEAT):
             self._reject(f"u_desired {a.u!r} rejected ({verdict})")
         self._check_due()
 

@@ -28,12 +28,18 @@ def test_stamped_answers_pair_exactly_and_an_older_one_is_dropped_as_stale():
     d = p.due(0.001)
     assert (d.sample, d.u_d, d.early) == (0, 0.4, False)
     p.on_measurement(1, 0.01)
-    # a periodic controller repeats its answer to 0 after measurement 1: dropped, never used
-    assert p.on_u_desired(0.4, 0.012, sample=0) == "stale"
+    # a periodic controller repeats its answer to 0 after measurement 1: dropped, never used, and
+    # not stale (0 was decided on it)
+    assert p.on_u_desired(0.4, 0.012, sample=0) == "repeat"
     assert p.due(0.013) is None
     p.on_u_desired(0.5, 0.02, sample=1)
     assert p.due(0.02).u_d == 0.5
-    assert (p.stale_answers, p.answers, p.decisions, p.samples_without_answer) == (1, 3, 2, 0)
+    assert (p.stale_answers, p.answers, p.decisions, p.samples_without_answer) == (0, 3, 2, 0)
+    p.on_measurement(2, 0.03)
+    assert p.due(2.04).stale                      # the controller missed 2 ...
+    assert p.on_u_desired(0.55, 2.1, sample=2) == "stale"     # ... its answer is too late
+    assert p.on_u_desired(0.55, 2.1, sample=1) == "repeat"
+    assert p.stale_answers == 1
 
 
 def test_stamped_by_header_stamp_and_a_future_answer_is_held_for_its_sample():
@@ -181,10 +187,11 @@ def test_realtime_stamped_waits_for_its_own_answer_or_falls_back():
     p.on_u_desired(0.4, 0.01, sample=0)
     assert p.due(0.01).u_d == 0.4
     p.on_measurement(1, 0.3)
-    p.on_u_desired(0.4, 0.31, sample=0)           # a repeat of the answer to 0: stale, not used
+    p.on_u_desired(0.4, 0.31, sample=0)           # a repeat of the answer to 0: not 1's
     assert p.due(0.34) is None
     d = p.due(0.351)
-    assert d.stale and "no answer to sample 1" in d.reason and p.stale_answers == 1
+    assert d.stale and "no answer to sample 1" in d.reason and p.stale_answers == 0
+    assert p.on_u_desired(0.4, 0.4, sample=1) == "stale"
 
 
 # ---------------------------------------------------------------------------------- decoding
