@@ -3,9 +3,11 @@
 Measurements carry their sample index k. `u_desired` comes as the controller sends it
 (`u_desired_type`, decoded by answer_msg.py): unstamped (std_msgs/Float64, Float64MultiArray) it
 carries no sample and is paired by arrival; stamped (sensor_msgs/JointState with the measurement's
-header.stamp or a `sample` entry) it names the sample it answers and pairs exactly. Arrival times
-are the DDS receive times, so the executor's take order of two readers cannot reorder them. The
-rules, each with a unit test:
+header.stamp or a `sample` entry) it names the sample it answers and pairs exactly. An answer
+came before its measurement only if it was both published (the DDS source timestamps, `sent`) and
+taken before it: an answer may overtake its measurement on the way (seen: 6 of 60 of a controller
+that reads `measurement` itself, on a loaded host), and two hosts' clocks may differ. The rules,
+each with a unit test:
 
 - a measurement is taken only from the plant's publisher (`trusted`), with a finite index above the
   last one answered; an index far ahead of it (> `max_ahead`) is taken only when the next
@@ -34,14 +36,15 @@ rules, each with a unit test:
 - lockstep: sample k is computed once it has its u_desired and (with `wait_for_adaptor`) the
   adaptor's status for k; if either is missing for `stale_timeout_s`, it is computed anyway —
   without a u_desired that is the filter's certified fallback, never a pass-through.
-- real time: the plant steps on its own clock, so the filter waits for an answer received after
+- real time: the plant steps on its own clock, so the filter waits for an answer published after
   measurement k (stamped: the answer to k) up to `answer_deadline_s` (well inside the plant's
   period), for the very first answer up to `stale_timeout_s`; then it uses the newest answer if it
   is younger than `stale_timeout_s` (stamped: none), else the fallback.
 
-Staleness is counted, never silent: `stale_answers` are samples decided on an answer received
-before their measurement (unstamped: what the filter can observe of a controller one sample behind)
-and, stamped, answers for an older sample; each Decision says `early` for its own sample.
+Staleness is counted, never silent: `stale_answers` are samples decided on an answer published
+before their measurement (unstamped: what the filter can observe of a controller one sample behind:
+such an answer cannot be to this measurement) and, stamped, answers that came too late for their
+sample; each Decision says `early` for its own sample.
 """
 from __future__ import annotations
 
@@ -80,7 +83,7 @@ class Decision:
     u_d: float
     stale: bool          # no u_desired in time
     reason: str          # "" | why it was computed without waiting for everything
-    early: bool = False  # the answer used was received before this sample's measurement
+    early: bool = False  # the answer used was published before this sample's measurement was
 
 
 @dataclass
@@ -89,6 +92,13 @@ class _Pending:
     since: float
     payload: object
     stamp: int | None = None
+    sent: float = 0.0           # when the plant published it (the clock of `since`)
+
+
+def _before(answer: tuple, c: _Pending) -> bool:
+    """The answer came before measurement c: published before it AND taken before it (either order
+    alone misleads: an answer may overtake its measurement, and hosts' clocks may differ)."""
+    return answer[2] < c.sent and answer[1] < c.since
 
 
 @dataclass
@@ -99,10 +109,11 @@ class InputPairing:
         self.last_answered = -1
         self.last_stamp: int | None = None    # the stamp of the newest measurement taken
         self.current: _Pending | None = None
-        self.u_current: tuple[float, float] | None = None     # (u_d, arrival) for current sample
-        self.u_early: tuple[float, float] | None = None       # (u_d, arrival) before its measurement
-        self.u_latest: tuple[float, float] | None = None      # the newest u_desired accepted
-        self.held: dict[tuple, tuple[float, float]] = {}      # stamped, for a future sample
+        # answers are (u_d, arrival, sent): `sent` is when the controller published it
+        self.u_current: tuple | None = None      # for the current sample
+        self.u_early: tuple | None = None        # received before its measurement
+        self.u_latest: tuple | None = None       # the newest u_desired accepted
+        self.held: dict[tuple, tuple] = {}       # stamped, for a future sample
         self.answered: deque = deque(maxlen=2 * MAX_HELD)     # stamped: keys decided on their answer
         self.last_was_stale = False
         self.since_stale = 10**9       # decisions since the last one made without a u_desired
@@ -117,14 +128,15 @@ class InputPairing:
 
     # ------------------------------------------------------------------ messages
     def on_measurement(self, sample, now: float, payload=None, trusted: bool = True,
-                       stamp: int | None = None) -> str:
-        """`stamp`: the measurement's header stamp (ns) a stamped answer may name instead of k."""
+                       stamp: int | None = None, sent: float | None = None) -> str:
+        """`stamp`: the measurement's header stamp (ns) a stamped answer may name instead of k;
+        `sent`: when the plant published it, on the clock of `now` (default: now)."""
         verdict = self._judge_measurement(sample, now, trusted)
         self.counts[verdict] += 1
         if verdict == ACCEPTED:
             if self.current is not None:
                 self.counts[SUPERSEDED] += 1
-            self.current = _Pending(int(sample), now, payload, stamp)
+            self.current = _Pending(int(sample), now, payload, stamp, now if sent is None else sent)
             self.last_stamp = stamp
             early, self.u_early, self.u_current = self.u_early, None, None
             if self.config.stamped:
@@ -144,16 +156,19 @@ class InputPairing:
     def _floor(self) -> int:
         return max(self.last_answered, self.current.sample if self.current else -1)
 
-    def on_u_desired(self, u, now: float, trusted: bool = True, sample=None, stamp=None) -> str:
-        """One answer of the controller, received at `now`. Stamped answers name the sample they
-        answer by `sample` (k) or `stamp` (the measurement's header stamp, ns)."""
+    def on_u_desired(self, u, now: float, trusted: bool = True, sample=None, stamp=None,
+                     sent: float | None = None) -> str:
+        """One answer of the controller, received at `now` and published at `sent` (default: now).
+        Stamped answers name the sample they answer by `sample` (k) or `stamp` (the measurement's
+        header stamp, ns). `u` None: an answer that could not be read (counted invalid)."""
+        sent = now if sent is None else sent
         if not trusted:
             verdict = FOREIGN
         elif isinstance(u, bool) or not isinstance(u, (int, float)):
             verdict = INVALID      # NaN, ±Inf, out of range: the controller's answer all the same;
                                    # the filter core flags it and answers with its fallback at once
         elif self.config.stamped:
-            verdict = self._on_stamped(float(u), now, sample, stamp)
+            verdict = self._on_stamped((float(u), now, sent), sample, stamp)
         elif not self.config.lockstep:
             verdict = ACCEPTED                     # real time: the newest one (u_latest) decides
         else:
@@ -162,16 +177,16 @@ class InputPairing:
             if replaced is not None and self.config.answer_settle_s <= 0:
                 self.u_counts[LATE] += 1
             if self.current is not None:
-                self.u_current = (float(u), now)
+                self.u_current = (float(u), now, sent)
             else:
-                self.u_early = (float(u), now)
+                self.u_early = (float(u), now, sent)
             verdict = ACCEPTED
         if verdict == ACCEPTED:
-            self.u_latest = (float(u), now)
+            self.u_latest = (float(u), now, sent)
         self.u_counts[verdict] += 1
         return verdict
 
-    def _on_stamped(self, u: float, now: float, sample, stamp) -> str:
+    def _on_stamped(self, answer: tuple, sample, stamp) -> str:
         if sample is not None:
             if isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
                 return INVALID
@@ -182,7 +197,7 @@ class InputPairing:
             return INVALID
         c = self.current
         if c is not None and (k == c.sample if k is not None else stamp == c.stamp):
-            self.u_current = (u, now)               # a repeat of the same answer replaces it
+            self.u_current = answer                 # a repeat of the same answer replaces it
             return ACCEPTED
         older = k <= self._floor() if k is not None else \
             self.last_stamp is not None and stamp <= self.last_stamp
@@ -191,7 +206,7 @@ class InputPairing:
         if older:
             self.stale_answers += 1                 # too late for its sample: never used
             return STALE
-        self.held[key] = (u, now)
+        self.held[key] = answer
         while len(self.held) > MAX_HELD:
             self.held.pop(next(iter(self.held)))
         return ACCEPTED
@@ -244,7 +259,7 @@ class InputPairing:
             if self.u_current is not None:
                 return self._decide(self.u_current, "")
         else:
-            fresh = self.u_latest is not None and self.u_latest[1] >= c.since
+            fresh = self.u_latest is not None and not _before(self.u_latest, c)
             if fresh and waited >= cfg.answer_settle_s:
                 return self._decide(self.u_latest, "")
         limit = self._realtime_limit()
@@ -262,12 +277,12 @@ class InputPairing:
         first = self.u_latest is None and self.decisions == 0 and self.counts[SUPERSEDED] == 0
         return max(cfg.stale_timeout_s if first else cfg.answer_deadline_s, cfg.answer_settle_s)
 
-    def _decide(self, answer: tuple[float, float] | None, reason: str) -> Decision:
+    def _decide(self, answer: tuple | None, reason: str) -> Decision:
         c = self.current
         self.current, self.u_current = None, None
         self.last_answered = c.sample
         stale = answer is None
-        early = answer is not None and answer[1] < c.since
+        early = answer is not None and _before(answer, c)
         if self.config.stamped and not stale:
             self.answered.extend([("k", c.sample)] + ([("t", c.stamp)] if c.stamp is not None else []))
         self.last_was_stale = stale

@@ -89,11 +89,11 @@ def record_values(rec, sample: int) -> dict:
     return out
 
 
-def received(info) -> float:
-    """The DDS receive time of a message on the steady clock (now if unknown): the order in which
-    measurement and answer reached this node, whatever order the executor takes them in."""
-    now = time.monotonic()
-    ns = getattr(info, "received_timestamp_ns", 0) if info is not None else 0
+def sent(info, now: float) -> float:
+    """When the message was published (its DDS source timestamp) on the steady clock of `now`, or
+    `now` if unknown: an answer published before its measurement cannot answer it, whichever of
+    the two reached this node first."""
+    ns = getattr(info, "source_timestamp_ns", 0) if info is not None else 0
     if not ns:
         return now
     return now - min(max(0.0, (time.time_ns() - ns) * 1e-9), 60.0)
@@ -234,10 +234,11 @@ class SafetyFilterNode(Node):
         try:
             a = answer_msg.decode(msg, self.u_type)
         except (answer_msg.AnswerError, TypeError, ValueError, OverflowError) as exc:
-            self.pairing.on_u_desired(None, time.monotonic())     # counted as invalid, not paired
+            self.pairing.on_u_desired(None, self.last_u_desired_time)    # counted invalid, not paired
             self._reject(f"u_desired rejected: {exc}")
             return
-        verdict = self.pairing.on_u_desired(a.u, received(info), sample=a.sample, stamp=a.stamp_ns)
+        now = self.last_u_desired_time
+        verdict = self.pairing.on_u_desired(a.u, now, sample=a.sample, stamp=a.stamp_ns, sent=sent(info, now))
         if verdict == STALE:             # counted in stale_answers; the sample had its decision
             who = f"sample {a.sample}" if a.sample is not None else f"stamp {a.stamp_ns} ns"
             self.last_event = f"stale u_desired dropped: it answers {who}, already decided"
@@ -251,8 +252,8 @@ class SafetyFilterNode(Node):
         except MeasurementError as exc:
             self._reject(f"unusable measurement: {exc}")
             return
-        now = received(info)
-        verdict = self.pairing.on_measurement(m["sample"], now, payload=m,
+        now = time.monotonic()
+        verdict = self.pairing.on_measurement(m["sample"], now, payload=m, sent=sent(info, now),
                                               stamp=answer_msg.stamp_ns(msg.header.stamp))
         if verdict == REPEAT:
             return                                # a latched re-delivery of a sample already done

@@ -122,25 +122,46 @@ def test_unstamped_early_answer_without_settle_is_used_at_once_and_counted():
     assert (p.stale_answers, p.decisions) == (5, 5)
 
 
-def test_an_event_driven_controller_is_never_stale_whatever_the_take_order():
-    """Our controller answers k after measurement k; the executor may take its answer first. With
-    receive times the pairing sees the wire's order: every sample its own answer, none stale."""
+def test_an_event_driven_controller_is_never_stale_whatever_the_delivery_order():
+    """A controller answers k after measurement k was published; its answer may reach the filter
+    first (a controller reading `measurement` itself, the filter's delivery late on a loaded host,
+    seen over DDS). Judged by when each was published, every sample has its own answer, none stale."""
     rng = random.Random(3)
     p = P()
     t, used = 0.0, []
     for k in range(200):
-        t_meas, t_ans = t, t + rng.uniform(0.0005, 0.005)
-        if rng.random() < 0.5:
-            p.on_u_desired(k / 1000, t_ans)
-            p.on_measurement(k, t_meas)
+        t_meas_sent, t_ans_sent = t, t + rng.uniform(0.0005, 0.005)
+        if rng.random() < 0.5:                    # the answer overtakes its measurement
+            p.on_u_desired(k / 1000, t_ans_sent + 0.001, sent=t_ans_sent)
+            p.on_measurement(k, t_ans_sent + 0.002, sent=t_meas_sent)
         else:
-            p.on_measurement(k, t_meas)
-            p.on_u_desired(k / 1000, t_ans)
-        d = p.due(t_ans + 0.0001)
+            p.on_measurement(k, t_meas_sent + 0.001, sent=t_meas_sent)
+            p.on_u_desired(k / 1000, t_ans_sent + 0.001, sent=t_ans_sent)
+        d = p.due(t_ans_sent + 0.003)
         used.append(d.u_d)
-        t = t_ans + 0.003
+        assert not d.early
+        t = t_ans_sent + 0.004
     assert used == [k / 1000 for k in range(200)]
     assert (p.stale_answers, p.samples_without_answer) == (0, 0)
+
+
+def test_an_answer_taken_after_its_measurement_is_not_early_whatever_the_other_hosts_clock():
+    p = P()
+    p.on_measurement(0, 1.0, sent=1.0)
+    p.on_u_desired(0.5, 1.01, sent=0.95)          # the controller's host clock is 60 ms behind
+    d = p.due(1.01)
+    assert not d.early and p.stale_answers == 0
+
+
+def test_realtime_takes_an_answer_that_overtook_its_measurement_at_once():
+    p = P(lockstep=False, answer_deadline_s=0.1)
+    p.on_u_desired(0.5, 0.0)
+    p.on_measurement(0, 0.001)
+    p.due(0.5)
+    p.on_u_desired(0.6, 1.002, sent=1.001)        # received first, published after measurement 1
+    p.on_measurement(1, 1.003, sent=1.0)
+    d = p.due(1.003)
+    assert (d.sample, d.u_d, d.early) == (1, 0.6, False)
 
 
 # ---------------------------------------------------------------------------------- real time
