@@ -56,6 +56,7 @@ def fault_params(path: Path, deadline_ms: float = 500.0) -> Path:
 class Fault:
     name: str
     controller: dict = field(default_factory=dict)     # FaultyController parameters
+    controller_type: str = ""                          # --controller-type (its msg_type's)
     intruder: dict | None = None                       # Intruder parameters (+ 'node' to spoof)
     intruder_first: bool = False                       # the intruder is up (and sending) before the run
     kill: str | None = None                            # node to SIGKILL at FAULT_AT
@@ -109,6 +110,18 @@ FAULTS = {f.name: f for f in [
     Fault("flood_1khz", intruder={"kind": "flood", "rate_hz": 1000.0, "duration_s": 3600.0,
                                   "value": FLOOD_U},
           record=True, extra_samples=FLOOD_SAMPLES),
+    # issue #25: a controller that turns periodic (its latest answer every 5 ms, unstamped): the
+    # samples decided on an answer sent before their measurement are counted and said (degraded;
+    # at 20 ms about 1 sample in 20 is seen so, too few for a 20-sample line)
+    Fault("periodic_unstamped_controller", controller={"periodic_from": FAULT_AT, "period_s": 0.005},
+          expect_status=("degraded",)),
+    # ... a stamped one late once: its answer comes after the sample fell back, dropped as stale
+    Fault("stamped_answer_late", controller={"msg_type": "stamped", "late_samples": [FAULT_AT],
+                                             "late_s": 2 * STALE_S},
+          controller_type="JointState", expect_status=("degraded",)),
+    # ... a Float64MultiArray controller sending an empty array once: rejected, counted, fallback
+    Fault("malformed_u_desired", controller={"msg_type": "multi", "malformed_samples": [FAULT_AT]},
+          controller_type="Float64MultiArray", expect_status=("degraded",)),
     # one ~20 MB JointState on measurement and one ~20 MB filter status (built before, sent at
     # FAULT_AT); the run goes on long enough for DDS to deliver them mid-run
     Fault("oversized_messages", intruder={"kind": "oversized"}, record=True, extra_samples=200,
@@ -165,6 +178,8 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                 str(did), "--controller-cmd", ctl, "--progress-every", "1"]
         if not fault.record:
             argv.append("--no-record")
+        if fault.controller_type:
+            argv += ["--controller-type", fault.controller_type]
         # progress every sample (the fault is timed on it): not quiet
         intruder = run = None
 
@@ -363,6 +378,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
             "fault": fault.name, "exit_code": code, "status": summary.get("status"),
             "uncertified_applied": uncertified, "recovery_samples": recovery,
             "missed_steps": summary.get("missed_steps"), "fallback_samples": fallbacks,
+            "stale_answers": (summary.get("controller") or {}).get("stale_answers"),
             "max_q_glc_excess": round(max(0.0, max(q, default=0.0) - BOUND), 5),
             "samples_requested": samples,
             "completed": summary.get("samples") == samples and summary.get("status") != "failed",
@@ -414,7 +430,7 @@ def bag_check(run: Path, rows: list[dict], summary: dict) -> dict:
                 msg = reader.deserialize(raw, conn.msgtype)
                 name = conn.topic.rsplit("/", 1)[-1]
                 if name == "u_desired":
-                    seen_ud += msg.data != FLOOD_U
+                    seen_ud += _u_desired_of(msg) != FLOOD_U
                 elif list(msg.name[:1]) == ["sample"]:
                     (seen_k if name == "measurement" else seen_u).add(int(msg.position[0]))
     except Exception as exc:  # noqa: BLE001 - an unreadable bag is the finding
@@ -426,6 +442,14 @@ def bag_check(run: Path, rows: list[dict], summary: dict) -> dict:
     named = sorted(t for t in missing if f"/{t} " in text or f"/{t}=" in text or f"/{t}:" in text)
     return {"ok": all(n == 0 or t in named for t, n in missing.items()), "missing": missing,
             "named": named}
+
+
+def _u_desired_of(msg) -> float:
+    """u_d of a recorded u_desired of any accepted type (NaN if it has none: a malformed one)."""
+    values = list(msg.data) if hasattr(msg, "data") and hasattr(msg.data, "__len__") else \
+        [msg.data] if hasattr(msg, "data") else \
+        [v for n, v in zip(msg.name, msg.position) if n == "u_desired"] or list(msg.position[:1])
+    return float(values[0]) if values else math.nan
 
 
 def loop_rate(run: Path, first: int = FAULT_AT) -> float | None:
@@ -448,6 +472,8 @@ def _fault_end(fault: Fault, rows: list[dict], default: int) -> int:
         return min(hit) + 1 if hit else default
     if "late_samples" in c:
         return max(c["late_samples"]) + 1
+    if "malformed_samples" in c:
+        return max(c["malformed_samples"]) + 1
     if "silent_to" in c:
         return c["silent_to"]
     if fault.kill in ("safety_filter", "controller", "margin_adaptor"):

@@ -6,7 +6,11 @@ Real processes on the run's ROS domain, so every fault travels over DDS like a r
     python -m glyco_guard.faults intruder --ros-args -r __ns:=/perfusion -p kind:=u_applied ...
 
 `controller`: the paper's P law answering each `measurement` with one `u_desired`, but late by
-`late_s` at the samples in `late_samples` and silent for samples in [silent_from, silent_to).
+`late_s` at the samples in `late_samples` and silent for samples in [silent_from, silent_to);
+`msg_type` float | multi | stamped (std_msgs/Float64, Float64MultiArray, or a JointState stamped
+with the measurement's header.stamp), a malformed answer instead of the real one at the samples in
+`malformed_samples` (an empty array, a JointState without its u_desired entry, a NaN Float64), and
+from `periodic_from` on its latest answer on a steady `period_s` timer instead of one per measurement.
 `intruder`: a second process on the domain that, once the plant reaches `at_sample`, sends for
 `duration_s` at `rate_hz` one kind of bad message: `u_applied` (a well-formed answer to the current
 sample with input `value`), `u_desired`, `measurement_malformed` (name/position lengths differ),
@@ -25,10 +29,12 @@ measurement from the first in the filter's wire format, a status record and u_ap
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -36,7 +42,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from controller_node.p_controller import PController, PControllerConfig
 from glyco_ros import input_msg, status_msg, tick_msg
@@ -63,7 +69,14 @@ class FaultyController(Node):
         self.late_s = p("late_s", 4.0)
         self.silent = range(p("silent_from", -1), p("silent_to", -1))
         self.core = PController(PControllerConfig(), seed=p("seed", 0))
-        self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+        self.kind = p("msg_type", "float")
+        self.malformed = set(p("malformed_samples", [-1]))
+        self.periodic_from = p("periodic_from", -1)
+        self.latest = None            # (measurement stamp, sample, u) of the newest answer
+        msg_type = {"float": Float64, "multi": Float64MultiArray, "stamped": JointState}[self.kind]
+        self.pub = self.create_publisher(msg_type, "u_desired", RELIABLE)
+        if self.periodic_from >= 0:
+            self.create_timer(p("period_s", 0.02), self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # the plant's measurements only (as the real controller reads only the plant's p_g0): a
         # flood of copies from another node is dropped at the take, uncopied (pinned_input.py)
         self.sub = PinnedSubscription(self, JointState, "measurement", READER, self._on_measurement,
@@ -86,7 +99,26 @@ class FaultyController(Node):
             return
         if m["sample"] in self.late:
             time.sleep(self.late_s)        # a controller stuck in its own computation
-        self.pub.publish(Float64(data=u))
+        if m["sample"] in self.malformed:
+            self.pub.publish(self._answer(msg.header.stamp, math.nan, malformed=True))
+            return
+        self.latest = (msg.header.stamp, m["sample"], u)
+        if 0 <= self.periodic_from <= m["sample"]:
+            return                         # the timer publishes it
+        self.pub.publish(self._answer(msg.header.stamp, u))
+
+    def _tick(self):
+        if self.latest is not None and self.latest[1] >= self.periodic_from:
+            self.pub.publish(self._answer(self.latest[0], self.latest[2]))
+
+    def _answer(self, stamp, u: float, malformed: bool = False):
+        if self.kind == "multi":
+            return Float64MultiArray(data=[] if malformed else [u])
+        if self.kind == "stamped":
+            msg = JointState(name=["u"] if malformed else ["u_desired"], position=[u])
+            msg.header.stamp = stamp
+            return msg
+        return Float64(data=u)
 
 
 class Intruder(Node):

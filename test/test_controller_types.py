@@ -129,7 +129,9 @@ def test_stamped_answers_of_a_periodic_controller_pair_exactly(tmp_path):
 
 
 def test_an_unstamped_periodic_controller_is_reported_stale_with_the_remedy(tmp_path):
-    s = _run(tmp_path, "float", 0.02)
+    # 5 ms: its answer to k-1 is sent between the filter's decision and measurement k nearly every
+    # sample (at 20 ms about 1 in 20: too few to count on in 60 samples)
+    s = _run(tmp_path, "float", 0.005)
     c = s["controller"]
     assert c["type"] == "std_msgs/msg/Float64" and c["stale_answers"] > 0, c
     assert s["status"] == "degraded"

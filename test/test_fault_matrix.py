@@ -58,6 +58,26 @@ def test_the_baseline_is_clean(matrix):
     assert s["plant_inputs"]["certified"] == SAMPLES and r["fallback_samples"] == 0
 
 
+@pytest.mark.parametrize("name", ["periodic_unstamped_controller", "stamped_answer_late",
+                                  "malformed_u_desired"])
+def test_a_stale_or_malformed_answer_is_counted_and_said(matrix, name):
+    """Issue #25: staleness is never silent; a malformed answer is rejected and counted."""
+    r, run = matrix(name)
+    s = summary_of(run)
+    c = s["controller"]
+    assert c["type"] == {"periodic_unstamped_controller": "std_msgs/msg/Float64",
+                         "stamped_answer_late": "sensor_msgs/msg/JointState",
+                         "malformed_u_desired": "std_msgs/msg/Float64MultiArray"}[name], c
+    if name == "malformed_u_desired":
+        assert s["rejected_inputs"] >= 1 and c["stale_answers"] == 0, (s["rejected_inputs"], c)
+        assert c["samples_without_answer"] == 1, c     # sample 40: the certified fallback
+    else:
+        assert c["stale_answers"] >= 1 and r["stale_answers"] == c["stale_answers"], c
+        assert any(w.startswith("controller /perfusion/controller: ") for w in s["warnings"]), \
+            s["warnings"]
+    assert r["status"] == "degraded" and r["uncertified_applied"] == 0
+
+
 @pytest.mark.parametrize("name,node", [("foreign_u_applied", "perfusion_sim"),
                                        ("foreign_u_desired", "safety_filter"),
                                        ("foreign_tick", "perfusion_sim")])
