@@ -2,6 +2,8 @@
 endpoint is named."""
 from types import SimpleNamespace
 
+import pytest
+
 from glyco_ros import graph_topics
 from glyco_ros.graph_topics import conflicts, declared_type, declared_writer, own, type_name
 
@@ -47,3 +49,32 @@ def test_a_foreign_typed_endpoint_is_named_with_its_node_and_both_types():
         "sensor_msgs/msg/JointState"]
     assert [i.node_name for i in own(pubs, declared)] == ["safety_filter"]
     assert own(pubs, None) == pubs and conflicts("/x", None, pubs) == []
+
+
+def test_u_desired_is_declared_as_the_run_configures_it():
+    """The controller's answer comes as it is sent (issue #25): the run's configured type is the
+    graph's, for every reader that subscribes by the table."""
+    assert declared_type("/perfusion/u_desired", "/perfusion") == "std_msgs/msg/Float64"
+    assert declared_type("/perfusion/u_desired", "/perfusion", "JointState") == "sensor_msgs/msg/JointState"
+    types = graph_topics.topic_types("/perfusion", "std_msgs/msg/Float64MultiArray")
+    assert types["/perfusion/u_desired"] == "std_msgs/msg/Float64MultiArray"
+    assert types["/perfusion/u_applied"] == "sensor_msgs/msg/JointState"        # the rest unchanged
+    with pytest.raises(ValueError, match="u_desired_type: must be one of"):
+        graph_topics.u_desired_type_of("Float32")
+
+
+def test_the_run_hands_the_configured_type_to_the_filter_and_the_recorder(tmp_path):
+    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.run_graph import node_params, u_desired_type
+    cfg = load_config(scenario_file("smoke"))
+    args = SimpleNamespace(seed=None, samples=10, mode="realtime", time_scale=0.001,
+                           controller_type="JointState", answer_settle=0.04)
+    gen = node_params(cfg, args, tmp_path)
+    sf = gen["file"]["/**/safety_filter"]["ros__parameters"]
+    assert sf["u_desired_type"] == u_desired_type(gen) == "sensor_msgs/msg/JointState"
+    assert sf["answer_settle_s"] == 0.04
+    assert sf["answer_deadline_s"] == 0.075          # a quarter of the plant's 0.3 s period
+    lockstep = node_params(cfg, SimpleNamespace(seed=None, samples=10, mode="lockstep",
+                                                time_scale=1.0), tmp_path)
+    assert u_desired_type(lockstep) == "std_msgs/msg/Float64"
+    assert "answer_deadline_s" not in lockstep["file"]["/**/safety_filter"]["ros__parameters"]
