@@ -82,19 +82,30 @@ def controller_block(record, gen: dict) -> dict:
             "samples_without_answer": num("samples_without_answer")}
 
 
+REPEATS_PER_SAMPLE = 1.1   # more unstamped answers per sample than this: a controller on a timer
+
+
 def controller_warnings(c: dict) -> list[str]:
-    """A stale input is never silent: the count, and what the controller's author can do."""
-    if not c.get("stale_answers"):
-        return []
-    if c.get("type", "").endswith("/JointState"):
-        return [f"controller {c['node']}: {c['stale_answers']} stamped answer(s) came after the "
-                "filter had decided their sample (dropped, the sample fell back): answer each "
-                "measurement within the filter's stale_timeout_s"]
-    return [f"controller {c['node']}: {c['stale_answers']} sample(s) decided on an answer received "
-            f"before the measurement it was used for ({c.get('answers_per_sample')} answers per "
-            "sample): maybe its answer to the sample before; stamp your answers (--controller-type "
-            "JointState) or answer each measurement once (a controller on a timer: --answer-settle "
-            "S, at least 2 of its periods)"]
+    """A stale input is never silent: what the filter could observe of the controller's answers,
+    and what the controller's author can do about it."""
+    out = []
+    remedy = ("stamp your answers (--controller-type JointState) or answer each measurement once "
+              "(a controller on a timer: --answer-settle S, at least 2 of its periods)")
+    stamped = c.get("type", "").endswith("/JointState")
+    if c.get("stale_answers") and stamped:
+        out.append(f"controller {c['node']}: {c['stale_answers']} stamped answer(s) came after the "
+                   "filter had decided their sample (dropped, the sample fell back): answer each "
+                   "measurement within the filter's stale_timeout_s")
+    elif c.get("stale_answers"):
+        out.append(f"controller {c['node']}: {c['stale_answers']} sample(s) decided on an answer "
+                   "sent before the measurement it was used for (maybe its answer to the sample "
+                   f"before): {remedy}")
+    aps = c.get("answers_per_sample")
+    if not stamped and not c.get("answer_settle_s") and aps is not None and aps > REPEATS_PER_SAMPLE:
+        out.append(f"controller {c['node']}: {aps} unstamped answers per sample (a controller on a "
+                   "timer?): the filter cannot tell which one answers the measurement, the first "
+                   f"after it was used; {remedy}")
+    return out
 
 
 def finish_summary(summary, record, cfg, gen, args, out, wall_s, exit_code, failed):

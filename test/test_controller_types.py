@@ -135,7 +135,8 @@ def test_an_unstamped_periodic_controller_is_reported_stale_with_the_remedy(tmp_
     c = s["controller"]
     assert c["type"] == "std_msgs/msg/Float64" and c["stale_answers"] > 0, c
     assert s["status"] == "degraded"
-    assert any("stamp your answers (--controller-type JointState)" in w for w in s["warnings"]), \
+    assert any("sent before the measurement" in w and "stamp your answers (--controller-type JointState)"
+               in w for w in s["warnings"]), \
         s["warnings"]
     flags = _bag_status_flags(tmp_path / "run")
     assert flags.count("True") == c["stale_answers"], (flags, c)   # the record says it per sample
@@ -186,3 +187,21 @@ def test_realtime_with_our_controller_starts_clean_and_answers_k_with_k(tmp_path
     assert all(u is not None and math.isfinite(u) for u in used.values())
     assert sum(1 for k, u in used.items() if k < len(answers) and answers[k] == u) == len(used), \
         (len(used), len(answers))
+
+
+@pytest.mark.parametrize("settle", [None, "0.05"])
+def test_realtime_unstamped_periodic_is_said_without_settle_and_followed_with_it(tmp_path, settle):
+    """In real time an unstamped timer's first answer after measurement k is often its answer to
+    k-1 (seen: followed 0.38 with stale_answers 0): what the filter can observe, answers per
+    sample, is said with the remedy; with --answer-settle the newest answer is k's."""
+    s = _run(tmp_path, "float", 0.02, "--mode", "realtime", "--time-scale", "0.001", "--no-record",
+             *(["--answer-settle", settle] if settle else []), samples=30)
+    c = s["controller"]
+    assert c["answers_per_sample"] > 2, c
+    warned = [w for w in s["warnings"] if "unstamped answers per sample" in w]
+    followed, n = _followed(tmp_path / "run")
+    if settle is None:
+        assert s["status"] == "degraded" and warned and "--answer-settle S" in warned[0], s["warnings"]
+    else:
+        assert s["status"] == "ok" and not warned, (s["warnings"], s["errors"])
+        assert followed >= 0.95 and n == 31, followed

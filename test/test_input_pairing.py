@@ -263,3 +263,20 @@ def test_type_names_short_and_full():
     assert answer_msg.is_stamped("JointState") and not answer_msg.is_stamped("Float64MultiArray")
     with pytest.raises(ValueError, match="u_desired_type: must be one of"):
         answer_msg.full_type("Float32")
+
+
+def test_the_run_says_what_it_saw_of_the_controller_with_the_remedy():
+    from glyco_guard.run_summary import controller_warnings
+    ok = {"node": "/perfusion/controller", "type": "std_msgs/msg/Float64", "answer_settle_s": 0.0,
+          "answers": 61, "answers_per_sample": 1.0, "stale_answers": 0, "samples_without_answer": 0}
+    assert controller_warnings(ok) == []
+    stale = controller_warnings(dict(ok, stale_answers=3))
+    assert len(stale) == 1 and "3 sample(s) decided on an answer sent before" in stale[0]
+    assert "stamp your answers (--controller-type JointState)" in stale[0]
+    # a timer, unstamped, no settle window: which answer is k's cannot be seen, so it is said
+    timer = controller_warnings(dict(ok, answers_per_sample=14.8))
+    assert len(timer) == 1 and "14.8 unstamped answers per sample" in timer[0]
+    assert controller_warnings(dict(ok, answers_per_sample=14.8, answer_settle_s=0.05)) == []
+    stamped = dict(ok, type="sensor_msgs/msg/JointState", answers_per_sample=15.0)
+    assert controller_warnings(stamped) == []      # repeats of a stamped answer are harmless
+    assert "came after the filter had decided" in controller_warnings(dict(stamped, stale_answers=1))[0]
