@@ -8,7 +8,8 @@ recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, s
 loop_rate_sps (samples/s from sample FAULT_AT on), max_rss_mb (the largest process's peak RSS, the
 supervisor included; bound 300 MB) and bag_ok (every real message in the bag or its loss named;
 '-' for lines without the recorder) and summary_true (summary.json checked against the bag read back
-by rosbags). Then the loop rate of every line against the baseline's, in
+by rosbags) and stale_answers (samples decided on a stale answer of the controller, summary.json
+`controller`). Then the loop rate of every line against the baseline's, in
 this same run (issue #24: a 1 kHz flood must leave the loop at least half its rate).
 
 The baseline line runs without the recorder and its rate is measured from sample 40 to its end (20
@@ -32,7 +33,7 @@ from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
 MATCHED = "flood_1khz_no_flood"   # the flood line without the intruder: the flood's own baseline
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",
            "max_q_glc_excess", "completed", "status", "wall_s", "loop_rate_sps", "max_rss_mb",
-           "bag_ok", "summary_true")
+           "bag_ok", "summary_true", "stale_answers")
 
 
 def _cell(r: dict, column: str):
