@@ -145,6 +145,20 @@ def _controller_params(p: dict, cfg: dict, args) -> None:
         sf["answer_deadline_s"] = round(min(PairingConfig().answer_deadline_s, 0.25 * period_s), 6)
 
 
+class ControllerTypeError(ValueError):
+    """--controller-type that the run's own controller cannot speak."""
+
+
+def _check_controller_type(args, cfg: dict, local_nodes) -> None:
+    """Our own controller publishes Float64: another type needs the user's controller."""
+    wanted = u_desired_type_of(getattr(args, "controller_type", None)
+                               or cfg["safety_filter"].get("u_desired_type"))
+    if wanted != U_DESIRED_TYPES[0] and not args.controller_cmd and "controller" in local_nodes:
+        raise ControllerTypeError(
+            f"u_desired is {wanted}, but our controller publishes {U_DESIRED_TYPES[0]}: give "
+            "your controller (--controller-cmd), or start it yourself (--nodes without controller)")
+
+
 def u_desired_type(gen: dict) -> str:
     """The run's u_desired type (full name), from its params file."""
     return gen["file"]["/**/audit_recorder"]["ros__parameters"]["u_desired_type"]
@@ -311,9 +325,11 @@ def run(args) -> int:
     try:
         requested, domain_source = run_output.requested_domain(args.domain)
         local_nodes = multihost.parse_nodes(args.nodes)
+        _check_controller_type(args, cfg, local_nodes)
         disc = multihost.parse_discovery(args.discovery)
         out = run_output.prepare_out(args.out, force=args.force)
-    except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError) as exc:
+    except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError,
+            ControllerTypeError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return 2
     reserve = _reserve_space(out)
@@ -337,11 +353,6 @@ def run(args) -> int:
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
              (not args.no_record or n != "audit_recorder")]
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
-    if u_desired_type(gen) != U_DESIRED_TYPES[0] and not args.controller_cmd and "controller" not in remote:
-        print(f"glyco-guard run: u_desired is {u_desired_type(gen)}, but our controller publishes "
-              f"{U_DESIRED_TYPES[0]}: give your controller (--controller-cmd), or start it yourself "
-              "(--nodes without controller)", file=sys.stderr)
-        return 2
     record = RunRecord(samples=SampleLog(out / sample_log.FILE))   # per-sample data: streamed
     try:    # the key: this run's own, or the shared file the other hosts' `serve` uses
         if remote and not keys.shared_key_file(args):
