@@ -302,18 +302,23 @@ class InputPairing:
         return self.u_counts[ACCEPTED] + self.u_counts[STALE] + self.u_counts[REPEAT]
 
     def next_deadline(self, now: float) -> float | None:
-        """Seconds until `due` may change its answer without a message (for a one-shot timer)."""
+        """Seconds until `due` may change its answer without a message (for a one-shot timer). At
+        the main deadline `due` decides whatever came; a settle window or grace only counts while
+        it is ahead (past it, what is missing is a message, e.g. the adaptor's status)."""
         c, cfg = self.current, self.config
         if c is None:
             return None
+        settle = cfg.answer_settle_s if not cfg.stamped else 0.0
         if not cfg.lockstep:
             t = c.since + self._realtime_limit()
-            if not cfg.stamped and cfg.answer_settle_s > 0:
-                t = min(t, c.since + cfg.answer_settle_s)
-            return max(0.0, t - now)
-        t = c.since + cfg.stale_timeout_s
-        if self.u_current is not None and cfg.answer_settle_s > 0 and not cfg.stamped:
-            t = min(t, c.since + cfg.answer_settle_s)
-        elif self.u_current is not None and self.u_current[1] < c.since and self.since_stale <= 2:
-            t = min(t, c.since + cfg.grace_s)
+            fresh = self.u_latest is not None and not _before(self.u_latest, c)
+            early = [c.since + settle] if settle > 0 and fresh and not cfg.stamped else []
+        else:
+            t = c.since + cfg.stale_timeout_s
+            early = []
+            if self.u_current is not None and settle > 0:
+                early = [c.since + settle]
+            elif self.u_current is not None and self.u_current[1] < c.since and self.since_stale <= 2:
+                early = [c.since + cfg.grace_s]
+        t = min([t] + [e for e in early if e > now])
         return max(0.0, t - now)

@@ -78,3 +78,16 @@ def test_the_run_hands_the_configured_type_to_the_filter_and_the_recorder(tmp_pa
                                                 time_scale=1.0), tmp_path)
     assert u_desired_type(lockstep) == "std_msgs/msg/Float64"
     assert "answer_deadline_s" not in lockstep["file"]["/**/safety_filter"]["ros__parameters"]
+
+
+def test_another_type_with_our_own_controller_is_refused_naming_the_remedy():
+    from glyco_guard.run_graph import ControllerTypeError, _check_controller_type
+    cfg = {"safety_filter": {}}
+    mine = SimpleNamespace(controller_type="JointState", controller_cmd=None)
+    with pytest.raises(ControllerTypeError, match="--controller-cmd"):
+        _check_controller_type(mine, cfg, ("controller", "safety_filter"))
+    _check_controller_type(SimpleNamespace(controller_type="JointState", controller_cmd="x"), cfg,
+                           ("controller",))
+    _check_controller_type(mine, cfg, ("safety_filter",))        # started by the user
+    _check_controller_type(SimpleNamespace(controller_type=None, controller_cmd=None), cfg,
+                           ("controller",))

@@ -280,3 +280,22 @@ def test_the_run_says_what_it_saw_of_the_controller_with_the_remedy():
     stamped = dict(ok, type="sensor_msgs/msg/JointState", answers_per_sample=15.0)
     assert controller_warnings(stamped) == []      # repeats of a stamped answer are harmless
     assert "came after the filter had decided" in controller_warnings(dict(stamped, stale_answers=1))[0]
+
+
+def test_the_next_deadline_never_spins_on_a_window_already_past():
+    """The node arms a one-shot timer at next_deadline: past a settle window that is waiting for
+    something else (the adaptor, a fresh answer), it must point at the stale deadline, not at 0."""
+    p = P(answer_settle_s=0.04, wait_for_adaptor=True, stale_timeout_s=1.0)
+    p.on_measurement(0, 0.0)
+    p.on_u_desired(0.5, 0.01)
+    assert p.next_deadline(0.01) == pytest.approx(0.03)
+    assert p.due(0.05) is None                                 # no adaptor status yet
+    assert p.next_deadline(0.05) == pytest.approx(0.95)
+    r = P(lockstep=False, answer_settle_s=0.04, answer_deadline_s=0.2)
+    r.on_u_desired(0.5, 0.0)
+    r.on_measurement(0, 0.01)
+    r.due(0.5)
+    r.on_measurement(1, 1.0)                                  # no fresh answer: the deadline
+    assert r.next_deadline(1.0) == pytest.approx(0.2)
+    r.on_u_desired(0.6, 1.01)
+    assert r.next_deadline(1.01) == pytest.approx(0.03)
