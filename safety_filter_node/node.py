@@ -295,7 +295,8 @@ class SafetyFilterNode(Node):
 
     def _compute(self, m: dict, u_d: float, stale: bool = False, early: bool = False):
         """Filter sample m; `stale`: u_d is missing (NaN stands in), not a rejected input; `early`:
-        the answer was received before m (unstamped: maybe the controller's answer to the sample before)."""
+        the answer was published and taken before m (unstamped: maybe the controller's answer to
+        the sample before; the record says so per sample)."""
         if not stale and not (isinstance(u_d, float) and math.isfinite(u_d) and 0.0 <= u_d <= 1.0):
             self.counts["rejected_inputs"] += 1
             self.health.note()
