@@ -301,6 +301,11 @@ class InputPairing:
         """Answers of the controller taken (NaN ones included; stamped: stale ones and repeats too)."""
         return self.u_counts[ACCEPTED] + self.u_counts[STALE] + self.u_counts[REPEAT]
 
+    @property
+    def answers_per_sample(self) -> float:
+        """Answers per measurement taken (not per decision: a superseded one counts too)."""
+        return self.answers / max(1, self.counts[ACCEPTED])
+
     def next_deadline(self, now: float) -> float | None:
         """Seconds until `due` may change its answer without a message (for a one-shot timer). At
         the main deadline `due` decides whatever came; a settle window or grace only counts while

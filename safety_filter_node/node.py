@@ -335,7 +335,7 @@ class SafetyFilterNode(Node):
                       measurements_rejected=pc["foreign"] + pc["invalid"] + pc["ahead"],
                       measurements_superseded=pc["superseded"], u_desired_late=uc["late"],
                       u_desired_type=self.u_type, answers=self.pairing.answers,
-                      answers_per_sample=f"{self.pairing.answers / max(1, self.pairing.decisions):.3f}",
+                      answers_per_sample=f"{self.pairing.answers_per_sample:.3f}",
                       stale_answers=self.pairing.stale_answers,
                       samples_without_answer=self.pairing.samples_without_answer,
                       foreign_publishers=self.foreign.describe(),

@@ -35,6 +35,7 @@ def test_stamped_answers_pair_exactly_and_an_older_one_is_dropped_as_stale():
     p.on_u_desired(0.5, 0.02, sample=1)
     assert p.due(0.02).u_d == 0.5
     assert (p.stale_answers, p.answers, p.decisions, p.samples_without_answer) == (0, 3, 2, 0)
+    assert p.answers_per_sample == 1.5
     p.on_measurement(2, 0.03)
     assert p.due(2.04).stale                      # the controller missed 2 ...
     assert p.on_u_desired(0.55, 2.1, sample=2) == "stale"     # ... its answer is too late
