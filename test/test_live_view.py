@@ -373,6 +373,20 @@ def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
             view.close()
 
 
+def test_the_view_declares_u_desired_as_the_run_configures_it(tmp_path):
+    """--controller-type JointState: the view's u_desired channel has the run's type, so its reader
+    is no type conflict on the graph (issue #25) and a client decodes what the controller sends."""
+    from glyco_guard.live_view import LiveViewServer
+    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path, cpu_clock=time.thread_time,
+                          u_desired_type="JointState")
+    try:
+        assert view.core_topics["u_desired"] == "sensor_msgs/msg/JointState"
+        assert view._specs[f"{NS}/u_desired"] == "sensor_msgs/msg/JointState"
+        assert view._specs[f"{NS}/u_applied"] == "sensor_msgs/msg/JointState"
+    finally:
+        view.close()
+
+
 def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_newest(tmp_path):
     """The bag source, with a real BagWriter and server, no ROS: while nobody watches the view
     reads no byte of the bag; a client subscribing to q_glc gets its newest recorded value at
