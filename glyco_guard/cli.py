@@ -94,7 +94,15 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser(argv).parse_args(argv)
+    parser = build_parser(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:    # argparse's usage error is 2; run and serve say 64 (exit_codes.py)
+        words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")][:1]
+        if exc.code == 2 and words and words[0] in ("run", "serve"):
+            from glyco_ros.exit_codes import EXIT_USAGE
+            return EXIT_USAGE
+        raise
     if getattr(args, "_import_error", None):
         print(f"glyco-guard {args._command}: not available ({args._import_error})", file=sys.stderr)
         return 2
@@ -106,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(mod.run(args) or 0)
     except ConfigFileError as exc:  # a bad parameter file: one line naming file, node, key
         print(f"glyco-guard {args._command}: {exc}", file=sys.stderr)
-        return 2
+        from glyco_ros.exit_codes import EXIT_USAGE
+        return EXIT_USAGE if args._command in ("run", "serve") else 2
 
 
 if __name__ == "__main__":

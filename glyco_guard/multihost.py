@@ -133,25 +133,51 @@ def remote_nodes(local: tuple[str, ...], wanted: list[str]) -> list[str]:
 
 
 def wait_for_remote(node, executor, children, remote: list[str], namespace: str, timeout: float,
-                    disc: Discovery, domain: int) -> None:
-    """Block until every node of `remote` is in the graph (by name in `namespace`); else one line
-    naming what is missing and how to start it."""
+                    disc: Discovery, domain: int, fqns: dict | None = None) -> None:
+    """Block until every node of `remote` is in the graph (by name in `namespace`, or by the fully
+    qualified name `fqns` gives it: the configured controller; None there: not waited for by name,
+    readiness waits for its writer); else one line naming what is missing and how to start it."""
     if not remote:
         return
+    fqns = fqns or {}
+    wanted = {n: fqns.get(n, f"{namespace}/{n}") for n in remote}
+    wanted = {n: f for n, f in wanted.items() if f is not None}
     deadline = time.monotonic() + timeout
-    missing = list(remote)
-    while time.monotonic() < deadline:
+    missing = list(wanted)
+    while time.monotonic() < deadline and wanted:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
-        present = {n for n, ns in node.get_node_names_and_namespaces() if ns == namespace}
-        missing = [n for n in remote if n not in present]
+        present = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+        missing = [n for n, f in wanted.items() if f not in present]
         if not missing:
             return
-    raise RuntimeError(
-        f"remote node(s) not found after {timeout:g} s: {', '.join(missing)} (on domain {domain}, "
-        f"discovery {disc}); start them on the other host with `glyco-guard serve --nodes "
-        f"{','.join(missing)} --domain {domain} --discovery ...` and check the link and firewall "
-        f"(UDP {7400 + 250 * domain}-{7400 + 250 * domain + 11 + 2 * 20})")
+    if not missing:
+        return
+    shown = [n if wanted[n] == f"{namespace}/{n}" else wanted[n] for n in missing]
+    raise RuntimeError(f"remote node(s) not found after {timeout:g} s: {', '.join(shown)} (on "
+                       f"ROS_DOMAIN_ID {domain}, discovery {disc}); "
+                       + start_hint(missing, wanted, disc, domain))
+
+
+def start_hint(missing: list[str], fqns: dict, disc: Discovery, domain: int) -> str:
+    """How to bring the missing nodes up: the words differ on one host and across hosts."""
+    hints = []
+    if missing:
+        where = "on this host" if disc.mode == "localhost" else "on the other host"
+        hints.append(f"start them {where} with `glyco-guard serve --nodes {','.join(missing)} "
+                     f"--domain {domain} --discovery {disc}`")
+    if "controller" in missing:
+        ns, _, base = fqns["controller"].rpartition("/")
+        hints.append(f"or start your own controller as node {fqns['controller']} (`--ros-args -r "
+                     f"__node:={base} -r __ns:={ns or '/'}`, ROS_DOMAIN_ID={domain}), or name yours "
+                     "with --controller-node")
+    if disc.mode == "localhost":
+        hints.append("--discovery localhost sees only nodes on this host (ROS_AUTOMATIC_DISCOVERY_RANGE"
+                     "=LOCALHOST and the same ROS_DOMAIN_ID in their environment)")
+    else:
+        hints.append(f"check the link and that the firewall lets UDP {7400 + 250 * domain}-"
+                     f"{7400 + 250 * domain + 11 + 2 * 20} through")
+    return "; ".join(hints)
 
 
 def outages(record) -> list[dict]:

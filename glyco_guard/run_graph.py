@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import signal
 import sys
 import time
@@ -30,16 +31,17 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import keys, live_view, multihost, run_audit, run_output, run_resume, run_summary, \
-    sample_log
+from glyco_guard import controller_naming, keys, live_view, multihost, run_audit, run_output, \
+    run_resume, run_summary, sample_log
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
 from glyco_guard.type_conflicts import TypeConflictWatch
-from glyco_ros.graph_topics import declared_type, own
+from glyco_ros.graph_topics import declared_type, node_of, own
 from glyco_guard.sample_log import SampleLog
-from glyco_ros.exit_codes import EXIT_REFUSED
+from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal, \
+    exit_for_status
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -64,9 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-record", action="store_true", help="do not start the audit recorder")
     parser.add_argument("--controller-cmd", default=None,
                         help="replace our controller: a command line started instead (it gets the same "
-                             "--ros-args: namespace and params file)")
+                             "--ros-args: params file, and -r __node:= -r __ns:= making it the "
+                             "--controller-node)")
     parser.add_argument("--controller-remap", action="append", default=[],
                         help="topic remap for the replacement controller, e.g. my_command:=u_desired")
+    controller_naming.add_argument(parser)
     parser.add_argument("--compare-inprocess", action="store_true",
                         help="also run the in-process loop and report equivalence_max_abs_diff")
     parser.add_argument("--respawn-limit", type=int, default=3,
@@ -78,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true")
     multihost.add_arguments(parser)
     live_view.add_arguments(parser)
+    parser.epilog = epilog()
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.error = lambda message: parser.exit(   # bad usage: EX_USAGE, as the epilog says
+        EXIT_USAGE, f"{parser.format_usage()}{parser.prog}: error: {message}\n")
 
 
 # ---------------------------------------------------------------------------------------- params
@@ -96,6 +104,7 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
                               wait_for_tick=lock)
     p["controller"].update(seed=seed)
+    p["safety_filter"]["controller_node"] = getattr(args, "controller_node", controller_naming.DEFAULT)
     p["safety_filter"].update(mode=args.mode, wait_for_adaptor=lock and adaptor,
                               reactor=cfg["perfusion_sim"].get("reactor", {}))
     if "theta" in sc:
@@ -118,13 +127,16 @@ def node_params(cfg: dict, args, out: Path) -> dict:
 
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
-                ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None):
+                ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None,
+                controller=None):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
     (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
     Only endpoints of the graph's declared type count; `watch` names the others as it goes.
     Meanwhile `on_duplicate(name, n)` is called once per name of `trusted` (fully qualified node
-    names) that the graph lists more than once."""
+    names) that the graph lists more than once.
+    `controller` (the trusted fqn, None: trust on first use): its u_desired writer is looked for
+    by name, and a cause already known (it publishes u_desired as another type) fails at once."""
     duplicates: set = set()
     start_client = node.create_client(_trigger_type(), "perfusion_sim/start")
     ready = {name: node.create_client(_trigger_type(), f"{name}/ready") for name in ready_services}
@@ -146,6 +158,10 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE))) < n]
+        why, fatal = controller_writer(node, controller)
+        if fatal:
+            raise RuntimeError(f"graph not ready: {why}")
+        missing += [why] if why else []
         for name, client in ready.items():
             future = pending.get(name)
             if future is not None and future.done():
@@ -163,10 +179,47 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
             for client in ready.values():
                 node.destroy_client(client)
             return start_client
-    # who the supervisor's graph does show on each short topic: a failure that explains itself
+    # who the supervisor's graph does show on each short topic: a failure that explains itself;
+    # the controller's own reason first (the most common start-up problem of a new controller)
     missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
                for topic, n in short] + missing[len(short):]
+    why, _ = controller_writer(node, controller)
+    if why:
+        missing = [why] + [m for m in missing if m != why]
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
+
+
+def controller_writer(node, fqn: str | None) -> tuple[str | None, bool]:
+    """What the trusted controller `fqn` still lacks for the graph, in words (None: its u_desired
+    writer is there, of the declared type), and whether that is already known to be fatal (it
+    publishes u_desired only as another type: waiting cannot help)."""
+    topic = f"{NAMESPACE}/u_desired"
+    declared = declared_type(topic, NAMESPACE)
+    writers = node.get_publishers_info_by_topic(topic)
+    if fqn is None:     # trust on first use: any one writer of the declared type will do
+        return (None if own(writers, declared) else
+                "no writer of u_desired (trust on first use: the first sole publisher is trusted)"), False
+    mine = [w for w in writers if node_of(w) == fqn]
+    if any(w.topic_type == declared for w in mine):
+        return None, False
+    if mine:
+        return (f"node {fqn} publishes u_desired as {mine[0].topic_type} but the filter expects "
+                f"{declared} (change the controller's type, or the filter's: --controller-type)"), True
+    ns, base = controller_naming.split(fqn)
+    if (base, ns) not in set(node.get_node_names_and_namespaces()):
+        seen = sorted({node_of(w) for w in writers if w.topic_type == declared})
+        return (f"no writer of u_desired from {fqn}: the node is not in the graph"
+                + (f" (u_desired is published by {', '.join(seen)}: name that node with "
+                   "--controller-node, or start yours as it)" if seen else "")), False
+    try:
+        own_topics = [f"{t} [{', '.join(ty)}]" for t, ty in
+                      node.get_publisher_names_and_types_by_node(base, ns)
+                      if not t.startswith(("/rosout", "/parameter_events"))]
+    except Exception:    # noqa: BLE001 — the node left the graph between the two looks
+        own_topics = []
+    return (f"no writer of u_desired from {fqn}: the node is in the graph but does not publish "
+            f"{topic}" + (f" (it publishes {'; '.join(own_topics)}: remap its output, e.g. "
+                          "--controller-remap cmd:=u_desired)" if own_topics else "")), False
 
 
 def _duplicate_nodes(node, trusted) -> dict:
@@ -230,7 +283,7 @@ RESPAWNABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder"
 
 
 RESUMED_ARGS = ("scenario", "config", "samples", "seed", "mode", "time_scale", "no_record",
-                "controller_cmd", "controller_remap", "respawn_limit", "tick_timeout")
+                "controller_cmd", "controller_remap", "controller_node", "respawn_limit", "tick_timeout")
 
 
 def _resume_args(args) -> str | None:
@@ -262,23 +315,28 @@ def run(args) -> int:
         why = _resume_args(args)
         if why:
             print(f"glyco-guard run: {why}", file=sys.stderr)
-            return 2
+            return EXIT_USAGE
     elif not args.out:
         print("glyco-guard run: give --out DIR (or --resume DIR)", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     try:
         cfg = load_config(scenario_file(args.scenario), *args.config)
     except ConfigFileError as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     try:
         requested, domain_source = run_output.requested_domain(args.domain)
         local_nodes = multihost.parse_nodes(args.nodes)
         disc = multihost.parse_discovery(args.discovery)
+        trusted = controller_naming.trusted_fqn(args.controller_node, NAMESPACE)
+        if args.controller_cmd and "controller" not in local_nodes:
+            raise multihost.MultiHostError("--controller-cmd starts the controller on this host: "
+                                           "keep controller in --nodes (or drop --controller-cmd)")
         out = run_output.prepare_out(args.out, force=args.force)
-    except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError) as exc:
+    except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError,
+            controller_naming.ControllerNameError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     reserve = _reserve_space(out)
     gen = node_params(cfg, args, out)
     command = dict({k: getattr(args, k) for k in RESUMED_ARGS}, total_samples=gen["samples"])
@@ -294,7 +352,7 @@ def run(args) -> int:
                   for i, e in enumerate(cfg["scenario"].get("events", []) or [])]
     except ValueError as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     samples, adaptor = gen["samples"], gen["adaptor"]
     stop_windows = cfg["scenario"].get("stop_after_windows")
     names = [n for n in NODES if (adaptor or n != "margin_adaptor") and
@@ -310,7 +368,7 @@ def run(args) -> int:
         run_key = keys.RunKey(keys.shared_key_file(args) if remote else args.key_file)
     except (keys.KeyFileError, OSError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     t_wall = time.monotonic()
     exit_code, children, results, failed, counter, drained = 0, {}, {}, None, None, None
     stop = _StopSignal()
@@ -334,7 +392,9 @@ def run(args) -> int:
 
         def argv_of(name: str, restart: int = 0) -> list[str]:
             if name == "controller" and args.controller_cmd:
-                return args.controller_cmd.split() + ros_args + \
+                # the child IS the trusted node, whatever it calls itself (its own namespace too)
+                return shlex.split(args.controller_cmd) + ros_args[:3] + \
+                    (controller_naming.child_remaps(trusted) or ros_args[3:]) + \
                     [a for r in args.controller_remap for a in ("-r", r)]
             argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
             if name == "audit_recorder":
@@ -360,13 +420,18 @@ def run(args) -> int:
             for name in names:
                 if name not in remote:
                     start(name)
+            if args.controller_cmd:
+                print(controller_naming.console_line(args.controller_cmd, trusted), flush=True)
             rec = int("audit_recorder" in names)
-            sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")]) \
+            # a user's controller (--controller-cmd, or started elsewhere) owes the graph only its
+            # u_desired writer matched by the filter's reader: not /clock (sim time), not p_g0
+            users = bool(args.controller_cmd) or "controller" in remote
+            sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")
+                                  and not (users and n == "controller")]) \
                 if args.mode == "lockstep" else 0
             expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
                       f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
-                      # a replacement controller may read p_g0 or measurement: wait for its output
-                      f"{NAMESPACE}/p_g0": rec + int(not args.controller_cmd), f"{NAMESPACE}/q_glc": rec,
+                      f"{NAMESPACE}/p_g0": rec + int(not users), f"{NAMESPACE}/q_glc": rec,
                       f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
                       "/diagnostics": 1 + rec}
             if args.mode == "lockstep":
@@ -375,7 +440,7 @@ def run(args) -> int:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
             multihost.wait_for_remote(node, executor, children, remote, NAMESPACE, args.wait_remote,
-                                      disc, domain)
+                                      disc, domain, fqns={"controller": trusted})
             start_client = _wait_ready(node, executor, children, expect,
                                        timeout=max(90.0, args.wait_remote) if remote else 90.0,
                                        expect_publishers={f"{NAMESPACE}/u_desired": 1},
@@ -387,11 +452,12 @@ def run(args) -> int:
                                            else ["controller"]),
                                        view_topics=[t for t in (live.topics if live else [])
                                                     if t in expect and not args.live_rate],
-                                       trusted={f"{NAMESPACE}/{n}" for n in names} |
-                                       {node.get_fully_qualified_name()},
+                                       trusted={f"{NAMESPACE}/{n}" for n in names
+                                                if n != "controller"} | {node.get_fully_qualified_name()}
+                                       | ({trusted} if trusted else set()),
                                        on_duplicate=lambda name, n: _duplicate_error(
                                            record, name, n, run_key.settings.enabled),
-                                       watch=watch)
+                                       watch=watch, controller=trusted)
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor))
                 counter.wait_subscribed(executor)
@@ -446,11 +512,11 @@ def run(args) -> int:
         except StopRequested as exc:
             failed = error("glyco_guard", sample_now(), f"stopped by {exc} before the run completed")
             print(f"glyco-guard run: {exc}: stopping the graph", file=sys.stderr, flush=True)
-            exit_code = 130 if str(exc) == "SIGINT" else 143
+            exit_code = exit_for_signal(str(exc))
         except RuntimeError as exc:
             failed = error("glyco_guard", sample_now(), str(exc))
             print(f"glyco-guard run: {exc}", file=sys.stderr, flush=True)
-            exit_code = 1
+            exit_code = EXIT_FAILED
         finally:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
@@ -510,10 +576,10 @@ def run(args) -> int:
                                        "results written into the space reserved at the start"))
         reserve.unlink(missing_ok=True)
         try:
-            run_summary.finish_summary(summary, record, cfg, gen, args, out, wall_s, 1, failed)
+            run_summary.finish_summary(summary, record, cfg, gen, args, out, wall_s, EXIT_FAILED, failed)
         except OSError as exc2:
             record.errors.append(error("glyco_guard", None, f"cannot write results: {exc2}"))
-            exit_code = exit_code or 1
+            exit_code = exit_code or EXIT_FAILED
     if not record.samples.flush_held():      # a full disk even after the reserve was freed
         record.errors.append(error("glyco_guard", None, f"{record.samples.error}: the lines from "
                                    "then on are in this summary, not in samples.jsonl"))
@@ -539,7 +605,7 @@ def run(args) -> int:
         wrote = f"wrote {out}"
     except OSError as exc:
         wrote = f"could not write {out / 'summary.json'}: {exc.strerror}"
-        exit_code = exit_code or 1
+        exit_code = exit_code or EXIT_FAILED
     reserve.unlink(missing_ok=True)
     for err in record.errors:
         print(f"glyco-guard run: {err['node']} (sample {err['sample']}): {err['reason']}", file=sys.stderr)
@@ -548,9 +614,8 @@ def run(args) -> int:
     print(f"glyco-guard run: {summary['status'].upper()}: {summary['samples']} samples in {wall_s:.1f} s, "
           f"{summary['missed_steps']} missed steps, {summary['fallbacks']} fallbacks; {wrote}{first}",
           flush=True)
-    # 0: ok, or degraded with warnings only; 1: failed, or an error (a node died, the bag is
-    # incomplete, results not written) even if the loop completed
-    return exit_code or (1 if summary["status"] == "failed" or record.errors else 0)
+    # glyco_ros/exit_codes.py: 0 ok, 1 degraded (completed with warnings or named errors), 2 failed
+    return exit_code or exit_for_status(summary["status"])
 
 
 def _duplicate_error(record, name: str, n: int, authenticated: bool = True) -> None:
