@@ -123,7 +123,8 @@ class PinnedSubscription:
     first is gone or silent (a restarted node) — or a
     predicate on it; or None for trust on first use: the first message pins its publisher (by GID)
     if that publisher is then the only one on the topic; messages before that are foreign. Under
-    TOFU a restarted publisher has a new GID and is foreign: call `unpin()` to trust again.
+    TOFU a new writer takes over as under a name (the pinned one gone from the graph or silent for
+    `takeover_after_s`), if it is then the topic's only other writer; `unpin()` trusts again at once.
 
     `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
@@ -176,6 +177,7 @@ class PinnedSubscription:
         self._drop_lock = threading.Lock()
         self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
         self._pinned_seen = 0.0
+        self._tofu_looked = 0.0                   # TOFU: when the graph was last read for a takeover
         self.takeover_after_s = takeover_after_s
         self.pinned_node: Optional[str] = None
         self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
@@ -351,14 +353,7 @@ class PinnedSubscription:
 
     def _is_allowed(self, gid: bytes, name: str) -> bool:
         if self._allowed is None:
-            if self.pinned_gid is None:
-                publishers = self._refresh()
-                if len(publishers) == 1 and bytes(publishers[0].endpoint_gid) == gid:
-                    self.pinned_gid, self.pinned_node = gid, name
-                    self.node.get_logger().info(
-                        f"{self.subscription.topic_name}: pinned to the first publisher, "
-                        f"{name} (GID {gid.hex()})")
-            return gid == self.pinned_gid
+            return self._trust_on_first_use(gid, name)
         if callable(self._allowed):
             return bool(self._allowed(name))
         if name != self._allowed:
@@ -379,6 +374,32 @@ class PinnedSubscription:
             self._pin(gid, name, now)
             return True
         return False
+
+    def _trust_on_first_use(self, gid: bytes, name: str) -> bool:
+        """TOFU: the first sole publisher is pinned; like a named pin, a new writer takes over once
+        the pinned one is gone from the graph or silent for `takeover_after_s` (a restarted
+        controller has a new GID), if it is then the only other writer on the topic."""
+        now = time.monotonic()
+        if gid == self.pinned_gid:
+            self._pinned_seen = now
+            return True
+        stale = self.pinned_gid is not None and now - self._pinned_seen > self.takeover_after_s
+        if self.pinned_gid is not None and not stale and now - self._tofu_looked < FOLD_PERIOD_S:
+            return False          # a foreign flood looks at the graph at most every FOLD_PERIOD_S
+        self._tofu_looked = now
+        publishers = self._refresh()
+        others = [bytes(i.endpoint_gid) for i in publishers if bytes(i.endpoint_gid) != self.pinned_gid]
+        if self.pinned_gid is not None and not stale and len(others) < len(publishers):
+            return False          # the pinned writer is in the graph and has sent lately
+        if others != [gid]:
+            return False          # two candidates at once: nobody is pinned
+        was = self.pinned_gid
+        self._pin(gid, name, now)
+        self.node.get_logger().info(
+            f"{self.subscription.topic_name}: pinned to the first publisher, {name} (GID {gid.hex()})"
+            if was is None else f"{self.subscription.topic_name}: the pinned publisher is gone or "
+            f"silent; re-pinned to the sole publisher {name} (GID {was.hex()} -> {gid.hex()})")
+        return True
 
     def _pin(self, gid: bytes, name: str, now: float) -> None:
         self.pinned_gid, self.pinned_node, self._pinned_seen = gid, name, now

@@ -6,6 +6,7 @@ intruder code 2. The listener runs in this process with its own Context and exec
 """
 from __future__ import annotations
 
+import os
 import re
 import threading
 import time
@@ -222,6 +223,42 @@ def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
         seqs = [seq for _, seq in rec.accepted]
         assert seqs == list(range(len(seqs)))   # from the talker's first message on, none lost
         assert [(n, g) for _, _, n, g in rec.foreign] == [("/intruder", gids["/intruder"])] * 10
+        pinned.destroy()
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("ending", ["sigint", "sigkill"])
+def test_tofu_re_pins_a_restarted_publisher(tmp_path, ending):
+    """Trust on first use re-pins as a named pin does (issue #25): the pinned talker ends (a clean
+    exit leaves the graph; a SIGKILLed one stays listed until its lease ends, but falls silent) and
+    a new process, a new GID, is pinned once it is the only other writer; its messages get through."""
+    import signal as _signal
+    with domain() as did, ros_context(did) as (ctx, executor):
+        node = Node("plant", context=ctx)
+        executor.add_node(node)
+        rec = _Record()
+        pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
+                                    rec.on_foreign, allowed_node=None, takeover_after_s=1.0)
+        first = _talker("talker", TALKER, -1, did, tmp_path)
+        second = None
+        try:
+            assert wait_until(lambda: len(rec.accepted) >= 3, timeout=30, spin=executor)
+            old_gid = pinned.pinned_gid
+            if ending == "sigkill":
+                os.kill(first.pid, _signal.SIGKILL)
+                wait_until(lambda: first.poll() is not None, timeout=10)
+            else:
+                first.stop()
+            n_before = len(rec.accepted)
+            second = _talker("talker2", INTRUDER, -1, did, tmp_path)
+            assert wait_until(lambda: any(code == INTRUDER for code, _ in rec.accepted[n_before:]),
+                              timeout=30, spin=executor), (rec.foreign[-3:], second.log_text())
+            gids = _endpoint_gids(node)
+        finally:
+            first.stop()
+            if second is not None:
+                second.stop()
+        assert pinned.pinned_gid == gids["/talker2"] != old_gid and pinned.pinned_node == "/talker2"
         pinned.destroy()
         node.destroy_node()
 
