@@ -162,15 +162,17 @@ def wait_for_remote(node, executor, children, remote: list[str], namespace: str,
 def start_hint(missing: list[str], fqns: dict, disc: Discovery, domain: int) -> str:
     """How to bring the missing nodes up: the words differ on one host and across hosts."""
     hints = []
-    if missing:
+    # `serve` starts our controller as /perfusion/controller: no help for one named otherwise
+    served = [n for n in missing if n != "controller" or fqns[n] == "/perfusion/controller"]
+    if served:
         where = "on this host" if disc.mode == "localhost" else "on the other host"
-        hints.append(f"start them {where} with `glyco-guard serve --nodes {','.join(missing)} "
-                     f"--domain {domain} --discovery {disc}`")
+        hints.append(f"start {','.join(served)} {where} with `glyco-guard serve --nodes "
+                     f"{','.join(served)} --domain {domain} --discovery {disc}`")
     if "controller" in missing:
         ns, _, base = fqns["controller"].rpartition("/")
-        hints.append(f"or start your own controller as node {fqns['controller']} (`--ros-args -r "
-                     f"__node:={base} -r __ns:={ns or '/'}`, ROS_DOMAIN_ID={domain}), or name yours "
-                     "with --controller-node")
+        hints.append(f"{'or ' if served else ''}start your controller as node {fqns['controller']} "
+                     f"(the one --controller-node names: `--ros-args -r __node:={base} -r "
+                     f"__ns:={ns or '/'}`, ROS_DOMAIN_ID={domain}), or name yours with --controller-node")
     if disc.mode == "localhost":
         hints.append("--discovery localhost sees only nodes on this host (ROS_AUTOMATIC_DISCOVERY_RANGE"
                      "=LOCALHOST and the same ROS_DOMAIN_ID in their environment)")

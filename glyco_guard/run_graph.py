@@ -360,12 +360,15 @@ def run(args) -> int:
     remote = multihost.remote_nodes(local_nodes, names)     # started by `glyco-guard serve` elsewhere
     record = RunRecord(samples=SampleLog(out / sample_log.FILE))   # per-sample data: streamed
     try:    # the key: this run's own, or the shared file the other hosts' `serve` uses
-        if remote and not keys.shared_key_file(args):
+        # a controller elsewhere signs nothing the graph checks (u_desired is pinned by name): a
+        # user's own controller started by hand needs no key file
+        keyed = [n for n in remote if n != "controller"]
+        if keyed and not keys.shared_key_file(args):
             raise keys.KeyFileError(
-                f"nodes on other hosts ({', '.join(remote)}) need the key they share with this "
+                f"nodes on other hosts ({', '.join(keyed)}) need the key they share with this "
                 "run: --key-file PATH (the file given to `glyco-guard serve --key-file`; "
                 "`glyco-guard key new PATH` makes one)")
-        run_key = keys.RunKey(keys.shared_key_file(args) if remote else args.key_file)
+        run_key = keys.RunKey(keys.shared_key_file(args) if keyed else args.key_file)
     except (keys.KeyFileError, OSError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -117,6 +117,7 @@ class PerfusionSimNode(Node):
         self.samples_limit = gp("samples")
         self.started = False
         self.waiting_since = None        # steady time when sample k was published
+        self.t_k_ns = 0                  # sim time of sample k (/clock between steps counts from it)
         self.gate = PlantInputGate(policy, u_initial=self.sim.u_prev)
         self.tick = -1
         self.counts = {"samples": 0, "missed_steps": 0, "rejected_inputs": 0, "late_ticks": 0}
@@ -126,6 +127,8 @@ class PerfusionSimNode(Node):
         self.last_u_time = None
         if self.mode == "lockstep":
             self.create_timer(0.05, self._deadline_check, clock=steady)
+            if gp("clock_period_s") > 0:
+                self.create_timer(gp("clock_period_s"), self._advance_clock, clock=steady)
         else:
             period = SAMPLE_MINUTES * 60.0 * gp("time_scale")
             self.create_timer(period, self._realtime_step, clock=steady)
@@ -226,6 +229,7 @@ class PerfusionSimNode(Node):
 
     def _publish(self, m, source: str | None):
         stamp = sim_time_msg(m.t_min)
+        self.t_k_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp))
         self.publish_meas(to_joint_state(m, self.sim.disturbance_scale, stamp, source))
@@ -274,6 +278,16 @@ class PerfusionSimNode(Node):
                 self._step()
             else:
                 self._step("no u_applied in time")
+
+    def _advance_clock(self):
+        """Lockstep, while waiting for sample k's answer: /clock = t_k + the wall time waited, capped
+        1 ns below t_k+1, so a controller on sim time sees its timers fire (a frozen clock froze
+        them: issue #25). Measurement stamps stay t_k; the next step publishes t_k+1 exactly."""
+        if not self._waiting():
+            return
+        waited = int((time.monotonic() - self.waiting_since) * 1e9)
+        t = self.t_k_ns + min(waited, int(SAMPLE_MINUTES * 60e9) - 1)
+        self.pub_clock.publish(ClockMsg(clock=Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)))
 
     def _realtime_step(self):
         if self.started and not self._done():

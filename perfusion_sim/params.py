@@ -37,6 +37,10 @@ NODE_PARAMS = {
                          description="node whose u_applied is applied (name in this namespace)"),
     "supervisor_node": Param("str", "glyco_guard_supervisor",
                              description="node whose scenario/tick is accepted"),
+    "clock_period_s": Param("float", 0.01, 0.0, 10.0,
+                            description="lockstep: while waiting between steps, /clock advances at "
+                                        "wall rate from t_k (below t_k+1), published this often, so "
+                                        "a controller's sim-time timers run (0 = /clock only at steps)"),
     "wait_for_tick": Param("bool", False, description="lockstep: also wait for scenario/tick k before stepping"),
     "autostart": Param("bool", False, description="start stepping without a ~/start call"),
     "first_sample": Param("int", 0, 0, 10**9,
