@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from glyco_guard.process_supervision import Child
+from glyco_ros.exit_codes import EXIT_REFUSED
 from perfusion_model.operating_point import Q_GLC_REF
 
 BOUND = Q_GLC_REF
@@ -261,7 +262,7 @@ def _resume_after_kill(fault, out, samples, kill_code, did, env, python, timeout
     if fault.nan_state:
         rows = [m[0] for m in _plant_record(_bags(run_dir)).values()]
         unchanged = all(p.exists() and p.read_bytes() == b for p, b in before.items())
-        refused = code == 2 and str(state) in log and "state.request[0] = nan" in log
+        refused = code == EXIT_REFUSED and str(state) in log and "state.request[0] = nan" in log
         return dict(common, fault=fault.name, exit_code=code, status="refused" if refused else "not refused",
                     uncertified_applied=sum(1 for r in rows if r["input_source"] == 2),
                     recovery_samples=0, missed_steps=None, fallback_samples=None,

@@ -313,9 +313,9 @@ def run(args) -> int:
 
     if args.resume:
         why = _resume_args(args)
-        if why:
+        if why:     # the state to resume from is refused (sysexits' EX_CONFIG, as a node's refusal)
             print(f"glyco-guard run: {why}", file=sys.stderr)
-            return EXIT_USAGE
+            return EXIT_REFUSED
     elif not args.out:
         print("glyco-guard run: give --out DIR (or --resume DIR)", file=sys.stderr)
         return EXIT_USAGE

@@ -6,8 +6,9 @@ waits for these nodes over the network), but the nodes still need the run's merg
 same params.yaml `run` writes, from the same scenario, --config files, mode, seed and samples; the
 host-local paths, such as the adaptor's state file and the recorder's bag, under this host's --out),
 restarts within the same limits, and a clean stop. SIGTERM/SIGINT (systemd, Ctrl-C) stop the nodes
-(SIGINT, wait, SIGTERM, wait, SIGKILL) and write DIR/summary.json; exit code 0 then, 1 if a node
-died more often than --respawn-limit allows. One serve per run: a filter that has seen sample k
+(SIGINT, wait, SIGTERM, wait, SIGKILL) and write DIR/summary.json; exit codes as `run`'s
+(glyco_ros/exit_codes.py): 130/143 stopped by that signal (summary.json's status says ok or
+degraded), 2 failed (a node died more often than --respawn-limit allows), 64 bad usage. One serve per run: a filter that has seen sample k
 ignores a new run's sample 0 (indices only go up), so start it with the run and stop it after.
 """
 from __future__ import annotations
@@ -22,10 +23,10 @@ from types import SimpleNamespace
 
 import yaml
 
-from glyco_guard import keys, live_view, multihost, run_output
+from glyco_guard import controller_naming, keys, live_view, multihost, run_output
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, fatal_line, ros_env
-from glyco_ros.exit_codes import EXIT_REFUSED
+from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal
 
 SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
 
@@ -46,8 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--respawn-limit", type=int, default=3,
                         help="restarts allowed per node before serve fails; 0 = none")
     parser.add_argument("--quiet", action="store_true")
+    controller_naming.add_argument(parser)      # as given to the run: the filter here trusts it
     multihost.add_arguments(parser, serve=True)
     live_view.add_arguments(parser)
+    parser.epilog = epilog()
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.error = lambda message: parser.exit(   # bad usage: EX_USAGE, as the epilog says
+        EXIT_USAGE, f"{parser.format_usage()}{parser.prog}: error: {message}\n")
 
 
 class _Stop(Exception):
@@ -68,6 +74,7 @@ def run(args) -> int:
             raise multihost.MultiHostError(f"--nodes is required, e.g. --nodes safety_filter,"
                                            f"margin_adaptor (choose from {','.join(SERVABLE)})")
         disc = multihost.parse_discovery(args.discovery)
+        controller_naming.trusted_fqn(args.controller_node, NAMESPACE)     # a bad name: refused here
         domain, source = run_output.requested_domain(args.domain)
         if domain is None:
             raise run_output.DomainError("--domain D is required: the run's ROS_DOMAIN_ID "
@@ -80,15 +87,16 @@ def run(args) -> int:
         default_out = f"runs/serve-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
         out = run_output.prepare_out(args.out or default_out, force=args.force)
     except (ConfigFileError, multihost.MultiHostError, run_output.OutputDirError,
-            run_output.DomainError, keys.KeyFileError) as exc:
+            run_output.DomainError, keys.KeyFileError, controller_naming.ControllerNameError) as exc:
         print(f"glyco-guard serve: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     gen = node_params(cfg, SimpleNamespace(seed=args.seed, samples=args.samples, mode=args.mode,
-                                           time_scale=args.time_scale), out)
+                                           time_scale=args.time_scale,
+                                           controller_node=args.controller_node), out)
     if "margin_adaptor" in nodes and not gen["adaptor"]:
         print(f"glyco-guard serve: scenario {args.scenario} runs without the adaptor; drop "
               "margin_adaptor from --nodes", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     params_path = out / "params.yaml"
     params_path.write_text(yaml.safe_dump(json.loads(json.dumps(gen["file"])), sort_keys=False))
     env = multihost.discovery_env(ros_env(domain, log_dir=out / "logs" / "ros"), disc)
@@ -148,7 +156,7 @@ def run(args) -> int:
         errors.insert(0, {"node": "glyco_guard", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                           "reason": str(exc)})
         print(f"glyco-guard serve: {exc}", file=sys.stderr, flush=True)
-        exit_code = 1
+        exit_code = EXIT_FAILED
     finally:
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)      # a second signal must not cut the stop short
@@ -172,7 +180,7 @@ def run(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"glyco-guard serve: {summary['status'].upper()}: stopped by {stopped_by or 'a failure'} "
           f"after {summary['wall_s']} s, restarts {restarts or 0}; wrote {out}", flush=True)
-    return exit_code
+    return exit_code or (exit_for_signal(stopped_by) if stopped_by else 0)
 
 
 def _mb(kib: int | None) -> float | None:

@@ -25,7 +25,8 @@ TABLE = ((EXIT_OK, "ok: the run completed without errors or warnings"),
          (EXIT_DEGRADED, "degraded: the run completed, with warnings or named errors (summary.json)"),
          (EXIT_FAILED, "failed: the run did not complete, or its record check failed"),
          (EXIT_USAGE, "bad usage or configuration (nothing started)"),
-         (EXIT_REFUSED, "a node refused its state (a resume file); not restarted"),
+         (EXIT_REFUSED, "refused state: the run or a node will not load what it was given to resume "
+                        "from (a state file); not restarted"),
          (130, "stopped by SIGINT (128 + 2)"), (143, "stopped by SIGTERM (128 + 15)"))
 
 

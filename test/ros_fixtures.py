@@ -80,7 +80,7 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 30.0, interval: f
     return predicate()
 
 
-def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int = 0,
+def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int | tuple = 0,
             extra_env: dict | None = None) -> dict:
     """`glyco-guard run --out out args...` as a supervised child (it picks its own ROS_DOMAIN_ID);
     on a hang it is stopped (SIGINT first, so it stops its own nodes), never left behind."""
@@ -101,5 +101,6 @@ def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int = 0,
         raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
     finally:
         run.stop(timeout=20)
-    assert code == expect_code, run.log_text()[-3000:]
+    assert code in (expect_code if isinstance(expect_code, tuple) else (expect_code,)), \
+        (code, run.log_text()[-3000:])
     return json.loads((out / "summary.json").read_text())

@@ -150,7 +150,7 @@ def test_recorder_is_stopped_and_anchored_when_start_up_fails(tmp_path):
     import sys
     crash = f"{sys.executable} -c raise(SystemExit(3))"
     s = run_cli(tmp_path / "run", "--scenario", "smoke", "--samples", "50",
-                "--controller-cmd", crash, expect_code=1)
+                "--controller-cmd", crash, expect_code=2)     # failed: never started
     rec = s["nodes"]["audit_recorder"]
     assert rec["exit_code"] == 0 and rec["stopped_by"] == "SIGINT", s["nodes"]
     assert "recorder_drain" not in s

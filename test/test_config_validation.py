@@ -176,7 +176,8 @@ def test_cli_refuses_before_any_node_starts(tmp_path):
                  "--config", str(path)]):
         r = subprocess.run([sys.executable, "-m", "glyco_guard.cli", *cmd], cwd=REPO,
                            capture_output=True, text=True, timeout=120)
-        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        # run: EX_USAGE (glyco_ros/exit_codes.py); the other commands keep argparse's 2
+        assert r.returncode == (64 if cmd[0] == "run" else 2) and "Traceback" not in r.stderr, r.stderr
         assert r.stderr.strip().splitlines() == [
             f"glyco-guard {cmd[0] if cmd[0] == 'run' else ' '.join(cmd[:2])}: {path}: safety_filter: "
             "unknown parameter 'horizn' (did you mean 'horizon'?)"], r.stderr

@@ -125,7 +125,7 @@ def test_a_killed_recorder_leaves_a_recoverable_bag_and_a_new_one(matrix):
 def test_the_plants_death_fails_the_run_cleanly(matrix):
     r, run = matrix("kill_perfusion_sim")
     s = summary_of(run)
-    assert s["status"] == "failed" and r["exit_code"] == 1
+    assert s["status"] == "failed" and r["exit_code"] == 2        # EXIT_FAILED
     assert "perfusion_sim" in s["errors"][0]["reason"], s["errors"]
     assert all(n["exit_code"] == 0 for name, n in s["nodes"].items()
                if not name.startswith("perfusion_sim")), s["nodes"]
@@ -257,7 +257,7 @@ def test_the_resumed_trajectory_is_the_uninterrupted_one(matrix, tmp_path):
 
 def test_a_nan_theta_in_the_state_file_is_refused_naming_file_and_field(matrix):
     r, run = matrix("nan_in_state_file")
-    assert r["status"] == "refused" and r["exit_code"] == 2, r
+    assert r["status"] == "refused" and r["exit_code"] == 78, r     # EXIT_REFUSED
     assert str(run / "margin_adaptor_state.json") in r["refusal"] and "state.request[0]" in r["refusal"], r
     assert r["nothing_lost"], r              # no file of the run changed, no part started
     assert r["uncertified_applied"] == 0 and r["u_in_bounds"] and r["orphans"] == [], r

@@ -58,8 +58,9 @@ def _run_with_client(out, samples: int, *extra: str):
     port = _free_port()
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120)   # retries until up
     try:
+        # exit 1 = degraded: a fallback on a loaded host is not the view's doing (checked below)
         s = run_cli(out, "--scenario", "smoke", "--samples", str(samples), "--live", str(port),
-                    *extra)
+                    *extra, expect_code=(0, 1))
         time.sleep(0.5)
     finally:
         client.close()

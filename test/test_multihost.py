@@ -244,7 +244,7 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
         t in ("/perfusion/u_applied", "/perfusion/safety_filter/status") and int(b) - int(a) <= 1
         for found in lost for t, a, b in found)), log
     assert sv["restarts"] == {"safety_filter": 1}, sv
-    assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
+    assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 143 and sv["status"] == "degraded"
     assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
     assert set(sv["max_rss_mb"]) == set(sv["processes"]) | {"supervisor"}, sv["max_rss_mb"]
     assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0, s
@@ -271,11 +271,11 @@ def test_run_names_the_missing_remote_nodes(tmp_path):
     no_key = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "run", "--out",
                              str(tmp_path / "nokey"), *args], capture_output=True, text=True,
                             env={k: v for k, v in os.environ.items() if k != "GLYCO_GUARD_KEY_FILE"})
-    assert no_key.returncode == 2 and "--key-file PATH" in no_key.stderr, no_key.stderr
+    assert no_key.returncode == 64 and "--key-file PATH" in no_key.stderr, no_key.stderr   # EX_USAGE
     key = write_key_file(tmp_path / "shared.key")
     with domain() as did:
         out = tmp_path / "run"
-        run_cli(out, *args, "--domain", str(did), "--key-file", str(key), expect_code=1,
+        run_cli(out, *args, "--domain", str(did), "--key-file", str(key), expect_code=2,
                 extra_env={"ROS_DOMAIN_ID": str(did)})
         text = (out / "run.log").read_text()
     assert "remote node(s) not found after 8 s: safety_filter, margin_adaptor" in text, text[-1500:]

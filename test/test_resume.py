@@ -143,7 +143,7 @@ def test_a_restarted_adaptor_that_refuses_its_state_fails_the_run_at_once(tmp_pa
     r = run_fault(Fault("nan_then_restart", expect_status=("failed",)), out, samples=60,
                   at_fault=corrupt_and_kill)
     s = json.loads((run / "summary.json").read_text())
-    assert r["status"] == "failed" and r["exit_code"] == 1, r
+    assert r["status"] == "failed" and r["exit_code"] == 2, r     # EXIT_FAILED: did not complete
     first = s["errors"][0]["reason"]
     assert "margin_adaptor refused to start (exit code 78)" in first and "state.request[0] = nan" in first, \
         s["errors"]

@@ -62,8 +62,9 @@ def test_swapped_controller_runs_and_every_input_is_certified(tmp_path):
 
 def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
     # 5 min x 0.0003 = 90 ms per sample: the plant steps on its steady timer, nobody waits
+    # exit 1 (degraded) allowed: a real-time run may still start on a fallback (issue #25 item 4)
     s = run_cli(tmp_path, "--scenario", "smoke", "--mode", "realtime", "--time-scale", "0.0003",
-                "--samples", "40", "--no-record")
+                "--samples", "40", "--no-record", expect_code=(0, 1))
     # nobody waits in real time: a sample the filter did not answer in time (a slow first solve on a
     # fresh machine) is missing and counted, not waited for
     assert s["mode"] == "realtime" and s["samples"] + s["filter_statuses_missing"] == 40, s
@@ -77,7 +78,7 @@ def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
 def test_a_dead_node_is_named_and_fails_the_run(tmp_path):
     crash = f"{sys.executable} -c raise(SystemExit(3))"
     s = run_cli(tmp_path, "--scenario", "smoke", "--samples", "50", "--no-record",
-                "--controller-cmd", crash, expect_code=1)
+                "--controller-cmd", crash, expect_code=2)     # failed: never started
     log = (tmp_path / "run.log").read_text()
     assert "node controller exited during start-up with code 3" in log, log[-2000:]
     assert s["samples"] == 0

@@ -16,8 +16,8 @@ def glyco_run(*args, env=None):
                           env=dict(os.environ, **(env or {})))
 
 
-def assert_one_line_exit_2(result, *needles):
-    assert result.returncode == 2, result.stderr
+def assert_one_line_usage_error(result, *needles):
+    assert result.returncode == 64, result.stderr     # EX_USAGE: glyco_ros/exit_codes.py
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
     for needle in needles:
@@ -30,7 +30,7 @@ def test_out_is_a_file(tmp_path):
     f.write_text("not a folder")
     with pytest.raises(OutputDirError, match=f"^--out {f}: is a file, not a folder$"):
         prepare_out(f)
-    assert_one_line_exit_2(glyco_run("--out", str(f)), f"--out {f}: is a file, not a folder")
+    assert_one_line_usage_error(glyco_run("--out", str(f)), f"--out {f}: is a file, not a folder")
 
 
 @pytest.mark.ros
@@ -39,14 +39,14 @@ def test_out_unwritable(tmp_path):
     under_file = tmp_path / "file" / "run"
     with pytest.raises(OutputDirError, match="cannot write there .Not a directory"):
         prepare_out(under_file)
-    assert_one_line_exit_2(glyco_run("--out", str(under_file)), "cannot write there")
+    assert_one_line_usage_error(glyco_run("--out", str(under_file)), "cannot write there")
     if os.geteuid() == 0:   # root ignores permission bits; /proc refuses everyone
         target = "/proc/glyco_guard_test/run"
     else:
         locked = tmp_path / "locked"
         locked.mkdir(mode=0o500)
         target = str(locked / "run")
-    assert_one_line_exit_2(glyco_run("--out", target), f"--out {target}: cannot write there")
+    assert_one_line_usage_error(glyco_run("--out", target), f"--out {target}: cannot write there")
 
 
 @pytest.mark.ros
@@ -56,7 +56,7 @@ def test_non_empty_out_is_refused_unless_forced(tmp_path):
     (out / "notes.txt").write_text("mine")
     with pytest.raises(OutputDirError, match=r"is not empty \(notes.txt\); choose a new or empty"):
         prepare_out(out)
-    assert_one_line_exit_2(glyco_run("--out", str(out)), "is not empty (notes.txt)", "--force")
+    assert_one_line_usage_error(glyco_run("--out", str(out)), "is not empty (notes.txt)", "--force")
     (out / "bag").mkdir()
     (out / "summary.json").write_text("{}")
     (out / "margin_adaptor_state.json").write_text("{}")
@@ -90,7 +90,7 @@ def test_domain_choice():
 @pytest.mark.ros
 def test_bad_domain_is_refused_before_anything_starts(tmp_path):
     result = glyco_run("--out", str(tmp_path / "r"), env={"ROS_DOMAIN_ID": "abc"})
-    assert_one_line_exit_2(result, "ROS_DOMAIN_ID 'abc'")
+    assert_one_line_usage_error(result, "ROS_DOMAIN_ID 'abc'")
     assert not (tmp_path / "r").exists()
 
 
