@@ -143,7 +143,7 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     pending: dict = {}
     answers = {name: "no ~/ready service yet" for name in ready_services}
     deadline = time.monotonic() + timeout
-    short, missing = [], []
+    short, missing, no_writer_since = [], [], None
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
@@ -158,9 +158,12 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
         missing = [f"{topic} ({n} subscriber(s) wanted)" for topic, n in short] + \
             [f"{topic} ({n} publisher(s) wanted)" for topic, n in (expect_publishers or {}).items()
              if len(own(node.get_publishers_info_by_topic(topic), declared_type(topic, NAMESPACE))) < n]
-        why, fatal = controller_writer(node, controller)
-        if fatal:
-            raise RuntimeError(f"graph not ready: {why}")
+        why, kind = controller_writer(node, controller)
+        no_writer_since = (no_writer_since or time.monotonic()) if kind == "no_writer" else None
+        if kind == "type" or (no_writer_since is not None
+                              and time.monotonic() - no_writer_since > NO_WRITER_GRACE_S):
+            raise RuntimeError(f"graph not ready: {why}" + (
+                "" if kind == "type" else f" ({NO_WRITER_GRACE_S:g} s after it joined the graph)"))
         missing += [why] if why else []
         for name, client in ready.items():
             future = pending.get(name)
@@ -189,37 +192,41 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 
-def controller_writer(node, fqn: str | None) -> tuple[str | None, bool]:
+NO_WRITER_GRACE_S = 10.0    # the trusted node is up, but no u_desired writer for this long: fail
+
+
+def controller_writer(node, fqn: str | None) -> tuple[str | None, str | None]:
     """What the trusted controller `fqn` still lacks for the graph, in words (None: its u_desired
-    writer is there, of the declared type), and whether that is already known to be fatal (it
-    publishes u_desired only as another type: waiting cannot help)."""
+    writer is there, of the declared type), and which case: 'type' (it publishes u_desired only
+    as another type: known fatal, waiting cannot help), 'no_writer' (it is in the graph without
+    one: fatal after NO_WRITER_GRACE_S), 'absent' (not in the graph yet) or None."""
     topic = f"{NAMESPACE}/u_desired"
     declared = declared_type(topic, NAMESPACE)
     writers = node.get_publishers_info_by_topic(topic)
     if fqn is None:     # trust on first use: any one writer of the declared type will do
-        return (None if own(writers, declared) else
-                "no writer of u_desired (trust on first use: the first sole publisher is trusted)"), False
+        return (None, None) if own(writers, declared) else \
+            ("no writer of u_desired (trust on first use: the first sole publisher is trusted)", "absent")
     mine = [w for w in writers if node_of(w) == fqn]
     if any(w.topic_type == declared for w in mine):
-        return None, False
+        return None, None
     if mine:
         return (f"node {fqn} publishes u_desired as {mine[0].topic_type} but the filter expects "
-                f"{declared} (change the controller's type, or the filter's: --controller-type)"), True
+                f"{declared} (change the controller's type, or the filter's: --controller-type)"), "type"
     ns, base = controller_naming.split(fqn)
     if (base, ns) not in set(node.get_node_names_and_namespaces()):
         seen = sorted({node_of(w) for w in writers if w.topic_type == declared})
         return (f"no writer of u_desired from {fqn}: the node is not in the graph"
                 + (f" (u_desired is published by {', '.join(seen)}: name that node with "
-                   "--controller-node, or start yours as it)" if seen else "")), False
+                   "--controller-node, or start yours as it)" if seen else "")), "absent"
     try:
-        own_topics = [f"{t} [{', '.join(ty)}]" for t, ty in
-                      node.get_publisher_names_and_types_by_node(base, ns)
-                      if not t.startswith(("/rosout", "/parameter_events"))]
+        its = [(t, ty) for t, ty in node.get_publisher_names_and_types_by_node(base, ns)
+               if not t.startswith(("/rosout", "/parameter_events"))]
     except Exception:    # noqa: BLE001 — the node left the graph between the two looks
-        own_topics = []
+        its = []
+    listed = "; ".join(f"{t} as {', '.join(ty)}" for t, ty in its)
     return (f"no writer of u_desired from {fqn}: the node is in the graph but does not publish "
-            f"{topic}" + (f" (it publishes {'; '.join(own_topics)}: remap its output, e.g. "
-                          "--controller-remap cmd:=u_desired)" if own_topics else "")), False
+            f"{topic}" + (f" (it publishes {listed}: remap its output, e.g. --controller-remap "
+                          f"{its[0][0].rsplit('/', 1)[-1]}:=u_desired)" if its else "")), "no_writer"
 
 
 def _duplicate_nodes(node, trusted) -> dict:
