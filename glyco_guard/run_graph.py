@@ -104,6 +104,8 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
                               wait_for_tick=lock)
     p["controller"].update(seed=seed)
+    if getattr(args, "controller_cmd", None):    # a user's controller: sim time only if it asks
+        p["controller"].pop("use_sim_time")
     p["safety_filter"]["controller_node"] = getattr(args, "controller_node", controller_naming.DEFAULT)
     p["safety_filter"].update(mode=args.mode, wait_for_adaptor=lock and adaptor,
                               reactor=cfg["perfusion_sim"].get("reactor", {}))
