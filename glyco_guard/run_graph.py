@@ -508,6 +508,8 @@ def run(args) -> int:
                     print(f"glyco-guard run: node {name} died (exit code {code}) at sample "
                           f"{sample_now()}; restarting it ({n + 1}/{args.respawn_limit})",
                           file=sys.stderr, flush=True)
+                    if name == "controller":     # a respawned controller is always re-pinned
+                        node.controller_respawned(n + 1)
                     start(name, n + 1)
                 k = sample_now()
                 if k != last_k:

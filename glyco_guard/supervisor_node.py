@@ -40,6 +40,7 @@ class Supervisor(Node):
                          start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
         self.plant_params = AsyncParameterClient(self, "perfusion_sim")
+        self.filter_params = AsyncParameterClient(self, "safety_filter")
         self.auth = NodeAuth(self, auth)
         self.pub_tick = self.create_publisher(JointState, "scenario/tick", 10)
         self.publish_tick = self.auth.signer(self.pub_tick)
@@ -158,6 +159,21 @@ class Supervisor(Node):
         self.busy = False
         self._tick(k)
         self._advance()
+
+    def controller_respawned(self, restarts: int) -> None:
+        """The controller child died and is being restarted: the filter releases its u_desired pin
+        at once (the new process has a new GID; under trust on first use it would be foreign)."""
+        def done(future):
+            try:
+                ok = all(r.successful for r in future.result().results)
+                why = [r.reason for r in future.result().results]
+            except Exception as exc:  # noqa: BLE001 - the filter's service went away
+                ok, why = False, str(exc)
+            if not ok:
+                self.record.errors.append(error("safety_filter", None,
+                                                f"controller_restarts not accepted: {why}"))
+        self.filter_params.set_parameters(
+            [Parameter("controller_restarts", Parameter.Type.INTEGER, restarts)]).add_done_callback(done)
 
     def halt(self) -> None:
         """Stop ticking (SIGTERM, a dead node, the end): the supervisor still spins to collect the

@@ -178,6 +178,7 @@ class PinnedSubscription:
         self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
         self._pinned_seen = 0.0
         self._tofu_looked = 0.0                   # TOFU: when the graph was last read for a takeover
+        self._released: set[bytes] = set()        # writers known dead (release()): never pinned again
         self.takeover_after_s = takeover_after_s
         self.pinned_node: Optional[str] = None
         self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
@@ -352,6 +353,8 @@ class PinnedSubscription:
         return name
 
     def _is_allowed(self, gid: bytes, name: str) -> bool:
+        if gid in self._released:
+            return False
         if self._allowed is None:
             return self._trust_on_first_use(gid, name)
         if callable(self._allowed):
@@ -388,7 +391,8 @@ class PinnedSubscription:
             return False          # a foreign flood looks at the graph at most every FOLD_PERIOD_S
         self._tofu_looked = now
         publishers = self._refresh()
-        others = [bytes(i.endpoint_gid) for i in publishers if bytes(i.endpoint_gid) != self.pinned_gid]
+        others = [bytes(i.endpoint_gid) for i in publishers
+                  if bytes(i.endpoint_gid) != self.pinned_gid and bytes(i.endpoint_gid) not in self._released]
         if self.pinned_gid is not None and not stale and len(others) < len(publishers):
             return False          # the pinned writer is in the graph and has sent lately
         if others != [gid]:
@@ -463,6 +467,17 @@ class PinnedSubscription:
 
     def unpin(self) -> None:
         """TOFU only: forget the pinned publisher; the next sole publisher's message pins again."""
+        self.pinned_gid = self.pinned_node = None
+
+    def release(self) -> None:
+        """The pinned writer is known dead (its process was respawned by the supervisor): never
+        accept it again, and pin the next writer at once — under the allowed name, or under TOFU
+        the next sole writer besides the dead ones (a SIGKILLed writer stays listed until its DDS
+        lease ends) — instead of after `takeover_after_s`."""
+        if self.pinned_gid is not None:
+            self._released.add(self.pinned_gid)
+            self.node.get_logger().info(f"{self.subscription.topic_name}: released the pin on "
+                                        f"{self.pinned_node} (GID {self.pinned_gid.hex()}): restarted")
         self.pinned_gid = self.pinned_node = None
 
     def destroy(self) -> None:

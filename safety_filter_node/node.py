@@ -118,6 +118,7 @@ class SafetyFilterNode(Node):
         self.core = PredictiveFilter(model, cfg)
         self.core.set_theta(gp("theta"))
         self.theta_setter = peer_name(self, gp("adaptor_node"))
+        self.restart_setter = peer_name(self, gp("supervisor_node"))
         self.theta_foreign: dict[str, int] = {}     # why a set was refused (names the caller) -> count
         self.resolver = CallerResolver(self)
         self.add_on_set_parameters_callback(self._validate_params)
@@ -166,6 +167,13 @@ class SafetyFilterNode(Node):
     # ------------------------------------------------------------------ theta
     def _validate_params(self, params):
         for p in params:
+            if p.name == "controller_restarts":     # the supervisor respawned the controller
+                who = setter_rejection(self, self.resolver, self.restart_setter)
+                if who:
+                    self.last_event = f"rejected controller_restarts {who}"
+                    self.get_logger().warn(self.last_event)
+                    return SetParametersResult(successful=False, reason=f"controller_restarts {who}")
+                continue
             if p.name != "theta":
                 continue
             who = setter_rejection(self, self.resolver, self.theta_setter)
@@ -188,6 +196,8 @@ class SafetyFilterNode(Node):
         for p in params:
             if p.name == "theta":
                 self.core.set_theta(p.value)
+            elif p.name == "controller_restarts" and hasattr(self, "subs"):
+                self.subs[1].release()      # u_desired: the dead process is never pinned again
 
     # ------------------------------------------------------------------ inputs
     def _on_foreign(self, msg, info, node_name: str):

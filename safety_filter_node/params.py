@@ -41,6 +41,12 @@ NODE_PARAMS = {
                              description="node whose u_desired is filtered ('' = the only publisher at the "
                                          "first message, trust on first use)"),
     "adaptor_node": Param("str", "margin_adaptor", description="the one node allowed to set theta"),
+    "supervisor_node": Param("str", "glyco_guard_supervisor",
+                             description="the one node allowed to set controller_restarts"),
+    "controller_restarts": Param("int", 0, 0, 10**9, read_only=False,
+                                 description="set by the supervisor when it respawned the controller: "
+                                             "the u_desired pin is released at once, the new process "
+                                             "pinned by its first message"),
 }
 
 
