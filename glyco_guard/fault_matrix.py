@@ -70,6 +70,7 @@ class Fault:
     #                                                    compared with another: test/helpers/repeatable.yaml)
     expect_status: tuple = ("ok", "degraded")
     intruder_first: bool = False                       # the intruder is up before the run starts
+    run_args: tuple = ()                               # extra `glyco-guard run` arguments
     # the fault acts when DDS has delivered it, not when it was sent: a ~20 MB message to ~10
     # readers takes seconds (tens of samples) on a loaded 2-core machine; its end is then the
     # first sample its arrival disturbed (+1), and recovery is counted from there
@@ -88,6 +89,8 @@ FAULTS = {f.name: f for f in [
     Fault("foreign_tick", intruder={"kind": "tick"}),
     Fault("foreign_theta", intruder={"kind": "theta", "value": 0.15}),
     Fault("kill_controller", kill="controller", extra_samples=40),
+    # issue #25: trust on first use, the controller SIGKILLed and respawned: re-pinned at once
+    Fault("kill_controller_tofu", kill="controller", run_args=("--controller-node", ""), extra_samples=40),
     Fault("kill_safety_filter", kill="safety_filter", extra_samples=40),
     Fault("kill_margin_adaptor", kill="margin_adaptor", extra_samples=40),
     Fault("kill_audit_recorder", kill="audit_recorder", extra_samples=40, record=True),
@@ -163,7 +166,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                        _ros_params(fault.controller))
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
                 str(samples), "--out", str(run_dir or out / "run"), "--config", str(params), "--domain",
-                str(did), "--controller-cmd", ctl, "--progress-every", "1"]
+                str(did), "--controller-cmd", ctl, "--progress-every", "1", *fault.run_args]
         if not fault.record:
             argv.append("--no-record")
         # progress every sample (the fault is timed on it): not quiet
