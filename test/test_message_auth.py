@@ -207,9 +207,9 @@ def test_serve_needs_a_private_key_file(tmp_path, capsys, monkeypatch):
     from glyco_guard.cli import main
     monkeypatch.delenv("GLYCO_GUARD_KEY_FILE", raising=False)
     base = ["serve", "--nodes", "safety_filter", "--domain", "7", "--out", str(tmp_path / "o")]
-    assert main(base) == 2 and "--key-file PATH is required" in capsys.readouterr().err
+    assert main(base) == 64 and "--key-file PATH is required" in capsys.readouterr().err
     key = write_key_file(tmp_path / "k")
     key.chmod(0o640)
-    assert main(base + ["--key-file", str(key)]) == 2
+    assert main(base + ["--key-file", str(key)]) == 64     # EX_USAGE (glyco_ros/exit_codes.py)
     assert f"key file {key}: mode 0640" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
