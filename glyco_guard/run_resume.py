@@ -54,6 +54,10 @@ def write_run_file(out: Path, command: dict, adaptor: bool) -> None:
                                             "adaptor": adaptor}, indent=1) + "\n")
 
 
+# command fields newer than the run format: a run written before them resumes with these values
+ADDED_LATER = {"controller_node": "controller"}
+
+
 def _command(prev_dir: Path, summary: dict | None, keys) -> tuple[dict, str, dict]:
     if summary is not None:
         doc, where = summary, prev_dir / "summary.json"
@@ -72,6 +76,8 @@ def _command(prev_dir: Path, summary: dict | None, keys) -> tuple[dict, str, dic
         command = doc.get("command")
     if not isinstance(command, dict):
         raise ResumeError(f"--resume {where}: field command: missing")
+    for key, default in ADDED_LATER.items():     # a run of an older version: its behaviour then
+        command.setdefault(key, default)
     for key in list(keys) + ["total_samples"]:
         if key not in command:
             raise ResumeError(f"--resume {where}: field command.{key}: missing")
