@@ -55,14 +55,14 @@ def one_host(lab: netlab.Lab, out: Path, domain: int, samples: int) -> dict:
         code = run.wait(600)
     finally:
         run.stop(timeout=20)
-    if code != 0:
+    if code not in (0, 1):        # ok or degraded: the run completed (glyco_ros/exit_codes.py)
         raise SystemExit(f"bench: one-host run failed ({code}): {(out / 'run.log').read_text()[-800:]}")
     return _measure(out / "host_a")
 
 
 def two_hosts(lab: netlab.Lab, out: Path, domain: int, samples: int, discovery: str) -> dict:
     res = netlab.two_host_run(lab, out, domain, _common(samples), discovery=discovery, timeout=600)
-    if res["run_code"] != 0:
+    if res["run_code"] not in (0, 1):     # ok or degraded: completed
         raise SystemExit(f"bench: two-host run failed: {res['run_log'].read_text()[-800:]}")
     return _measure(out / "host_a")
 

@@ -109,7 +109,7 @@ def _glyco_guard_run(out: Path, samples: int, *extra: str, timeout: float = 600.
         code = None
     finally:
         run.stop(timeout=20)
-    if code != 0:
+    if code not in (0, 1):        # ok or degraded: the run completed (glyco_ros/exit_codes.py)
         raise RuntimeError(f"glyco-guard run {' '.join(extra)} failed ({code}):\n"
                            f"{run.log_text()[-3000:]}")
     return json.loads((out / "summary.json").read_text())

@@ -114,7 +114,8 @@ def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
         stamps = _remote_diagnostics_stamps(tmp_path / "host_a" / "bag")
         assert stamps and all(0 <= t <= (SAMPLES + 1) * 300.0 for t in stamps), stamps[:5]
         assert max(stamps) >= 0.5 * SAMPLES * 300.0, stamps[-5:]
-    assert res["serve_code"] == 0 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
+    # stopped by SIGINT: 130 (glyco_ros/exit_codes.py); the status says how it went
+    assert res["serve_code"] == 130 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
     assert res["serve"]["stopped_by"] == "SIGINT"
     for side, source in (("run", "bag"), ("serve", "dds")):
         view = res[side]["live_view"]
@@ -148,7 +149,7 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
         res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="peers", during=during,
                                   run_extra=["--wait-remote", "120"], timeout=400)
         log = res["run_log"].read_text(errors="replace")[-3000:]
-        assert res["run_code"] == 0, log
+        assert res["run_code"] == 1, log                      # degraded: the outage is a warning
         s = res["run"]
         _assert_crossed_the_link(where, s, lab)
     assert s["samples"] == SAMPLES, log                       # the run completed
@@ -198,13 +199,13 @@ def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path, monkey
                                   run_extra=["--wait-remote", "120"], timeout=400,
                                   serve_env={"LD_PRELOAD": str(lib), "GG_CLOCK_OFFSET_S": str(OFFSET_S)})
     log = res["run_log"].read_text(errors="replace")[-3000:]
-    assert res["run_code"] == 0, log
+    assert res["run_code"] in (0, 1), log     # 1 = degraded: a real-time fallback is allowed below
     s = res["run"]
     assert s["samples"] == RT_SAMPLES and s["uncertified_applied"] == 0
     assert abs(s["remote_clock_ahead_s"] - OFFSET_S) < 0.5, s["link_delay_ms"]
     certified = s["plant_inputs"]["certified"]
     assert certified >= RT_SAMPLES - 3, s["plant_inputs"]      # the filter answered in time
-    assert res["serve_code"] == 0
+    assert res["serve_code"] == 130                            # stopped by SIGINT
     # host b's nodes ran with the run's parameters and host b's own paths
     p = yaml.safe_load((tmp_path / "host_b" / "params.yaml").read_text())
     assert p["/**/safety_filter"]["ros__parameters"]["mode"] == "realtime"
