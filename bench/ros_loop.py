@@ -43,7 +43,7 @@ def ros_run(samples: int, out: Path, record: bool, auth: bool = True) -> tuple[d
     code = subprocess.run(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL).returncode
     if code not in (0, 1):        # ok or degraded: the run completed (glyco_ros/exit_codes.py)
-        raise RuntimeError(f"glyco-guard run failed (exit {code}): {out / 'run.log'}")
+        raise RuntimeError(f"glyco-guard run failed (exit {code}) into {out}")
     summary = json.loads((out / "summary.json").read_text())
     t = np.array(json.loads((out / "sample_times.json").read_text())["t"])
     return summary, np.diff(t) * 1e3
