@@ -177,7 +177,7 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
     assert d["ok"] and not d["missing"], d
     assert d["recorded"]["/perfusion/measurement"] == SAMPLES + 1
     assert s["recorder_lost_before_recording"]["by_topic"] is not None
-    assert res["serve_code"] == 0
+    assert res["serve_code"] == 130                            # stopped by SIGINT
 
 
 RT_SAMPLES = 40
