@@ -129,7 +129,8 @@ class PinnedSubscription:
     `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
-    then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
+    then its messages are foreign with node name '<unknown>' (under TOFU, where the identity is the
+    GID, a sole writer is pinned all the same and named once the graph knows it). Use a mutually exclusive group:
     callbacks of one PinnedSubscription must not run concurrently.
 
     `authenticate(msg)` (optional; glyco_ros.message_auth.Verifier.check): a verdict with `.reason`
@@ -385,6 +386,8 @@ class PinnedSubscription:
         now = time.monotonic()
         if gid == self.pinned_gid:
             self._pinned_seen = now
+            if self.pinned_node == UNKNOWN_NODE:
+                self.pinned_node = name         # the graph has named it since
             return True
         stale = self.pinned_gid is not None and now - self._pinned_seen > self.takeover_after_s
         if self.pinned_gid is not None and not stale and now - self._tofu_looked < FOLD_PERIOD_S:
@@ -420,7 +423,10 @@ class PinnedSubscription:
             # before pinning: a writer whose messages do not authenticate never holds the pin
             msg = deserialize_message(data, self.msg_type)
             verdict = self._authenticate(msg)
-        if (verdict is None or verdict.reason is None) and name != UNKNOWN_NODE and \
+        # under TOFU the identity is the GID: a sole writer the graph has not named yet (a respawned
+        # controller's first answer, discovery lagging on a loaded host) is pinned all the same
+        if (verdict is None or verdict.reason is None) and \
+                (name != UNKNOWN_NODE or self._allowed is None) and \
                 self._is_allowed(info.publisher_gid, name):
             if verdict is not None:
                 verdict.accept()

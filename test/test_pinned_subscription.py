@@ -253,6 +253,8 @@ def test_tofu_re_pins_a_restarted_publisher(tmp_path, ending):
             second = _talker("talker2", INTRUDER, -1, did, tmp_path)
             assert wait_until(lambda: any(code == INTRUDER for code, _ in rec.accepted[n_before:]),
                               timeout=30, spin=executor), (rec.foreign[-3:], second.log_text())
+            # pinned by GID at once; named once the graph has its node (discovery may lag)
+            assert wait_until(lambda: pinned.pinned_node == "/talker2", timeout=30, spin=executor)
             gids = _endpoint_gids(node)
         finally:
             first.stop()
