@@ -250,3 +250,35 @@ def test_the_plant_clock_stays_below_the_next_sample_while_it_waits(tmp_path):
     assert 300 * 10**9 in seen
     # at wall rate: ~1.5 s waited before the missed step
     assert 0.5e9 < max(before) < 5e9, max(before)
+
+
+def test_only_the_supervisor_may_release_the_controller_pin(tmp_path):
+    """`controller_restarts` (the supervisor respawned the controller: the filter releases its
+    u_desired pin) is refused from any other node, by caller identity, and accepted from the
+    supervisor's name."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    with domain() as did:
+        filt = start(["-m", "glyco_ros.node_launcher", "safety_filter_node.node", "--ros-args", "-r",
+                      "__ns:=/perfusion"], did, tmp_path, "filter")
+        try:
+            with ros_context(did) as (ctx, executor):
+                results = {}
+                for name in ("intruder", "glyco_guard_supervisor"):
+                    node = Node(name, namespace="/perfusion", context=ctx, start_parameter_services=False)
+                    executor.add_node(node)
+                    client = AsyncParameterClient(node, "/perfusion/safety_filter")
+                    assert wait_until(lambda: client.services_are_ready(), timeout=60, spin=executor), \
+                        filt.log_text()[-1500:]
+                    future = client.set_parameters([Parameter("controller_restarts", value=1)])
+                    assert wait_until(future.done, timeout=30, spin=executor)
+                    results[name] = future.result().results[0]
+                    executor.remove_node(node)
+                    node.destroy_node()
+        finally:
+            filt.stop()
+    refused, accepted = results["intruder"], results["glyco_guard_supervisor"]
+    assert not refused.successful and "may be set only by /perfusion/glyco_guard_supervisor, not " \
+        "/perfusion/intruder" in refused.reason, refused.reason
+    assert accepted.successful, accepted.reason
