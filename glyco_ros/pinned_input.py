@@ -123,12 +123,14 @@ class PinnedSubscription:
     first is gone or silent (a restarted node) — or a
     predicate on it; or None for trust on first use: the first message pins its publisher (by GID)
     if that publisher is then the only one on the topic; messages before that are foreign. Under
-    TOFU a restarted publisher has a new GID and is foreign: call `unpin()` to trust again.
+    TOFU a new writer takes over as under a name (the pinned one gone from the graph or silent for
+    `takeover_after_s`), if it is then the topic's only other writer; `unpin()` trusts again at once.
 
     `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (via
     a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
-    then its messages are foreign with node name '<unknown>'. Use a mutually exclusive group:
+    then its messages are foreign with node name '<unknown>' (under TOFU, where the identity is the
+    GID, a sole writer is pinned all the same and named once the graph knows it). Use a mutually exclusive group:
     callbacks of one PinnedSubscription must not run concurrently.
 
     `authenticate(msg)` (optional; glyco_ros.message_auth.Verifier.check): a verdict with `.reason`
@@ -176,6 +178,8 @@ class PinnedSubscription:
         self._drop_lock = threading.Lock()
         self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
         self._pinned_seen = 0.0
+        self._tofu_looked = 0.0                   # TOFU: when the graph was last read for a takeover
+        self._released: set[bytes] = set()        # writers known dead (release()): never pinned again
         self.takeover_after_s = takeover_after_s
         self.pinned_node: Optional[str] = None
         self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
@@ -350,15 +354,10 @@ class PinnedSubscription:
         return name
 
     def _is_allowed(self, gid: bytes, name: str) -> bool:
+        if gid in self._released:
+            return False
         if self._allowed is None:
-            if self.pinned_gid is None:
-                publishers = self._refresh()
-                if len(publishers) == 1 and bytes(publishers[0].endpoint_gid) == gid:
-                    self.pinned_gid, self.pinned_node = gid, name
-                    self.node.get_logger().info(
-                        f"{self.subscription.topic_name}: pinned to the first publisher, "
-                        f"{name} (GID {gid.hex()})")
-            return gid == self.pinned_gid
+            return self._trust_on_first_use(gid, name)
         if callable(self._allowed):
             return bool(self._allowed(name))
         if name != self._allowed:
@@ -380,6 +379,35 @@ class PinnedSubscription:
             return True
         return False
 
+    def _trust_on_first_use(self, gid: bytes, name: str) -> bool:
+        """TOFU: the first sole publisher is pinned; like a named pin, a new writer takes over once
+        the pinned one is gone from the graph or silent for `takeover_after_s` (a restarted
+        controller has a new GID), if it is then the only other writer on the topic."""
+        now = time.monotonic()
+        if gid == self.pinned_gid:
+            self._pinned_seen = now
+            if self.pinned_node == UNKNOWN_NODE:
+                self.pinned_node = name         # the graph has named it since
+            return True
+        stale = self.pinned_gid is not None and now - self._pinned_seen > self.takeover_after_s
+        if self.pinned_gid is not None and not stale and now - self._tofu_looked < FOLD_PERIOD_S:
+            return False          # a foreign flood looks at the graph at most every FOLD_PERIOD_S
+        self._tofu_looked = now
+        publishers = self._refresh()
+        others = [bytes(i.endpoint_gid) for i in publishers
+                  if bytes(i.endpoint_gid) != self.pinned_gid and bytes(i.endpoint_gid) not in self._released]
+        if self.pinned_gid is not None and not stale and len(others) < len(publishers):
+            return False          # the pinned writer is in the graph and has sent lately
+        if others != [gid]:
+            return False          # two candidates at once: nobody is pinned
+        was = self.pinned_gid
+        self._pin(gid, name, now)
+        self.node.get_logger().info(
+            f"{self.subscription.topic_name}: pinned to the first publisher, {name} (GID {gid.hex()})"
+            if was is None else f"{self.subscription.topic_name}: the pinned publisher is gone or "
+            f"silent; re-pinned to the sole publisher {name} (GID {was.hex()} -> {gid.hex()})")
+        return True
+
     def _pin(self, gid: bytes, name: str, now: float) -> None:
         self.pinned_gid, self.pinned_node, self._pinned_seen = gid, name, now
 
@@ -395,7 +423,10 @@ class PinnedSubscription:
             # before pinning: a writer whose messages do not authenticate never holds the pin
             msg = deserialize_message(data, self.msg_type)
             verdict = self._authenticate(msg)
-        if (verdict is None or verdict.reason is None) and name != UNKNOWN_NODE and \
+        # under TOFU the identity is the GID: a sole writer the graph has not named yet (a respawned
+        # controller's first answer, discovery lagging on a loaded host) is pinned all the same
+        if (verdict is None or verdict.reason is None) and \
+                (name != UNKNOWN_NODE or self._allowed is None) and \
                 self._is_allowed(info.publisher_gid, name):
             if verdict is not None:
                 verdict.accept()
@@ -442,6 +473,17 @@ class PinnedSubscription:
 
     def unpin(self) -> None:
         """TOFU only: forget the pinned publisher; the next sole publisher's message pins again."""
+        self.pinned_gid = self.pinned_node = None
+
+    def release(self) -> None:
+        """The pinned writer is known dead (its process was respawned by the supervisor): never
+        accept it again, and pin the next writer at once — under the allowed name, or under TOFU
+        the next sole writer besides the dead ones (a SIGKILLed writer stays listed until its DDS
+        lease ends) — instead of after `takeover_after_s`."""
+        if self.pinned_gid is not None:
+            self._released.add(self.pinned_gid)
+            self.node.get_logger().info(f"{self.subscription.topic_name}: released the pin on "
+                                        f"{self.pinned_node} (GID {self.pinned_gid.hex()}): restarted")
         self.pinned_gid = self.pinned_node = None
 
     def destroy(self) -> None:

@@ -114,7 +114,8 @@ def test_two_hosts_equal_the_inprocess_loop_and_the_bag_is_complete(tmp_path):
         stamps = _remote_diagnostics_stamps(tmp_path / "host_a" / "bag")
         assert stamps and all(0 <= t <= (SAMPLES + 1) * 300.0 for t in stamps), stamps[:5]
         assert max(stamps) >= 0.5 * SAMPLES * 300.0, stamps[-5:]
-    assert res["serve_code"] == 0 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
+    # stopped by SIGINT: 130 (glyco_ros/exit_codes.py); the status says how it went
+    assert res["serve_code"] == 130 and res["serve"]["status"] == "ok", res["serve_log"].read_text()[-2000:]
     assert res["serve"]["stopped_by"] == "SIGINT"
     for side, source in (("run", "bag"), ("serve", "dds")):
         view = res[side]["live_view"]
@@ -148,7 +149,7 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
         res = netlab.two_host_run(lab, tmp_path, did, COMMON, discovery="peers", during=during,
                                   run_extra=["--wait-remote", "120"], timeout=400)
         log = res["run_log"].read_text(errors="replace")[-3000:]
-        assert res["run_code"] == 0, log
+        assert res["run_code"] == 1, log                      # degraded: the outage is a warning
         s = res["run"]
         _assert_crossed_the_link(where, s, lab)
     assert s["samples"] == SAMPLES, log                       # the run completed
@@ -176,7 +177,7 @@ def test_link_down_30s_fallback_then_back_in_step(tmp_path):
     assert d["ok"] and not d["missing"], d
     assert d["recorded"]["/perfusion/measurement"] == SAMPLES + 1
     assert s["recorder_lost_before_recording"]["by_topic"] is not None
-    assert res["serve_code"] == 0
+    assert res["serve_code"] == 130                            # stopped by SIGINT
 
 
 RT_SAMPLES = 40
@@ -198,13 +199,13 @@ def test_realtime_with_the_other_hosts_wall_clock_an_hour_ahead(tmp_path, monkey
                                   run_extra=["--wait-remote", "120"], timeout=400,
                                   serve_env={"LD_PRELOAD": str(lib), "GG_CLOCK_OFFSET_S": str(OFFSET_S)})
     log = res["run_log"].read_text(errors="replace")[-3000:]
-    assert res["run_code"] == 0, log
+    assert res["run_code"] in (0, 1), log     # 1 = degraded: a real-time fallback is allowed below
     s = res["run"]
     assert s["samples"] == RT_SAMPLES and s["uncertified_applied"] == 0
     assert abs(s["remote_clock_ahead_s"] - OFFSET_S) < 0.5, s["link_delay_ms"]
     certified = s["plant_inputs"]["certified"]
     assert certified >= RT_SAMPLES - 3, s["plant_inputs"]      # the filter answered in time
-    assert res["serve_code"] == 0
+    assert res["serve_code"] == 130                            # stopped by SIGINT
     # host b's nodes ran with the run's parameters and host b's own paths
     p = yaml.safe_load((tmp_path / "host_b" / "params.yaml").read_text())
     assert p["/**/safety_filter"]["ros__parameters"]["mode"] == "realtime"
@@ -244,7 +245,7 @@ def test_serve_respawns_a_killed_filter_and_stops_on_sigterm(tmp_path):
         t in ("/perfusion/u_applied", "/perfusion/safety_filter/status") and int(b) - int(a) <= 1
         for found in lost for t, a, b in found)), log
     assert sv["restarts"] == {"safety_filter": 1}, sv
-    assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 0 and sv["status"] == "degraded"
+    assert sv["stopped_by"] == "SIGTERM" and res["serve_code"] == 143 and sv["status"] == "degraded"
     assert sv["processes"]["safety_filter#0"]["exit_code"] == -9
     assert set(sv["max_rss_mb"]) == set(sv["processes"]) | {"supervisor"}, sv["max_rss_mb"]
     assert s["samples"] == SAMPLES and s["uncertified_applied"] == 0, s
@@ -271,11 +272,11 @@ def test_run_names_the_missing_remote_nodes(tmp_path):
     no_key = subprocess.run([sys.executable, "-m", "glyco_guard.cli", "run", "--out",
                              str(tmp_path / "nokey"), *args], capture_output=True, text=True,
                             env={k: v for k, v in os.environ.items() if k != "GLYCO_GUARD_KEY_FILE"})
-    assert no_key.returncode == 2 and "--key-file PATH" in no_key.stderr, no_key.stderr
+    assert no_key.returncode == 64 and "--key-file PATH" in no_key.stderr, no_key.stderr   # EX_USAGE
     key = write_key_file(tmp_path / "shared.key")
     with domain() as did:
         out = tmp_path / "run"
-        run_cli(out, *args, "--domain", str(did), "--key-file", str(key), expect_code=1,
+        run_cli(out, *args, "--domain", str(did), "--key-file", str(key), expect_code=2,
                 extra_env={"ROS_DOMAIN_ID": str(did)})
         text = (out / "run.log").read_text()
     assert "remote node(s) not found after 8 s: safety_filter, margin_adaptor" in text, text[-1500:]
