@@ -80,10 +80,12 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 30.0, interval: f
     return predicate()
 
 
-def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int | tuple = 0,
+def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int | tuple | None = None,
             extra_env: dict | None = None) -> dict:
     """`glyco-guard run --out out args...` as a supervised child (it picks its own ROS_DOMAIN_ID);
-    on a hang it is stopped (SIGINT first, so it stops its own nodes), never left behind."""
+    on a hang it is stopped (SIGINT first, so it stops its own nodes), never left behind.
+    `expect_code` None: the exit code must be the one the summary's status maps to (ok 0,
+    degraded 1, failed 2: glyco_ros.exit_codes); the caller asserts the status it expects."""
     import json
     import subprocess
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
@@ -101,6 +103,11 @@ def run_cli(out: Path, *args: str, timeout: float = 300.0, expect_code: int | tu
         raise AssertionError(f"glyco-guard run hung:\n{run.log_text()[-3000:]}")
     finally:
         run.stop(timeout=20)
-    assert code in (expect_code if isinstance(expect_code, tuple) else (expect_code,)), \
-        (code, run.log_text()[-3000:])
-    return json.loads((out / "summary.json").read_text())
+    if expect_code is not None:
+        assert code in (expect_code if isinstance(expect_code, tuple) else (expect_code,)), \
+            (code, run.log_text()[-3000:])
+    summary = json.loads((out / "summary.json").read_text())
+    if expect_code is None:
+        from glyco_ros.exit_codes import exit_for_status
+        assert code == exit_for_status(summary["status"]), (code, summary["status"], run.log_text()[-3000:])
+    return summary

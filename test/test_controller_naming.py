@@ -198,7 +198,8 @@ def test_trust_on_first_use_re_pins_a_respawned_controller(tmp_path):
     assert s["status"] == "degraded" and s["foreign_publishers"] == {}, s
     rows = sorted(_records(out, "filter"), key=lambda r: r["filter"])
     fallback = [r["filter"] for r in rows if r["fallback"] != "none"]
-    assert fallback and len(fallback) <= 3 and max(fallback) <= 9 + 3, fallback
+    # none at all when the new process answers the latched measurement within the stale timeout
+    assert len(fallback) <= 3 and all(k <= 9 + 3 for k in fallback), fallback
     assert all(r["fallback"] == "none" for r in rows if r["filter"] > 12)
 
 

@@ -60,7 +60,7 @@ def _run_with_client(out, samples: int, *extra: str):
     try:
         # exit 1 = degraded: a fallback on a loaded host is not the view's doing (checked below)
         s = run_cli(out, "--scenario", "smoke", "--samples", str(samples), "--live", str(port),
-                    *extra, expect_code=(0, 1))
+                    *extra)
         time.sleep(0.5)
     finally:
         client.close()

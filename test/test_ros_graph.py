@@ -64,7 +64,7 @@ def test_realtime_mode_steps_on_the_wall_clock(tmp_path):
     # 5 min x 0.0003 = 90 ms per sample: the plant steps on its steady timer, nobody waits
     # exit 1 (degraded) allowed: a real-time run may still start on a fallback (issue #25 item 4)
     s = run_cli(tmp_path, "--scenario", "smoke", "--mode", "realtime", "--time-scale", "0.0003",
-                "--samples", "40", "--no-record", expect_code=(0, 1))
+                "--samples", "40", "--no-record")
     # nobody waits in real time: a sample the filter did not answer in time (a slow first solve on a
     # fresh machine) is missing and counted, not waited for
     assert s["mode"] == "realtime" and s["samples"] + s["filter_statuses_missing"] == 40, s
