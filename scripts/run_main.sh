@@ -12,10 +12,16 @@ out="runs/$(date -u +%Y%m%dT%H%M%SZ)"
 if [ -n "${SCENARIO:-}" ]; then
   exec .venv/bin/glyco-guard run --scenario "$SCENARIO" --out "$out" "$@"
 fi
+# exit codes (glyco_ros/exit_codes.py): 0 ok, 1 degraded (completed, warnings named in
+# summary.json), 2 failed, ...: the job reports the worst and exits 0 when both runs completed
 status=0
 for scenario in paper paper-robust; do
-  .venv/bin/glyco-guard run --scenario "$scenario" --out "$out/$scenario" "$@" || status=$?
+  code=0
+  .venv/bin/glyco-guard run --scenario "$scenario" --out "$out/$scenario" "$@" || code=$?
+  echo "main job: $scenario exit code $code"
+  if [ "$code" -gt "$status" ]; then status=$code; fi
 done
 .venv/bin/python -m glyco_guard.experiments.side_by_side "$out" "$out/paper" "$out/paper-robust"
-echo "main job: $out/report_side_by_side.md (status $status)"
+echo "main job: $out/report_side_by_side.md (worst exit code $status: 0 ok, 1 degraded, else failed)"
+if [ "$status" -le 1 ]; then exit 0; fi
 exit "$status"
