@@ -88,6 +88,8 @@ class RunRecord:
         self._write("filter", st.sample, {
             "u_d": st.u_d, "u_applied": st.u_applied, "theta": st.theta, "modified": st.modified,
             "certified": st.certified, "fallback": st.fallback, "wall": wall,
+            # the answer used was sent before this measurement (an unstamped controller's stale one)
+            "early": st.values.get("answer_arrived_before_measurement") == "True",
             "plan": sent_plan(st)})          # what record_check compares a plan input with
 
     def add_adaptor(self, st: AdaptorStatus) -> None:

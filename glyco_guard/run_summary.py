@@ -60,9 +60,12 @@ def warnings(summary: dict) -> list[str]:
     return out
 
 
-def controller_block(record, gen: dict) -> dict:
+def controller_block(record, gen: dict, tr: dict | None = None) -> dict:
     """What the filter saw of the controller's answers (its last diagnostics): who it trusted, the
-    type, how many answers per sample, and how many samples were decided on a stale one."""
+    type, how many answers per sample, and how many samples were decided on a stale one. Unstamped:
+    counted from the per-sample record over the samples the plant stepped (`tr`), so a stale answer
+    to the last measurement, which no step applies, is not counted; stamped: the filter's count of
+    answers dropped as too late."""
     from glyco_guard.graph_names import NAMESPACE
     from glyco_ros.graph_topics import u_desired_type_of
     sf = gen.get("file", {}).get("/**/safety_filter", {}).get("ros__parameters", {})
@@ -74,11 +77,15 @@ def controller_block(record, gen: dict) -> dict:
             return cast(float(values[key]))
         except (KeyError, TypeError, ValueError):
             return None
+    u_type = u_desired_type_of(sf.get("u_desired_type"))
+    stale = num("stale_answers")
+    if tr is not None and not u_type.endswith("/JointState"):
+        stale = int(np.sum(tr["answer_before_measurement"]))
     return {"node": name if name.startswith("/") or not name else f"{NAMESPACE}/{name}",
-            "type": u_desired_type_of(sf.get("u_desired_type")),
+            "type": u_type,
             "answer_settle_s": float(sf.get("answer_settle_s", 0.0)),
             "answers": num("answers"), "answers_per_sample": num("answers_per_sample", float),
-            "stale_answers": num("stale_answers"),
+            "stale_answers": stale,
             "samples_without_answer": num("samples_without_answer")}
 
 
@@ -192,6 +199,7 @@ def trajectory_arrays(record) -> dict:
             # the filter's own word per sample: the comparison with what the plant applied
             "certified": s.f["certified"][ks],
             "fallback": s.f["fallback"][ks].tolist(),
+            "answer_before_measurement": s.f["early"][ks],
             "input_source": [INPUT_SOURCES[int(v)] if 0 <= v < len(INPUT_SOURCES) else "?"
                              for v in src.tolist()],
             "phase": np.array(s.a["phase"][ks].tolist()),
@@ -293,7 +301,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
                 for n in ("perfusion_sim", "safety_filter", "margin_adaptor")] +
                 [("glyco_guard_supervisor", record.unauthenticated)] if c},
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
-            "controller": controller_block(record, gen),
+            "controller": controller_block(record, gen, tr),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
             "bound_violations": int(np.sum((tr["u_plant"] < 0) | (tr["u_plant"] > 1) |
                                            ~np.isfinite(tr["u_plant"]))),
@@ -365,7 +373,7 @@ def write_trajectory(path: Path, record) -> None:
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         cols = ["k", "u_desired", "u_applied", "theta", "q_glc", "p_g0", "modified", "fallback",
-                "input_source", "phase"]
+                "input_source", "phase", "answer_before_measurement"]
         w.writerow(cols)
         for i in range(len(tr["k"])):
             w.writerow([tr[c][i] for c in cols])

@@ -42,7 +42,7 @@ FILE = "samples.jsonl"
 KINDS = ("measurement", "filter", "adaptor")
 MEASUREMENT_KEYS = ("t_min", "q_glc", "p_g0", "q_glc_nominal", "p_g0_true", "mu", "u_applied",
                     "delay_min", "disturbance_scale", "input_source")
-FILTER_KEYS = ("u_d", "u_applied", "theta", "modified", "certified", "fallback", "wall")
+FILTER_KEYS = ("u_d", "u_applied", "theta", "modified", "certified", "fallback", "wall", "early")
 ADAPTOR_KEYS = ("phase", "theta", "windows", "alarms", "iterations", "J_star", "J_monitor")
 NO_ANSWER = "no answer"      # `fallback` of a sample the filter did not answer (trajectory.csv)
 
@@ -163,7 +163,7 @@ def from_rows(rows: Callable[[], Iterable[dict]]) -> Samples:
     m = {k: np.full(n, math.nan) for k in MEASUREMENT_KEYS}
     f = {k: np.full(n, math.nan) for k in ("u_d", "u_applied", "theta", "wall")}
     f.update(modified=np.zeros(n, dtype=bool), certified=np.zeros(n, dtype=bool),
-             fallback=np.full(n, NO_ANSWER, dtype=object))
+             early=np.zeros(n, dtype=bool), fallback=np.full(n, NO_ANSWER, dtype=object))
     a = {k: np.full(n, math.nan) for k in ADAPTOR_KEYS if k != "phase"}
     a["phase"] = np.full(n, "", dtype=object)
     beyond_f: dict[int, float] = {}      # filter statuses past the measured range: k -> wall
@@ -185,6 +185,7 @@ def from_rows(rows: Callable[[], Iterable[dict]]) -> Samples:
             for key in ("u_d", "u_applied", "theta", "wall"):
                 f[key][k] = _num(row.get(key))
             f["modified"][k], f["certified"][k] = bool(row.get("modified")), bool(row.get("certified"))
+            f["early"][k] = bool(row.get("early"))
             fb = str(row.get("fallback", ""))
             f["fallback"][k] = words.setdefault(fb, fb)
         elif "adaptor" in row:

@@ -139,7 +139,9 @@ def test_an_unstamped_periodic_controller_is_reported_stale_with_the_remedy(tmp_
                in w for w in s["warnings"]), \
         s["warnings"]
     flags = _bag_status_flags(tmp_path / "run")
-    assert flags.count("True") == c["stale_answers"], (flags, c)   # the record says it per sample
+    # the record says it per sample; the count is over the samples the plant stepped (the filter's
+    # answer to the last measurement, sample 60, is applied by no step)
+    assert flags[:-1].count("True") == c["stale_answers"], (flags, c)
     assert s["uncertified_applied"] == 0 and s["bound_violations"] == 0
 
 
