@@ -85,8 +85,8 @@ CASES = {c.name: c for c in _FIRST + [
     Case("nan_once", "event", params={"nan_at": NAN_AT}, expect_status=("degraded",)),
 ] + [_rt(c) for c in _FIRST]}
 # what CI runs (test/test_controller_interop.py): one of each kind of risk, <= 60 samples each
-CI_CASES = ("event_cmd", "event_user", "periodic_stamped", "periodic_multiarray", "crash_respawned",
-            "event_cmd_realtime")
+CI_CASES = ("event_user", "periodic_stamped", "periodic_multiarray", "crash_respawned",
+            "event_cmd_realtime")   # + the README lines: event_cmd, periodic on sim time
 
 EXIT_OK, EXIT_DEGRADED = 0, 1     # glyco_ros/exit_codes.py (the contract of issue #25)
 
