@@ -137,6 +137,8 @@ def run_case(case: Case, out: Path, samples: int = 60, domain: int | None = None
              python: str = sys.executable, timeout: float = 400.0) -> dict:
     """Run `case` into `out` (a fresh folder: out/run is the run's --out); returns `measure(...)`."""
     from glyco_guard.run_output import free_domain
+    if case.crash_at is not None and samples < case.crash_at + 2 * RECOVERY_MAX:
+        raise ValueError(f"{case.name}: {samples} samples leave no room after the crash at {case.crash_at}")
     out.mkdir(parents=True, exist_ok=True)
     with free_domain() as free:
         did = free if domain is None else domain
@@ -280,6 +282,8 @@ def problems(case: Case, r: dict) -> list[str]:
                    f"at {case.crash_at} (at most {RECOVERY_MAX}; not followed: {r['not_followed']})")
     if not r["controller"]:
         out.append("summary.json has no `controller` block (answers, stale_answers, ...)")
+    if case.crash_at is not None and not ((r["restarts"] or {}).get("controller") or r["user_restarts"]):
+        out.append(f"the controller did not crash and restart (restarts {r['restarts']})")
     stale = (r["stale_answers"] or 0) > 0 or r["stale_seen"] > 0
     if r["stale_seen"] > 0 and not (r["stale_answers"] or 0) > 0:
         out.append(f"{r['stale_seen']} samples decided on an earlier sample's answer, but summary.json "

@@ -1,0 +1,90 @@
+"""Any ROS controller, as it comes (issue #25): every case of glyco_guard/controller_interop.py.
+
+    python bench/controller_interop.py --json OUT [--samples 80] [--only CASE ...] [--png PNG]
+
+Runs each case (a full `glyco-guard run` over ROS 2 with a controller from examples/) in this
+session and prints one line per case: case, mode (lockstep | realtime), completed, status,
+uncertified_applied, fallbacks, stale_answers (the run's own count, summary.json `controller`),
+followed (fraction of samples whose u_desired is the controller's own answer to that sample, from
+its log), wall_s, then stale_seen (samples decided on an earlier sample's answer, counted here),
+recovery_samples (crash cases) and the problems against the issue's acceptance ('-': none).
+Writes OUT (JSON: one record per case) and a PNG (default OUT with .png): followed and stale
+answers per case. Exit 1 if any case has a problem.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from glyco_guard.controller_interop import CASES, problems, run_case  # noqa: E402
+
+COLUMNS = ("case", "mode", "completed", "status", "uncertified_applied", "fallbacks", "stale_answers",
+           "followed", "wall_s", "stale_seen", "recovery_samples")
+
+
+def plot(rows: list[dict], path: Path, samples: int) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = [r["case"] for r in rows]
+    y = range(len(rows))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 0.45 * len(rows) + 1.6), sharey=True)
+    colors = ["tab:green" if not r["problems"] else "tab:red" for r in rows]
+    a.barh(y, [r["followed"] or 0 for r in rows], color=colors)
+    a.axvline(0.99, color="k", lw=0.8, ls="--")
+    a.set_xlim(0, 1.02)
+    a.set_xlabel("followed: u_desired = the controller's answer to that sample")
+    a.set_yticks(list(y), names)
+    a.invert_yaxis()
+    for i, r in enumerate(rows):
+        f = r["followed"] or 0
+        a.text(0.01 if f > 0.3 else f + 0.01, i, f"{r['followed']}  {r['status']}", va="center",
+               fontsize=8, color="white" if f > 0.3 else "black")
+    b.barh([i - 0.2 for i in y], [r["stale_answers"] or 0 for r in rows], height=0.4,
+           label="stale_answers (the run's summary.json)", color="tab:orange")
+    b.barh([i + 0.2 for i in y], [r["stale_seen"] for r in rows], height=0.4,
+           label="stale seen (filter record vs controller log)", color="tab:gray")
+    b.set_xlim(0, 1.15 * max([1] + [r["stale_answers"] or 0 for r in rows] +
+                              [r["stale_seen"] for r in rows]))
+    b.set_xlabel(f"samples (of {samples}) decided on an earlier sample's answer")
+    b.legend(fontsize=8, loc="lower right")
+    fig.suptitle("A user's controller through glyco-guard run (red: a problem against issue #25)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--samples", type=int, default=80)
+    ap.add_argument("--only", nargs="*", default=None, choices=sorted(CASES))
+    ap.add_argument("--png", default=None)
+    args = ap.parse_args()
+    names = [n for n in CASES if not args.only or n in args.only]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        print(" | ".join(COLUMNS) + " | problems", flush=True)
+        for name in names:
+            r = run_case(CASES[name], Path(tmp) / name, samples=args.samples)
+            r["problems"] = problems(CASES[name], r)
+            rows.append(r)
+            print(" | ".join(str(r.get(c)) for c in COLUMNS) + " | " +
+                  ("; ".join(r["problems"]) or "-"), flush=True)
+    out = Path(args.json)
+    # one line per case
+    out.write_text(f'{{"samples": {args.samples}, "cases": [\n' +
+                   ",\n".join(json.dumps(r) for r in rows) + "\n]}\n")
+    png = Path(args.png) if args.png else out.with_suffix(".png")
+    plot(rows, png, args.samples)
+    bad = [r["case"] for r in rows if r["problems"]]
+    print(f"{len(rows) - len(bad)} of {len(rows)} cases without a problem; wrote {out} and {png}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
