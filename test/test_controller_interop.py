@@ -57,7 +57,8 @@ def test_the_readme_controller_line_works_as_written(tmp_path, example):
     case = Case(f"readme_{kind}", kind, settle_s=settle)
     r = measure(case, tmp_path / "run", SAMPLES, code, time.monotonic() - t0,
                 sorted((tmp_path / "run" / "logs").glob("controller*.log")))
-    assert problems(case, r) == [], (r, run.log_text()[-2000:])
+    found = problems(case, r)
+    assert not found, (found, r, run.log_text()[-2000:])
 
 
 @pytest.mark.ros
@@ -65,7 +66,8 @@ def test_the_readme_controller_line_works_as_written(tmp_path, example):
 def test_a_user_controller_drives_the_plant_and_the_run_says_what_it_saw(tmp_path, name):
     case = CASES[name]
     r = run_case(case, tmp_path / name, samples=SAMPLES)
-    assert problems(case, r) == [], r
+    found = problems(case, r)
+    assert not found, (found, r)
     assert r["answers_logged"] >= SAMPLES - 1, r          # the controller really answered
     if case.controller_type == "JointState":                # stamped: paired exactly
         assert r["followed"] == 1.0 and r["stale_answers"] == 0, r
