@@ -45,12 +45,16 @@ def plot(rows: list[dict], path: Path, samples: int) -> None:
         a.text(0.01 if f > 0.3 else f + 0.01, i, f"{r['followed']}  {r['status']}", va="center",
                fontsize=8, color="white" if f > 0.3 else "black")
     b.barh([i - 0.2 for i in y], [r["stale_answers"] or 0 for r in rows], height=0.4,
-           label="stale_answers (the run's summary.json)", color="tab:orange")
+           label="stale_answers: the run's count (answer received before its measurement)",
+           color="tab:orange")
     b.barh([i + 0.2 for i in y], [r["stale_seen"] for r in rows], height=0.4,
-           label="stale seen (filter record vs controller log)", color="tab:gray")
+           label="stale seen: u_desired = the answer to an earlier sample (record vs log)",
+           color="tab:gray")
     b.set_xlim(0, 1.15 * max([1] + [r["stale_answers"] or 0 for r in rows] +
                               [r["stale_seen"] for r in rows]))
-    b.set_xlabel(f"samples (of {samples}) decided on an earlier sample's answer")
+    for i, r in enumerate(rows):
+        b.text(0.05, i, f"{r['stale_answers']} / {r['stale_seen']}", va="center", fontsize=8)
+    b.set_xlabel(f"samples (of {samples}) flagged stale: the run's / seen in its record")
     b.legend(fontsize=8, loc="lower right")
     fig.suptitle("A user's controller through glyco-guard run (red: a problem against issue #25)")
     fig.tight_layout()
