@@ -1,6 +1,6 @@
 """A first controller for glyco_guard: a PI law on P_G0, one answer per measurement.
 
-    glyco-guard run --controller-cmd "python examples/event_pi_controller.py" \
+    .venv/bin/glyco-guard run --controller-cmd ".venv/bin/python examples/event_pi_controller.py" \
         --controller-remap cmd:=u_desired --out runs/my_pi
 
 Node `my_pi` (the run makes it the trusted controller whatever it is called). It subscribes

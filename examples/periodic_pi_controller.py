@@ -1,6 +1,6 @@
 """A periodic controller for glyco_guard: the latest answer every 20 ms, as many ROS controllers do.
 
-    glyco-guard run --controller-cmd "python examples/periodic_pi_controller.py" \
+    .venv/bin/glyco-guard run --controller-cmd ".venv/bin/python examples/periodic_pi_controller.py" \
         --controller-remap cmd:=u_desired --answer-settle 0.05 --out runs/periodic
 
 It computes a PI law on P_G0 when a new `measurement` (sensor_msgs/JointState) arrives and

@@ -12,7 +12,6 @@ import shlex
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
@@ -34,15 +33,14 @@ def readme_lines(example: str) -> list[str]:
 @pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 @pytest.mark.parametrize("example", ["event_pi_controller.py", "periodic_pi_controller.py"])
 def test_the_readme_controller_line_works_as_written(tmp_path, example):
-    """The line as written (its `python` the venv's, as for a user with the venv active), only
+    """The line as written, from the repository (its `.venv/bin/python` is this venv's), only
     --out moved into the test's folder and the run cut to 60 samples."""
     lines = readme_lines(example)
     assert len(lines) == 1, f"README: one `glyco-guard run` line with examples/{example}: {lines}"
     argv = shlex.split(lines[0])
     argv[argv.index("--out") + 1] = str(tmp_path / "run")
     argv = [sys.executable, "-m", "glyco_guard.cli"] + argv[1:] + ["--samples", str(SAMPLES)]
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env.pop("ROS_DOMAIN_ID", None)
     t0 = time.monotonic()
     run = Child(argv, env=env, log_path=tmp_path / "run.log", cwd=REPO)
