@@ -83,3 +83,24 @@ def test_followed_counts_only_the_answer_to_that_sample():
     assert rec["stale"] == [False, True, False, False, False, False]
     assert recovery_samples(rec["followed"], 4) == 1
     assert recovery_samples([True, False, False], 1) is None
+
+
+def _example(name: str):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, REPO / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_examples_pi_law_stays_in_bounds_and_does_not_wind_up():
+    """The law a user copies: u in [0, 1] whatever P_G0 is, no integral growth while saturated
+    (else it would stay at a bound long after the error changed sign); both files hold the same."""
+    for name in ("event_pi_controller", "periodic_pi_controller"):
+        law = _example(name).PiLaw()
+        us = [law.step(p) for p in [0.0] * 50]          # far below the setpoint: u saturates at 1
+        assert us[-1] == 1.0 and all(0.0 <= u <= 1.0 for u in us)
+        assert law.integral == 0.0                       # not integrated while saturated
+        assert law.step(80.0) == 0.0                     # far above: u = 0 at once, not after unwinding
+        assert law.step(law.setpoint) == law.u0          # on the setpoint: the baseline again
+        assert 0.0 < law.step(34.0) < 1.0 and law.integral == 1.0   # unsaturated: it integrates
