@@ -49,7 +49,8 @@ RUN_NODES = "perfusion_sim,safety_filter,margin_adaptor"     # --nodes: the cont
 class Case:
     name: str
     example: str                       # "event" | "periodic" (examples/)
-    start: str = "cmd"                 # "cmd": --controller-cmd | "user": started beside the run
+    start: str = "cmd"                 # "cmd": --controller-cmd | "user": started beside the run |
+    #                                    "ours": the run's own P controller (it logs no answers)
     mode: str = "lockstep"             # "lockstep" | "realtime"
     params: dict = field(default_factory=dict)      # the example's -p name:=value
     controller_type: str = "Float64"   # --controller-type
@@ -83,10 +84,14 @@ CASES = {c.name: c for c in _FIRST + [
     Case("crash_user_restart", "event", start="user", params={"crash_at": CRASH_AT},
          crash_at=CRASH_AT, expect_status=("ok", "degraded"), min_followed=None),
     Case("nan_once", "event", params={"nan_at": NAN_AT}, expect_status=("degraded",)),
-] + [_rt(c) for c in _FIRST]}
+] + [_rt(c) for c in _FIRST] + [
+    # issue #25 item 4: real time starts clean with our own controller (no fallback at sample 0)
+    Case("ours_realtime", "event", start="ours", mode="realtime", min_followed=None),
+]}
 # what CI runs (test/test_controller_interop.py): one of each kind of risk, <= 60 samples each
+# (+ the README lines: event_cmd, and the periodic example as the run starts it, on sim time)
 CI_CASES = ("event_user", "periodic_stamped", "periodic_multiarray", "crash_respawned",
-            "event_cmd_realtime")   # + the README lines: event_cmd, periodic on sim time
+            "event_cmd_realtime", "ours_realtime")
 
 EXIT_OK, EXIT_DEGRADED = 0, 1     # glyco_ros/exit_codes.py (the contract of issue #25)
 
@@ -114,6 +119,8 @@ def run_argv(case: Case, out: Path, samples: int, domain: int, python: str = sys
         argv += ["--controller-type", case.controller_type]
     if case.settle_s:
         argv += ["--answer-settle", str(case.settle_s)]
+    if case.start == "ours":
+        return argv
     if case.start == "cmd":
         # no -r __node: the run makes the child the trusted node whatever it calls itself
         return argv + ["--controller-cmd", " ".join(example_argv(case, python)),
@@ -166,8 +173,8 @@ def run_case(case: Case, out: Path, samples: int = 60, domain: int | None = None
             run.stop(timeout=20)
             for u in users:
                 u.stop(timeout=10)
-    logs = sorted(out.glob("controller.*.log")) if case.start == "user" else \
-        sorted((out / "run" / "logs").glob("controller*.log"))
+    logs = sorted(out.glob("controller.*.log")) if case.start == "user" else [] \
+        if case.start == "ours" else sorted((out / "run" / "logs").glob("controller*.log"))
     return measure(case, out / "run", samples, code, time.monotonic() - t0, logs,
                    user_restarts=max(0, len(users) - 1))
 
@@ -246,11 +253,11 @@ def measure(case: Case, run: Path, samples: int, code, wall_s: float, logs,
             "uncertified_applied": summary.get("uncertified_applied"),
             "fallbacks": summary.get("fallbacks"),
             "stale_answers": ctl.get("stale_answers"),
-            "followed": round(sum(rec["followed"]) / samples, 4) if samples else None,
+            "followed": round(sum(rec["followed"]) / samples, 4) if samples and logs else None,
             "wall_s": round(wall_s, 1),
             "samples": summary.get("samples"), "samples_requested": samples,
             "stale_seen": sum(rec["stale"]),
-            "not_followed": [k for k, ok in enumerate(rec["followed"]) if not ok][:20],
+            "not_followed": [k for k, ok in enumerate(rec["followed"]) if not ok][:20] if logs else [],
             "recovery_samples": recovery_samples(rec["followed"], case.crash_at)
             if case.crash_at is not None else None,
             "answers_logged": sum(len(v) for v in answers.values()),

@@ -66,7 +66,8 @@ def test_a_user_controller_drives_the_plant_and_the_run_says_what_it_saw(tmp_pat
     r = run_case(case, tmp_path / name, samples=SAMPLES)
     found = problems(case, r)
     assert not found, (found, r)
-    assert r["answers_logged"] >= SAMPLES - 1, r          # the controller really answered
+    if case.start != "ours":
+        assert r["answers_logged"] >= SAMPLES - 1, r      # the controller really answered
     if case.controller_type == "JointState":                # stamped: paired exactly
         assert r["followed"] == 1.0 and r["stale_answers"] == 0, r
     if case.crash_at is not None:
