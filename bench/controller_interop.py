@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -80,8 +81,10 @@ def main() -> int:
             print(" | ".join(str(r.get(c)) for c in COLUMNS) + " | " +
                   ("; ".join(r["problems"]) or "-"), flush=True)
     out = Path(args.json)
-    # one line per case
-    out.write_text(f'{{"samples": {args.samples}, "cases": [\n' +
+    # one line per case; the tree measured (these figures belong to that code)
+    tree = subprocess.run(["git", "-C", str(Path(__file__).resolve().parents[1]), "describe", "--always",
+                           "--dirty"], capture_output=True, text=True).stdout.strip()
+    out.write_text(f'{{"samples": {args.samples}, "tree": {json.dumps(tree)}, "cases": [\n' +
                    ",\n".join(json.dumps(r) for r in rows) + "\n]}\n")
     png = Path(args.png) if args.png else out.with_suffix(".png")
     plot(rows, png, args.samples)
