@@ -43,6 +43,7 @@ ANSWER = re.compile(r"^answer sample=(\d+) u=(\S+)\s*$")
 EXAMPLE_FILES = {"event": "event_pi_controller.py", "periodic": "periodic_pi_controller.py"}
 NODE_NAMES = {"event": "my_pi", "periodic": "periodic_pi"}
 RUN_NODES = "perfusion_sim,safety_filter,margin_adaptor"     # --nodes: the controller left out
+USER_RESTARTS = 3           # the user gives up on a controller that keeps dying
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,7 @@ def run_case(case: Case, out: Path, samples: int = 60, domain: int | None = None
             deadline = t0 + timeout
             while run.poll() is None and time.monotonic() < deadline:
                 # the user restarts a controller that died (the run does not own it)
-                if case.start == "user" and users[-1].poll() is not None:
+                if case.start == "user" and users[-1].poll() is not None and len(users) <= USER_RESTARTS:
                     users[-1].stop()
                     users.append(_user_controller(case, did, out / f"controller.{len(users)}.log",
                                                   python))
