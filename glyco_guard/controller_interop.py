@@ -174,8 +174,10 @@ def run_case(case: Case, out: Path, samples: int = 60, domain: int | None = None
             run.stop(timeout=20)
             for u in users:
                 u.stop(timeout=10)
-    logs = sorted(out.glob("controller.*.log")) if case.start == "user" else [] \
-        if case.start == "ours" else sorted((out / "run" / "logs").glob("controller*.log"))
+    # the controller's own log: the user's processes, or the run's child (controller.<n>.log per
+    # respawn); our own controller logs no answers
+    logs = {"user": sorted(out.glob("controller.*.log")), "ours": [],
+            "cmd": sorted((out / "run" / "logs").glob("controller*.log"))}[case.start]
     return measure(case, out / "run", samples, code, time.monotonic() - t0, logs,
                    user_restarts=max(0, len(users) - 1))
 
