@@ -33,20 +33,21 @@ def plot(rows: list[dict], path: Path, samples: int) -> None:
     import matplotlib.pyplot as plt
     names = [r["case"] for r in rows]
     y = range(len(rows))
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 0.45 * len(rows) + 1.6), sharey=True)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 0.45 * len(rows) + 2.2), sharey=True)
     colors = ["tab:green" if not r["problems"] else "tab:red" for r in rows]
     a.barh(y, [r["followed"] or 0 for r in rows], color=colors)
     a.axvline(0.99, color="k", lw=0.8, ls="--")
     a.set_xlim(0, 1.02)
-    a.set_xlabel("followed: u_desired = the controller's answer to that sample")
+    a.set_xlabel("followed: u_desired = its own answer to that sample")
     a.set_yticks(list(y), names)
     a.invert_yaxis()
     for i, r in enumerate(rows):
         f = r["followed"] or 0
-        a.text(0.01 if f > 0.3 else f + 0.01, i, f"{r['followed']}  {r['status']}", va="center",
+        said = "n/a (logs no answers)" if r["followed"] is None else r["followed"]
+        a.text(0.01 if f > 0.3 else f + 0.01, i, f"{said}  {r['status']}", va="center",
                fontsize=8, color="white" if f > 0.3 else "black")
     b.barh([i - 0.2 for i in y], [r["stale_answers"] or 0 for r in rows], height=0.4,
-           label="stale_answers: the run's count (answer received before its measurement)",
+           label="stale_answers: the run's count (summary.json controller block)",
            color="tab:orange")
     b.barh([i + 0.2 for i in y], [r["stale_seen"] for r in rows], height=0.4,
            label="stale seen: u_desired = the answer to an earlier sample (record vs log)",
@@ -55,10 +56,10 @@ def plot(rows: list[dict], path: Path, samples: int) -> None:
                               [r["stale_seen"] for r in rows]))
     for i, r in enumerate(rows):
         b.text(0.05, i, f"{r['stale_answers']} / {r['stale_seen']}", va="center", fontsize=8)
-    b.set_xlabel(f"samples (of {samples}) flagged stale: the run's / seen in its record")
-    b.legend(fontsize=8, loc="lower right")
+    b.set_xlabel(f"samples (of {samples}) stale: the run's count / seen in the record")
+    fig.legend(*b.get_legend_handles_labels(), loc="lower right", fontsize=8, ncol=2)
     fig.suptitle("A user's controller through glyco-guard run (red: a problem against issue #25)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
