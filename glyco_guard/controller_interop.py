@@ -59,6 +59,7 @@ class Case:
     crash_at: int | None = None        # the controller exits there; the run (cmd) or the user restarts it
     expect_status: tuple = ("ok",)
     min_followed: float | None = 0.99  # None: judged by recovery (crash cases)
+    controller_node: str | None = None  # --controller-node for a cmd case ('': trust on first use)
 
 
 def _rt(case: Case) -> Case:
@@ -85,6 +86,9 @@ CASES = {c.name: c for c in _FIRST + [
     Case("crash_user_restart", "event", start="user", params={"crash_at": CRASH_AT},
          crash_at=CRASH_AT, expect_status=("ok", "degraded"), min_followed=None),
     Case("nan_once", "event", params={"nan_at": NAN_AT}, expect_status=("degraded",)),
+    # trust on first use: the respawned child (a new writer) is pinned again
+    Case("crash_respawned_tofu", "event", params={"crash_at": CRASH_AT}, crash_at=CRASH_AT,
+         controller_node="", expect_status=("degraded",), min_followed=None),
 ] + [_rt(c) for c in _FIRST] + [
     # issue #25 item 4: real time starts clean with our own controller (no fallback at sample 0)
     Case("ours_realtime", "event", start="ours", mode="realtime", min_followed=None),
@@ -124,8 +128,9 @@ def run_argv(case: Case, out: Path, samples: int, domain: int, python: str = sys
         return argv
     if case.start == "cmd":
         # no -r __node: the run makes the child the trusted node whatever it calls itself
-        return argv + ["--controller-cmd", " ".join(example_argv(case, python)),
-                       "--controller-remap", "cmd:=u_desired"]
+        argv += ["--controller-cmd", " ".join(example_argv(case, python)),
+                 "--controller-remap", "cmd:=u_desired"]
+        return argv + ([] if case.controller_node is None else ["--controller-node", case.controller_node])
     return argv + ["--nodes", RUN_NODES, "--controller-node", NODE_NAMES[case.example]]
 
 
