@@ -81,7 +81,8 @@ def controller_block(record, gen: dict, tr: dict | None = None) -> dict:
     stale = num("stale_answers")
     if tr is not None and not u_type.endswith("/JointState"):
         stale = int(np.sum(tr["answer_before_measurement"]))
-    return {"node": name if name.startswith("/") or not name else f"{NAMESPACE}/{name}",
+    return {"node": (name if name.startswith("/") else f"{NAMESPACE}/{name}") if name
+            else "(trust on first use: the first sole publisher of u_desired)",
             "type": u_type,
             "answer_settle_s": float(sf.get("answer_settle_s", 0.0)),
             "answers": num("answers"), "answers_per_sample": num("answers_per_sample", float),
