@@ -178,7 +178,7 @@ def u_desired_type(gen: dict) -> str:
 # ---------------------------------------------------------------------------------------- ROS side
 def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers=None,
                 ready_services=(), view_topics=(), trusted=(), on_duplicate=None, watch=None,
-                u_type=None, controller=None):
+                u_type=None, controller=None, user_controller=False):
     """Block until the plant's start service, every subscription in `expect`, every publisher in
     `expect_publishers` exist and each node in `ready_services` answers its `~/ready` with success
     (its volatile writers and readers matched by its own participant: glyco_ros.readiness).
@@ -194,7 +194,7 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     pending: dict = {}
     answers = {name: "no ~/ready service yet" for name in ready_services}
     deadline = time.monotonic() + timeout
-    short, missing, no_writer_since = [], [], None
+    short, missing, no_writer_since, writer_since = [], [], None, None
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.1)
         raise_if_one_exited(children)
@@ -216,14 +216,24 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
             raise RuntimeError(f"graph not ready: {why}" + (
                 "" if kind == "type" else f" ({NO_WRITER_GRACE_S:g} s after it joined the graph)"))
         missing += [why] if why else []
+        writer_since = None if kind else (writer_since or time.monotonic())
+        if user_controller and controller and writer_since is not None and \
+                time.monotonic() - writer_since < INPUT_GRACE_S and not _reads_the_plant(node, controller):
+            # its input not matched yet: the plant's sample 0 would go unanswered (a fallback)
+            missing.append(f"{controller}: no reader of {', '.join(PLANT_OUTPUTS)} yet")
         for name, client in ready.items():
-            future = pending.get(name)
+            future, asked = pending.get(name, (None, 0.0))
             if future is not None and future.done():
                 del pending[name]
                 answer = future.result()
                 answers[name] = "connected" if answer.success else answer.message
+            elif future is not None and time.monotonic() - asked > READY_RETRY_S:
+                # the service may answer before its reply reaches a reader discovery has not
+                # matched yet (Fast DDS: "failed to send response (timeout)"): ask again
+                client.remove_pending_request(future)
+                del pending[name]
             elif future is None and answers[name] != "connected" and client.service_is_ready():
-                pending[name] = client.call_async(_trigger_type().Request())
+                pending[name] = (client.call_async(_trigger_type().Request()), time.monotonic())
         missing += [f"{name}: {answers[name]}" for name in ready_services if answers[name] != "connected"]
         # an every-message live view promises every message from the first: its readers first
         missing += [f"{topic} (the live view's reader)" for topic in view_topics
@@ -237,10 +247,22 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     # the controller's own reason first (the most common start-up problem of a new controller)
     missing = [f"{topic} ({n} subscriber(s) wanted, seen: {_subscriber_nodes(node, topic)})"
                for topic, n in short] + missing[len(short):]
-    why, _ = controller_writer(node, controller)
+    why, _ = controller_writer(node, controller, u_type)
     if why:
         missing = [why] + [m for m in missing if m != why]
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
+
+
+READY_RETRY_S = 3.0      # a ~/ready call unanswered this long is asked again (a lost reply)
+INPUT_GRACE_S = 10.0     # a user's controller with its writer up: this long for its reader of the plant
+PLANT_OUTPUTS = ("measurement", "p_g0", "q_glc")
+
+
+def _reads_the_plant(node, fqn: str) -> bool:
+    """Whether node `fqn` reads one of the plant's outputs (a controller that reads something else,
+    e.g. a plant gateway, is waited for INPUT_GRACE_S only)."""
+    return any(node_of(i) == fqn for t in PLANT_OUTPUTS
+               for i in node.get_subscriptions_info_by_topic(f"{NAMESPACE}/{t}"))
 
 
 NO_WRITER_GRACE_S = 10.0    # the trusted node is up, but no u_desired writer for this long: fail
@@ -521,7 +543,8 @@ def run(args) -> int:
                                        | ({trusted} if trusted else set()),
                                        on_duplicate=lambda name, n: _duplicate_error(
                                            record, name, n, run_key.settings.enabled),
-                                       watch=watch, u_type=u_desired_type(gen), controller=trusted)
+                                       watch=watch, u_type=u_desired_type(gen), controller=trusted,
+                                       user_controller=users)
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor),
                                                      u_desired_type=u_desired_type(gen))
