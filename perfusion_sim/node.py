@@ -14,7 +14,8 @@ Lockstep (`mode: lockstep`): after `~/start` (std_srvs/Trigger) the node publish
 steps once the filter's answer to k and (with `wait_for_tick`) tick k are in; at `step_timeout_s`
 of wall time it steps anyway — with the answer if it is in (a late tick), else with the fallback
 (a missed step). Real time (`mode: realtime`): a steady timer steps every 5 min x `time_scale` with
-the answer to the current sample if it is in, else the fallback. Watchdogs run on the steady clock.
+the answer to the current sample if it is in, else the fallback; it starts with the filter's first
+answer (or `step_timeout_s` after sample 0). Watchdogs run on the steady clock.
 """
 from __future__ import annotations
 
@@ -133,6 +134,9 @@ class PerfusionSimNode(Node):
         else:
             period = SAMPLE_MINUTES * 60.0 * gp("time_scale")
             self.step_timer = self.create_timer(period, self._realtime_step, clock=steady)
+            self.step_timer.cancel()        # the clock starts with the first answer (_start_clock)
+            self.clock_started = False
+            self.create_timer(0.05, self._start_clock_if_overdue, clock=steady)
         if gp("autostart"):
             self._begin()
 
@@ -221,14 +225,28 @@ class PerfusionSimNode(Node):
             self.get_logger().warn(self.last_reason)
             return
         self.last_u_time = time.monotonic()
+        if self.step_timer is not None and not self.clock_started:
+            self._start_clock()
         self._try_advance()
 
     # ------------------------------------------------------------------ stepping
     def _begin(self):
         self.started = True
-        if self.step_timer is not None:      # real time: the first step a full period after sample 0
-            self.step_timer.reset()
         self._publish(self.sim.measure(), self.resume_source)
+
+    def _start_clock(self):
+        """Real time: the step clock starts when the filter's first answer is in (a loaded host may
+        take longer than one period to bring a new controller's first answer: sample 0 then fell
+        back), and the first step comes a full period after it."""
+        self.clock_started = True
+        self.step_timer.reset()
+
+    def _start_clock_if_overdue(self):
+        """...or `step_timeout_s` after sample 0 without one: the plant's fallback steps it then."""
+        if self.started and not self.clock_started and \
+                time.monotonic() - self.waiting_since > self.get_parameter("step_timeout_s").value:
+            self._start_clock()
+            self._step("no u_applied before the plant's first step")
 
     def _publish(self, m, source: str | None):
         stamp = sim_time_msg(m.t_min)

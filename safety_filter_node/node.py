@@ -96,7 +96,10 @@ def sent(info, now: float) -> float:
     ns = getattr(info, "source_timestamp_ns", 0) if info is not None else 0
     if not ns:
         return now
-    return now - min(max(0.0, (time.time_ns() - ns) * 1e-9), 60.0)
+    # the two clocks read together: measured from `now` (taken before decoding), the age of a
+    # message decoded slowly came out too large, and an answer seemed sent before its measurement
+    mono, wall = time.monotonic(), time.time_ns()
+    return mono - min(max(0.0, (wall - ns) * 1e-9), 60.0)
 
 
 class SafetyFilterNode(Node):
