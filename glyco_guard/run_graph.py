@@ -253,6 +253,7 @@ def _wait_ready(node, executor, children, expect, timeout=90.0, expect_publisher
     raise RuntimeError(f"graph not ready after {timeout} s: missing {missing or ['plant start service']}")
 
 
+VIEW_MATCH_SETTLE_S = 2.0  # an every-message live view: this long for the writers to match its readers
 READY_RETRY_S = 3.0      # a ~/ready call unanswered this long is asked again (a lost reply)
 INPUT_GRACE_S = 10.0     # a user's controller with its writer up: this long for its reader of the plant
 PLANT_OUTPUTS = ("measurement", "p_g0", "q_glc")
@@ -545,6 +546,13 @@ def run(args) -> int:
                                            record, name, n, run_key.settings.enabled),
                                        watch=watch, u_type=u_desired_type(gen), controller=trusted,
                                        user_controller=users)
+            if live is not None and not args.live_rate:
+                # every message from the first: the supervisor sees the view's readers before the
+                # plant's writers have matched them (discovery is per participant; CI: the view
+                # missed the first 17 q_glc once), so let the writers' side catch up first
+                settle_until = time.monotonic() + VIEW_MATCH_SETTLE_S
+                while time.monotonic() < settle_until:
+                    executor.spin_once(timeout_sec=0.05)
             if rec:  # count what the graph publishes, so the end waits for exactly that in the bag
                 counter = run_audit.PublishedCounter(ctx, NAMESPACE, run_audit.per_sample_topics(adaptor),
                                                      u_desired_type=u_desired_type(gen))
