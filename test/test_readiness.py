@@ -18,10 +18,15 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 
 
 def _ask(node, executor, client) -> Trigger.Response:
+    """One answer of ~/ready; asked again every 3 s, as the supervisor does: a reply sent before the
+    client's reply reader is matched is lost (Fast DDS "failed to send response (timeout)")."""
     assert wait_until(client.service_is_ready, timeout=60, spin=executor)
-    future = client.call_async(Trigger.Request())
-    assert wait_until(future.done, timeout=30, spin=executor)
-    return future.result()
+    for _ in range(10):
+        future = client.call_async(Trigger.Request())
+        if wait_until(future.done, timeout=3.0, spin=executor):
+            return future.result()
+        client.remove_pending_request(future)
+    raise AssertionError("~/ready did not answer 10 calls in 30 s")
 
 
 def test_controller_is_ready_only_when_the_filters_reader_is_matched(tmp_path):
