@@ -9,7 +9,7 @@ the baseline figures and in `baseline_failures`, not in the u difference). The
 horizon scaling (N = 12, 48) runs the same closed loop for `--scaling-samples` samples each.
 Defaults finish in ~3 minutes on the project's 2-core VM (plus ~15 s once if the filter's compiled
 kernels are not cached yet). Usage:
-    PYTHONPATH=. .venv/bin/python bench/filter_solve.py --json docs/filter_solve_bench.json
+    PYTHONPATH=. .venv/bin/python bench/filter_solve.py --json docs/results/filter_solve/n3.json
 """
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ watching (`unwatched`: the sampled view makes readers only for channels a client
 with it watched (sampled, the default) and with `--live-rate 0` (every message), interleaved in one
 invocation.
 
-    .venv/bin/python bench/live_view_overhead.py --repeat 6 --json docs/live_view_bench.json
+    .venv/bin/python bench/live_view_overhead.py --repeat 6 --json docs/results/live_view_overhead/pairs_loaded.json
     .venv/bin/python bench/live_view_overhead.py --repeat 0 --toggle-samples 16000 --json OUT
 
 The second form is the one that resolves the <= 0.5 ms target: one long run whose client watches

@@ -1,6 +1,6 @@
 """Soak: does any process of a long lockstep run grow with the samples? MB per 1000 samples each.
 
-    .venv/bin/python bench/soak.py --samples 50000 --json docs/soak_bench.json
+    .venv/bin/python bench/soak.py --samples 50000 --json docs/results/soak/50000.json
     .venv/bin/python bench/soak.py --samples 4000 --baseline-tree /tmp/before    # A/B, same run
 
 Runs `glyco-guard run --scenario smoke --samples N` (lockstep, every node its own process, the

@@ -1,7 +1,7 @@
 """Start and stop child processes the way ROS 2 nodes need without `ros2 launch` (plain Python).
 
-Why: there is no launch wheel, SIGINT to an rclpy node is occasionally not acted on (see
-docs/ros2_jazzy_from_pypi.md §2.8), and tests must never leave processes behind or talk across
+Why: there is no launch wheel, SIGINT to an rclpy node is occasionally not acted on (3 of
+~67 SIGINTs to an idle recorder in development; a second signal stopped it; cf. ros2/rclpy#527), and tests must never leave processes behind or talk across
 domains. So a child gets an explicit environment (its own `ROS_DOMAIN_ID`, LOCALHOST discovery, its
 own log file), and `stop()` escalates SIGINT -> SIGTERM -> SIGKILL, signalling only that child's pid.
 
