@@ -20,8 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glyco_guard.controller_interop import CASES, problems, run_case  # noqa: E402
+from glyco_guard.controller_interop import CASES, problems, run_case
 
 COLUMNS = ("case", "mode", "completed", "status", "uncertified_applied", "fallbacks", "stale_answers",
            "followed", "wall_s", "stale_seen", "recovery_samples")

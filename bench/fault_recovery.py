@@ -27,8 +27,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
+from glyco_guard.fault_matrix import FAULTS, run_fault
 
 MATCHED = "flood_1khz_no_flood"   # the flood line without the intruder: the flood's own baseline
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",

@@ -15,15 +15,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from margin_adaptor_node.fdsa import FdsaConfig, FdsaLearner  # noqa: E402
-from margin_adaptor_node.synthetic import SyntheticCost  # noqa: E402
+from margin_adaptor_node.fdsa import FdsaConfig, FdsaLearner
+from margin_adaptor_node.synthetic import SyntheticCost
 
 PLANT_LIKE = SyntheticCost(J0=1.086, theta_opt=0.020, kappa_below=(1.127 - 1.086) / 0.020 ** 2,
                            kappa_above=(1.447 - 1.086) / 0.080 ** 2, window_sd=0.30)

@@ -38,11 +38,9 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "test"), str(REPO / "test" / "helpers"), str(REPO / "bench")]
+from harness import figures_ms, foxglove_client_class, glyco_guard_run, per_sample_ms
 
-from foxglove_ws_client import FoxgloveClient  # noqa: E402
-from recorder_overhead import _glyco_guard_run, _ms_figures, _per_sample_ms  # noqa: E402
+FoxgloveClient = foxglove_client_class()
 
 NS = "/perfusion"
 KINDS = ("plain", "unwatched", "sampled", "every_message")
@@ -65,7 +63,7 @@ def live_run(out: Path, samples: int, *extra: str) -> dict:
     port = _free_port()
     client = FoxgloveClient(f"ws://127.0.0.1:{port}", connect_timeout=120)
     try:
-        summary = _glyco_guard_run(out, samples, "--live", str(port), *extra)
+        summary = glyco_guard_run(out, samples, "--live", str(port), *extra)
         time.sleep(0.3)
     finally:
         client.close()
@@ -122,14 +120,14 @@ def measure(args) -> dict:
                 out = Path(tmp) / f"{kind}{r}"
                 cpu0 = _children_cpu_s()
                 if kind == "plain":
-                    _glyco_guard_run(out, args.samples, *common)
+                    glyco_guard_run(out, args.samples, *common)
                 elif kind == "unwatched":
-                    _glyco_guard_run(out, args.samples, *common, "--live", str(_free_port()),
+                    glyco_guard_run(out, args.samples, *common, "--live", str(_free_port()),
                                      *extra[kind])
                 else:
                     got[kind].append(live_run(out, args.samples, *common, *extra[kind]))
                 run_cpu[kind].append(round((_children_cpu_s() - cpu0) * 1e3 / args.samples, 3))
-                ms = _per_sample_ms(out)
+                ms = per_sample_ms(out)
                 per_sample[kind] += ms
                 med[kind] = statistics.median(ms)
             for kind in added:
@@ -148,7 +146,7 @@ def measure(args) -> dict:
         "command": "python bench/live_view_overhead.py " + " ".join(sys.argv[1:]),
         "started": started, "cpus": os.cpu_count(),
         "load_average_1min_before_and_after_each_repeat": load,
-        "per_sample": {k: _ms_figures(v) for k, v in per_sample.items()},
+        "per_sample": {k: figures_ms(v) for k, v in per_sample.items()},
         "added_per_sample": {k: _added(v, target=0.5) for k, v in added.items()},
         # start-up included (the same in every kind): the differences are the view's
         "run_cpu_ms_per_sample_all_processes": run_cpu,
@@ -251,7 +249,7 @@ def toggled(args) -> dict:
         flipper.start()
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         try:
-            summary = _glyco_guard_run(out, args.toggle_samples, *common, "--live", str(port),
+            summary = glyco_guard_run(out, args.toggle_samples, *common, "--live", str(port),
                                        *sampled, timeout=300 + 0.1 * args.toggle_samples)
         finally:
             done.set()
@@ -261,7 +259,7 @@ def toggled(args) -> dict:
         # this process is the viewer's stand-in: its CPU would be on the operator's desk
         client_cpu_ms = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime) * 1e3
         times = json.loads((out / "sample_times.json").read_text())["t"]
-        per_sample = _per_sample_ms(out)
+        per_sample = per_sample_ms(out)
         view = _view_stats(out)
     phases = phase_medians(times, client.toggles, args.settle_s)
     d = paired_differences(phases)

@@ -13,15 +13,13 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-from glyco_ros import input_msg, status_msg, tick_msg  # noqa: E402
-from glyco_ros.measurement_msg import to_joint_state  # noqa: E402
-from glyco_ros.message_auth import Signer, Verifier  # noqa: E402
+from glyco_ros import input_msg, status_msg, tick_msg
+from glyco_ros.measurement_msg import to_joint_state
+from glyco_ros.message_auth import Signer, Verifier
 
 
 class _M:

@@ -24,17 +24,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from margin_adaptor_node.monitor import MonitorConfig, check_window  # noqa: E402
-from margin_adaptor_node.synthetic import SyntheticCost, detector_trials  # noqa: E402
+from margin_adaptor_node.monitor import MonitorConfig, check_window
+from margin_adaptor_node.synthetic import SyntheticCost, detector_trials
 
 N = 48
 VARIANTS = {  # name -> MonitorConfig overrides

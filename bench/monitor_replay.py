@@ -23,17 +23,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from glyco_guard.campaign import parse_variant  # noqa: E402
-from glyco_guard.experiments.case_study import scenario_config  # noqa: E402
-from glyco_guard.experiments.scenario_loop import adaptor_config  # noqa: E402
-from margin_adaptor_node.adaptor import Adaptor  # noqa: E402
+from glyco_guard.campaign import parse_variant
+from glyco_guard.experiments.case_study import scenario_config
+from glyco_guard.experiments.scenario_loop import adaptor_config
+from margin_adaptor_node.adaptor import Adaptor
 
 
 def replay(cost, acfg, signal=None) -> list[dict]:

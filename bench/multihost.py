@@ -30,11 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from harness import REPO
 
-from glyco_guard import netlab  # noqa: E402
-from glyco_guard.process_supervision import Child  # noqa: E402
+from glyco_guard import netlab
+from glyco_guard.process_supervision import Child
 
 HOPS = ("measurement", "u_desired", "u_applied", "safety_filter/status", "margin_adaptor/status")
 
@@ -152,7 +151,6 @@ def main() -> int:
                                    toggle_samples=args.live_toggle_samples,
                                    toggle_s=0.6, settle_s=0.1)
     if args.live_repeat or args.live_toggle_samples:
-        sys.path.insert(0, str(REPO / "bench"))
         import live_view_overhead
     if args.live_repeat:
         live = live_view_overhead.measure(live_args)

@@ -12,15 +12,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from glyco_guard.config import load_config, scenario_file  # noqa: E402
-from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
-from margin_adaptor_node.violation_cost import violation_cost  # noqa: E402
+from glyco_guard.config import load_config, scenario_file
+from glyco_guard.experiments.scenario_loop import build_loop
+from margin_adaptor_node.violation_cost import violation_cost
 
 
 def run(cfg, seed, theta, use_filter, corrected, samples):

@@ -24,21 +24,18 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "test"), str(REPO / "test" / "helpers")]
+from harness import TEST_HELPERS, domain, figures_ms, ros_context, start, wait_until
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
 
-from rclpy.node import Node  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from glyco_ros.pinned_input import PinnedSubscription
 
-from glyco_ros.pinned_input import PinnedSubscription  # noqa: E402
-from pinned_talker import QOS  # noqa: E402
-from ros_fixtures import HELPERS, domain, ros_context, start, wait_until  # noqa: E402
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)   # as test/helpers/pinned_talker.py
 
 
 def summary(latencies_ns: list[int]) -> dict:
-    ms = sorted(x / 1e6 for x in latencies_ns)
-    return {"n": len(ms), "median_ms": round(statistics.median(ms), 3),
-            "p95_ms": round(ms[int(0.95 * (len(ms) - 1))], 3), "max_ms": round(ms[-1], 3)}
+    return figures_ms([x / 1e6 for x in latencies_ns])
 
 
 def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
@@ -63,7 +60,7 @@ def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
     t0, c0 = time.monotonic(), time.process_time()
     wait_until(lambda: time.monotonic() - t0 > 2.0, timeout=3.0, spin=executor)
     idle_cpu_per_s = (time.process_time() - c0) / (time.monotonic() - t0)
-    talker = start([str(HELPERS / "pinned_talker.py"), "talker", "1", str(count), str(period), topic],
+    talker = start([str(TEST_HELPERS / "pinned_talker.py"), "talker", "1", str(count), str(period), topic],
                    did, tmp, f"talker_{topic}")
     try:
         ok = wait_until(lambda: len(lat) >= count, timeout=30 + 3 * count * period, spin=executor)

@@ -19,10 +19,9 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel  # noqa: E402
-from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig  # noqa: E402
+from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
+from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
 
 def main() -> int:

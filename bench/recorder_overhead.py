@@ -22,25 +22,22 @@ Run it on an idle machine: another process taking CPU changes both halves of a p
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "test")]
+from harness import domain, figures_ms, glyco_guard_run, per_sample_ms, ros_context, start_recorder, \
+    wait_until, write_json
 
-from audit_recorder import hashchain  # noqa: E402
-from audit_recorder.bag_writer import TYPESTORE, BagWriter  # noqa: E402
-from audit_recorder.segments import SegmentScan, iter_segment, segment_paths  # noqa: E402
+from audit_recorder import hashchain
+from audit_recorder.bag_writer import TYPESTORE, BagWriter
+from audit_recorder.segments import SegmentScan, iter_segment, segment_paths
 
 
 def summary_ms(samples_ns: list[int]) -> dict:
-    ms = sorted(x / 1e6 for x in samples_ns)
-    return {"n": len(ms), "median_ms": round(statistics.median(ms), 4),
-            "p95_ms": round(ms[int(0.95 * (len(ms) - 1))], 4), "max_ms": round(ms[-1], 4)}
+    return figures_ms([x / 1e6 for x in samples_ns], digits=4)
 
 
 def write_cost(base: Path, n: int, payload: bytes, fsync: bool, interval_s: float = 0.0) -> dict:
@@ -59,8 +56,6 @@ def write_cost(base: Path, n: int, payload: bytes, fsync: bool, interval_s: floa
 def loopback(base: Path, n: int) -> dict:
     from rclpy.node import Node
     from std_msgs.msg import Float64
-
-    from ros_fixtures import domain, ros_context, start_recorder, wait_until
 
     with tempfile.TemporaryDirectory(dir=base) as tmp, domain() as did, \
             ros_context(did) as (ctx, executor):
@@ -89,43 +84,6 @@ def loopback(base: Path, n: int) -> dict:
 NS = "/perfusion"
 
 
-def _glyco_guard_run(out: Path, samples: int, *extra: str, timeout: float = 600.0) -> dict:
-    """`glyco-guard run --scenario smoke` as a supervised child (own ROS_DOMAIN_ID, loopback only)."""
-    import os
-    import subprocess
-
-    from glyco_guard.process_supervision import Child
-
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
-    env.pop("ROS_DOMAIN_ID", None)  # the run honours it: let it pick a free one
-    out.mkdir(parents=True, exist_ok=True)
-    run = Child([sys.executable, "-m", "glyco_guard.cli", "run", "--scenario", "smoke",
-                 "--samples", str(samples), "--quiet", "--out", str(out), *extra],
-                env=env, log_path=out / "run.log", cwd=REPO)
-    try:
-        code = run.wait(timeout)
-    except subprocess.TimeoutExpired:
-        code = None
-    finally:
-        run.stop(timeout=20)
-    if code not in (0, 1):        # ok or degraded: the run completed (glyco_ros/exit_codes.py)
-        raise RuntimeError(f"glyco-guard run {' '.join(extra)} failed ({code}):\n"
-                           f"{run.log_text()[-3000:]}")
-    return json.loads((out / "summary.json").read_text())
-
-
-def _per_sample_ms(out: Path) -> list[float]:
-    t = json.loads((out / "sample_times.json").read_text())["t"]
-    return [(b - a) * 1e3 for a, b in zip(t, t[1:])]
-
-
-def _ms_figures(ms: list[float]) -> dict:
-    s = sorted(ms)
-    return {"n": len(s), "median_ms": round(statistics.median(s), 3),
-            "p95_ms": round(s[int(0.95 * (len(s) - 1))], 3), "max_ms": round(s[-1], 3)}
-
-
 def _recorded_ratio(out: Path, summary: dict) -> dict:
     """Recorded/published per per-sample topic (publication counts as the supervisor saw them)."""
     from audit_recorder.bag_writer import read_metadata
@@ -152,10 +110,10 @@ def loop_overhead(base: Path, samples: int, repeat: int, extra: tuple[str, ...] 
     load_before = round(__import__("os").getloadavg()[0], 2)
     with tempfile.TemporaryDirectory(dir=base, prefix="recorder_loop_") as tmp:
         for r in range(repeat):
-            _glyco_guard_run(Path(tmp) / f"norec{r}", samples, "--no-record")
-            a = _per_sample_ms(Path(tmp) / f"norec{r}")
-            summary = _glyco_guard_run(Path(tmp) / f"rec{r}", samples, *extra)
-            b = _per_sample_ms(Path(tmp) / f"rec{r}")
+            glyco_guard_run(Path(tmp) / f"norec{r}", samples, "--no-record")
+            a = per_sample_ms(Path(tmp) / f"norec{r}")
+            summary = glyco_guard_run(Path(tmp) / f"rec{r}", samples, *extra)
+            b = per_sample_ms(Path(tmp) / f"rec{r}")
             no_rec += a
             rec += b
             pair_added.append(round(statistics.median(b) - statistics.median(a), 3))
@@ -163,7 +121,7 @@ def loop_overhead(base: Path, samples: int, repeat: int, extra: tuple[str, ...] 
             rss.append(summary["nodes"]["audit_recorder"]["peak_rss_mb"])
             print(f"pair {r + 1}/{repeat}: added {pair_added[-1]:+.3f} ms per sample (median "
                   f"{statistics.median(a):.3f} -> {statistics.median(b):.3f} ms)", flush=True)
-    a, b = _ms_figures(no_rec), _ms_figures(rec)
+    a, b = figures_ms(no_rec), figures_ms(rec)
     added = statistics.median(pair_added)
     return {"loop_no_record_per_sample": a,
             "loop_recorded_per_sample": b,
@@ -215,9 +173,7 @@ def main() -> int:
         }
     for name, f in figures.items():
         print(f"{name:30s} " + "  ".join(f"{k}={v}" for k, v in f.items()))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
+    write_json(args.json, figures)
     return 0
 
 

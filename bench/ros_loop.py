@@ -26,11 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from harness import REPO
 
-from glyco_guard.config import load_config, scenario_file  # noqa: E402
-from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
+from glyco_guard.config import load_config, scenario_file
+from glyco_guard.experiments.scenario_loop import build_loop
 
 
 def ros_run(samples: int, out: Path, record: bool, auth: bool = True) -> tuple[dict, np.ndarray]:
