@@ -20,8 +20,8 @@ Durability contract (`fsync_interval_s`, default 0.5 s):
   segment rollover and at close.
   Beyond the last fsync either file may have lost a different tail, so `bag verify` after
   `bag recover` can then report the newest records as removed or unattested: that tail is lost.
-* `fsync_interval_s=0` fsyncs both files on every message (the strictest contract, ~8 ms per message
-  on a VM disk: ~125 msg/s, too slow for a lockstep run). `fsync=False` never fsyncs (tests, benches).
+* `fsync_interval_s=0` fsyncs both files on every message (the strictest contract: a disk flush per
+  message, too slow for a lockstep run on a VM disk; docs/performance.md). `fsync=False` never fsyncs (tests, benches).
 
 One chunk per message (`new_writer`): `use_chunking=False` would be the obvious choice, but an
 unchunked MCAP has no message index, and rosbags then refuses any file whose log times are not in

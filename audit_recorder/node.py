@@ -18,15 +18,15 @@ Parameters:
   hmac_key_file (string, read-only) key for an HMAC-SHA256 chain (see hashchain.py); empty = SHA-256.
   fsync_interval_s (double, read-only) fsync bag and chain at most this long apart (default 0.5;
                                    0 = after every message). What one wake-up took is flushed to the
-                                   kernel together, once (per message it was ~40 % of the recorder's
-                                   CPU under a 1 kHz flood, py-spy), so a killed recorder loses only
+                                   kernel together, once (per message, flushing was the
+                                   recorder's largest cost under a flood), so a killed recorder loses only
                                    what it had not written yet (see coalesce_s) and that batch; the interval bounds what an OS crash
                                    / power loss can take (see bag_writer.py).
   coalesce_s (double, 0..0.1)      after a wake-up that took messages, let the rest of the burst
                                    arrive for this long before taking again (default 0.005). Each
-                                   wake-up costs ~50 µs of CPU on a VM, and a lockstep sample's ~9
-                                   messages arrive over ~5 ms: 5 ms makes it ~1 wake-up per sample
-                                   instead of ~6 (diagnostics "messages per wake-up"). The price:
+                                   wake-up costs CPU, and a lockstep sample's messages arrive
+                                   within a few ms: the default makes it about one wake-up per
+                                   sample instead of several (diagnostics "messages per wake-up"). The price:
                                    a SIGKILL also loses what arrived in the last coalesce_s (it is
                                    in DDS's queue, not yet written) — at 5-min real-time samples
                                    that is at most the sample in flight. 0 = take at once.

@@ -3,9 +3,9 @@
 Why not the executor: rclpy's Python executor rebuilds its wait set from every entity of the node
 (subscriptions, their QoS event handlers, parameter services, timers) for each callback it runs, and
 runs one callback per `spin_once`. For the recorder (~15 subscriptions, ~9 messages per lockstep
-sample) that cost ~280 µs of CPU per message — more than any other process of the graph spends per
-sample, on a 2-core machine where the loop competes for the same cores (measured with py-spy: 64 % of
-the recorder's time in `wait_for_ready_callbacks`). Here one wait set is reused, and every ready
+sample) that made the recorder the costliest process of the graph per sample, on cores the loop
+shares (py-spy: most of the recorder's time in `wait_for_ready_callbacks`; figures in
+docs/performance.md). Here one wait set is reused, and every ready
 subscription is drained (`take_message` until empty) before waiting again; the executor keeps the
 cold path (parameter services, timers, QoS events) and is ticked a few times a second.
 

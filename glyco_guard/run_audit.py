@@ -2,7 +2,7 @@
 the chain's final head in summary.json.
 
 Why counts, not silence: the recorder records its own 1 Hz diagnostics, so "nothing new for a while"
-never happens and a settle-based wait always ran into its timeout (~15 s per run). Instead the
+never happens and a settle-based wait always ran into its timeout. Instead the
 supervisor counts what the graph published on each per-sample topic (its own raw subscriptions,
 drained off the executor's hot path) and, once the publishers are stopped, asks the recorder's
 `~/flush` service (std_srvs/Trigger, answers with per-topic counts as JSON) until every count is in.

@@ -1,8 +1,8 @@
 """The supervisor's per-sample record, streamed to `DIR/samples.jsonl` as the run goes.
 
 Why: kept in memory, what the supervisor hears per sample (the plant's measurement, the filter's
-answer, the adaptor's state) grew its RSS by ~8 MB per 1000 samples (past 300 MB after ~26,000
-samples, 90 days of plant time). Now every accepted message is one JSON line, handed to the kernel
+answer, the adaptor's state) grew its RSS with every sample, without bound over a long run
+(bench/soak.py measures it; docs/performance.md). Now every accepted message is one JSON line, handed to the kernel
 (one write(2), no buffer of ours) when it arrives: memory stays flat, and a supervisor killed
 mid-run leaves every line up to its last message (for `--resume`, or anyone reading a run that
 ended without a summary.json). At the end, `read()` loads the file into columns indexed by sample

@@ -24,8 +24,9 @@ naming its sender and size). A GID whose node is not the allowed one is foreign 
 then drops its messages at once (one rcl take, no copy, no wake-up of the executor in thread mode)
 and hands their count to the executor every FOLD_PERIOD_S, where `on_foreign(None, info, name)` runs
 once per message, so every count stays exact. Each wake-up takes at most MAX_TAKE_PER_WAKE messages:
-a flood costs the node a few µs per message instead of an executor wake-up each (measured: a 1 kHz
-flood took each subscriber's whole core share and the lockstep loop from 65 to 0.5 samples/s).
+a flood costs the node one rcl take per message instead of an executor wake-up each (before, a flood
+took each subscriber's whole core share and all but stopped the lockstep loop: `flood_1khz`,
+docs/faults.md).
 
 Not a security boundary by itself: a node name can be chosen by any process on the domain. With
 `authenticate` (glyco_ros.message_auth: a MAC under the run's key) a message under the allowed

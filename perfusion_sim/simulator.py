@@ -10,8 +10,8 @@ bit for bit, and all scaled by `disturbance_scale` (the paper later cuts them by
 - additive P_G0 measurement noise U(-b, b) percentage points per sample (paper: b = 0.5);
 - optional relative input uncertainty U(-r, r) per sample (open-loop vs feedback study: r = 0.1).
 The draws per sample are fixed in number and order, so the realisation does not depend on u, nor on
-the state: `restore()` replays the draws of samples 0..k-1 without integrating (measured 0.66 ms
-per sample on the shared 2-core VM: 10,000 samples in 6.6 s of the plant's start-up) and continues a stopped run from a recorded state with exactly the disturbances the
+the state: `restore()` replays the draws of samples 0..k-1 without integrating (a small part of
+a step's cost, so a long run resumes in seconds) and continues a stopped run from a recorded state with exactly the disturbances the
 uninterrupted run would have had (given the disturbance_scale each sample was stepped with).
 """
 from __future__ import annotations

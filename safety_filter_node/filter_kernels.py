@@ -2,9 +2,9 @@
 
 Kernels (one RK4 sample step, the model right-hand side and its 22 x 23 Jacobian, the constraint
 signals and their state Jacobian) are small SX Functions. With `compile=True` each is compiled to
-C and cached on disk (perfusion_model.compiled, ~15 s for all of them on a miss); a kernel that
+C and cached on disk (perfusion_model.compiled, only on a cache miss); a kernel that
 cannot be compiled, or whose compiled output differs from the CasADi virtual machine's at a test
-point, is used uncompiled (same numbers, ~6x slower); `KernelSet.compiled` says which.
+point, is used uncompiled (same numbers, slower); `KernelSet.compiled` says which.
 
 Condensing (`step_jacobian`, used by `PredictiveFilter` for shooting = "condensed"): the Jacobian of
 one RK4 step follows from the right-hand-side Jacobians at the four stage points by the chain rule

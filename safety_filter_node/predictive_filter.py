@@ -28,7 +28,7 @@ Choices (measured, see docs/filter_solver_choice.md):
   Jacobian from four right-hand-side Jacobians, then the lower-triangular sensitivity
   C(x_i)·A_{i-1}···B_j, O(N) model evaluations instead of single shooting's O(N²) forward AD.
   The model kernels (step, rhs, its Jacobian, the signals) are compiled once with the system C
-  compiler and cached on disk (`compile_kernels`, ~15 s cold, 0.3 s cached; without a compiler the
+  compiler and cached on disk (`compile_kernels`, once per machine, then loaded; without a compiler the
   CasADi VM runs them, same numbers to 1e-12, slower). The witness check and the re-check run the
   same compiled step. "single" (SX expanded, CasADi AD) and "multiple" are kept for comparison;
   with solver "ipopt", "condensed" builds the single-shooting NLP.
