@@ -8,8 +8,7 @@ audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove dec
 Why its own process (`LiveView` starts `python -m glyco_guard.live_view`, on the caller's domain):
 the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop; as a thread
 of it (`LiveViewServer`, the first version) the view shares the supervisor's GIL on that critical
-path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at load 14-20 whose
-baseline was 6-8x its idle one, so the figure is not clean; the process removes the coupling by
+path (it slowed the loop measurably, on a loaded machine; the process removes the coupling by
 construction).
 
 Where it reads (`--live-source`, sampled mode). `bag` (the default wherever the audit recorder
@@ -30,9 +29,8 @@ within one poll (1/rate); a latched topic then delivers its current value at onc
 Paced by a CPU budget (sampled mode, `--live-cpu-budget PCT`, 1 % of one core; `PollPacer`): a
 poll's cost grows with what it finds, so each gap is the CPU the view process spent over the
 previous cycle divided by the budget, between 1/rate and 1 s. A real-time plant (a sample per 5
-minutes) is polled at the full rate; a fast lockstep run at what fits (≈ 5-6 polls/s at 23-30 ms
-per sample on the 2-core VM, where any CPU the view takes slows the CPU-bound loop about one for
-one).
+minutes) is polled at the full rate; a fast lockstep run at what fits (a few polls/s on 2 cores, where
+any CPU the view takes slows the CPU-bound loop about one for one; figures: docs/performance.md).
 
 Sampled by default (`--live-rate HZ`, at most 10): best-effort readers (reliable on latched topics, see
 `_qos`) keep only the newest message
@@ -40,10 +38,9 @@ Sampled by default (`--live-rate HZ`, at most 10): best-effort readers (reliable
 never block a publisher of the loop) and nothing wakes per message: a fixed-rate poll takes the newest
 message of each reader and forwards it, and the JSON channels below follow at that rate. The view's
 Python work per second is then bounded by the poll, not the loop's rate: a lockstep run makes ~9
-messages per sample at 30-90 samples/s, and forwarding all of them cost the loop +5.5...+11 ms per
-sample on 2 cores (~0.45 ms of the view's CPU per message, competing with the nodes). Its DDS
-threads still receive every message of the topics it reads (~8-10 ms of CPU per second at ~25
-samples/s on the 2-core VM): that part follows the loop. Sampling is right for a viewer: an
+messages per sample at tens of samples/s, and forwarding all of them cost the loop several ms per
+sample (the view's CPU per message competes with the nodes). Its DDS threads still receive every
+message of the topics it reads: that part follows the loop. Sampling is right for a viewer: an
 operator reads plots at human rates, and at the plant's 5-minute samples
 every message is forwarded anyway; the record is the audit bag, not the view. `/diagnostics` and
 `/parameter_events` keep a short queue and are forwarded whole: several writers share them, at ~1
