@@ -8,7 +8,6 @@ Each round runs both, interleaved, so machine load hits them alike; medians and 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -16,6 +15,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from harness import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 GLYCO_GUARD = Path(sys.executable).with_name("glyco-guard")
@@ -47,8 +48,7 @@ def main() -> int:
     out["meets_target"] = out["glyco-guard --help"]["median_s"] < 0.5
     print(f"--help above the bare interpreter: {out['help_minus_interpreter_s']:.3f} s; "
           f"target < 0.5 s: {'met' if out['meets_target'] else 'NOT met'} (load {out['load_average'][0]:.1f})")
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    write_json(args.json, out)
     return 0
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import REPO
+from harness import REPO, write_json
 
 from glyco_guard import netlab
 from glyco_guard.process_supervision import Child
@@ -170,8 +170,7 @@ def main() -> int:
             print(f"live view watched - unwatched, same run ({w['n_pairs']} phase pairs): mean "
                   f"{w['mean_ms']:+.3f} ms per sample, 95 % CI {w['ci95_ms']} (target <= 0.5: "
                   f"{'met' if w['met'] else 'not shown'})")
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.json, result)
     return 0
 
 

@@ -10,10 +10,8 @@ the relative q_glc error of ours (noise-free) against that baseline over one day
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -22,6 +20,8 @@ from scipy.integrate import solve_ivp
 
 from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
+
+from harness import write_json
 
 
 def main() -> int:
@@ -61,8 +61,7 @@ def main() -> int:
               "max_rel_error_q_glc_vs_bdf": float(rel), "target_rel_error": 1e-4}
     for key, value in result.items():
         print(f"{key:30s} {value}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.json, result)
     return 0
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import REPO
+from harness import REPO, write_json
 
 from glyco_guard.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
@@ -87,8 +87,7 @@ def main() -> int:
         result = auth_ab(args.auth_ab, args.samples)
         for key in ("median_on", "median_off", "on_minus_off"):
             print(f"{key:14s} {result[key]}")
-        if args.json:
-            Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         summary, ros_ms = ros_run(args.samples, Path(tmp) / "ros", record=False)
@@ -113,8 +112,7 @@ def main() -> int:
                                            for v in result["peak_rss_mb"].values()))
     for key, value in result.items():
         print(f"{key:32s} {value}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.json, result)
     return 0
 
 
