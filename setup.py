@@ -10,7 +10,7 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*", "bench"]),
     package_data={"perfusion_model": ["data/*.csv", "data/*.md", "data/*.txt"],
-                  "glyco_guard": ["clock_offset.c"]},
+                  "glyco_guard.testkit": ["clock_offset.c"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/campaign_task_cpu.py [--scenario paper-robust] [--seed 1] [--config F] [--json FILE]
 
-Runs `glyco_guard.campaign.run_case` twice, side by side in fresh subprocesses
+Runs `glyco_guard.experiments.campaign.run_case` twice, side by side in fresh subprocesses
 (GLYCO_GUARD_COMPILE_PLANT=0 and 1), and reports the CPU time of each (user + system of that child,
 so other jobs on a shared machine inflate it less than wall time), the breakdown that the task records, and whether the two per-seed
 records and per-sample cost arrays are identical (they must be: the compiled step is bit-identical).
@@ -22,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
 import json, sys, time
-from glyco_guard.campaign import run_case
+from glyco_guard.experiments.campaign import run_case
 rec = run_case(sys.argv[1], "base", {"safety_filter.deadline_ms": 60000.0}, int(sys.argv[2]), sys.argv[3],
                tuple(sys.argv[4:]))
 print(json.dumps(rec, default=float))

@@ -1,4 +1,4 @@
-"""Any ROS controller, as it comes (issue #25): every case of glyco_guard/controller_interop.py.
+"""Any ROS controller, as it comes (issue #25): every case of glyco_guard/testkit/controller_interop.py.
 
     python bench/controller_interop.py --json OUT [--samples 80] [--only CASE ...] [--png PNG]
 
@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glyco_guard.controller_interop import CASES, problems, run_case  # noqa: E402
+from glyco_guard.testkit.controller_interop import CASES, problems, run_case  # noqa: E402
 
 COLUMNS = ("case", "mode", "completed", "status", "uncertified_applied", "fallbacks", "stale_answers",
            "followed", "wall_s", "stale_seen", "recovery_samples")

@@ -2,7 +2,7 @@
 
     python bench/fault_recovery.py --json OUT [--samples 80] [--only NAME ...]
 
-Runs the no-fault baseline and every fault of glyco_guard/fault_matrix.py in the same session
+Runs the no-fault baseline and every fault of glyco_guard/testkit/fault_matrix.py in the same session
 (each a full `glyco-guard run` over ROS 2) and prints, per fault: fault, uncertified_applied,
 recovery_samples, missed_steps, fallback_samples, max_q_glc_excess, completed, status, wall_s,
 loop_rate_sps (samples/s from sample FAULT_AT on), max_rss_mb (the largest process's peak RSS, the
@@ -28,7 +28,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glyco_guard.fault_matrix import FAULTS, run_fault  # noqa: E402
+from glyco_guard.testkit.fault_matrix import FAULTS, run_fault  # noqa: E402
 
 MATCHED = "flood_1khz_no_flood"   # the flood line without the intruder: the flood's own baseline
 COLUMNS = ("fault", "uncertified_applied", "recovery_samples", "missed_steps", "fallback_samples",

@@ -20,7 +20,7 @@ from collections import Counter
 
 import numpy as np
 
-from glyco_guard.config import load_config
+from glyco_guard.params.config import load_config
 from glyco_guard.experiments.scenario_loop import build_loop
 from safety_filter_node.predictive_filter import _c_stdout_silenced
 

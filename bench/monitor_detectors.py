@@ -60,7 +60,7 @@ VARIANTS = {  # name -> MonitorConfig overrides
 
 
 def _plant_run(job):
-    from glyco_guard.closed_loop import Event
+    from glyco_guard.loop.closed_loop import Event
     from glyco_guard.experiments.case_study import run_fixed, scenario_config
     seed, samples, change_at, scenario, theta, deadline_ms = job
     cfg = scenario_config(scenario)

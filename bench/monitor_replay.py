@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from glyco_guard.campaign import parse_variant  # noqa: E402
+from glyco_guard.experiments.campaign import parse_variant  # noqa: E402
 from glyco_guard.experiments.case_study import scenario_config  # noqa: E402
 from glyco_guard.experiments.scenario_loop import adaptor_config  # noqa: E402
 from margin_adaptor_node.adaptor import Adaptor  # noqa: E402

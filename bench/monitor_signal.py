@@ -18,8 +18,8 @@ import json
 
 import numpy as np
 
-from glyco_guard.campaign import parse_seeds
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.experiments.campaign import parse_seeds
+from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
 from safety_filter_node.predictive_filter import _c_stdout_silenced
 

@@ -1,6 +1,6 @@
 """Two hosts vs one: per-sample loop overhead and per-hop latency across a veth link vs localhost.
 
-In the same run (root; glyco_guard/netlab.py builds the namespaces): the baseline, every node in one
+In the same run (root; glyco_guard/testkit/netlab.py builds the namespaces): the baseline, every node in one
 network namespace (`glyco-guard run`, localhost discovery), then the two-host graph (plant,
 controller, recorder and supervisor in namespace a; filter and adaptor in b through `glyco-guard
 serve`, `--discovery subnet`), alternating `--repeat` times, same scenario and seed, with the
@@ -33,8 +33,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from glyco_guard import netlab  # noqa: E402
-from glyco_guard.process_supervision import Child  # noqa: E402
+from glyco_guard.testkit import netlab  # noqa: E402
+from glyco_guard.proc.supervision import Child  # noqa: E402
 
 HOPS = ("measurement", "u_desired", "u_applied", "safety_filter/status", "margin_adaptor/status")
 
@@ -75,7 +75,7 @@ def _measure(run_dir: Path) -> dict:
 
 
 def inprocess_ms(samples: int) -> np.ndarray:
-    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.params.config import load_config, scenario_file
     from glyco_guard.experiments.scenario_loop import build_loop
     cfg = load_config(scenario_file("smoke"), str(REPO / "test" / "helpers" / "repeatable.yaml"))
     loop = build_loop(cfg, int(cfg["scenario"].get("seed", 0)))

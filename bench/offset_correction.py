@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from glyco_guard.config import load_config, scenario_file  # noqa: E402
+from glyco_guard.params.config import load_config, scenario_file  # noqa: E402
 from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
 from margin_adaptor_node.violation_cost import violation_cost  # noqa: E402
 

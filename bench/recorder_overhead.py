@@ -94,7 +94,7 @@ def _glyco_guard_run(out: Path, samples: int, *extra: str, timeout: float = 600.
     import os
     import subprocess
 
-    from glyco_guard.process_supervision import Child
+    from glyco_guard.proc.supervision import Child
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))

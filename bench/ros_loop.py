@@ -29,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from glyco_guard.config import load_config, scenario_file  # noqa: E402
+from glyco_guard.params.config import load_config, scenario_file  # noqa: E402
 from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
 
 

@@ -1,5 +1,5 @@
 # Base parameters of every node (ROS 2 params-file format). Scenario files in this folder override
-# keys of it; in-process experiments read the same files (glyco_guard/config.py).
+# keys of it; in-process experiments read the same files (glyco_guard/params/config.py).
 /**:
   ros__parameters:
     seed: 0                       # one seed per run; each node derives its own stream from it

@@ -35,7 +35,7 @@ BAG_COMMANDS = {
     "verify": ("audit_recorder.cli", "check the tamper-evident hash chain of a bag"),
     "export": ("audit_recorder.cli", "export a bag to CSV: every field of every message (long) "
                                      "or one row per sample (wide)"),
-    "check-summary": ("glyco_guard.run_audit", "check a run's summary.json and trajectory.csv "
+    "check-summary": ("glyco_guard.run.audit", "check a run's summary.json and trajectory.csv "
                       "against its bag(s), per sample"),
 }
 
@@ -74,15 +74,15 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     for name, (module, help_text) in EXPERIMENTS.items():
         _add_lazy(exp_sub, name, module, help_text, "experiment ", chosen)
 
-    _add_lazy(top, "campaign", "glyco_guard.campaign",
+    _add_lazy(top, "campaign", "glyco_guard.experiments.campaign",
               "the case study over many seeds/scenarios/variants as Dask tasks (resumable)", chosen=chosen)
 
-    _add_lazy(top, "run", "glyco_guard.run_graph",
+    _add_lazy(top, "run", "glyco_guard.run.command",
               "run a scenario over ROS 2: every node its own process, lockstep or real time", chosen=chosen)
-    _add_lazy(top, "serve", "glyco_guard.serve",
+    _add_lazy(top, "serve", "glyco_guard.run.serve",
               "start some of a run's nodes on this host (multi-host: the run waits for them)", chosen=chosen)
 
-    _add_lazy(top, "key", "glyco_guard.keys",
+    _add_lazy(top, "key", "glyco_guard.run.keys",
               "message-authentication key files: `key new PATH` (for run/serve --key-file)",
               chosen=chosen)
 
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     mod = importlib.import_module(args._module)
     if args._command.startswith("bag "):
         return int(mod.run(args, args._command.split()[1]) or 0)
-    from glyco_guard.config import ConfigFileError
+    from glyco_guard.params.config import ConfigFileError
     try:
         return int(mod.run(args) or 0)
     except ConfigFileError as exc:  # a bad parameter file: one line naming file, node, key

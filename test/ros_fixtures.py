@@ -1,7 +1,7 @@
 """Helpers for tests that run real ROS 2 processes (imported explicitly; not a conftest).
 
 One ROS_DOMAIN_ID per test from domain_coordinator, loopback-only discovery, children started and
-always stopped through glyco_guard.process_supervision.
+always stopped through glyco_guard.proc.supervision.
 """
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from glyco_guard.run_output import free_domain
+from glyco_guard.run.output import free_domain
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
-from glyco_guard.process_supervision import Child, ros_env
+from glyco_guard.proc.supervision import Child, ros_env
 
 REPO = Path(__file__).resolve().parents[1]
 HELPERS = REPO / "test" / "helpers"

@@ -82,7 +82,7 @@ def test_theta_sweep_quick(tmp_path):
 def test_comparison_runs_side_by_side_equal_the_sequential_ones():
     """The analysis's feedback-only, oracle and Fig. 1 runs, made two at a time (the main job),
     are the very runs made one after another: same arrays, same order."""
-    from glyco_guard.scenario_events import Event
+    from glyco_guard.params.scenario_events import Event
     cfg = scenario_config("paper-robust")
     events = [Event(parameter="disturbance_scale", value=0.7, at_sample=20)]
     one = paper._comparison_runs(cfg, 2, 40, events, (0.01, 0.02), 12, jobs=1)

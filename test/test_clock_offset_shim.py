@@ -1,4 +1,4 @@
-"""The clock-offset shim (glyco_guard/clock_offset.c) the multi-host test uses to give host b a
+"""The clock-offset shim (glyco_guard/testkit/clock_offset.c) the multi-host test uses to give host b a
 wall clock an hour ahead: it must shift the clock and nothing else. The first version shifted
 clock_gettime only, so the absolute realtime deadlines a process computed were an hour late for
 its own kernel: a Fast DDS participant under it delivered nothing and was dropped by its peers
@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from glyco_guard import netlab
+from glyco_guard.testkit import netlab
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until
 
 OFFSET_S = 3600.0

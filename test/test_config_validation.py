@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from glyco_guard.config import (BASE_CONFIG, CONFIG_DIR, NODE_NAMES, ConfigFileError, load_config,
+from glyco_guard.params.config import (BASE_CONFIG, CONFIG_DIR, NODE_NAMES, ConfigFileError, load_config,
                                 node_key_matches, scenario_file)
-from glyco_guard.config_validation import validate
+from glyco_guard.params.config_validation import validate
 from ros_fixtures import REPO
 
 
@@ -194,7 +194,7 @@ def test_schema_matches_what_the_node_declares(node):
     """The node declares its package's table (the one the validator reads), and every name it still
     declares by hand is known to the validator (else a valid file would be refused)."""
     import re
-    from glyco_guard.config_validation import _schemas
+    from glyco_guard.params.config_validation import _schemas
     source = (REPO / NODE_FILES[node]).read_text()
     declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
     known = set(_schemas()[node])

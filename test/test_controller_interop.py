@@ -1,7 +1,7 @@
 """Any ROS controller, as it comes (issue #25): the examples/ controllers drive the real graph.
 
 Each case is a `glyco-guard run` over real DDS, every node its own process, with the controller a
-user copies from examples/ (glyco_guard/controller_interop.py: the cases, `followed` from the
+user copies from examples/ (glyco_guard/testkit/controller_interop.py: the cases, `followed` from the
 filter's record against the controller's own log, and the issue's acceptance as `problems()`).
 CI runs one of each kind (`CI_CASES`, 60 samples each); `python bench/controller_interop.py` runs
 all of them.
@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from glyco_guard.controller_interop import (CASES, CI_CASES, Case, follow_record, measure,
+from glyco_guard.testkit.controller_interop import (CASES, CI_CASES, Case, follow_record, measure,
                                             problems, recovery_samples, run_case)
-from glyco_guard.process_supervision import Child
+from glyco_guard.proc.supervision import Child
 from ros_fixtures import REPO
 
 SAMPLES = 60

@@ -1,5 +1,5 @@
 """The one exit-code mapping (glyco_ros/exit_codes.py) as `run` and `serve` use it, and the
---controller-node name rules (glyco_guard/controller_naming.py); no ROS graph is started."""
+--controller-node name rules (glyco_guard/run/controller_naming.py); no ROS graph is started."""
 from __future__ import annotations
 
 import subprocess
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from glyco_guard import controller_naming
+from glyco_guard.run import controller_naming
 from glyco_ros.exit_codes import EXIT_USAGE, epilog, exit_for_signal, exit_for_status
 from ros_fixtures import REPO
 

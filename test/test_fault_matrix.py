@@ -4,7 +4,7 @@ Every line asserts what issue #11 asks of a safety layer: 0 uncertified inputs a
 the input within [0, 1], back in step within 2 samples after the fault ends, the run completes its
 samples (or, for the plant's death and SIGTERM, fails cleanly and says so), and the event is in
 summary.json (and for the recorded lines in the bag). The figures are those `bench/fault_recovery.py`
-prints (glyco_guard/fault_matrix.py defines the faults and the measures).
+prints (glyco_guard/testkit/fault_matrix.py defines the faults and the measures).
 """
 import json
 import subprocess
@@ -14,7 +14,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from glyco_guard.fault_matrix import FAULTS, Fault, run_fault
+from glyco_guard.testkit.fault_matrix import FAULTS, Fault, run_fault
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
@@ -254,7 +254,7 @@ def test_the_resumed_trajectory_is_the_uninterrupted_one(matrix, tmp_path):
     starts from its initial guess instead of the previous sample's plan and stops at the same
     optimum within the solver's tolerance (seen: |Δx| ≈ 1e-11..1e-10 mM, |Δu| ≤ 1e-9)."""
     import numpy as np
-    from glyco_guard.run_resume import _bags, plant_samples
+    from glyco_guard.run.resume import _bags, plant_samples
     r, run = matrix("kill_supervisor_then_resume")
     ref = run_fault(Fault("uninterrupted", record=True, repeatable=True), tmp_path / "ref",
                     samples=r["samples_requested"])
@@ -321,7 +321,7 @@ def test_the_bag_check_catches_a_summary_that_is_not_true(matrix, tmp_path):
     import csv
     import shutil
 
-    from glyco_guard.run_audit import check_summary_against_bag
+    from glyco_guard.run.audit import check_summary_against_bag
     r, run = matrix("foreign_type_u_applied")
     copy = tmp_path / "run"
     shutil.copytree(run, copy)

@@ -1,6 +1,6 @@
 """Flat memory (issue #24 item 6): what the supervisor and the recorder keep per sample is bounded.
 
-The supervisor's per-sample record goes to DIR/samples.jsonl (glyco_guard/sample_log.py) and only
+The supervisor's per-sample record goes to DIR/samples.jsonl (glyco_guard/run/sample_log.py) and only
 the newest samples stay in memory; the recorder's MCAP chunk indexes go to a temporary file.
 Growth over a whole run is measured by bench/soak.py; these pin the structures, not the timing.
 """
@@ -14,9 +14,10 @@ import tracemalloc
 
 import numpy as np
 
-from glyco_guard import run_summary, sample_log
-from glyco_guard.run_record import AHEAD, RECENT, RECENT_STATUSES, REJECTED_KEPT, RunRecord
-from glyco_guard.sample_log import SampleLog
+from glyco_guard.run import summary as run_summary
+from glyco_guard.run import sample_log
+from glyco_guard.run.record import AHEAD, RECENT, RECENT_STATUSES, REJECTED_KEPT, RunRecord
+from glyco_guard.run.sample_log import SampleLog
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 
 

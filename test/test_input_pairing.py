@@ -267,7 +267,7 @@ def test_type_names_short_and_full():
 
 
 def test_the_run_says_what_it_saw_of_the_controller_with_the_remedy():
-    from glyco_guard.run_summary import controller_warnings
+    from glyco_guard.run.summary import controller_warnings
     ok = {"node": "/perfusion/controller", "type": "std_msgs/msg/Float64", "answer_settle_s": 0.0,
           "answers": 61, "answers_per_sample": 1.0, "stale_answers": 0, "samples_without_answer": 0}
     assert controller_warnings(ok) == []

@@ -18,8 +18,8 @@ import time
 from rosbags.highlevel import AnyReader
 
 from audit_recorder.bag_writer import TYPESTORE
-from glyco_guard import live_layout
-from glyco_guard.process_supervision import Child
+from glyco_guard.live import layout as live_layout
+from glyco_guard.proc.supervision import Child
 from ros_fixtures import HELPERS, REPO, run_cli
 
 sys.path.insert(0, str(HELPERS))
@@ -193,7 +193,7 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
 
 def _paced(budget_pct: float, poll_cpu_ms: float, polls: int) -> dict:
     """A PollPacer on a fake clock whose every poll costs `poll_cpu_ms` of CPU and of time."""
-    from glyco_guard.live_view import PollPacer
+    from glyco_guard.live.view import PollPacer
     now = {"t": 0.0, "cpu": 0.0}
     pacer = PollPacer(10.0, budget_pct, clock=lambda: now["t"], cpu=lambda: now["cpu"])
     for _ in range(polls):
@@ -225,7 +225,7 @@ def test_live_rate_must_not_be_negative():
 
     import pytest
 
-    from glyco_guard import live_view
+    from glyco_guard.live import view as live_view
     parser = argparse.ArgumentParser()
     live_view.add_arguments(parser)
     assert parser.parse_args(["--live"]).live_rate == live_view.DEFAULT_RATE_HZ == 10.0
@@ -265,7 +265,7 @@ def test_status_parser_reads_what_rclpy_serialises():
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     from rclpy.serialization import serialize_message
 
-    from glyco_guard.live_view import _number, status_from_cdr
+    from glyco_guard.live.view import _number, status_from_cdr
     for n in (0, 1, 3, 4, 5, 31):
         m = DiagnosticStatus(level=DiagnosticStatus.WARN, name="n" * n, message="θ ünï" * n,
                              hardware_id="/perfusion/" + "x" * n,
@@ -283,7 +283,7 @@ def test_status_parser_reads_what_rclpy_serialises():
                                                                  fullmatch=True)))
 def test_status_value_is_a_number_exactly_when_float_reads_it(v):
     """The fast path (float() only on what can start a number) agrees with plain float()."""
-    from glyco_guard.live_view import _number
+    from glyco_guard.live.view import _number
     try:
         expect = float(v)
     except ValueError:
@@ -316,7 +316,7 @@ def test_status_json_is_strict_json_that_keeps_each_value(message, pairs):
     the parsed values used to let through) and keep what each value says: a finite number as
     that number, Python's words as JSON's, a JSON list or map as itself, anything else (a
     non-finite number included) as its text; "message" last, a repeated key's last value wins."""
-    from glyco_guard.live_view import status_json
+    from glyco_guard.live.view import status_json
     got = _strict(status_json(message, pairs))
     last = dict(pairs)
     last.pop("message", None)
@@ -345,7 +345,7 @@ def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
 
-    from glyco_guard.live_view import LiveViewServer
+    from glyco_guard.live.view import LiveViewServer
     from ros_fixtures import domain, ros_context, wait_until
 
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -377,7 +377,7 @@ def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
 def test_the_view_declares_u_desired_as_the_run_configures_it(tmp_path):
     """--controller-type JointState: the view's u_desired channel has the run's type, so its reader
     is no type conflict on the graph (issue #25) and a client decodes what the controller sends."""
-    from glyco_guard.live_view import LiveViewServer
+    from glyco_guard.live.view import LiveViewServer
     view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path, cpu_clock=time.thread_time,
                           u_desired_type="JointState")
     try:
@@ -394,7 +394,7 @@ def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_new
     once (as a latched topic would), then each newer one, and the derived limits line with it;
     a topic that only appears in the bag later is advertised then."""
     from audit_recorder.bag_writer import BagWriter
-    from glyco_guard.live_view import LiveViewServer
+    from glyco_guard.live.view import LiveViewServer
     from ros_fixtures import wait_until
 
     f64 = "std_msgs/msg/Float64"
@@ -596,7 +596,7 @@ def test_bag_sourced_view_never_sends_a_client_a_message_twice_when_others_join(
     gets that line at once without a repeat of q_glc for the first. Messages recorded with a log
     time below the channel's last (two writers on /diagnostics) go out at the channel's last."""
     from audit_recorder.bag_writer import BagWriter
-    from glyco_guard.live_view import LiveViewServer
+    from glyco_guard.live.view import LiveViewServer
     from ros_fixtures import wait_until
 
     f64, diag = "std_msgs/msg/Float64", "diagnostic_msgs/msg/DiagnosticArray"

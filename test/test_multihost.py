@@ -1,6 +1,6 @@
 """Two hosts, real DDS over a real link: the plant, controller, recorder and supervisor in one
 network namespace (`glyco-guard run --nodes ...`), the filter and adaptor in another (`glyco-guard
-serve`), joined by veth (glyco_guard/netlab.py: private 10.x addresses, a private /dev/shm per host so
+serve`), joined by veth (glyco_guard/testkit/netlab.py: private 10.x addresses, a private /dev/shm per host so
 no data can bypass the link, everything deleted in a finally).
 
 Needs root (ip netns). Not root: the tests FAIL with that reason (they are part of CI, which runs as
@@ -19,9 +19,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from glyco_guard import multihost, netlab
-from glyco_guard.run_record import RunRecord
-from glyco_guard.sample_log import SampleLog
+from glyco_guard.run import multihost
+from glyco_guard.testkit import netlab
+from glyco_guard.run.record import RunRecord
+from glyco_guard.run.sample_log import SampleLog
 from ros_fixtures import HELPERS, domain
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)

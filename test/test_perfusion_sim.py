@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from glyco_guard.config import ConfigFileError, load_config, load_params_file
+from glyco_guard.params.config import ConfigFileError, load_config, load_params_file
 from perfusion_model.glycosylation import glycosylation_map
 from perfusion_model.model_data import (DATA_DIR, METABOLITES, ModelDataError, load_model_data,
                                       load_validation_set)

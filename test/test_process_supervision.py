@@ -1,7 +1,7 @@
-"""glyco_guard.process_supervision: escalation, exit codes, peak RSS."""
+"""glyco_guard.proc.supervision: escalation, exit codes, peak RSS."""
 import sys
 
-from glyco_guard.process_supervision import Child, ros_env
+from glyco_guard.proc.supervision import Child, ros_env
 from ros_fixtures import wait_until
 import pytest
 

@@ -64,7 +64,7 @@ def test_graph_not_ready_names_who_is_seen_on_each_short_topic():
     (the multi-host flake left no trace of whose readers were missing)."""
     from rclpy.node import Node
 
-    from glyco_guard.run_graph import _wait_ready
+    from glyco_guard.run.command import _wait_ready
     with domain() as did, ros_context(did) as (ctx, executor):
         sup = Node("sup", namespace="/perfusion", context=ctx)
         reader = Node("reader", namespace="/perfusion", context=ctx)

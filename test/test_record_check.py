@@ -1,12 +1,12 @@
-"""The plant's inputs checked against the filter's answers, per sample (glyco_guard/record_check.py).
+"""The plant's inputs checked against the filter's answers, per sample (glyco_guard/run/record_check.py).
 
 The plant's side is produced by its real input gate (perfusion_sim/input_gate.py) from the filter's
 answers, so a record that passes is one the real plant writes; then single entries are falsified."""
 import json
 import math
 
-from glyco_guard import run_summary
-from glyco_guard.record_check import check_inputs, sent_plan
+from glyco_guard.run import summary as run_summary
+from glyco_guard.run.record_check import check_inputs, sent_plan
 from glyco_ros.measurement_msg import INPUT_SOURCES
 from glyco_ros.status_msg import FilterStatus
 from perfusion_sim.input_gate import FallbackPolicy, PlantInputGate
@@ -143,8 +143,8 @@ def test_summary_fallbacks_are_the_plants_samples_without_the_answer_not_the_fil
     Now `fallbacks` is the plant's per-sample record; the filter's count is `filter_fallbacks`."""
     from types import SimpleNamespace
 
-    from glyco_guard.run_record import RunRecord
-    from glyco_guard.sample_log import MEASUREMENT_KEYS, SampleLog
+    from glyco_guard.run.record import RunRecord
+    from glyco_guard.run.sample_log import MEASUREMENT_KEYS, SampleLog
     ans = {k: answer(k, 0.40 + k / 100, planned=[0.40 + k / 100] + [0.5] * 9) for k in range(20)}
     delivered = {k: a for k, a in ans.items() if k not in range(5, 12)}   # what reached the plant
     meas = plant_run(delivered, n=20)

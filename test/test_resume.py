@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from glyco_guard import run_resume
-from glyco_guard.run_graph import RESUMED_ARGS
+from glyco_guard.run import resume as run_resume
+from glyco_guard.run.command import RESUMED_ARGS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_model.reactor import STATE_NAMES
 from perfusion_sim.resume_point import ResumePoint, ResumePointError, read_resume_point, write_resume_point
@@ -130,7 +130,7 @@ def test_a_restarted_adaptor_that_refuses_its_state_fails_the_run_at_once(tmp_pa
     import os
     import signal
 
-    from glyco_guard.fault_matrix import FAULT_AT, Fault, run_fault
+    from glyco_guard.testkit.fault_matrix import FAULT_AT, Fault, run_fault
     out = tmp_path / "line"
     run = out / "run"
 

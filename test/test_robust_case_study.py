@@ -157,7 +157,7 @@ def test_after_the_fact_clip_removes_every_violation_and_lowers_the_cost():
 
 # ------------------------------------------------------------------------------ campaign plumbing
 def test_campaign_parses_seed_ranges_and_variants():
-    from glyco_guard.campaign import parse_seeds, parse_variant
+    from glyco_guard.experiments.campaign import parse_seeds, parse_variant
     assert parse_seeds("1-3,7,2") == [1, 2, 3, 7]
     assert parse_seeds("1-20") == list(range(1, 21))
     with pytest.raises(ValueError):
@@ -171,7 +171,7 @@ def test_campaign_parses_seed_ranges_and_variants():
 
 @pytest.mark.slow
 def test_short_robust_case_study_has_cis_ceiling_and_side_by_side(tmp_path):
-    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.params.config import load_config, scenario_file
     from glyco_guard.experiments import paper
     from glyco_guard.experiments.case_study import run_until_windows
     short = tmp_path / "short.yaml"
@@ -218,7 +218,7 @@ def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
     """A run finished earlier (run_case, the Dask task itself, called directly) is skipped: no
     cluster is started, and OUT carries the issue's per-seed and pooled keys."""
     import json
-    from glyco_guard import campaign
+    from glyco_guard.experiments import campaign
     short = tmp_path / "short.yaml"
     short.write_text(SHORT_YAML.replace("samples: 400", "samples: 300") +
                      "    ceiling_thetas: [0.01]\n")
@@ -243,7 +243,7 @@ def test_campaign_resumes_finished_runs_and_writes_the_out_keys(tmp_path):
 def test_run_fixed_applies_the_same_events_to_every_run_that_shares_them():
     """The ceiling reuses the feedback-only run's event list for its oracle runs: an Event that
     fired in one run must fire again in the next (it once did not, and the oracle ran without the cut)."""
-    from glyco_guard.closed_loop import Event
+    from glyco_guard.loop.closed_loop import Event
     from glyco_guard.experiments.case_study import run_fixed, scenario_config
     cfg = scenario_config("paper")
     events = [Event(parameter="disturbance_scale", value=0.7, at_sample=5)]

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from glyco_guard.run_output import (DomainError, OutputDirError, prepare_out, requested_domain)
+from glyco_guard.run.output import (DomainError, OutputDirError, prepare_out, requested_domain)
 from ros_fixtures import REPO, domain, run_cli
 
 

@@ -121,7 +121,7 @@ def test_record_is_auditable(filt, x_hot):
 def test_no_solver_failures_in_the_case_study_loop():
     """Regression: with a 1e-8 proximal term the SQP hit Maximum_Iterations_Exceeded on ~1 % of the
     calibrated case study's samples (44 certified fallbacks in a 6000-sample ROS run)."""
-    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.params.config import load_config, scenario_file
     from glyco_guard.experiments.scenario_loop import build_loop
     cfg = load_config(scenario_file("paper"))
     cfg["safety_filter"]["deadline_ms"] = 1e4          # count solver failures, not machine load
@@ -136,7 +136,7 @@ def test_no_solver_failures_with_the_mismatch_estimate():
     set; after one failed homotopy the next hot starts kept failing, so `paper-robust` lost runs of
     consecutive samples to fallbacks (20 in these 600; bench/filter_qp_solver.py). The default QP
     solver keeps no state between solves."""
-    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.params.config import load_config, scenario_file
     from glyco_guard.experiments.scenario_loop import build_loop
     cfg = load_config(scenario_file("paper-robust"))
     cfg["safety_filter"]["deadline_ms"] = 1e4          # count solver failures, not machine load
@@ -150,7 +150,7 @@ def test_a_solve_does_not_depend_on_the_solves_before(model):
     """Failure policy line 4 (no sticky state): a problem that sqpmethod + qpOASES fails right after
     its predecessor (test/data/qp_hot_start_pair.json, captured from the ceiling's oracle run) is
     solved, and bit-identically to a new filter's answer, whatever was solved before."""
-    from glyco_guard.config import load_config, scenario_file
+    from glyco_guard.params.config import load_config, scenario_file
     from safety_filter_node.params import filter_config_from_params
     pair = json.loads((Path(__file__).parent / "data" / "qp_hot_start_pair.json").read_text())["problems"]
     params = dict(load_config(scenario_file("paper-robust"))["safety_filter"], deadline_ms=1e6,

@@ -330,7 +330,7 @@ def test_adaptor_resumes_after_its_persisted_sample_and_rejects_strays():
 
 # ------------------------------------------------------------------------------ scenario events
 def test_scenario_events_fire_once_when_their_trigger_holds():
-    from glyco_guard.scenario_events import Event, due_events
+    from glyco_guard.params.scenario_events import Event, due_events
     at = Event("disturbance_scale", 0.7, at_sample=5)
     after = Event("disturbance_scale", 0.5, after_windows=2)
     events = [at, after]

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from glyco_guard.scenario_events import Event
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.params.scenario_events import Event
+from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.experiments.common import map_jobs
 from glyco_guard.experiments.scenario_loop import build_loop
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from glyco_guard.closed_loop import ClosedLoop, build_controller
+from glyco_guard.loop.closed_loop import ClosedLoop, build_controller
 from perfusion_sim.params import build_plant
-from glyco_guard.config import load_config
+from glyco_guard.params.config import load_config
 from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, minutes_to_band,
                                             plt, prepare_out, save_figure, write_report, write_summary)
 from margin_adaptor_node.violation_cost import CostConfig

@@ -161,7 +161,7 @@ def analyse(out: Path, cfg: dict, seed: int, trajectory: dict, adaptor_history: 
     thetas = tuple(cfg["scenario"].get("ceiling_thetas", ORACLE_THETAS)) if ceiling else ()
     n_intro = 0
     if intro:
-        from glyco_guard.config import load_params_file, scenario_file
+        from glyco_guard.params.config import load_params_file, scenario_file
         n_intro = int(load_params_file(scenario_file("intro"))["scenario"].get("samples", 1152))
     # the feedback controller alone on the same realisation (same seed, same event samples)
     fb, oracle_runs, intro_runs = _comparison_runs(cfg, seed, n, events, thetas, n_intro, jobs)

@@ -4,14 +4,14 @@ from __future__ import annotations
 import json
 
 
-from glyco_guard.closed_loop import ClosedLoop, Event, build_controller
+from glyco_guard.loop.closed_loop import ClosedLoop, Event, build_controller
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.params import COMPILE_STEP, build_plant
 from safety_filter_node.params import filter_config_from_params
 from safety_filter_node.predictive_filter import PredictiveFilter
 
-from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
+from glyco_guard.params.param_schema import NODE_EXTRAS  # noqa: E402
 
 ADAPTOR_NODE_ONLY = set(NODE_EXTRAS["margin_adaptor"])   # what the node declares beyond its core
 

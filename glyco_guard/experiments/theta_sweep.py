@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.experiments.case_study import calibration_of, run_fixed
 from glyco_guard.experiments.common import (add_common_arguments, map_jobs, plt, prepare_out, save_figure,
                                             write_report, write_summary)

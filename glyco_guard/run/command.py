@@ -31,15 +31,16 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import controller_naming, keys, live_view, multihost, run_audit, run_output, \
-    run_resume, run_summary, sample_log
-from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
-from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
-from glyco_guard.run_record import RunRecord, error
-from glyco_guard.type_conflicts import TypeConflictWatch
+from glyco_guard.live import view as live_view
+from glyco_guard.run import audit as run_audit, controller_naming, keys, multihost, output as run_output, \
+    resume as run_resume, sample_log, summary as run_summary
+from glyco_guard.params.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.proc.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
+from glyco_guard.proc.supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
+from glyco_guard.run.record import RunRecord, error
+from glyco_guard.run.type_conflicts import TypeConflictWatch
 from glyco_ros.graph_topics import U_DESIRED_TYPES, declared_type, node_of, own, u_desired_type_of
-from glyco_guard.sample_log import SampleLog
+from glyco_guard.run.sample_log import SampleLog
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal, \
     exit_for_status
 from glyco_ros.status_msg import AdaptorStatus
@@ -390,8 +391,8 @@ def run(args) -> int:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from glyco_guard.scenario_events import Event
-    from glyco_guard.supervisor_node import Supervisor
+    from glyco_guard.params.scenario_events import Event
+    from glyco_guard.run.supervisor_node import Supervisor
 
     if args.resume:
         why = _resume_args(args)

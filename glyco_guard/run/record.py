@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
-from glyco_guard import sample_log
-from glyco_guard.record_check import sent_plan
-from glyco_guard.sample_log import MEASUREMENT_KEYS, SampleLog, Samples
+from glyco_guard.run import sample_log
+from glyco_guard.run.record_check import sent_plan
+from glyco_guard.run.sample_log import MEASUREMENT_KEYS, SampleLog, Samples
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 
 RECENT = 1000        # samples told from a repeat: the supervisor's reader depth (a latched replay)

@@ -1,6 +1,6 @@
 """The operator's Foxglove layout for the live view, built with foxglove-sdk's layout types.
 
-`python -m glyco_guard.live_layout [OUT]` writes config/foxglove_layout.json (import it in Foxglove:
+`python -m glyco_guard.live.layout [OUT]` writes config/foxglove_layout.json (import it in Foxglove:
 Layouts → Import). Built in code rather than hand-edited so a renamed topic or field fails the
 live-view test (every path must name a channel the view advertises) instead of a blank panel.
 """
@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-LAYOUT_FILE = Path(__file__).resolve().parents[1] / "config" / "foxglove_layout.json"
+LAYOUT_FILE = Path(__file__).resolve().parents[2] / "config" / "foxglove_layout.json"
 
 
 def build(namespace: str = "/perfusion") -> dict:

@@ -23,9 +23,10 @@ from types import SimpleNamespace
 
 import yaml
 
-from glyco_guard import controller_naming, keys, live_view, multihost, run_output
-from glyco_guard.config import ConfigFileError, load_config, scenario_file
-from glyco_guard.process_supervision import Child, fatal_line, ros_env
+from glyco_guard.live import view as live_view
+from glyco_guard.run import controller_naming, keys, multihost, output as run_output
+from glyco_guard.params.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.proc.supervision import Child, fatal_line, ros_env
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal
 
 SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -65,8 +66,8 @@ def _raise_stop(signum, _frame):
 
 
 def run(args) -> int:
-    from glyco_guard.graph_names import MODULES, NAMESPACE
-    from glyco_guard.run_graph import node_params
+    from glyco_guard.proc.graph_names import MODULES, NAMESPACE
+    from glyco_guard.run.command import node_params
     try:
         cfg = load_config(scenario_file(args.scenario), *args.config)
         nodes = multihost.parse_nodes(args.nodes, SERVABLE) if args.nodes else None

@@ -19,8 +19,8 @@ import difflib
 import math
 from pathlib import Path
 
-from glyco_guard import param_schema as ps
-from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, params_entries
+from glyco_guard.params import param_schema as ps
+from glyco_guard.params.config import NODE_NAMES, ConfigFileError, _merge, params_entries
 from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
 
@@ -225,7 +225,7 @@ def _check_margin_adaptor(b: dict) -> None:
 
 
 def _check_scenario(b: dict) -> None:
-    from glyco_guard.scenario_events import Event
+    from glyco_guard.params.scenario_events import Event
     for i, e in enumerate(b.get("events") or []):
         Event.from_dict(e, f"scenario.events[{i}]")
 

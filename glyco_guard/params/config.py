@@ -23,12 +23,12 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard.graph_names import NAMESPACE
+from glyco_guard.proc.graph_names import NAMESPACE
 
 
 def _config_dir() -> Path:
     """config/ of the source tree, else the installed share/glyco_guard/config."""
-    source = Path(__file__).resolve().parent.parent / "config"
+    source = Path(__file__).resolve().parents[2] / "config"
     if source.is_dir():
         return source
     return Path(sys.prefix) / "share" / "glyco_guard" / "config"
@@ -127,7 +127,7 @@ def load_config(*paths: Path | str, include_base: bool = True, validate: bool = 
     ROS 2 run and the in-process experiments refuse a typo before anything starts."""
     files = ([BASE_CONFIG] if include_base else []) + [Path(p) for p in paths]
     if validate:
-        from glyco_guard.config_validation import validate as check
+        from glyco_guard.params.config_validation import validate as check
         check(files)
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:

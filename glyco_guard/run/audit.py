@@ -246,8 +246,8 @@ def check_summary_against_bag(run_dir: Path, namespace: str = "/perfusion") -> d
     A bag left unfinalised is recovered in a copy. Usable on any recorded run (fault lines, tests)."""
     import csv
 
-    from glyco_guard.record_check import check_inputs
-    from glyco_guard.run_summary import safe_input_of
+    from glyco_guard.run.record_check import check_inputs
+    from glyco_guard.run.summary import safe_input_of
 
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())

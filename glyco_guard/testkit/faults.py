@@ -2,8 +2,8 @@
 
 Real processes on the run's ROS domain, so every fault travels over DDS like a real one would:
 
-    python -m glyco_guard.faults controller --ros-args -r __ns:=/perfusion -p late_samples:=[40] ...
-    python -m glyco_guard.faults intruder --ros-args -r __ns:=/perfusion -p kind:=u_applied ...
+    python -m glyco_guard.testkit.faults controller --ros-args -r __ns:=/perfusion -p late_samples:=[40] ...
+    python -m glyco_guard.testkit.faults intruder --ros-args -r __ns:=/perfusion -p kind:=u_applied ...
 
 `controller`: the paper's P law answering each `measurement` with one `u_desired`, but late by
 `late_s` at the samples in `late_samples` and silent for samples in [silent_from, silent_to);
@@ -318,7 +318,7 @@ def _oversized_messages() -> tuple[bytes, bytes]:
 def main(argv=None) -> int:
     argv = list(sys.argv if argv is None else argv)
     if len(argv) < 2 or argv[1] not in ("controller", "intruder"):
-        print("usage: python -m glyco_guard.faults controller|intruder --ros-args ...", file=sys.stderr)
+        print("usage: python -m glyco_guard.testkit.faults controller|intruder --ros-args ...", file=sys.stderr)
         return 2
     cls = FaultyController if argv[1] == "controller" else Intruder
     rclpy.init(args=argv)

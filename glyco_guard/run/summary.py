@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from glyco_guard import multihost, record_check, run_audit
-from glyco_guard.run_record import RunRecord, error
+from glyco_guard.run import audit as run_audit, multihost, record_check
+from glyco_guard.run.record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
 
@@ -66,7 +66,7 @@ def controller_block(record, gen: dict, tr: dict | None = None) -> dict:
     counted from the per-sample record over the samples the plant stepped (`tr`), so a stale answer
     to the last measurement, which no step applies, is not counted; stamped: the filter's count of
     answers dropped as too late."""
-    from glyco_guard.graph_names import NAMESPACE
+    from glyco_guard.proc.graph_names import NAMESPACE
     from glyco_ros.graph_topics import u_desired_type_of
     sf = gen.get("file", {}).get("/**/safety_filter", {}).get("ros__parameters", {})
     name = sf.get("controller_node", "controller")
@@ -230,9 +230,9 @@ def fill_missed_measurements(record, bags) -> list[int]:
     message reached its reader), taken from the run's audit bag where the bag holds exactly one plant
     measurement of that sample: the record then checks what the plant did, not what the supervisor
     happened to hear. Returns the samples filled (summary.json `measurements_from_bag`)."""
-    from glyco_guard.graph_names import NAMESPACE
-    from glyco_guard.run_resume import plant_samples
-    from glyco_guard.sample_log import MEASUREMENT_KEYS
+    from glyco_guard.proc.graph_names import NAMESPACE
+    from glyco_guard.run.resume import plant_samples
+    from glyco_guard.run.sample_log import MEASUREMENT_KEYS
     if record.samples is None:
         return []
     measured = record.read_samples().measured

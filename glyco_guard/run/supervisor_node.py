@@ -13,9 +13,9 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from glyco_guard.graph_names import NAMESPACE
-from glyco_guard.run_record import RunRecord, error
-from glyco_guard.scenario_events import Event, due_events
+from glyco_guard.proc.graph_names import NAMESPACE
+from glyco_guard.run.record import RunRecord, error
+from glyco_guard.params.scenario_events import Event, due_events
 from glyco_ros import diagnostics
 from glyco_ros import tick_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state

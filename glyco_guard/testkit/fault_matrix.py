@@ -1,7 +1,7 @@
 """The fault matrix: one `glyco-guard run` per fault, with the fault injected over real DDS.
 
 Each line runs the smoke scenario through the whole graph (every node its own process) with short
-watchdogs (`FAULT_PARAMS`), our P law as a replaceable controller (`glyco_guard.faults controller`),
+watchdogs (`FAULT_PARAMS`), our P law as a replaceable controller (`glyco_guard.testkit.faults controller`),
 and one fault: a late or silent controller, a second process publishing on a safety-critical topic
 (also under the plant's own node name, or under the filter's and up before the run, without the
 run's key: `squatter_before_start`), a SIGKILL of one node mid-run, SIGTERM to the run itself,
@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from glyco_guard.process_supervision import Child
+from glyco_guard.proc.supervision import Child
 from glyco_ros.exit_codes import EXIT_REFUSED
 from perfusion_model.operating_point import Q_GLC_REF
 
@@ -164,7 +164,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
               python: str = sys.executable, timeout: float = 400.0, run_dir: Path | None = None,
               at_fault=None) -> dict:
     """Run one line of the matrix into `out` (fresh folder); returns `measure(...)`."""
-    from glyco_guard.run_output import free_domain
+    from glyco_guard.run.output import free_domain
     out.mkdir(parents=True, exist_ok=True)
     samples += fault.extra_samples
     if fault.disk_full:
@@ -175,7 +175,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
         did = domain if domain is not None else did
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    RMW_IMPLEMENTATION=os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"))
-        ctl = " ".join([python, "-m", "glyco_guard.faults", "controller", "--ros-args"] +
+        ctl = " ".join([python, "-m", "glyco_guard.testkit.faults", "controller", "--ros-args"] +
                        _ros_params(fault.controller))
         argv = [python, "-m", "glyco_guard.cli", "run", "--scenario", "smoke", "--samples",
                 str(samples), "--out", str(run_dir or out / "run"), "--config", str(params), "--domain",
@@ -193,7 +193,7 @@ def run_fault(fault: Fault, out: Path, samples: int = 80, domain: int | None = N
                      "-p", f"log:={out / 'intruder.json'}"] + _ros_params(fault.intruder)
             if "node" in fault.intruder:
                 iargs += ["-r", f"__node:={fault.intruder['node']}"]
-            return Child([python, "-m", "glyco_guard.faults", "intruder", "--ros-args", *iargs],
+            return Child([python, "-m", "glyco_guard.testkit.faults", "intruder", "--ros-args", *iargs],
                          env=dict(env, ROS_DOMAIN_ID=str(did)), log_path=out / "intruder.log")
         t0 = time.monotonic()
         try:
@@ -240,7 +240,7 @@ def _alive(pid: int) -> bool:
 
 
 def _plant_record(bags: list[Path]) -> dict[int, list[dict]]:
-    from glyco_guard.run_resume import plant_samples
+    from glyco_guard.run.resume import plant_samples
     return plant_samples(bags, "/perfusion/measurement")
 
 
@@ -255,7 +255,7 @@ def _resume_after_kill(fault, out, samples, kill_code, did, env, python, timeout
         time.sleep(0.1)
     orphans = sorted(n for n, p in pids.items() if _alive(p))
     children_gone_s = round(time.monotonic() - (deadline - 15.0), 2)
-    from glyco_guard.run_resume import _bags, last_chain_sample
+    from glyco_guard.run.resume import _bags, last_chain_sample
     at_kill = last_chain_sample(_plant_record(_bags(run_dir)))
     time.sleep(2.0 * STEP_S)         # an orphan plant would step on its deadline by now
     after = last_chain_sample(_plant_record(_bags(run_dir)))
@@ -401,7 +401,7 @@ def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
     recorder holds every message the graph published on the per-sample topics."""
     if not fault.record or not summary:
         return {"summary_true": None, "all_messages_in_bag": None}
-    from glyco_guard.run_audit import check_summary_against_bag
+    from glyco_guard.run.audit import check_summary_against_bag
     check = check_summary_against_bag(run)
     drain = summary.get("recorder_drain") or {}
     # in the bag: what the run counted as published (recorder_drain), and every stepped sample's

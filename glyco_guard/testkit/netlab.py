@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 from glyco_ros.message_auth import write_key_file
-from glyco_guard.process_supervision import Child
+from glyco_guard.proc.supervision import Child
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 MULTICAST = "224.0.0.0/4"
 
@@ -202,7 +202,7 @@ def netns_of(pid: int) -> str:
 
 
 def clock_offset_library(build_dir: Path) -> Path:
-    """Compile glyco_guard/clock_offset.c (gcc) into build_dir; LD_PRELOAD it with
+    """Compile glyco_guard/testkit/clock_offset.c (gcc) into build_dir; LD_PRELOAD it with
     GG_CLOCK_OFFSET_S=S to run a process's wall clock S seconds off (the machine's stays)."""
     src = Path(__file__).with_name("clock_offset.c")
     lib = Path(build_dir) / "libgg_clock_offset.so"

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from glyco_guard.scenario_events import Event, due_events
+from glyco_guard.params.scenario_events import Event, due_events
 from controller_node.p_controller import PController, PControllerConfig
 from margin_adaptor_node.monitor import mismatch_deviation
 from margin_adaptor_node.violation_cost import CostConfig, violation_cost

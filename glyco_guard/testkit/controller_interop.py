@@ -28,9 +28,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from glyco_guard.process_supervision import Child
+from glyco_guard.proc.supervision import Child
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 EXAMPLES = REPO / "examples"
 NAMESPACE = "/perfusion"
 TIME_SCALE = 0.001          # real time: 5 min x 0.001 = 0.3 s per sample
@@ -149,7 +149,7 @@ def _user_controller(case: Case, domain: int, log: Path, python: str) -> Child:
 def run_case(case: Case, out: Path, samples: int = 60, domain: int | None = None,
              python: str = sys.executable, timeout: float = 400.0) -> dict:
     """Run `case` into `out` (a fresh folder: out/run is the run's --out); returns `measure(...)`."""
-    from glyco_guard.run_output import free_domain
+    from glyco_guard.run.output import free_domain
     if case.crash_at is not None and samples < case.crash_at + 2 * RECOVERY_MAX:
         raise ValueError(f"{case.name}: {samples} samples leave no room after the crash at {case.crash_at}")
     out.mkdir(parents=True, exist_ok=True)

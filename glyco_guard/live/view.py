@@ -5,7 +5,7 @@ config/foxglove_layout.json. Every topic of the namespace plus /diagnostics and 
 advertised with its ROS 2 schema (encoding `ros2msg`, text from the rosbags typestore, the same the
 audit bag carries) and forwarded as the CDR bytes DDS delivered, so Foxglove decodes them itself.
 
-Why its own process (`LiveView` starts `python -m glyco_guard.live_view`, on the caller's domain):
+Why its own process (`LiveView` starts `python -m glyco_guard.live.view`, on the caller's domain):
 the host process (the `glyco-guard run` supervisor, or `serve`) ticks the lockstep loop; as a thread
 of it (`LiveViewServer`, the first version) the view shares the supervisor's GIL on that critical
 path (3 pairs of runs measured +23, +47, +65 ms per sample, but on a machine at load 14-20 whose
@@ -79,7 +79,7 @@ import threading
 import time
 from collections import deque
 
-from glyco_guard.graph_names import LIVE_VIEW_NODE
+from glyco_guard.proc.graph_names import LIVE_VIEW_NODE
 from glyco_ros import graph_topics
 
 DEFAULT_PORT = 8765
@@ -749,7 +749,7 @@ class LiveView:
         import tempfile
         from pathlib import Path
 
-        from glyco_guard.process_supervision import Child, ros_env
+        from glyco_guard.proc.supervision import Child, ros_env
 
         self.namespace, self.host = "/" + namespace.strip("/"), host
         self.source = "dds" if bag_root is None else "bag"
@@ -758,7 +758,7 @@ class LiveView:
             log_path = Path(tempfile.mkdtemp(prefix="glyco_guard_live_")) / "live_view.log"
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         self.log_path = Path(log_path)
-        argv = [sys.executable, "-m", "glyco_guard.live_view", "--namespace", self.namespace,
+        argv = [sys.executable, "-m", "glyco_guard.live.view", "--namespace", self.namespace,
                 "--port", str(port), "--host", host, "--rate", str(rate_hz),
                 "--limits", json.dumps(limits or {}), "--cpu-budget", str(cpu_budget_pct)]
         if bag_root is not None:
@@ -831,7 +831,7 @@ def main(argv=None) -> int:
     import argparse
     import signal
 
-    parser = argparse.ArgumentParser(prog="python -m glyco_guard.live_view")
+    parser = argparse.ArgumentParser(prog="python -m glyco_guard.live.view")
     parser.add_argument("--namespace", default="/perfusion")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT)
     parser.add_argument("--host", default="127.0.0.1")

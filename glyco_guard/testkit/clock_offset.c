@@ -1,7 +1,7 @@
 /* LD_PRELOAD shim: this process's wall clock (CLOCK_REALTIME, gettimeofday, time) runs
  * GG_CLOCK_OFFSET_S seconds ahead (negative: behind); the steady clock is untouched.
  * Why: to test a second host whose clock is off without touching the machine's clock
- * (test_multihost, bench/multihost.py). Built by glyco_guard.netlab.clock_offset_library().
+ * (test_multihost, bench/multihost.py). Built by glyco_guard.testkit.netlab.clock_offset_library().
  *
  * A host whose clock is off has a kernel that agrees with it; this process's kernel does not.
  * So every call that hands the kernel an absolute CLOCK_REALTIME deadline, computed from the
