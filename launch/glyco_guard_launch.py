@@ -24,7 +24,7 @@ from launch_ros.actions import Node
 
 from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.run.keys import KEYED_NODES
-from glyco_guard.run.command import node_params
+from glyco_guard.run.plan import node_params
 from glyco_ros.message_auth import ENV_KEY_FILE, read_key_file, write_key_file
 
 EXECUTABLES = {"perfusion_sim": "perfusion_sim", "controller": "controller",

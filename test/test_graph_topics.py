@@ -65,7 +65,7 @@ def test_u_desired_is_declared_as_the_run_configures_it():
 
 def test_the_run_hands_the_configured_type_to_the_filter_and_the_recorder(tmp_path):
     from glyco_guard.params.config import load_config, scenario_file
-    from glyco_guard.run.command import node_params, u_desired_type
+    from glyco_guard.run.plan import node_params, u_desired_type
     cfg = load_config(scenario_file("smoke"))
     args = SimpleNamespace(seed=None, samples=10, mode="realtime", time_scale=0.001,
                            controller_type="JointState", answer_settle=0.04)
@@ -81,7 +81,7 @@ def test_the_run_hands_the_configured_type_to_the_filter_and_the_recorder(tmp_pa
 
 
 def test_another_type_with_our_own_controller_is_refused_naming_the_remedy():
-    from glyco_guard.run.command import ControllerTypeError, _check_controller_type
+    from glyco_guard.run.plan import ControllerTypeError, _check_controller_type
     cfg = {"safety_filter": {}}
     mine = SimpleNamespace(controller_type="JointState", controller_cmd=None)
     with pytest.raises(ControllerTypeError, match="--controller-cmd"):

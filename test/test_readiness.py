@@ -64,7 +64,7 @@ def test_graph_not_ready_names_who_is_seen_on_each_short_topic():
     (the multi-host flake left no trace of whose readers were missing)."""
     from rclpy.node import Node
 
-    from glyco_guard.run.command import _wait_ready
+    from glyco_guard.run.ready import wait_ready
     with domain() as did, ros_context(did) as (ctx, executor):
         sup = Node("sup", namespace="/perfusion", context=ctx)
         reader = Node("reader", namespace="/perfusion", context=ctx)
@@ -73,7 +73,7 @@ def test_graph_not_ready_names_who_is_seen_on_each_short_topic():
         executor.add_node(reader)
         assert wait_until(lambda: sup.count_subscribers("/perfusion/q_glc") == 1, spin=executor)
         with pytest.raises(RuntimeError) as exc:
-            _wait_ready(sup, executor, {}, {"/perfusion/q_glc": 2, "/perfusion/p_g0": 1}, timeout=1.0,
+            wait_ready(sup, executor, {}, {"/perfusion/q_glc": 2, "/perfusion/p_g0": 1}, timeout=1.0,
                         expect_publishers={"/perfusion/u_desired": 1})
     text = str(exc.value)
     assert "/perfusion/q_glc (2 subscriber(s) wanted, seen: /perfusion/reader)" in text

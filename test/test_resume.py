@@ -6,7 +6,7 @@ import json
 import pytest
 
 from glyco_guard.run import resume as run_resume
-from glyco_guard.run.command import RESUMED_ARGS
+from glyco_guard.run.plan import RESUMED_ARGS
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_model.reactor import STATE_NAMES
 from perfusion_sim.resume_point import ResumePoint, ResumePointError, read_resume_point, write_resume_point

@@ -24,7 +24,7 @@ from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS as _FILTER  
 NODE_EXTRAS: dict[str, dict[str, Param]] = {
     "perfusion_sim": _PLANT, "controller": _CONTROLLER, "safety_filter": _FILTER,
     "margin_adaptor": _ADAPTOR, "audit_recorder": _RECORDER,
-    # read by glyco-guard itself (run_graph, the experiments), not by a node
+    # read by glyco-guard itself (glyco-guard run, the experiments), not by a node
     "scenario": {
         "seed": SEED,
         "samples": Param("int", 300, 0, 10**9, description="samples to run (a cap with stop_after_windows)"),

@@ -9,9 +9,9 @@ drained off the executor's hot path) and, once the publishers are stopped, asks 
 Counting is by topic name, each topic subscribed with the graph's declared type
 (glyco_ros/graph_topics.py): a publisher of another type on it is not counted (nor recorded).
 
-Use from `run_graph.run()`:
+Use from `glyco-guard run` (run/supervise.py):
     counter = PublishedCounter(ctx, NAMESPACE, per_sample_topics(adaptor))   # not in the executor
-    counter.wait_subscribed(executor)            # after _wait_ready, before the plant's ~/start
+    counter.wait_subscribed(executor)            # after ready.wait_ready, before the plant's ~/start
     ... the supervisor's loop calls counter.drain_if_due() ...
     ... stop every publisher ...
     report = wait_until_recorded(executor, counter, alive=recorder_is_running)  # then stop it

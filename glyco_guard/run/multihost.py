@@ -1,6 +1,6 @@
 """The graph over more than one host: `--nodes`, `--discovery`, `--wait-remote`, outages, link delays.
 
-Why a module of its own: `glyco-guard run` and `glyco-guard serve` share it, and run_graph.py only
+Why a module of its own: `glyco-guard run` and `glyco-guard serve` share it, and the run (run/plan.py, supervise.py, finish.py) only
 calls it at a few places (arguments, environment, the remote wait, the summary).
 
 - `--nodes`: the nodes this host starts (default: all, i.e. one host as before). The supervisor's

@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 CALLER_FILES = {"run.log"}
-# what a previous `glyco-guard run` leaves (run_graph.run, the case-study analysis, the adaptor)
+# what a previous `glyco-guard run` leaves (glyco-guard run, the case-study analysis, the adaptor)
 RUN_ARTEFACTS = {"summary.json", "report.md", "params.yaml", "trajectory.csv", "sample_times.json",
                  "samples.jsonl",
                  "bag", "logs", "margin_adaptor_state.json", "margin_adaptor_state.json.journal",

@@ -67,7 +67,7 @@ def _raise_stop(signum, _frame):
 
 def run(args) -> int:
     from glyco_guard.proc.graph_names import MODULES, NAMESPACE
-    from glyco_guard.run.command import node_params
+    from glyco_guard.run.plan import node_params
     try:
         cfg = load_config(scenario_file(args.scenario), *args.config)
         nodes = multihost.parse_nodes(args.nodes, SERVABLE) if args.nodes else None
