@@ -3,7 +3,7 @@
 The recorder flushes every message to the kernel as its own indexed MCAP chunk (bag_writer.py), so
 a reader on the same host sees each message as soon as `write()` returns, from the page cache,
 without a DDS reader of its own: the loop's writers send nothing more and nothing in the loop waits
-for it. The live view reads this way when the run records on its host (glyco_guard/live/view.py).
+for it. The live view reads this way when the run records on its host (glyco_guard/live/bag_source.py).
 
 A look reads only the bytes appended since the previous one, up to the last complete record (a
 record the writer is still appending is read at the next look). Every `*_<n>.mcap` under the

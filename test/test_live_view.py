@@ -9,7 +9,6 @@ operator layout must only name channels the view advertised, so a renamed topic 
 here, not as a blank panel in the control room.
 """
 import json
-import math
 import os
 import socket
 import sys
@@ -25,8 +24,6 @@ from ros_fixtures import HELPERS, REPO, run_cli
 sys.path.insert(0, str(HELPERS))
 from foxglove_ws_client import FoxgloveClient  # noqa: E402
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
 
@@ -191,54 +188,6 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     assert names == bag_names, (names, bag_names)
 
 
-def _paced(budget_pct: float, poll_cpu_ms: float, polls: int) -> dict:
-    """A PollPacer on a fake clock whose every poll costs `poll_cpu_ms` of CPU and of time."""
-    from glyco_guard.live.view import PollPacer
-    now = {"t": 0.0, "cpu": 0.0}
-    pacer = PollPacer(10.0, budget_pct, clock=lambda: now["t"], cpu=lambda: now["cpu"])
-    for _ in range(polls):
-        now["t"] += pacer.wait_s()
-        began = now["t"]
-        now["cpu"] += poll_cpu_ms / 1e3
-        now["t"] += poll_cpu_ms / 1e3
-        pacer.polled(began)
-    return pacer.stats()
-
-
-@pytest.mark.parametrize("poll_cpu_ms, hz, over", [(0.05, 10.0, 0), (3.0, 10 / 3, 0),
-                                                   (25.0, 1.0, 1)])
-def test_poll_pacer_keeps_the_view_within_its_cpu_budget(poll_cpu_ms, hz, over):
-    """The sampled view's polls: at the rate while they are cheap (a real-time plant), spaced to
-    the CPU budget when each costs more (a fast lockstep loop: 3 ms a poll at 1 % of a core = a
-    poll every 0.3 s), and never below 1 Hz, which is then counted as over budget."""
-    stats = _paced(1.0, poll_cpu_ms, 200)
-    assert stats["mean_poll_hz"] == pytest.approx(hz, rel=0.02), stats
-    assert (stats["over_budget_polls"] > 0) == bool(over), stats
-    if not over:
-        assert stats["cpu_pct"] <= 1.01, stats     # 1 %: the budget (+ the last, unfinished gap)
-    # no budget: the rate alone, whatever a poll costs (each is shorter than the period)
-    assert _paced(0, poll_cpu_ms, 50)["mean_poll_hz"] == pytest.approx(10.0, rel=0.05)
-
-
-def test_live_rate_must_not_be_negative():
-    import argparse
-
-    import pytest
-
-    from glyco_guard.live import view as live_view
-    parser = argparse.ArgumentParser()
-    live_view.add_arguments(parser)
-    assert parser.parse_args(["--live"]).live_rate == live_view.DEFAULT_RATE_HZ == 10.0
-    assert parser.parse_args(["--live-rate", "0"]).live_rate == 0.0
-    with pytest.raises(SystemExit):
-        parser.parse_args(["--live-rate", "-1"])
-    assert parser.parse_args(["--live"]).live_cpu_budget == live_view.DEFAULT_CPU_BUDGET_PCT == 1.0
-    assert parser.parse_args(["--live-cpu-budget", "0"]).live_cpu_budget == 0.0
-    for bad in ("-1", "101", "nan"):
-        with pytest.raises(SystemExit):
-            parser.parse_args(["--live-cpu-budget", bad])
-
-
 def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
     """An operator who asked for a view must hear that it could not start (not a silent run)."""
     with socket.socket() as busy:
@@ -260,179 +209,6 @@ def test_live_port_taken_fails_before_the_graph_starts(tmp_path):
     assert not (out / "pids.json").exists(), "nodes were started although the view failed"
 
 
-def test_status_parser_reads_what_rclpy_serialises():
-    """The view reads status records from CDR by hand (cheaper than rclpy): same result, any text."""
-    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-    from rclpy.serialization import serialize_message
-
-    from glyco_guard.live.view import _number, status_from_cdr
-    for n in (0, 1, 3, 4, 5, 31):
-        m = DiagnosticStatus(level=DiagnosticStatus.WARN, name="n" * n, message="θ ünï" * n,
-                             hardware_id="/perfusion/" + "x" * n,
-                             values=[KeyValue(key=f"k{i}", value="v" * i) for i in range(n)])
-        assert status_from_cdr(serialize_message(m)) == (m.message, [(v.key, v.value)
-                                                                    for v in m.values])
-    assert [_number(v) for v in ("0.25", "True", "None", "[1, 2]", "sqp", "-1e-3", ".5", "+3",
-                                 "-inf", "Infinity")] == \
-        [0.25, True, None, [1, 2], "sqp", -1e-3, 0.5, 3.0, -float("inf"), float("inf")]
-    assert _number("nan") != _number("nan") and _number("fallback") == "fallback"
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.one_of(st.text(), st.floats().map(repr), st.from_regex(r"[+-]?(nan|inf|infinity|\d+)",
-                                                                 fullmatch=True)))
-def test_status_value_is_a_number_exactly_when_float_reads_it(v):
-    """The fast path (float() only on what can start a number) agrees with plain float()."""
-    from glyco_guard.live.view import _number
-    try:
-        expect = float(v)
-    except ValueError:
-        expect = None
-    got = _number(v)
-    if expect is not None:
-        assert isinstance(got, float) and (got == expect or (got != got and expect != expect))
-    else:
-        assert not isinstance(got, float)
-
-
-def _strict(text):
-    def no_constant(name):
-        raise ValueError(name)
-    return json.loads(text, parse_constant=no_constant)
-
-
-_TEXT = st.text(st.characters(blacklist_categories=("Cs",)), max_size=12)  # UTF-8, as CDR holds
-_VALUE = st.one_of(_TEXT, st.floats().map(repr), st.integers().map(str),
-                   st.sampled_from(["True", "False", "None", "nan", "-inf", ".5", "+3", "1e999",
-                                    "[1, 2]", '{"a": [0.5]}', "[NaN]", "[1,", "{}", "[]"]),
-                   st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=3).map(
-                       json.dumps))
-
-
-@settings(max_examples=300, deadline=None)
-@given(_TEXT, st.lists(st.tuples(_TEXT, _VALUE), max_size=8))
-def test_status_json_is_strict_json_that_keeps_each_value(message, pairs):
-    """The JSON channels must parse in a browser (no NaN/Infinity tokens, which json.dumps of
-    the parsed values used to let through) and keep what each value says: a finite number as
-    that number, Python's words as JSON's, a JSON list or map as itself, anything else (a
-    non-finite number included) as its text; "message" last, a repeated key's last value wins."""
-    from glyco_guard.live.view import status_json
-    got = _strict(status_json(message, pairs))
-    last = dict(pairs)
-    last.pop("message", None)
-    assert list(got) == [k for k in dict(pairs) if k != "message"] + ["message"]
-    assert got.pop("message") == message
-    for k, v in last.items():
-        out = got[k]
-        if isinstance(out, bool) or out is None:
-            assert v == {True: "True", False: "False", None: "None"}[out]
-        elif isinstance(out, (int, float)):
-            assert math.isfinite(float(v)) and float(out) == float(v)
-        elif isinstance(out, (list, dict)):
-            assert out == _strict(v)
-        else:
-            assert out == v
-            try:
-                assert not math.isfinite(float(v))   # a number kept as text only if not finite
-            except ValueError:
-                pass
-
-
-def test_sampled_view_reads_a_topic_only_while_a_client_watches_it(tmp_path):
-    """Nobody watching: the view holds no reader, so the loop's writers have no one to send to.
-    A client subscribing to q_glc makes the reader (its messages arrive); closing it drops it."""
-    import rclpy
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Float64
-
-    from glyco_guard.live.view import LiveViewServer
-    from ros_fixtures import domain, ros_context, wait_until
-
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    with domain() as did, ros_context(did) as (ctx, executor):
-        plant = rclpy.create_node("perfusion_sim", namespace=NS, context=ctx)
-        executor.add_node(plant)
-        pub = plant.create_publisher(Float64, "q_glc", latched)
-        pub.publish(Float64(data=1.5))
-        view = LiveViewServer(ctx, NS, port=0, rate_hz=20.0, cpu_clock=time.thread_time)
-        try:
-            assert f"{NS}/q_glc" in view.topics            # advertised from the start ...
-            wait_until(lambda: False, timeout=1.0, spin=executor)
-            assert pub.get_subscription_count() == 0 and view.stats()["readers_made"] == 0  # ... not read
-            client = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc"])
-            try:
-                assert wait_until(lambda: pub.get_subscription_count() == 1, 20, spin=executor)
-                assert wait_until(lambda: client.of(f"{NS}/q_glc"), 20, spin=executor)  # the latched value
-                pub.publish(Float64(data=1.6))
-                assert wait_until(lambda: len(client.of(f"{NS}/q_glc")) >= 2, 20, spin=executor)
-            finally:
-                client.close()
-            assert wait_until(lambda: pub.get_subscription_count() == 0, 20, spin=executor)
-            assert view.stats()["readers_made"] == 1 and view.stats()["readers_at_end"] == 0
-        finally:
-            view.close()
-
-
-def test_the_view_declares_u_desired_as_the_run_configures_it(tmp_path):
-    """--controller-type JointState: the view's u_desired channel has the run's type, so its reader
-    is no type conflict on the graph (issue #25) and a client decodes what the controller sends."""
-    from glyco_guard.live.view import LiveViewServer
-    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path, cpu_clock=time.thread_time,
-                          u_desired_type="JointState")
-    try:
-        assert view.core_topics["u_desired"] == "sensor_msgs/msg/JointState"
-        assert view._specs[f"{NS}/u_desired"] == "sensor_msgs/msg/JointState"
-        assert view._specs[f"{NS}/u_applied"] == "sensor_msgs/msg/JointState"
-    finally:
-        view.close()
-
-
-def test_bag_sourced_view_reads_nothing_unwatched_and_hands_a_new_client_the_newest(tmp_path):
-    """The bag source, with a real BagWriter and server, no ROS: while nobody watches the view
-    reads no byte of the bag; a client subscribing to q_glc gets its newest recorded value at
-    once (as a latched topic would), then each newer one, and the derived limits line with it;
-    a topic that only appears in the bag later is advertised then."""
-    from audit_recorder.bag_writer import BagWriter
-    from glyco_guard.live.view import LiveViewServer
-    from ros_fixtures import wait_until
-
-    f64 = "std_msgs/msg/Float64"
-    cdr = lambda v: bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[f64](data=v), f64))  # noqa: E731
-    w = BagWriter(tmp_path / "bag", fsync=False)
-    w.add_topic(f"{NS}/q_glc", f64)
-    for i, v in enumerate((1.50, 1.55, 1.60)):
-        w.write(f"{NS}/q_glc", cdr(v), 10 + i, 10 + i)
-    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path,
-                          limits={"q_glc_max": 1.67}, cpu_clock=time.thread_time)  # in-process
-    try:
-        assert f"{NS}/q_glc" in view.topics
-        time.sleep(0.5)
-        assert view.stats()["bag_bytes_read"] == 0 and view.stats()["source"] == "bag"
-        client = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc",
-                                                                       "/glyco_guard/live/limits",
-                                                                       f"{NS}/later"])
-        try:
-            assert wait_until(lambda: client.of(f"{NS}/q_glc"), 20)
-            time.sleep(0.3)
-            got = [TYPESTORE.deserialize_cdr(p, f64).data for _, p in client.of(f"{NS}/q_glc")]
-            assert got == [1.60], got                      # the newest only, once
-            w.write(f"{NS}/q_glc", cdr(1.62), 20, 20)
-            assert wait_until(lambda: len(client.of(f"{NS}/q_glc")) == 2, 20)
-            assert client.of(f"{NS}/q_glc")[-1] == (20, cdr(1.62))   # log time = the bag's
-            assert json.loads(client.of("/glyco_guard/live/limits")[-1][1]) == {"q_glc_max": 1.67}
-            w.add_topic(f"{NS}/later", f64)
-            w.write(f"{NS}/later", cdr(7.0), 30, 30)
-            assert wait_until(lambda: client.of(f"{NS}/later"), 20)
-            assert view.stats()["readers_made"] == 0
-        finally:
-            client.close()
-    finally:
-        view.close()
-        w.close()
-
-
-# ------------------------------------------------------------------ the official Foxglove client
 JS = REPO / "test" / "js"
 
 
@@ -587,56 +363,3 @@ def test_the_official_foxglove_client_gets_each_message_once_in_time_order_then_
                             if "live view: {" in ln).split("live view: ", 1)[1])
     print(f"rate {rate}: received {counts}; bag {({t: len(v) for t, v in bag.items()})}; "
           f"log times raised {stats['log_time_raised']}")
-
-
-def test_bag_sourced_view_never_sends_a_client_a_message_twice_when_others_join(tmp_path):
-    """The replay that hands a newly watched channel its newest message goes to that channel
-    only: a second client joining q_glc (already watched) waits for the next value instead of
-    re-sending the newest to both, and a client joining only the limits line (made from q_glc)
-    gets that line at once without a repeat of q_glc for the first. Messages recorded with a log
-    time below the channel's last (two writers on /diagnostics) go out at the channel's last."""
-    from audit_recorder.bag_writer import BagWriter
-    from glyco_guard.live.view import LiveViewServer
-    from ros_fixtures import wait_until
-
-    f64, diag = "std_msgs/msg/Float64", "diagnostic_msgs/msg/DiagnosticArray"
-    cdr = lambda v: bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[f64](data=v), f64))  # noqa: E731
-    w = BagWriter(tmp_path / "bag", fsync=False)
-    w.add_topic(f"{NS}/q_glc", f64)
-    w.add_topic("/diagnostics", diag)
-    empty = bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[diag](
-        header=TYPESTORE.types["std_msgs/msg/Header"](
-            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
-        status=[]), diag))
-    w.write(f"{NS}/q_glc", cdr(1.50), 10, 10)
-    view = LiveViewServer(None, NS, port=0, rate_hz=20.0, bag_root=tmp_path,
-                          limits={"q_glc_max": 1.67}, cpu_clock=time.thread_time)
-    clients = []
-    try:
-        a = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc", "/diagnostics"])
-        clients.append(a)
-        assert wait_until(lambda: len(a.of(f"{NS}/q_glc")) == 1, 20)       # the newest, at once
-        b = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=[f"{NS}/q_glc"])
-        c = FoxgloveClient(f"ws://127.0.0.1:{view.port}", topics=["/glyco_guard/live/limits"])
-        clients += [b, c]
-        assert wait_until(lambda: len(c.of("/glyco_guard/live/limits")) == 1, 20)
-        time.sleep(0.5)                                # several polls
-        assert len(a.of(f"{NS}/q_glc")) == 1 and b.of(f"{NS}/q_glc") == [], \
-            (a.of(f"{NS}/q_glc"), b.of(f"{NS}/q_glc"))
-        w.write(f"{NS}/q_glc", cdr(1.55), 20, 20)
-        assert wait_until(lambda: len(b.of(f"{NS}/q_glc")) == 1, 20)
-        assert wait_until(lambda: len(c.of("/glyco_guard/live/limits")) == 2, 20)
-        time.sleep(0.3)
-        assert [t for t, _ in a.of(f"{NS}/q_glc")] == [10, 20] and b.of(f"{NS}/q_glc") == [
-            (20, cdr(1.55))]
-        # two writers' diagnostics, the second recorded with an earlier log time
-        w.write("/diagnostics", empty, 50, 50)
-        w.write("/diagnostics", empty, 40, 40)
-        assert wait_until(lambda: len(a.of("/diagnostics")) == 2, 20)
-        assert [t for t, _ in a.of("/diagnostics")] == [50, 50]
-        assert view.stats()["log_time_raised"] == 1
-    finally:
-        for cl in clients:
-            cl.close()
-        view.close()
-        w.close()

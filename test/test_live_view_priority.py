@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 CODE = ("import os, sys\n"
-        "from glyco_guard.live.view import lower_priority\n"
+        "from glyco_guard.live.process import lower_priority\n"
         "before = os.nice(0)\n"
         "got = lower_priority(sampled=sys.argv[1] == 'sampled')\n"
         "print(got, os.sched_getscheduler(0) == os.SCHED_IDLE, os.nice(0) - before)\n")
