@@ -279,7 +279,7 @@ def _check_stream(who: str, received: list, channels: dict, bag: dict, every: bo
             # checked: that it gets all the bag's /diagnostics; once in three runs at load ~20
             # none of the recorder's own arrived, matched late or never, the rest did)
             if topic == "/parameter_events":
-                # the run's own message tally (run_audit.PublishedCounter) is a participant made
+                # the run's own message tally (run/counter_node.py: PublishedCounter) is a participant made
                 # after the view's readers: its one start-up event can go out before DDS matched
                 # them (volatile, a late writer), the recorder's older reader had matched
                 lost = [raw for raw in want - have if b"glyco_guard_published_counter" not in raw]

@@ -35,6 +35,21 @@ DISCOVER_PERIOD_S = 5.0   # finds topics beyond CORE_TOPICS; each look costs ~1-
 EVERY_MESSAGE_DEPTH = 1000
 
 
+def open_context():
+    """The view process's own rclpy context (its signal handlers off: the process handles them)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    return ctx
+
+
+def close_context(ctx) -> None:
+    import rclpy
+    rclpy.try_shutdown(context=ctx)
+
+
 class DdsSource(Source):
     """Raw subscriptions of `context` in a node of the view's own (LIVE_VIEW_NODE)."""
 

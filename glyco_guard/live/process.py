@@ -139,16 +139,13 @@ def main(argv=None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     ctx = None
     if args.bag_root is None:             # the bag source needs no ROS participant at all
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-        ctx = Context()
-        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        from glyco_guard.live.dds_source import open_context
+        ctx = open_context()
 
     def shutdown() -> None:
         if ctx is not None:
-            import rclpy
-            rclpy.try_shutdown(context=ctx)
+            from glyco_guard.live.dds_source import close_context
+            close_context(ctx)
 
     try:
         server = LiveViewServer(ctx, args.namespace, port=args.port, host=args.host,

@@ -28,6 +28,8 @@ def wait_ready(node, executor, children, expect, timeout=90.0, expect_publishers
     names) that the graph lists more than once.
     `controller` (the trusted fqn, None: trust on first use): its u_desired writer is looked for
     by name, and a cause already known (it publishes u_desired as another type) fails at once."""
+    from glyco_guard.run.supervisor_node import trigger_type
+
     duplicates: set = set()
     start_client = node.create_client(trigger_type(), "perfusion_sim/start")
     ready = {name: node.create_client(trigger_type(), f"{name}/ready") for name in ready_services}
@@ -167,8 +169,3 @@ def _subscriber_nodes(node, topic: str) -> str:
     names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
                    for i in node.get_subscriptions_info_by_topic(topic))
     return ", ".join(names) or "none"
-
-
-def trigger_type():
-    from std_srvs.srv import Trigger
-    return Trigger

@@ -207,13 +207,6 @@ def trajectory_arrays(record) -> dict:
             "disturbance_scale": s.m["disturbance_scale"][after]}
 
 
-def safe_input_of(gen: dict) -> float:
-    """The plant's safe_input in this run (its params file, else the gate's default)."""
-    from perfusion_sim.input_gate import FallbackPolicy
-    block = gen.get("file", {}).get("/**/perfusion_sim", {}).get("ros__parameters", {})
-    return float(block.get("safe_input", FallbackPolicy().safe_input))
-
-
 def input_check_error(summary: dict) -> dict | None:
     """The error that fails a run whose plant record disagrees with the filter's (None if none)."""
     chk = summary.get("input_check") or {}
@@ -256,7 +249,7 @@ def fill_missed_measurements(record, bags) -> list[int]:
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
     samples = record.read_samples()
-    check = record_check.check_inputs(*record.input_record(), safe_input_of(gen))
+    check = record_check.check_inputs(*record.input_record(), record_check.safe_input_of(gen))
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "rss_at_stop_mb": None if getattr(r, "rss_kib", None) is None

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from glyco_guard.live import view as live_view
 from glyco_guard.proc.graph_names import NAMESPACE
 from glyco_guard.proc.supervision import ros_env, stop_all
-from glyco_guard.run import audit as run_audit, multihost, output as run_output
+from glyco_guard.run import counter_node, multihost, output as run_output
 from glyco_guard.run.children import Children
 from glyco_guard.run.plan import RunPlan, u_desired_type
-from glyco_guard.run.ready import trigger_type, wait_ready
+from glyco_guard.run.ready import wait_ready
 from glyco_guard.run.record import error
 from glyco_guard.run.type_conflicts import TypeConflictWatch
 from glyco_ros.exit_codes import EXIT_FAILED, exit_for_signal
@@ -63,7 +63,7 @@ class Outcome:
     exit_code: int = 0
     failed: dict | None = None       # the run's failure (an error entry), None if it completed
     results: dict = field(default_factory=dict)   # Child.stop() of every node process
-    drained: dict | None = None      # run_audit.wait_until_recorded()
+    drained: dict | None = None      # counter_node.wait_until_recorded()
 
 
 def supervise(plan: RunPlan) -> Outcome:
@@ -102,23 +102,15 @@ class _Graph:
     """The supervisor's side of one run: its rclpy context and node, the children, the live view."""
 
     def __init__(self, plan: RunPlan, domain: int, stop: _StopSignal, t_wall: float):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        from glyco_guard.run.supervisor_node import Supervisor
+        from glyco_guard.run.supervisor_node import start_supervisor
 
         self.plan, self.stop_signal, self.t_wall = plan, stop, t_wall
         args = plan.args
         env = multihost.discovery_env(ros_env(domain, log_dir=plan.out / "logs" / "ros"), plan.disc)
         multihost.apply_to_process(plan.disc)
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-        self.ctx = Context()
-        rclpy.init(args=["glyco-guard"], context=self.ctx, domain_id=domain,
-                   signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.node = Supervisor(self.ctx, plan.events, plan.adaptor, plan.record, auth=plan.run_key.settings)
-        self.executor.add_node(self.node)
+        self.ctx, self.executor, self.node = start_supervisor(domain, plan.events, plan.adaptor, plan.record,
+                                                              plan.run_key.settings)
         watch = TypeConflictWatch(self.node, NAMESPACE, plan.record.type_conflicts, period_s=5.0,
                                   u_desired_type=u_desired_type(plan.gen))
         self.outcome = Outcome(domain=domain, watch=watch)
@@ -164,9 +156,11 @@ class _Graph:
             while time.monotonic() < settle_until:
                 self.executor.spin_once(timeout_sec=0.05)
         if "audit_recorder" in names:  # count what the graph publishes, so the end waits for exactly that in the bag
-            self.counter = run_audit.PublishedCounter(self.ctx, NAMESPACE, run_audit.per_sample_topics(plan.adaptor),
-                                                      u_desired_type=u_desired_type(plan.gen))
+            self.counter = counter_node.PublishedCounter(
+                self.ctx, NAMESPACE, counter_node.per_sample_topics(plan.adaptor),
+                u_desired_type=u_desired_type(plan.gen))
             self.counter.wait_subscribed(self.executor)
+        from glyco_guard.run.supervisor_node import trigger_type
         start_client.call_async(trigger_type().Request())
 
     def loop(self) -> None:
@@ -199,7 +193,8 @@ class _Graph:
 
     def stop(self) -> None:
         """The nodes stopped (the recorder last, once it holds what was published), rclpy shut down."""
-        import rclpy
+        from glyco_guard.run.supervisor_node import stop_supervisor
+
         plan, record, children = self.plan, self.plan.record, self.children.running
         self.node.halt()      # the spins below collect diagnostics; they must not step the plant
         self.outcome.watch.poll(force=True)     # a last look: an intruder seen late is still named
@@ -209,7 +204,7 @@ class _Graph:
                                              timeout=10.0))
         if "audit_recorder" in children:      # the publishers are gone: let it drain, then stop
             if self.counter is not None:
-                self.outcome.drained = run_audit.wait_until_recorded(
+                self.outcome.drained = counter_node.wait_until_recorded(
                     self.executor, self.counter, alive=lambda: children["audit_recorder"].poll() is None)
             self.outcome.results["audit_recorder"] = children["audit_recorder"].stop(timeout=10.0)
         if self.live is not None:          # the viewers are told the run ended, and why
@@ -218,9 +213,7 @@ class _Graph:
                 f"glyco-guard run: the run ended at sample {record.latest_sample} of {plan.samples}"
                 + ("" if failed is None else f": {failed['reason']}")
                 + "; the live view is closing (the audit bag is the complete record)")
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
+        stop_supervisor(self.ctx, self.executor, self.node)
         plan.run_key.close()
 
 
@@ -252,12 +245,6 @@ def _duplicate_error(record, name: str, n: int, authenticated: bool = True) -> N
         "find and stop it"
     record.errors.append(error("glyco_guard", None, reason))
     print(f"glyco-guard run: ERROR: {reason}", file=sys.stderr, flush=True)
-
-
-def _no_rclpy_signals():
-    """The supervisor handles SIGINT/SIGTERM itself (to write the summary), not rclpy."""
-    from rclpy.signals import SignalHandlerOptions
-    return SignalHandlerOptions.NO
 
 
 def _last_diagnostics(executor, record, nodes, timeout_s: float = 1.2) -> None:

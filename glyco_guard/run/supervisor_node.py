@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -189,3 +190,31 @@ class Supervisor(Node):
         for stale in (self.pending, self.measured_at):   # what a skipped tick left behind, too
             for j in [j for j in stale if j <= k]:
                 del stale[j]
+
+
+def start_supervisor(domain: int, events, adaptor: bool, record: RunRecord, auth):
+    """The supervisor's own rclpy context on `domain`, its executor and its node (rclpy's signal
+    handlers off: the run handles SIGINT/SIGTERM itself, to write the summary)."""
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = Context()
+    rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
+               signal_handler_options=SignalHandlerOptions.NO)   # our argv is not ROS args
+    executor = SingleThreadedExecutor(context=ctx)
+    node = Supervisor(ctx, events, adaptor, record, auth=auth)
+    executor.add_node(node)
+    return ctx, executor, node
+
+
+def stop_supervisor(ctx, executor, node) -> None:
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def trigger_type():
+    """std_srvs/Trigger: the plant's ~/start, the nodes' ~/ready, the recorder's ~/flush."""
+    from std_srvs.srv import Trigger
+    return Trigger
