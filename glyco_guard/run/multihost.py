@@ -100,7 +100,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, serve: bool = False) -> No
 
 
 def discovery_env(env: dict, disc: Discovery) -> dict:
-    """The ROS/Fast DDS environment for `disc` (on top of process_supervision.ros_env's). A Fast DDS
+    """The ROS/Fast DDS environment for `disc` (on top of proc/supervision.ros_env's). A Fast DDS
     profile the user set (FASTRTPS_/FASTDDS_DEFAULT_PROFILES_FILE, e.g. for security) is kept; in
     peers mode ours is used only if there is none (then the user's must turn multicast off)."""
     env = dict(env)

@@ -1,5 +1,5 @@
 """The supervisor's typed record of a run: what it heard, per sample and per node, while the graph ran
-(summarised into summary.json by run_summary).
+(summarised into summary.json by summary.py).
 
 Bounded: per-sample data goes to the streamed `samples` file (sample_log.py) as it arrives; in
 memory stay only the newest samples' typed statuses the live loop looks up (`recent_*`, without

@@ -15,8 +15,8 @@ as its node builds the u_applied message). Per sample:
 
 Any other case (a value the filter never certified for that sample, no answer for a sample the plant
 calls certified, an unknown source, a sample with no plant record) is a mismatch naming the sample.
-`plant_inputs` counts only what passed its check; the rest is `unverified`. Used by run_summary (the
-supervisor's record) and run_audit.check_summary_against_bag (the same check on the bag's messages).
+`plant_inputs` counts only what passed its check; the rest is `unverified`. Used by summary.py (the
+supervisor's record) and audit.check_summary_against_bag (the same check on the bag's messages).
 """
 from __future__ import annotations
 

@@ -306,7 +306,7 @@ def _resume_after_kill(fault, out, samples, kill_code, did, env, python, timeout
              u_in_bounds=r["u_in_bounds"] and all(0.0 <= m["u_applied"] <= 1.0 for m in killed),
              samples=total, resumed_at=first,
              completed=total == samples and s.get("status") not in (None, "failed"),
-             summary_true=summary_true and r["summary_true"] is not False,   # + run_audit's bag check
+             summary_true=summary_true and r["summary_true"] is not False,   # + run/audit.py's bag check
              lost_before_recording=s.get("recorder_lost_before_recording", {}).get("total"))
     return r
 
@@ -397,7 +397,7 @@ def measure(fault: Fault, out: Path, samples: int, code, wall_s: float, run: Pat
 
 
 def _bag_truth(fault: Fault, run: Path, summary: dict) -> dict:
-    """For a recorded line: summary.json checked against the bag (run_audit), and whether the
+    """For a recorded line: summary.json checked against the bag (run/audit.py), and whether the
     recorder holds every message the graph published on the per-sample topics."""
     if not fault.record or not summary:
         return {"summary_true": None, "all_messages_in_bag": None}
