@@ -50,7 +50,7 @@ def loopback_env(**extra: str) -> dict[str, str]:
 @contextmanager
 def domain() -> Iterator[int]:
     """A ROS_DOMAIN_ID no concurrent user of the machine holds (the tests' allocator)."""
-    from glyco_guard.run_output import free_domain
+    from glyco_guard.run.output import free_domain
     with free_domain() as did:
         yield did
 
@@ -76,7 +76,7 @@ def start(argv: list[str], domain_id: int, tmp: Path, name: str, **extra_env: st
     """`python argv...` as a supervised child on `domain_id` (log in tmp/<name>.log). A node started
     bare talks to this process's unsigned messages, so message authentication is off for it
     (GLYCO_GUARD_AUTH=off, logged by the node) unless a key file is given."""
-    from glyco_guard.process_supervision import Child, ros_env
+    from glyco_guard.proc.supervision import Child, ros_env
     if "GLYCO_GUARD_KEY_FILE" not in extra_env and "GLYCO_GUARD_AUTH" not in extra_env:
         extra_env = dict(extra_env, GLYCO_GUARD_AUTH="off")
     env = ros_env(domain_id, log_dir=tmp / "ros_log", extra=extra_env)
@@ -108,7 +108,7 @@ def glyco_guard_run(out: Path, samples: int, *extra: str, scenario: str = "smoke
                     timeout: float = 600.0) -> dict:
     """`glyco-guard run --scenario smoke --samples N --quiet` as a supervised child (it picks a free
     ROS_DOMAIN_ID, loopback only); its summary.json. Raises unless the run completed (ok/degraded)."""
-    from glyco_guard.process_supervision import Child
+    from glyco_guard.proc.supervision import Child
     env = loopback_env()
     env.pop("ROS_DOMAIN_ID", None)  # the run honours it: let it pick a free one
     out.mkdir(parents=True, exist_ok=True)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 
-from glyco_guard.campaign import parse_variant
+from glyco_guard.experiments.campaign import parse_variant
 from glyco_guard.experiments.case_study import scenario_config
 from glyco_guard.experiments.scenario_loop import adaptor_config
 from margin_adaptor_node.adaptor import Adaptor

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
 from margin_adaptor_node.violation_cost import violation_cost
 

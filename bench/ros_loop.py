@@ -28,7 +28,7 @@ import numpy as np
 
 from harness import REPO, write_json
 
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.params.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from glyco_guard import multihost, record_check, run_audit
-from glyco_guard.run_record import RunRecord, error
+from glyco_guard.run import audit as run_audit, multihost, record_check
+from glyco_guard.run.record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
 
@@ -66,7 +66,7 @@ def controller_block(record, gen: dict, tr: dict | None = None) -> dict:
     counted from the per-sample record over the samples the plant stepped (`tr`), so a stale answer
     to the last measurement, which no step applies, is not counted; stamped: the filter's count of
     answers dropped as too late."""
-    from glyco_guard.graph_names import NAMESPACE
+    from glyco_guard.proc.graph_names import NAMESPACE
     from glyco_ros.graph_topics import u_desired_type_of
     sf = gen.get("file", {}).get("/**/safety_filter", {}).get("ros__parameters", {})
     name = sf.get("controller_node", "controller")
@@ -207,13 +207,6 @@ def trajectory_arrays(record) -> dict:
             "disturbance_scale": s.m["disturbance_scale"][after]}
 
 
-def safe_input_of(gen: dict) -> float:
-    """The plant's safe_input in this run (its params file, else the gate's default)."""
-    from perfusion_sim.input_gate import FallbackPolicy
-    block = gen.get("file", {}).get("/**/perfusion_sim", {}).get("ros__parameters", {})
-    return float(block.get("safe_input", FallbackPolicy().safe_input))
-
-
 def input_check_error(summary: dict) -> dict | None:
     """The error that fails a run whose plant record disagrees with the filter's (None if none)."""
     chk = summary.get("input_check") or {}
@@ -230,9 +223,9 @@ def fill_missed_measurements(record, bags) -> list[int]:
     message reached its reader), taken from the run's audit bag where the bag holds exactly one plant
     measurement of that sample: the record then checks what the plant did, not what the supervisor
     happened to hear. Returns the samples filled (summary.json `measurements_from_bag`)."""
-    from glyco_guard.graph_names import NAMESPACE
-    from glyco_guard.run_resume import plant_samples
-    from glyco_guard.sample_log import MEASUREMENT_KEYS
+    from glyco_guard.proc.graph_names import NAMESPACE
+    from glyco_guard.run.resume import plant_samples
+    from glyco_guard.run.sample_log import MEASUREMENT_KEYS
     if record.samples is None:
         return []
     measured = record.read_samples().measured
@@ -256,7 +249,7 @@ def fill_missed_measurements(record, bags) -> list[int]:
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
     samples = record.read_samples()
-    check = record_check.check_inputs(*record.input_record(), safe_input_of(gen))
+    check = record_check.check_inputs(*record.input_record(), record_check.safe_input_of(gen))
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "rss_at_stop_mb": None if getattr(r, "rss_kib", None) is None

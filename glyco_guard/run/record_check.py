@@ -15,8 +15,8 @@ as its node builds the u_applied message). Per sample:
 
 Any other case (a value the filter never certified for that sample, no answer for a sample the plant
 calls certified, an unknown source, a sample with no plant record) is a mismatch naming the sample.
-`plant_inputs` counts only what passed its check; the rest is `unverified`. Used by run_summary (the
-supervisor's record) and run_audit.check_summary_against_bag (the same check on the bag's messages).
+`plant_inputs` counts only what passed its check; the rest is `unverified`. Used by summary.py (the
+supervisor's record) and audit.check_summary_against_bag (the same check on the bag's messages).
 """
 from __future__ import annotations
 
@@ -157,3 +157,10 @@ def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float 
         else:
             out.mismatches[k] = why
     return out
+
+
+def safe_input_of(gen: dict) -> float:
+    """The plant's safe_input in this run (its params file, else the gate's default)."""
+    from perfusion_sim.input_gate import FallbackPolicy
+    block = gen.get("file", {}).get("/**/perfusion_sim", {}).get("ros__parameters", {})
+    return float(block.get("safe_input", FallbackPolicy().safe_input))

@@ -1,6 +1,6 @@
 """The graph over more than one host: `--nodes`, `--discovery`, `--wait-remote`, outages, link delays.
 
-Why a module of its own: `glyco-guard run` and `glyco-guard serve` share it, and run_graph.py only
+Why a module of its own: `glyco-guard run` and `glyco-guard serve` share it, and the run (run/plan.py, supervise.py, finish.py) only
 calls it at a few places (arguments, environment, the remote wait, the summary).
 
 - `--nodes`: the nodes this host starts (default: all, i.e. one host as before). The supervisor's
@@ -28,8 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from glyco_guard.config import CONFIG_DIR
-from glyco_guard.process_supervision import raise_if_one_exited
+from glyco_guard.params.config import CONFIG_DIR
+from glyco_guard.proc.supervision import raise_if_one_exited
 
 ALL_NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
 UNICAST_PROFILE = CONFIG_DIR / "fastdds_unicast.xml"      # shipped next to the scenario files
@@ -100,7 +100,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, serve: bool = False) -> No
 
 
 def discovery_env(env: dict, disc: Discovery) -> dict:
-    """The ROS/Fast DDS environment for `disc` (on top of process_supervision.ros_env's). A Fast DDS
+    """The ROS/Fast DDS environment for `disc` (on top of proc/supervision.ros_env's). A Fast DDS
     profile the user set (FASTRTPS_/FASTDDS_DEFAULT_PROFILES_FILE, e.g. for security) is kept; in
     peers mode ours is used only if there is none (then the user's must turn multicast off)."""
     env = dict(env)

@@ -1,5 +1,5 @@
 """The supervisor's typed record of a run: what it heard, per sample and per node, while the graph ran
-(summarised into summary.json by run_summary).
+(summarised into summary.json by summary.py).
 
 Bounded: per-sample data goes to the streamed `samples` file (sample_log.py) as it arrives; in
 memory stay only the newest samples' typed statuses the live loop looks up (`recent_*`, without
@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
-from glyco_guard import sample_log
-from glyco_guard.record_check import sent_plan
-from glyco_guard.sample_log import MEASUREMENT_KEYS, SampleLog, Samples
+from glyco_guard.run import sample_log
+from glyco_guard.run.record_check import sent_plan
+from glyco_guard.run.sample_log import MEASUREMENT_KEYS, SampleLog, Samples
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus
 
 RECENT = 1000        # samples told from a repeat: the supervisor's reader depth (a latched replay)
