@@ -20,16 +20,16 @@ import math
 from pathlib import Path
 
 from glyco_guard import param_schema as ps
-from glyco_guard.config import NODE_NAMES, ConfigFileError, _merge, params_entries
+from glyco_guard.params.params_file import NODE_NAMES, ConfigFileError, merge, params_entries
 from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
 
 __all__ = ["ConfigFileError", "validate"]
 
 
-def validate(files: list[Path]) -> None:
-    """Raise ConfigFileError ("<file>: <node>: <key>: what is wrong") for the first problem found
-    in `files` (merged in order, as load_config and repeated --params-file do)."""
+def validate(files: list[Path]) -> dict:
+    """The merged {node: block} of `files` (in order, as repeated --params-file merge them), or
+    ConfigFileError ("<file>: <node>: <key>: what is wrong") for the first problem found."""
     schemas = _schemas()
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:
@@ -46,7 +46,7 @@ def validate(files: list[Path]) -> None:
                             schema[name] = ps.CONSTRAINT_BLOCK
                 _walk(block, schema, f"{path}: {key}")
             for name in nodes:
-                merged[name] = _merge(merged[name], block)
+                merged[name] = merge(merged[name], block)
         for name in NODE_NAMES:
             try:
                 _CORE_CHECKS[name](merged[name])
@@ -55,6 +55,7 @@ def validate(files: list[Path]) -> None:
     if files:
         _check_timeouts(merged, files[-1])
         _check_monitor_signal(merged, files[-1])
+    return merged
 
 
 def _check_timeouts(merged: dict, path: Path) -> None:

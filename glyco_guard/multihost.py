@@ -29,9 +29,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from glyco_guard.config import CONFIG_DIR
+from glyco_guard.graph_names import NODES
 from glyco_guard.process_supervision import raise_if_one_exited
 
-ALL_NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
+ALL_NODES = NODES
 UNICAST_PROFILE = CONFIG_DIR / "fastdds_unicast.xml"      # shipped next to the scenario files
 
 

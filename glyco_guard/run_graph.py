@@ -33,7 +33,7 @@ import yaml
 
 from glyco_guard import controller_naming, keys, live_view, multihost, run_audit, run_output, \
     run_resume, run_summary, sample_log
-from glyco_guard.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.config import DEFAULT_SCENARIO, ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
 from glyco_guard.run_record import RunRecord, error
@@ -46,7 +46,7 @@ from glyco_ros.status_msg import AdaptorStatus
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="smoke", help="scenario file config/<name>.yaml")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario file config/<name>.yaml")
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
     parser.add_argument("--seed", type=int, default=None, help="override the seed")

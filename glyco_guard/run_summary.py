@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from glyco_guard import multihost, record_check, run_audit
+from glyco_guard.graph_names import NODES
 from glyco_guard.run_record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
@@ -263,8 +264,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
                     else round(r.rss_kib / 1024, 1),
                     "cpu_s": r.cpu_s}
                 for n, r in results.items()}
-    rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in
-                   ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
+    rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in NODES if n != "audit_recorder")
     recorder = {k: v for k, v in record.diagnostics.items() if k.startswith("audit_recorder")}
     return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
             "samples": int(len(tr["k"])),

@@ -24,7 +24,7 @@ from types import SimpleNamespace
 import yaml
 
 from glyco_guard import controller_naming, keys, live_view, multihost, run_output
-from glyco_guard.config import ConfigFileError, load_config, scenario_file
+from glyco_guard.config import DEFAULT_SCENARIO, ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, fatal_line, ros_env
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal
 
@@ -32,7 +32,7 @@ SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="smoke", help="the run's scenario (config/<name>.yaml)")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="the run's scenario (config/<name>.yaml)")
     parser.add_argument("--config", action="append", default=[], help="the run's extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="as given to the run")
     parser.add_argument("--seed", type=int, default=None, help="as given to the run")

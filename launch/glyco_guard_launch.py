@@ -1,7 +1,7 @@
 """Launch the glyco_guard graph with a full ROS 2 install: `ros2 launch glyco_guard glyco_guard_launch.py`.
 
 Reads the same config as `glyco-guard run` (config/glyco_guard.yaml + config/<scenario>.yaml, merged
-the same way) and gives every node the merged parameters. Arguments: scenario (default paper),
+the same way) and gives every node the merged parameters. Arguments: scenario (default smoke, as `glyco-guard run`),
 namespace (default perfusion), mode (lockstep | realtime), out (run folder for the bag and the
 adaptor state), key_file (the message-authentication key, `glyco-guard key new PATH`; default: a
 new key for this launch in a private temporary directory, removed at exit; docs/security.md). The
@@ -22,14 +22,12 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from glyco_guard.config import load_config, scenario_file
+from glyco_guard.config import DEFAULT_SCENARIO, load_config, scenario_file
+from glyco_guard.graph_names import NODES
 from glyco_guard.keys import KEYED_NODES
 from glyco_guard.run_graph import node_params
 from glyco_ros.message_auth import ENV_KEY_FILE, read_key_file, write_key_file
 
-EXECUTABLES = {"perfusion_sim": "perfusion_sim", "controller": "controller",
-               "safety_filter": "safety_filter", "margin_adaptor": "margin_adaptor",
-               "audit_recorder": "audit_recorder"}
 
 
 def _nodes(context):
@@ -48,16 +46,16 @@ def _nodes(context):
         atexit.register(shutil.rmtree, key_dir, True)
         key = str(write_key_file(Path(key_dir) / "launch.key"))
     read_key_file(key)               # refused here (mode, content), naming the file
-    return [Node(package="glyco_guard", executable=exe, name=name, namespace=ns,
+    # each node's executable is named as the node (setup.py console_scripts)
+    return [Node(package="glyco_guard", executable=name, name=name, namespace=ns,
                  parameters=[str(params)], output="screen",
                  additional_env={ENV_KEY_FILE: key} if name in KEYED_NODES else {})
-            for name, exe in EXECUTABLES.items()
-            if gen["adaptor"] or name != "margin_adaptor"]
+            for name in NODES if gen["adaptor"] or name != "margin_adaptor"]
 
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument("scenario", default_value="paper"),
+        DeclareLaunchArgument("scenario", default_value=DEFAULT_SCENARIO),
         DeclareLaunchArgument("namespace", default_value="perfusion"),
         DeclareLaunchArgument("mode", default_value="lockstep"),
         DeclareLaunchArgument("out", default_value="runs/launch"),
