@@ -26,7 +26,7 @@ class PControllerConfig:
     u0: float = U_NOMINAL
     p_g0_opt: float = P_G0_OPT
     gain_per_point: float = 0.08      # du per percentage point of P_G0 error
-    exploration: float = 0.0          # e: relative explorative noise on u0 (paper: 0.05)
+    exploration: float = 0.05         # e: relative explorative noise on u0, the paper's (as the YAML)
     exploration_hold_samples: int = 1
 
     @classmethod

@@ -54,13 +54,15 @@ class ClosedLoop:
     """Plant + controller (+ filter) (+ adaptor) stepping in the documented order."""
 
     def __init__(self, plant: PerfusionSimulator, controller: PController, safety_filter=None,
-                 adaptor=None, theta: float = 0.0, cost_config: CostConfig | None = None,
+                 adaptor=None, theta: float | None = None, cost_config: CostConfig | None = None,
                  events: list[Event] | None = None, mismatch_source=None):
         self.plant = plant
         self.mismatch_source = mismatch_source   # callable -> m for an "oracle" filter (ceiling)
         self.controller = controller
         self.filter = safety_filter
         self.adaptor = adaptor
+        if theta is None:   # the filter's own start (safety_filter_node.params.initial_theta)
+            theta = float(np.ravel(safety_filter.theta)[0]) if safety_filter is not None else 0.0
         self.theta = float(theta)
         self.cost_config = cost_config or CostConfig()
         self.events = list(events or [])

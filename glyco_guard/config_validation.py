@@ -55,7 +55,32 @@ def validate(files: list[Path]) -> dict:
     if files:
         _check_timeouts(merged, files[-1])
         _check_monitor_signal(merged, files[-1])
+        _check_margins(merged, files[-1])
     return merged
+
+
+def _check_margins(merged: dict, path: Path) -> None:
+    """The adaptor's θ range must lie within the filter's accepted one: a request outside it is
+    refused by the filter (counted, never in force), so the learner would explore margins that never
+    act. Checked on the merged files (either side may be set by a later file)."""
+    sc = merged["scenario"]
+    if sc.get("adaptor") is False or sc.get("filter") is False:
+        return
+    from margin_adaptor_node.adaptor_config import AdaptorConfig
+    from safety_filter_node.params import filter_config_from_params
+    fdsa = AdaptorConfig.from_dict(_without_extras("margin_adaptor", merged["margin_adaptor"])).fdsa
+    cfg = filter_config_from_params(merged["safety_filter"])
+    for key, values, ok in (("theta_min", fdsa.theta_min, lambda v: v >= cfg.theta_min),
+                            ("theta_max", fdsa.theta_max, lambda v: v <= cfg.theta_max)):
+        if not all(ok(float(v)) for v in (values if isinstance(values, (list, tuple)) else [values])):
+            raise ConfigFileError(
+                f"{path}: margin_adaptor: fdsa.{key} ({_plain(values)}) must lie within safety_filter: "
+                f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]: the filter refuses "
+                "every θ outside it")
+
+
+def _plain(values):
+    return list(values) if isinstance(values, tuple) else values
 
 
 def _check_timeouts(merged: dict, path: Path) -> None:

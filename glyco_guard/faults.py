@@ -68,7 +68,9 @@ class FaultyController(Node):
         self.late = set(p("late_samples", [-1]))
         self.late_s = p("late_s", 4.0)
         self.silent = range(p("silent_from", -1), p("silent_to", -1))
-        self.core = PController(PControllerConfig(), seed=p("seed", 0))
+        # no exploration, as before the controller's default became the paper's 0.05: the fault
+        # matrix's expected figures were taken with this stand-in answering deterministically
+        self.core = PController(PControllerConfig(exploration=0.0), seed=p("seed", 0))
         self.kind = p("msg_type", "float")
         self.malformed = set(p("malformed_samples", [-1]))
         self.periodic_from = p("periodic_from", -1)

@@ -1,6 +1,7 @@
 """The graph's names, one place: its namespace, its nodes and the module each node runs."""
+from glyco_ros.graph_topics import NODES, SUPERVISOR  # noqa: F401  (the one list, re-exported)
+
 NAMESPACE = "/perfusion"
-NODES = ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
 MODULES = {"perfusion_sim": "perfusion_sim.node", "controller": "controller_node.node",
            "safety_filter": "safety_filter_node.node", "margin_adaptor": "margin_adaptor_node.node",
            "audit_recorder": "audit_recorder.node"}

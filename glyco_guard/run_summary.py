@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from glyco_guard import multihost, record_check, run_audit
-from glyco_guard.graph_names import NODES
+from glyco_guard.graph_names import NODES, SUPERVISOR
 from glyco_guard.run_record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
@@ -300,7 +300,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "rejected_unauthenticated": {n: c for n, c in [
                 (n, _diag_value(record, f"{n}:", "rejected_unauthenticated"))
                 for n in ("perfusion_sim", "safety_filter", "margin_adaptor")] +
-                [("glyco_guard_supervisor", record.unauthenticated)] if c},
+                [(SUPERVISOR, record.unauthenticated)] if c},
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
             "controller": controller_block(record, gen, tr),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,

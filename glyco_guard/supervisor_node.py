@@ -13,7 +13,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from glyco_guard.graph_names import NAMESPACE
+from glyco_guard.graph_names import NAMESPACE, SUPERVISOR
 from glyco_guard.run_record import RunRecord, error
 from glyco_guard.scenario_events import Event, due_events
 from glyco_ros import diagnostics
@@ -36,7 +36,7 @@ class Supervisor(Node):
     def __init__(self, ctx, events: list[Event], adaptor: bool, record: RunRecord, auth=None):
         # no parameter services: nobody sets the supervisor's parameters, and every entity of this
         # node is walked at each of the executor's wake-ups on the lockstep tick path
-        super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx,
+        super().__init__(SUPERVISOR, namespace=NAMESPACE, context=ctx,
                          start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
         self.plant_params = AsyncParameterClient(self, "perfusion_sim")

@@ -9,6 +9,12 @@ never matches the graph's own writer. With the table, a foreign-typed endpoint i
 """
 from __future__ import annotations
 
+# the graph's node names, one list (glyco_guard.graph_names re-exports it with the namespace; the
+# node packages' parameter tables name their peers with these)
+PLANT, CONTROLLER, FILTER, ADAPTOR, RECORDER = NODES = (
+    "perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder")
+SUPERVISOR = "glyco_guard_supervisor"      # glyco-guard run's own node: the scenario executor
+
 NAMESPACED = {
     "measurement": "sensor_msgs/msg/JointState",
     "u_desired": "std_msgs/msg/Float64",
@@ -22,14 +28,14 @@ NAMESPACED = {
 # the node that writes each of the graph's per-sample topics (relative to the graph's namespace): a
 # writer of another node there is foreign (the recorder records it only up to a rate budget)
 WRITERS = {
-    "measurement": "perfusion_sim",
-    "q_glc": "perfusion_sim",
-    "p_g0": "perfusion_sim",
-    "u_desired": "controller",
-    "u_applied": "safety_filter",
-    "safety_filter/status": "safety_filter",
-    "margin_adaptor/status": "margin_adaptor",
-    "scenario/tick": "glyco_guard_supervisor",
+    "measurement": PLANT,
+    "q_glc": PLANT,
+    "p_g0": PLANT,
+    "u_desired": CONTROLLER,
+    "u_applied": FILTER,
+    f"{FILTER}/status": FILTER,
+    f"{ADAPTOR}/status": ADAPTOR,
+    "scenario/tick": SUPERVISOR,
 }
 GLOBAL = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",

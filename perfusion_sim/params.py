@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 from perfusion_model.operating_point import U_NOMINAL
+from glyco_ros.graph_topics import SUPERVISOR
 from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
@@ -35,7 +36,7 @@ NODE_PARAMS = {
                         description="the conservative input (u = 1 lowers q_glc most)"),
     "filter_node": Param("str", "safety_filter",
                          description="node whose u_applied is applied (name in this namespace)"),
-    "supervisor_node": Param("str", "glyco_guard_supervisor",
+    "supervisor_node": Param("str", SUPERVISOR,
                              description="node whose scenario/tick is accepted"),
     "clock_period_s": Param("float", 0.01, 0.0, 10.0,
                             description="lockstep: while waiting between steps, /clock advances at "

@@ -47,7 +47,8 @@ from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node import answer_msg
 from safety_filter_node.input_pairing import ACCEPTED, LATE, REPEAT, STALE, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
-from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params
+from safety_filter_node.params import (CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params,
+                                        initial_theta)
 from safety_filter_node.filter_config import FilterConfig
 from safety_filter_node.predictive_filter import PredictiveFilter
 
@@ -121,7 +122,7 @@ class SafetyFilterNode(Node):
         block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
         try:
             cfg = filter_config_from_params(block)
-            theta_default = cfg.theta_min
+            theta_default = initial_theta(block)     # the file's theta (declared next) or theta_min
             # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
             # counted; the accepted range is in theta_min/theta_max (read-only)
             declare(self, "theta", [theta_default] * cfg.n_theta if cfg.n_theta > 1 else theta_default,

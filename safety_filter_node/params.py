@@ -12,6 +12,7 @@ from perfusion_model.operating_point import Q_GLC_REF
 from safety_filter_node.answer_msg import SHORT, TYPES
 from safety_filter_node.filter_config import FilterConfig
 
+from glyco_ros.graph_topics import SUPERVISOR
 from glyco_ros.param_table import CORE, MODE, SEED, USE_SIM_TIME, Param
 
 # what the node declares beyond FilterConfig (one table, read by the node and the config check)
@@ -20,9 +21,11 @@ NODE_PARAMS = {
     # CORE: FilterConfig's (theta range) and PairingConfig's (watchdogs) defaults
     "theta_min": Param("float", CORE, description="lowest accepted theta"),
     "theta_max": Param("float", CORE, description="highest accepted theta"),
-    "theta": Param("float_or_list", 0.0, read_only=False,
+    # default: theta_min (initial_theta; the node declares theta itself, its default depends on the range)
+    "theta": Param("float_or_list", CORE, read_only=False,
                    description="constraint margin(s), finite, within [theta_min, theta_max] (dynamic "
-                               "typing: every rejection goes through the node's validator and is counted)"),
+                               "typing: every rejection goes through the node's validator and is "
+                               "counted; default theta_min)"),
     "constraints": Param("str_list", ["q_glc_max"],
                          description="names of the soft constraints; each has <name>.signal/.sense/"
                                      ".bound/.theta_index"),
@@ -53,7 +56,7 @@ NODE_PARAMS = {
                              description="node whose u_desired is filtered ('' = the only publisher at the "
                                          "first message, trust on first use)"),
     "adaptor_node": Param("str", "margin_adaptor", description="the one node allowed to set theta"),
-    "supervisor_node": Param("str", "glyco_guard_supervisor",
+    "supervisor_node": Param("str", SUPERVISOR,
                              description="the one node allowed to set controller_restarts"),
     "controller_restarts": Param("int", 0, 0, 10**9, read_only=False,
                                  description="set by the supervisor when it respawned the controller: "
@@ -66,7 +69,8 @@ def core_defaults() -> dict:
     """The CORE defaults of the table (FilterConfig's theta range, PairingConfig's watchdogs)."""
     from safety_filter_node.input_pairing import PairingConfig
     cfg = FilterConfig()
-    return dict(dataclasses.asdict(PairingConfig()), theta_min=cfg.theta_min, theta_max=cfg.theta_max)
+    return dict(dataclasses.asdict(PairingConfig()), theta_min=cfg.theta_min, theta_max=cfg.theta_max,
+                theta=initial_theta({"theta_min": cfg.theta_min}))
 
 # the safety filter's per-constraint block `<name>: {...}` (one per entry of `constraints`)
 CONSTRAINT_BLOCK = {
@@ -78,6 +82,15 @@ CONSTRAINT_BLOCK = {
 
 # + the model
 NODE_ONLY = (set(NODE_PARAMS) - {"theta_min", "theta_max"}) | {"reactor"}
+
+
+def initial_theta(params: dict):
+    """The margin(s) a filter starts with: the block's `theta`, else its `theta_min` (else
+    FilterConfig's), for the node and the in-process loop alike: a start below theta_min would be
+    refused, and the adaptor raises θ from the lowest accepted margin."""
+    if "theta" in params:
+        return params["theta"]
+    return params.get("theta_min", FilterConfig.theta_min)
 
 
 def filter_config_from_params(params: dict, where: str = "safety_filter") -> FilterConfig:
@@ -99,7 +112,7 @@ def filter_config_from_params(params: dict, where: str = "safety_filter") -> Fil
     scalars = {k: v for k, v in params.items()
                if k not in NODE_ONLY and k not in names
                and not (isinstance(v, dict) and k not in FilterConfig.__dataclass_fields__)}
-    theta = params.get("theta", params.get("theta_min", 0.0))
+    theta = initial_theta(params)
     theta0 = theta[0] if isinstance(theta, list) else theta
     return FilterConfig.from_dict(dict(scalars, constraints=constraints, theta_default=theta0),
                                   where=where)

@@ -149,8 +149,9 @@ def test_scenario_block(tmp_path):
 
 def test_the_file_that_breaks_the_merge_is_named(tmp_path):
     first = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.5\n", "a.yaml")
-    second = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n    theta: 0.45\n",
-                   "b.yaml")
+    second = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n    theta: 0.45\n"
+                   "margin_adaptor:\n  ros__parameters:\n    fdsa: {theta0: 0.4, theta_min: 0.4, theta_max: 0.5}\n",
+                   "b.yaml")   # the adaptor's range within the filter's (the cross-node check)
     third = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.3\n", "c.yaml")
     validate([BASE_CONFIG, first, second])
     bare = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n", "b2.yaml")

@@ -8,7 +8,7 @@ from glyco_guard.closed_loop import ClosedLoop, Event, build_controller
 from margin_adaptor_node.adaptor import Adaptor, AdaptorConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.params import COMPILE_STEP, build_plant
-from safety_filter_node.params import filter_config_from_params
+from safety_filter_node.params import filter_config_from_params, initial_theta
 from safety_filter_node.predictive_filter import PredictiveFilter
 
 from glyco_guard.param_schema import NODE_EXTRAS  # noqa: E402
@@ -60,7 +60,7 @@ def build_loop(cfg: dict, seed: int, *, use_filter: bool | None = None, use_adap
     acfg = adaptor_config(cfg)
     adaptor = Adaptor(acfg) if use_adaptor else None
     if theta is None:
-        theta = sc.get("theta", cfg["safety_filter"].get("theta", 0.0))
+        theta = sc.get("theta", initial_theta(cfg["safety_filter"]))
     if filt is not None:
         filt.set_theta(theta)
     events = [Event.from_dict(e, f"scenario.events[{i}]") for i, e in enumerate(sc.get("events") or [])]
