@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from perfusion_model.operating_point import P_G0_OPT, Q_GLC_REF
 
 LAYOUT_FILE = Path(__file__).resolve().parents[1] / "config" / "foxglove_layout.json"
 
@@ -34,9 +35,9 @@ def build(namespace: str = "/perfusion") -> dict:
 
     content = fl.SplitContainer(direction="column", items=[
         item(row(
-            plot("q_glc vs its bound (1.67)", [(f"{ns}/q_glc.data", "q_glc", False),
+            plot(f"q_glc vs its bound ({Q_GLC_REF:g})", [(f"{ns}/q_glc.data", "q_glc", False),
                                                (f"{live}/limits.q_glc_max", "bound", True)]),
-            plot("P_G0 % vs target (35 %)", [(f"{ns}/p_g0.data", "P_G0", False),
+            plot(f"P_G0 % vs target ({P_G0_OPT:g} %)", [(f"{ns}/p_g0.data", "P_G0", False),
                                              (f"{live}/limits.p_g0_target", "target", True)]))),
         item(row(
             plot("u_desired vs u_applied", [(f"{ns}/u_desired.data", "u_desired", False),

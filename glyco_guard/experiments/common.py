@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perfusion_model.operating_point import P_G0_OPT
+
 SAMPLE_MIN = 5.0
 
 
@@ -86,7 +88,7 @@ def save_figure(fig, out: Path, name: str) -> Path:
     return path
 
 
-def minutes_to_band(p_g0, target: float = 35.0, band: float = 0.5):
+def minutes_to_band(p_g0, target: float = P_G0_OPT, band: float = 0.5):
     """First time (min) after which P_G0 stays within target +- band; None if it never settles."""
     inside = np.abs(np.asarray(p_g0) - target) <= band
     outside = np.flatnonzero(~inside)

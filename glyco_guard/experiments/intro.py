@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from glyco_guard.config import load_config, scenario_file
+from perfusion_model.operating_point import P_G0_OPT, Q_GLC_REF
 from glyco_guard.experiments.case_study import PAPER, calibration_of, run_fixed
 from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, map_jobs, plt, prepare_out,
                                             save_figure, write_report, write_summary)
@@ -53,7 +54,7 @@ def run(args) -> int:
     summary = {"scenario": args.scenario, "seed": args.seed, "samples": samples, **c,
                "q_glc_sd": {k: float(np.std(r["q_glc"])) for k, r in zip(KEYS, runs)},
                "q_glc_mean": {k: float(np.mean(r["q_glc"])) for k, r in zip(KEYS, runs)},
-               "violation_fraction": {k: float(np.mean(r["q_glc"] > 1.67)) for k, r in zip(KEYS, runs)},
+               "violation_fraction": {k: float(np.mean(r["q_glc"] > Q_GLC_REF)) for k, r in zip(KEYS, runs)},
                "ranking_feedback_gt_theta01_gt_theta0": ranking_ok,
                "calibration": calibration_of(args.scenario, cfg),
                "paper": {"cost_feedback_only": PAPER["intro_feedback"], "cost_theta_0": PAPER["intro_theta0"],
@@ -65,8 +66,8 @@ def run(args) -> int:
         axes[0].plot(t, r["q_glc"], color=col, lw=0.7, label=label)
         axes[1].plot(t, r["p_g0"], color=col, lw=0.7)
         axes[2].plot(t, r["cost"], color=col, lw=0.5, label=f"{label}: mean {np.mean(r['cost']):.2f}")
-    axes[0].axhline(1.67, color="purple")
-    axes[1].axhline(35.0, color="purple")
+    axes[0].axhline(Q_GLC_REF, color="purple")
+    axes[1].axhline(P_G0_OPT, color="purple")
     axes[0].set_ylabel("q_glc")
     axes[1].set_ylabel("P_G0 (%)")
     axes[2].set_ylabel("L_k")

@@ -15,6 +15,7 @@ from glyco_guard.experiments.common import (SAMPLE_MIN, add_common_arguments, mi
                                             plt, prepare_out, save_figure, write_report, write_summary)
 from margin_adaptor_node.violation_cost import CostConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
+from perfusion_model.operating_point import P_G0_OPT, Q_GLC_REF, U_NOMINAL
 
 QUIET = {"state_noise": 0.0, "slow_noise": 0.0, "pg0_noise": 0.0, "input_delay_max_min": 0.0,
          "input_uncertainty": 0.0}
@@ -39,15 +40,15 @@ def add_arguments(parser) -> None:
 def simulate(cfg: dict, seed: int, samples: int, input_uncertainty: float):
     plant_p, ctrl_p = cfg["perfusion_sim"], cfg["controller"]
     model = ReactorModel(ReactorConfig.from_dict(plant_p.get("reactor")))
-    cost = CostConfig(q_glc_ref=float(plant_p["glycosylation"].get("q_ref", 1.67)),
-                      p_g0_opt=float(ctrl_p.get("p_g0_opt", 35.0)))
+    cost = CostConfig(q_glc_ref=float(plant_p["glycosylation"].get("q_ref", Q_GLC_REF)),
+                      p_g0_opt=float(ctrl_p.get("p_g0_opt", P_G0_OPT)))
     runs = {}
     for noise_name, overrides in (("noise_free", QUIET),
                                   ("input_uncertainty", dict(QUIET, input_uncertainty=input_uncertainty))):
         for strategy in ("feedback", "openloop"):
             plant = build_plant(plant_p, seed, model=model, uncertainty_overrides=overrides, u_initial=1.0)
             controller = (build_controller(ctrl_p, seed, exploration=0.0) if strategy == "feedback"
-                          else OpenLoop(float(ctrl_p.get("u0", 0.857))))
+                          else OpenLoop(float(ctrl_p.get("u0", U_NOMINAL))))
             runs[(noise_name, strategy)] = ClosedLoop(plant, controller, cost_config=cost).run(samples).arrays()
     return model, runs
 
@@ -56,7 +57,7 @@ def run(args) -> int:
     out = prepare_out(args.out)
     cfg = load_config(*args.config)
     model, runs = simulate(cfg, args.seed, args.samples, args.input_uncertainty)
-    u0 = float(cfg["controller"].get("u0", 0.857))
+    u0 = float(cfg["controller"].get("u0", U_NOMINAL))
     x0 = model.steady_state(u0)
     q0 = model.q_glc(x0)
     from perfusion_model.glycosylation import glycosylation_map
@@ -87,8 +88,8 @@ def run(args) -> int:
         r = runs[(noise, strat)]
         axes[0].plot(t_h, r["p_g0"], color=color, label=strat)
         axes[1].plot(t_h, r["u_applied"], color=color, label=strat)
-    axes[0].axhline(35, color="goldenrod", lw=2, label="P_G0,opt = 35 %")
-    axes[0].axhspan(34.5, 35.5, color="goldenrod", alpha=0.15)
+    axes[0].axhline(P_G0_OPT, color="goldenrod", lw=2, label=f"P_G0,opt = {P_G0_OPT:g} %")
+    axes[0].axhspan(P_G0_OPT - 0.5, P_G0_OPT + 0.5, color="goldenrod", alpha=0.15)
     axes[0].set_ylabel("P_G0 (%)")
     axes[0].set_title(f"From u = 1: feedback in {fb_band} min, open loop in {ol_band} min (+-0.5 pt)")
     axes[1].set_ylabel("u (low-glucose fraction)")
@@ -101,7 +102,7 @@ def run(args) -> int:
         r = runs[("input_uncertainty", strat)]
         axes[0].plot(t_h, r["p_g0"], color=color, label=strat)
         axes[1].plot(t_h, r["cost"], color=color, label=f"{strat} (mean {np.mean(r['cost'][warm:]):.2f})")
-    axes[0].axhline(35, color="goldenrod", lw=2)
+    axes[0].axhline(P_G0_OPT, color="goldenrod", lw=2)
     axes[0].set_ylabel("P_G0 (%)")
     axes[0].set_title(f"{int(args.input_uncertainty * 100)} % relative input uncertainty")
     axes[1].set_ylabel("violation cost L_k")
@@ -112,9 +113,9 @@ def run(args) -> int:
     write_report(out, "Open loop vs feedback (paper Figs. 7-8)", [
         f"Command: `{summary['command']}` (seed {args.seed}).", "",
         "| quantity | paper | this run |", "| --- | --- | --- |",
-        f"| q_glc at u0 = {u0} (pmol/(cell day)) | 1.67 | {q0:.4f} |",
-        f"| P_G0 at u0 (%) | 35 | {g0(q0):.2f} |",
-        f"| feedback: minutes to stay within +-0.5 pt of 35 % | < 50 | {fb_band} |",
+        f"| q_glc at u0 = {u0} (pmol/(cell day)) | {Q_GLC_REF:g} | {q0:.4f} |",
+        f"| P_G0 at u0 (%) | {P_G0_OPT:g} | {g0(q0):.2f} |",
+        f"| feedback: minutes to stay within +-0.5 pt of {P_G0_OPT:g} % | < 50 | {fb_band} |",
         f"| open loop: minutes to stay within +-0.5 pt | > 500 | {ol_band} |",
         f"| feedback / open loop within +-0.1 pt (min) | - | {fb_band_tight} / {ol_band_tight} |",
         f"| mean violation cost, feedback, {args.input_uncertainty:.0%} input uncertainty | (Fig. 8, low) | {cost_fb:.3f} |",
