@@ -12,20 +12,16 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from controller_node.params import NODE_PARAMS, core_defaults
 from controller_node.p_controller import PController, PControllerConfig
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.pinned_input import peer_name
 from glyco_ros.readiness import serve_ready, writer_check
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class ControllerNode(Node):
@@ -36,9 +32,9 @@ class ControllerNode(Node):
         cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))
         self.core.skip(gp("first_sample"))
-        self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.create_subscription(Float64, "p_g0", self._on_p_g0, LATCHED)
+        self.pub = self.create_publisher(Float64, "u_desired", qos.writer("u_desired"))
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
+        self.create_subscription(Float64, "p_g0", self._on_p_g0, qos.reader("p_g0"))
         # u_desired is volatile: the supervisor starts the plant once the filter's reader is matched
         filter_node = gp("filter_node")
         serve_ready(self, [writer_check(self, self.pub, peer_name(self, filter_node) if filter_node else None)])

@@ -39,23 +39,17 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from controller_node.p_controller import PController, PControllerConfig
-from glyco_ros import input_msg, status_msg, tick_msg
+from glyco_ros import input_msg, qos, status_msg, tick_msg
 from glyco_ros.message_auth import split_frame
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.pinned_input import PinnedSubscription, peer_name
 from glyco_ros.sample_index import SampleIndexGuard
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OVERSIZED_ENTRIES = 1_000_000          # names and positions of the oversized JointState
 OVERSIZED_STATUS_BYTES = 20_000_000    # about this much key-value text in the oversized status
 FLOOD_TIMER_HZ = 200                   # the flood's timer; each firing sends what the rate owes
@@ -76,12 +70,12 @@ class FaultyController(Node):
         self.periodic_from = p("periodic_from", -1)
         self.latest = None            # (measurement stamp, sample, u) of the newest answer
         msg_type = {"float": Float64, "multi": Float64MultiArray, "stamped": JointState}[self.kind]
-        self.pub = self.create_publisher(msg_type, "u_desired", RELIABLE)
+        self.pub = self.create_publisher(msg_type, "u_desired", qos.writer("u_desired"))
         if self.periodic_from >= 0:
             self.create_timer(p("period_s", 0.02), self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # the plant's measurements only (as the real controller reads only the plant's p_g0): a
         # flood of copies from another node is dropped at the take, uncopied (pinned_input.py)
-        self.sub = PinnedSubscription(self, JointState, "measurement", READER, self._on_measurement,
+        self.sub = PinnedSubscription(self, JointState, "measurement", qos.reader("measurement"), self._on_measurement,
                                       allowed_node=peer_name(self, "perfusion_sim"))
         self.last = -1
         self.index = SampleIndexGuard()
@@ -143,32 +137,33 @@ class Intruder(Node):
         self.rate_hz = p("rate_hz", 50.0)
         self.current_copy = None          # flood: the latest real measurement
         if self.kind != "flood":
-            self.create_subscription(JointState, "measurement", self._on_measurement, LATCHED)
+            self.create_subscription(JointState, "measurement", self._on_measurement, qos.newest("measurement"))
         if self.kind == "flood":
             # the plant's measurements only: a plain subscription here would wake this process at
             # each of its own copies (2 kHz of executor wake-ups: load no real flooder carries)
-            self.sub = PinnedSubscription(self, JointState, "measurement", LATCHED,
+            self.sub = PinnedSubscription(self, JointState, "measurement", qos.newest("measurement"),
                                           self._on_plant_measurement,
                                           allowed_node=peer_name(self, "perfusion_sim"))
-            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
-            self.pub_u = self.create_publisher(Float64, "u_desired", RELIABLE)
+            self.pub = self.create_publisher(JointState, "measurement", qos.writer("measurement"))
+            self.pub_u = self.create_publisher(Float64, "u_desired", qos.writer("u_desired"))
         elif self.kind == "oversized":
-            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
-            self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status", LATCHED)
+            self.pub = self.create_publisher(JointState, "measurement", qos.writer("measurement"))
+            self.pub_status = self.create_publisher(DiagnosticStatus, "safety_filter/status",
+                                                     qos.newest("safety_filter/status"))   # 20 MB each: keep one
             self.oversized = _oversized_messages()     # ~7 s to build: before the fault's sample
         elif self.kind == "u_applied":
-            self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
+            self.pub = self.create_publisher(JointState, "u_applied", qos.writer("u_applied"))
         elif self.kind == "u_desired":
-            self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
+            self.pub = self.create_publisher(Float64, "u_desired", qos.writer("u_desired"))
         elif self.kind == "u_applied_float64":
-            self.pub = self.create_publisher(Float64, "u_applied", RELIABLE)
+            self.pub = self.create_publisher(Float64, "u_applied", qos.writer("u_applied"))
         elif self.kind.startswith("measurement"):
-            self.pub = self.create_publisher(JointState, "measurement", LATCHED)
+            self.pub = self.create_publisher(JointState, "measurement", qos.writer("measurement"))
         elif self.kind == "tick":
-            self.pub = self.create_publisher(JointState, "scenario/tick", RELIABLE)
+            self.pub = self.create_publisher(JointState, "scenario/tick", qos.writer("scenario/tick"))
         elif self.kind == "squatter":
-            self.pub = self.create_publisher(JointState, "u_applied", RELIABLE)
-            self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", READER)
+            self.pub = self.create_publisher(JointState, "u_applied", qos.writer("u_applied"))
+            self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", qos.writer("~/status"))
             self.answered = -1
             self.get_logger().warn(f"squatting as {self.get_fully_qualified_name()}: answering "
                                    f"every measurement with u = {self.value}")

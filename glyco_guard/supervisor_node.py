@@ -10,23 +10,18 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from glyco_guard.graph_names import NAMESPACE, SUPERVISOR
 from glyco_guard.run_record import RunRecord, error
 from glyco_guard.scenario_events import Event, due_events
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros import tick_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.node_auth import NodeAuth
 from glyco_ros.pinned_input import PinnedSubscription
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
 
-# deep reader queues: the supervisor is outside the lockstep barrier for these topics, so a
-# momentary stall must not let a newer sample overwrite one it has not read yet
-LATCHED = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Supervisor(Node):
@@ -42,21 +37,21 @@ class Supervisor(Node):
         self.plant_params = AsyncParameterClient(self, "perfusion_sim")
         self.filter_params = AsyncParameterClient(self, "safety_filter")
         self.auth = NodeAuth(self, auth)
-        self.pub_tick = self.create_publisher(JointState, "scenario/tick", 10)
+        self.pub_tick = self.create_publisher(JointState, "scenario/tick", qos.writer("scenario/tick"))
         self.publish_tick = self.auth.signer(self.pub_tick)
         plant, filter_node = f"{NAMESPACE}/perfusion_sim", f"{NAMESPACE}/safety_filter"
         adaptor_node = f"{NAMESPACE}/margin_adaptor"
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", LATCHED, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", qos.monitor("measurement"), self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=plant,
                                authenticate=self.auth.verifier("measurement", plant)),
-            PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", LATCHED,
+            PinnedSubscription(self, DiagnosticStatus, "safety_filter/status", qos.monitor("safety_filter/status"),
                                self._on_filter, on_foreign=self._on_foreign, allowed_node=filter_node,
                                authenticate=self.auth.verifier("safety_filter/status", filter_node)),
-            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", LATCHED,
+            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", qos.monitor("margin_adaptor/status"),
                                self._on_adaptor, on_foreign=self._on_foreign, allowed_node=adaptor_node,
                                authenticate=self.auth.verifier("margin_adaptor/status", adaptor_node))]
-        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos.reader("/diagnostics"))
         self.pending = {}          # sample -> adaptor status values (or measurement) to tick
         self.measured_at = {}      # sample -> steady time its measurement arrived (untick'd)
         self.next_tick = 0

@@ -25,10 +25,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.node_auth import NodeAuth
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import StartRefused, spin_node, watchdog_period
@@ -43,14 +42,6 @@ from margin_adaptor_node.theta_request import ThetaRequest
 from margin_adaptor_node.violation_cost import violation_cost
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# the measurement reader keeps 50: a flood from another writer on the topic must not push the
-# plant's sample out of the queue before it is taken (KEEP_LAST is per reader, across writers)
-MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _ros_tree(cfg: AdaptorConfig) -> dict:
@@ -86,9 +77,9 @@ class MarginAdaptorNode(Node):
         self.watches_mismatch = cfg.monitor.signal == "mismatch"
         self.client = AsyncParameterClient(self, self.get_parameter("filter_node").value)
         self.auth = NodeAuth(self)
-        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", qos.writer("~/status"))
         self.publish_status = self.auth.signer(self.pub_status)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
         self.sequencer = AdaptorSequencer(gp("status_timeout_s"), resume_after=self.core.last_sample)
         if self.core.last_sample >= 0:
@@ -96,10 +87,10 @@ class MarginAdaptorNode(Node):
         self.foreign = ForeignSenders(self)
         plant, filter_node = peer_name(self, gp("plant_node")), peer_name(self, gp("filter_node"))
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", qos.reader("measurement"), self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=plant,
                                authenticate=self.auth.verifier("measurement", plant)),
-            PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", STATUS_QOS,
+            PinnedSubscription(self, DiagnosticStatus, f"{gp('filter_node')}/status", qos.reader("status"),
                                self._on_filter_status, on_foreign=self._on_foreign,
                                allowed_node=filter_node,
                                authenticate=self.auth.verifier(f"{gp('filter_node')}/status",

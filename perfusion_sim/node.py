@@ -28,13 +28,12 @@ from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticArray
 
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import StartRefused, spin_node
 from glyco_ros.ros_params import declare_table, declare_tree, read_tree
@@ -49,11 +48,6 @@ from perfusion_sim.resume_point import ResumePointError, read_resume_point
 from perfusion_sim.simulator import SAMPLE_MINUTES, UncertaintyConfig
 from sensor_msgs.msg import JointState
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# input readers keep 50: a flood from another writer must not push the filter's answer out
-INPUT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 # parameter defaults are the cores' dataclass defaults (one definition)
 _REACTOR_DEFAULTS = asdict(ReactorConfig())
@@ -97,18 +91,18 @@ class PerfusionSimNode(Node):
         self.add_post_set_parameters_callback(self._apply_params)
 
         self.auth = NodeAuth(self)
-        self.pub_meas = self.create_publisher(JointState, "measurement", LATCHED)
+        self.pub_meas = self.create_publisher(JointState, "measurement", qos.writer("measurement"))
         self.publish_meas = self.auth.signer(self.pub_meas)
-        self.pub_q = self.create_publisher(Float64, "q_glc", LATCHED)
-        self.pub_p = self.create_publisher(Float64, "p_g0", LATCHED)
-        self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.pub_q = self.create_publisher(Float64, "q_glc", qos.writer("q_glc"))
+        self.pub_p = self.create_publisher(Float64, "p_g0", qos.writer("p_g0"))
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos.writer("/clock")) if self.mode == "lockstep" else None
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
         self.foreign = ForeignSenders(self)
         filter_node, supervisor = peer_name(self, gp("filter_node")), peer_name(self, gp("supervisor_node"))
-        self.sub_u = PinnedSubscription(self, JointState, "u_applied", INPUT_READER, self._on_u_applied,
+        self.sub_u = PinnedSubscription(self, JointState, "u_applied", qos.reader("u_applied"), self._on_u_applied,
                                         on_foreign=self._on_foreign, allowed_node=filter_node,
                                         authenticate=self.auth.verifier("u_applied", filter_node))
-        self.sub_tick = PinnedSubscription(self, JointState, "scenario/tick", INPUT_READER, self._on_tick,
+        self.sub_tick = PinnedSubscription(self, JointState, "scenario/tick", qos.reader("scenario/tick"), self._on_tick,
                                            on_foreign=self._on_foreign, allowed_node=supervisor,
                                            authenticate=self.auth.verifier("scenario/tick", supervisor))
         self.create_service(Trigger, "~/start", self._on_start)

@@ -29,11 +29,10 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.caller_identity import CallerResolver, setter_rejection
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
@@ -52,15 +51,6 @@ from safety_filter_node.params import (CONSTRAINT_BLOCK, NODE_PARAMS, core_defau
 from safety_filter_node.filter_config import FilterConfig
 from safety_filter_node.predictive_filter import PredictiveFilter
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# the measurement reader keeps 50: a flood from another writer on the topic must not push the
-# plant's sample out of the queue before it is taken (KEEP_LAST is per reader, across writers)
-MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 ANSWER_CLASSES = {answer_msg.FLOAT64: Float64, answer_msg.MULTIARRAY: Float64MultiArray,
                   answer_msg.JOINT_STATE: JointState}
 
@@ -156,20 +146,20 @@ class SafetyFilterNode(Node):
                        "theta_rejections": 0, "stale": 0}
         self.foreign = ForeignSenders(self)
         self.auth = NodeAuth(self)
-        self.pub_u = self.create_publisher(JointState, "u_applied", RELIABLE)
-        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.pub_u = self.create_publisher(JointState, "u_applied", qos.writer("u_applied"))
+        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", qos.writer("~/status"))
         self.publish_u, self.publish_status = self.auth.signer(self.pub_u), self.auth.signer(self.pub_status)
         plant, adaptor = peer_name(self, gp("plant_node")), peer_name(self, gp("adaptor_node"))
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
         controller = gp("controller_node")
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", qos.reader("measurement"), self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=plant,
                                authenticate=self.auth.verifier("measurement", plant)),
-            PinnedSubscription(self, ANSWER_CLASSES[self.u_type], "u_desired", RELIABLE, self._on_u_desired,
+            PinnedSubscription(self, ANSWER_CLASSES[self.u_type], "u_desired", qos.reader("u_desired"), self._on_u_desired,
                                on_foreign=self._on_foreign,
                                allowed_node=peer_name(self, controller) if controller else None),
-            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
+            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", qos.reader("margin_adaptor/status"),
                                self._on_adaptor, on_foreign=self._on_foreign, allowed_node=adaptor,
                                authenticate=self.auth.verifier("margin_adaptor/status", adaptor))]
         # the two volatile hops through this node: the controller's answer in, ours to the plant out
