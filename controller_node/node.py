@@ -23,13 +23,18 @@ from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table
 
 
+def declare_parameters(node: Node) -> PControllerConfig:
+    """Declare the controller's table (PControllerConfig's defaults) and build its core config."""
+    declare_table(node, NODE_PARAMS, core=core_defaults())
+    return PControllerConfig.from_dict({k: node.get_parameter(k).value
+                                        for k in PControllerConfig.__dataclass_fields__})
+
 
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller")
-        declare_table(self, NODE_PARAMS, core=core_defaults())
+        cfg = declare_parameters(self)
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
-        cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))
         self.core.skip(gp("first_sample"))
         self.pub = self.create_publisher(Float64, "u_desired", qos.writer("u_desired"))

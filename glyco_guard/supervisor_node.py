@@ -23,7 +23,6 @@ from glyco_ros.pinned_input import PinnedSubscription
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
 
 
-
 class Supervisor(Node):
     """Ticks the lockstep loop on the adaptor's status, fires the scenario's events before the sample
     they are due at, and records what every node reports (`RunRecord`)."""

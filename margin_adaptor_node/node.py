@@ -43,7 +43,6 @@ from margin_adaptor_node.violation_cost import violation_cost
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 
 
-
 def _ros_tree(cfg: AdaptorConfig) -> dict:
     """The adaptor config as ROS-declarable leaves (None and tuples are not parameter types)."""
     tree = cfg.to_dict()

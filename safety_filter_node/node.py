@@ -93,36 +93,42 @@ def sent(info, now: float) -> float:
     return mono - min(max(0.0, (wall - ns) * 1e-9), 60.0)
 
 
+def declare_parameters(node: Node) -> FilterConfig:
+    """Declare the filter's parameters (FilterConfig's scalars, the table, a block per constraint,
+    the prediction model) and build its FilterConfig from them along the in-process loop's path
+    (filter_config_from_params, initial_theta). ValueError: an invalid combination."""
+    for key, default in _SCALARS.items():
+        if key not in ("theta_min", "theta_max"):
+            declare(node, key, default, ParameterDescriptor(description=f"filter {key}", read_only=True))
+    declare_table(node, NODE_PARAMS, core=core_defaults(), skip=("theta",))
+    names = node.get_parameter("constraints").value
+    for name in names:
+        declare_table(node, {f"{name}.{k}": p for k, p in CONSTRAINT_BLOCK.items()})
+    declare_tree(node, _REACTOR_DEFAULTS, "reactor.", description="prediction model (read-only)")
+    gp = lambda n: node.get_parameter(n).value  # noqa: E731
+    block = {k: gp(k) for k in _SCALARS}
+    block.update(theta_min=gp("theta_min"), theta_max=gp("theta_max"), constraints=names)
+    block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
+    cfg = filter_config_from_params(block)
+    theta_default = initial_theta(block)     # the file's theta (declared next) or theta_min
+    # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
+    # counted; the accepted range is in theta_min/theta_max (read-only)
+    declare(node, "theta", [theta_default] * cfg.n_theta if cfg.n_theta > 1 else theta_default,
+            ParameterDescriptor(description="constraint margin(s) theta, finite, within "
+                                f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]",
+                                dynamic_typing=True))
+    return filter_config_from_params(dict(block, theta=gp("theta")))
+
+
 class SafetyFilterNode(Node):
     def __init__(self):
         super().__init__("safety_filter")
-        for key, default in _SCALARS.items():
-            if key not in ("theta_min", "theta_max"):
-                declare(self, key, default, ParameterDescriptor(description=f"filter {key}",
-                                                                read_only=True))
-        declare_table(self, NODE_PARAMS, core=core_defaults(), skip=("theta",))
-        names = self.get_parameter("constraints").value
-        for name in names:
-            declare_table(self, {f"{name}.{k}": p for k, p in CONSTRAINT_BLOCK.items()})
-        declare_tree(self, _REACTOR_DEFAULTS, "reactor.", description="prediction model (read-only)")
-        gp = lambda n: self.get_parameter(n).value  # noqa: E731
-        # the same path as the in-process loop: the parameter block -> filter_config_from_params
-        block = {k: gp(k) for k in _SCALARS}
-        block.update(theta_min=gp("theta_min"), theta_max=gp("theta_max"), constraints=names)
-        block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
         try:
-            cfg = filter_config_from_params(block)
-            theta_default = initial_theta(block)     # the file's theta (declared next) or theta_min
-            # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
-            # counted; the accepted range is in theta_min/theta_max (read-only)
-            declare(self, "theta", [theta_default] * cfg.n_theta if cfg.n_theta > 1 else theta_default,
-                    ParameterDescriptor(description="constraint margin(s) theta, finite, within "
-                                        f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]",
-                                        dynamic_typing=True))
-            cfg = filter_config_from_params(dict(block, theta=gp("theta")))
+            cfg = declare_parameters(self)
             model = ReactorModel(ReactorConfig.from_dict(read_tree(self, "reactor")))
         except ValueError as exc:
             raise SystemExit(f"safety_filter: invalid configuration: {exc}") from None
+        gp = lambda n: self.get_parameter(n).value  # noqa: E731
         self.core = PredictiveFilter(model, cfg)
         self.core.set_theta(gp("theta"))
         self.theta_setter = peer_name(self, gp("adaptor_node"))
