@@ -31,26 +31,14 @@ class PControllerConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "controller") -> "PControllerConfig":
+        """Validated against the node's table (controller_node/params.py): one range per field."""
+        from controller_node.params import NODE_PARAMS
+        from glyco_ros.param_table import check
         d = dict(d or {})
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
-        kw = {}
-        for key, value in d.items():
-            if key == "exploration_hold_samples":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    raise ValueError(f"{where}.{key}: must be an integer >= 1, got {value!r}")
-                kw[key] = value
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{where}.{key}: must be a finite number, got {value!r}")
-            kw[key] = float(value)
-        cfg = cls(**kw)
-        if not 0 <= cfg.u0 <= 1:
-            raise ValueError(f"{where}.u0: must be in [0, 1], got {cfg.u0}")
-        if not 0 <= cfg.exploration < 1:
-            raise ValueError(f"{where}.exploration: must be in [0, 1), got {cfg.exploration}")
-        return cfg
+        return cls(**{k: check(NODE_PARAMS[k], v, f"{where}.{k}", ros_typed=False) for k, v in d.items()})
 
 
 class PController:

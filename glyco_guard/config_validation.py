@@ -16,10 +16,10 @@ that is an error; the `scenario` block is read by glyco-guard alone and takes ei
 from __future__ import annotations
 
 import difflib
-import math
 from pathlib import Path
 
 from glyco_guard import param_schema as ps
+from glyco_ros.param_table import check
 from glyco_guard.params.params_file import NODE_NAMES, ConfigFileError, merge, params_entries
 from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
@@ -167,43 +167,11 @@ def _walk(block, schema: dict, where: str, prefix: str = "") -> None:
             _check_leaf(spec, value, name, where)
 
 
-def _is_float(v) -> bool:
-    return isinstance(v, float)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-_KINDS = {
-    "float": (_is_float, "a float"),
-    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
-    "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "str": (lambda v: isinstance(v, str), "a string"),
-    "str_list": (lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-                 "a list of strings"),
-    "float_or_list": (lambda v: _is_float(v) or (isinstance(v, list) and bool(v)
-                                                 and all(_is_float(x) for x in v)),
-                      "a float or a non-empty list of floats"),
-    "number": (_is_number, "a number"),
-}
-
-
 def _check_leaf(p: ps.Param, value, name: str, where: str) -> None:
-    test, what = _KINDS[p.kind]
-    if not test(value):
-        hint = ""
-        if p.kind in ("float", "float_or_list") and _is_number(value):
-            hint = f" (ROS 2 does not convert an integer: write {float(value)!r})"
-        raise ConfigFileError(f"{where}: {name}: must be {what}{hint}, got {value!r}")
-    for v in value if isinstance(value, list) else [value]:
-        if _is_number(v) and not math.isfinite(v):
-            raise ConfigFileError(f"{where}: {name}: must be finite, got {value!r}")
-        if _is_number(v) and ((p.lo is not None and v < p.lo) or (p.hi is not None and v > p.hi)):
-            bounds = f"in [{p.lo}, {p.hi}]" if p.hi is not None else f">= {p.lo}"
-            raise ConfigFileError(f"{where}: {name}: must be {bounds}, got {value!r}")
-    if p.choices and value not in p.choices:
-        raise ConfigFileError(f"{where}: {name}: must be one of {list(p.choices)}, got {value!r}")
+    try:
+        check(p, value, f"{where}: {name}")
+    except ValueError as exc:
+        raise ConfigFileError(str(exc)) from None
 
 
 # ------------------------------------------------------------------------------ the cores' validators

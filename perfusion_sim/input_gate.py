@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from glyco_ros.param_table import check
 from perfusion_model.operating_point import U_NOMINAL
 
 ACCEPTED = "accepted"
@@ -46,16 +47,10 @@ class FallbackPolicy:
     safe_input: float = 1.0
 
     def __post_init__(self):
-        if self.policy not in POLICIES:
-            raise ValueError(f"missed_step_policy: must be one of {', '.join(POLICIES)}, "
-                             f"got {self.policy!r}")
-        if isinstance(self.hold_max_samples, bool) or not isinstance(self.hold_max_samples, int) \
-                or not 0 <= self.hold_max_samples <= 288:
-            raise ValueError(f"hold_max_samples: must be an integer in [0, 288] (a day), got "
-                             f"{self.hold_max_samples!r}")
-        if not (isinstance(self.safe_input, (int, float)) and math.isfinite(self.safe_input)
-                and 0.0 <= self.safe_input <= 1.0):
-            raise ValueError(f"safe_input: must be finite in [0, 1], got {self.safe_input!r}")
+        from perfusion_sim.params import NODE_PARAMS   # the node's table: each range written once
+        for name, field_name in (("missed_step_policy", "policy"), ("hold_max_samples", "hold_max_samples"),
+                                 ("safe_input", "safe_input")):
+            check(NODE_PARAMS[name], getattr(self, field_name), name, ros_typed=False)
 
 
 @dataclass(frozen=True)

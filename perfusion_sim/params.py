@@ -8,6 +8,7 @@ from perfusion_model.operating_point import U_NOMINAL
 from glyco_ros.graph_topics import SUPERVISOR
 from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
+from perfusion_sim.input_gate import POLICIES
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
 # GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons); the
@@ -26,7 +27,7 @@ NODE_PARAMS = {
                             description="lockstep: wall seconds to wait for u_applied before the step "
                                         "is missed"),
     # defaults: perfusion_sim.input_gate.FallbackPolicy (CORE)
-    "missed_step_policy": Param("str", CORE, choices=("plan", "hold", "safe"),
+    "missed_step_policy": Param("str", CORE, choices=POLICIES,
                                 description="no certified input in time: plan (the filter's last "
                                             "certified plan, then safe_input), hold (last input, at "
                                             "most hold_max_samples, then safe_input) or safe"),

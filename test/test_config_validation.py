@@ -197,10 +197,11 @@ def test_schema_matches_what_the_node_declares(node):
     import re
     from glyco_guard.config_validation import _schemas
     source = (REPO / NODE_FILES[node]).read_text()
-    declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
+    # `node`: a node module's declare_parameters(node), the function a test can call on its own
+    declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:(?:self|node),\s*)?\"([A-Za-z_]+)\"", source))
     known = set(_schemas()[node])
     assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
-    assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"
+    assert re.search(r"declare_table\((self|node), NODE_PARAMS", source), f"{node} does not declare from its table"
 
 
 # ------------------------------------------------------------- node keys as ROS 2 (rclpy) reads them
