@@ -14,6 +14,7 @@ import dataclasses
 from audit_recorder.params import NODE_PARAMS as _RECORDER
 from controller_node import params as _controller_params
 from controller_node.params import NODE_PARAMS as _CONTROLLER
+from glyco_guard.scenario_events import EVENT_KEYS  # noqa: F401  (re-exported for the check)
 from glyco_ros.param_table import CORE, SEED, WILDCARD, Param  # noqa: F401  (re-exported for the check)
 from margin_adaptor_node.params import NODE_PARAMS as _ADAPTOR
 from perfusion_sim import params as _plant_params
@@ -53,9 +54,7 @@ def default(node: str, key: str):
     return _CORE_DEFAULTS[node]()[key]
 
 
-# scenario.events[i] and scenario.sweep (config/theta_sweep.yaml)
-EVENT_KEYS = {"parameter": Param("str", "disturbance_scale"), "value": Param("number"),
-              "at_sample": Param("int", None, 0), "after_windows": Param("int", None, 0)}
+# scenario.sweep (config/theta_sweep.yaml); scenario.events[i]: scenario_events.EVENT_KEYS
 SWEEP_KEYS = {"points": Param("int", 16, 2, 10_000), "theta_max": Param("number", 0.1, 0.0, 1e6),
               "seeds": Param("int", 4, 1, 10_000), "windows": Param("int", 6, 1, 10**6),
               "warmup": Param("int", 96, 0, 10**6)}

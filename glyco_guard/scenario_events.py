@@ -7,8 +7,13 @@ and a lockstep run fire the same event at the same sample.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from glyco_ros.param_table import Param, check
+
+# the keys of one scenario.events entry: the one table of their types and ranges
+EVENT_KEYS = {"parameter": Param("str", "disturbance_scale"), "value": Param("number", None, 0.0),
+              "at_sample": Param("int", None, 0), "after_windows": Param("int", None, 0)}
 
 
 @dataclass
@@ -24,19 +29,15 @@ class Event:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "scenario.events") -> "Event":
+        """Validated against EVENT_KEYS (the config check reads the same table)."""
         if d.get("parameter") != "disturbance_scale":
             raise ValueError(f"{where}.parameter: only 'disturbance_scale' is supported, "
                              f"got {d.get('parameter')!r}")
-        value = d.get("value")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or value < 0:
-            raise ValueError(f"{where}.value: must be a finite number >= 0, got {value!r}")
+        value = check(EVENT_KEYS["value"], d.get("value"), f"{where}.value")
         triggers = [k for k in ("at_sample", "after_windows") if d.get(k) is not None]
         if len(triggers) != 1:
             raise ValueError(f"{where}: give exactly one of at_sample, after_windows")
-        n = d[triggers[0]]
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"{where}.{triggers[0]}: must be an integer >= 0, got {n!r}")
+        n = check(EVENT_KEYS[triggers[0]], d[triggers[0]], f"{where}.{triggers[0]}")
         return cls(parameter="disturbance_scale", value=float(value), **{triggers[0]: n})
 
 
