@@ -42,6 +42,7 @@ from glyco_ros.graph_topics import U_DESIRED_TYPES, declared_type, node_of, own,
 from glyco_guard.sample_log import SampleLog
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal, \
     exit_for_status
+from glyco_ros.param_table import MODE
 from glyco_ros.status_msg import AdaptorStatus
 
 
@@ -60,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "other files are left alone")
     parser.add_argument("--domain", type=int, default=None, metavar="D",
                         help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--mode", choices=MODE.choices, default=MODE.default)
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="realtime: wall seconds per plant second (e.g. 0.001)")
     parser.add_argument("--no-record", action="store_true", help="do not start the audit recorder")

@@ -26,6 +26,7 @@ import yaml
 from glyco_guard import controller_naming, keys, live_view, multihost, run_output
 from glyco_guard.config import DEFAULT_SCENARIO, ConfigFileError, load_config, scenario_file
 from glyco_guard.process_supervision import Child, fatal_line, ros_env
+from glyco_ros.param_table import MODE
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal
 
 SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
@@ -36,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", action="append", default=[], help="the run's extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="as given to the run")
     parser.add_argument("--seed", type=int, default=None, help="as given to the run")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--mode", choices=MODE.choices, default=MODE.default)
     parser.add_argument("--time-scale", type=float, default=1.0, help="as given to the run")
     parser.add_argument("--domain", type=int, default=None, metavar="D",
                         help="the run's ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID; required either way)")

@@ -27,6 +27,7 @@ from glyco_guard.graph_names import NODES
 from glyco_guard.keys import KEYED_NODES
 from glyco_guard.run_graph import node_params
 from glyco_ros.message_auth import ENV_KEY_FILE, read_key_file, write_key_file
+from glyco_ros.param_table import MODE
 
 
 
@@ -57,7 +58,7 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("scenario", default_value=DEFAULT_SCENARIO),
         DeclareLaunchArgument("namespace", default_value="perfusion"),
-        DeclareLaunchArgument("mode", default_value="lockstep"),
+        DeclareLaunchArgument("mode", default_value=MODE.default),
         DeclareLaunchArgument("out", default_value="runs/launch"),
         DeclareLaunchArgument("key_file", default_value=""),
         OpaqueFunction(function=_nodes),

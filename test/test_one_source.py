@@ -78,6 +78,9 @@ def launch_default(argument: str):
             value = next(k.value for k in call.keywords if k.arg == "default_value")
             if isinstance(value, ast.Name):
                 return getattr(importlib.import_module(imported[value.id]), value.id)
+            if isinstance(value, ast.Attribute) and isinstance(value.value, ast.Name):   # MODE.default
+                owner = getattr(importlib.import_module(imported[value.value.id]), value.value.id)
+                return getattr(owner, value.attr)
             return ast.literal_eval(value)
     raise AssertionError(f"{LAUNCH}: no DeclareLaunchArgument({argument!r})")
 
@@ -141,6 +144,18 @@ def test_default_scenario_is_one_for_run_serve_and_launch():
               "launch": launch_default("scenario")}
     assert set(values.values()) == {DEFAULT_SCENARIO}, values
     scenario_file(DEFAULT_SCENARIO)       # it exists
+
+
+def test_default_mode_and_namespace_are_one_for_run_serve_launch_and_the_nodes():
+    from glyco_guard.graph_names import NAMESPACE
+    from glyco_ros.param_table import MODE
+    from perfusion_sim.params import NODE_PARAMS as PLANT
+    from safety_filter_node.params import NODE_PARAMS as FILTER
+    modes = {"run": cli_defaults("run").mode, "serve": cli_defaults("serve").mode,
+             "launch": launch_default("mode"), "plant node": PLANT["mode"].default,
+             "filter node": FILTER["mode"].default}
+    assert set(modes.values()) == {MODE.default} == {"lockstep"}, modes
+    assert "/" + launch_default("namespace") == NAMESPACE
 
 
 def test_launch_gives_the_nodes_the_runs_parameters():
