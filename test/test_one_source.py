@@ -287,3 +287,48 @@ def test_qos_depths_keep_what_every_user_needs():
 
 def test_base_config_names_every_node():
     assert set(yaml.safe_load(BASE_CONFIG.read_text())) - {"/**"} == set(NODE_NAMES)
+
+
+# ------------------------------------------------------------------------------------ one range per value
+def _core_entries():
+    from controller_node.params import NODE_PARAMS as CONTROLLER
+    from perfusion_sim.params import NODE_PARAMS as PLANT
+    from glyco_ros.param_table import CORE
+    return [(node, name, p) for node, table in (("controller", CONTROLLER), ("perfusion_sim", PLANT))
+            for name, p in table.items() if p.default is CORE and p.hi is not None]
+
+
+def _build_core(node: str, name: str, value):
+    if node == "controller":
+        from controller_node.p_controller import PControllerConfig
+        return PControllerConfig.from_dict({name: value})
+    from perfusion_sim.input_gate import FallbackPolicy
+    return FallbackPolicy(**{{"missed_step_policy": "policy"}.get(name, name): value})
+
+
+@pytest.mark.parametrize("node,name,p", _core_entries(), ids=lambda v: v if isinstance(v, str) else "")
+def test_a_core_field_and_the_config_check_refuse_the_same_values(tmp_path, node, name, p):
+    """A field the node's table covers has its range once: the core built from a dict (the
+    in-process loop) and the params-file check refuse the same value with the same bounds."""
+    too_big = p.hi + (1 if p.kind == "int" else 0.5)
+    path = tmp_path / "over.yaml"
+    path.write_text(f"{node}:\n  ros__parameters:\n    {name}: {too_big!r}\n")
+    bounds = rf"must be in \[{p.lo}, {p.hi}\], got {too_big}"
+    with pytest.raises(ConfigFileError, match=bounds):
+        load_config(path)
+    with pytest.raises(ValueError, match=bounds):
+        _build_core(node, name, too_big)
+    _build_core(node, name, p.hi)          # the bound itself is accepted by both
+    path.write_text(f"{node}:\n  ros__parameters:\n    {name}: {p.hi!r}\n")
+    load_config(path)
+
+
+def test_an_event_and_the_config_check_refuse_the_same_values(tmp_path):
+    from glyco_guard.scenario_events import Event
+    path = tmp_path / "ev.yaml"
+    path.write_text("scenario:\n  ros__parameters:\n    events:\n"
+                    "      - {parameter: disturbance_scale, value: -0.5, at_sample: 3}\n")
+    with pytest.raises(ConfigFileError, match=r"events\[0\].value: must be >= 0.0, got -0.5"):
+        load_config(path)
+    with pytest.raises(ValueError, match=r"events\[0\].value: must be >= 0.0, got -0.5"):
+        Event.from_dict({"parameter": "disturbance_scale", "value": -0.5, "at_sample": 3}, "scenario.events[0]")
