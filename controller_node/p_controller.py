@@ -18,7 +18,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from glyco_ros.param_table import CORE, Param, check
 from perfusion_model.operating_point import P_G0_OPT, U_NOMINAL
+
+# each field's type and range, written once: from_dict checks them, the node declares them
+# (controller_node/params.py), the config check reads them; defaults: the dataclass's (CORE)
+FIELDS = {
+    "u0": Param("float", CORE, 0.0, 1.0, description="baseline input"),
+    "p_g0_opt": Param("float", CORE, 0.0, 100.0, description="P_G0 set point, %"),
+    "gain_per_point": Param("float", CORE, -10.0, 10.0, description="du per percentage point of P_G0 error"),
+    "exploration": Param("float", CORE, 0.0, 0.99, description="relative explorative noise on u0"),
+    "exploration_hold_samples": Param("int", CORE, 1, 100000, description="samples each exploration draw is held"),
+}
 
 
 @dataclass(frozen=True)
@@ -31,14 +42,12 @@ class PControllerConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "controller") -> "PControllerConfig":
-        """Validated against the node's table (controller_node/params.py): one range per field."""
-        from controller_node.params import NODE_PARAMS
-        from glyco_ros.param_table import check
+        """Validated against FIELDS (the node declares the same entries): one range per field."""
         d = dict(d or {})
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
-        return cls(**{k: check(NODE_PARAMS[k], v, f"{where}.{k}", ros_typed=False) for k, v in d.items()})
+        return cls(**{k: check(FIELDS[k], v, f"{where}.{k}", ros_typed=False) for k, v in d.items()})
 
 
 class PController:

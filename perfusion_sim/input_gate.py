@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from glyco_ros.param_table import check
+from glyco_ros.param_table import CORE, Param, check
 from perfusion_model.operating_point import U_NOMINAL
 
 ACCEPTED = "accepted"
@@ -36,6 +36,18 @@ NOT_WAITING = "not_waiting"  # the plant is not waiting for an input (not starte
 REJECTIONS = (FOREIGN, INVALID, LATE, AHEAD, DUPLICATE, NOT_WAITING)
 
 POLICIES = ("plan", "hold", "safe")
+# the policy's node parameters, each range written once: FallbackPolicy checks them, the plant node
+# declares them (perfusion_sim/params.py), the config check reads them; defaults: FallbackPolicy's
+FALLBACK_PARAMS = {
+    "missed_step_policy": Param("str", CORE, choices=POLICIES,
+                                description="no certified input in time: plan (the filter's last "
+                                            "certified plan, then safe_input), hold (last input, at "
+                                            "most hold_max_samples, then safe_input) or safe"),
+    "hold_max_samples": Param("int", CORE, 0, 288,
+                              description="hold policy: consecutive samples held before safe_input"),
+    "safe_input": Param("float", CORE, 0.0, 1.0,
+                        description="the conservative input (u = 1 lowers q_glc most)"),
+}
 
 
 @dataclass(frozen=True)
@@ -47,10 +59,9 @@ class FallbackPolicy:
     safe_input: float = 1.0
 
     def __post_init__(self):
-        from perfusion_sim.params import NODE_PARAMS   # the node's table: each range written once
         for name, field_name in (("missed_step_policy", "policy"), ("hold_max_samples", "hold_max_samples"),
                                  ("safe_input", "safe_input")):
-            check(NODE_PARAMS[name], getattr(self, field_name), name, ros_typed=False)
+            check(FALLBACK_PARAMS[name], getattr(self, field_name), name, ros_typed=False)
 
 
 @dataclass(frozen=True)

@@ -6,9 +6,9 @@ import os
 
 from perfusion_model.operating_point import U_NOMINAL
 from glyco_ros.graph_topics import SUPERVISOR
-from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
+from glyco_ros.param_table import MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
-from perfusion_sim.input_gate import POLICIES
+from perfusion_sim.input_gate import FALLBACK_PARAMS
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
 # GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons); the
@@ -26,15 +26,7 @@ NODE_PARAMS = {
     "step_timeout_s": Param("float", 4.0, 0.01, 3600.0, read_only=False,
                             description="lockstep: wall seconds to wait for u_applied before the step "
                                         "is missed"),
-    # defaults: perfusion_sim.input_gate.FallbackPolicy (CORE)
-    "missed_step_policy": Param("str", CORE, choices=POLICIES,
-                                description="no certified input in time: plan (the filter's last "
-                                            "certified plan, then safe_input), hold (last input, at "
-                                            "most hold_max_samples, then safe_input) or safe"),
-    "hold_max_samples": Param("int", CORE, 0, 288,
-                              description="hold policy: consecutive samples held before safe_input"),
-    "safe_input": Param("float", CORE, 0.0, 1.0,
-                        description="the conservative input (u = 1 lowers q_glc most)"),
+    **FALLBACK_PARAMS,     # the input gate's FallbackPolicy: its defaults (CORE) and ranges
     "filter_node": Param("str", "safety_filter",
                          description="node whose u_applied is applied (name in this namespace)"),
     "supervisor_node": Param("str", SUPERVISOR,
