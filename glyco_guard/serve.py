@@ -25,11 +25,12 @@ import yaml
 
 from glyco_guard import controller_naming, keys, live_view, multihost, run_output
 from glyco_guard.config import DEFAULT_SCENARIO, ConfigFileError, load_config, scenario_file
+from glyco_guard.graph_names import NODES
 from glyco_guard.process_supervision import Child, fatal_line, ros_env
 from glyco_ros.param_table import MODE
 from glyco_ros.exit_codes import EXIT_FAILED, EXIT_REFUSED, EXIT_USAGE, epilog, exit_for_signal
 
-SERVABLE = ("controller", "safety_filter", "margin_adaptor", "audit_recorder")
+SERVABLE = tuple(n for n in NODES if n != "perfusion_sim")   # the plant runs on the supervisor's host
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
