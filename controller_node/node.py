@@ -12,33 +12,34 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from controller_node.params import NODE_PARAMS, core_defaults
 from controller_node.p_controller import PController, PControllerConfig
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.pinned_input import peer_name
 from glyco_ros.readiness import serve_ready, writer_check
 from glyco_ros.ros_main import spin_node
 from glyco_ros.ros_params import declare_table
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+def declare_parameters(node: Node) -> PControllerConfig:
+    """Declare the controller's table (PControllerConfig's defaults) and build its core config."""
+    declare_table(node, NODE_PARAMS, core=core_defaults())
+    return PControllerConfig.from_dict({k: node.get_parameter(k).value
+                                        for k in PControllerConfig.__dataclass_fields__})
 
 
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller")
-        declare_table(self, NODE_PARAMS, core=core_defaults())
+        cfg = declare_parameters(self)
         gp = lambda n: self.get_parameter(n).value  # noqa: E731
-        cfg = PControllerConfig.from_dict({k: gp(k) for k in PControllerConfig.__dataclass_fields__})
         self.core = PController(cfg, seed=gp("seed"))
         self.core.skip(gp("first_sample"))
-        self.pub = self.create_publisher(Float64, "u_desired", RELIABLE)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
-        self.create_subscription(Float64, "p_g0", self._on_p_g0, LATCHED)
+        self.pub = self.create_publisher(Float64, "u_desired", qos.writer("u_desired"))
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
+        self.create_subscription(Float64, "p_g0", self._on_p_g0, qos.reader("p_g0"))
         # u_desired is volatile: the supervisor starts the plant once the filter's reader is matched
         filter_node = gp("filter_node")
         serve_ready(self, [writer_check(self, self.pub, peer_name(self, filter_node) if filter_node else None)])

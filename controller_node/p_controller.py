@@ -18,7 +18,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from glyco_ros.param_table import CORE, Param, check
 from perfusion_model.operating_point import P_G0_OPT, U_NOMINAL
+
+# each field's type and range, written once: from_dict checks them, the node declares them
+# (controller_node/params.py), the config check reads them; defaults: the dataclass's (CORE)
+FIELDS = {
+    "u0": Param("float", CORE, 0.0, 1.0, description="baseline input"),
+    "p_g0_opt": Param("float", CORE, 0.0, 100.0, description="P_G0 set point, %"),
+    "gain_per_point": Param("float", CORE, -10.0, 10.0, description="du per percentage point of P_G0 error"),
+    "exploration": Param("float", CORE, 0.0, 0.99, description="relative explorative noise on u0"),
+    "exploration_hold_samples": Param("int", CORE, 1, 100000, description="samples each exploration draw is held"),
+}
 
 
 @dataclass(frozen=True)
@@ -26,31 +37,17 @@ class PControllerConfig:
     u0: float = U_NOMINAL
     p_g0_opt: float = P_G0_OPT
     gain_per_point: float = 0.08      # du per percentage point of P_G0 error
-    exploration: float = 0.0          # e: relative explorative noise on u0 (paper: 0.05)
+    exploration: float = 0.05         # e: relative explorative noise on u0, the paper's (as the YAML)
     exploration_hold_samples: int = 1
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "controller") -> "PControllerConfig":
+        """Validated against FIELDS (the node declares the same entries): one range per field."""
         d = dict(d or {})
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
-        kw = {}
-        for key, value in d.items():
-            if key == "exploration_hold_samples":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    raise ValueError(f"{where}.{key}: must be an integer >= 1, got {value!r}")
-                kw[key] = value
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{where}.{key}: must be a finite number, got {value!r}")
-            kw[key] = float(value)
-        cfg = cls(**kw)
-        if not 0 <= cfg.u0 <= 1:
-            raise ValueError(f"{where}.u0: must be in [0, 1], got {cfg.u0}")
-        if not 0 <= cfg.exploration < 1:
-            raise ValueError(f"{where}.exploration: must be in [0, 1), got {cfg.exploration}")
-        return cfg
+        return cls(**{k: check(FIELDS[k], v, f"{where}.{k}", ros_typed=False) for k, v in d.items()})
 
 
 class PController:

@@ -29,11 +29,10 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from glyco_ros import diagnostics
+from glyco_ros import diagnostics, qos
 from glyco_ros.caller_identity import CallerResolver, setter_rejection
 from glyco_ros.pinned_input import ForeignSenders, PinnedSubscription, peer_name
 from glyco_ros.ros_main import spin_node, watchdog_period
@@ -47,19 +46,11 @@ from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from safety_filter_node import answer_msg
 from safety_filter_node.input_pairing import ACCEPTED, LATE, REPEAT, STALE, InputPairing, PairingConfig
 from perfusion_model.reactor import ReactorConfig, ReactorModel
-from safety_filter_node.params import CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params
+from safety_filter_node.params import (CONSTRAINT_BLOCK, NODE_PARAMS, core_defaults, filter_config_from_params,
+                                        initial_theta)
 from safety_filter_node.filter_config import FilterConfig
 from safety_filter_node.predictive_filter import PredictiveFilter
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# the measurement reader keeps 50: a flood from another writer on the topic must not push the
-# plant's sample out of the queue before it is taken (KEEP_LAST is per reader, across writers)
-MEASUREMENT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 ANSWER_CLASSES = {answer_msg.FLOAT64: Float64, answer_msg.MULTIARRAY: Float64MultiArray,
                   answer_msg.JOINT_STATE: JointState}
 
@@ -102,36 +93,42 @@ def sent(info, now: float) -> float:
     return mono - min(max(0.0, (wall - ns) * 1e-9), 60.0)
 
 
+def declare_parameters(node: Node) -> FilterConfig:
+    """Declare the filter's parameters (FilterConfig's scalars, the table, a block per constraint,
+    the prediction model) and build its FilterConfig from them along the in-process loop's path
+    (filter_config_from_params, initial_theta). ValueError: an invalid combination."""
+    for key, default in _SCALARS.items():
+        if key not in ("theta_min", "theta_max"):
+            declare(node, key, default, ParameterDescriptor(description=f"filter {key}", read_only=True))
+    declare_table(node, NODE_PARAMS, core=core_defaults(), skip=("theta",))
+    names = node.get_parameter("constraints").value
+    for name in names:
+        declare_table(node, {f"{name}.{k}": p for k, p in CONSTRAINT_BLOCK.items()})
+    declare_tree(node, _REACTOR_DEFAULTS, "reactor.", description="prediction model (read-only)")
+    gp = lambda n: node.get_parameter(n).value  # noqa: E731
+    block = {k: gp(k) for k in _SCALARS}
+    block.update(theta_min=gp("theta_min"), theta_max=gp("theta_max"), constraints=names)
+    block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
+    cfg = filter_config_from_params(block)
+    theta_default = initial_theta(block)     # the file's theta (declared next) or theta_min
+    # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
+    # counted; the accepted range is in theta_min/theta_max (read-only)
+    declare(node, "theta", [theta_default] * cfg.n_theta if cfg.n_theta > 1 else theta_default,
+            ParameterDescriptor(description="constraint margin(s) theta, finite, within "
+                                f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]",
+                                dynamic_typing=True))
+    return filter_config_from_params(dict(block, theta=gp("theta")))
+
+
 class SafetyFilterNode(Node):
     def __init__(self):
         super().__init__("safety_filter")
-        for key, default in _SCALARS.items():
-            if key not in ("theta_min", "theta_max"):
-                declare(self, key, default, ParameterDescriptor(description=f"filter {key}",
-                                                                read_only=True))
-        declare_table(self, NODE_PARAMS, core=core_defaults(), skip=("theta",))
-        names = self.get_parameter("constraints").value
-        for name in names:
-            declare_table(self, {f"{name}.{k}": p for k, p in CONSTRAINT_BLOCK.items()})
-        declare_tree(self, _REACTOR_DEFAULTS, "reactor.", description="prediction model (read-only)")
-        gp = lambda n: self.get_parameter(n).value  # noqa: E731
-        # the same path as the in-process loop: the parameter block -> filter_config_from_params
-        block = {k: gp(k) for k in _SCALARS}
-        block.update(theta_min=gp("theta_min"), theta_max=gp("theta_max"), constraints=names)
-        block.update({n: {k: gp(f"{n}.{k}") for k in CONSTRAINT_BLOCK} for n in names})
         try:
-            cfg = filter_config_from_params(block)
-            theta_default = cfg.theta_min
-            # dynamic typing: every rejection (type, NaN, range) goes through our validator and is
-            # counted; the accepted range is in theta_min/theta_max (read-only)
-            declare(self, "theta", [theta_default] * cfg.n_theta if cfg.n_theta > 1 else theta_default,
-                    ParameterDescriptor(description="constraint margin(s) theta, finite, within "
-                                        f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]",
-                                        dynamic_typing=True))
-            cfg = filter_config_from_params(dict(block, theta=gp("theta")))
+            cfg = declare_parameters(self)
             model = ReactorModel(ReactorConfig.from_dict(read_tree(self, "reactor")))
         except ValueError as exc:
             raise SystemExit(f"safety_filter: invalid configuration: {exc}") from None
+        gp = lambda n: self.get_parameter(n).value  # noqa: E731
         self.core = PredictiveFilter(model, cfg)
         self.core.set_theta(gp("theta"))
         self.theta_setter = peer_name(self, gp("adaptor_node"))
@@ -155,20 +152,20 @@ class SafetyFilterNode(Node):
                        "theta_rejections": 0, "stale": 0}
         self.foreign = ForeignSenders(self)
         self.auth = NodeAuth(self)
-        self.pub_u = self.create_publisher(JointState, "u_applied", RELIABLE)
-        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", STATUS_QOS)
+        self.pub_u = self.create_publisher(JointState, "u_applied", qos.writer("u_applied"))
+        self.pub_status = self.create_publisher(DiagnosticStatus, "~/status", qos.writer("~/status"))
         self.publish_u, self.publish_status = self.auth.signer(self.pub_u), self.auth.signer(self.pub_status)
         plant, adaptor = peer_name(self, gp("plant_node")), peer_name(self, gp("adaptor_node"))
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.writer("/diagnostics"))
         controller = gp("controller_node")
         self.subs = [
-            PinnedSubscription(self, JointState, "measurement", MEASUREMENT_READER, self._on_measurement,
+            PinnedSubscription(self, JointState, "measurement", qos.reader("measurement"), self._on_measurement,
                                on_foreign=self._on_foreign, allowed_node=plant,
                                authenticate=self.auth.verifier("measurement", plant)),
-            PinnedSubscription(self, ANSWER_CLASSES[self.u_type], "u_desired", RELIABLE, self._on_u_desired,
+            PinnedSubscription(self, ANSWER_CLASSES[self.u_type], "u_desired", qos.reader("u_desired"), self._on_u_desired,
                                on_foreign=self._on_foreign,
                                allowed_node=peer_name(self, controller) if controller else None),
-            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", STATUS_QOS,
+            PinnedSubscription(self, DiagnosticStatus, "margin_adaptor/status", qos.reader("margin_adaptor/status"),
                                self._on_adaptor, on_foreign=self._on_foreign, allowed_node=adaptor,
                                authenticate=self.auth.verifier("margin_adaptor/status", adaptor))]
         # the two volatile hops through this node: the controller's answer in, ours to the plant out

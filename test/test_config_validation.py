@@ -149,8 +149,9 @@ def test_scenario_block(tmp_path):
 
 def test_the_file_that_breaks_the_merge_is_named(tmp_path):
     first = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.5\n", "a.yaml")
-    second = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n    theta: 0.45\n",
-                   "b.yaml")
+    second = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n    theta: 0.45\n"
+                   "margin_adaptor:\n  ros__parameters:\n    fdsa: {theta0: 0.4, theta_min: 0.4, theta_max: 0.5}\n",
+                   "b.yaml")   # the adaptor's range within the filter's (the cross-node check)
     third = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_max: 0.3\n", "c.yaml")
     validate([BASE_CONFIG, first, second])
     bare = write(tmp_path, "safety_filter:\n  ros__parameters:\n    theta_min: 0.4\n", "b2.yaml")
@@ -196,10 +197,11 @@ def test_schema_matches_what_the_node_declares(node):
     import re
     from glyco_guard.params.config_validation import _schemas
     source = (REPO / NODE_FILES[node]).read_text()
-    declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:self,\s*)?\"([A-Za-z_]+)\"", source))
+    # `node`: a node module's declare_parameters(node), the function a test can call on its own
+    declared = set(re.findall(r"declare(?:_parameter)?\(\s*(?:(?:self|node),\s*)?\"([A-Za-z_]+)\"", source))
     known = set(_schemas()[node])
     assert declared <= known, f"{node} declares {sorted(declared - known)}, unknown to the validator"
-    assert "declare_table(self, NODE_PARAMS" in source, f"{node} does not declare from its table"
+    assert re.search(r"declare_table\((self|node), NODE_PARAMS", source), f"{node} does not declare from its table"
 
 
 # ------------------------------------------------------------- node keys as ROS 2 (rclpy) reads them

@@ -16,20 +16,20 @@ that is an error; the `scenario` block is read by glyco-guard alone and takes ei
 from __future__ import annotations
 
 import difflib
-import math
 from pathlib import Path
 
 from glyco_guard.params import param_schema as ps
-from glyco_guard.params.config import NODE_NAMES, ConfigFileError, _merge, params_entries
+from glyco_ros.param_table import check
+from glyco_guard.params.params_file import NODE_NAMES, ConfigFileError, merge, params_entries
 from margin_adaptor_node.monitor import MonitorConfig
 from safety_filter_node.filter_config import FilterConfig
 
 __all__ = ["ConfigFileError", "validate"]
 
 
-def validate(files: list[Path]) -> None:
-    """Raise ConfigFileError ("<file>: <node>: <key>: what is wrong") for the first problem found
-    in `files` (merged in order, as load_config and repeated --params-file do)."""
+def validate(files: list[Path]) -> dict:
+    """The merged {node: block} of `files` (in order, as repeated --params-file merge them), or
+    ConfigFileError ("<file>: <node>: <key>: what is wrong") for the first problem found."""
     schemas = _schemas()
     merged: dict = {name: {} for name in NODE_NAMES}
     for path in files:
@@ -46,7 +46,7 @@ def validate(files: list[Path]) -> None:
                             schema[name] = ps.CONSTRAINT_BLOCK
                 _walk(block, schema, f"{path}: {key}")
             for name in nodes:
-                merged[name] = _merge(merged[name], block)
+                merged[name] = merge(merged[name], block)
         for name in NODE_NAMES:
             try:
                 _CORE_CHECKS[name](merged[name])
@@ -55,6 +55,32 @@ def validate(files: list[Path]) -> None:
     if files:
         _check_timeouts(merged, files[-1])
         _check_monitor_signal(merged, files[-1])
+        _check_margins(merged, files[-1])
+    return merged
+
+
+def _check_margins(merged: dict, path: Path) -> None:
+    """The adaptor's θ range must lie within the filter's accepted one: a request outside it is
+    refused by the filter (counted, never in force), so the learner would explore margins that never
+    act. Checked on the merged files (either side may be set by a later file)."""
+    sc = merged["scenario"]
+    if sc.get("adaptor") is False or sc.get("filter") is False:
+        return
+    from margin_adaptor_node.adaptor_config import AdaptorConfig
+    from safety_filter_node.params import filter_config_from_params
+    fdsa = AdaptorConfig.from_dict(_without_extras("margin_adaptor", merged["margin_adaptor"])).fdsa
+    cfg = filter_config_from_params(merged["safety_filter"])
+    for key, values, ok in (("theta_min", fdsa.theta_min, lambda v: v >= cfg.theta_min),
+                            ("theta_max", fdsa.theta_max, lambda v: v <= cfg.theta_max)):
+        if not all(ok(float(v)) for v in (values if isinstance(values, (list, tuple)) else [values])):
+            raise ConfigFileError(
+                f"{path}: margin_adaptor: fdsa.{key} ({_plain(values)}) must lie within safety_filter: "
+                f"[theta_min, theta_max] = [{cfg.theta_min}, {cfg.theta_max}]: the filter refuses "
+                "every θ outside it")
+
+
+def _plain(values):
+    return list(values) if isinstance(values, tuple) else values
 
 
 def _check_timeouts(merged: dict, path: Path) -> None:
@@ -141,43 +167,11 @@ def _walk(block, schema: dict, where: str, prefix: str = "") -> None:
             _check_leaf(spec, value, name, where)
 
 
-def _is_float(v) -> bool:
-    return isinstance(v, float)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-_KINDS = {
-    "float": (_is_float, "a float"),
-    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
-    "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "str": (lambda v: isinstance(v, str), "a string"),
-    "str_list": (lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-                 "a list of strings"),
-    "float_or_list": (lambda v: _is_float(v) or (isinstance(v, list) and bool(v)
-                                                 and all(_is_float(x) for x in v)),
-                      "a float or a non-empty list of floats"),
-    "number": (_is_number, "a number"),
-}
-
-
 def _check_leaf(p: ps.Param, value, name: str, where: str) -> None:
-    test, what = _KINDS[p.kind]
-    if not test(value):
-        hint = ""
-        if p.kind in ("float", "float_or_list") and _is_number(value):
-            hint = f" (ROS 2 does not convert an integer: write {float(value)!r})"
-        raise ConfigFileError(f"{where}: {name}: must be {what}{hint}, got {value!r}")
-    for v in value if isinstance(value, list) else [value]:
-        if _is_number(v) and not math.isfinite(v):
-            raise ConfigFileError(f"{where}: {name}: must be finite, got {value!r}")
-        if _is_number(v) and ((p.lo is not None and v < p.lo) or (p.hi is not None and v > p.hi)):
-            bounds = f"in [{p.lo}, {p.hi}]" if p.hi is not None else f">= {p.lo}"
-            raise ConfigFileError(f"{where}: {name}: must be {bounds}, got {value!r}")
-    if p.choices and value not in p.choices:
-        raise ConfigFileError(f"{where}: {name}: must be one of {list(p.choices)}, got {value!r}")
+    try:
+        check(p, value, f"{where}: {name}")
+    except ValueError as exc:
+        raise ConfigFileError(str(exc)) from None
 
 
 # ------------------------------------------------------------------------------ the cores' validators

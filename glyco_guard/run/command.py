@@ -16,12 +16,14 @@ from glyco_guard.run import controller_naming, multihost
 from glyco_guard.run.finish import finish
 from glyco_guard.run.plan import make_plan
 from glyco_guard.run.supervise import supervise
+from glyco_guard.params.config import DEFAULT_SCENARIO
 from glyco_ros.exit_codes import EXIT_USAGE, epilog
 from glyco_ros.graph_topics import U_DESIRED_TYPES
+from glyco_ros.param_table import MODE
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="smoke", help="scenario file config/<name>.yaml")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario file config/<name>.yaml")
     parser.add_argument("--config", action="append", default=[], help="extra parameter file(s)")
     parser.add_argument("--samples", type=int, default=None, help="override the scenario's samples")
     parser.add_argument("--seed", type=int, default=None, help="override the seed")
@@ -35,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "other files are left alone")
     parser.add_argument("--domain", type=int, default=None, metavar="D",
                         help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a free one)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--mode", choices=MODE.choices, default=MODE.default)
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="realtime: wall seconds per plant second (e.g. 0.001)")
     parser.add_argument("--no-record", action="store_true", help="do not start the audit recorder")

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from glyco_guard.run import audit as run_audit, multihost, record_check
+from glyco_guard.proc.graph_names import NODES, SUPERVISOR
 from glyco_guard.run.record import RunRecord, error
 
 CASE_STUDIES = ("paper", "paper-literal", "paper-robust")
@@ -256,8 +257,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
                     else round(r.rss_kib / 1024, 1),
                     "cpu_s": r.cpu_s}
                 for n, r in results.items()}
-    rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in
-                   ("perfusion_sim", "controller", "safety_filter", "margin_adaptor"))
+    rejected = sum(_diag_value(record, f"{n}:", "rejected_inputs") for n in NODES if n != "audit_recorder")
     recorder = {k: v for k, v in record.diagnostics.items() if k.startswith("audit_recorder")}
     return {"scenario": args.scenario, "mode": args.mode, "seed": gen["seed"],
             "samples": int(len(tr["k"])),
@@ -293,7 +293,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "rejected_unauthenticated": {n: c for n, c in [
                 (n, _diag_value(record, f"{n}:", "rejected_unauthenticated"))
                 for n in ("perfusion_sim", "safety_filter", "margin_adaptor")] +
-                [("glyco_guard_supervisor", record.unauthenticated)] if c},
+                [(SUPERVISOR, record.unauthenticated)] if c},
             "theta_rejections": _diag_value(record, "safety_filter:", "theta_rejections"),
             "controller": controller_block(record, gen, tr),
             "modified_fraction": float(np.mean(tr["modified"])) if len(tr["k"]) else None,
