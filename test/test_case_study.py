@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,7 +84,9 @@ def test_comparison_runs_side_by_side_equal_the_sequential_ones():
     """The analysis's feedback-only, oracle and Fig. 1 runs, made two at a time (the main job),
     are the very runs made one after another: same arrays, same order."""
     from glyco_guard.params.scenario_events import Event
-    cfg = scenario_config("paper-robust")
+    # the wall-clock deadline lifted (test/helpers/repeatable.yaml): under load one run may discard a
+    # late answer the other used, and this compares the runs bit for bit
+    cfg = scenario_config("paper-robust", [str(Path(__file__).parent / "helpers" / "repeatable.yaml")])
     events = [Event(parameter="disturbance_scale", value=0.7, at_sample=20)]
     one = paper._comparison_runs(cfg, 2, 40, events, (0.01, 0.02), 12, jobs=1)
     two = paper._comparison_runs(cfg, 2, 40, events, (0.01, 0.02), 12, jobs=2)
