@@ -10,37 +10,29 @@ subscription is drained (`take_message` until empty) before waiting again; the e
 cold path (parameter services, timers, QoS events) and is ticked a few times a second.
 
 The wait set is the one rclpy's own `wait_for_message` uses; the take is rcl's serialized take
-through ctypes (glyco_ros/serialized_take.py) rather than `take_message`, because only it gives the
+through ctypes (glyco_ros/_rclpy_internals.py) rather than `take_message`, because only it gives the
 publisher's GID with each message: sequence gaps are then counted per publisher (completeness.py),
 and a message's size is known before it is copied, so one past `max_bytes` is handed over as
 `on_message(None, info)` without its payload (the recorder notes it instead). Both rely on rclpy
-internals, so requirements.txt pins rclpy.
+internals, behind that module's version gate (requirements.txt pins rclpy).
 """
 from __future__ import annotations
 
 import time
 from typing import Callable
 
-from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
 
-from glyco_ros.serialized_take import SerializedTaker
+from glyco_ros._rclpy_internals import ExcludedGroup, SerializedTaker, WaitSet, rcl_pointer
 
 OnMessage = Callable[[bytes | None, dict], None]   # info: timestamps, sequence, publisher_gid, size
 Admit = Callable[[bytes, int], bool]               # (publisher GID, sequence number) -> copy it?
 
 
-class TakeLoopGroup(ReentrantCallbackGroup):
+class TakeLoopGroup(ExcludedGroup):
     """Callback group for subscriptions served by `TakeLoop`: the executor never takes them (it
     would race the loop for messages), but still runs their QoS event handlers (incompatible QoS
     warnings), which share the group."""
-
-    def can_execute(self, entity) -> bool:
-        return not isinstance(entity, Subscription) and super().can_execute(entity)
-
-    def beginning_execution(self, entity) -> bool:
-        return not isinstance(entity, Subscription) and super().beginning_execution(entity)
 
 
 class TakeLoop:
@@ -81,7 +73,7 @@ class TakeLoop:
             time.sleep(max(0.0, timeout_s))  # nothing to wait on yet: an empty rcl wait set is an error
             return 0
         if self._wait_set is None:
-            self._wait_set = _rclpy.WaitSet(len(self._entries), 0, 0, 0, 0, 0,
+            self._wait_set = WaitSet(len(self._entries), 0, 0, 0, 0, 0,
                                             self._context.handle)
         wait_set = self._wait_set
         wait_set.clear_entities()
@@ -94,7 +86,7 @@ class TakeLoop:
         taken = 0
         bound = self.max_bytes
         for sub, on_message, admit in self._entries:
-            if sub.handle.pointer not in ready:
+            if rcl_pointer(sub) not in ready:
                 continue
             accept = None if bound is None else self._within_bound
             if admit is not None:
@@ -102,7 +94,7 @@ class TakeLoop:
                 # judgement sees it through `take_locked`'s info (set before `accept` is asked)
                 accept = self._budget_accept(admit, bound)
             with sub.handle:
-                pointer = sub.handle.pointer
+                pointer = rcl_pointer(sub)
                 for _ in range(self.max_take_per_wake):
                     got = self._taker.take_locked(pointer, sub.topic_name, accept)
                     if got is None:

@@ -4,16 +4,14 @@
 
 A talker process (test/helpers/pinned_talker.py) publishes `count` Float64MultiArray messages every
 `period` s, stamped with its wall-clock send time; this process receives them with either a plain
-`create_subscription` served by a SingleThreadedExecutor ("plain"), a PinnedSubscription pinned to
-'/talker' with its take thread + guard condition hand-over ("pinned", take_in='thread'), or one
-taken by the executor through a Waitable ("executor", take_in='executor'). Phases alternate
-plain/pinned/executor `rounds` times, each with a fresh talker on its own topic, so machine drift
+`create_subscription` served by a SingleThreadedExecutor ("plain") or a PinnedSubscription pinned
+to '/talker', taken by the executor through its Waitable ("pinned"). Phases alternate
+plain/pinned `rounds` times, each with a fresh talker on its own topic, so machine drift
 hits all alike.
 
 Printed per mode: latency = on_message wall time - talker's send stamp (median, p95, max; both
-ends on the same clock), and CPU of this process (all its threads: DDS receive, take thread,
-executor) per message between the first and the last message, plus the idle CPU per second (the
-take thread wakes every 0.1 s to check for stop).
+ends on the same clock), and CPU of this process (all its threads: DDS receive, executor) per
+message between the first and the last message, plus the idle CPU per second.
 """
 from __future__ import annotations
 
@@ -54,10 +52,9 @@ def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
             cpu.append(time.process_time())
 
     pinned = None
-    if mode in ("pinned", "executor"):
+    if mode == "pinned":
         pinned = PinnedSubscription(node, Float64MultiArray, topic, QOS, on_message,
-                                    allowed_node="/talker",
-                                    take_in="thread" if mode == "pinned" else "executor")
+                                    allowed_node="/talker")
     else:
         node.create_subscription(Float64MultiArray, topic, on_message, QOS)
     t0, c0 = time.monotonic(), time.process_time()
@@ -71,15 +68,13 @@ def phase(ctx, executor, did: int, tmp: Path, mode: str, topic: str, count: int,
         talker.stop()
     if not ok:
         raise SystemExit(f"{mode}: got {len(lat)}/{count}:\n{talker.log_text()[-2000:]}")
-    extra = {}
-    if pinned is not None and mode == "pinned":
-        extra["take_thread_cpu_us_per_msg"] = round(pinned.take_thread_cpu_s / count * 1e6, 1)
+    if pinned is not None:
         assert (pinned.accepted, pinned.foreign) == (count, 0), (pinned.accepted, pinned.foreign)
         pinned.destroy()
     executor.remove_node(node)
     node.destroy_node()
     return {**summary(lat), "cpu_us_per_msg": round((cpu[1] - cpu[0]) / (count - 1) * 1e6, 1),
-            "idle_cpu_ms_per_s": round(idle_cpu_per_s * 1e3, 2), **extra}
+            "idle_cpu_ms_per_s": round(idle_cpu_per_s * 1e3, 2)}
 
 
 def main() -> int:
@@ -90,10 +85,10 @@ def main() -> int:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     import tempfile
-    results: dict[str, list[dict]] = {"plain": [], "pinned": [], "executor": []}
+    results: dict[str, list[dict]] = {"plain": [], "pinned": []}
     with tempfile.TemporaryDirectory() as tmp, domain() as did, ros_context(did) as (ctx, ex):
         for r in range(args.rounds):
-            for mode in ("plain", "pinned", "executor"):
+            for mode in ("plain", "pinned"):
                 res = phase(ctx, ex, did, Path(tmp), mode, f"bench_{mode}_{r}", args.count,
                             args.period)
                 results[mode].append(res)

@@ -9,19 +9,15 @@ get no caller identity. The executor does take every request with its rmw_servic
                                                     # ~/set_parameters -> on-set callback chain
     resolver.node_name(caller)                      # '/perfusion/margin_adaptor' or '<unknown>'
 
-Pinned to rclpy 7.1.6 (ros-rclpy wheel; its egg-info says 7.1.5) / rmw_fastrtps_cpp, all measured:
-* `Executor._take_service(srv)` takes `(request, header)` and returns an `async def _execute()` that
-  calls the callback and sends the response. `CallerAwareExecutor` re-implements exactly that method
-  and sets `current_caller()` only while the callback's own code runs (a sync callback: the call; an
-  async one: each step between awaits), so it is right single-threaded and per worker thread.
-  test_caller_identity.py fails if the source of that method changes.
-* The pybind `rmw_request_id_t` exposes only `sequence_number`, not `writer_guid`. The 16 GUID bytes
-  are read from the C struct behind the pybind object (ctypes), cross-checked on every request
-  against the fields the binding does expose (both timestamps, sequence number, member offset); any
-  mismatch gives `gid=None`, which resolves to '<unknown>' (fail closed).
-* Fast DDS puts the client's **response reader** GUID there (related_sample_identity), not its
-  request writer GUID: it is the subscription endpoint on `rr/<service>Reply` (no_mangle=True) in the
-  graph. The resolver also looks at the publishers of `rq/<service>Request` for other RMWs.
+The rclpy internals this rests on (the copied `Executor._take_service`, the GUID read from the C
+struct behind the pybind `rmw_request_id_t`, cross-checked per request; a mismatch gives `gid=None`,
+which resolves to '<unknown>': fail closed) are in glyco_ros/_rclpy_internals.py, behind its version
+gate. Fast DDS puts the client's **response reader** GUID in the header (related_sample_identity),
+not its request writer GUID: it is the subscription endpoint on `rr/<service>Reply` (no_mangle=True)
+in the graph; the resolver also looks at the publishers of `rq/<service>Request` for other RMWs.
+A request whose GUID the graph does not name yet is held, not waited for: the resolver's steady
+timer looks again until `retry_s`, then the callback runs with '<unknown>' (the executor never
+sleeps for it).
 A GUID is not authentication: any process on the domain can name its node '/perfusion/margin_adaptor',
 and with Fast DDS the GUID in the header is the related_sample_identity the *sender* writes, so a raw
 DDS writer can claim another client's reader GUID. Only SROS2 (DDS Security access control on
@@ -30,19 +26,17 @@ DDS writer can claim another client's reader GUID. Only SROS2 (DDS Security acce
 from __future__ import annotations
 
 import contextvars
-import ctypes
-import hashlib
 import inspect
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Callable
 
-from rclpy.exceptions import InvalidHandle
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
+
+from glyco_ros._rclpy_internals import ServiceHeaderMixin, writer_guid
 
 UNKNOWN = "<unknown>"
-PINNED_RCLPY = "7.1.6"
-# sha256 of inspect.getsource(rclpy.executors.Executor._take_service) in ros-rclpy 7.1.6
-PINNED_TAKE_SERVICE_SHA256 = "78800fe61c1d394000f86e5e6dc8a0b9616ad5e0f4e835e5f74b0e9454548e34"
 
 _CALLER: contextvars.ContextVar["CallerInfo | None"] = contextvars.ContextVar(
     "glyco_guard_caller", default=None)
@@ -50,11 +44,13 @@ _CALLER: contextvars.ContextVar["CallerInfo | None"] = contextvars.ContextVar(
 
 @dataclass(frozen=True)
 class CallerInfo:
-    """The client of the request being handled: GUID bytes (None if unreadable), service, sequence."""
+    """The client of the request being handled: GUID bytes (None if unreadable), service, sequence,
+    and its node name once the resolver has looked it up (None: not asked)."""
 
     gid: bytes | None
     service: str
     sequence_number: int
+    node_name: str | None = None
 
     @property
     def gid_hex(self) -> str:
@@ -67,36 +63,6 @@ def current_caller() -> CallerInfo | None:
     A set_parameters the node's own code makes inside one of its service callbacks is attributed
     to that callback's caller (it is acting on that request)."""
     return _CALLER.get()
-
-
-def take_service_fingerprint() -> str:
-    """sha256 of the rclpy method CallerAwareMixin._take_service replaces."""
-    return hashlib.sha256(inspect.getsource(Executor._take_service).encode()).hexdigest()
-
-
-_PTR = ctypes.sizeof(ctypes.c_void_p)
-_VALUE_OFFSET = 2 * _PTR        # pybind11 instance: PyObject_HEAD, then the value pointer
-
-
-def _value_address(obj) -> int:
-    return ctypes.c_void_p.from_address(id(obj) + _VALUE_OFFSET).value or 0
-
-
-def writer_guid(header) -> bytes | None:
-    """`header.request_id.writer_guid` (16 bytes), which the pybind binding does not expose.
-
-    rmw_service_info_t = {int64 source_timestamp; int64 received_timestamp;
-    rmw_request_id_t request_id = {int8 writer_guid[16]; int64 sequence_number}}. None unless the
-    struct found behind `header` agrees with every field the binding exposes."""
-    request_id = header.request_id
-    base = _value_address(header)
-    if not base or _value_address(request_id) != base + 16:
-        return None
-    i64 = lambda off: ctypes.c_int64.from_address(base + off).value  # noqa: E731
-    if (i64(0), i64(8), i64(32)) != (header.source_timestamp, header.received_timestamp,
-                                     request_id.sequence_number):
-        return None
-    return ctypes.string_at(base + 16, 16)
 
 
 class _BoundToCaller:
@@ -121,31 +87,49 @@ class _BoundToCaller:
                 arg, step = exc, self._coro.throw
 
 
-class CallerAwareMixin:
-    """Executor mixin: service callbacks can read current_caller(). Re-implements rclpy 7.1.6
-    `Executor._take_service` (same take, same response; plus the caller around the callback)."""
+class CallerAwareMixin(ServiceHeaderMixin):
+    """Executor mixin: service callbacks can read current_caller(). A node with a CallerResolver
+    has its requests' callers named first; one the graph does not name yet is held by the
+    resolver (its timer answers it later), so the executor goes on with other work meanwhile."""
 
-    def _take_service(self, srv):
+    def _on_request(self, srv, request, header):
+        caller = CallerInfo(writer_guid(header), srv.handle.name, header.request_id.sequence_number)
+        resolver = self._resolver_of(srv) if caller.gid is not None else None
+        if resolver is None:
+            return self._answer(srv, request, header, caller)
+        name = resolver.known(caller)
+        if name is not None:
+            return self._answer(srv, request, header, replace(caller, node_name=name))
+        resolver.hold(caller, lambda named: self._answer_later(srv, request, header, named))
+        return None
+
+    def _resolver_of(self, srv):
+        for node in self.get_nodes():
+            resolver = getattr(node, "_caller_resolver", None)
+            if resolver is not None and srv in node.services:
+                return resolver
+        return None
+
+    def _answer(self, srv, request, header, caller: CallerInfo):
+        """Run the callback with current_caller() set; a coroutine (async callback) is returned
+        for the caller to await, else the response is sent now."""
+        token = _CALLER.set(caller)
         try:
-            with srv.handle:
-                request, header = srv.handle.service_take_request(srv.srv_type.Request)
-                service = srv.handle.name
-        except InvalidHandle:         # destroyed meanwhile: nothing to do (as rclpy)
-            return None
-        if header is None:
-            return None
-        caller = CallerInfo(writer_guid(header), service, header.request_id.sequence_number)
-
-        async def _execute():
-            token = _CALLER.set(caller)
-            try:
-                response = srv.callback(request, srv.srv_type.Response())
-            finally:
-                _CALLER.reset(token)
-            if inspect.isawaitable(response):     # async def callback
-                response = await _BoundToCaller(response, caller)
+            response = srv.callback(request, srv.srv_type.Response())
+        finally:
+            _CALLER.reset(token)
+        if not inspect.isawaitable(response):
             srv.send_response(response, header)
-        return _execute
+            return None
+
+        async def finish():
+            srv.send_response(await _BoundToCaller(response, caller), header)
+        return finish()
+
+    def _answer_later(self, srv, request, header, caller: CallerInfo) -> None:
+        pending = self._answer(srv, request, header, caller)
+        if pending is not None:
+            self.create_task(pending)
 
 
 class CallerAwareExecutor(CallerAwareMixin, SingleThreadedExecutor):
@@ -162,21 +146,27 @@ def _fqn(namespace: str, name: str) -> str:
 
 
 class CallerResolver:
-    """Client GUID -> fully qualified node name, from `node`'s view of the ROS graph.
+    """Client GUID -> fully qualified node name, from `node`'s view of the ROS graph; one per node
+    (a caller-aware executor names the callers of that node's requests through it).
 
     Looks the GUID up among the subscriptions of `rr<service>Reply` (Fast DDS: the response reader)
-    and the publishers of `rq<service>Request`; cached. An unknown GUID refreshes the graph until
-    `retry_s` has passed (the node name, from ros_discovery_info, can trail the request), then
-    '<unknown>'. A GUID that stayed unknown is looked up once per request, without the wait, for
-    `forget_s`: a stream of unresolvable requests cannot stall the executor `retry_s` each."""
+    and the publishers of `rq<service>Request`; cached. Never waits: `known()` is one look; a request
+    whose GUID is not named yet is `hold()`-en and looked up again by a steady timer every `poll_s`
+    (the node name, from ros_discovery_info, can trail the request) until `retry_s`, then answered
+    with '<unknown>'. A GUID that stayed unknown is not held again for `forget_s`: a stream of
+    unresolvable requests is answered at once."""
 
     MAX_CACHED = 1024
 
     def __init__(self, node, retry_s: float = 0.5, poll_s: float = 0.02,
                  forget_s: float = 10.0) -> None:
-        self._node, self._retry_s, self._poll_s, self._forget_s = node, retry_s, poll_s, forget_s
+        self._node, self._retry_s, self._forget_s = node, retry_s, forget_s
         self._cache: dict[bytes, str] = {}
         self._unresolved: dict[bytes, float] = {}     # GUID -> monotonic time it was given up on
+        self._held: list[tuple[CallerInfo, Callable[[CallerInfo], None], float]] = []
+        self._timer = node.create_timer(poll_s, self._retry, autostart=False,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        node._caller_resolver = self
 
     def lookup(self, service: str) -> dict[bytes, str]:
         """GUID -> node name of every client endpoint of `service` in the graph now."""
@@ -187,31 +177,55 @@ class CallerResolver:
             found[bytes(info.endpoint_gid)] = _fqn(info.node_namespace, info.node_name)
         return found
 
-    def node_name(self, caller: CallerInfo) -> str:
+    def known(self, caller: CallerInfo) -> str | None:
+        """The caller's node name from the cache or one look at the graph; None: not named yet
+        (or UNKNOWN for an unreadable GUID, or one given up on within `forget_s`)."""
         gid = caller.gid
         if gid is None:
             return UNKNOWN
         if gid in self._cache:
             return self._cache[gid]
-        now = time.monotonic()
+        name = self.lookup(caller.service).get(gid)
+        if name is not None and not name.endswith("_NODE_NAME_UNKNOWN_"):
+            if len(self._cache) >= self.MAX_CACHED:
+                self._cache.clear()
+            self._cache[gid] = name
+            self._unresolved.pop(gid, None)
+            return name
         given_up = self._unresolved.get(gid)
-        wait = given_up is None or now - given_up > self._forget_s
-        deadline = now + (self._retry_s if wait else 0.0)
-        while True:
-            name = self.lookup(caller.service).get(gid)
-            if name is not None and not name.endswith("_NODE_NAME_UNKNOWN_"):
-                if len(self._cache) >= self.MAX_CACHED:
-                    self._cache.clear()
-                self._cache[gid] = name
-                self._unresolved.pop(gid, None)
-                return name
-            if time.monotonic() >= deadline:
-                if wait:
-                    if len(self._unresolved) >= self.MAX_CACHED:
-                        self._unresolved.clear()
-                    self._unresolved[gid] = time.monotonic()
-                return UNKNOWN
-            time.sleep(self._poll_s)
+        if given_up is not None and time.monotonic() - given_up <= self._forget_s:
+            return UNKNOWN
+        return None
+
+    def node_name(self, caller: CallerInfo) -> str:
+        """The caller's node name now, without waiting: as the executor named it, else `known()`."""
+        if caller.node_name is not None:
+            return caller.node_name
+        return self.known(caller) or UNKNOWN
+
+    def hold(self, caller: CallerInfo, then: Callable[[CallerInfo], None]) -> None:
+        """Call `then(caller with its node name)` from the timer once the graph names it, or with
+        '<unknown>' after `retry_s`."""
+        self._held.append((caller, then, time.monotonic() + self._retry_s))
+        if self._timer.is_canceled():
+            self._timer.reset()
+
+    def _retry(self) -> None:
+        held, self._held = self._held, []
+        now = time.monotonic()
+        for caller, then, deadline in held:
+            name = self.known(caller)
+            if name is None and now < deadline:
+                self._held.append((caller, then, deadline))
+                continue
+            if name is None:
+                if len(self._unresolved) >= self.MAX_CACHED:
+                    self._unresolved.clear()
+                self._unresolved[caller.gid] = now
+                name = UNKNOWN
+            then(replace(caller, node_name=name))
+        if not self._held:
+            self._timer.cancel()
 
 
 def setter_rejection(node, resolver: CallerResolver, allowed: str) -> str | None:

@@ -7,25 +7,19 @@ message info without the publisher GID, but rcl's `rmw_message_info_t` has it, s
 taken here through ctypes with `rcl_take_serialized_message` and deserialized with
 `rclpy.serialization` (one extra copy of the CDR bytes per message).
 
-Threading: the subscription sits in a callback group the executor never takes from. With
-take_in='thread' (default) a background thread with its own rcl wait set takes the messages and
-queues them; an rclpy guard condition wakes the node's executor, whose callback drains the queue
-and calls the user callbacks. With take_in='executor' a Waitable lets the executor wait on the
-subscription and take it through ctypes itself: no second thread, about the cost of a plain
-subscription (bench/pinned_input.py). Either way all node logic stays in the executor thread.
-
-The take itself (ctypes, the C layouts of rcl/rmw/rcutils of Jazzy) is serialized_take.py; this
-relies on rclpy internals (`_rclpy.WaitSet`, `Subscription.handle.pointer`); requirements.txt pins rclpy.
+Threading: the subscription sits in an `ExcludedGroup` (the executor never takes it); a Waitable
+lets the executor wait on the subscription and take it through ctypes itself: no second thread, no
+hand-over, about the cost of a plain subscription (bench/pinned_input.py). All node logic stays in
+the executor thread. The take itself (ctypes, the C layouts of rcl/rmw/rcutils of Jazzy) and every
+other rclpy internal used here are in _rclpy_internals.py, behind its version gate.
 
 Floods and oversized messages (issue #24): the publisher is judged from the GID and the size that
 the take gives before the message is copied, and only an accepted message is deserialised. A message
 above `max_bytes` is refused uncopied (counted in `oversized`, and reported through `on_foreign`
 naming its sender and size). A GID whose node is not the allowed one is foreign for good: the take
-then drops its messages at once (one rcl take, no copy, no wake-up of the executor in thread mode)
-and hands their count to the executor every FOLD_PERIOD_S, where `on_foreign(None, info, name)` runs
+then drops its messages at once (one rcl take, no copy, no deserialisation) and hands their count to the executor every FOLD_PERIOD_S, where `on_foreign(None, info, name)` runs
 once per message, so every count stays exact. Each wake-up takes at most MAX_TAKE_PER_WAKE messages:
-a flood costs the node a few µs per message instead of an executor wake-up each (measured: a 1 kHz
-flood took each subscriber's whole core share and the lockstep loop from 65 to 0.5 samples/s).
+a flood costs the node a few µs per message instead of a callback each.
 
 Not a security boundary by itself: a node name can be chosen by any process on the domain. With
 `authenticate` (glyco_ros.message_auth: a MAC under the run's key) a message under the allowed
@@ -35,53 +29,23 @@ Pinning stays the second line (SROS2 is the full answer: docs/security.md).
 """
 from __future__ import annotations
 
-import atexit
-import threading
 import time
-import weakref
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Union
 
-from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import EventHandler
-from rclpy.exceptions import InvalidHandle
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.qos import HistoryPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.subscription import Subscription
 from rclpy.waitable import NumberOfEntities, Waitable
 
-from glyco_ros.serialized_take import TakeInfo, SerializedTaker
+from glyco_ros._rclpy_internals import ExcludedGroup, SerializedTaker, TakeInfo, rcl_pointer
 
 UNKNOWN_NODE = "<unknown>"
 DEFAULT_MAX_BYTES = 1 << 20   # per subscription: a measurement is ~1 kB, a filter status a few kB
 MAX_TAKE_PER_WAKE = 256       # bounded work per wake-up: the executor (and a real sample) gets a turn
 FOLD_PERIOD_S = 0.1           # dropped foreign messages reach `on_foreign` this often (steady clock)
-FLOOD_BACKOFF_S = 0.002       # thread mode: after a wake-up that took only dropped messages, let the
-                              # flood queue up this long (a real message waits at most this much more)
 _UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
 _UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"  # whose node is not known (yet)
-
-
-class PinnedGroup(ReentrantCallbackGroup):
-    """Callback group whose subscriptions the executor never takes (rclpy leaves them out of its
-    wait set); their QoS event handlers, which share the group, still run in the executor unless
-    `events=False`: Fast DDS's rmw wakes a wait set that waits on a subscription's events at every
-    *message* of that subscription (one condition per reader for data and events), so an executor
-    holding them woke at each message of a flood it never takes (measured: ~14,600 empty wake-ups
-    in 9 s of a 1 kHz flood, ~40 % of a core) — thread mode leaves them out."""
-
-    def __init__(self, events: bool = True) -> None:
-        super().__init__()
-        self._skip = Subscription if events else (Subscription, EventHandler)
-
-    def can_execute(self, entity) -> bool:
-        return not isinstance(entity, self._skip) and super().can_execute(entity)
-
-    def beginning_execution(self, entity) -> bool:
-        return not isinstance(entity, self._skip) and super().beginning_execution(entity)
 
 
 @dataclass
@@ -96,24 +60,6 @@ OnMessage = Callable[[Any, TakeInfo], None]
 OnForeign = Callable[[None, TakeInfo, str], None]   # msg is None: a rejected message is not deserialised
 AllowedNode = Union[str, Callable[[str], bool], None]
 
-_live: "weakref.WeakSet[PinnedSubscription]" = weakref.WeakSet()
-
-
-def _keep_last_depth(qos) -> Optional[int]:
-    """The history depth of `qos` (a QoSProfile or a plain depth); None: no bound of ours."""
-    depth = qos if isinstance(qos, int) else qos.depth
-    if not isinstance(qos, int) and qos.history == HistoryPolicy.KEEP_ALL:
-        return None
-    return depth or None   # 0 = the middleware's default: leave the bound to the DDS reader
-
-
-@atexit.register
-def _stop_all_at_exit() -> None:
-    """A take thread must not be inside rcl while the interpreter and the middleware tear down."""
-    for pinned in list(_live):
-        pinned._stop_thread()
-
-
 class PinnedSubscription:
     """A subscription that accepts messages only from an allowed publisher and reports the others.
 
@@ -126,8 +72,8 @@ class PinnedSubscription:
     TOFU a new writer takes over as under a name (the pinned one gone from the graph or silent for
     `takeover_after_s`), if it is then the topic's only other writer; `unpin()` trusts again at once.
 
-    `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (via
-    a guard condition in `callback_group`, default: the node's default group). A GID not (yet) in
+    `on_message(msg, info)` and `on_foreign(None, info, node_name)` run in the node's executor (its
+    Waitable and timers are in `callback_group`, default: the node's default group). A GID not (yet) in
     the graph is looked up again for up to `unknown_grace_s` (discovery can lag the first message);
     then its messages are foreign with node name '<unknown>' (under TOFU, where the identity is the
     GID, a sole writer is pinned all the same and named once the graph knows it). Use a mutually exclusive group:
@@ -138,23 +84,16 @@ class PinnedSubscription:
     (counted in `unauthenticated`, named with the reason) and never pins its writer; `.accept()`
     is called only for a message that is delivered.
 
-    `take_in`: 'thread' (default: a take thread hands accepted messages over through a guard
-    condition, so a foreign flood never wakes the executor) or 'executor' (the executor takes them
-    through a Waitable; a little cheaper per message without a flood). `max_bytes`: the largest
+    `max_bytes`: the largest
     message accepted (CDR bytes); larger ones are refused before they are copied.
-    Call `destroy()` before destroying the node; a node destroyed without it only makes the
-    thread stop within `wait_timeout_s`.
+    Call `destroy()` before destroying the node.
     """
 
     def __init__(self, node, msg_type, topic: str, qos, on_message: OnMessage,
                  on_foreign: Optional[OnForeign] = None, allowed_node: AllowedNode = None, *,
                  callback_group=None, unknown_grace_s: float = 0.5,
-                 wait_timeout_s: float = 0.1, take_in: str = "thread",
                  takeover_after_s: float = 2.0, max_bytes: int = DEFAULT_MAX_BYTES,
                  authenticate: Optional[Callable] = None) -> None:
-        if take_in not in ("thread", "executor"):
-            raise ValueError(f"take_in must be 'thread' or 'executor', not {take_in!r}")
-        self.take_in = take_in
         self.node = node
         self.msg_type = msg_type
         self.on_message = on_message
@@ -164,18 +103,14 @@ class PinnedSubscription:
         self._authenticate = authenticate
         self.unauthenticated = 0
         self._unknown_grace_s = unknown_grace_s
-        self._wait_timeout_ns = int(wait_timeout_s * 1e9)
         self.accepted = 0
         self.foreign = 0
         self.held = 0   # messages that waited for the graph to name their publisher
-        # dropped (below): thread mode, oldest messages lost while the executor lagged > depth
-        self.take_thread_cpu_s = 0.0   # CPU time of the take thread (as of its last take)
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.max_bytes = max_bytes
         self.oversized = 0                        # refused by size, before a copy
         self._drop: set[bytes] = set()            # GIDs foreign for good: dropped at the take
         self._dropped_by_gid: dict[bytes, list] = {}   # take -> executor: gid -> [count, info]
-        self._drop_lock = threading.Lock()
         self.pinned_gid: Optional[bytes] = None   # the pinned publisher (TOFU, or under the name)
         self._pinned_seen = 0.0
         self._tofu_looked = 0.0                   # TOFU: when the graph was last read for a takeover
@@ -185,15 +120,8 @@ class PinnedSubscription:
         self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
         self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
         self._held_deadline: dict[bytes, float] = {}  # unresolved GID -> monotonic give-up time
-        self._queue: deque = deque()               # take thread -> executor
-        # KEEP_LAST depth bounds the hand-over queue as it bounds the DDS reader's: a stalled
-        # executor loses the oldest messages (counted), it does not grow memory without limit
-        self._queue_depth = _keep_last_depth(qos)
-        self.dropped = 0
-        self._context = node.context
         self.subscription = node.create_subscription(
-            msg_type, topic, lambda _m: None, qos, raw=True,
-            callback_group=PinnedGroup(events=take_in == "executor"))
+            msg_type, topic, lambda _m: None, qos, raw=True, callback_group=ExcludedGroup())
         self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME),
                                               autostart=False)
@@ -201,76 +129,8 @@ class PinnedSubscription:
                                              callback_group=callback_group,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME),
                                              autostart=False)
-        self._stop = threading.Event()
-        self._guard = self._waitable = None
-        self._thread = threading.Thread(target=self._take_loop, daemon=True,
-                                        name=f"pinned:{self.subscription.topic_name}")
-        if take_in == "executor":
-            self._waitable = _ExecutorTake(self, callback_group or node.default_callback_group)
-            node.add_waitable(self._waitable)
-            return
-        self._guard = node.create_guard_condition(self._drain, callback_group=callback_group)
-        _live.add(self)
-        self._context.on_shutdown(self._on_context_shutdown)
-        self._thread.start()
-
-    # --- take thread ------------------------------------------------------------------------
-
-    def _take_loop(self) -> None:
-        """Wait on the subscription alone, take every ready message with its GID, queue it and
-        wake the executor. Ends on stop, on an invalid subscription/context, or on any rcl error
-        (reported in the node's log)."""
-        taker = SerializedTaker()
-        try:
-            wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
-            topic = self.subscription.topic_name
-            while not self._stop.is_set() and self._context.ok():
-                with self.subscription.handle:
-                    wait_set.clear_entities()
-                    wait_set.add_subscription(self.subscription.handle)
-                    wait_set.wait(self._wait_timeout_ns)
-                    if not wait_set.get_ready_entities("subscription"):
-                        continue
-                    batch = dropped = 0
-                    pointer = self.subscription.handle.pointer
-                    for _ in range(MAX_TAKE_PER_WAKE):
-                        if self._stop.is_set():
-                            break
-                        taken = taker.take_locked(pointer, topic, self._accept)
-                        if taken is None:
-                            break
-                        if not self._sort(*taken):
-                            dropped += 1      # a foreign GID's message: counted, never queued
-                            continue
-                        if self._queue_depth and len(self._queue) >= self._queue_depth:
-                            self._queue.popleft()
-                            self.dropped += 1
-                        self._queue.append(taken)
-                        batch += 1
-                if batch:
-                    self._guard.trigger()
-                elif dropped:           # a flood: one wake-up per few messages, not per message
-                    self._stop.wait(FLOOD_BACKOFF_S)
-                self.take_thread_cpu_s = time.thread_time()
-        except InvalidHandle:      # the node (subscription, guard) was destroyed: nothing to do
-            pass
-        except Exception as exc:   # noqa: BLE001 — rcl refused, context gone: stop, say why
-            if not self._stop.is_set() and self._context.ok():
-                try:
-                    self.node.get_logger().error(f"pinned {self.subscription.topic_name}: take "
-                                                 f"thread stopped: {exc!r}")
-                except Exception:
-                    pass
-        finally:
-            taker.close()
-
-    def _on_context_shutdown(self) -> None:
-        self._stop.set()   # no join: rclpy calls this holding the context lock the thread polls
-
-    def _stop_thread(self, timeout: float = 5.0) -> None:
-        self._stop.set()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout)
+        self._waitable = _ExecutorTake(self, callback_group or node.default_callback_group)
+        node.add_waitable(self._waitable)
 
     def _accept(self, gid: bytes, size: int) -> bool:
         """Copy this message? Not if oversized, nor from a GID that is foreign for good."""
@@ -281,25 +141,19 @@ class PinnedSubscription:
         report); False = a foreign GID's message, counted for the next fold."""
         if data is not None or info.size > self.max_bytes:
             return True
-        with self._drop_lock:
-            entry = self._dropped_by_gid.get(info.publisher_gid)
-            if entry is None:
-                self._dropped_by_gid[info.publisher_gid] = [1, info]
-            else:
-                entry[0] += 1
-                entry[1] = info
+        entry = self._dropped_by_gid.get(info.publisher_gid)
+        if entry is None:
+            self._dropped_by_gid[info.publisher_gid] = [1, info]
+        else:
+            entry[0] += 1
+            entry[1] = info
         return False
 
-    # --- executor thread --------------------------------------------------------------------
-
-    def _drain(self) -> None:
-        while self._queue:
-            self._receive(*self._queue.popleft())
+    # --- in the executor --------------------------------------------------------------------
 
     def _fold_dropped(self) -> None:
         """The foreign messages the take dropped since the last fold: one `on_foreign` each."""
-        with self._drop_lock:
-            dropped, self._dropped_by_gid = self._dropped_by_gid, {}
+        dropped, self._dropped_by_gid = self._dropped_by_gid, {}
         for gid, (count, info) in dropped.items():
             name = self._names.get(gid, UNKNOWN_NODE)
             for _ in range(count):
@@ -487,12 +341,9 @@ class PinnedSubscription:
         self.pinned_gid = self.pinned_node = None
 
     def destroy(self) -> None:
-        """Stop the take thread, then destroy the subscription, guard condition and timer."""
-        self._stop_thread()
-        _live.discard(self)
+        """Destroy the waitable, the subscription and the timers."""
         for destroy, entity in ((self.node.remove_waitable, self._waitable),
                                 (self.node.destroy_subscription, self.subscription),
-                                (self.node.destroy_guard_condition, self._guard),
                                 (self.node.destroy_timer, self._retry_timer),
                                 (self.node.destroy_timer, self._fold_timer)):
             if entity is None:
@@ -502,14 +353,10 @@ class PinnedSubscription:
             except Exception:   # noqa: BLE001 — the node is already gone
                 pass
 
-    @property
-    def thread_alive(self) -> bool:
-        return self._thread.is_alive()
-
 
 class _ExecutorTake(Waitable):
-    """take_in='executor': the executor waits on the subscription itself (through this waitable,
-    while the subscription's own group keeps the executor from taking it) and takes what is ready
+    """The executor waits on the subscription itself (through this waitable, while the
+    subscription's own group keeps the executor from taking it) and takes what is ready
     (at most MAX_TAKE_PER_WAKE) with their GIDs. No second thread and no hand-over."""
 
     def __init__(self, pinned: PinnedSubscription, callback_group) -> None:
@@ -543,7 +390,7 @@ class _ExecutorTake(Waitable):
     def take_data(self):
         pinned, out = self._pinned, []
         with self._sub.handle:
-            pointer, topic = self._sub.handle.pointer, self._sub.topic_name
+            pointer, topic = rcl_pointer(self._sub), self._sub.topic_name
             for _ in range(MAX_TAKE_PER_WAKE):
                 taken = self._taker.take_locked(pointer, topic, pinned._accept)
                 if taken is None:

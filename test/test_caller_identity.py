@@ -5,7 +5,6 @@ rejected, counted and reported with that node's name and GID (glyco_ros.caller_i
 """
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import re
 import sys
@@ -70,16 +69,6 @@ def endpoint_gids(node: Node, node_name: str) -> tuple[set[str], set[str]]:
             if e.node_name == node_name:
                 writers.add(bytes(e.endpoint_gid).hex())
     return readers, writers
-
-
-def test_rclpy_internals_are_the_pinned_ones():
-    """CallerAwareMixin re-implements Executor._take_service of ros-rclpy 7.1.6: if rclpy changes it
-    (an upgrade), this fails, and the override must be re-checked before it is trusted again."""
-    assert importlib.metadata.version("ros-rclpy") == caller_identity.PINNED_RCLPY
-    assert caller_identity.take_service_fingerprint() == caller_identity.PINNED_TAKE_SERVICE_SHA256
-    from rclpy._rclpy_pybind11 import rmw_request_id_t
-    # the binding still hides writer_guid (else read it directly instead of through ctypes)
-    assert not hasattr(rmw_request_id_t, "writer_guid")
 
 
 def test_only_the_allowed_node_sets_theta_across_processes(tmp_path):
@@ -234,8 +223,10 @@ def test_async_callback_keeps_its_caller_and_lends_it_to_no_one():
             assert seen["slow_before"] == seen["slow_after"]
             assert seen["slow_after"].service == "/slow" and seen["fast"].service == "/fast"
             resolver = caller_identity.CallerResolver(server)
-            assert resolver.node_name(seen["slow_after"]) == "/caller_a"
-            assert resolver.node_name(seen["fast"]) == "/caller_b"
+            # never waits: the graph may list a client a little after its call, so the test waits
+            assert wait_until(lambda: resolver.node_name(seen["slow_after"]) == "/caller_a", 10,
+                              spin=spin)
+            assert wait_until(lambda: resolver.node_name(seen["fast"]) == "/caller_b", 10, spin=spin)
             assert current_caller() is None
         finally:
             server.destroy_node()
@@ -255,22 +246,30 @@ def test_spin_node_still_reports_a_start_failure_as_fatal_exit_1(tmp_path):
     assert done.returncode == 1 and "FATAL: bad theta_max" in done.stderr, done.stderr
 
 
-def test_unknown_guid_resolves_to_unknown_and_waits_only_once():
-    """A GUID no client endpoint has is '<unknown>' after the short retry; asked again soon, it is
-    looked up without the wait (unresolvable requests must not stall the owner's executor)."""
+def test_an_unknown_guid_is_held_on_the_timer_not_waited_for():
+    """A GUID no client endpoint has: the resolver never sleeps (one look, '<unknown>' now); a
+    held request is answered from the resolver's timer with '<unknown>' after `retry_s` while the
+    executor keeps spinning; held again soon, it is answered at the next look (no second wait)."""
     import time
     from glyco_ros.caller_identity import UNKNOWN, CallerInfo, CallerResolver
-    with domain() as did, ros_context(did) as (ctx, _):
+    with domain() as did, ros_context(did) as (ctx, ex):
         node = Node("resolver", context=ctx)
+        ex.add_node(node)
         try:
             resolver = CallerResolver(node, retry_s=0.3)
             ghost = CallerInfo(bytes(range(16)), "/resolver/set_parameters", 1)
             t0 = time.monotonic()
-            assert resolver.node_name(ghost) == UNKNOWN
-            t1 = time.monotonic()
-            assert resolver.node_name(ghost) == UNKNOWN
-            t2 = time.monotonic()
-            assert t1 - t0 >= 0.3 and t2 - t1 < 0.1, (t1 - t0, t2 - t1)
+            assert resolver.node_name(ghost) == UNKNOWN and resolver.known(ghost) is None
+            assert time.monotonic() - t0 < 0.1
+            answers, spins = [], []
+            resolver.hold(ghost, lambda named: answers.append((named, time.monotonic() - t0)))
+            while not answers and time.monotonic() - t0 < 5.0:
+                s0 = time.monotonic()
+                ex.spin_once(timeout_sec=0.05)
+                spins.append(time.monotonic() - s0)
+            assert len(answers) == 1 and answers[0][0].node_name == UNKNOWN, answers
+            assert answers[0][1] >= 0.3 and max(spins) < 0.2, (answers, max(spins))
+            assert resolver.known(ghost) == UNKNOWN          # given up on: no second wait
             assert resolver.node_name(CallerInfo(None, "/resolver/set_parameters", 1)) == UNKNOWN
         finally:
             node.destroy_node()

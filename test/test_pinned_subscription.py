@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import os
 import re
-import threading
 import time
 
 import pytest
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from glyco_ros.pinned_input import PinnedGroup, PinnedSubscription
-from glyco_ros.serialized_take import RMW_GID_STORAGE_SIZE, take_with_gid
+from glyco_ros._rclpy_internals import RMW_GID_STORAGE_SIZE, ExcludedGroup, take_with_gid
+from glyco_ros.pinned_input import PinnedSubscription
 from ros_fixtures import HELPERS, domain, ros_context, start, wait_until
 
 pytestmark = pytest.mark.ros   # starts ROS 2 processes (pytest -m 'not ros' skips them)
@@ -56,17 +55,13 @@ class _Record:
                              info.publisher_gid))
 
 
-def _pinned_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name.startswith("pinned:")]
-
-
 def test_taken_gid_is_the_publishers_endpoint_gid(tmp_path):
     """The ctypes layout is right only if the GID rmw reports per message is the 16-byte
     endpoint_gid the graph lists for the talker (and the timestamps/sequence numbers are sane)."""
     with domain() as did, ros_context(did) as (ctx, executor):
         node = Node("listener", context=ctx)
         sub = node.create_subscription(Float64MultiArray, "u_applied", lambda _m: None, _qos(),
-                                       callback_group=PinnedGroup(), raw=True)
+                                       callback_group=ExcludedGroup(), raw=True)
         talker = _talker("talker", TALKER, 5, did, tmp_path)
         try:
             got = []
@@ -93,8 +88,7 @@ def test_taken_gid_is_the_publishers_endpoint_gid(tmp_path):
         node.destroy_node()
 
 
-@pytest.mark.parametrize("take_in", ["thread", "executor"])
-def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
+def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path):
     """Talker and intruder publish 20 messages each at the same time on u_applied: exactly the
     talker's reach on_message, in order; the intruder's are reported with '/intruder' and its GID."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -102,7 +96,7 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node="/talker", take_in=take_in)
+                                    rec.on_foreign, allowed_node="/talker")
         talker = _talker("talker", TALKER, 20, did, tmp_path)
         intruder = _talker("intruder", INTRUDER, 20, did, tmp_path)
         try:
@@ -126,34 +120,7 @@ def test_pinned_to_talker_rejects_and_reports_the_intruder(tmp_path, take_in):
         node.destroy_node()
 
 
-def test_stalled_executor_keeps_the_newest_depth_messages(tmp_path):
-    """Thread mode: while the executor does not spin, the hand-over queue keeps the newest
-    KEEP_LAST-depth messages and counts the dropped ones (bounded memory, like a DDS reader)."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    with domain() as did, ros_context(did) as (ctx, executor):
-        node = Node("plant", context=ctx)
-        executor.add_node(node)
-        rec = _Record()
-        pinned = PinnedSubscription(node, Float64MultiArray, "u_applied",
-                                    QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE),
-                                    rec.on_message, rec.on_foreign, allowed_node="/talker",
-                                    take_in="thread")
-        talker = _talker("talker", TALKER, 20, did, tmp_path)
-        try:
-            assert wait_until(lambda: "done" in talker.log_text(), timeout=30), talker.log_text()
-            time.sleep(1.0)   # the take thread takes the tail; nobody spins the executor
-            assert wait_until(lambda: len(rec.accepted) == 5, timeout=10, spin=executor)
-        finally:
-            talker.stop()
-        assert rec.accepted == [(TALKER, i) for i in range(15, 20)]
-        # 15 unless the DDS reader (depth 5 too) already overwrote some before the thread took them
-        assert 10 <= pinned.dropped <= 15
-        pinned.destroy()
-        node.destroy_node()
-
-
-@pytest.mark.parametrize("take_in", ["thread", "executor"])
-def test_a_message_above_max_bytes_is_refused_before_it_is_copied(tmp_path, take_in):
+def test_a_message_above_max_bytes_is_refused_before_it_is_copied(tmp_path):
     """Even the pinned publisher's message is refused past `max_bytes`: counted as oversized and
     reported through on_foreign with its sender and size, never deserialised."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -161,7 +128,7 @@ def test_a_message_above_max_bytes_is_refused_before_it_is_copied(tmp_path, take
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node="/talker", take_in=take_in,
+                                    rec.on_foreign, allowed_node="/talker",
                                     max_bytes=16)
         talker = _talker("talker", TALKER, 5, did, tmp_path)
         try:
@@ -196,8 +163,7 @@ def test_predicate_allowed_node(tmp_path):
         node.destroy_node()
 
 
-@pytest.mark.parametrize("take_in", ["thread", "executor"])
-def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
+def test_tofu_pins_the_first_sole_publisher(tmp_path):
     """allowed_node=None: the talker, alone on the topic, is pinned by its first message; an
     intruder that joins later is foreign."""
     with domain() as did, ros_context(did) as (ctx, executor):
@@ -205,7 +171,7 @@ def test_tofu_pins_the_first_sole_publisher(tmp_path, take_in):
         executor.add_node(node)
         rec = _Record()
         pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(), rec.on_message,
-                                    rec.on_foreign, allowed_node=None, take_in=take_in)
+                                    rec.on_foreign, allowed_node=None)
         talker = _talker("talker", TALKER, -1, did, tmp_path)
         intruder = None
         try:
@@ -289,23 +255,19 @@ def test_tofu_pins_nobody_while_two_publishers_are_on_the_topic(tmp_path):
         node.destroy_node()
 
 
-def test_destroy_and_shutdown_leave_no_thread():
-    """destroy() joins the take thread; a context shut down without destroy() ends it too."""
+def test_destroy_removes_the_subscription_from_the_graph():
+    """destroy() takes the subscription (and its waitable) away: the graph lists no reader."""
     with domain() as did:
         with ros_context(did) as (ctx, executor):
             node = Node("plant", context=ctx)
             pinned = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(),
-                                        lambda m, i: None, take_in="thread")
-            assert pinned.thread_alive
+                                        lambda m, i: None)
+            assert wait_until(lambda: len(node.get_subscriptions_info_by_topic("/u_applied")) == 1,
+                              timeout=5.0)
             pinned.destroy()
-            assert not pinned.thread_alive and not _pinned_threads()
             assert node.get_subscriptions_info_by_topic("/u_applied") == []
-            forgotten = PinnedSubscription(node, Float64MultiArray, "u_applied", _qos(),
-                                           lambda m, i: None, take_in="thread")
-            assert forgotten.thread_alive
-        # rclpy.shutdown(context=ctx) ran without forgotten.destroy()
-        assert wait_until(lambda: not _pinned_threads(), timeout=2.0)
-        node.destroy_node()
+            assert node.waitables == [] or pinned._waitable not in node.waitables
+            node.destroy_node()
 
 
 def _without_rclpy_future_del(log: str) -> str:
@@ -316,14 +278,13 @@ def _without_rclpy_future_del(log: str) -> str:
                   r"AttributeError: 'Task' object has no attribute '_exception'\n", "", log)
 
 
-@pytest.mark.parametrize("mode,take_in", [("destroy", "thread"), ("no-destroy", "thread"),
-                                          ("no-destroy", "executor")])
-def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
+@pytest.mark.parametrize("mode", ["destroy", "no-destroy"])
+def test_sigint_stops_a_process_using_it(tmp_path, mode):
     """SIGINT to a node receiving pinned messages ends it with exit 0 on the first signal, also
-    when the node is destroyed with the take thread still running (no crash, no hang)."""
+    when the node is destroyed without `destroy()` (no crash, no hang)."""
     with domain() as did:
         talker = _talker("talker", TALKER, -1, did, tmp_path, period=0.005)
-        listener = start([str(HELPERS / "pinned_listener.py"), mode, take_in], did, tmp_path,
+        listener = start([str(HELPERS / "pinned_listener.py"), mode], did, tmp_path,
                          "listener")
         try:
             assert wait_until(lambda: "first accepted" in listener.log_text(), timeout=30), \
@@ -341,5 +302,4 @@ def test_sigint_stops_a_process_using_it(tmp_path, mode, take_in):
         assert "Traceback" not in _without_rclpy_future_del(log) and "terminate called" not in log, log
         counts = re.search(r"^accepted (\d+) foreign (\d+) threads (.*)$", log, re.M)
         assert counts and int(counts[1]) > 10 and counts[2] == "0", log
-        if mode == "destroy":
-            assert "pinned:" not in counts[3], log   # joined before the node went
+        assert "pinned:" not in counts[3], log   # no take thread of ours

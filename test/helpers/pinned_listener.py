@@ -1,8 +1,8 @@
 """A node 'plant' with a PinnedSubscription on u_applied pinned to /talker, for the SIGINT test.
 
-Usage: python pinned_listener.py destroy|no-destroy [thread|executor]. Prints "first accepted" on the first accepted
-message; on exit prints the counters. With no-destroy the node is destroyed while the take thread
-runs (the user forgot `destroy()`): the process must still exit 0, promptly.
+Usage: python pinned_listener.py destroy|no-destroy. Prints "first accepted" on the first accepted
+message; on exit prints the counters. With no-destroy the node is destroyed with the subscription
+still in place (the user forgot `destroy()`): the process must still exit 0, promptly.
 """
 import sys
 import threading
@@ -20,8 +20,7 @@ class Listener(Node):
         super().__init__("plant")
         self.call_destroy = sys.argv[1] == "destroy"
         self.pinned = PinnedSubscription(self, Float64MultiArray, "u_applied", QOS, self._on_message,
-                                         allowed_node="/talker",
-                                         take_in=sys.argv[2] if len(sys.argv) > 2 else "thread")
+                                         allowed_node="/talker")
 
     def _on_message(self, msg, info) -> None:
         if self.pinned.accepted == 1:

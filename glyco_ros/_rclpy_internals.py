@@ -1,26 +1,177 @@
-"""Take a message with its publisher's GID: `rcl_take_serialized_message` through ctypes.
+"""Every rclpy internal glyco_guard relies on, behind one door and one version gate.
 
-rclpy 7.1 (Jazzy) hands out message info without the publisher GID, but rcl's `rmw_message_info_t`
-has it. Layouts (Jazzy, verified against a live graph by test/test_pinned_subscription.py): the GID
-is RMW_GID_STORAGE_SIZE = 16 bytes (it was 24 before Iron), equal to the publisher's `endpoint_gid`
-in `get_publishers_info_by_topic`; the `implementation_identifier` at the head of `rmw_gid_t` is
-checked on every take as a guard against layout drift. The CDR bytes are deserialized with
-`rclpy.serialization` (one extra copy per message). `take_locked(..., accept=f)` asks `f(gid, size)`
-before that copy: a foreign or oversized message costs one rcl take and is never copied into Python
-(nor deserialised); a buffer grown past SHRINK_ABOVE by an oversized take is given back at once.
+Why one module: each piece below reaches past rclpy's public API of Jazzy (ros-rclpy 7.1.6), so an
+rclpy upgrade can break it silently. `require_pinned_rclpy()` checks the wheel once, at the first use
+of any of them (a node's start), and fails with a clear error naming what to re-verify; the
+tripwires are test/test_rclpy_internals.py (no process: the fast set). What retires each piece
+after Jazzy: docs/ros_graph.md, "rclpy internals".
+
+* `SerializedTaker` — `rcl_take_serialized_message` through ctypes, for the publisher GID in
+  `rmw_message_info_t` (rclpy 7.1's message info has none). Layouts (Jazzy, verified against a live
+  graph by test/test_pinned_subscription.py): the GID is RMW_GID_STORAGE_SIZE = 16 bytes (24 before
+  Iron), equal to the publisher's `endpoint_gid` in `get_publishers_info_by_topic`; the
+  `implementation_identifier` at the head of `rmw_gid_t` is checked on every take as a guard against
+  layout drift. `take_locked(..., accept=f)` asks `f(gid, size)` before the copy: a foreign or
+  oversized message costs one rcl take and is never copied into Python (nor deserialised); a buffer
+  grown past SHRINK_ABOVE by an oversized take is given back at once.
+* `writer_guid(header)` — the client GUID of a service request, read from the C struct behind the
+  pybind11 `rmw_service_info_t` (the binding hides `writer_guid`), cross-checked per request.
+* `ServiceHeaderMixin` — a copy of the private `Executor._take_service`, pinned by its source hash,
+  so an executor can run a service callback knowing the request's header.
+* `WaitSet` (`_rclpy.WaitSet`) and `rcl_pointer` (`handle.pointer`) — an rcl wait set of our own.
+* `ExcludedGroup` — a callback group used as a filter: the executor never takes its subscriptions.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import hashlib
+import importlib.metadata
+import inspect
 import os
 import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import Executor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_rmw_implementation_identifier
+
+PINNED_RCLPY = "7.1.6"
+# sha256 of inspect.getsource(rclpy.executors.Executor._take_service) in ros-rclpy 7.1.6
+PINNED_TAKE_SERVICE_SHA256 = "78800fe61c1d394000f86e5e6dc8a0b9616ad5e0f4e835e5f74b0e9454548e34"
+WaitSet = _rclpy.WaitSet   # (subs, guards, timers, clients, services, events, context handle)
+
+
+def take_service_fingerprint() -> str:
+    """sha256 of the rclpy method ServiceHeaderMixin._take_service replaces."""
+    return hashlib.sha256(inspect.getsource(Executor._take_service).encode()).hexdigest()
+
+
+def pinned_rclpy_mismatch() -> Optional[str]:
+    """None if this rclpy is the one every internal here was verified against, else what differs."""
+    try:
+        found = importlib.metadata.version("ros-rclpy")
+    except importlib.metadata.PackageNotFoundError:
+        found = "not installed as the ros-rclpy wheel"
+    problems = []
+    if found != PINNED_RCLPY:
+        problems.append(f"ros-rclpy is {found}, not {PINNED_RCLPY}")
+    if take_service_fingerprint() != PINNED_TAKE_SERVICE_SHA256:
+        problems.append("rclpy's Executor._take_service source changed")
+    from rclpy._rclpy_pybind11 import rmw_request_id_t
+    if hasattr(rmw_request_id_t, "writer_guid"):
+        problems.append("rmw_request_id_t now exposes writer_guid (read it, not the C struct)")
+    return "; ".join(problems) or None
+
+
+_gate_checked = False
+
+
+def require_pinned_rclpy() -> None:
+    """The one version gate: raise (once checked, free) unless rclpy is the pinned wheel."""
+    global _gate_checked
+    if _gate_checked:
+        return
+    problem = pinned_rclpy_mismatch()
+    if problem is not None:
+        raise RuntimeError(
+            f"glyco_ros relies on rclpy internals verified against ros-rclpy {PINNED_RCLPY} "
+            f"(glyco_ros/_rclpy_internals.py): {problem}. Re-verify each internal (docs/ros_graph.md, "
+            "'rclpy internals'), then update PINNED_RCLPY / PINNED_TAKE_SERVICE_SHA256")
+    _gate_checked = True
+
+
+def rcl_pointer(entity) -> int:
+    """The address of `entity`'s rcl struct (e.g. an rcl_subscription_t*: what `WaitSet`'s
+    `get_ready_entities` lists and the ctypes take needs); hold `entity.handle` while rcl uses it."""
+    return entity.handle.pointer
+
+
+class ExcludedGroup(ReentrantCallbackGroup):
+    """Callback group whose entities of the `skip` types the executor never takes (rclpy leaves
+    them out of its wait set): a subscription taken by someone else (a Waitable, a take loop)
+    must not be raced by the executor. Its other entities (QoS event handlers) still run."""
+
+    def __init__(self, skip: tuple = (Subscription,)) -> None:
+        super().__init__()
+        self._skip = skip
+
+    def can_execute(self, entity) -> bool:
+        return not isinstance(entity, self._skip) and super().can_execute(entity)
+
+    def beginning_execution(self, entity) -> bool:
+        return not isinstance(entity, self._skip) and super().beginning_execution(entity)
+
+
+# --- service request headers (pybind11 memory read; copied Executor._take_service) ---------------
+
+_PTR = ctypes.sizeof(ctypes.c_void_p)
+_VALUE_OFFSET = 2 * _PTR        # pybind11 instance: PyObject_HEAD, then the value pointer
+
+
+def _value_address(obj) -> int:
+    return ctypes.c_void_p.from_address(id(obj) + _VALUE_OFFSET).value or 0
+
+
+def writer_guid(header) -> bytes | None:
+    """`header.request_id.writer_guid` (16 bytes), which the pybind binding does not expose.
+
+    rmw_service_info_t = {int64 source_timestamp; int64 received_timestamp;
+    rmw_request_id_t request_id = {int8 writer_guid[16]; int64 sequence_number}}. None unless the
+    struct found behind `header` agrees with every field the binding exposes."""
+    request_id = header.request_id
+    base = _value_address(header)
+    if not base or _value_address(request_id) != base + 16:
+        return None
+    i64 = lambda off: ctypes.c_int64.from_address(base + off).value  # noqa: E731
+    if (i64(0), i64(8), i64(32)) != (header.source_timestamp, header.received_timestamp,
+                                     request_id.sequence_number):
+        return None
+    return ctypes.string_at(base + 16, 16)
+
+
+class ServiceHeaderMixin:
+    """Executor mixin: re-implements rclpy 7.1.6 `Executor._take_service` (same take), except that
+    the request goes to `self._on_request(srv, request, header)`, which sees its header (rclpy
+    hands the callback only the request) and sends the response itself — now, from a coroutine it
+    returns (awaited here), or later."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        require_pinned_rclpy()
+        super().__init__(*args, **kwargs)
+
+    def _on_request(self, srv, request, header):   # rclpy's own behaviour; overridden
+        response = srv.callback(request, srv.srv_type.Response())
+        if not inspect.isawaitable(response):
+            srv.send_response(response, header)
+            return None
+
+        async def finish():
+            srv.send_response(await response, header)
+        return finish()
+
+    def _take_service(self, srv):
+        try:
+            with srv.handle:
+                request, header = srv.handle.service_take_request(srv.srv_type.Request)
+        except InvalidHandle:         # destroyed meanwhile: nothing to do (as rclpy)
+            return None
+        if header is None:
+            return None
+
+        async def _execute():
+            pending = self._on_request(srv, request, header)
+            if pending is not None:
+                await pending
+        return _execute
+
+
+# --- the serialized take with the publisher's GID (ctypes) --------------------------------------
 
 RMW_GID_STORAGE_SIZE = 16          # Jazzy rmw/types.h: `#define RMW_GID_STORAGE_SIZE 16u`
 RCL_RET_OK = 0
@@ -143,6 +294,7 @@ class SerializedTaker:
     Not thread-safe: one taker per thread."""
 
     def __init__(self, capacity: int = 256) -> None:
+        require_pinned_rclpy()
         self._capacity = capacity
         self._lib = _get_lib()
         self._rmw = get_rmw_implementation_identifier().encode()
@@ -164,7 +316,7 @@ class SerializedTaker:
     def take(self, subscription: Subscription) -> Optional[tuple[bytes, TakeInfo]]:
         """(CDR bytes, info) of the next message, or None if there is none."""
         with subscription.handle:   # keeps the rcl subscription alive while rcl uses the pointer
-            return self.take_locked(subscription.handle.pointer, subscription.topic_name)
+            return self.take_locked(rcl_pointer(subscription), subscription.topic_name)
 
     def take_locked(self, pointer: int, topic: str,
                     accept: Optional[Callable[[bytes, int], bool]] = None
@@ -241,7 +393,7 @@ def trim_heap() -> None:
 def take_with_gid(subscription: Subscription) -> Optional[tuple[Any, TakeInfo]]:
     """Take one message of `subscription` with its publisher's GID: (msg, info), or None if there
     is nothing to take. Call it from the only thread that takes from this subscription (a
-    subscription the executor also serves would race it: put it in a `PinnedGroup`)."""
+    subscription the executor also serves would race it: put it in an `ExcludedGroup`)."""
     taker = SerializedTaker()
     try:
         taken = taker.take(subscription)
