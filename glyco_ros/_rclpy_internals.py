@@ -20,6 +20,8 @@ after Jazzy: docs/ros_graph.md, "rclpy internals".
   so an executor can run a service callback knowing the request's header.
 * `WaitSet` (`_rclpy.WaitSet`) and `rcl_pointer` (`handle.pointer`) — an rcl wait set of our own.
 * `ExcludedGroup` — a callback group used as a filter: the executor never takes its subscriptions.
+* `take_message`, `take_request`, `take_response`, `fire_timer`, `clear_guard` — the per-entity
+  pybind calls of rclpy's executor, for an executor of our own (glyco_ros/take_executor.py).
 """
 from __future__ import annotations
 
@@ -90,6 +92,39 @@ def rcl_pointer(entity) -> int:
     """The address of `entity`'s rcl struct (e.g. an rcl_subscription_t*: what `WaitSet`'s
     `get_ready_entities` lists and the ctypes take needs); hold `entity.handle` while rcl uses it."""
     return entity.handle.pointer
+
+
+# The pybind calls rclpy's own executor makes on each ready entity (executors.py `_take_*`): an
+# executor of ours (glyco_ros.take_executor) makes the same ones. The caller holds no handle: entities
+# are created and destroyed only in the executor's thread, between waits.
+
+def take_message(sub):
+    """(msg, info dict) of `sub`'s next message, or None."""
+    return sub.handle.take_message(sub.msg_type, sub.raw)
+
+
+def take_request(srv):
+    """(request, header) of `srv`'s next request; header None: nothing taken."""
+    return srv.handle.service_take_request(srv.srv_type.Request)
+
+
+def take_response(client):
+    """(header, response) of `client`'s next response; header None: nothing taken."""
+    return client.handle.take_response(client.srv_type.Response)
+
+
+def fire_timer(timer) -> bool:
+    """Call `timer` (rcl's bookkeeping of its period) if it is due: rcl may report a cancelled
+    timer ready (rclpy checks again too)."""
+    if not timer.handle.is_timer_ready():
+        return False
+    timer.handle.call_timer()
+    return True
+
+
+def clear_guard(gc) -> None:
+    """A triggered guard condition is taken (rclpy's `_take_guard_condition`)."""
+    gc._executor_triggered = False
 
 
 class ExcludedGroup(ReentrantCallbackGroup):

@@ -6,8 +6,9 @@ file named; that message and a non-zero exit code are what `glyco-guard run` rep
 refuses what it was given to resume from (`StartRefused`: a state file it will not load) exits with
 EXIT_REFUSED (78, sysexits' EX_CONFIG): a restart would read the same file, so the supervisor fails
 the run at once instead of respawning it. The node is
-spun by a CallerAwareExecutor so its service callbacks (its parameter services included) can ask
-`caller_identity.current_caller()` who sent the request.
+spun by a TakeExecutor (glyco_ros/take_executor.py: one wait set, every ready entity per wake, off
+rclpy's per-callback Python executor path), caller-aware, so its service callbacks (its parameter
+services included) can ask `caller_identity.current_caller()` who sent the request.
 """
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
-from glyco_ros.caller_identity import CallerAwareExecutor
 from glyco_ros.exit_codes import EXIT_REFUSED
+from glyco_ros.take_executor import TakeExecutor
 
 
 class StartRefused(SystemExit):
@@ -40,7 +41,7 @@ def spin_node(node_class, args=None) -> int:
     executor = None
     try:
         node = node_class()
-        executor = CallerAwareExecutor()
+        executor = TakeExecutor()
         rclpy.spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
