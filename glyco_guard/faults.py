@@ -50,6 +50,7 @@ from glyco_ros.message_auth import split_frame
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.pinned_input import PinnedSubscription, peer_name
 from glyco_ros.sample_index import SampleIndexGuard
+from glyco_ros.take_executor import TakeExecutor
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -325,7 +326,7 @@ def main(argv=None) -> int:
     node = None
     try:
         node = cls()
-        rclpy.spin(node)
+        rclpy.spin(node, TakeExecutor())     # as the real nodes spin (glyco_ros.ros_main)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

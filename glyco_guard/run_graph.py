@@ -388,10 +388,10 @@ def _resume_args(args) -> str | None:
 def run(args) -> int:
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
 
     from glyco_guard.scenario_events import Event
     from glyco_guard.supervisor_node import Supervisor
+    from glyco_ros.take_executor import TakeExecutor
 
     if args.resume:
         why = _resume_args(args)
@@ -468,7 +468,7 @@ def run(args) -> int:
         ctx = Context()
         rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
                    signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
-        executor = SingleThreadedExecutor(context=ctx)
+        executor = TakeExecutor(context=ctx)     # off rclpy's per-callback path, as every node
         node = Supervisor(ctx, events, adaptor, record, auth=run_key.settings)
         executor.add_node(node)
         watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0,
