@@ -31,10 +31,10 @@ import time
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 
 from glyco_ros._rclpy_internals import ServiceHeaderMixin, writer_guid
+from glyco_ros.gid_names import MAX_CACHED, GidNames, fqn
 
 UNKNOWN = "<unknown>"
 
@@ -141,55 +141,48 @@ def is_caller_aware(node) -> bool:
     return isinstance(node.executor, CallerAwareMixin)
 
 
-def _fqn(namespace: str, name: str) -> str:
-    return f"{namespace.rstrip('/')}/{name}"
-
-
 class CallerResolver:
     """Client GUID -> fully qualified node name, from `node`'s view of the ROS graph; one per node
     (a caller-aware executor names the callers of that node's requests through it).
 
     Looks the GUID up among the subscriptions of `rr<service>Reply` (Fast DDS: the response reader)
-    and the publishers of `rq<service>Request`; cached. Never waits: `known()` is one look; a request
-    whose GUID is not named yet is `hold()`-en and looked up again by a steady timer every `poll_s`
-    (the node name, from ros_discovery_info, can trail the request) until `retry_s`, then answered
-    with '<unknown>'. A GUID that stayed unknown is not held again for `forget_s`: a stream of
+    and the publishers of `rq<service>Request` (glyco_ros.gid_names: cached, never waits). `known()`
+    is one look; a request whose GUID is not named yet is `hold()`-en and looked up again by a steady
+    timer every `poll_s` (the node name can trail the request) until `retry_s`, then answered with
+    '<unknown>'. A GUID that stayed unknown is not held again for `forget_s`: a stream of
     unresolvable requests is answered at once."""
-
-    MAX_CACHED = 1024
 
     def __init__(self, node, retry_s: float = 0.5, poll_s: float = 0.02,
                  forget_s: float = 10.0) -> None:
-        self._node, self._retry_s, self._forget_s = node, retry_s, forget_s
-        self._cache: dict[bytes, str] = {}
+        self._node, self._retry_s, self._poll_s, self._forget_s = node, retry_s, poll_s, forget_s
+        self._by_service: dict[str, GidNames] = {}
         self._unresolved: dict[bytes, float] = {}     # GUID -> monotonic time it was given up on
-        self._held: list[tuple[CallerInfo, Callable[[CallerInfo], None], float]] = []
-        self._timer = node.create_timer(poll_s, self._retry, autostart=False,
-                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         node._caller_resolver = self
+
+    def _listing(self, service: str) -> list:
+        node = self._node
+        return [*node.get_subscriptions_info_by_topic(f"rr{service}Reply", no_mangle=True),
+                *node.get_publishers_info_by_topic(f"rq{service}Request", no_mangle=True)]
+
+    def _names(self, service: str) -> GidNames:
+        names = self._by_service.get(service)
+        if names is None:
+            names = self._by_service[service] = GidNames(
+                self._node, lambda: self._listing(service), self._release, poll_s=self._poll_s)
+        return names
 
     def lookup(self, service: str) -> dict[bytes, str]:
         """GUID -> node name of every client endpoint of `service` in the graph now."""
-        node, found = self._node, {}
-        for info in node.get_subscriptions_info_by_topic(f"rr{service}Reply", no_mangle=True):
-            found[bytes(info.endpoint_gid)] = _fqn(info.node_namespace, info.node_name)
-        for info in node.get_publishers_info_by_topic(f"rq{service}Request", no_mangle=True):
-            found[bytes(info.endpoint_gid)] = _fqn(info.node_namespace, info.node_name)
-        return found
+        return {bytes(i.endpoint_gid): fqn(i) for i in self._listing(service)}
 
     def known(self, caller: CallerInfo) -> str | None:
         """The caller's node name from the cache or one look at the graph; None: not named yet
-        (or UNKNOWN for an unreadable GUID, or one given up on within `forget_s`)."""
+        (UNKNOWN for an unreadable GUID, or one given up on within `forget_s`)."""
         gid = caller.gid
         if gid is None:
             return UNKNOWN
-        if gid in self._cache:
-            return self._cache[gid]
-        name = self.lookup(caller.service).get(gid)
-        if name is not None and not name.endswith("_NODE_NAME_UNKNOWN_"):
-            if len(self._cache) >= self.MAX_CACHED:
-                self._cache.clear()
-            self._cache[gid] = name
+        name = self._names(caller.service).resolve(gid)
+        if name is not None:
             self._unresolved.pop(gid, None)
             return name
         given_up = self._unresolved.get(gid)
@@ -206,26 +199,15 @@ class CallerResolver:
     def hold(self, caller: CallerInfo, then: Callable[[CallerInfo], None]) -> None:
         """Call `then(caller with its node name)` from the timer once the graph names it, or with
         '<unknown>' after `retry_s`."""
-        self._held.append((caller, then, time.monotonic() + self._retry_s))
-        if self._timer.is_canceled():
-            self._timer.reset()
+        self._names(caller.service).hold(caller.gid, (caller, then), self._retry_s)
 
-    def _retry(self) -> None:
-        held, self._held = self._held, []
-        now = time.monotonic()
-        for caller, then, deadline in held:
-            name = self.known(caller)
-            if name is None and now < deadline:
-                self._held.append((caller, then, deadline))
-                continue
-            if name is None:
-                if len(self._unresolved) >= self.MAX_CACHED:
-                    self._unresolved.clear()
-                self._unresolved[caller.gid] = now
-                name = UNKNOWN
-            then(replace(caller, node_name=name))
-        if not self._held:
-            self._timer.cancel()
+    def _release(self, item, name: str | None) -> None:
+        caller, then = item
+        if name is None:
+            if len(self._unresolved) >= MAX_CACHED:
+                self._unresolved.clear()
+            self._unresolved[caller.gid] = time.monotonic()
+        then(replace(caller, node_name=name or UNKNOWN))
 
 
 def setter_rejection(node, resolver: CallerResolver, allowed: str) -> str | None:

@@ -30,7 +30,6 @@ Pinning stays the second line (SROS2 is the full answer: docs/security.md).
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Union
 
@@ -39,13 +38,12 @@ from rclpy.serialization import deserialize_message
 from rclpy.waitable import NumberOfEntities, Waitable
 
 from glyco_ros._rclpy_internals import ExcludedGroup, SerializedTaker, TakeInfo, rcl_pointer
+from glyco_ros.gid_names import GidNames
 
 UNKNOWN_NODE = "<unknown>"
 DEFAULT_MAX_BYTES = 1 << 20   # per subscription: a measurement is ~1 kB, a filter status a few kB
 MAX_TAKE_PER_WAKE = 256       # bounded work per wake-up: the executor (and a real sample) gets a turn
 FOLD_PERIOD_S = 0.1           # dropped foreign messages reach `on_foreign` this often (steady clock)
-_UNKNOWN_NAME = "_NODE_NAME_UNKNOWN_"            # rmw_dds_common's placeholders for an endpoint
-_UNKNOWN_NAMESPACE = "_NODE_NAMESPACE_UNKNOWN_"  # whose node is not known (yet)
 
 
 @dataclass
@@ -105,7 +103,6 @@ class PinnedSubscription:
         self._unknown_grace_s = unknown_grace_s
         self.accepted = 0
         self.foreign = 0
-        self.held = 0   # messages that waited for the graph to name their publisher
         self.foreign_publishers: dict[str, ForeignPublisher] = {}
         self.max_bytes = max_bytes
         self.oversized = 0                        # refused by size, before a copy
@@ -117,14 +114,13 @@ class PinnedSubscription:
         self._released: set[bytes] = set()        # writers known dead (release()): never pinned again
         self.takeover_after_s = takeover_after_s
         self.pinned_node: Optional[str] = None
-        self._names: dict[bytes, str] = {}         # GID -> node FQN, from the graph
-        self._held: dict[bytes, deque] = {}        # unresolved GID -> its messages, in order
-        self._held_deadline: dict[bytes, float] = {}  # unresolved GID -> monotonic give-up time
         self.subscription = node.create_subscription(
             msg_type, topic, lambda _m: None, qos, raw=True, callback_group=ExcludedGroup())
-        self._retry_timer = node.create_timer(0.05, self._retry_held, callback_group=callback_group,
-                                              clock=Clock(clock_type=ClockType.STEADY_TIME),
-                                              autostart=False)
+        # GID -> node FQN from the topic's publishers; a message from a GID not named yet is held
+        self.gid_names = GidNames(
+            node, lambda: node.get_publishers_info_by_topic(self.subscription.topic_name),
+            lambda item, name: self._dispatch(*item, name or UNKNOWN_NODE),
+            callback_group=callback_group)
         self._fold_timer = node.create_timer(FOLD_PERIOD_S, self._fold_dropped,
                                              callback_group=callback_group,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME),
@@ -155,57 +151,23 @@ class PinnedSubscription:
         """The foreign messages the take dropped since the last fold: one `on_foreign` each."""
         dropped, self._dropped_by_gid = self._dropped_by_gid, {}
         for gid, (count, info) in dropped.items():
-            name = self._names.get(gid, UNKNOWN_NODE)
+            name = self.gid_names.names.get(gid, UNKNOWN_NODE)
             for _ in range(count):
                 self._reject(info, name)
 
+    @property
+    def held(self) -> int:
+        """Messages that waited for the graph to name their publisher."""
+        return self.gid_names.held
+
     def _receive(self, data: Optional[bytes], info: TakeInfo) -> None:
-        gid = info.publisher_gid
-        if gid in self._held:             # keep this publisher's order behind its held ones
-            self._held[gid].append((data, info))
-            self.held += 1
-            return
-        name = self._resolve(gid)
+        gid, names = info.publisher_gid, self.gid_names
+        # behind this publisher's held messages (its order kept), or not named yet: held
+        name = None if names.is_held(gid) else names.resolve(gid)
         if name is None:
-            self.held += 1
-            self._held[gid] = deque([(data, info)])
-            self._held_deadline[gid] = time.monotonic() + self._unknown_grace_s
-            if self._retry_timer.is_canceled():
-                self._retry_timer.reset()
+            names.hold(gid, (data, info), self._unknown_grace_s)
             return
         self._dispatch(data, info, name)
-
-    def _retry_held(self) -> None:
-        now = time.monotonic()
-        self._refresh()
-        for gid in list(self._held):
-            name = self._names.get(gid)
-            if name is None and now < self._held_deadline[gid]:
-                continue
-            for data, info in self._held.pop(gid):
-                self._dispatch(data, info, name or UNKNOWN_NODE)
-            del self._held_deadline[gid]
-        if not self._held:
-            self._retry_timer.cancel()
-
-    def _refresh(self) -> list:
-        """Re-read the topic's publishers from the graph; cache the GIDs whose node is known."""
-        infos = self.node.get_publishers_info_by_topic(self.subscription.topic_name)
-        for i in infos:
-            # Fast DDS lists an endpoint as soon as DDS discovers it, with these placeholder
-            # names until the node's ros_discovery_info arrives: not resolved yet
-            if i.node_name == _UNKNOWN_NAME or i.node_namespace == _UNKNOWN_NAMESPACE:
-                continue
-            ns = i.node_namespace.rstrip("/")
-            self._names[bytes(i.endpoint_gid)] = f"{ns}/{i.node_name}"
-        return infos
-
-    def _resolve(self, gid: bytes) -> Optional[str]:
-        name = self._names.get(gid)
-        if name is None:
-            self._refresh()
-            name = self._names.get(gid)
-        return name
 
     def _is_allowed(self, gid: bytes, name: str) -> bool:
         if gid in self._released:
@@ -226,7 +188,7 @@ class PinnedSubscription:
         # a SIGKILLed node stays in the graph until its DDS lease runs out (~20 s): a writer silent
         # for `takeover_after_s` yields too, so a restarted node is heard within seconds
         if now - self._pinned_seen > self.takeover_after_s or \
-                all(bytes(i.endpoint_gid) != self.pinned_gid for i in self._refresh()):
+                all(bytes(i.endpoint_gid) != self.pinned_gid for i in self.gid_names.refresh()):
             self.node.get_logger().info(f"{self.subscription.topic_name}: {name} restarted "
                                         f"(GID {self.pinned_gid.hex()} -> {gid.hex()})")
             self._pin(gid, name, now)
@@ -247,7 +209,7 @@ class PinnedSubscription:
         if self.pinned_gid is not None and not stale and now - self._tofu_looked < FOLD_PERIOD_S:
             return False          # a foreign flood looks at the graph at most every FOLD_PERIOD_S
         self._tofu_looked = now
-        publishers = self._refresh()
+        publishers = self.gid_names.refresh()
         others = [bytes(i.endpoint_gid) for i in publishers
                   if bytes(i.endpoint_gid) != self.pinned_gid and bytes(i.endpoint_gid) not in self._released]
         if self.pinned_gid is not None and not stale and len(others) < len(publishers):
@@ -344,7 +306,7 @@ class PinnedSubscription:
         """Destroy the waitable, the subscription and the timers."""
         for destroy, entity in ((self.node.remove_waitable, self._waitable),
                                 (self.node.destroy_subscription, self.subscription),
-                                (self.node.destroy_timer, self._retry_timer),
+                                (self.node.destroy_timer, self.gid_names.timer),
                                 (self.node.destroy_timer, self._fold_timer)):
             if entity is None:
                 continue
