@@ -86,7 +86,7 @@ from functools import partial
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
@@ -98,6 +98,7 @@ from glyco_ros import diagnostics
 from glyco_ros.graph_topics import conflicts, declared_type, declared_writer, own
 
 from glyco_ros.ros_params import declare_table
+from glyco_ros.take_executor import TakeExecutor
 
 from .bag_writer import TYPESTORE, BagWriter
 from .params import NODE_PARAMS
@@ -388,7 +389,7 @@ def main(args=None) -> int:
     node = executor = None
     try:
         node = AuditRecorder()
-        executor = SingleThreadedExecutor()
+        executor = TakeExecutor()     # the cold path (services, timers), as every node spins
         executor.add_node(node)
         serve(executor, node, stop)
         taken = drain(node, stop=stop)

@@ -100,6 +100,7 @@ def main() -> int:
     ap.add_argument("--echo", choices=MODES)
     ap.add_argument("--count", type=int, default=2000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--modes", default=",".join(MODES), help="comma-separated subset of " + ",".join(MODES))
     ap.add_argument("--json")
     args = ap.parse_args()
     if args.echo:
@@ -107,9 +108,10 @@ def main() -> int:
         return 0
     import rclpy
     rclpy.init()
-    rows = {m: [] for m in MODES}
+    modes = tuple(m for m in MODES if m in args.modes.split(","))
+    rows = {m: [] for m in modes}
     for r in range(args.rounds):
-        for mode in MODES[r % 3:] + MODES[:r % 3]:
+        for mode in modes[r % len(modes):] + modes[:r % len(modes)]:
             rows[mode].append(one_round(mode, args.count))
             print(f"round {r} {mode:6s} {rows[mode][-1]}", flush=True)
     table = {m: {k: round(statistics.median(x[k] for x in v), 1) for k in v[0]} for m, v in rows.items()}

@@ -470,6 +470,7 @@ def run(args) -> int:
                    signal_handler_options=_no_rclpy_signals())   # our argv is not ROS args
         executor = TakeExecutor(context=ctx)     # off rclpy's per-callback path, as every node
         node = Supervisor(ctx, events, adaptor, record, auth=run_key.settings)
+        node.stop_at = samples     # no tick past the last sample, however many callbacks a wake serves
         executor.add_node(node)
         watch = TypeConflictWatch(node, NAMESPACE, record.type_conflicts, period_s=5.0,
                                   u_desired_type=u_desired_type(gen))

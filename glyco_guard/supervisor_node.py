@@ -62,6 +62,7 @@ class Supervisor(Node):
         self.next_tick = 0
         self.busy = False
         self.halted = False        # the run is stopping: no more ticks, the plant stays where it is
+        self.stop_at = None        # the measurement of this sample halts the ticks (the run's end)
 
     def _on_foreign(self, msg, info, node_name):
         self.record.foreign[info.publisher_gid.hex()] = node_name
@@ -76,6 +77,8 @@ class Supervisor(Node):
         k = m["sample"]
         if not self.record.add_measurement(m):
             return               # latched repeat, or an index the plant cannot have reached
+        if self.stop_at is not None and k >= self.stop_at:
+            self.halt()          # the run is complete: the plant must not step past its samples
         if k > self.next_tick and not self.busy:
             # the plant stepped without some ticks (its deadline): the tick that counts is k's
             self.next_tick = k

@@ -5,9 +5,9 @@ the wait set from every entity of the node (handles entered through an ExitStack
 wraps the callback in a Task and runs one callback per `spin_once` — most of a lockstep sample's
 CPU in every node (issue #27). Here the wait set is built once and rebuilt only when the executor's
 guard condition says entities changed (rclpy triggers it on every create, destroy, add_node and
-create_task); after a wait every ready entity is served in the same pass, in rclpy's order (timers,
-subscriptions, guard conditions, clients, services, then waitables), without a Task unless a
-callback is a coroutine. The EventsExecutor was the other candidate: in this wheel its service
+create_task); after a wait every ready entity is served in the same pass, in rclpy's order (waitables, then
+timers, subscriptions, guard conditions, clients, services), without a Task unless a callback is a
+coroutine. The EventsExecutor was the other candidate: in this wheel its service
 callbacks run in C++, out of reach of the request header caller identity needs.
 
 Services go through `CallerAwareMixin._on_request`, so current_caller() works as under
@@ -30,27 +30,41 @@ from glyco_ros.caller_identity import CallerAwareMixin
 
 
 class _Plan:
-    """The entities one wait set serves, gathered from the executor's nodes."""
+    """The entities one wait set serves, gathered from the executor's nodes, with their handles
+    (added to the wait set at each wait) and their rcl pointers (to map what is ready back)."""
+
+    KINDS = ("timer", "subscription", "guard_condition", "client", "service")
 
     def __init__(self, executor: "TakeExecutor") -> None:
         ok = lambda e: e.callback_group.can_execute(e)  # noqa: E731 - ExcludedGroup filters here
-        self.subs, self.timers, self.clients, self.services, self.guards, self.waitables = \
-            [], [], [], [], [], []
+        by_kind = {kind: [] for kind in self.KINDS}
+        self.waitables = []
         for node in executor.get_nodes():
-            self.subs += filter(ok, node.subscriptions)
-            self.timers += filter(ok, node.timers)
-            self.clients += filter(ok, node.clients)
-            self.services += filter(ok, node.services)
-            self.guards += filter(ok, node.guards)
+            by_kind["timer"] += filter(ok, node.timers)
+            by_kind["subscription"] += filter(ok, node.subscriptions)
+            by_kind["guard_condition"] += filter(ok, node.guards)
+            by_kind["client"] += filter(ok, node.clients)
+            by_kind["service"] += filter(ok, node.services)
             self.waitables += filter(ok, node.waitables)
-        self.own_guards = [executor._guard, executor._sigint_gc]
-        count = NumberOfEntities(len(self.subs), len(self.guards) + 2, len(self.timers),
-                                 len(self.clients), len(self.services))
+        own = [executor._guard, executor._sigint_gc]
+        # per kind present: (kind, {rcl pointer: entity}) in rclpy's serving order
+        self.ready_maps = [(kind, {rcl_pointer(e): e for e in entities})
+                           for kind, entities in by_kind.items() if entities]
+        ws_add = {"timer": "add_timer", "subscription": "add_subscription",
+                  "guard_condition": "add_guard_condition", "client": "add_client",
+                  "service": "add_service"}
+        self.adds = [(ws_add[kind], [e.handle for e in entities])
+                     for kind, entities in by_kind.items() if entities]
+        self.adds.append(("add_guard_condition", [gc.handle for gc in own]))
+        count = NumberOfEntities(len(by_kind["subscription"]), len(by_kind["guard_condition"]) + 2,
+                                 len(by_kind["timer"]), len(by_kind["client"]),
+                                 len(by_kind["service"]))
         for w in self.waitables:
             count += w.get_num_entities()
         self.wait_set = WaitSet(count.num_subscriptions, count.num_guard_conditions,
                                 count.num_timers, count.num_clients, count.num_services,
                                 count.num_events, executor.context.handle)
+        self.adds = [(getattr(self.wait_set, name), handles) for name, handles in self.adds]
 
 
 class TakeExecutor(CallerAwareMixin, Executor):
@@ -85,10 +99,10 @@ class TakeExecutor(CallerAwareMixin, Executor):
 
     def _run_tasks(self) -> bool:
         """Resume the pending tasks (coroutine callbacks, done callbacks); True if any still waits."""
+        if not self._tasks:
+            return False
         with self._tasks_lock:
             tasks = list(self._tasks)
-        if not tasks:
-            return False
         for task, _, _ in tasks:
             if not task.done():
                 task()
@@ -107,18 +121,9 @@ class TakeExecutor(CallerAwareMixin, Executor):
             plan = self._plan = _Plan(self)
         ws = plan.wait_set
         ws.clear_entities()
-        for sub in plan.subs:
-            ws.add_subscription(sub.handle)
-        for gc in plan.guards:
-            ws.add_guard_condition(gc.handle)
-        for gc in plan.own_guards:
-            ws.add_guard_condition(gc.handle)
-        for tmr in plan.timers:
-            ws.add_timer(tmr.handle)
-        for cli in plan.clients:
-            ws.add_client(cli.handle)
-        for srv in plan.services:
-            ws.add_service(srv.handle)
+        for add, handles in plan.adds:
+            for handle in handles:
+                add(handle)
         entered = []
         try:
             for w in plan.waitables:
@@ -135,47 +140,50 @@ class TakeExecutor(CallerAwareMixin, Executor):
             for w in entered:
                 w.__exit__(None, None, None)
         self.wakes += 1
-        self._serve(plan, ws, ready_waitables)
-
-    def _serve(self, plan: _Plan, ws, ready_waitables) -> None:
-        ready = set(ws.get_ready_entities("timer"))
-        for tmr in plan.timers:
-            if rcl_pointer(tmr) in ready and fire_timer(tmr):
-                self._call(tmr.callback)
-        ready = set(ws.get_ready_entities("subscription"))
-        for sub in plan.subs:
-            if rcl_pointer(sub) in ready:
-                taken = take_message(sub)
-                if taken is not None:
-                    if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                        self._call(sub.callback, taken[0])
-                    else:
-                        self._call(sub.callback, *taken)
-        ready = set(ws.get_ready_entities("guard_condition"))
-        for gc in plan.guards:
-            if rcl_pointer(gc) in ready:
-                clear_guard(gc)
-                self._call(gc.callback)
-        ready = set(ws.get_ready_entities("client"))
-        for cli in plan.clients:
-            if rcl_pointer(cli) in ready:
-                header, response = take_response(cli)
-                if header is not None:
-                    try:
-                        future = cli.get_pending_request(header.request_id.sequence_number)
-                    except KeyError:     # the request was cancelled
-                        continue
-                    future.set_result(response)
-        ready = set(ws.get_ready_entities("service"))
-        for srv in plan.services:
-            if rcl_pointer(srv) in ready:
-                request, header = take_request(srv)
-                if header is not None:
-                    pending = self._on_request(srv, request, header)
-                    if pending is not None:
-                        self.create_task(pending)
-        for w in ready_waitables:
+        for w in ready_waitables:       # first, as rclpy: a message in hand before a watchdog timer
             self._drive(w.execute(w.take_data()))
+        for kind, by_pointer in plan.ready_maps:
+            for pointer in ws.get_ready_entities(kind):
+                entity = by_pointer.get(pointer)
+                if entity is not None:
+                    self._SERVE[kind](self, entity)
+
+    def _serve_timer(self, tmr) -> None:
+        if fire_timer(tmr):
+            self._call(tmr.callback)
+
+    def _serve_subscription(self, sub) -> None:
+        taken = take_message(sub)
+        if taken is None:
+            return
+        if sub._callback_type is Subscription.CallbackType.MessageOnly:
+            self._call(sub.callback, taken[0])
+        else:
+            self._call(sub.callback, *taken)
+
+    def _serve_guard(self, gc) -> None:
+        clear_guard(gc)
+        self._call(gc.callback)
+
+    def _serve_client(self, cli) -> None:
+        header, response = take_response(cli)
+        if header is None:
+            return
+        try:
+            future = cli.get_pending_request(header.request_id.sequence_number)
+        except KeyError:     # the request was cancelled
+            return
+        future.set_result(response)
+
+    def _serve_service(self, srv) -> None:
+        request, header = take_request(srv)
+        if header is not None:
+            pending = self._on_request(srv, request, header)
+            if pending is not None:
+                self.create_task(pending)
+
+    _SERVE = {"timer": _serve_timer, "subscription": _serve_subscription,
+              "guard_condition": _serve_guard, "client": _serve_client, "service": _serve_service}
 
     def _call(self, callback, *args) -> None:
         result = callback(*args)
