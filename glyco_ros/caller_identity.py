@@ -3,13 +3,15 @@
 Why: θ of the safety filter may be set only by the margin adaptor, but rclpy's parameter callbacks
 get no caller identity. The executor does take every request with its rmw_service_info_t header, so:
 
-    executor = CallerAwareExecutor(context=ctx)     # spin_node uses it for every glyco_guard node
+    executor = TakeExecutor(context=ctx)            # caller-aware; spin_node uses it for every node
+                                                    # (CallerAwareExecutor: rclpy's single-threaded)
     ...
     caller = current_caller()                       # inside a service callback, e.g. the node's own
                                                     # ~/set_parameters -> on-set callback chain
     resolver.node_name(caller)                      # '/perfusion/margin_adaptor' or '<unknown>'
 
-The rclpy internals this rests on (the copied `Executor._take_service`, the GUID read from the C
+The rclpy internals this rests on (the copied `Executor._take_service` for CallerAwareExecutor; the
+header TakeExecutor takes itself; the GUID read from the C
 struct behind the pybind `rmw_request_id_t`, cross-checked per request; a mismatch gives `gid=None`,
 which resolves to '<unknown>': fail closed) are in glyco_ros/_rclpy_internals.py, behind its version
 gate. Fast DDS puts the client's **response reader** GUID in the header (related_sample_identity),
