@@ -110,7 +110,7 @@ class _Graph:
         multihost.apply_to_process(plan.disc)
         env["RMW_IMPLEMENTATION"] = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         self.ctx, self.executor, self.node = start_supervisor(domain, plan.events, plan.adaptor, plan.record,
-                                                              plan.run_key.settings)
+                                                              plan.run_key.settings, plan.samples)
         watch = TypeConflictWatch(self.node, NAMESPACE, plan.record.type_conflicts, period_s=5.0,
                                   u_desired_type=u_desired_type(plan.gen))
         self.outcome = Outcome(domain=domain, watch=watch)

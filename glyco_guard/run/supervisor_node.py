@@ -21,6 +21,7 @@ from glyco_ros import tick_msg
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.node_auth import NodeAuth
 from glyco_ros.pinned_input import PinnedSubscription
+from glyco_ros.take_executor import TakeExecutor
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
 
 
@@ -57,6 +58,7 @@ class Supervisor(Node):
         self.next_tick = 0
         self.busy = False
         self.halted = False        # the run is stopping: no more ticks, the plant stays where it is
+        self.stop_at = None        # the measurement of this sample halts the ticks (the run's end)
 
     def _on_foreign(self, msg, info, node_name):
         self.record.foreign[info.publisher_gid.hex()] = node_name
@@ -71,6 +73,8 @@ class Supervisor(Node):
         k = m["sample"]
         if not self.record.add_measurement(m):
             return               # latched repeat, or an index the plant cannot have reached
+        if self.stop_at is not None and k >= self.stop_at:
+            self.halt()          # the run is complete: the plant must not step past its samples
         if k > self.next_tick and not self.busy:
             # the plant stepped without some ticks (its deadline): the tick that counts is k's
             self.next_tick = k
@@ -186,18 +190,18 @@ class Supervisor(Node):
                 del stale[j]
 
 
-def start_supervisor(domain: int, events, adaptor: bool, record: RunRecord, auth):
+def start_supervisor(domain: int, events, adaptor: bool, record: RunRecord, auth, samples: int):
     """The supervisor's own rclpy context on `domain`, its executor and its node (rclpy's signal
     handlers off: the run handles SIGINT/SIGTERM itself, to write the summary)."""
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     ctx = Context()
     rclpy.init(args=["glyco-guard"], context=ctx, domain_id=domain,
                signal_handler_options=SignalHandlerOptions.NO)   # our argv is not ROS args
-    executor = SingleThreadedExecutor(context=ctx)
+    executor = TakeExecutor(context=ctx)     # off rclpy's per-callback path, as every node
     node = Supervisor(ctx, events, adaptor, record, auth=auth)
+    node.stop_at = samples     # no tick past the last sample, however many callbacks a wake serves
     executor.add_node(node)
     return ctx, executor, node
 

@@ -49,6 +49,7 @@ from glyco_ros.message_auth import split_frame
 from glyco_ros.measurement_msg import MeasurementError, from_joint_state
 from glyco_ros.pinned_input import PinnedSubscription, peer_name
 from glyco_ros.sample_index import SampleIndexGuard
+from glyco_ros.take_executor import TakeExecutor
 
 OVERSIZED_ENTRIES = 1_000_000          # names and positions of the oversized JointState
 OVERSIZED_STATUS_BYTES = 20_000_000    # about this much key-value text in the oversized status
@@ -322,7 +323,7 @@ def main(argv=None) -> int:
     node = None
     try:
         node = cls()
-        rclpy.spin(node)
+        rclpy.spin(node, TakeExecutor())     # as the real nodes spin (glyco_ros.ros_main)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
