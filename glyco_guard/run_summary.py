@@ -209,7 +209,7 @@ def trajectory_arrays(record) -> dict:
 
 def safe_input_of(gen: dict) -> float:
     """The plant's safe_input in this run (its params file, else the gate's default)."""
-    from perfusion_sim.input_gate import FallbackPolicy
+    from glyco_ros.input_gate import FallbackPolicy
     block = gen.get("file", {}).get("/**/perfusion_sim", {}).get("ros__parameters", {})
     return float(block.get("safe_input", FallbackPolicy().safe_input))
 

@@ -41,7 +41,7 @@ from glyco_ros.ros_params import declare_table, declare_tree, read_tree
 from perfusion_sim.params import COMPILE_STEP, NODE_PARAMS, build_plant, core_defaults
 from glyco_ros import input_msg, tick_msg
 from glyco_ros.node_auth import NodeAuth
-from perfusion_sim.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
+from glyco_ros.input_gate import ACCEPTED, FallbackPolicy, PlantInputGate
 from glyco_ros.measurement_msg import to_joint_state
 from perfusion_model.glycosylation import MichaelisMentenG0
 from perfusion_model.reactor import ReactorConfig

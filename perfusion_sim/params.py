@@ -24,7 +24,7 @@ NODE_PARAMS = {
     "step_timeout_s": Param("float", 4.0, 0.01, 3600.0, read_only=False,
                             description="lockstep: wall seconds to wait for u_applied before the step "
                                         "is missed"),
-    # defaults: perfusion_sim.input_gate.FallbackPolicy (CORE)
+    # defaults: glyco_ros.input_gate.FallbackPolicy (CORE)
     "missed_step_policy": Param("str", CORE, choices=("plan", "hold", "safe"),
                                 description="no certified input in time: plan (the filter's last "
                                             "certified plan, then safe_input), hold (last input, at "
@@ -55,7 +55,7 @@ NODE_PARAMS = {
 
 def core_defaults() -> dict:
     """The CORE defaults of the table: the input gate's FallbackPolicy."""
-    from perfusion_sim.input_gate import FallbackPolicy
+    from glyco_ros.input_gate import FallbackPolicy
     fb = FallbackPolicy()
     return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
             "safe_input": fb.safe_input}

@@ -1,6 +1,6 @@
 """The plant's inputs checked against the filter's answers, per sample (glyco_guard/record_check.py).
 
-The plant's side is produced by its real input gate (perfusion_sim/input_gate.py) from the filter's
+The plant's side is produced by its real input gate (glyco_ros/input_gate.py) from the filter's
 answers, so a record that passes is one the real plant writes; then single entries are falsified."""
 import json
 import math
@@ -9,7 +9,7 @@ from glyco_guard import run_summary
 from glyco_guard.record_check import check_inputs, sent_plan
 from glyco_ros.measurement_msg import INPUT_SOURCES
 from glyco_ros.status_msg import FilterStatus
-from perfusion_sim.input_gate import FallbackPolicy, PlantInputGate
+from glyco_ros.input_gate import FallbackPolicy, PlantInputGate
 
 
 def answer(k, u, planned=(), step=0, fallback="none"):

@@ -1,6 +1,6 @@
 """The sequencing rules of the graph, one test per rule, in plain Python (no processes).
 
-perfusion_sim.input_gate (what the plant applies), safety_filter_node.input_pairing (which
+glyco_ros.input_gate (what the plant applies), safety_filter_node.input_pairing (which
 measurement the filter answers with which u_desired), margin_adaptor_node.sequencer (which cost goes
 with which θ), glyco_ros.sample_index (which indices are believed).
 """
@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from margin_adaptor_node.sequencer import AdaptorSequencer
-from perfusion_sim import input_gate as gate_mod
-from perfusion_sim.input_gate import FallbackPolicy, PlantInputGate
+from glyco_ros import input_gate as gate_mod
+from glyco_ros.input_gate import FallbackPolicy, PlantInputGate
 from glyco_ros.sample_index import SampleIndexGuard
 from safety_filter_node.input_pairing import InputPairing, PairingConfig
 
