@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from glyco_ros.param_table import CORE, Param
 from perfusion_model.operating_point import U_NOMINAL
 
 ACCEPTED = "accepted"
@@ -159,3 +160,23 @@ class PlantInputGate:
         elif p.policy == "hold" and self.fallback_run <= p.hold_max_samples:
             return self.last_applied, "hold"
         return float(p.safe_input), "safe"
+
+
+# the gate's parameters in a plant node's table (perfusion_sim, plant_gateway); defaults: FallbackPolicy
+GATE_PARAMS = {
+    "missed_step_policy": Param("str", CORE, choices=("plan", "hold", "safe"),
+                                description="no certified input in time: plan (the filter's last "
+                                            "certified plan, then safe_input), hold (last input, at "
+                                            "most hold_max_samples, then safe_input) or safe"),
+    "hold_max_samples": Param("int", CORE, 0, 288,
+                              description="hold policy: consecutive samples held before safe_input"),
+    "safe_input": Param("float", CORE, 0.0, 1.0,
+                        description="the conservative input (u = 1 lowers q_glc most)"),
+}
+
+
+def gate_defaults() -> dict:
+    """The CORE defaults of GATE_PARAMS."""
+    fb = FallbackPolicy()
+    return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
+            "safe_input": fb.safe_input}

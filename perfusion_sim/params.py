@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 
 from perfusion_model.operating_point import U_NOMINAL
-from glyco_ros.param_table import CORE, MODE, USE_SIM_TIME, Param
+from glyco_ros.input_gate import GATE_PARAMS, gate_defaults
+from glyco_ros.param_table import MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
@@ -24,15 +25,7 @@ NODE_PARAMS = {
     "step_timeout_s": Param("float", 4.0, 0.01, 3600.0, read_only=False,
                             description="lockstep: wall seconds to wait for u_applied before the step "
                                         "is missed"),
-    # defaults: glyco_ros.input_gate.FallbackPolicy (CORE)
-    "missed_step_policy": Param("str", CORE, choices=("plan", "hold", "safe"),
-                                description="no certified input in time: plan (the filter's last "
-                                            "certified plan, then safe_input), hold (last input, at "
-                                            "most hold_max_samples, then safe_input) or safe"),
-    "hold_max_samples": Param("int", CORE, 0, 288,
-                              description="hold policy: consecutive samples held before safe_input"),
-    "safe_input": Param("float", CORE, 0.0, 1.0,
-                        description="the conservative input (u = 1 lowers q_glc most)"),
+    **GATE_PARAMS,
     "filter_node": Param("str", "safety_filter",
                          description="node whose u_applied is applied (name in this namespace)"),
     "supervisor_node": Param("str", "glyco_guard_supervisor",
@@ -55,10 +48,7 @@ NODE_PARAMS = {
 
 def core_defaults() -> dict:
     """The CORE defaults of the table: the input gate's FallbackPolicy."""
-    from glyco_ros.input_gate import FallbackPolicy
-    fb = FallbackPolicy()
-    return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
-            "safe_input": fb.safe_input}
+    return gate_defaults()
 
 
 def build_plant(params: dict, seed: int, model: ReactorModel | None = None,
