@@ -39,6 +39,11 @@ BAG_COMMANDS = {
                       "against its bag(s), per sample"),
 }
 
+# OPC UA tool name -> module
+OPCUA_COMMANDS = {
+    "cert": ("plant_gateway.certs", "a self-signed application certificate (DER) and key (PEM, 0600)"),
+}
+
 
 def _add_lazy(subparsers, name: str, module: str, help_text: str, prefix: str = "",
               chosen: tuple[str, ...] = ()) -> None:
@@ -85,6 +90,14 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     _add_lazy(top, "key", "glyco_guard.keys",
               "message-authentication key files: `key new PATH` (for run/serve --key-file)",
               chosen=chosen)
+
+    _add_lazy(top, "plant-server", "glyco_guard.plant_server.cli",
+              "a virtual DCS: an OPC UA server stepping the perfusion simulator in real time",
+              chosen=chosen)
+    opcua = top.add_parser("opcua", help="OPC UA tools", description="OPC UA tools.")
+    opcua_sub = opcua.add_subparsers(dest="opcua_command", required=True)
+    for name, (module, help_text) in OPCUA_COMMANDS.items():
+        _add_lazy(opcua_sub, name, module, help_text, prefix="opcua ", chosen=chosen)
 
     bag = top.add_parser("bag", help="audit bag tools", description="Audit bag tools.")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
