@@ -28,6 +28,7 @@ setup(
         "console_scripts": [
             "glyco-guard = glyco_guard.cli:main",
             "perfusion_sim = perfusion_sim.node:main",
+            "plant_gateway = plant_gateway.node:main",
             "controller = controller_node.node:main",
             "safety_filter = safety_filter_node.node:main",
             "margin_adaptor = margin_adaptor_node.node:main",

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import controller_naming, keys, live_view, multihost, run_audit, run_output, \
-    run_resume, run_summary, sample_log
+from glyco_guard import controller_naming, keys, live_view, multihost, plant_option, run_audit, \
+    run_output, run_resume, run_summary, sample_log
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
 from glyco_guard.process_supervision import Child, fatal_line, raise_if_one_exited, ros_env, stop_all
@@ -93,6 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true")
     multihost.add_arguments(parser)
     live_view.add_arguments(parser)
+    plant_option.add_arguments(parser)
     parser.epilog = epilog()
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.error = lambda message: parser.exit(   # bad usage: EX_USAGE, as the epilog says
@@ -415,9 +416,10 @@ def run(args) -> int:
         if args.controller_cmd and "controller" not in local_nodes:
             raise multihost.MultiHostError("--controller-cmd starts the controller on this host: "
                                            "keep controller in --nodes (or drop --controller-cmd)")
+        plant_option.check(args)
         out = run_output.prepare_out(args.out, force=args.force)
     except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError,
-            ControllerTypeError, controller_naming.ControllerNameError) as exc:
+            ControllerTypeError, controller_naming.ControllerNameError, plant_option.PlantOptionError) as exc:
         print(f"glyco-guard run: {exc}", file=sys.stderr)
         return EXIT_USAGE
     reserve = _reserve_space(out)
@@ -483,6 +485,8 @@ def run(args) -> int:
                 return shlex.split(args.controller_cmd) + ros_args[:3] + \
                     (controller_naming.child_remaps(trusted) or ros_args[3:]) + \
                     [a for r in args.controller_remap for a in ("-r", r)]
+            if name == "perfusion_sim" and args.plant == "opcua":     # the DCS is the plant
+                return plant_option.child_argv(args, ros_args)
             argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
             if name == "audit_recorder":
                 bag = out / ("bag" if restart == 0 else f"bag.{restart}")

@@ -15,12 +15,8 @@ import math
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from glyco_ros.measurement_names import INPUT_SOURCES, NAMES, SCALARS
 from perfusion_model.reactor import STATE_NAMES
-
-SCALARS = ("sample", "t_min", "q_glc", "p_g0", "q_glc_nominal", "p_g0_true", "mu", "u_applied",
-           "delay_min", "disturbance_scale", "input_source")
-INPUT_SOURCES = ("certified", "plan", "hold", "safe")
-NAMES = list(SCALARS) + [f"x.{s}" for s in STATE_NAMES]
 
 
 def to_joint_state(m, disturbance_scale: float, stamp=None,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from glyco_ros.measurement_msg import NAMES
+from glyco_ros.measurement_names import NAMES
 
 # filled by the gateway itself: where the input of sample k-1 came from, as it wrote it
 GATEWAY_ENTRIES = ("sample", "input_source")
