@@ -153,6 +153,8 @@ class PlantLink:
 
     def stop(self) -> None:
         self._stopping = True
+        if self._task is not None:
+            self._task.cancel()
         if self.thread.is_alive():
             try:
                 asyncio.run_coroutine_threadsafe(self._disconnect(), self.loop).result(timeout=5.0)
@@ -310,7 +312,7 @@ class PlantLink:
             self.counts["writes_failed"] += 1
             self.on_event("write_failed", f"sample {k}: link down, u={u!r} not written")
             return
-        hb = (self.heartbeat + 1) % 2**32
+        hb = self.heartbeat = (self.heartbeat + 1) % 2**32     # taken before the await: writes overlap
         values = [ua.Variant(float(u), ua.VariantType.Double), ua.Variant(int(k), ua.VariantType.UInt64),
                   ua.Variant(hb, ua.VariantType.UInt32)]
         try:
@@ -319,7 +321,6 @@ class PlantLink:
             self.counts["writes_failed"] += 1
             self.on_event("write_failed", f"sample {k}: {_why(exc)}")
             return
-        self.heartbeat = hb
         bad = [f"{n}: {r.name}" for n, r in zip(("u_setpoint", "setpoint_sample", "heartbeat"), results)
                if not r.is_good()]
         if bad:

@@ -57,6 +57,11 @@ async def main(a) -> None:
     obj = await server.nodes.objects.add_object(ua.NodeId("Bioreactor", idx), "Bioreactor")
     nodes = {}
     base = _measurement()
+    faults = {}
+    for f in a.fault:
+        kind, entry, k = f.split(":")
+        faults.setdefault(int(k), []).append((kind, entry))
+    loose = {e for fs in faults.values() for kind, e in fs if kind == "wrong_type"}
     for n in NAMES:
         kind = ua.VariantType.UInt64 if n == "sample" else ua.VariantType.Double
         nodes[n] = await obj.add_variable(ua.NodeId(f"Bioreactor.{n}", idx), n,
@@ -76,10 +81,6 @@ async def main(a) -> None:
                  "status": [r.name for r in event.response_params]}
         log.write(json.dumps(entry) + "\n")
     server.subscribe_server_callback(CallbackType.PostWrite, on_write)
-    faults = {}
-    for f in a.fault:
-        kind, entry, k = f.split(":")
-        faults.setdefault(int(k), []).append((kind, entry))
     async with server:
         der = Path(a.cert).read_bytes()
         print(f"READY {hashlib.sha256(der).hexdigest()}", flush=True)
@@ -105,8 +106,13 @@ async def main(a) -> None:
                         value = 1e6
                     elif fk == "non_finite":
                         value = math.nan
-                await server.write_attribute_value(nodes[n].nodeid, ua.DataValue(
-                    ua.Variant(value, kind), StatusCode=status, SourceTimestamp=ts, ServerTimestamp=now))
+                dv = ua.DataValue(ua.Variant(value, kind), StatusCode=status, SourceTimestamp=ts,
+                                  ServerTimestamp=now)
+                if n in loose:       # a server serving a value of another type: no type check
+                    space = server.iserver.aspace
+                    space._nodes[nodes[n].nodeid].attributes[ua.AttributeIds.Value].value = dv
+                else:
+                    await server.write_attribute_value(nodes[n].nodeid, dv)
             await server.write_attribute_value(nodes["sample"].nodeid, ua.DataValue(
                 ua.Variant(k, ua.VariantType.UInt64), SourceTimestamp=now, ServerTimestamp=now))
             k += 1
