@@ -51,3 +51,4 @@ measurement:
   x.Glu: {node: s=Bioreactor.x.Glu, unit: "mM", range: [0, 1000]}
   x.Asp: {node: s=Bioreactor.x.Asp, unit: "mM", range: [0, 1000]}
   x.mAb: {node: s=Bioreactor.x.mAb, unit: "mM", range: [0, 1000]}
+  input_source: {node: s=Bioreactor.input_source, unit: "index: certified, plan, hold, safe", range: [-1, 3]}

@@ -213,6 +213,10 @@ class PlantGatewayNode(Node):
 
     def _publish(self, k: int, v: dict) -> None:
         source = self.sources.get(k - 1)
+        reported = v.get("input_source")       # the DCS's own word: a hold or its local law wins
+        if reported is not None and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
+                and INPUT_SOURCES[int(reported)] in ("hold", "safe"):
+            source = INPUT_SOURCES[int(reported)]
         m = SimpleNamespace(k=k, t_min=v["t_min"], q_glc=v["q_glc"], p_g0=v["p_g0"],
                             q_glc_nominal=v["q_glc_nominal"], p_g0_true=v["p_g0_true"], mu=v["mu"],
                             u_applied=v["u_applied"], delay_min=v["delay_min"],

@@ -16,9 +16,11 @@ import yaml
 
 from glyco_ros.measurement_names import NAMES
 
-# filled by the gateway itself: where the input of sample k-1 came from, as it wrote it
-GATEWAY_ENTRIES = ("sample", "input_source")
-REQUIRED_ENTRIES = tuple(n for n in NAMES if n not in GATEWAY_ENTRIES)
+# `sample` is the trigger's value; `input_source` (where the input of k-1 came from) is the gateway's
+# own record of what it wrote, unless the DCS reports one (then a hold or local input it names wins)
+GATEWAY_ENTRIES = ("sample",)
+OPTIONAL_ENTRIES = ("input_source",)
+REQUIRED_ENTRIES = tuple(n for n in NAMES if n not in GATEWAY_ENTRIES + OPTIONAL_ENTRIES)
 POLICIES = ("Basic256Sha256", "Aes256Sha256RsaPss", "Aes128Sha256RsaOaep", "None")
 MODES = ("SignAndEncrypt", "Sign", "None")
 _NODE_ID = re.compile(r"^((ns=\d+|nsu=[^;]+);)?(s=.+|i=\d+|g=[0-9a-fA-F-]{36}|b=.+)$")
@@ -181,15 +183,16 @@ def _parse_body(doc: dict, where: str, endpoint: str, base: Path) -> TagMap:
         meas = doc.get("measurement")
         if not isinstance(meas, dict):
             raise TagMapError("measurement: missing (a mapping entry -> {node, unit, ...})")
-        unknown = sorted(set(meas) - set(REQUIRED_ENTRIES))
+        unknown = sorted(set(meas) - set(REQUIRED_ENTRIES) - set(OPTIONAL_ENTRIES))
         if unknown:
             raise TagMapError(f"measurement: unknown entr{'y' if len(unknown) == 1 else 'ies'} {unknown} "
-                              f"({', '.join(GATEWAY_ENTRIES)} are the gateway's own)")
+                              "(sample is the trigger's value)")
         missing = [n for n in REQUIRED_ENTRIES if n not in meas]
         if missing:
             raise TagMapError(f"measurement: missing entries {missing[:4]}"
                               f"{'...' if len(missing) > 4 else ''} (the filter needs every one)")
-        tags = tuple(_tag(n, meas[n], f"measurement.{n}", defaults) for n in REQUIRED_ENTRIES)
+        tags = tuple(_tag(n, meas[n], f"measurement.{n}", defaults)
+                     for n in REQUIRED_ENTRIES + OPTIONAL_ENTRIES if n in meas)
         tol = _need(doc, "future_tolerance_s", "", float) if "future_tolerance_s" in doc else 2.0
         if tol < 0:
             raise TagMapError(f"future_tolerance_s: must be >= 0, got {tol!r}")

@@ -25,6 +25,10 @@ from plant_gateway import tag_map
 from plant_gateway.quality import (BAD_STATUS, FUTURE, NO_TIMESTAMP, NON_FINITE, OUT_OF_RANGE, STALE,
                                    WRONG_TYPE, Reading, SampleCheck, judge)
 
+sys.path.insert(0, str(Path(__file__).parent / "helpers"))
+from dcs_lab import DcsProcess, Pki  # noqa: E402
+from ros_fixtures import run_cli  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_MAP = REPO / "config" / "opcua_tag_map.yaml"
 UTC = datetime.timezone.utc
@@ -46,7 +50,7 @@ def _error(doc, tmp_path) -> str:
 # ---------------------------------------------------------------------------------- tag map
 def test_default_tag_map_loads_every_entry_the_filter_needs():
     t = tag_map.load(DEFAULT_MAP)
-    assert [g.entry for g in t.tags] == list(tag_map.REQUIRED_ENTRIES)
+    assert [g.entry for g in t.tags] == list(tag_map.REQUIRED_ENTRIES) + ["input_source"]
     assert t.security.policy == "Basic256Sha256" and t.security.mode == "SignAndEncrypt"
     assert t.security.trust_dir and not t.security.insecure
     q = t.tag("q_glc")
@@ -307,3 +311,99 @@ def test_a_server_certificate_not_pinned_or_trusted_fails_the_start(pki, tmp_pat
     finally:
         server.stop()
 
+
+
+# ---------------------------------------------------------------------------------- the graph on the virtual DCS
+TIME_SCALE = 0.002      # 0.6 s of wall time a sample
+SAMPLES = 30
+# the exact comparison holds while both plants apply the filter's answers: a sample whose answer
+# missed its real-time deadline in either run (a loaded host) ends it; at least this share must match
+MATCHED_SHARE = 0.5
+
+
+def _records(out: Path) -> tuple[dict, dict]:
+    """(measurement k -> record, filter answer k -> record) from a run's samples.jsonl."""
+    meas, answers = {}, {}
+    for line in (out / "samples.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        if "measurement" in r:
+            meas[r["measurement"]] = r
+        elif "filter" in r:
+            answers[r["filter"]] = r
+    return meas, answers
+
+
+def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect_code=None):
+    # the DCS waits for the graph's first write (its start) and does not shed while the graph starts
+    dcs = DcsProcess(tmp_path, dcs_lab_pki, {"start_timeout_s": 600.0, "heartbeat_timeout_s": 600.0},
+                     time_scale=TIME_SCALE, samples=SAMPLES)
+    try:
+        dcs.wait_listening()
+        doc = _doc()
+        trusted = tmp_path / "trusted_servers"
+        trusted.mkdir(exist_ok=True)
+        shutil.copy(dcs_lab_pki.dcs[0], trusted)
+        doc["endpoint"] = dcs.endpoint
+        doc["security"].update(certificate=str(client[0]), private_key=str(client[1]), trust_dir=str(trusted))
+        tags = tmp_path / f"{name}_map.yaml"
+        tags.write_text(yaml.safe_dump(doc))
+        out = tmp_path / name
+        summary = run_cli(out, "--plant", "opcua", "--tag-map", str(tags), "--mode", "realtime",
+                          "--time-scale", str(TIME_SCALE), "--samples", str(SAMPLES),
+                          expect_code=expect_code, timeout=400)
+    finally:
+        dcs.stop()
+    return out, summary, dcs
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(900)
+def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_only_certified_inputs(tmp_path):
+    pki = Pki(tmp_path / "pki")
+    out, summary, dcs = _dcs_run(tmp_path, "gateway", pki.client, pki)
+    sim = run_cli(tmp_path / "sim", "--mode", "realtime", "--time-scale", str(TIME_SCALE), "--samples",
+                  str(SAMPLES), timeout=400)
+    assert summary["status"] == sim["status"] == "ok", (summary.get("errors"), sim.get("errors"))
+    g_meas, g_ans = _records(out)
+    s_meas, s_ans = _records(tmp_path / "sim")
+    assert sorted(g_meas) == sorted(s_meas) == list(range(SAMPLES + 1))
+
+    # the session: Basic256Sha256 SignAndEncrypt, the server's certificate checked
+    log = (out / "logs" / "perfusion_sim.log").read_text()
+    assert "Basic256Sha256 SignAndEncrypt, server certificate SHA-256" in log
+    assert str(pki.client[1]) not in log and "PRIVATE KEY" not in log
+    for f in ("summary.json", "params.yaml", "run.json"):
+        assert "_key.pem" not in (out / f).read_text()
+
+    # every setpoint the DCS received is the filter's certified answer for the sample it names
+    setpoints = dcs.events("setpoint")
+    assert [e["setpoint_sample"] for e in setpoints] == list(range(SAMPLES)), setpoints[:3]
+    for e in setpoints:
+        a = g_ans[e["setpoint_sample"]]
+        assert a["certified"] and e["value"] == a["u_applied"], (e, a)
+    assert dcs.events("rejected") == []
+    assert all(e["mode"] == "REMOTE" for e in dcs.events("sample"))
+
+    # the trajectory: equal to the simulator plant's, sample by sample, while both apply answers
+    def on_answers(meas, k):
+        return meas[k + 1]["input_source"] == 0.0
+    matched = 0
+    for k in range(SAMPLES):
+        if not (on_answers(g_meas, k) and on_answers(s_meas, k)):
+            break
+        for key in ("q_glc", "p_g0", "mu", "u_applied", "q_glc_nominal"):
+            assert g_meas[k + 1][key] == s_meas[k + 1][key], (k + 1, key, g_meas[k + 1], s_meas[k + 1])
+        assert g_ans[k]["u_applied"] == s_ans[k]["u_applied"]
+        matched += 1
+    assert matched >= MATCHED_SHARE * SAMPLES, f"only {matched} of {SAMPLES} samples on answers in both runs"
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(600)
+def test_a_run_whose_gateway_certificate_the_dcs_does_not_trust_fails_at_the_start(tmp_path):
+    pki = Pki(tmp_path / "pki")
+    out, summary, dcs = _dcs_run(tmp_path, "stranger", pki.stranger, pki, expect_code=(2, 78))
+    assert summary["status"] == "failed"
+    reasons = json.dumps(summary["errors"])
+    assert "BadCertificateUntrusted" in reasons or "refused the session" in reasons, reasons
+    assert dcs.events("setpoint") == []
