@@ -82,6 +82,7 @@ class PlantGatewayNode(Node):
         self.period_s = SAMPLE_S * gp("time_scale")
         self.deadline_s = self.period_s * gp("setpoint_deadline")
         self.samples_limit = gp("samples")
+        self.first_wait_s = gp("step_timeout_s")
         self.check = SampleCheck(self.tags.tags, self.tags.future_tolerance_s)
         self.gate = PlantInputGate(policy)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
@@ -209,7 +210,10 @@ class PlantGatewayNode(Node):
             self.gate.close()      # the final measurement: nothing to write for it
         else:
             self.gate.open(k)
-        self.opened_at = t0
+        # the deadline counts from the sample's arrival; the first one published (perhaps buffered
+        # before ~/start) waits from now as long as the plant's first step waits for a first answer
+        self.opened_at = t0 if self.counts["samples"] > 1 else \
+            time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
 
     def _publish(self, k: int, v: dict) -> None:
         source = self.sources.get(k - 1)

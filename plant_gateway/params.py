@@ -18,6 +18,9 @@ NODE_PARAMS = {
     "setpoint_deadline": Param("float", 0.8, 0.05, 0.95,
                                description="no certified answer this fraction of a sample period after "
                                            "the sample arrived: the fallback is written"),
+    "step_timeout_s": Param("float", 4.0, 0.01, 3600.0,
+                            description="the first sample: wall seconds to wait for the filter's first "
+                                        "answer before its fallback is written (as perfusion_sim)"),
     "samples": Param("int", 0, 0, 10**9,
                      description="stop after the sample with this index (0 = never)"),
     **GATE_PARAMS,
