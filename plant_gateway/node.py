@@ -199,20 +199,21 @@ class PlantGatewayNode(Node):
         if self._done():
             return
         values, rejections = self.check.judge(k, readings)
+        first = self.current is None
         self.current = (k, t0)
         if values is None:
             self.counts["samples_invalid"] += 1
             self._warn(self.check.last)
         else:
             self._publish(k, values)
-        self.counts["samples"] += 1
+        self.counts["samples"] += not first     # as the simulator plant's: the samples stepped
         if self.samples_limit > 0 and k >= self.samples_limit:
             self.gate.close()      # the final measurement: nothing to write for it
         else:
             self.gate.open(k)
         # the deadline counts from the sample's arrival; the first one published (perhaps buffered
         # before ~/start) waits from now as long as the plant's first step waits for a first answer
-        self.opened_at = t0 if self.counts["samples"] > 1 else \
+        self.opened_at = t0 if not first else \
             time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
 
     def _publish(self, k: int, v: dict) -> None:
