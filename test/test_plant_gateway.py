@@ -316,9 +316,13 @@ def test_a_server_certificate_not_pinned_or_trusted_fails_the_start(pki, tmp_pat
 # ---------------------------------------------------------------------------------- the graph on the virtual DCS
 TIME_SCALE = 0.002      # 0.6 s of wall time a sample
 SAMPLES = 30
-# the exact comparison holds while both plants apply the filter's answers: a sample whose answer
-# missed its real-time deadline in either run (a loaded host) ends it; at least this share must match
-MATCHED_SHARE = 0.5
+# Timing tolerance: in real time the filter does not wait for the adaptor's θ (wait_for_adaptor is
+# lockstep's), so which θ is in force at the first samples depends on when the adaptor's answer lands
+# in each run, and the two closed loops apply slightly different inputs. Their trajectories must
+# agree within these bounds at every sample; the plant itself is checked exactly (the DCS's
+# measurements replayed through the simulator core with the inputs the DCS applied).
+Q_GLC_REL_TOL = 0.03      # |q_glc(gateway) - q_glc(sim)| / q_glc(sim)
+P_G0_ABS_TOL = 1.5        # percentage points of P_G0
 
 
 def _records(out: Path) -> tuple[dict, dict]:
@@ -384,18 +388,24 @@ def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_onl
     assert dcs.events("rejected") == []
     assert all(e["mode"] == "REMOTE" for e in dcs.events("sample"))
 
-    # the trajectory: equal to the simulator plant's, sample by sample, while both apply answers
-    def on_answers(meas, k):
-        return meas[k + 1]["input_source"] == 0.0
-    matched = 0
-    for k in range(SAMPLES):
-        if not (on_answers(g_meas, k) and on_answers(s_meas, k)):
-            break
-        for key in ("q_glc", "p_g0", "mu", "u_applied", "q_glc_nominal"):
-            assert g_meas[k + 1][key] == s_meas[k + 1][key], (k + 1, key, g_meas[k + 1], s_meas[k + 1])
-        assert g_ans[k]["u_applied"] == s_ans[k]["u_applied"]
-        matched += 1
-    assert matched >= MATCHED_SHARE * SAMPLES, f"only {matched} of {SAMPLES} samples on answers in both runs"
+    # the trajectory: within the timing tolerance of the simulator plant's at every sample
+    assert g_meas[0] == s_meas[0]                   # the same initial state, seed and scenario
+    for k in range(SAMPLES + 1):
+        g, r = g_meas[k], s_meas[k]
+        assert abs(g["q_glc"] - r["q_glc"]) <= Q_GLC_REL_TOL * r["q_glc"], (k, g["q_glc"], r["q_glc"])
+        assert abs(g["p_g0"] - r["p_g0"]) <= P_G0_ABS_TOL, (k, g["p_g0"], r["p_g0"])
+
+    # ...and the plant behind the gateway is the simulator exactly: each measurement the graph
+    # received is the simulator core's, stepped with the inputs the DCS applied
+    from glyco_guard.config import load_config, scenario_file
+    from perfusion_sim.params import build_plant
+    cfg = load_config(scenario_file("smoke"))
+    plant = build_plant(cfg["perfusion_sim"], seed=summary["seed"])
+    applied = {e["k"]: e["u_applied"] for e in dcs.events("sample")}
+    for k in range(1, SAMPLES + 1):
+        m = plant.step(applied[k])
+        assert m.k == k and (m.q_glc, m.p_g0, m.mu) == (g_meas[k]["q_glc"], g_meas[k]["p_g0"], g_meas[k]["mu"])
+        assert m.u_applied == g_meas[k]["u_applied"] == g_ans[k - 1]["u_applied"]
 
 
 @pytest.mark.ros
