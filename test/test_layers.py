@@ -12,10 +12,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-FIRST_PARTY = ("glyco_guard", "perfusion_sim", "safety_filter_node", "margin_adaptor_node",
+FIRST_PARTY = ("glyco_guard", "perfusion_sim", "plant_gateway", "safety_filter_node", "margin_adaptor_node",
                "controller_node", "audit_recorder", "glyco_ros", "perfusion_model")
 NODES = {   # node module -> the first-party packages its process may load
     "perfusion_sim.node": {"perfusion_sim", "glyco_ros", "perfusion_model"},
+    "plant_gateway.node": {"plant_gateway", "glyco_ros", "perfusion_model"},
     "safety_filter_node.node": {"safety_filter_node", "glyco_ros", "perfusion_model"},
     "margin_adaptor_node.node": {"margin_adaptor_node", "glyco_ros", "perfusion_model"},
     "controller_node.node": {"controller_node", "glyco_ros", "perfusion_model"},
@@ -47,9 +48,11 @@ def test_a_node_process_loads_only_its_own_package_the_plumbing_and_the_model(lo
     assert loaded[module] <= NODES[module], f"{module} also loads {sorted(loaded[module] - NODES[module])}"
 
 
-def test_the_plant_process_loads_no_controller_or_adaptor_module(loaded):
-    assert not loaded["perfusion_sim.node"] & {"controller_node", "margin_adaptor_node", "safety_filter_node",
-                                               "glyco_guard"}
+@pytest.mark.parametrize("plant", ["perfusion_sim.node", "plant_gateway.node"])
+def test_the_plant_process_loads_no_controller_or_adaptor_module(loaded, plant):
+    other_plant = "perfusion_sim" if plant.startswith("plant_gateway") else "plant_gateway"
+    assert not loaded[plant] & {"controller_node", "margin_adaptor_node", "safety_filter_node", "glyco_guard",
+                                other_plant}
 
 
 HEAVY = ("rclpy", "casadi", "dask", "distributed", "numpy", "scipy", "matplotlib")

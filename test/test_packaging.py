@@ -23,7 +23,7 @@ def test_colcon_identifies_and_builds_ament_python(tmp_path):
                             str(tmp_path / "install")], capture_output=True, text=True, cwd=tmp_path)
     assert built.returncode == 0, built.stdout + built.stderr
     install = tmp_path / "install" / "glyco_guard"
-    for exe in ("perfusion_sim", "controller", "safety_filter", "margin_adaptor", "audit_recorder",
+    for exe in ("perfusion_sim", "plant_gateway", "controller", "safety_filter", "margin_adaptor", "audit_recorder",
                 "glyco-guard"):
         assert (install / "lib" / "glyco_guard" / exe).exists(), exe   # where `ros2 run` looks
     share = install / "share" / "glyco_guard"

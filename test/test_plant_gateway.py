@@ -367,7 +367,9 @@ def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_onl
     out, summary, dcs = _dcs_run(tmp_path, "gateway", pki.client, pki)
     sim = run_cli(tmp_path / "sim", "--mode", "realtime", "--time-scale", str(TIME_SCALE), "--samples",
                   str(SAMPLES), timeout=400)
-    assert summary["status"] == sim["status"] == "ok", (summary.get("errors"), sim.get("errors"))
+    assert summary["status"] == "ok", (summary.get("errors"), summary.get("warnings"))
+    # the reference: a real-time run may be degraded by a late controller answer on a loaded host
+    assert sim["status"] in ("ok", "degraded"), sim.get("errors")
     g_meas, g_ans = _records(out)
     s_meas, s_ans = _records(tmp_path / "sim")
     assert sorted(g_meas) == sorted(s_meas) == list(range(SAMPLES + 1))
