@@ -404,10 +404,13 @@ def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_onl
     cfg = load_config(scenario_file("smoke"))
     plant = build_plant(cfg["perfusion_sim"], seed=summary["seed"])
     applied = {e["k"]: e["u_applied"] for e in dcs.events("sample")}
-    for k in range(1, SAMPLES + 1):
-        m = plant.step(applied[k])
-        assert m.k == k and (m.q_glc, m.p_g0, m.mu) == (g_meas[k]["q_glc"], g_meas[k]["p_g0"], g_meas[k]["mu"])
-        assert m.u_applied == g_meas[k]["u_applied"] == g_ans[k - 1]["u_applied"]
+    fields = ("q_glc", "p_g0", "mu", "delay_min", "q_glc_nominal")
+    m = plant.measure()                            # sample 0 (a measurement draws its noise)
+    for k in range(SAMPLES + 1):
+        if k:
+            m = plant.step(applied[k])
+            assert m.u_applied == g_meas[k]["u_applied"] == g_ans[k - 1]["u_applied"]
+        assert m.k == k and [getattr(m, f) for f in fields] == [g_meas[k][f] for f in fields], k
 
 
 @pytest.mark.ros
