@@ -380,6 +380,9 @@ def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_onl
     assert str(pki.client[1]) not in log and "PRIVATE KEY" not in log
     for f in ("summary.json", "params.yaml", "run.json"):
         assert "_key.pem" not in (out / f).read_text()
+    bag = b"".join(p.read_bytes() for p in (out / "bag").rglob("*") if p.is_file())
+    assert b"Basic256Sha256 SignAndEncrypt" in bag          # the gateway's diagnostics, recorded
+    assert b"_key.pem" not in bag and b"PRIVATE KEY" not in bag
 
     # every setpoint the DCS received is the filter's certified answer for the sample it names
     setpoints = dcs.events("setpoint")
