@@ -18,6 +18,7 @@ network, and the network never waits on a ROS callback.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import hashlib
 import logging
 import threading
@@ -141,7 +142,12 @@ class PlantLink:
         """Connect (blocking, up to connect_timeout_s) and keep the link up afterwards."""
         self.thread.start()
         first = asyncio.run_coroutine_threadsafe(self._connect_first(), self.loop)
-        first.result(timeout=self.connect_timeout_s + 5.0)
+        try:
+            first.result(timeout=self.connect_timeout_s + 10.0)
+        except concurrent.futures.TimeoutError:
+            first.cancel()
+            raise PlantLinkRefused(f"{self.tags.endpoint}: no session within "
+                                   f"{self.connect_timeout_s + 10.0:g} s") from None
         self._task = asyncio.run_coroutine_threadsafe(self._keep_up(), self.loop)
 
     def write(self, k: int, u: float) -> None:

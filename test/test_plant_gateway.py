@@ -337,10 +337,12 @@ def _records(out: Path) -> tuple[dict, dict]:
     return meas, answers
 
 
-def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect_code=None):
+def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect_code=None,
+             faults=(), samples: int = SAMPLES):
     # the DCS waits for the graph's first write (its start) and does not shed while the graph starts
-    dcs = DcsProcess(tmp_path, dcs_lab_pki, {"start_timeout_s": 600.0, "heartbeat_timeout_s": 600.0},
-                     time_scale=TIME_SCALE, samples=SAMPLES)
+    dcs = DcsProcess(tmp_path, dcs_lab_pki, {"start_timeout_s": 600.0, "heartbeat_timeout_s": 600.0,
+                                             "faults": list(faults)},
+                     time_scale=TIME_SCALE, samples=samples)
     try:
         dcs.wait_listening()
         doc = _doc()
@@ -353,7 +355,7 @@ def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect
         tags.write_text(yaml.safe_dump(doc))
         out = tmp_path / name
         summary = run_cli(out, "--plant", "opcua", "--tag-map", str(tags), "--mode", "realtime",
-                          "--time-scale", str(TIME_SCALE), "--samples", str(SAMPLES),
+                          "--time-scale", str(TIME_SCALE), "--samples", str(samples),
                           expect_code=expect_code, timeout=400)
     finally:
         dcs.stop()
@@ -425,3 +427,25 @@ def test_a_run_whose_gateway_certificate_the_dcs_does_not_trust_fails_at_the_sta
     reasons = json.dumps(summary["errors"])
     assert "BadCertificateUntrusted" in reasons or "refused the session" in reasons, reasons
     assert dcs.events("setpoint") == []
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(600)
+def test_a_bad_or_stale_value_is_never_published_and_the_certified_fallback_is_written(tmp_path):
+    pki = Pki(tmp_path / "pki")
+    faults = [{"kind": "status", "at_sample": 8, "samples": 1, "code": "BadSensorFailure", "node": "q_glc"},
+              {"kind": "stale_timestamp", "at_sample": 12, "samples": 1, "node": "p_g0"}]
+    out, summary, dcs = _dcs_run(tmp_path, "faulty", pki.client, pki, faults=faults, samples=16)
+    assert summary["status"] in ("ok", "degraded") and summary["errors"] == [], summary["errors"]
+    meas, answers = _records(out)
+    assert 8 not in meas and 12 not in meas and 8 not in answers and 12 not in answers
+    assert sorted(meas) == [k for k in range(17) if k not in (8, 12)]
+    log = (out / "logs" / "perfusion_sim.log").read_text()
+    assert "sample 8 invalid: q_glc: bad_status (BadSensorFailure)" in log
+    assert "sample 12 invalid: p_g0: stale" in log
+    # the DCS got, for each, an element of the plan the filter certified with its last answer
+    setpoints = {e["setpoint_sample"]: e["value"] for e in dcs.events("setpoint")}
+    for k in (8, 12):
+        assert setpoints[k] in answers[k - 1]["plan"], (k, setpoints[k], answers[k - 1]["plan"])
+        assert meas[k + 1]["input_source"] == 1.0        # "plan", as the gateway reports it
+    assert summary["plant_inputs"]["plan"] == 2 and summary["input_check"]["ok"], summary["input_check"]
