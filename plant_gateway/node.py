@@ -9,9 +9,10 @@ and the input written for k is decided by the plant's own rules (glyco_ros/input
 filter's answer to k, once, written at once; else at `setpoint_deadline` of the period the bounded
 fallback (the filter's certified plan, hold, or the safe input).
 
-An invalid sample (glyco_ros quality rules, plant_gateway/quality.py) is not published: the filter
-sees no measurement k, so the fallback for k is written, and the rejection is counted by reason
-and named in diagnostics. The OPC UA client runs its own asyncio loop in a thread; its callbacks
+An invalid sample (plant_gateway/quality.py) is published marked invalid (the rejected entries and
+q_glc, p_g0 NaN: the filter refuses it, so the fallback for k is written; the record still holds
+what the plant applied before it), never on q_glc/p_g0, and the rejection is counted by reason and
+named in diagnostics. The OPC UA client runs its own asyncio loop in a thread; its callbacks
 only queue and wake this node's executor (a guard condition), so no ROS callback waits on the network.
 """
 from __future__ import annotations
@@ -201,9 +202,10 @@ class PlantGatewayNode(Node):
         values, rejections = self.check.judge(k, readings)
         first = self.current is None
         self.current = (k, t0)
-        if values is None:
+        if rejections:
             self.counts["samples_invalid"] += 1
             self._warn(self.check.last)
+            self._publish_invalid(k, values)
         else:
             self._publish(k, values)
         self.counts["samples"] += not first     # as the simulator plant's: the samples stepped
@@ -216,10 +218,20 @@ class PlantGatewayNode(Node):
         self.opened_at = t0 if not first else \
             time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
 
-    def _publish(self, k: int, v: dict) -> None:
+    def _publish_invalid(self, k: int, good: dict) -> None:
+        """Sample k marked invalid: the rejected entries and q_glc, p_g0 non-finite, so the filter
+        refuses it (its fallback applies) while the record still holds what the plant applied at
+        k-1; nothing on q_glc/p_g0 (a generic controller would take a NaN for a value)."""
+        v = {t.entry: good.get(t.entry, math.nan) for t in self.tags.tags}
+        v.update(q_glc=math.nan, p_g0=math.nan)
+        if not math.isfinite(v["t_min"]):
+            v["t_min"] = k * SAMPLE_S / 60.0          # the stamp: the sample's nominal time
+        self._publish(k, v, topics=False)
+
+    def _publish(self, k: int, v: dict, topics: bool = True) -> None:
         source = self.sources.get(k - 1)
         reported = v.get("input_source")       # the DCS's own word: a hold or its local law wins
-        if reported is not None and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
+        if reported is not None and math.isfinite(reported) and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
                 and INPUT_SOURCES[int(reported)] in ("hold", "safe"):
             source = INPUT_SOURCES[int(reported)]
         m = SimpleNamespace(k=k, t_min=v["t_min"], q_glc=v["q_glc"], p_g0=v["p_g0"],
@@ -228,8 +240,9 @@ class PlantGatewayNode(Node):
                             x=[v[f"x.{s}"] for s in STATE_NAMES])
         self.publish_meas(to_joint_state(m, v["disturbance_scale"], sim_time_msg(m.t_min),
                                          source if source in INPUT_SOURCES else None))
-        self.pub_q.publish(Float64(data=m.q_glc))
-        self.pub_p.publish(Float64(data=m.p_g0))
+        if topics:
+            self.pub_q.publish(Float64(data=m.q_glc))
+            self.pub_p.publish(Float64(data=m.p_g0))
 
     def _current_k(self) -> int:
         return self.current[0] if self.current is not None else -1

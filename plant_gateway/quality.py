@@ -1,7 +1,7 @@
 """Value quality and time: is an OPC UA reading fit to become part of the filter's measurement?
 
 Plain Python (the client turns asyncua's DataValue into a `Reading`). One bad entry makes the whole
-sample invalid: the filter must not see a measurement assembled from a mix of fresh and stale or
+sample invalid: the filter must not use a measurement assembled from a mix of fresh and stale or
 good and bad values. Every rejection is counted by reason and named (entry, reason, detail), so an
 invalid sample is never silently passed on and never silently dropped.
 """
@@ -86,8 +86,8 @@ class SampleCheck:
     last: str = ""
 
     def judge(self, k: int, readings: dict, now: datetime | None = None
-              ) -> tuple[dict | None, list[Rejection]]:
-        """({entry: value} or None if the sample is invalid, the rejections)."""
+              ) -> tuple[dict, list[Rejection]]:
+        """({entry: value} of the good entries, the rejections: the sample is valid if there are none)."""
         now = now or datetime.now(timezone.utc)
         values, rejections = {}, []
         for tag in self.tags:
@@ -101,5 +101,4 @@ class SampleCheck:
             self.invalid_samples += 1
             self.last = f"sample {k} invalid: " + "; ".join(map(str, rejections[:3])) + \
                 (f"; +{len(rejections) - 3} more" if len(rejections) > 3 else "")
-            return None, rejections
-        return values, []
+        return values, rejections

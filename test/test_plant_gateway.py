@@ -134,9 +134,9 @@ def test_one_bad_entry_makes_the_whole_sample_invalid_and_is_counted_by_reason()
     p = tag_map.Tag("p_g0", "s=p", "%", low=0.0, high=100.0)
     check = SampleCheck((Q, p))
     values, rej = check.judge(7, {"q_glc": _r(), "p_g0": _r(good=False, name="BadCommunicationError")}, NOW)
-    assert values is None and [str(r) for r in rej] == ["p_g0: bad_status (BadCommunicationError)"]
-    values, _ = check.judge(8, {"q_glc": _r()}, NOW)                # p_g0 not read at all
-    assert values is None and check.counts["missing"] == 1
+    assert values == {"q_glc": 2.5} and [str(r) for r in rej] == ["p_g0: bad_status (BadCommunicationError)"]
+    values, rej = check.judge(8, {"q_glc": _r()}, NOW)                # p_g0 not read at all
+    assert rej and check.counts["missing"] == 1
     values, rej = check.judge(9, {"q_glc": _r(), "p_g0": _r(value=40.0)}, NOW)
     assert values == {"q_glc": 2.5, "p_g0": 40.0} and rej == []
     assert check.invalid_samples == 2 and check.counts[BAD_STATUS] == 1
@@ -213,7 +213,7 @@ class Collected:
 
     def on_sample(self, k, readings, t0):
         values, rej = self.check.judge(k, readings)
-        self.samples.append((k, values is not None, [r.reason for r in rej], [r.entry for r in rej]))
+        self.samples.append((k, not rej, [r.reason for r in rej], [r.entry for r in rej]))
 
     def on_event(self, kind, text):
         self.events.append((kind, text))
@@ -438,8 +438,11 @@ def test_a_bad_or_stale_value_is_never_published_and_the_certified_fallback_is_w
     out, summary, dcs = _dcs_run(tmp_path, "faulty", pki.client, pki, faults=faults, samples=16)
     assert summary["status"] in ("ok", "degraded") and summary["errors"] == [], summary["errors"]
     meas, answers = _records(out)
-    assert 8 not in meas and 12 not in meas and 8 not in answers and 12 not in answers
-    assert sorted(meas) == [k for k in range(17) if k not in (8, 12)]
+    assert sorted(meas) == list(range(17))
+    for k in (8, 12):         # published marked invalid: the filter refused it
+        assert math.isnan(meas[k]["q_glc"]) and math.isnan(meas[k]["p_g0"]), meas[k]
+        assert k not in answers or not answers[k]["certified"], answers[k]
+    assert all(math.isfinite(meas[k]["q_glc"]) for k in meas if k not in (8, 12))
     log = (out / "logs" / "perfusion_sim.log").read_text()
     assert "sample 8 invalid: q_glc: bad_status (BadSensorFailure)" in log
     assert "sample 12 invalid: p_g0: stale" in log
