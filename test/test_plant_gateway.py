@@ -431,7 +431,7 @@ def test_a_run_whose_gateway_certificate_the_dcs_does_not_trust_fails_at_the_sta
 
 @pytest.mark.ros
 @pytest.mark.timeout(600)
-def test_a_bad_or_stale_value_is_never_published_and_the_certified_fallback_is_written(tmp_path):
+def test_a_bad_or_stale_value_is_marked_invalid_and_the_filters_fallback_is_written(tmp_path):
     pki = Pki(tmp_path / "pki")
     faults = [{"kind": "status", "at_sample": 8, "samples": 1, "code": "BadSensorFailure", "node": "q_glc"},
               {"kind": "stale_timestamp", "at_sample": 12, "samples": 1, "node": "p_g0"}]
@@ -439,16 +439,18 @@ def test_a_bad_or_stale_value_is_never_published_and_the_certified_fallback_is_w
     assert summary["status"] in ("ok", "degraded") and summary["errors"] == [], summary["errors"]
     meas, answers = _records(out)
     assert sorted(meas) == list(range(17))
-    for k in (8, 12):         # published marked invalid: the filter refused it
-        assert math.isnan(meas[k]["q_glc"]) and math.isnan(meas[k]["p_g0"]), meas[k]
-        assert k not in answers or not answers[k]["certified"], answers[k]
-    assert all(math.isfinite(meas[k]["q_glc"]) for k in meas if k not in (8, 12))
+    for k in (8, 12):         # published marked invalid (q_glc, p_g0 non-finite: null in the log)
+        assert meas[k]["q_glc"] is None and meas[k]["p_g0"] is None, meas[k]
+    assert all(meas[k]["q_glc"] is not None for k in meas if k not in (8, 12))
     log = (out / "logs" / "perfusion_sim.log").read_text()
     assert "sample 8 invalid: q_glc: bad_status (BadSensorFailure)" in log
     assert "sample 12 invalid: p_g0: stale" in log
-    # the DCS got, for each, an element of the plan the filter certified with its last answer
+    # the filter refused each and answered with its fallback, the plan it certified at k-1; the DCS
+    # got exactly that, and the run's record check verifies every applied input
     setpoints = {e["setpoint_sample"]: e["value"] for e in dcs.events("setpoint")}
+    assert sorted(setpoints) == list(range(16))
     for k in (8, 12):
-        assert setpoints[k] in answers[k - 1]["plan"], (k, setpoints[k], answers[k - 1]["plan"])
-        assert meas[k + 1]["input_source"] == 1.0        # "plan", as the gateway reports it
-    assert summary["plant_inputs"]["plan"] == 2 and summary["input_check"]["ok"], summary["input_check"]
+        a = answers[k]
+        assert a["fallback"] == "plan" and not a["certified"], a
+        assert setpoints[k] == a["u_applied"] and a["u_applied"] in answers[k - 1]["plan"], (k, a)
+    assert summary["input_check"]["ok"] and summary["input_check"]["samples_checked"] == 16
