@@ -26,7 +26,12 @@ def check(tmp_path, text, message):
     assert str(err.value) == f"{path}: {message}"
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in CONFIG_DIR.glob("*.yaml")))
+# not a graph's parameter file: each is checked by its own loader and tests (plant_gateway.tag_map,
+# glyco_guard.plant_server.dcs_config)
+OWN_FORMAT = ("opcua_tag_map.yaml", "plant_server.yaml")
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIG_DIR.glob("*.yaml") if p.name not in OWN_FORMAT))
 def test_every_shipped_config_validates(name):
     chain = [BASE_CONFIG] if name == BASE_CONFIG.name else [BASE_CONFIG, CONFIG_DIR / name]
     if name in ("intro.yaml", "theta_sweep.yaml"):   # loaded on top of a case-study scenario
