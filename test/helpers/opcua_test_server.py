@@ -87,32 +87,7 @@ async def main(a) -> None:
         k = 0
         while a.samples <= 0 or k <= a.samples:
             now = datetime.datetime.now(datetime.timezone.utc)
-            for n in NAMES[1:]:
-                value, kind, status, ts = base[n], ua.VariantType.Double, ua.StatusCode(), now
-                if n == "t_min":
-                    value = 5.0 * k
-                for fk, fe in faults.get(k, []):
-                    if fe != n:
-                        continue
-                    if fk == "bad_status":
-                        status = ua.StatusCode(ua.StatusCodes.BadSensorFailure)
-                    elif fk == "stale":
-                        ts = now - datetime.timedelta(hours=1)
-                    elif fk == "future":
-                        ts = now + datetime.timedelta(minutes=10)
-                    elif fk == "wrong_type":
-                        value, kind = "NaN?", ua.VariantType.String
-                    elif fk == "out_of_range":
-                        value = 1e6
-                    elif fk == "non_finite":
-                        value = math.nan
-                dv = ua.DataValue(ua.Variant(value, kind), StatusCode=status, SourceTimestamp=ts,
-                                  ServerTimestamp=now)
-                if n in loose:       # a server serving a value of another type: no type check
-                    space = server.iserver.aspace
-                    space._nodes[nodes[n].nodeid].attributes[ua.AttributeIds.Value].value = dv
-                else:
-                    await server.write_attribute_value(nodes[n].nodeid, dv)
+            await _write_sample(server, nodes, base, k, faults.get(k, []), loose, now)
             await server.write_attribute_value(nodes["sample"].nodeid, ua.DataValue(
                 ua.Variant(k, ua.VariantType.UInt64), SourceTimestamp=now, ServerTimestamp=now))
             k += 1
@@ -120,6 +95,36 @@ async def main(a) -> None:
         await asyncio.sleep(a.linger)
     if log is not None:
         log.close()
+
+
+async def _write_sample(server, nodes, base: dict, k: int, faults: list, loose: set, now) -> None:
+    """Every value of sample k (before `sample` itself), the faults of k spoiling theirs."""
+    for n in NAMES[1:]:
+        value, kind, status, ts = base[n], ua.VariantType.Double, ua.StatusCode(), now
+        if n == "t_min":
+            value = 5.0 * k
+        for fk, fe in faults:
+            if fe != n:
+                continue
+            if fk == "bad_status":
+                status = ua.StatusCode(ua.StatusCodes.BadSensorFailure)
+            elif fk == "stale":
+                ts = now - datetime.timedelta(hours=1)
+            elif fk == "future":
+                ts = now + datetime.timedelta(minutes=10)
+            elif fk == "wrong_type":
+                value, kind = "NaN?", ua.VariantType.String
+            elif fk == "out_of_range":
+                value = 1e6
+            elif fk == "non_finite":
+                value = math.nan
+        dv = ua.DataValue(ua.Variant(value, kind), StatusCode=status, SourceTimestamp=ts,
+                          ServerTimestamp=now)
+        if n in loose:       # a server serving a value of another type: no type check
+            space = server.iserver.aspace
+            space._nodes[nodes[n].nodeid].attributes[ua.AttributeIds.Value].value = dv
+        else:
+            await server.write_attribute_value(nodes[n].nodeid, dv)
 
 
 def parse(argv=None):
