@@ -69,6 +69,7 @@ class VirtualDcs:
         self.last = None                 # the last Measurement
         self.done = asyncio.Event()
         self.link_up = True
+        self.stepping = False
 
     # ------------------------------------------------------------------ setup
     async def setup(self) -> None:
@@ -131,6 +132,9 @@ class VirtualDcs:
     def _judge(self, items, names, k: int) -> list:
         """A status code per item that is refused here, None for those the address space may take."""
         verdicts: list = [None] * len(items)
+        answers = next((wv.Value.Value.Value for wv, n in zip(items, names)
+                        if n == "setpoint_sample" and wv.Value is not None and wv.Value.Value is not None),
+                       None)
         for i, (wv, name) in enumerate(zip(items, names)):
             if name != "u_setpoint":
                 continue
@@ -148,7 +152,7 @@ class VirtualDcs:
                 self.sup.refused(verdict)
                 self.log.write("rejected", node="u_setpoint", value=_jsonable(value),
                                status=ua.StatusCode(verdicts[i]).name, reason=verdict, sample=k,
-                               range=[lo, hi])
+                               setpoint_sample=answers, range=[lo, hi])
         return verdicts
 
     def _after_writes(self, items, names, results, verdicts, k: int) -> None:
@@ -233,12 +237,13 @@ class VirtualDcs:
         """Sample 0 now; the step clock starts with the first good setpoint write (or
         start_timeout_s after sample 0), the first step a full period after it."""
         await self.publish(self.sim.measure(), None)
-        self.sup.start(time.monotonic())
         try:
             await asyncio.wait_for(self.first_write.wait(), self.cfg.start_timeout_s)
         except asyncio.TimeoutError:
-            self.log.write("start", reason=f"no setpoint write within {self.cfg.start_timeout_s:g} s")
+            self.log.write("clock", reason=f"no setpoint write within {self.cfg.start_timeout_s:g} s")
         t0 = time.monotonic()
+        self.sup.start(t0)            # the heartbeat watchdog arms with the step clock
+        self.stepping = True
         while self.samples == 0 or self.sim.k < self.samples:
             k = self.sim.k
             await asyncio.sleep(max(0.0, t0 + (k + 1) * self.period - time.monotonic()))
@@ -253,6 +258,8 @@ class VirtualDcs:
     async def watch_heartbeat(self) -> None:
         while True:
             await asyncio.sleep(self.cfg.poll_s)
+            if not self.stepping or self.done.is_set():
+                continue
             change = self.sup.check(time.monotonic())
             if change:
                 await self._mode_changed(change)
