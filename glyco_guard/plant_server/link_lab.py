@@ -9,7 +9,10 @@ plan, or the safe input), `outage_samples` (samples without a valid measurement 
 without a setpoint at the DCS), `dcs_local_samples` (samples the DCS ran on its own law),
 `dcs_hold_samples` (samples it held an older setpoint), `recovery_samples` (from the end of the
 fault until a sample is normal again: valid on the graph, its setpoint in, the DCS REMOTE),
-`completed`, and what each side named and counted (`dcs_rejected`, `gateway_named`).
+`completed` (the DCS stepped every sample and the graph followed it to the end), and what each side
+named and counted (`dcs_rejected`, `gateway_named`). `run_status` is the run's own verdict: its
+record check compares the plant's claimed input source with the filter's answers, so a sample the
+DCS ran on its own law or held makes it `failed` or `degraded` (the record does not lie).
 """
 from __future__ import annotations
 
@@ -151,9 +154,19 @@ def run_fault(fault: Fault, out: Path, domain: int, time_scale: float = 0.002,
         if cutter is not None:
             cutter.join(fault.cut_s + 10)
     finally:
+        dcs_cpu = _cpu_s(dcs.pid)
         _stop(dcs)
     (out / "run.out").write_text(run.stdout + run.stderr)
-    return summarise(fault, out, run.returncode, wall, cuts)
+    return dict(summarise(fault, out, run.returncode, wall, cuts), dcs_cpu_s=dcs_cpu)
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a running process (/proc), None if gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _cut_link(lab, log: Path, fault: Fault, cuts: list) -> None:
@@ -232,7 +245,8 @@ def summarise(fault: Fault, out: Path, rc: int, wall: float, cuts: list) -> dict
         "outage_samples": sum(1 for k in range(n) if k not in measured or k not in got),
         "dcs_local_samples": sum(1 for s in samples.values() if s["source"] == "safe"),
         "recovery_samples": (after[0] - w1) if after else None,
-        "completed": done and summary.get("samples", 0) >= n - 1,
+        # the graph followed the DCS to its last samples (its own verdict is run_status)
+        "completed": done and max(measured, default=-1) >= n - 2,
         "fault_window": [w0, w1],
         "dcs_hold_samples": sum(1 for s in samples.values() if s["source"] == "hold"),
         "dcs_modes": [(e["mode"], e["sample"]) for e in events if e["event"] == "mode"],
