@@ -8,8 +8,9 @@ SignAndEncrypt). Figures:
 - round trip (opcua): the DCS writes sample k (its monotonic clock, its log) -> the measurement on
   the graph -> the filter's answer -> the setpoint for k received by the DCS (its log), median/p99;
   split into sample -> filter answer (graph in) and filter answer -> DCS (graph out);
-- CPU per sample of the plant node (the simulator, or the gateway standing in for it), of the whole
-  graph, and of the DCS process (the plant's own cost in the opcua run);
+- CPU per sample of the plant node (the simulator, or the gateway standing in for it) and of the
+  DCS process in steady state (measurements 10 to N-5, read from /proc as the run goes), and over
+  the whole run with start-up (the run's summary; the DCS's at its stop);
 - the filter's answer period (median, p99) in both runs, so a slower graph shows up here.
 One host: the DCS, the gateway and the filter read the same CLOCK_MONOTONIC.
 """
@@ -20,6 +21,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,6 +36,46 @@ def pct(values, q):
         return None
     s = sorted(values)
     return round(s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))] * 1e3, 3)
+
+
+class SteadyCpu(threading.Thread):
+    """CPU per sample between measurement FROM and TO (start-up left out): the plant node's (from
+    the run's pids.json) and, given, the DCS process's, read from /proc as the run goes."""
+
+    def __init__(self, run_dir: Path, first: int, last: int, dcs_pid: int | None = None):
+        super().__init__(daemon=True)
+        self.run_dir, self.first, self.last, self.dcs_pid = run_dir, first, last, dcs_pid
+        self.marks: list = []
+
+    def _measured(self) -> int:
+        path = self.run_dir / "samples.jsonl"
+        if not path.exists():
+            return -1
+        ks = [json.loads(x).get("measurement") for x in path.read_text().splitlines() if '"measurement"' in x]
+        return max((k for k in ks if k is not None), default=-1)
+
+    def run(self) -> None:
+        end = time.monotonic() + 900
+        for target in (self.first, self.last):
+            while time.monotonic() < end:
+                k = self._measured()
+                if k >= target:
+                    pids = json.loads((self.run_dir / "pids.json").read_text())
+                    self.marks.append((k, link_lab.cpu_s(pids["perfusion_sim"]),
+                                       link_lab.cpu_s(self.dcs_pid) if self.dcs_pid else None))
+                    break
+                time.sleep(0.05)
+
+    def per_sample_ms(self) -> dict:
+        if len(self.marks) != 2 or self.marks[1][0] == self.marks[0][0]:
+            return {}
+        (k0, p0, d0), (k1, p1, d1) = self.marks
+        out = {"steady_samples": [k0, k1]}
+        if p0 is not None and p1 is not None:
+            out["plant_node_steady_cpu_ms_per_sample"] = round((p1 - p0) / (k1 - k0) * 1e3, 3)
+        if d0 is not None and d1 is not None:
+            out["dcs_steady_cpu_ms_per_sample"] = round((d1 - d0) / (k1 - k0) * 1e3, 3)
+        return out
 
 
 def _filter_answers(run_dir: Path) -> dict:
@@ -63,16 +105,26 @@ def run_sim(out: Path, args) -> dict:
     argv = link_lab.glyco("run", "--mode", "realtime", "--time-scale", str(args.time_scale),
                           "--samples", str(args.samples), "--domain", str(args.domain),
                           "--out", str(out), "--quiet")
+    cpu = SteadyCpu(out, 10, args.samples - 5)
+    cpu.start()
     r = subprocess.run(argv, capture_output=True, text=True, cwd=link_lab.REPO, timeout=900)
+    cpu.join(5)
     summary = json.loads((out / "summary.json").read_text())
     return {"plant": "sim", "exit_code": r.returncode, "status": summary.get("status"),
-            **_cpu(summary, args.samples), **_periods(_filter_answers(out))}
+            **cpu.per_sample_ms(), **_cpu(summary, args.samples), **_periods(_filter_answers(out))}
 
 
 def run_opcua(out: Path, args) -> dict:
     fault = link_lab.Fault("none", [], samples=args.samples)
+    samplers = []
+
+    def on_start(run_dir, dcs_pid):
+        samplers.append(SteadyCpu(run_dir, 10, args.samples - 5, dcs_pid))
+        samplers[0].start()
+
     line = link_lab.run_fault(fault, out, args.domain, args.time_scale,
-                              settings={"heartbeat_timeout_s": 30.0})
+                              settings={"heartbeat_timeout_s": 30.0}, on_start=on_start)
+    samplers[0].join(5)
     events = read_log(out / "dcs.jsonl")
     sample_t = {e["k"]: e["mono"] for e in events if e["event"] == "sample"}
     received = {}
@@ -92,7 +144,7 @@ def run_opcua(out: Path, args) -> dict:
             "graph_in_p99_ms": pct(graph_in, 99), "graph_out_median_ms": pct(graph_out, 50),
             "graph_out_p99_ms": pct(graph_out, 99),
             "dcs_cpu_ms_per_sample": round(dcs_cpu / args.samples * 1e3, 3) if dcs_cpu else None,
-            "uncertified_applied": line["uncertified_applied"],
+            "uncertified_applied": line["uncertified_applied"], **samplers[0].per_sample_ms(),
             **_cpu(summary, args.samples), **_periods(answers)}
 
 

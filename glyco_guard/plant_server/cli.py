@@ -54,6 +54,8 @@ def build(args):
 
     if not args.time_scale > 0:
         raise ConfigFileError(f"--time-scale: must be > 0, got {args.time_scale}")
+    security = ServerSecurity(args.cert, args.key, args.trust_dir, args.allow_insecure)
+    security.check()                  # before the plant is built: a missing file fails at once
     cfg = load_config(scenario_file(args.scenario), *args.config)
     sc = cfg["scenario"]
     seed = args.seed if args.seed is not None else int(cfg.get("**", {}).get("seed", sc.get("seed", 0)))
@@ -69,7 +71,6 @@ def build(args):
     if COMPILE_STEP and not args.no_compile:
         sim.compile_step()
     ctl = {k: v for k, v in cfg["controller"].items() if k in ("u0", "p_g0_opt", "gain_per_point")}
-    security = ServerSecurity(args.cert, args.key, args.trust_dir, args.allow_insecure)
     log = DcsLog(args.log)
     log.write("start", endpoint=args.endpoint, scenario=args.scenario, seed=seed, samples=samples,
               time_scale=args.time_scale, security=security.describe,
@@ -102,7 +103,6 @@ def run(args) -> int:
     from glyco_guard.plant_server.security import SecurityError
     try:
         dcs = build(args)
-        dcs.security.check()
     except (SecurityError, ValueError) as exc:
         if isinstance(exc, ConfigFileError):
             raise

@@ -109,9 +109,10 @@ def _wait_for(path: Path, pattern: str, proc: subprocess.Popen, timeout: float) 
 
 
 def run_fault(fault: Fault, out: Path, domain: int, time_scale: float = 0.002,
-              settings: dict | None = None, lab=None) -> dict:
+              settings: dict | None = None, lab=None, on_start=None) -> dict:
     """Run `fault` once; returns its line (see the module docstring). `lab`: a netlab.Lab to run the
-    DCS in host b and the graph in host a (needed for `cut_at`)."""
+    DCS in host b and the graph in host a (needed for `cut_at`). `on_start(run_dir, dcs_pid)`: called
+    once the DCS listens, before the graph starts (a bench's CPU sampler)."""
     out.mkdir(parents=True, exist_ok=True)
     pki = make_pki(out / "pki")
     port = free_port()
@@ -147,6 +148,8 @@ def run_fault(fault: Fault, out: Path, domain: int, time_scale: float = 0.002,
         if fault.cut_at is not None:
             cutter = threading.Thread(target=_cut_link, args=(lab, log, fault, cuts), daemon=True)
             cutter.start()
+        if on_start is not None:
+            on_start(out / "run", dcs.pid)
         t0 = time.monotonic()
         run = subprocess.run(run_argv, capture_output=True, text=True, cwd=REPO, env=env,
                              timeout=fault.samples * 300 * time_scale + fault.cut_s + 240)
@@ -154,13 +157,13 @@ def run_fault(fault: Fault, out: Path, domain: int, time_scale: float = 0.002,
         if cutter is not None:
             cutter.join(fault.cut_s + 10)
     finally:
-        dcs_cpu = _cpu_s(dcs.pid)
+        dcs_cpu = cpu_s(dcs.pid)
         _stop(dcs)
     (out / "run.out").write_text(run.stdout + run.stderr)
     return dict(summarise(fault, out, run.returncode, wall, cuts), dcs_cpu_s=dcs_cpu)
 
 
-def _cpu_s(pid: int) -> float | None:
+def cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of a running process (/proc), None if gone."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()

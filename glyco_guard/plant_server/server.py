@@ -83,8 +83,8 @@ class VirtualDcs:
         m = self.sim.measure()
         first = measurement_values(m, self.sim.disturbance_scale, None)
         for name in NAMES:
-            value, vt = (ua.Variant(0, ua.VariantType.UInt64) if name == "sample"
-                         else ua.Variant(first[name], ua.VariantType.Double)), None
+            value = (ua.Variant(0, ua.VariantType.UInt64) if name == "sample"
+                     else ua.Variant(first[name], ua.VariantType.Double))
             await self._add(obj, idx, name, value, f"{name} [{UNITS[name]}]")
         for name, vt in STATUS_NODES.items():
             await self._add(obj, idx, name, ua.Variant(self._status_value(name), vt), name)
