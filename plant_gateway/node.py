@@ -82,6 +82,7 @@ class PlantGatewayNode(Node):
         self.period_s = SAMPLE_S * gp("time_scale")
         self.deadline_s = self.period_s * gp("setpoint_deadline")
         self.samples_limit = gp("samples")
+        self.first_wait_s = gp("step_timeout_s")
         self.check = SampleCheck(self.tags.tags, self.tags.future_tolerance_s)
         self.gate = PlantInputGate(policy)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
@@ -198,21 +199,29 @@ class PlantGatewayNode(Node):
         if self._done():
             return
         values, rejections = self.check.judge(k, readings)
+        first = self.current is None
         self.current = (k, t0)
         if values is None:
             self.counts["samples_invalid"] += 1
             self._warn(self.check.last)
         else:
             self._publish(k, values)
-        self.counts["samples"] += 1
+        self.counts["samples"] += not first     # as the simulator plant's: the samples stepped
         if self.samples_limit > 0 and k >= self.samples_limit:
             self.gate.close()      # the final measurement: nothing to write for it
         else:
             self.gate.open(k)
-        self.opened_at = t0
+        # the deadline counts from the sample's arrival; the first one published (perhaps buffered
+        # before ~/start) waits from now as long as the plant's first step waits for a first answer
+        self.opened_at = t0 if not first else \
+            time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
 
     def _publish(self, k: int, v: dict) -> None:
         source = self.sources.get(k - 1)
+        reported = v.get("input_source")       # the DCS's own word: a hold or its local law wins
+        if reported is not None and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
+                and INPUT_SOURCES[int(reported)] in ("hold", "safe"):
+            source = INPUT_SOURCES[int(reported)]
         m = SimpleNamespace(k=k, t_min=v["t_min"], q_glc=v["q_glc"], p_g0=v["p_g0"],
                             q_glc_nominal=v["q_glc_nominal"], p_g0_true=v["p_g0_true"], mu=v["mu"],
                             u_applied=v["u_applied"], delay_min=v["delay_min"],
