@@ -119,8 +119,10 @@ def run_fault(fault: Fault, out: Path, domain: int, time_scale: float = 0.002,
     host = lab.b.addr if lab is not None else "127.0.0.1"
     endpoint = f"opc.tcp://{host}:{port}/glyco_guard/"
     # the DCS waits for the graph's first write (its start-up takes a while on a loaded host)
+    # local law u = 1: the graph's own safe input, so the run's record check can verify the DCS's
+    # local samples (the P law's values are certified by no one: the run would say failed)
     dcs_settings = {"heartbeat_timeout_s": 2.0, "remote_after_good_writes": 3, "start_timeout_s": 300.0,
-                    **(settings or {}),
+                    "local_law": "safe", **(settings or {}),
                     "faults": fault.dcs_faults}
     cfg = out / "dcs.yaml"
     cfg.write_text(yaml.safe_dump({"plant_server": {"ros__parameters": dcs_settings}}))
