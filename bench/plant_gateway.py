@@ -6,13 +6,12 @@ Per repeat: a real-time graph with the simulator node (`glyco-guard run --mode r
 same graph, seed and time scale with the gateway against the virtual DCS (`--plant opcua`,
 SignAndEncrypt). Figures:
 - round trip (opcua): the DCS writes sample k (its monotonic clock, its log) -> the measurement on
-  the graph -> the filter's answer -> the setpoint for k received by the DCS (its log), median/p99;
-  split into sample -> filter answer (graph in) and filter answer -> DCS (graph out);
+  the graph -> the filter's answer -> the setpoint for k received by the DCS (its log), median/p99,
+  both ends on the DCS's own clock;
 - CPU per sample of the plant node (the simulator, or the gateway standing in for it) and of the
   DCS process in steady state (measurements 10 to N-5, read from /proc as the run goes), and over
   the whole run with start-up (the run's summary; the DCS's at its stop);
-- the filter's answer period (median, p99) in both runs, so a slower graph shows up here.
-One host: the DCS, the gateway and the filter read the same CLOCK_MONOTONIC.
+- the period of the filter's answers as the supervisor receives them (median, p99) in both runs.
 """
 from __future__ import annotations
 
@@ -134,15 +133,11 @@ def run_opcua(out: Path, args) -> dict:
     answers = _filter_answers(out / "run")
     ks = [k for k in sample_t if k in received and k in answers]
     total = [received[k] - sample_t[k] for k in ks]
-    graph_in = [answers[k] - sample_t[k] for k in ks]
-    graph_out = [received[k] - answers[k] for k in ks]
     summary = json.loads((out / "run" / "summary.json").read_text())
     dcs_cpu = line.get("dcs_cpu_s")
     return {"plant": "opcua", "exit_code": line["run_exit_code"], "status": line["run_status"],
             "round_trip_samples": len(ks), "round_trip_median_ms": pct(total, 50),
-            "round_trip_p99_ms": pct(total, 99), "graph_in_median_ms": pct(graph_in, 50),
-            "graph_in_p99_ms": pct(graph_in, 99), "graph_out_median_ms": pct(graph_out, 50),
-            "graph_out_p99_ms": pct(graph_out, 99),
+            "round_trip_p99_ms": pct(total, 99), "round_trip_max_ms": pct(total, 100),
             "dcs_cpu_ms_per_sample": round(dcs_cpu / args.samples * 1e3, 3) if dcs_cpu else None,
             "uncertified_applied": line["uncertified_applied"], **samplers[0].per_sample_ms(),
             **_cpu(summary, args.samples), **_periods(answers)}
