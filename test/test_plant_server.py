@@ -326,3 +326,15 @@ def test_allow_insecure_offers_none_loudly(tmp_path, pki):
         d.stop()
     assert "INSECURE" in d.text()
     assert d.events("start")[0]["security"]["allow_insecure"] is True
+
+
+def test_fault_line_certified_rule():
+    """The fault lines' ground truth: a setpoint counts as certified for sample j only as the
+    filter's answer to j, an element of an earlier answer's plan, or the safe input."""
+    from glyco_guard.plant_server.link_lab import _certified
+    answers = {4: {"u_applied": 0.8, "plan": [0.81, 0.82]}, 5: {"u_applied": 0.9, "plan": []}}
+    assert _certified(0.8, 4, answers) and _certified(0.9, 5, answers)
+    assert _certified(0.81, 5, answers) and _certified(0.82, 6, answers)   # plan elements 1, 2 of 4
+    assert _certified(1.0, 9, answers)                                    # the safe input
+    assert not _certified(0.5, 4, answers)                                # e.g. a value clipped to a range
+    assert not _certified(0.8, 5, answers) and not _certified(0.82, 7, answers)
