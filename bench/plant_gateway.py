@@ -131,7 +131,8 @@ def run_opcua(out: Path, args) -> dict:
         if e["event"] == "setpoint":
             received.setdefault(e["setpoint_sample"], e["mono"])
     answers = _filter_answers(out / "run")
-    ks = [k for k in sample_t if k in received and k in answers]
+    # sample 0 waits for the graph's start-up (the DCS's clock starts with the first write): left out
+    ks = [k for k in sample_t if k > 0 and k in received and k in answers]
     total = [received[k] - sample_t[k] for k in ks]
     summary = json.loads((out / "run" / "summary.json").read_text())
     dcs_cpu = line.get("dcs_cpu_s")
