@@ -227,7 +227,7 @@ def summarise(fault: Fault, out: Path, rc: int, wall: float, cuts: list) -> dict
             rec = json.loads(line)
             if "filter" in rec:
                 answers.setdefault(rec["filter"], rec)
-            elif "measurement" in rec:
+            elif "measurement" in rec and rec.get("q_glc") is not None:    # not marked invalid
                 measured.add(rec["measurement"])
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
     n = fault.samples
