@@ -15,6 +15,7 @@ import datetime
 import hashlib
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -143,7 +144,14 @@ def parse(argv=None):
     return p.parse_args(argv)
 
 
+def _stop(signum, _frame):
+    raise KeyboardInterrupt
+
+
 if __name__ == "__main__":
+    # a stop by SIGINT or SIGTERM, also when started from a shell's background job (SIGINT ignored)
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
     try:
         asyncio.run(main(parse()))
     except KeyboardInterrupt:
