@@ -6,9 +6,9 @@ import os
 
 from perfusion_model.operating_point import U_NOMINAL
 from glyco_ros.graph_topics import SUPERVISOR
+from glyco_ros.input_gate import FALLBACK_PARAMS, gate_defaults
 from glyco_ros.param_table import MODE, USE_SIM_TIME, Param
 from perfusion_model.reactor import ReactorConfig, ReactorModel
-from perfusion_sim.input_gate import FALLBACK_PARAMS
 from perfusion_sim.simulator import PerfusionSimulator, UncertaintyConfig
 
 # GLYCO_GUARD_COMPILE_PLANT=0 keeps the plant's RK4 step on the CasADi VM (for comparisons); the
@@ -49,10 +49,7 @@ NODE_PARAMS = {
 
 def core_defaults() -> dict:
     """The CORE defaults of the table: the input gate's FallbackPolicy."""
-    from perfusion_sim.input_gate import FallbackPolicy
-    fb = FallbackPolicy()
-    return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
-            "safe_input": fb.safe_input}
+    return gate_defaults()
 
 
 def build_plant(params: dict, seed: int, model: ReactorModel | None = None,

@@ -303,7 +303,7 @@ def _build_core(node: str, name: str, value):
     if node == "controller":
         from controller_node.p_controller import PControllerConfig
         return PControllerConfig.from_dict({name: value})
-    from perfusion_sim.input_gate import FallbackPolicy
+    from glyco_ros.input_gate import FallbackPolicy
     return FallbackPolicy(**{{"missed_step_policy": "policy"}.get(name, name): value})
 
 

@@ -13,7 +13,7 @@ import sys
 
 from glyco_guard.proc.graph_names import MODULES, NAMESPACE
 from glyco_guard.proc.supervision import Child, fatal_line
-from glyco_guard.run import controller_naming
+from glyco_guard.run import controller_naming, plant_option
 from glyco_guard.run.record import error
 from glyco_ros.exit_codes import EXIT_REFUSED
 
@@ -38,6 +38,8 @@ class Children:
             return shlex.split(args.controller_cmd) + ros_args[:3] + \
                 (controller_naming.child_remaps(self.plan.trusted) or ros_args[3:]) + \
                 [a for r in args.controller_remap for a in ("-r", r)]
+        if name == "perfusion_sim" and args.plant == "opcua":     # the DCS is the plant
+            return plant_option.child_argv(args, ros_args)
         argv = [sys.executable, "-m", "glyco_ros.node_launcher", MODULES[name]] + ros_args
         if name == "audit_recorder":
             bag = self.plan.out / ("bag" if restart == 0 else f"bag.{restart}")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 
 from glyco_guard.live import view as live_view
-from glyco_guard.run import controller_naming, multihost
+from glyco_guard.run import controller_naming, multihost, plant_option
 from glyco_guard.run.finish import finish
 from glyco_guard.run.plan import make_plan
 from glyco_guard.run.supervise import supervise
@@ -69,6 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print a progress line every N samples (and at the end)")
     parser.add_argument("--quiet", action="store_true")
     multihost.add_arguments(parser)
+    plant_option.add_arguments(parser)
     live_view.add_arguments(parser)
     parser.epilog = epilog()
     parser.formatter_class = argparse.RawDescriptionHelpFormatter

@@ -18,7 +18,7 @@ from glyco_guard.params.config import ConfigFileError, load_config, scenario_fil
 from glyco_guard.params.scenario_events import Event
 from glyco_guard.proc.graph_names import NAMESPACE, NODES
 from glyco_guard.run import controller_naming, keys, multihost, output as run_output, resume as run_resume, \
-    sample_log
+    plant_option, sample_log
 from glyco_guard.run.record import RunRecord
 from glyco_guard.run.sample_log import SampleLog
 from glyco_ros.exit_codes import EXIT_REFUSED, EXIT_USAGE
@@ -195,6 +195,7 @@ def make_plan(args) -> RunPlan | int:
         requested, domain_source = run_output.requested_domain(args.domain)
         local_nodes = multihost.parse_nodes(args.nodes)
         _check_controller_type(args, cfg, local_nodes)
+        plant_option.check(args)
         disc = multihost.parse_discovery(args.discovery)
         trusted = controller_naming.trusted_fqn(args.controller_node, NAMESPACE)
         if args.controller_cmd and "controller" not in local_nodes:
@@ -202,7 +203,7 @@ def make_plan(args) -> RunPlan | int:
                                            "keep controller in --nodes (or drop --controller-cmd)")
         out = run_output.prepare_out(args.out, force=args.force)
     except (run_output.OutputDirError, run_output.DomainError, multihost.MultiHostError,
-            ControllerTypeError, controller_naming.ControllerNameError) as exc:
+            ControllerTypeError, controller_naming.ControllerNameError, plant_option.PlantOptionError) as exc:
         return _refused(exc)
     reserve = _reserve_space(out)
     gen = node_params(cfg, args, out)

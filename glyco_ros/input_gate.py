@@ -165,3 +165,10 @@ class PlantInputGate:
         elif p.policy == "hold" and self.fallback_run <= p.hold_max_samples:
             return self.last_applied, "hold"
         return float(p.safe_input), "safe"
+
+
+def gate_defaults() -> dict:
+    """The CORE defaults of FALLBACK_PARAMS (a plant node's table: perfusion_sim, plant_gateway)."""
+    fb = FallbackPolicy()
+    return {"missed_step_policy": fb.policy, "hold_max_samples": fb.hold_max_samples,
+            "safe_input": fb.safe_input}
