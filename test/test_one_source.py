@@ -238,7 +238,7 @@ def test_one_list_of_node_names():
     from glyco_ros import graph_topics
     setup = (REPO / "setup.py").read_text()
     scripts = {line.split("=")[0].strip().strip('"') for line in setup.splitlines()
-               if ".node:main" in line}
+               if ".node:main" in line} - {"plant_gateway"}   # the plant's stand-in, not a graph node
     assert graph_names.NODES is graph_topics.NODES is multihost.ALL_NODES
     assert set(graph_names.MODULES) == set(graph_names.NODES) == scripts   # the launch runs these
     assert NODE_NAMES == (*graph_names.NODES, "scenario")

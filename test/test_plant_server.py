@@ -113,7 +113,8 @@ def test_local_p_law_is_the_controllers_without_exploration():
     cfg = PControllerConfig(u0=0.857, p_g0_opt=35.0, gain_per_point=0.08, exploration=0.05)
     s = _sup(local_law="p", controller=cfg)
     s.check(5.0)
-    expected = PController(PControllerConfig(u0=0.857, p_g0_opt=35.0, gain_per_point=0.08)).compute(36.0)
+    expected = PController(PControllerConfig(u0=0.857, p_g0_opt=35.0, gain_per_point=0.08,
+                                              exploration=0.0)).compute(36.0)
     assert s.decide(36.0).u == expected == pytest.approx(0.857 - 0.08)
 
 

@@ -42,7 +42,7 @@ class Supervisory:
         # the DCS's own law explores nothing: a plant's fallback is deterministic
         cfg = controller or PControllerConfig()
         self.p_law = PController(PControllerConfig(u0=cfg.u0, p_g0_opt=cfg.p_g0_opt,
-                                                   gain_per_point=cfg.gain_per_point))
+                                                   gain_per_point=cfg.gain_per_point, exploration=0.0))
         self.mode, self.reason = REMOTE, "remote: supervisory setpoints (start)"
         self.setpoint, self.setpoint_sample = float(u_initial), None
         self.heartbeat, self.heartbeat_changed = None, now
