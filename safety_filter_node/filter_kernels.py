@@ -59,40 +59,42 @@ class KernelSet:
             setattr(self, key, fn)
             self.compiled[key] = ok
 
-    def step_jacobian(self, x, u, *m):
-        """(A, B) of the sample step at (x, u) (and m if with_mismatch), MX, chain rule over RK4."""
+    def step_sensitivity(self, x, u, V, *m):
+        """d x+ along the directions V ((nx + 1) x k: rows x then u) of one sample step, MX.
+
+        Forward sensitivity through the RK4 stages, dk_s = J(x_s, u) [dx_s; du]: the products are
+        22 x 23 x k with k = the directions (the inputs so far), not the 22 x 23 x 23 of the full
+        step Jacobian (k <= N: at N = 3 the stage costs little more than its four jrhs calls)."""
         nx, h = self.nx, self.h
-        E = ca.DM(np.eye(nx, nx + 1))               # d x / d(x, u)
-        eu = ca.DM(np.eye(1, nx + 1, nx))           # d u / d(x, u)
-        dx = E
+        dx, du = V[:nx, :], V[nx:, :]
         for _ in range(self.substeps):
             k1 = self.rhs(x, u, *m)
-            d1 = ca.mtimes(self.jrhs(x, u, *m), ca.vertcat(dx, eu))
+            d1 = ca.mtimes(self.jrhs(x, u, *m), ca.vertcat(dx, du))
             x2 = x + h / 2 * k1
             k2 = self.rhs(x2, u, *m)
-            d2 = ca.mtimes(self.jrhs(x2, u, *m), ca.vertcat(dx + h / 2 * d1, eu))
+            d2 = ca.mtimes(self.jrhs(x2, u, *m), ca.vertcat(dx + h / 2 * d1, du))
             x3 = x + h / 2 * k2
             k3 = self.rhs(x3, u, *m)
-            d3 = ca.mtimes(self.jrhs(x3, u, *m), ca.vertcat(dx + h / 2 * d2, eu))
+            d3 = ca.mtimes(self.jrhs(x3, u, *m), ca.vertcat(dx + h / 2 * d2, du))
             x4 = x + h * k3
-            k4 = self.rhs(x4, u, *m)
-            d4 = ca.mtimes(self.jrhs(x4, u, *m), ca.vertcat(dx + h * d3, eu))
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            d4 = ca.mtimes(self.jrhs(x4, u, *m), ca.vertcat(dx + h * d3, du))
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + self.rhs(x4, u, *m))
             dx = dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
-        return dx[:, :nx], dx[:, nx]
+        return dx
 
 
 def condensed_jacobian(ks: KernelSet, x0, U, nc: int, *m):
-    """(states x_1..x_N as MX list, dg/dU as MX (N*nc x N), rows ordered [g_1; g_2; ...])."""
+    """(states x_1..x_N as MX list, dg/dU as MX (N*nc x N), rows ordered [g_1; g_2; ...]).
+
+    S_i = d x_i / d(u_0..u_{i-1}) (nx x i) is carried forward: S_{i+1} = sensitivity of the step
+    along [S_i 0; 0..0 1]."""
     N = U.numel()
-    S = ca.MX(ks.nx, N)
     xs, rows = [], []
-    x = x0
+    x, S = x0, ca.MX(ks.nx, 0)
     for i in range(N):
-        A, B = ks.step_jacobian(x, U[i], *m)
-        S = ca.mtimes(A, S) if i else S
-        S = S + ca.mtimes(B, ca.DM(np.eye(1, N, i)))
+        V = ca.vertcat(ca.horzcat(S, ca.MX(ks.nx, 1)), ca.DM(np.eye(1, i + 1, i)))
+        S = ks.step_sensitivity(x, U[i], V, *m)
         x = ks.step(x, U[i], *m)
         xs.append(x)
-        rows.append(ca.mtimes(ks.jsig(x), S))
+        rows.append(ca.horzcat(ca.mtimes(ks.jsig(x), S), ca.MX(nc, N - i - 1)))
     return xs, ca.vertcat(*rows)

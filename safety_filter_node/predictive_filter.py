@@ -173,6 +173,7 @@ class PredictiveFilter:
         th_rows = th[self._theta_map.tolist()] if nc > 1 or cfg.n_theta > 1 else th
         cons, lbg, ubg, w = [], [], [], [U, E]
         self._condensed = cfg.shooting == "condensed" and SOLVERS[cfg.solver][0] == "sqpmethod"
+        self._warm_lam = SOLVERS[cfg.solver] == ("sqpmethod", "qrqp") and cfg.shooting != "multiple"
         if self._condensed:
             xs, JU = condensed_jacobian(self.kernels, x0, U, nc, *ms)
             for i in range(N):
@@ -383,14 +384,15 @@ class PredictiveFilter:
         # (a warm start near a bound can stall the SQP where a cold one converges, and since a
         # failure leaves the last plan unchanged, warm-only retries would fail sample after sample)
         iters = 0
-        for tail in (cands[0][1:], cands[1][1:]):
+        for n, tail in enumerate((cands[0][1:], cands[1][1:])):
             w0 = np.zeros(self._nw)
             w0[0] = ud
             w0[1:self.N] = tail
             w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
+            lam = self._lam_guess(g_c, n, th) if self._warm_lam else {}
             sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th, *self._m_args(0)]),
                               lbx=self._lbx, ubx=self._ubx,
-                              lbg=self._lbg, ubg=self._ubg)
+                              lbg=self._lbg, ubg=self._ubg, **lam)
             stats = self.solver.stats()
             status = str(stats.get("return_status", ""))
             iters += int(stats.get("iter_count", -1))
@@ -421,6 +423,18 @@ class PredictiveFilter:
                     <= np.maximum(0.0, g_all[:, 1:]).sum() + cfg.feas_tol):
                 plan, g_all, s_all = trial, g_t, s_t
         return plan, g_all, s_all, status, iters, ""
+
+    def _lam_guess(self, g_c, n, th):
+        """Multipliers that start qrqp's first QP from the active set the witness predicted for the
+        guess's plan: a row with predicted slack active (λ_g = w, its slack free), every other row
+        inactive (its slack at 0, λ = -w). From λ = 0 qrqp adds one bound per iteration (one sparse
+        QR each): at N = 48, ~N iterations per QP."""
+        g, _ = self._split(g_c, g_c, n, th)
+        viol = (g[:, 1:] > 0).T.ravel()           # rows ordered [g_1; g_2; ...], nc per stage
+        w = self.config.slack_weight
+        lam_x = np.zeros(self._nw)
+        lam_x[self.N:self.N * (1 + self.nc)] = np.where(viol, 0.0, -w)
+        return {"lam_x0": lam_x, "lam_g0": np.where(viol, w, 0.0)}
 
     def _m_args(self, copies: int) -> list:
         """[] without a mismatch input; else [m] (copies = 0) or [m tiled as columns]."""

@@ -171,9 +171,14 @@ def test_a_solve_does_not_depend_on_the_solves_before(model):
 def test_a_zero_sqp_step_is_an_answer_not_a_failure(model):
     """sqpmethod + qrqp can stop with a zero step short of tol_du when the slack is active (the
     multipliers are ~1e8): test/data/qp_zero_step.json, sample 1130 of `paper` seed 1. That iterate
-    solves its own QP, so it is the answer: certified, u = 1 (the least violation), no fallback."""
+    solves its own QP, so it is the answer: certified, u = 1 (the least violation), no fallback.
+    The captured case stops there when qrqp starts from zero multipliers; the filter's multiplier
+    guess (the witness's active set) converges on it, to the same u."""
     p = json.loads((Path(__file__).parent / "data" / "qp_zero_step.json").read_text())
+    warm = PredictiveFilter(model, FilterConfig(deadline_ms=1e6)).filter(p["x"], p["u_d"], p["theta"])
+    assert warm.certified and warm.u_applied == pytest.approx(1.0, abs=1e-9)
     filt = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    filt._warm_lam = False
     r = filt.filter(p["x"], p["u_d"], p["theta"])
     assert r.solver_status == "Search_Direction_Becomes_Too_Small"
     assert r.certified and r.fallback == "none" and r.u_applied == pytest.approx(1.0, abs=1e-9)
