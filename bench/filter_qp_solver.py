@@ -22,7 +22,7 @@ import numpy as np
 
 from glyco_guard.config import load_config
 from glyco_guard.experiments.scenario_loop import build_loop
-from safety_filter_node.predictive_filter import _c_stdout_silenced
+from safety_filter_node.filter_kernels import c_stdout_silenced
 
 MODES = {"paper": ("config/paper.yaml", False), "paper-robust": ("config/paper_robust.yaml", False),
          "oracle": ("config/paper_robust.yaml", True)}
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
           f"{'solve ms p50/p95/p99/max':>26s} {'mean cost':>9s}")
     for mode in a.modes:
         for solver in ("sqp_qpoases", "qpoases_fresh", "sqp_qrqp"):
-            with _c_stdout_silenced():       # qpOASES prints every failed homotopy from C
+            with c_stdout_silenced():       # qpOASES prints every failed homotopy from C
                 r = run(mode, solver, a.samples, a.seed, a.theta)
             out.append(r)
             print(f"{mode:13s} {solver:14s} {r['loop_s']:7.2f} {r['solved_samples']:6d} {r['failures']:5d} "

@@ -21,7 +21,7 @@ import numpy as np
 from glyco_guard.campaign import parse_seeds
 from glyco_guard.config import load_config, scenario_file
 from glyco_guard.experiments.scenario_loop import build_loop
-from safety_filter_node.predictive_filter import _c_stdout_silenced
+from safety_filter_node.filter_kernels import c_stdout_silenced
 
 WINDOW = 48
 
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     rows = []
     print(f"{'seed':>4s} {'signal':9s} {'window sd (log)':>15s} {'lag-1 r':>8s} {'cut shift':>10s} {'in sd':>6s}")
     for seed in parse_seeds(a.seeds):
-        with _c_stdout_silenced():
+        with c_stdout_silenced():
             sig = signals(seed, a.theta, a.before, a.after)
         for name, values in sig.items():
             r = {"seed": seed, "signal": name, **shift_stats(values, a.before)}

@@ -6,20 +6,44 @@ C and cached on disk (perfusion_model.compiled, ~15 s for all of them on a miss)
 cannot be compiled, or whose compiled output differs from the CasADi virtual machine's at a test
 point, is used uncompiled (same numbers, ~6x slower); `KernelSet.compiled` says which.
 
-Condensing (`step_jacobian`, used by `PredictiveFilter` for shooting = "condensed"): the Jacobian of
-one RK4 step follows from the right-hand-side Jacobians at the four stage points by the chain rule
-    dk1 = J(x, u) [I 0; 0 1],  dk_s = J(x_s, u) [I + c h dk_{s-1}; 0 1],  dx+ = [I 0] + h/6 (dk1 +
-    2 dk2 + 2 dk3 + dk4),
-dense 22 x 23 products; the sensitivity of x_i to u_j (j < i) is S_i = A_{i-1} S_{i-1} + B_{i-1} e^T,
-and the constraint rows are C(x_i) S_i. That is 4N right-hand-side Jacobians per evaluation instead
-of the O(N^2) forward sweeps that single shooting's AD needs.
+Condensing (`condensed_jacobian`, used by `PredictiveFilter` for shooting = "condensed"): the
+sensitivity S_i = d x_i / d(u_0..u_{i-1}) (nx x i) is carried through each RK4 step as a forward
+sensitivity along the directions [S_i 0; 0 1] (`step_sensitivity`),
+    dk1 = J(x, u) V,  dk_s = J(x_s, u) [V_x + c h dk_{s-1}; V_u],  S_{i+1} = V_x + h/6 (dk1 + 2 dk2 +
+    2 dk3 + dk4),
+and the constraint rows are C(x_i) S_i: 4N right-hand-side Jacobians per evaluation instead of the
+O(N^2) forward sweeps that single shooting's AD needs, and 22 x 23 x i products instead of forming
+the 22 x 23 step Jacobian (22 x 23 x 23 per stage), which at N = 3 cost more than the jrhs calls.
 """
 from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import sys
 
 import casadi as ca
 import numpy as np
 
 from perfusion_model.compiled import compile_functions
+
+
+@contextlib.contextmanager
+def c_stdout_silenced():
+    """File descriptor 1 to /dev/null while a solver is built: qpOASES writes its licence banner from C++
+    at construction (twice per filter, into every node log and console) even with printLevel none."""
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 1)
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+
 
 class KernelSet:
     """step(x, u[, m]) -> x+, rhs(x, u[, m]), jrhs(x, u[, m]) (nx x nx+1), sig(x) -> (g, s),

@@ -22,11 +22,13 @@ Choices (measured, see docs/filter_solver_choice.md):
   Lagrangian Hessian would carry w·∇²g (multipliers up to 1e8 when slacks are active); leaving it
   out keeps every QP convex and well scaled, while the SQP fixed point is still the KKT point of
   the true problem. Built once; each call is one nlpsol evaluation, warm-started
-  from the shifted last certified plan with u_0 = u_d.
+  from the shifted last certified plan with u_0 = u_d, and (qrqp) from multipliers that encode the
+  active set the witness check predicted for that plan (from zero multipliers qrqp adds one bound
+  per iteration, one sparse QR each: ~N iterations per QP).
 - shooting = "condensed" (default): the same NLP and solver, but sqpmethod gets its constraint
-  Jacobian from `filter_kernels.condensed_jacobian` (`jac_fg` option): per stage the RK4 step
-  Jacobian from four right-hand-side Jacobians, then the lower-triangular sensitivity
-  C(x_i)·A_{i-1}···B_j, O(N) model evaluations instead of single shooting's O(N²) forward AD.
+  Jacobian from `filter_kernels.condensed_jacobian` (`jac_fg` option): the sensitivity of x_i to
+  u_0..u_{i-1} carried forward through each RK4 step (four right-hand-side Jacobians per stage),
+  rows C(x_i)·S_i, O(N) model evaluations instead of single shooting's O(N²) forward AD.
   The model kernels (step, rhs, its Jacobian, the signals) are compiled once with the system C
   compiler and cached on disk (`compile_kernels`, ~15 s cold, 0.3 s cached; without a compiler the
   CasADi VM runs them, same numbers to 1e-12, slower). The witness check and the re-check run the
@@ -53,11 +55,7 @@ Failure policy (each line is tested in test/test_safety_filter_policy.py):
 """
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import math
-import os
-import sys
 import time
 
 import casadi as ca
@@ -66,23 +64,8 @@ import numpy as np
 from perfusion_model.glycosylation import glycosylation_map
 from perfusion_model.reactor import MINUTES_PER_DAY, N_STATES, STATE_NAMES, ReactorModel
 from safety_filter_node.filter_config import SOLVERS, FilterConfig, FilterRecord
-from safety_filter_node.filter_kernels import KernelSet, condensed_jacobian
-
-@contextlib.contextmanager
-def _c_stdout_silenced():
-    """File descriptor 1 to /dev/null while a solver is built: qpOASES writes its licence banner from C++
-    at construction (twice per filter, into every node log and console) even with printLevel none."""
-    sys.stdout.flush()
-    libc = ctypes.CDLL(None)
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "wb") as devnull:
-            os.dup2(devnull.fileno(), 1)
-        yield
-    finally:
-        libc.fflush(None)
-        os.dup2(saved, 1)
-        os.close(saved)
+from safety_filter_node.filter_inputs import as_array, as_scalar, check_theta
+from safety_filter_node.filter_kernels import KernelSet, c_stdout_silenced, condensed_jacobian
 
 
 ZERO_STEP = "Search_Direction_Becomes_Too_Small"
@@ -213,7 +196,7 @@ class PredictiveFilter:
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._lbx = np.concatenate([np.zeros(N + nc * N), -np.inf * np.ones(self._nw - N - nc * N)])
         self._ubx = np.concatenate([np.ones(N), np.inf * np.ones(self._nw - N)])
-        with _c_stdout_silenced():      # qpOASES prints its licence banner whatever printLevel says
+        with c_stdout_silenced():      # qpOASES prints its licence banner whatever printLevel says
             self.solver = self._make_nlpsol(nlp, wv, p)
 
     def _make_nlpsol(self, nlp, wv, p):
@@ -263,14 +246,14 @@ class PredictiveFilter:
 
     def set_theta(self, theta) -> None:
         """Store the margins used when `filter` gets theta=None; raises ValueError if out of range."""
-        t = self._check_theta(theta)
+        t = check_theta(theta, self.config)
         if isinstance(t, str):
             raise ValueError(f"theta: {t}")
         self._theta = t
 
     def theta_error(self, theta) -> str | None:
         """Why `theta` would be rejected by set_theta (None if it is acceptable); no side effects."""
-        t = self._check_theta(theta)
+        t = check_theta(theta, self.config)
         return f"theta: {t}" if isinstance(t, str) else None
 
     @property
@@ -319,9 +302,9 @@ class PredictiveFilter:
         fail, delay = self._fault_fail, self._fault_delay_ms
         self._fault_fail, self._fault_delay_ms = False, 0.0
         flags = []
-        x = self._as_array(x, N_STATES, "x", flags)
-        ud = self._as_scalar(u_d, flags)
-        th = self._theta if theta is None else self._check_theta(theta)
+        x = as_array(x, N_STATES, "x", flags)
+        ud = as_scalar(u_d, flags)
+        th = self._theta if theta is None else check_theta(theta, self.config)
         if isinstance(th, str):
             flags.append(f"theta {th}")
             th = self._theta
@@ -329,7 +312,7 @@ class PredictiveFilter:
         if self._with_m and not flags:
             t_e = time.perf_counter()
             if self.config.disturbance_estimate == "oracle":
-                m = self._as_array(mismatch if mismatch is not None else np.nan, N_STATES, "mismatch", flags)
+                m = as_array(mismatch if mismatch is not None else np.nan, N_STATES, "mismatch", flags)
             else:
                 m = self.mismatch_estimate(x)
                 self._m_est = m
@@ -491,46 +474,3 @@ class PredictiveFilter:
             solve_ms=solve_ms, total_ms=(time.perf_counter() - t_start) * 1e3,
             mismatch=[] if self._m_now is None else [float(v) for v in self._m_now],
             estimate_ms=self._estimate_ms)
-
-    def _check_theta(self, theta):
-        """θ as an array of n_theta, or a string saying why not."""
-        try:
-            t = np.atleast_1d(np.asarray(theta, dtype=float)).ravel()
-        except (TypeError, ValueError):
-            return f"not numeric: {theta!r}"
-        if t.size == 1 and self.config.n_theta > 1:
-            t = np.full(self.config.n_theta, t[0])
-        if t.size != self.config.n_theta:
-            return f"needs {self.config.n_theta} values, got {theta!r}"
-        if not np.all(np.isfinite(t)):
-            return f"non-finite: {theta!r}"
-        lo, hi = self.config.theta_min, self.config.theta_max
-        if np.any(t < lo) or np.any(t > hi):
-            return f"{theta!r} outside [theta_min, theta_max] = [{lo}, {hi}]"
-        return t
-
-    @staticmethod
-    def _as_array(x, n, name, flags):
-        try:
-            a = np.asarray(x, dtype=float).ravel()
-        except (TypeError, ValueError):
-            flags.append(f"{name} not numeric")
-            return None
-        if a.size != n:
-            flags.append(f"{name} has {a.size} entries, needs {n}")
-        elif not np.all(np.isfinite(a)):
-            flags.append(f"{name} non-finite")
-        return a
-
-    @staticmethod
-    def _as_scalar(u, flags):
-        try:
-            v = float(u)
-        except (TypeError, ValueError):
-            flags.append(f"u_d not numeric: {u!r}")
-            return float("nan")
-        if not math.isfinite(v):
-            flags.append(f"u_d non-finite: {u!r}")
-        elif not 0.0 <= v <= 1.0:
-            flags.append(f"u_d {v!r} outside [0, 1]")
-        return v
