@@ -8,7 +8,8 @@ is capped at BASELINE_WALL_S per sample, and a capped or failed sample counts wi
 the baseline figures and in `baseline_failures`, not in the u difference). The
 horizon scaling (N = 12, 48) runs the same closed loop for `--scaling-samples` samples each.
 Defaults finish in ~3 minutes on the project's 2-core VM (plus ~15 s once if the filter's compiled
-kernels are not cached yet). Usage:
+kernels are not cached yet). `*_ms` are wall times per filter call (`total_ms`), `cpu_*_ms` the
+calling thread's CPU time around the same call: on a loaded machine compare the CPU figures. Usage:
     PYTHONPATH=. .venv/bin/python bench/filter_solve.py --json docs/filter_solve_bench.json
 """
 from __future__ import annotations
@@ -41,7 +42,9 @@ def closed_loop(model, horizon, samples, seed=0, info=None):
     for _ in range(samples):
         u_d = ctrl.compute(meas.p_g0)
         inputs.append((meas.x.copy(), u_d))
+        c = time.thread_time()
         r = f.filter(meas.x, u_d, THETA)
+        r.cpu_ms = (time.thread_time() - c) * 1e3
         recs.append(r)
         meas = sim.step(r.u_applied)
     return recs, inputs
@@ -72,8 +75,11 @@ def baseline_solve(model, x, u_d, horizon, step):
 
 def stats(recs):
     ms = np.array([r.total_ms for r in recs])
+    cpu = np.array([r.cpu_ms for r in recs])
     return {"samples": len(recs), "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
+            "cpu_max_ms": float(cpu.max()),
             "modified_fraction": float(np.mean([r.modified for r in recs])),
             "bound_violations": int(sum(not 0.0 <= r.u_applied <= 1.0 for r in recs)),
             "uncertified_passthroughs": int(sum((not r.certified) and r.u_applied == r.u_d for r in recs)),
@@ -109,6 +115,8 @@ def main():
         s = stats(closed_loop(model, n, args.scaling_samples)[0])
         out["scaling"].append({"N": n, "samples": s["samples"], "median_ms": s["median_ms"],
                                "p95_ms": s["p95_ms"], "p99_ms": s["p99_ms"], "max_ms": s["max_ms"],
+                               "cpu_median_ms": s["cpu_median_ms"], "cpu_p99_ms": s["cpu_p99_ms"],
+                               "cpu_max_ms": s["cpu_max_ms"],
                                "solver_calls": s["solver_calls"], "fallbacks": s["fallbacks"],
                                "bound_violations": s["bound_violations"],
                                "uncertified_passthroughs": s["uncertified_passthroughs"]})
