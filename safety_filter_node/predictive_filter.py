@@ -366,19 +366,27 @@ class PredictiveFilter:
         # warm start from the shifted last certified plan; if that fails, once more from u_d held
         # (a warm start near a bound can stall the SQP where a cold one converges, and since a
         # failure leaves the last plan unchanged, warm-only retries would fail sample after sample)
+        # (qrqp) first from the witness's active set: only a clean convergence is kept, anything
+        # else (a zero step short of tol_du, a failure) is solved again from zero multipliers
         iters = 0
-        for n, tail in enumerate((cands[0][1:], cands[1][1:])):
+        tries = [(0, True)] if self._warm_lam else []
+        for n, guess in tries + [(0, False), (1, False)]:
+            tail = cands[n][1:]
             w0 = np.zeros(self._nw)
             w0[0] = ud
             w0[1:self.N] = tail
             w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
-            lam = self._lam_guess(g_c, n, th) if self._warm_lam else {}
+            lam = self._lam_guess(g_c, n, th) if guess else {}
             sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th, *self._m_args(0)]),
                               lbx=self._lbx, ubx=self._ubx,
                               lbg=self._lbg, ubg=self._ubg, **lam)
             stats = self.solver.stats()
             status = str(stats.get("return_status", ""))
             iters += int(stats.get("iter_count", -1))
+            if guess:
+                if stats.get("success", False):
+                    break
+                continue
             if _converged(stats) or np.array_equal(tail, cands[1][1:]):
                 break
             status = f"cold retry after warm start: {status}"
