@@ -198,8 +198,11 @@ class PredictiveFilter:
         self._ubx = np.concatenate([np.ones(N), np.inf * np.ones(self._nw - N)])
         with c_stdout_silenced():      # qpOASES prints its licence banner whatever printLevel says
             self.solver = self._make_nlpsol(nlp, wv, p)
+            # the guess's attempt is cut short where qrqp would iterate long (up to its 1000): it
+            # is redone from zero multipliers anyway
+            self._solver_guess = self._make_nlpsol(nlp, wv, p, 2 * (self._nw + N * nc)) if self._warm_lam else None
 
-    def _make_nlpsol(self, nlp, wv, p):
+    def _make_nlpsol(self, nlp, wv, p, qp_max_iter=None):
         """Constant Hessian (objective + `proximal`) for the SQP variants, exact for IPOPT."""
         cfg = self.config
         plugin, qp = SOLVERS[cfg.solver]
@@ -224,6 +227,8 @@ class PredictiveFilter:
                    "daqp": {"error_on_fail": False},
                    "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
                             "error_on_fail": False}}[qp]
+        if qp_max_iter is not None:
+            qp_opts = dict(qp_opts, max_iter=qp_max_iter)
         opts = {"qpsol": qp, "qpsol_options": qp_opts, "hess_lag": hess, "max_iter": cfg.max_iter,
                 "print_header": False, "print_iteration": False, "print_status": False,
                 "print_time": False, "tol_pr": 1e-10, "tol_du": cfg.tol_du, "error_on_fail": False,
@@ -377,10 +382,10 @@ class PredictiveFilter:
             w0[1:self.N] = tail
             w0[self.N * (1 + self.nc):] = np.tile(x, (self._nw - self.N * (1 + self.nc)) // N_STATES)
             lam = self._lam_guess(g_c, n, th) if guess else {}
-            sol = self.solver(x0=w0, p=np.concatenate([x, [ud], th, *self._m_args(0)]),
-                              lbx=self._lbx, ubx=self._ubx,
-                              lbg=self._lbg, ubg=self._ubg, **lam)
-            stats = self.solver.stats()
+            solver = self._solver_guess if guess else self.solver
+            sol = solver(x0=w0, p=np.concatenate([x, [ud], th, *self._m_args(0)]),
+                         lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg, **lam)
+            stats = solver.stats()
             status = str(stats.get("return_status", ""))
             iters += int(stats.get("iter_count", -1))
             if guess:
