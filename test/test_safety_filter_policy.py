@@ -185,3 +185,29 @@ def test_a_zero_sqp_step_is_an_answer_not_a_failure(model):
     assert r.max_slack > 0                                   # uncurable: the slack is active
     less = filt._eval(np.asarray(p["x"]), np.array([0.99, 1.0, 1.0]), np.array([p["theta"]]))[0]
     assert np.maximum(0.0, less[:, 1:]).sum() > sum(sum(v) for v in r.slack.values())
+
+
+def test_a_guess_that_does_not_converge_cleanly_is_solved_again_from_zero_multipliers(model):
+    """The multiplier guess only accelerates: when its attempt ends other than Solve_Succeeded the
+    sample is solved as without it (same answer, bit for bit), and the wasted attempt is counted."""
+    p = json.loads((Path(__file__).parent / "data" / "qp_zero_step.json").read_text())
+    filt = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    real = filt._solver_guess
+    calls = []
+
+    class NotConverged:                     # the real solver, its attempt reported as failed
+        def __call__(self, **kw):
+            calls.append(sorted(kw))
+            return real(**kw)
+
+        def stats(self):
+            return dict(real.stats(), success=False, return_status="Maximum_Iterations_Exceeded")
+
+    filt._solver_guess = NotConverged()
+    r = filt.filter(p["x"], p["u_d"], p["theta"])
+    ref = PredictiveFilter(model, FilterConfig(deadline_ms=1e6))
+    ref._warm_lam = False
+    r0 = ref.filter(p["x"], p["u_d"], p["theta"])
+    assert len(calls) == 1 and "lam_x0" in calls[0]
+    assert r.certified and r.u_applied == r0.u_applied and r.planned == r0.planned
+    assert r.solver_status == r0.solver_status and r.iterations > r0.iterations
