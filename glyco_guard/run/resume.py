@@ -182,63 +182,72 @@ def resume_point(samples: dict[int, list[dict]], sample: int, source: str):
                        input_source=INPUT_SOURCES[index] if 0 <= index < len(INPUT_SOURCES) else None)
 
 
-def plan(args, keys, namespace: str) -> ResumePlan:
-    """Everything the resumed part needs (raises ResumeError naming the file and field)."""
-    prev_dir = Path(args.resume)
-    if not prev_dir.is_dir():
-        raise ResumeError(f"--resume {prev_dir}: no such folder")
+def _read_summary(prev_dir: Path) -> dict | None:
+    """DIR/summary.json, or None when the supervisor was killed before writing it."""
     summary_path = prev_dir / "summary.json"
-    summary = None
-    if summary_path.exists():
-        try:
-            summary = json.loads(summary_path.read_text())
-        except (OSError, ValueError) as exc:
-            raise ResumeError(f"--resume {summary_path}: cannot be read as JSON ({exc})") from None
-        if not isinstance(summary, dict):
-            raise ResumeError(f"--resume {summary_path}: not a run summary")
-    command, command_source, doc = _command(prev_dir, summary, keys)
-    total = command["total_samples"]
-    parts = sorted((p for p in prev_dir.glob("resume.*") if p.is_dir() and p.name[7:].isdigit()),
-                   key=lambda p: int(p.name[7:]))
-    n_part = (int(parts[-1].name[7:]) if parts else 0) + 1
-    sources: dict = {"command": command_source}
-    # the last stopped part's own account (a part killed before its summary has none)
-    last_summary = None
+    if not summary_path.exists():
+        return None
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ResumeError(f"--resume {summary_path}: cannot be read as JSON ({exc})") from None
+    if not isinstance(summary, dict):
+        raise ResumeError(f"--resume {summary_path}: not a run summary")
+    return summary
+
+
+def _resumed_parts(prev_dir: Path) -> list[Path]:
+    """DIR/resume.<n> folders of earlier resumes, in order."""
+    return sorted((p for p in prev_dir.glob("resume.*") if p.is_dir() and p.name[7:].isdigit()),
+                  key=lambda p: int(p.name[7:]))
+
+
+def _last_summary(parts: list[Path], summary: dict | None) -> dict | None:
+    """The last stopped part's own account (a part killed before its summary has none)."""
     for part in reversed(parts):
         if (part / "summary.json").exists():
             try:
-                last_summary = json.loads((part / "summary.json").read_text())
+                return json.loads((part / "summary.json").read_text())
             except (OSError, ValueError):
-                last_summary = None
-            break
-    if last_summary is None and parts == [] and summary is not None:
-        last_summary = summary
-    adaptor_on = doc.get("adaptor", True)
-    state_path = prev_dir / STATE_FILE
-    last_adapted, theta = -1, None
-    if adaptor_on and state_path.exists():
-        from margin_adaptor_node.adaptor import Adaptor, StateFileError
-        try:
-            adaptor = Adaptor.load(state_path)
-        except StateFileError as exc:
-            raise ResumeError(f"--resume: {exc}") from None
-        except OSError as exc:
-            raise ResumeError(f"--resume: {state_path}: cannot be read ({exc})") from None
-        last_adapted = adaptor.last_sample
-        theta = adaptor.theta_request if isinstance(adaptor.theta_request, float) else None
-        journal = adaptor.journal_path
-        sources["adaptor_state"] = [str(state_path)] + ([str(journal)] if journal.exists() else [])
-        sources["adaptor_last_sample"] = last_adapted
-    elif adaptor_on:
-        raise ResumeError(f"--resume {prev_dir}: no {STATE_FILE} to resume the adaptor from")
+                return None
+    if parts == [] and summary is not None:
+        return summary
+    return None
 
+
+def _adaptor_start(prev_dir: Path, adaptor_on: bool, sources: dict) -> tuple[int, float | None]:
+    """(the adaptor's last accounted sample, its standing θ request), loaded so a corrupt state file
+    fails the resume before anything starts; -1 and None when the run had no adaptor."""
+    state_path = prev_dir / STATE_FILE
+    if not adaptor_on:
+        return -1, None
+    if not state_path.exists():
+        raise ResumeError(f"--resume {prev_dir}: no {STATE_FILE} to resume the adaptor from")
+    from margin_adaptor_node.adaptor import Adaptor, StateFileError
+    try:
+        adaptor = Adaptor.load(state_path)
+    except StateFileError as exc:
+        raise ResumeError(f"--resume: {exc}") from None
+    except OSError as exc:
+        raise ResumeError(f"--resume: {state_path}: cannot be read ({exc})") from None
+    last_adapted = adaptor.last_sample
+    theta = adaptor.theta_request if isinstance(adaptor.theta_request, float) else None
+    journal = adaptor.journal_path
+    sources["adaptor_state"] = [str(state_path)] + ([str(journal)] if journal.exists() else [])
+    sources["adaptor_last_sample"] = last_adapted
+    return last_adapted, theta
+
+
+def _plant_start(prev_dir: Path, namespace: str, last_adapted: int, last_summary: dict | None,
+                 sources: dict) -> tuple[int, object | None, list[int], str]:
+    """(first sample, the plant's ResumePoint or None, superseded samples, how it was found):
+    from the bags when they hold the plant's measurements, else from the last part's summary."""
     bags = _bags(prev_dir)
     recovered = _recover(bags)
     samples = plant_samples(bags, f"{namespace}/measurement") if bags else {}
-    point, superseded = None, []
     if samples:
         recorded = last_chain_sample(samples)
-        first = recorded
+        first, superseded = recorded, []
         if 0 <= last_adapted < recorded and last_adapted in samples:
             first = last_adapted        # plant and adaptor restart at the same sample
             superseded = [k for k in sorted(samples) if last_adapted < k <= recorded]
@@ -247,14 +256,32 @@ def plan(args, keys, namespace: str) -> ResumePlan:
                f"{'; recovered ' + '; '.join(recovered) if recovered else ''})")
         sources.update(bags=[str(b) for b in bags], bags_recovered=recovered,
                        plant_sample=first, superseded_samples=superseded)
-    elif last_summary is not None:
+        return first, point, superseded, how
+    if last_summary is not None:
         first = int(last_summary.get("first_sample", 0)) + int(last_summary["samples"])
         how = ("the plant restarted at its initial state with the disturbances of sample "
                f"{first} (no bag recorded its state)")
         sources["plant_sample"] = first
-    else:
-        raise ResumeError(f"--resume {prev_dir}: no summary.json and no bag with the plant's "
-                          "measurements: nothing says where the run stopped")
+        return first, None, [], how
+    raise ResumeError(f"--resume {prev_dir}: no summary.json and no bag with the plant's "
+                      "measurements: nothing says where the run stopped")
+
+
+def plan(args, keys, namespace: str) -> ResumePlan:
+    """Everything the resumed part needs (raises ResumeError naming the file and field)."""
+    prev_dir = Path(args.resume)
+    if not prev_dir.is_dir():
+        raise ResumeError(f"--resume {prev_dir}: no such folder")
+    summary = _read_summary(prev_dir)
+    command, command_source, doc = _command(prev_dir, summary, keys)
+    total = command["total_samples"]
+    parts = _resumed_parts(prev_dir)
+    n_part = (int(parts[-1].name[7:]) if parts else 0) + 1
+    sources: dict = {"command": command_source}
+    last_summary = _last_summary(parts, summary)
+    last_adapted, theta = _adaptor_start(prev_dir, doc.get("adaptor", True), sources)
+    first, point, superseded, how = _plant_start(prev_dir, namespace, last_adapted, last_summary,
+                                                 sources)
     if first >= total:
         raise ResumeError(f"--resume {prev_dir}: the run already has all {total} samples")
     out = prev_dir / f"resume.{n_part}"
@@ -264,11 +291,10 @@ def plan(args, keys, namespace: str) -> ResumePlan:
         sources["killed_part"] = str(latest)
     what = (f"{latest.name if parts else 'its supervisor'} killed: no summary.json" if killed
             else (last_summary or {}).get("status", "stopped"))
-    adaptor_text = (f"; the adaptor from {state_path} after sample {last_adapted}"
+    adaptor_text = (f"; the adaptor from {prev_dir / STATE_FILE} after sample {last_adapted}"
                     if "adaptor_state" in sources else "")
     message = (f"glyco-guard run: resuming {prev_dir} ({what}) "
                f"from sample {first}: {how}{adaptor_text}"
                f"{f'; samples {superseded[0]}-{superseded[-1]} recorded after the adaptor stopped are superseded' if superseded else ''}"
                f"; results in {out}")
     return ResumePlan(prev_dir, command, first, out, n_part, point, theta, sources, message)
-
