@@ -134,9 +134,9 @@ def test_one_bad_entry_makes_the_whole_sample_invalid_and_is_counted_by_reason()
     p = tag_map.Tag("p_g0", "s=p", "%", low=0.0, high=100.0)
     check = SampleCheck((Q, p))
     values, rej = check.judge(7, {"q_glc": _r(), "p_g0": _r(good=False, name="BadCommunicationError")}, NOW)
-    assert values is None and [str(r) for r in rej] == ["p_g0: bad_status (BadCommunicationError)"]
-    values, _ = check.judge(8, {"q_glc": _r()}, NOW)                # p_g0 not read at all
-    assert values is None and check.counts["missing"] == 1
+    assert values == {"q_glc": 2.5} and [str(r) for r in rej] == ["p_g0: bad_status (BadCommunicationError)"]
+    values, rej = check.judge(8, {"q_glc": _r()}, NOW)                # p_g0 not read at all
+    assert rej and check.counts["missing"] == 1
     values, rej = check.judge(9, {"q_glc": _r(), "p_g0": _r(value=40.0)}, NOW)
     assert values == {"q_glc": 2.5, "p_g0": 40.0} and rej == []
     assert check.invalid_samples == 2 and check.counts[BAD_STATUS] == 1
@@ -213,7 +213,7 @@ class Collected:
 
     def on_sample(self, k, readings, t0):
         values, rej = self.check.judge(k, readings)
-        self.samples.append((k, values is not None, [r.reason for r in rej], [r.entry for r in rej]))
+        self.samples.append((k, not rej, [r.reason for r in rej], [r.entry for r in rej]))
 
     def on_event(self, kind, text):
         self.events.append((kind, text))
@@ -337,10 +337,12 @@ def _records(out: Path) -> tuple[dict, dict]:
     return meas, answers
 
 
-def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect_code=None):
+def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect_code=None,
+             faults=(), samples: int = SAMPLES):
     # the DCS waits for the graph's first write (its start) and does not shed while the graph starts
-    dcs = DcsProcess(tmp_path, dcs_lab_pki, {"start_timeout_s": 600.0, "heartbeat_timeout_s": 600.0},
-                     time_scale=TIME_SCALE, samples=SAMPLES)
+    dcs = DcsProcess(tmp_path, dcs_lab_pki, {"start_timeout_s": 600.0, "heartbeat_timeout_s": 600.0,
+                                             "faults": list(faults)},
+                     time_scale=TIME_SCALE, samples=samples)
     try:
         dcs.wait_listening()
         doc = _doc()
@@ -353,7 +355,7 @@ def _dcs_run(tmp_path, name: str, client: tuple[Path, Path], dcs_lab_pki, expect
         tags.write_text(yaml.safe_dump(doc))
         out = tmp_path / name
         summary = run_cli(out, "--plant", "opcua", "--tag-map", str(tags), "--mode", "realtime",
-                          "--time-scale", str(TIME_SCALE), "--samples", str(SAMPLES),
+                          "--time-scale", str(TIME_SCALE), "--samples", str(samples),
                           expect_code=expect_code, timeout=400)
     finally:
         dcs.stop()
@@ -380,6 +382,9 @@ def test_the_graph_on_the_virtual_dcs_matches_the_simulator_plant_and_writes_onl
     assert str(pki.client[1]) not in log and "PRIVATE KEY" not in log
     for f in ("summary.json", "params.yaml", "run.json"):
         assert "_key.pem" not in (out / f).read_text()
+    bag = b"".join(p.read_bytes() for p in (out / "bag").rglob("*") if p.is_file())
+    assert b"Basic256Sha256 SignAndEncrypt" in bag          # the gateway's diagnostics, recorded
+    assert b"_key.pem" not in bag and b"PRIVATE KEY" not in bag
 
     # every setpoint the DCS received is the filter's certified answer for the sample it names
     setpoints = dcs.events("setpoint")
@@ -422,3 +427,30 @@ def test_a_run_whose_gateway_certificate_the_dcs_does_not_trust_fails_at_the_sta
     reasons = json.dumps(summary["errors"])
     assert "BadCertificateUntrusted" in reasons or "refused the session" in reasons, reasons
     assert dcs.events("setpoint") == []
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(600)
+def test_a_bad_or_stale_value_is_marked_invalid_and_the_filters_fallback_is_written(tmp_path):
+    pki = Pki(tmp_path / "pki")
+    faults = [{"kind": "status", "at_sample": 8, "samples": 1, "code": "BadSensorFailure", "node": "q_glc"},
+              {"kind": "stale_timestamp", "at_sample": 12, "samples": 1, "node": "p_g0"}]
+    out, summary, dcs = _dcs_run(tmp_path, "faulty", pki.client, pki, faults=faults, samples=16)
+    assert summary["status"] in ("ok", "degraded") and summary["errors"] == [], summary["errors"]
+    meas, answers = _records(out)
+    assert sorted(meas) == list(range(17))
+    for k in (8, 12):         # published marked invalid (q_glc, p_g0 non-finite: null in the log)
+        assert meas[k]["q_glc"] is None and meas[k]["p_g0"] is None, meas[k]
+    assert all(meas[k]["q_glc"] is not None for k in meas if k not in (8, 12))
+    log = (out / "logs" / "perfusion_sim.log").read_text()
+    assert "sample 8 invalid: q_glc: bad_status (BadSensorFailure)" in log
+    assert "sample 12 invalid: p_g0: stale" in log
+    # the filter refused each and answered with its fallback, the plan it certified at k-1; the DCS
+    # got exactly that, and the run's record check verifies every applied input
+    setpoints = {e["setpoint_sample"]: e["value"] for e in dcs.events("setpoint")}
+    assert sorted(setpoints) == list(range(16))
+    for k in (8, 12):
+        a = answers[k]
+        assert a["fallback"] == "plan" and not a["certified"], a
+        assert setpoints[k] == a["u_applied"] and a["u_applied"] in answers[k - 1]["plan"], (k, a)
+    assert summary["input_check"]["ok"] and summary["input_check"]["samples_checked"] == 16
