@@ -31,7 +31,7 @@ from pathlib import Path
 
 import yaml
 
-from glyco_guard import controller_naming, keys, live_view, multihost, run_audit, run_output, \
+from glyco_guard import controller_naming, keys, live_view, loop_cpu, multihost, run_audit, run_output, \
     run_resume, run_summary, sample_log
 from glyco_guard.config import ConfigFileError, load_config, scenario_file
 from glyco_guard.graph_names import LIVE_VIEW_NODE, MODULES, NAMESPACE, NODES
@@ -100,6 +100,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ---------------------------------------------------------------------------------------- params
+def user_controller(args) -> bool:
+    """A user's controller drives this run (--controller-cmd, or one started elsewhere): it may be
+    on sim time, so in lockstep the plant publishes /clock for it (docs/ros_graph.md, Time)."""
+    return bool(getattr(args, "controller_cmd", None)) or \
+        "controller" not in multihost.parse_nodes(getattr(args, "nodes", None))
+
+
 def node_params(cfg: dict, args, out: Path) -> dict:
     """The params-file content for every node of this run (ROS 2 format)."""
     sc = cfg["scenario"]
@@ -110,10 +117,12 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p = {name: dict(cfg[name]) for name in NODES}
     for name in NODES:
         p[name].pop("seed", None)
-        # the plant owns /clock; the recorder stamps with receive/publish times and needs no sim time
-        p[name]["use_sim_time"] = lock and name not in ("perfusion_sim", "audit_recorder")
+        # no node of the run needs sim time: measurements carry t_k, watchdogs are steady and
+        # diagnostics are stamped with the sample's plant time (glyco_ros.diagnostics.SampleStamp)
+        p[name]["use_sim_time"] = False
     p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
-                              wait_for_tick=lock)
+                              wait_for_tick=lock, publish_clock=lock and user_controller(args))
+    p["margin_adaptor"].update(mode=args.mode)
     p["controller"].update(seed=seed)
     if getattr(args, "controller_cmd", None):    # a user's controller: sim time only if it asks
         p["controller"].pop("use_sim_time")
@@ -499,6 +508,7 @@ def run(args) -> int:
             (out / "pids.json").write_text(json.dumps(pids) + "\n")   # for operators and fault tests
 
         pids: dict[str, int] = {}
+        cpu = loop_cpu.LoopCpu(samples, lambda: {n: c.pid for n, c in children.items()})
 
         def sample_now() -> int:
             return record.latest_sample      # called at every wake-up: a max over all samples was O(n)
@@ -513,16 +523,13 @@ def run(args) -> int:
             # a user's controller (--controller-cmd, or started elsewhere) owes the graph only its
             # u_desired writer matched by the filter's reader: not /clock (sim time), not p_g0
             users = bool(args.controller_cmd) or "controller" in remote
-            sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")
-                                  and not (users and n == "controller")]) \
-                if args.mode == "lockstep" else 0
             expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
                       f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
                       f"{NAMESPACE}/p_g0": rec + int(not users), f"{NAMESPACE}/q_glc": rec,
                       f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
                       "/diagnostics": 1 + rec}
-            if args.mode == "lockstep":
-                expect["/clock"] = sim_time_nodes + rec
+            if gen["file"]["/**/perfusion_sim"]["ros__parameters"]["publish_clock"]:
+                expect["/clock"] = rec        # no node of the run is on sim time
             if adaptor:
                 expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
                 expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec
@@ -604,6 +611,7 @@ def run(args) -> int:
                     last_print = k if k < samples else math.inf
                     _print_progress(min(k, samples), samples, record, time.monotonic() - t_wall)
                 done_windows = stop_windows is not None and record.max_windows >= stop_windows
+                cpu.at_sample(k, end=k >= samples or done_windows)
                 if k >= samples or done_windows:
                     _settle(executor, record, k, samples)
                     break
@@ -619,6 +627,7 @@ def run(args) -> int:
             # a second SIGTERM/SIGINT while stopping must not cut the summary short
             for sig in previous:
                 signal.signal(sig, signal.SIG_IGN)
+            cpu.at_sample(sample_now(), end=True)       # a run cut short: the window so far
             node.halt()      # the spins below collect diagnostics; they must not step the plant
             watch.poll(force=True)     # a last look: an intruder seen late is still named
             _last_diagnostics(executor, record, [n for n in children if n != "audit_recorder"
@@ -647,6 +656,7 @@ def run(args) -> int:
     from_bag = run_summary.fill_missed_measurements(record, record.bags) \
         if "audit_recorder" in names and "audit_recorder" not in remote else []
     summary = run_summary.summarise(record, results, gen, args, wall_s, events)
+    summary.update(cpu.summary())
     watch.announce(summary["type_conflicts"])     # those only the recorder saw, on the console too
     if from_bag:
         summary["measurements_from_bag"] = from_bag

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
@@ -43,6 +44,25 @@ def build(name: str, level: str, message: str, hardware_id: str,
           values: Mapping[str, object] | None = None, stamp=None) -> DiagnosticArray:
     """The common case: an array holding one status."""
     return array([status(name, level, message, hardware_id, values)], stamp)
+
+
+class SampleStamp:
+    """The header stamp of a node's diagnostics. Lockstep (`plant_time`): the plant time of the
+    latest sample the node handled (its measurement's header.stamp; 0 before the first), so no
+    node needs /clock for it (each /clock message woke every node on sim time, several per
+    sample). Real time: `clock_now()`, the node's own clock."""
+
+    def __init__(self, clock_now, plant_time: bool) -> None:
+        self._clock_now, self.plant_time = clock_now, plant_time
+        self._stamp = Time()
+
+    def note(self, stamp) -> None:
+        """A sample handled: `stamp` is its measurement's header.stamp (plant time)."""
+        if self.plant_time:
+            self._stamp = stamp
+
+    def __call__(self):
+        return self._stamp if self.plant_time else self._clock_now()
 
 
 class RecentWarnings:

@@ -116,6 +116,8 @@ class MarginAdaptorNode(Node):
         self.last_reason = ""
         self.health = diagnostics.RecentWarnings()
         self.last_measurement_time = None
+        self.diag_stamp = diagnostics.SampleStamp(lambda: self.get_clock().now().to_msg(),
+                                                  gp("mode") == "lockstep")
         if self.core.last_sample >= 0:
             # resumed: the status of the last sample it accounted, again (latched) - it may have died
             # before publishing it, and the filter and the supervisor wait for it in lockstep
@@ -151,6 +153,8 @@ class MarginAdaptorNode(Node):
             self.last_reason = f"unusable measurement: {exc}"
             return
         verdict = self.sequencer.on_measurement(m["sample"], m, time.monotonic())
+        if verdict == "accepted":
+            self.diag_stamp.note(msg.header.stamp)
         if verdict not in ("accepted", "repeat"):
             self.bad_measurements += 1
             self.health.note()
@@ -283,7 +287,7 @@ class MarginAdaptorNode(Node):
                   "unattributed_costs": self.sequencer.counts["unattributed"], **st["counts"]}
         self.pub_diag.publish(diagnostics.build(
             f"{self.get_name()}: margin adaptor", level, st["phase"], self.get_fully_qualified_name(),
-            values, self.get_clock().now().to_msg()))
+            values, self.diag_stamp()))
 
 
 def main(args=None) -> int:

@@ -1,7 +1,8 @@
 """ROS 2 node `perfusion_sim`: the plant simulator at 5-min samples (thin wrapper of PerfusionSimulator).
 
 Publishes (relative names): `measurement` (sensor_msgs/JointState, named entries, stamped in sim
-time), `q_glc` and `p_g0` (std_msgs/Float64, for generic controllers), `/clock` in lockstep, and
+time), `q_glc` and `p_g0` (std_msgs/Float64, for generic controllers), `/clock` in lockstep (if
+`publish_clock`: only a node on sim time needs it), and
 `/diagnostics` at 1 Hz. Subscribes `u_applied` (sensor_msgs/JointState: the sample it answers, the
 input, the filter's certified plan; glyco_ros/input_msg.py) from the safety filter's publisher
 only, and `scenario/tick` (sensor_msgs/JointState `sample` k: the scenario executor has applied the
@@ -101,7 +102,8 @@ class PerfusionSimNode(Node):
         self.publish_meas = self.auth.signer(self.pub_meas)
         self.pub_q = self.create_publisher(Float64, "q_glc", LATCHED)
         self.pub_p = self.create_publisher(Float64, "p_g0", LATCHED)
-        self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if self.mode == "lockstep" else None
+        lock_clock = self.mode == "lockstep" and gp("publish_clock")
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", 10) if lock_clock else None
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 1)
         self.foreign = ForeignSenders(self)
         filter_node, supervisor = peer_name(self, gp("filter_node")), peer_name(self, gp("supervisor_node"))
@@ -129,7 +131,7 @@ class PerfusionSimNode(Node):
         self.step_timer = None
         if self.mode == "lockstep":
             self.create_timer(0.05, self._deadline_check, clock=steady)
-            if gp("clock_period_s") > 0:
+            if self.pub_clock is not None and gp("clock_period_s") > 0:
                 self.create_timer(gp("clock_period_s"), self._advance_clock, clock=steady)
         else:
             period = SAMPLE_MINUTES * 60.0 * gp("time_scale")
@@ -335,7 +337,14 @@ class PerfusionSimNode(Node):
         msg = "stepping" if self.started and not self._done() else ("done" if self._done() else "waiting for start")
         self.pub_diag.publish(diagnostics.build(f"{self.get_name()}: plant", level, msg,
                                                 self.get_fully_qualified_name(), values,
-                                                self.get_clock().now().to_msg()))
+                                                self._diagnostics_stamp()))
+
+    def _diagnostics_stamp(self) -> Time:
+        """Lockstep: the plant time of the current sample (as the other nodes stamp theirs,
+        glyco_ros.diagnostics.SampleStamp); real time: the wall clock."""
+        if self.mode == "lockstep":
+            return Time(sec=self.t_k_ns // 1_000_000_000, nanosec=self.t_k_ns % 1_000_000_000)
+        return self.get_clock().now().to_msg()
 
 
 def main(args=None) -> int:

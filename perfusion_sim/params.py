@@ -37,6 +37,10 @@ NODE_PARAMS = {
                          description="node whose u_applied is applied (name in this namespace)"),
     "supervisor_node": Param("str", "glyco_guard_supervisor",
                              description="node whose scenario/tick is accepted"),
+    "publish_clock": Param("bool", True,
+                           description="lockstep: publish /clock (t_k at each step, and between steps "
+                                       "every clock_period_s) for nodes on sim time; `glyco-guard run` "
+                                       "turns it off when none of its nodes is (each /clock woke them all)"),
     "clock_period_s": Param("float", 0.01, 0.0, 10.0,
                             description="lockstep: while waiting between steps, /clock advances at "
                                         "wall rate from t_k (below t_k+1), published this often, so "

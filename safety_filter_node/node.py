@@ -186,6 +186,7 @@ class SafetyFilterNode(Node):
         self.last_event = ""
         self.health = diagnostics.RecentWarnings()
         self.last_u_desired_time = None
+        self.diag_stamp = diagnostics.SampleStamp(lambda: self.get_clock().now().to_msg(), self.lockstep)
 
     # ------------------------------------------------------------------ theta
     def _validate_params(self, params):
@@ -277,6 +278,7 @@ class SafetyFilterNode(Node):
         if m["invalid"]:
             self._reject(f"measurement {m['sample']}: non-finite {m['invalid'][:3]}")
         self.last_measurement_time = now
+        self.diag_stamp.note(msg.header.stamp)
         self._check_due()
 
     # ------------------------------------------------------------------ computing
@@ -362,7 +364,7 @@ class SafetyFilterNode(Node):
                       last_event=self.last_event)
         self.pub_diag.publish(diagnostics.build(
             f"{self.get_name()}: predictive filter", level, f"{c['samples']} samples",
-            self.get_fully_qualified_name(), values, self.get_clock().now().to_msg()))
+            self.get_fully_qualified_name(), values, self.diag_stamp()))
 
 
 def main(args=None) -> int:
