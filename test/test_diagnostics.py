@@ -39,3 +39,19 @@ def test_recent_warnings_level_follows_the_window():
     now[0] += 2.0
     assert health.level() == "OK"                      # not WARN forever after one event
     assert health.level(error=True) == "ERROR"
+
+
+def test_sample_stamp_is_the_plant_time_of_the_last_sample_in_lockstep():
+    """Lockstep: the stamp says which sample the diagnostics describe (no /clock needed): 0 before
+    the first measurement, then that measurement's header.stamp; real time: the node's clock."""
+    from builtin_interfaces.msg import Time
+    wall = Time(sec=1_797_000_000, nanosec=5)
+    lock = diagnostics.SampleStamp(lambda: wall, plant_time=True)
+    assert (lock().sec, lock().nanosec) == (0, 0)
+    lock.note(Time(sec=600))
+    back = deserialize_message(serialize_message(diagnostics.build("n: t", "OK", "", "", stamp=lock())),
+                               DiagnosticArray)
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == (600, 0)
+    real = diagnostics.SampleStamp(lambda: wall, plant_time=False)
+    real.note(Time(sec=600))
+    assert real() == wall
