@@ -9,7 +9,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
+from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -29,6 +29,11 @@ LATCHED = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def _set_parameters(client, parameters: list[Parameter]):
+    """A SetParameters call (future of its Response), as AsyncParameterClient.set_parameters."""
+    return client.call_async(SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters]))
+
+
 class Supervisor(Node):
     """Ticks the lockstep loop on the adaptor's status, fires the scenario's events before the sample
     they are due at, and records what every node reports (`RunRecord`)."""
@@ -39,8 +44,10 @@ class Supervisor(Node):
         super().__init__("glyco_guard_supervisor", namespace=NAMESPACE, context=ctx,
                          start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
-        self.plant_params = AsyncParameterClient(self, "perfusion_sim")
-        self.filter_params = AsyncParameterClient(self, "safety_filter")
+        # set_parameters only: an AsyncParameterClient makes six service clients, and each is one
+        # more entity walked at every wake-up of the executor
+        self.plant_params = self.create_client(SetParameters, "perfusion_sim/set_parameters")
+        self.filter_params = self.create_client(SetParameters, "safety_filter/set_parameters")
         self.auth = NodeAuth(self, auth)
         self.pub_tick = self.create_publisher(JointState, "scenario/tick", 10)
         self.publish_tick = self.auth.signer(self.pub_tick)
@@ -140,8 +147,8 @@ class Supervisor(Node):
             due = due_events(self.events, k, windows)
             if due:
                 self.busy = True
-                fut = self.plant_params.set_parameters(
-                    [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
+                fut = _set_parameters(self.plant_params,
+                                      [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
                 fut.add_done_callback(lambda f, k=k: self._after_event(f, k))
                 return
             self._tick(k)
@@ -172,8 +179,8 @@ class Supervisor(Node):
             if not ok:
                 self.record.errors.append(error("safety_filter", None,
                                                 f"controller_restarts not accepted: {why}"))
-        self.filter_params.set_parameters(
-            [Parameter("controller_restarts", Parameter.Type.INTEGER, restarts)]).add_done_callback(done)
+        _set_parameters(self.filter_params, [Parameter("controller_restarts", Parameter.Type.INTEGER,
+                                                       restarts)]).add_done_callback(done)
 
     def halt(self) -> None:
         """Stop ticking (SIGTERM, a dead node, the end): the supervisor still spins to collect the
