@@ -49,8 +49,9 @@ class LoopCpu:
     end; `pids()` gives the run's local processes by name (a respawned one: a new pid, and its
     window figure is None: the window would mix two processes)."""
 
-    def __init__(self, samples: int, pids: Callable[[], Mapping[str, int]]) -> None:
-        self.warm_k = warmup_samples(samples)
+    def __init__(self, samples: int, pids: Callable[[], Mapping[str, int]], first_sample: int = 0) -> None:
+        """`first_sample`: a resumed run's first (its warm-up counts from there)."""
+        self.warm_k = first_sample + warmup_samples(samples - first_sample)
         self._pids = pids
         self.marks: dict[str, tuple[int, dict[str, tuple[int, float | None]]]] = {}
 

@@ -508,7 +508,8 @@ def run(args) -> int:
             (out / "pids.json").write_text(json.dumps(pids) + "\n")   # for operators and fault tests
 
         pids: dict[str, int] = {}
-        cpu = loop_cpu.LoopCpu(samples, lambda: {n: c.pid for n, c in children.items()})
+        cpu = loop_cpu.LoopCpu(samples, lambda: {n: c.pid for n, c in children.items()},
+                               first_sample=getattr(args, "first_sample", 0))
 
         def sample_now() -> int:
             return record.latest_sample      # called at every wake-up: a max over all samples was O(n)

@@ -66,6 +66,10 @@ def test_a_process_respawned_inside_the_window_has_no_figure():
     assert cpu.summary()["cpu_steady_ms_per_sample"]["node"] is None
 
 
+def test_a_resumed_run_warms_up_from_its_first_sample():
+    assert loop_cpu.LoopCpu(1000, lambda: {}, first_sample=400).warm_k == 400 + 60
+
+
 def test_a_run_cut_short_before_the_warm_up_has_no_window():
     cpu = loop_cpu.LoopCpu(600, lambda: {})
     cpu.at_sample(0)
