@@ -21,7 +21,7 @@ VOLATILE = re.compile(r"(^|\.)(wall_s|analysis_s|samples_per_s|link_delay_ms|pea
                       r"pids?|bags?|"
                       r"ros_domain_id|command|python|recorder|recorder_drain|audit_chain_head|"
                       r"audit_chain_records|out|output_dir|log_dir|started_at|finished_at|sample_times|"
-                      r"\w*_ms\w*|\w*_time\w*|elapsed\w*)(\.|\[|$)")
+                      r"cpu_startup_s|rss_mb_at_window_end|\w*_ms\w*|\w*_time\w*|elapsed\w*)(\.|\[|$)")
 
 
 def flatten(value, prefix: str = "") -> dict:
