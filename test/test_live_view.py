@@ -499,7 +499,7 @@ def _check_stream(who: str, received: list, channels: dict, bag: dict, every: bo
             # over DDS from before the first node starts, the view also gets what the recorder
             # missed (each node's parameter declarations at its start; diagnostics before its
             # reader matched), and identical payloads are real there (a node's diagnostics
-            # stamped 0 before /clock): each take is forwarded once, by construction. (Not
+            # stamped 0 before the first sample): each take is forwarded once, by construction. (Not
             # checked: that it gets all the bag's /diagnostics; once in three runs at load ~20
             # none of the recorder's own arrived, matched late or never, the rest did)
             if topic == "/parameter_events":
