@@ -15,8 +15,9 @@ window is glyco_guard.loop_cpu's (WARMUP_RULE), the same as summary.json's
 `cpu_steady_ms_per_sample`, shown alongside as a cross-check; samples/s is over the same window
 (sample_times.json: the filter's status arrivals at the supervisor). `--baseline-tree DIR` runs
 the same ROS runs of the code in DIR, interleaved with this tree's (A B, then B A), so both columns
-share the machine's load. Targets on this 2-core machine: `paper` total <= 2.5x in-process,
-`smoke` with the recorder >= 150 samples/s, controller <= 0.5 ms and supervisor <= 1.5 ms per sample.
+share the machine's load. Targets on this 2-core machine: `paper` total <= 2.5x in-process (and
+<= 10.5 ms, the issue's figure for it), `smoke` with the recorder >= 150 samples/s, controller
+<= 0.5 ms and supervisor <= 1.5 ms per sample.
 
 `--auth-ab N`: N rounds of two runs back to back, with message authentication (the default) and
 without (GLYCO_GUARD_AUTH=off), alternating which goes first; prints CPU ms per sample of each
@@ -45,8 +46,11 @@ from glyco_guard.experiments.scenario_loop import build_loop  # noqa: E402
 from glyco_guard.loop_cpu import WARMUP_RULE, cpu_s, warmup_samples  # noqa: E402
 
 PROGRESS = re.compile(r"^\[run\] sample (\d+)/(\d+)")
-TARGETS = {"paper_cpu_ratio_vs_inprocess": 2.5, "smoke_samples_per_s_with_recorder": 150.0,
-           "controller_ms_per_sample": 0.5, "supervisor_ms_per_sample": 1.5}
+# the 2.5x was written against an in-process figure of ~4.2 ms, hence its "<= ~10.5 ms":
+# both are judged, as this run's in-process figure is its own
+TARGETS = {"paper_cpu_ratio_vs_inprocess": 2.5, "paper_ros_cpu_ms_per_sample": 10.5,
+           "smoke_samples_per_s_with_recorder": 150.0, "controller_ms_per_sample": 0.5,
+           "supervisor_ms_per_sample": 1.5}
 
 
 class _Marks(threading.Thread):
@@ -164,6 +168,7 @@ def verdicts(fig: dict) -> dict:
         return {"value": value, "target": ("<= " if lower_is_better else ">= ") + str(target), "met": met}
     by = fig["paper"]["ros_cpu_ms_per_sample_by_process"]
     return {"paper_cpu_ratio_vs_inprocess": one(fig["paper"]["cpu_ratio_vs_inprocess"], 2.5),
+            "paper_ros_cpu_ms_per_sample": one(fig["paper"]["ros_cpu_ms_per_sample"], 10.5),
             "smoke_samples_per_s_with_recorder": one(fig["smoke"]["samples_per_s_with_recorder"], 150.0,
                                                      lower_is_better=False),
             "paper_controller_ms_per_sample": one(by.get("controller"), 0.5),
