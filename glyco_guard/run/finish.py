@@ -33,6 +33,7 @@ def _summary(plan: RunPlan, outcome: Outcome) -> dict:
         record.errors.insert(0, outcome.failed)
     from_bag = run_summary.fill_missed_measurements(record, record.bags) if plan.records_here else []
     summary = run_summary.summarise(record, outcome.results, plan.gen, args, outcome.wall_s, plan.events)
+    summary.update(outcome.cpu)
     outcome.watch.announce(summary["type_conflicts"])     # those only the recorder saw, on the console too
     if from_bag:
         summary["measurements_from_bag"] = from_bag

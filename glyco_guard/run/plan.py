@@ -25,6 +25,13 @@ from glyco_ros.exit_codes import EXIT_REFUSED, EXIT_USAGE
 from glyco_ros.graph_topics import U_DESIRED_TYPES, u_desired_type_of
 
 
+def user_controller(args) -> bool:
+    """A user's controller drives this run (--controller-cmd, or one started elsewhere): it may be
+    on sim time, so in lockstep the plant publishes /clock for it (docs/ros_graph.md, Time)."""
+    return bool(getattr(args, "controller_cmd", None)) or \
+        "controller" not in multihost.parse_nodes(getattr(args, "nodes", None))
+
+
 def node_params(cfg: dict, args, out: Path) -> dict:
     """The params-file content for every node of this run (ROS 2 format)."""
     sc = cfg["scenario"]
@@ -35,10 +42,12 @@ def node_params(cfg: dict, args, out: Path) -> dict:
     p = {name: dict(cfg[name]) for name in NODES}
     for name in NODES:
         p[name].pop("seed", None)
-        # the plant owns /clock; the recorder stamps with receive/publish times and needs no sim time
-        p[name]["use_sim_time"] = lock and name not in ("perfusion_sim", "audit_recorder")
+        # no node of the run needs sim time: measurements carry t_k, watchdogs are steady and
+        # diagnostics are stamped with the sample's plant time (glyco_ros.diagnostics.SampleStamp)
+        p[name]["use_sim_time"] = False
     p["perfusion_sim"].update(seed=seed, mode=args.mode, samples=samples, time_scale=args.time_scale,
-                              wait_for_tick=lock)
+                              wait_for_tick=lock, publish_clock=lock and user_controller(args))
+    p["margin_adaptor"].update(mode=args.mode)
     p["controller"].update(seed=seed)
     if getattr(args, "controller_cmd", None):    # a user's controller: sim time only if it asks
         p["controller"].pop("use_sim_time")

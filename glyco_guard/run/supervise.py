@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from glyco_guard.live import view as live_view
 from glyco_guard.proc.graph_names import NAMESPACE
 from glyco_guard.proc.supervision import ros_env, stop_all
+from glyco_guard.run.loop_cpu import LoopCpu
 from glyco_guard.run import counter_node, multihost, output as run_output
 from glyco_guard.run.children import Children
 from glyco_guard.run.plan import RunPlan, u_desired_type
@@ -64,6 +65,7 @@ class Outcome:
     failed: dict | None = None       # the run's failure (an error entry), None if it completed
     results: dict = field(default_factory=dict)   # Child.stop() of every node process
     drained: dict | None = None      # counter_node.wait_until_recorded()
+    cpu: dict = field(default_factory=dict)       # loop_cpu.LoopCpu.summary(): start-up vs steady
 
 
 def supervise(plan: RunPlan) -> Outcome:
@@ -117,6 +119,8 @@ class _Graph:
         self.live = live_view.start_for_run(   # --live: Foxglove
             args, domain, NAMESPACE, plan.cfg, plan.out, env, records_here=plan.records_here)
         self.children = Children(plan, env)
+        self.cpu = LoopCpu(plan.samples, lambda: {n: c.pid for n, c in self.children.running.items()},
+                           first_sample=getattr(args, "first_sample", 0))
         self.outcome.results = self.children.results
         self.counter = None
 
@@ -187,6 +191,7 @@ class _Graph:
                 last_print = k if k < samples else math.inf
                 _print_progress(min(k, samples), samples, record, time.monotonic() - self.t_wall)
             done_windows = stop_windows is not None and record.max_windows >= stop_windows
+            self.cpu.at_sample(k, end=k >= samples or done_windows)
             if k >= samples or done_windows:
                 _settle(self.executor, record, k, samples)
                 break
@@ -196,6 +201,7 @@ class _Graph:
         from glyco_guard.run.supervisor_node import stop_supervisor
 
         plan, record, children = self.plan, self.plan.record, self.children.running
+        self.cpu.at_sample(record.latest_sample, end=True)       # a run cut short: the window so far
         self.node.halt()      # the spins below collect diagnostics; they must not step the plant
         self.outcome.watch.poll(force=True)     # a last look: an intruder seen late is still named
         _last_diagnostics(self.executor, record, [n for n in children if n != "audit_recorder"
@@ -214,22 +220,21 @@ class _Graph:
                 + ("" if failed is None else f": {failed['reason']}")
                 + "; the live view is closing (the audit bag is the complete record)")
         stop_supervisor(self.ctx, self.executor, self.node)
+        self.outcome.cpu = self.cpu.summary()
         plan.run_key.close()
 
 
 def _expected_subscribers(plan: RunPlan, users: bool) -> dict:
     """topic -> the graph's subscribers it must have before the plant starts."""
-    names, adaptor, lockstep = plan.names, plan.adaptor, plan.args.mode == "lockstep"
+    names, adaptor = plan.names, plan.adaptor
     rec = int("audit_recorder" in names)
     expect = {f"{NAMESPACE}/measurement": 2 + int(adaptor) + rec,
               f"{NAMESPACE}/u_desired": 1 + rec, f"{NAMESPACE}/u_applied": 1 + rec,
               f"{NAMESPACE}/p_g0": rec + int(not users), f"{NAMESPACE}/q_glc": rec,
               f"{NAMESPACE}/scenario/tick": 1 + rec, "/parameter_events": rec,
               "/diagnostics": 1 + rec}
-    if lockstep:
-        sim_time_nodes = len([n for n in names if n not in ("perfusion_sim", "audit_recorder")
-                              and not (users and n == "controller")])
-        expect["/clock"] = sim_time_nodes + rec
+    if plan.gen["file"]["/**/perfusion_sim"]["ros__parameters"]["publish_clock"]:
+        expect["/clock"] = rec        # no node of the run is on sim time
     if adaptor:
         expect[f"{NAMESPACE}/safety_filter/status"] = 2 + rec
         expect[f"{NAMESPACE}/margin_adaptor/status"] = 2 + rec

@@ -10,7 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
+from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
 
 from glyco_guard.proc.graph_names import NAMESPACE, SUPERVISOR
@@ -25,6 +25,11 @@ from glyco_ros.take_executor import TakeExecutor
 from glyco_ros.status_msg import AdaptorStatus, FilterStatus, StatusError, values_of
 
 
+def _set_parameters(client, parameters: list[Parameter]):
+    """A SetParameters call (future of its Response), as AsyncParameterClient.set_parameters."""
+    return client.call_async(SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters]))
+
+
 class Supervisor(Node):
     """Ticks the lockstep loop on the adaptor's status, fires the scenario's events before the sample
     they are due at, and records what every node reports (`RunRecord`)."""
@@ -35,8 +40,10 @@ class Supervisor(Node):
         super().__init__(SUPERVISOR, namespace=NAMESPACE, context=ctx,
                          start_parameter_services=False)
         self.events, self.adaptor, self.record = events, adaptor, record
-        self.plant_params = AsyncParameterClient(self, "perfusion_sim")
-        self.filter_params = AsyncParameterClient(self, "safety_filter")
+        # set_parameters only: an AsyncParameterClient makes six service clients, and each is one
+        # more entity walked at every wake-up of the executor
+        self.plant_params = self.create_client(SetParameters, "perfusion_sim/set_parameters")
+        self.filter_params = self.create_client(SetParameters, "safety_filter/set_parameters")
         self.auth = NodeAuth(self, auth)
         self.pub_tick = self.create_publisher(JointState, "scenario/tick", qos.writer("scenario/tick"))
         self.publish_tick = self.auth.signer(self.pub_tick)
@@ -139,8 +146,8 @@ class Supervisor(Node):
             due = due_events(self.events, k, windows)
             if due:
                 self.busy = True
-                fut = self.plant_params.set_parameters(
-                    [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
+                fut = _set_parameters(self.plant_params,
+                                      [Parameter(ev.parameter, Parameter.Type.DOUBLE, ev.value) for ev in due])
                 fut.add_done_callback(lambda f, k=k: self._after_event(f, k))
                 return
             self._tick(k)
@@ -171,8 +178,8 @@ class Supervisor(Node):
             if not ok:
                 self.record.errors.append(error("safety_filter", None,
                                                 f"controller_restarts not accepted: {why}"))
-        self.filter_params.set_parameters(
-            [Parameter("controller_restarts", Parameter.Type.INTEGER, restarts)]).add_done_callback(done)
+        _set_parameters(self.filter_params, [Parameter("controller_restarts", Parameter.Type.INTEGER,
+                                                       restarts)]).add_done_callback(done)
 
     def halt(self) -> None:
         """Stop ticking (SIGTERM, a dead node, the end): the supervisor still spins to collect the
