@@ -91,9 +91,10 @@ class PlantGatewayNode(Node):
         self._setup_ros(gp)
         self.started, self.pending, self.opened_at, self.current = False, None, None, None
         self.sources: dict = {}          # sample -> source of the input written for it
+        self.outage: list = []           # (first, last) DCS samples stepped unseen (link outages)
         self.counts = {"samples": 0, "samples_invalid": 0, "missed_steps": 0, "rejected_inputs": 0,
                        "ticks": 0, "answers_after_write": 0, "writes_ok": 0, "writes_refused": 0, "writes_failed": 0,
-                       "link_losses": 0, "reads_failed": 0}
+                       "link_losses": 0, "reads_failed": 0, "outage_samples": 0}
         self.last_reason, self.link_state = "", "connecting"
         self.round_trip_ms = float("nan")
         self.health = diagnostics.RecentWarnings()
@@ -195,6 +196,8 @@ class PlantGatewayNode(Node):
         self.pending = None
         if self.current is not None and k <= self.current[0]:
             return
+        if self.current is not None and k > self.current[0] + 1:
+            self._name_outage(self.current[0] + 1, k, readings)
         if self.gate.sample is not None:       # the previous sample had neither answer nor deadline
             self._decide_and_write("the next sample arrived first")
         if self._done():
@@ -217,6 +220,20 @@ class PlantGatewayNode(Node):
         # before ~/start) waits from now as long as the plant's first step waits for a first answer
         self.opened_at = t0 if not first else \
             time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
+
+    def _name_outage(self, a: int, b: int, readings: dict) -> None:
+        """The DCS stepped samples a..b-1 while this gateway heard nothing (it sees the jump in
+        `sample`): they ran on the DCS's own rules, not under supervision. Named and counted (the
+        run's record excuses exactly these, as an outage: glyco_guard/run/record_check.py)."""
+        self.outage.append((a, b - 1))
+        self.counts["outage_samples"] += b - a
+        src = readings.get("input_source")
+        src = getattr(src, "value", src)
+        said = INPUT_SOURCES[int(src)] if isinstance(src, (int, float)) and math.isfinite(src) \
+            and 0 <= src < len(INPUT_SOURCES) else "?"
+        self._warn(f"plant link outage: the DCS stepped sample(s) {a}-{b - 1} ({b - a}) without the "
+                   f"graph (not under supervision); back at sample {b}, the DCS reports its input for "
+                   f"sample {b - 1} as {said}")
 
     def _publish_invalid(self, k: int, good: dict) -> None:
         """Sample k marked invalid: the rejected entries and q_glc, p_g0 non-finite, so the filter
@@ -308,6 +325,7 @@ class PlantGatewayNode(Node):
                       rejected_unauthenticated=self.sub_u.unauthenticated + self.sub_tick.unauthenticated,
                       round_trip_ms=f"{self.round_trip_ms:.3f}", done=self._done(),
                       last_event=self.last_reason,
+                      outage_ranges=",".join(f"{a}-{b}" for a, b in self.outage),
                       **{f"invalid_{r}": n for r, n in self.check.counts.items()})
         msg = "done" if self._done() else (f"following the DCS ({self.link_state})" if self.started
                                           else "waiting for start")

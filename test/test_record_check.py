@@ -160,3 +160,24 @@ def test_summary_fallbacks_are_the_plants_samples_without_the_answer_not_the_fil
     assert s["plant_inputs"] == {"certified": 13, "plan": 7, "hold": 0, "safe": 0, "unverified": 0}
     assert s["uncertified_applied"] == 0 and s["input_check"]["ok"]
     assert any("7 sample(s) stepped without the filter's answer" in w for w in run_summary.warnings(s))
+
+
+def test_a_link_outage_the_gateway_names_is_a_warning_but_the_samples_it_holds_are_still_checked():
+    from glyco_guard.run.record_check import outage_samples
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    for k in (5, 6, 7):                         # the DCS stepped 5..7 while the graph heard nothing
+        del meas[k]
+    assert check_inputs(meas, ans).missing == [4, 5, 6]          # unnamed (the simulator): fails
+    named = set(outage_samples("5-7"))
+    chk = check_inputs(meas, ans, outage=named)
+    assert chk.ok and chk.missing == [] and chk.unsupervised == [4, 5, 6], chk.errors()
+    assert chk.as_summary()["outage_unrecorded"] == [4, 5, 6]
+    assert run_summary.input_check_error({"input_check": chk.as_summary()}) is None
+    meas[9]["u_applied"] = 0.0                  # a value no one certified, after the outage
+    assert list(check_inputs(meas, ans, outage=named).mismatches) == [8]
+    del meas[10]                                # a hole the gateway did not name still fails
+    assert check_inputs(meas, ans, outage=named).missing == [9]
+    assert outage_samples("") == [] and outage_samples("11-12,40-40") == [11, 12, 40]
+    warned = run_summary.warnings({"plant_link": {"outage_count": 3, "outage_ranges": "5-7"}})
+    assert any("plant link outage" in w and "5-7" in w for w in warned), warned

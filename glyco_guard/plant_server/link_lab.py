@@ -261,6 +261,8 @@ def summarise(fault: Fault, out: Path, rc: int, wall: float, cuts: list) -> dict
         "dcs_samples_without_setpoint": sum(1 for k in range(n) if k not in got),
         "gateway_named": {k: len(re.findall(p, gw_text)) for k, p in GATEWAY_PATTERNS.items()},
         "run_exit_code": rc, "run_status": summary.get("status"), "run_outages": summary.get("outages"),
+        "run_plant_link": summary.get("plant_link"),
+        "run_errors": [e.get("reason", "")[:200] for e in summary.get("errors") or []][:5],
         "wall_s": round(wall, 1),
     }
 

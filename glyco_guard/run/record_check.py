@@ -15,6 +15,10 @@ as its node builds the u_applied message). Per sample:
 
 Any other case (a value the filter never certified for that sample, no answer for a sample the plant
 calls certified, an unknown source, a sample with no plant record) is a mismatch naming the sample.
+One exception, named apart: a sample with no plant record whose next measurement the plant's stand-in
+(the OPC UA gateway) itself named as stepped by the DCS during a link outage (`outage`): it was not
+under supervision, so the run is degraded, not failed; the simulator plant names none, so a sample
+it skips still fails. The samples the record does hold are checked all the same.
 `plant_inputs` counts only what passed its check; the rest is `unverified`. Used by summary.py (the
 supervisor's record) and audit.check_summary_against_bag (the same check on the bag's messages).
 """
@@ -59,6 +63,7 @@ class InputCheck:
     mismatches: dict[int, str] = field(default_factory=dict)         # sample -> why it failed
     missing: list[int] = field(default_factory=list)                 # stepped, but no plant record
     source_of: dict[int, str] = field(default_factory=dict)          # sample -> the plant's claim
+    unsupervised: list[int] = field(default_factory=list)            # no record: a named outage
 
     @property
     def ok(self) -> bool:
@@ -95,20 +100,24 @@ class InputCheck:
     def as_summary(self) -> dict:
         return {"ok": self.ok, "samples_checked": len(self.samples),
                 "mismatched_samples": sorted(self.mismatches)[:100],
-                "missing_plant_record": self.missing[:100], "errors": self.errors()}
+                "missing_plant_record": self.missing[:100],
+                "outage_unrecorded": self.unsupervised[:100], "errors": self.errors()}
 
 
-def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float | None = None
-                 ) -> InputCheck:
+def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float | None = None,
+                 outage: set[int] | frozenset = frozenset()) -> InputCheck:
     """`measurement`: sample -> decoded measurement (its `u_applied` and `input_source` are those of
     the sample before); `answers`: sample -> the filter's status record(s) for it (`.u_applied`, `.values`; one, or
     a list when it answered twice).
+    `outage`: the samples the plant's stand-in names as stepped without the graph (a link outage).
     Checks every sample k with measurement k+1 (the plant stepped k), and names the holes between."""
     out = InputCheck()
     if not measurement:
         return out
     first, last = min(measurement), max(measurement)
-    out.missing = [k for k in range(first, last) if k + 1 not in measurement]
+    holes = [k for k in range(first, last) if k + 1 not in measurement]
+    out.unsupervised = [k for k in holes if k + 1 in outage]
+    out.missing = [k for k in holes if k + 1 not in outage]
     out.samples = [k for k in range(first, last) if k + 1 in measurement]
     last_certified = None          # the plant's last sample on the filter's answer (its gate's plan)
     for k in out.samples:
@@ -156,6 +165,16 @@ def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float 
             out.verified[k] = src
         else:
             out.mismatches[k] = why
+    return out
+
+
+def outage_samples(ranges: str) -> list[int]:
+    """The samples of the gateway's `outage_ranges` diagnostics value ("11-16,40-45"); [] if none."""
+    out = []
+    for part in (ranges or "").split(","):
+        a, sep, b = part.strip().partition("-")
+        if sep and a.isdigit() and b.isdigit():
+            out.extend(range(int(a), int(b) + 1))
     return out
 
 

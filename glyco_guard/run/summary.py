@@ -32,6 +32,11 @@ def warnings(summary: dict) -> list[str]:
     if summary.get("samples_unobserved"):
         out.append(f"glyco_guard: {summary['samples_unobserved']} sample(s) the plant stepped are "
                    "not in trajectory.csv (their measurement did not reach the supervisor)")
+    link = summary.get("plant_link") or {}
+    if link.get("outage_count"):
+        out.append(f"perfusion_sim: plant link outage: the DCS stepped {link['outage_count']} "
+                   f"sample(s) ({link['outage_ranges']}) without the graph, not under supervision "
+                   "(named by the OPC UA gateway; the DCS's own log holds what it applied)")
     out += controller_warnings(summary.get("controller") or {})
     if summary.get("filter_fallbacks"):
         out.append(f"safety_filter: {summary['filter_fallbacks']} sample(s) answered with its fallback")
@@ -250,7 +255,10 @@ def fill_missed_measurements(record, bags) -> list[int]:
 def summarise(record, results, gen, args, wall_s, events) -> dict:
     tr = trajectory_arrays(record)
     samples = record.read_samples()
-    check = record_check.check_inputs(*record.input_record(), record_check.safe_input_of(gen))
+    plant_diag = next((v for k, v in record.diagnostics.items() if k.startswith("perfusion_sim:")), {})
+    outage = record_check.outage_samples(plant_diag.get("outage_ranges", ""))
+    check = record_check.check_inputs(*record.input_record(), record_check.safe_input_of(gen),
+                                      outage=set(outage))
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "rss_at_stop_mb": None if getattr(r, "rss_kib", None) is None
@@ -273,6 +281,11 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "plant_inputs": check.plant_inputs,
             "uncertified_applied": check.uncertified_applied,
             "input_check": check.as_summary(),
+            # samples the plant's stand-in (the OPC UA gateway) names as stepped by the DCS while
+            # the link was down: not under supervision (a named warning, not a silent ok)
+            **({"plant_link": {"outage_samples": outage, "outage_count": len(outage),
+                               "outage_ranges": plant_diag.get("outage_ranges"),
+                               "inputs_not_recorded": check.unsupervised}} if outage else {}),
             "type_conflicts": _type_conflicts(record),
             "samples_unobserved": max(0, _diag_value(record, "perfusion_sim:", "samples")
                                       - int(len(tr["k"]))),
