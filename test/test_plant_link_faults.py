@@ -39,6 +39,18 @@ def test_server_restart_reconnects_and_the_dcs_sheds_meanwhile(tmp_path, ros_dom
     assert line["outage_samples"] >= 1 and line["dcs_local_samples"] >= 1, line
     assert [m for m, _ in line["dcs_modes"]][:2] == ["LOCAL", "REMOTE"], line
     assert line["recovery_samples"] is not None, line
+    _outage_named(line)
+
+
+def _outage_named(line):
+    """The run's own verdict on an outage: completed, degraded, the DCS's unseen samples named."""
+    assert line["run_status"] == "degraded", line
+    link = line["run_plant_link"] or {}
+    assert link.get("outage_count", 0) >= 1 and link["outage_samples"], line
+    # the DCS's samples the graph never saw, from the fault on (the reconnect's backoff may last longer)
+    assert min(link["outage_samples"]) >= line["fault_window"][0], line
+    assert link["outage_count"] <= line["graph_missing_measurements"], line
+    assert set(link["dcs_input_source_on_return"].values()) == {"safe"}, line     # the DCS's local law
 
 
 @pytest.mark.timeout(500)
@@ -52,6 +64,7 @@ def test_link_down_30s_dcs_local_then_remote(tmp_path, ros_domain):
     assert line["dcs_local_samples"] >= 35, line
     assert [m for m, _ in line["dcs_modes"]][:2] == ["LOCAL", "REMOTE"], line
     assert line["recovery_samples"] is not None, line
+    _outage_named(line)
 
 
 @pytest.mark.timeout(400)
@@ -63,6 +76,7 @@ def test_unusable_values_are_not_published(tmp_path, ros_domain, name):
     assert line["gateway_named"]["invalid_samples"] >= w1 - w0, line
     assert line["dcs_local_samples"] == 0, line                     # the fallback is still written
     assert line["recovery_samples"] is not None and line["recovery_samples"] <= 2, line
+    assert line["run_status"] == "degraded" and not line["run_plant_link"], line   # fallbacks, named
 
 
 @pytest.mark.timeout(400)
@@ -75,3 +89,4 @@ def test_refused_setpoints_are_named_counted_not_retried(tmp_path, ros_domain, n
     assert line["gateway_named"]["write_refused"] == line["dcs_rejected"][status], line
     assert line["dcs_hold_samples"] >= w1 - w0, line                # the DCS kept its last good setpoint
     assert line["recovery_samples"] is not None, line
+    assert line["run_status"] == "degraded", line

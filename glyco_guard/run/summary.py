@@ -36,7 +36,8 @@ def warnings(summary: dict) -> list[str]:
     if link.get("outage_count"):
         out.append(f"perfusion_sim: plant link outage: the DCS stepped {link['outage_count']} "
                    f"sample(s) ({link['outage_ranges']}) without the graph, not under supervision "
-                   "(named by the OPC UA gateway; the DCS's own log holds what it applied)")
+                   "(named by the OPC UA gateway; the DCS's own log holds what it applied; its "
+                   f"input source on return: {link.get('dcs_input_source_on_return')})")
     out += controller_warnings(summary.get("controller") or {})
     if summary.get("filter_fallbacks"):
         out.append(f"safety_filter: {summary['filter_fallbacks']} sample(s) answered with its fallback")
@@ -283,9 +284,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "input_check": check.as_summary(),
             # samples the plant's stand-in (the OPC UA gateway) names as stepped by the DCS while
             # the link was down: not under supervision (a named warning, not a silent ok)
-            **({"plant_link": {"outage_samples": outage, "outage_count": len(outage),
-                               "outage_ranges": plant_diag.get("outage_ranges"),
-                               "inputs_not_recorded": check.unsupervised}} if outage else {}),
+            **({"plant_link": _plant_link(outage, plant_diag, check)} if outage else {}),
             "type_conflicts": _type_conflicts(record),
             "samples_unobserved": max(0, _diag_value(record, "perfusion_sim:", "samples")
                                       - int(len(tr["k"]))),
@@ -327,6 +326,16 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             "max_rss_mb": max_rss_mb(per_node, record.live_view),
             # where a lockstep run's CPU goes: each node's, and this supervisor's (start-up included)
             "cpu_ms_per_sample": _cpu_ms_per_sample(per_node, len(tr["k"]))}
+
+
+def _plant_link(outage: list[int], plant_diag: dict, check) -> dict:
+    """The outage(s) the gateway named, and how the DCS said it ran the last unseen sample (its
+    report on the first measurement back: `safe` = its local law or the safe input)."""
+    ends = [k for k in outage if k + 1 not in outage]
+    return {"outage_samples": outage, "outage_count": len(outage),
+            "outage_ranges": plant_diag.get("outage_ranges"),
+            "dcs_input_source_on_return": {k: check.source_of.get(k, "?") for k in ends},
+            "inputs_not_recorded": check.unsupervised}
 
 
 def _type_conflicts(record) -> list[str]:
