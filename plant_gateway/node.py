@@ -92,6 +92,7 @@ class PlantGatewayNode(Node):
         self.started, self.pending, self.opened_at, self.current = False, None, None, None
         self.sources: dict = {}          # sample -> source of the input written for it
         self.outage: list = []           # (first, last) DCS samples stepped unseen (link outages)
+        self.unreported: list = []       # invalid samples whose report of the input before is unusable
         self.counts = {"samples": 0, "samples_invalid": 0, "missed_steps": 0, "rejected_inputs": 0,
                        "ticks": 0, "answers_after_write": 0, "writes_ok": 0, "writes_refused": 0, "writes_failed": 0,
                        "link_losses": 0, "reads_failed": 0, "outage_samples": 0}
@@ -243,12 +244,16 @@ class PlantGatewayNode(Node):
         v.update(q_glc=math.nan, p_g0=math.nan)
         if not math.isfinite(v["t_min"]):
             v["t_min"] = k * SAMPLE_S / 60.0          # the stamp: the sample's nominal time
-        self._publish(k, v, topics=False)
+        claim = "u_applied" in good and "input_source" in good
+        if not claim:       # the DCS's report of its input at k-1 unusable: no claim, named
+            v["u_applied"] = math.nan
+            self.unreported.append(k)
+        self._publish(k, v, topics=False, claim=claim)
 
-    def _publish(self, k: int, v: dict, topics: bool = True) -> None:
-        source = self.sources.get(k - 1)
+    def _publish(self, k: int, v: dict, topics: bool = True, claim: bool = True) -> None:
+        source = self.sources.get(k - 1) if claim else None
         reported = v.get("input_source")       # the DCS's own word: a hold or its local law wins
-        if reported is not None and math.isfinite(reported) and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
+        if claim and reported is not None and math.isfinite(reported) and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
                 and INPUT_SOURCES[int(reported)] in ("hold", "safe"):
             source = INPUT_SOURCES[int(reported)]
         m = SimpleNamespace(k=k, t_min=v["t_min"], q_glc=v["q_glc"], p_g0=v["p_g0"],
@@ -326,6 +331,7 @@ class PlantGatewayNode(Node):
                       round_trip_ms=f"{self.round_trip_ms:.3f}", done=self._done(),
                       last_event=self.last_reason,
                       outage_ranges=",".join(f"{a}-{b}" for a, b in self.outage),
+                      input_unreported=",".join(map(str, self.unreported)),
                       **{f"invalid_{r}": n for r, n in self.check.counts.items()})
         msg = "done" if self._done() else (f"following the DCS ({self.link_state})" if self.started
                                           else "waiting for start")

@@ -181,3 +181,15 @@ def test_a_link_outage_the_gateway_names_is_a_warning_but_the_samples_it_holds_a
     assert outage_samples("") == [] and outage_samples("11-12,40-40") == [11, 12, 40]
     warned = run_summary.warnings({"plant_link": {"outage_count": 3, "outage_ranges": "5-7"}})
     assert any("plant link outage" in w and "5-7" in w for w in warned), warned
+
+
+def test_an_input_report_the_gateway_names_unusable_is_named_not_checked_and_a_claim_still_is():
+    ans = answers_with_gaps()
+    meas = plant_run(ans)
+    meas[10].update(u_applied=math.nan, input_source=-1.0)     # the DCS's report of sample 9 stale
+    assert 9 in check_inputs(meas, ans).mismatches                # unnamed: fails
+    chk = check_inputs(meas, ans, unreported={10})
+    assert chk.ok and chk.unreported == [9] and 9 not in chk.samples, chk.errors()
+    meas[10].update(u_applied=0.0, input_source=0.0)             # named, but a claim: checked
+    assert 9 in check_inputs(meas, ans, unreported={10}).mismatches
+    assert run_summary.warnings({"plant_inputs_unreported": [9]})

@@ -18,7 +18,9 @@ calls certified, an unknown source, a sample with no plant record) is a mismatch
 One exception, named apart: a sample with no plant record whose next measurement the plant's stand-in
 (the OPC UA gateway) itself named as stepped by the DCS during a link outage (`outage`): it was not
 under supervision, so the run is degraded, not failed; the simulator plant names none, so a sample
-it skips still fails. The samples the record does hold are checked all the same.
+it skips still fails. Likewise a measurement the gateway names as carrying no usable report of the
+input before it (`unreported`: the DCS's u_applied/input_source rejected) and that claims nothing
+(u_applied non-finite). The samples the record does hold are checked all the same.
 `plant_inputs` counts only what passed its check; the rest is `unverified`. Used by summary.py (the
 supervisor's record) and audit.check_summary_against_bag (the same check on the bag's messages).
 """
@@ -52,6 +54,13 @@ def _answers(answers: dict, k) -> list:
     return [] if v is None else list(v) if isinstance(v, (list, tuple)) else [v]
 
 
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
 def _same(a: float, b: float) -> bool:
     return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= TOLERANCE
 
@@ -64,6 +73,7 @@ class InputCheck:
     missing: list[int] = field(default_factory=list)                 # stepped, but no plant record
     source_of: dict[int, str] = field(default_factory=dict)          # sample -> the plant's claim
     unsupervised: list[int] = field(default_factory=list)            # no record: a named outage
+    unreported: list[int] = field(default_factory=list)              # named: the report unusable
 
     @property
     def ok(self) -> bool:
@@ -101,15 +111,18 @@ class InputCheck:
         return {"ok": self.ok, "samples_checked": len(self.samples),
                 "mismatched_samples": sorted(self.mismatches)[:100],
                 "missing_plant_record": self.missing[:100],
-                "outage_unrecorded": self.unsupervised[:100], "errors": self.errors()}
+                "outage_unrecorded": self.unsupervised[:100],
+                "input_unreported": self.unreported[:100], "errors": self.errors()}
 
 
 def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float | None = None,
-                 outage: set[int] | frozenset = frozenset()) -> InputCheck:
+                 outage: set[int] | frozenset = frozenset(),
+                 unreported: set[int] | frozenset = frozenset()) -> InputCheck:
     """`measurement`: sample -> decoded measurement (its `u_applied` and `input_source` are those of
     the sample before); `answers`: sample -> the filter's status record(s) for it (`.u_applied`, `.values`; one, or
     a list when it answered twice).
-    `outage`: the samples the plant's stand-in names as stepped without the graph (a link outage).
+    `outage`: the samples the plant's stand-in names as stepped without the graph (a link outage);
+    `unreported`: the measurements it names as carrying no usable report of the input before them.
     Checks every sample k with measurement k+1 (the plant stepped k), and names the holes between."""
     out = InputCheck()
     if not measurement:
@@ -118,7 +131,9 @@ def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float 
     holes = [k for k in range(first, last) if k + 1 not in measurement]
     out.unsupervised = [k for k in holes if k + 1 in outage]
     out.missing = [k for k in holes if k + 1 not in outage]
-    out.samples = [k for k in range(first, last) if k + 1 in measurement]
+    out.unreported = [k for k in range(first, last) if k + 1 in unreported and k + 1 in measurement
+                      and not _finite(measurement[k + 1]["u_applied"])]
+    out.samples = [k for k in range(first, last) if k + 1 in measurement and k not in out.unreported]
     last_certified = None          # the plant's last sample on the filter's answer (its gate's plan)
     for k in out.samples:
         after = measurement[k + 1]
@@ -169,12 +184,12 @@ def check_inputs(measurement: dict[int, dict], answers: dict, safe_input: float 
 
 
 def outage_samples(ranges: str) -> list[int]:
-    """The samples of the gateway's `outage_ranges` diagnostics value ("11-16,40-45"); [] if none."""
+    """The samples of a gateway's diagnostics list ("11-16,40-45" or "10,11"); [] if none."""
     out = []
     for part in (ranges or "").split(","):
         a, sep, b = part.strip().partition("-")
-        if sep and a.isdigit() and b.isdigit():
-            out.extend(range(int(a), int(b) + 1))
+        if a.isdigit() and (b if sep else a).isdigit():
+            out.extend(range(int(a), int(b if sep else a) + 1))
     return out
 
 

@@ -38,6 +38,10 @@ def warnings(summary: dict) -> list[str]:
                    f"sample(s) ({link['outage_ranges']}) without the graph, not under supervision "
                    "(named by the OPC UA gateway; the DCS's own log holds what it applied; its "
                    f"input source on return: {link.get('dcs_input_source_on_return')})")
+    if summary.get("plant_inputs_unreported"):
+        out.append(f"perfusion_sim: the DCS's report of the input applied at sample(s) "
+                   f"{summary['plant_inputs_unreported'][:20]} was unusable (marked invalid, named by "
+                   "the OPC UA gateway): not checked; the DCS's own log holds what it applied")
     out += controller_warnings(summary.get("controller") or {})
     if summary.get("filter_fallbacks"):
         out.append(f"safety_filter: {summary['filter_fallbacks']} sample(s) answered with its fallback")
@@ -258,8 +262,9 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
     samples = record.read_samples()
     plant_diag = next((v for k, v in record.diagnostics.items() if k.startswith("perfusion_sim:")), {})
     outage = record_check.outage_samples(plant_diag.get("outage_ranges", ""))
+    unreported = record_check.outage_samples(plant_diag.get("input_unreported", ""))
     check = record_check.check_inputs(*record.input_record(), record_check.safe_input_of(gen),
-                                      outage=set(outage))
+                                      outage=set(outage), unreported=set(unreported))
     per_node = {n: {"exit_code": r.returncode, "stopped_by": r.signal,
                     "peak_rss_mb": None if r.peak_rss_kib is None else round(r.peak_rss_kib / 1024, 1),
                     "rss_at_stop_mb": None if getattr(r, "rss_kib", None) is None
@@ -285,6 +290,7 @@ def summarise(record, results, gen, args, wall_s, events) -> dict:
             # samples the plant's stand-in (the OPC UA gateway) names as stepped by the DCS while
             # the link was down: not under supervision (a named warning, not a silent ok)
             **({"plant_link": _plant_link(outage, plant_diag, check)} if outage else {}),
+            **({"plant_inputs_unreported": check.unreported} if check.unreported else {}),
             "type_conflicts": _type_conflicts(record),
             "samples_unobserved": max(0, _diag_value(record, "perfusion_sim:", "samples")
                                       - int(len(tr["k"]))),
