@@ -11,8 +11,10 @@ without a setpoint at the DCS), `dcs_local_samples` (samples the DCS ran on its 
 fault until a sample is normal again: valid on the graph, its setpoint in, the DCS REMOTE),
 `completed` (the DCS stepped every sample and the graph followed it to the end), and what each side
 named and counted (`dcs_rejected`, `gateway_named`). `run_status` is the run's own verdict: its
-record check compares the plant's claimed input source with the filter's answers, so a sample the
-DCS ran on its own law or held makes it `failed` or `degraded` (the record does not lie).
+record check compares the plant's claimed input source with the filter's answers (a value no one
+certified fails it; a hold or a fallback makes it `degraded`); samples the gateway names as stepped
+during a link outage (`run_plant_link`) or whose input report was unusable (`run_inputs_unreported`)
+are named warnings (`degraded`), never a silent ok.
 """
 from __future__ import annotations
 
@@ -262,6 +264,7 @@ def summarise(fault: Fault, out: Path, rc: int, wall: float, cuts: list) -> dict
         "gateway_named": {k: len(re.findall(p, gw_text)) for k, p in GATEWAY_PATTERNS.items()},
         "run_exit_code": rc, "run_status": summary.get("status"), "run_outages": summary.get("outages"),
         "run_plant_link": summary.get("plant_link"),
+        "run_inputs_unreported": summary.get("plant_inputs_unreported"),
         "run_errors": [e.get("reason", "")[:200] for e in summary.get("errors") or []][:5],
         "wall_s": round(wall, 1),
     }
