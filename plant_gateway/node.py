@@ -51,6 +51,17 @@ INPUT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 SAMPLE_S = 300.0      # a plant sample: 5 min
 
 
+def _ranges(ks: list) -> str:
+    """Samples in ascending order as "a-b" runs ("10-12,40-40"): a diagnostics value stays short."""
+    runs: list = []
+    for k in ks:
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    return ",".join(f"{a}-{b}" for a, b in runs)
+
+
 def sim_time_msg(t_min: float) -> Time:
     ns = int(round(t_min * 60e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -239,7 +250,8 @@ class PlantGatewayNode(Node):
     def _publish_invalid(self, k: int, good: dict) -> None:
         """Sample k marked invalid: the rejected entries and q_glc, p_g0 non-finite, so the filter
         refuses it (its fallback applies) while the record still holds what the plant applied at
-        k-1; nothing on q_glc/p_g0 (a generic controller would take a NaN for a value)."""
+        k-1 (unless that report is itself rejected: then it claims nothing, and k is named in
+        `input_unreported`); nothing on q_glc/p_g0 (a generic controller would take a NaN for a value)."""
         v = {t.entry: good.get(t.entry, math.nan) for t in self.tags.tags}
         v.update(q_glc=math.nan, p_g0=math.nan)
         if not math.isfinite(v["t_min"]):
@@ -331,7 +343,7 @@ class PlantGatewayNode(Node):
                       round_trip_ms=f"{self.round_trip_ms:.3f}", done=self._done(),
                       last_event=self.last_reason,
                       outage_ranges=",".join(f"{a}-{b}" for a, b in self.outage),
-                      input_unreported=",".join(map(str, self.unreported)),
+                      input_unreported=_ranges(self.unreported),
                       **{f"invalid_{r}": n for r, n in self.check.counts.items()})
         msg = "done" if self._done() else (f"following the DCS ({self.link_state})" if self.started
                                           else "waiting for start")
