@@ -51,6 +51,17 @@ INPUT_READER = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 SAMPLE_S = 300.0      # a plant sample: 5 min
 
 
+def _ranges(ks: list) -> str:
+    """Samples in ascending order as "a-b" runs ("10-12,40-40"): a diagnostics value stays short."""
+    runs: list = []
+    for k in ks:
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    return ",".join(f"{a}-{b}" for a, b in runs)
+
+
 def sim_time_msg(t_min: float) -> Time:
     ns = int(round(t_min * 60e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -91,9 +102,11 @@ class PlantGatewayNode(Node):
         self._setup_ros(gp)
         self.started, self.pending, self.opened_at, self.current = False, None, None, None
         self.sources: dict = {}          # sample -> source of the input written for it
+        self.outage: list = []           # (first, last) DCS samples stepped unseen (link outages)
+        self.unreported: list = []       # invalid samples whose report of the input before is unusable
         self.counts = {"samples": 0, "samples_invalid": 0, "missed_steps": 0, "rejected_inputs": 0,
                        "ticks": 0, "answers_after_write": 0, "writes_ok": 0, "writes_refused": 0, "writes_failed": 0,
-                       "link_losses": 0, "reads_failed": 0}
+                       "link_losses": 0, "reads_failed": 0, "outage_samples": 0}
         self.last_reason, self.link_state = "", "connecting"
         self.round_trip_ms = float("nan")
         self.health = diagnostics.RecentWarnings()
@@ -195,6 +208,8 @@ class PlantGatewayNode(Node):
         self.pending = None
         if self.current is not None and k <= self.current[0]:
             return
+        if self.current is not None and k > self.current[0] + 1:
+            self._name_outage(self.current[0] + 1, k, readings)
         if self.gate.sample is not None:       # the previous sample had neither answer nor deadline
             self._decide_and_write("the next sample arrived first")
         if self._done():
@@ -218,20 +233,39 @@ class PlantGatewayNode(Node):
         self.opened_at = t0 if not first else \
             time.monotonic() + max(0.0, self.first_wait_s - self.deadline_s)
 
+    def _name_outage(self, a: int, b: int, readings: dict) -> None:
+        """The DCS stepped samples a..b-1 while this gateway heard nothing (it sees the jump in
+        `sample`): they ran on the DCS's own rules, not under supervision. Named and counted (the
+        run's record excuses exactly these, as an outage: glyco_guard/run/record_check.py)."""
+        self.outage.append((a, b - 1))
+        self.counts["outage_samples"] += b - a
+        src = readings.get("input_source")
+        src = getattr(src, "value", src)
+        said = INPUT_SOURCES[int(src)] if isinstance(src, (int, float)) and math.isfinite(src) \
+            and 0 <= src < len(INPUT_SOURCES) else "?"
+        self._warn(f"plant link outage: the DCS stepped sample(s) {a}-{b - 1} ({b - a}) without the "
+                   f"graph (not under supervision); back at sample {b}, the DCS reports its input for "
+                   f"sample {b - 1} as {said}")
+
     def _publish_invalid(self, k: int, good: dict) -> None:
         """Sample k marked invalid: the rejected entries and q_glc, p_g0 non-finite, so the filter
         refuses it (its fallback applies) while the record still holds what the plant applied at
-        k-1; nothing on q_glc/p_g0 (a generic controller would take a NaN for a value)."""
+        k-1 (unless that report is itself rejected: then it claims nothing, and k is named in
+        `input_unreported`); nothing on q_glc/p_g0 (a generic controller would take a NaN for a value)."""
         v = {t.entry: good.get(t.entry, math.nan) for t in self.tags.tags}
         v.update(q_glc=math.nan, p_g0=math.nan)
         if not math.isfinite(v["t_min"]):
             v["t_min"] = k * SAMPLE_S / 60.0          # the stamp: the sample's nominal time
-        self._publish(k, v, topics=False)
+        claim = "u_applied" in good and "input_source" in good
+        if not claim:       # the DCS's report of its input at k-1 unusable: no claim, named
+            v["u_applied"] = math.nan
+            self.unreported.append(k)
+        self._publish(k, v, topics=False, claim=claim)
 
-    def _publish(self, k: int, v: dict, topics: bool = True) -> None:
-        source = self.sources.get(k - 1)
+    def _publish(self, k: int, v: dict, topics: bool = True, claim: bool = True) -> None:
+        source = self.sources.get(k - 1) if claim else None
         reported = v.get("input_source")       # the DCS's own word: a hold or its local law wins
-        if reported is not None and math.isfinite(reported) and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
+        if claim and reported is not None and math.isfinite(reported) and reported == int(reported) and 0 <= reported < len(INPUT_SOURCES) \
                 and INPUT_SOURCES[int(reported)] in ("hold", "safe"):
             source = INPUT_SOURCES[int(reported)]
         m = SimpleNamespace(k=k, t_min=v["t_min"], q_glc=v["q_glc"], p_g0=v["p_g0"],
@@ -308,6 +342,8 @@ class PlantGatewayNode(Node):
                       rejected_unauthenticated=self.sub_u.unauthenticated + self.sub_tick.unauthenticated,
                       round_trip_ms=f"{self.round_trip_ms:.3f}", done=self._done(),
                       last_event=self.last_reason,
+                      outage_ranges=",".join(f"{a}-{b}" for a, b in self.outage),
+                      input_unreported=_ranges(self.unreported),
                       **{f"invalid_{r}": n for r, n in self.check.counts.items()})
         msg = "done" if self._done() else (f"following the DCS ({self.link_state})" if self.started
                                           else "waiting for start")
