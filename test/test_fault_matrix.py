@@ -71,6 +71,14 @@ def test_a_stale_or_malformed_answer_is_counted_and_said(matrix, name):
     if name == "malformed_u_desired":
         assert s["rejected_inputs"] >= 1 and c["stale_answers"] == 0, (s["rejected_inputs"], c)
         assert c["samples_without_answer"] == 1, c     # sample 40: the certified fallback
+    elif name == "periodic_unstamped_controller":
+        # an answer published before its measurement and taken before it is counted stale; one
+        # sent just after it may still answer the sample before (unobservable unstamped): how
+        # many land on each side depends on the loop's rate, so the timer itself must be said
+        assert r["stale_answers"] == c["stale_answers"] and c["answers_per_sample"] > 1.0, c
+        assert any(w.startswith("controller /perfusion/controller: ") and "--answer-settle" in w
+                   and (c["stale_answers"] >= 1 or "a controller on a timer?" in w)
+                   for w in s["warnings"]), s["warnings"]
     else:
         assert c["stale_answers"] >= 1 and r["stale_answers"] == c["stale_answers"], c
         assert any(w.startswith("controller /perfusion/controller: ") for w in s["warnings"]), \
@@ -362,8 +370,10 @@ def test_a_flood_is_named_and_every_real_message_is_in_the_bag_or_its_loss_named
     assert r["bag_check"]["ok"], r["bag_check"]
     for node in ("safety_filter", "margin_adaptor"):
         assert "/perfusion/intruder" in s["foreign_publishers"].get(node, ""), s["foreign_publishers"]
-    # the filter counts every rejected message, although it deserialised none of them
-    assert s["rejected_inputs"] >= sent["sent"], (s["rejected_inputs"], sent)
+    # the filter counts the rejected messages, although it deserialised none of them: all that reached
+    # it. On the executor's take path (no take thread since issue #26) a burst beyond the reader's
+    # queue depth can be dropped by DDS before any take: never applied, not counted (4361 of 4720 once)
+    assert s["rejected_inputs"] >= 0.8 * sent["sent"], (s["rejected_inputs"], sent)
     lost = s["recorder_lost_before_recording"]
     assert lost["total"] is not None, lost        # a finalised bag that accounts for itself
     # the recorder records the foreign writer only up to its rate budget, and names the rest

@@ -137,8 +137,9 @@ def test_sampled_live_view_forwards_the_newest_of_what_the_bag_records(tmp_path,
     without the recorder). Every forwarded message must be one the bag has (same bytes), none twice
     or out of order, enough of them to plot, and the last one the run's last (a viewer ends on the
     final state, not a poll before it). Over DDS, on a loaded host, the view's readers match late
-    and its 1 %-of-a-core budget slows its polls: 200 samples leave enough polls to plot."""
-    samples = 100 if source == "bag" else 200
+    and its 1 %-of-a-core budget slows its polls; the loop off rclpy's executor runs ~100 samples/s
+    here, so a run of a few seconds (200 / 600 samples) leaves enough polls to plot."""
+    samples = 200 if source == "bag" else 600
     s, client, port = _run_with_client(tmp_path / "run", samples, *(
         ["--live-source", "dds"] if source == "dds" else []))
     assert s["status"] in ("ok", "degraded") and not s["errors"], s["errors"]
