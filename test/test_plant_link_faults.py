@@ -57,7 +57,8 @@ def _outage_named(line):
 def test_link_down_30s_dcs_local_then_remote(tmp_path, ros_domain):
     from glyco_guard.testkit import netlab
     if os.geteuid() != 0:
-        pytest.skip("the two-namespace lab needs root (CI runs as root)")
+        pytest.fail("the two-namespace lab needs root (ip netns, veth); run as root as CI does",
+                    pytrace=False)
     with netlab.veth_pair() as lab:
         line = _run("link_down_30s", tmp_path, ros_domain, lab=lab)
     # 30 s at 0.6 s a sample, the first 2 s still remote (the heartbeat timeout)
